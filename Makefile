@@ -1,0 +1,31 @@
+# Two commands for a newcomer: `make demo` (the main job) and `make test`.
+# Both create .venv on first use and install the project with its extras.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    ?= results/demo
+
+.PHONY: demo test bench lint clean
+
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "slipctl needs Python >= 3.11, found " + sys.version.split()[0])'
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[experiments,dev]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/slipctl demo --out $(OUT)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
+
+lint: $(STAMP)
+	$(BIN)/ruff check slipctl estimation sim experiments tests benchmarks
+
+clean:
+	rm -rf $(VENV) results build *.egg-info .pytest_cache .hypothesis

@@ -1,0 +1,62 @@
+"""Range checks shared by the parameter dataclasses (one message format everywhere)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from slipctl.errors import ConfigError
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+def check_range(
+    owner: str,
+    name: str,
+    value: Any,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> float:
+    """Return ``value`` as a float if it is finite and inside the range, else raise.
+
+    The message reads e.g. ``WheelParams.radius_m = -0.1 is out of range: must be in (0, inf)``.
+    """
+    lo_txt = "-inf" if lo is None else _fmt(lo)
+    hi_txt = "inf" if hi is None else _fmt(hi)
+    rng = f"{'(' if lo_open or lo is None else '['}{lo_txt}, {hi_txt}{')' if hi_open or hi is None else ']'}"
+    where = f"{owner}.{name}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where} = {value!r} is not a number: must be in {rng}") from None
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(f"{where} = {v!r} is not finite: must be in {rng}")
+    ok = True
+    if lo is not None:
+        ok &= v > lo if lo_open else v >= lo
+    if hi is not None:
+        ok &= v < hi if hi_open else v <= hi
+    if not ok:
+        raise ConfigError(f"{where} = {_fmt(v)} is out of range: must be in {rng}")
+    return v
+
+
+def check_int(owner: str, name: str, value: Any, lo: int, hi: int | None = None) -> int:
+    """Return ``value`` if it is an integer in ``[lo, hi]``, else raise :class:`ConfigError`."""
+    where = f"{owner}.{name}"
+    hi_txt = "inf" if hi is None else str(hi)
+    if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise ConfigError(f"{where} = {value!r} is not an integer: must be in [{lo}, {hi_txt}]")
+    if value < lo or (hi is not None and value > hi):
+        raise ConfigError(f"{where} = {value} is out of range: must be an integer in [{lo}, {hi_txt}]")
+    return int(value)

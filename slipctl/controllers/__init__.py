@@ -1,0 +1,1 @@
+"""Reference-path following controllers behind one protocol."""

@@ -1,0 +1,196 @@
+"""The values that cross the controller and estimator interfaces.
+
+Rover software constructs these directly; the simulator and the estimators produce them. Wheel
+arrays always have four entries in the wheel order of DESIGN.md §3: 1 front-left, 2 rear-left,
+3 rear-right, 4 front-right. Constructors check shapes (a caller error raises
+:class:`slipctl.errors.ShapeError`) but accept NaN: a controller that receives NaN answers with a
+safe command rather than an exception.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from slipctl.errors import ShapeError
+
+N_WHEELS = 4
+
+
+def wheel_array(name: str, value: Any) -> np.ndarray:
+    """Return ``value`` as a read-only float array of shape (4,), or raise :class:`ShapeError`.
+
+    A scalar is broadcast to all four wheels.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ShapeError(f"{name} must be 4 numbers (one per wheel), got {value!r}") from None
+    if arr.ndim == 0:
+        arr = np.full(N_WHEELS, float(arr))
+    if arr.shape != (N_WHEELS,):
+        raise ShapeError(f"{name} must have shape (4,) (one per wheel), got shape {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+def _float(name: str, value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ShapeError(f"{name} must be a number, got {value!r}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Pose in the world frame and body-frame twist of the rover.
+
+    Parameters
+    ----------
+    x_m, y_m
+        Position of the centre of gravity, horizontal projection [m].
+    yaw_rad
+        Heading θ0: yaw of the body x axis [rad].
+    vx_mps, vy_mps
+        Body-frame velocity (x forward, y left) [m/s].
+    yaw_rate_radps
+        Yaw rate about the body z axis [rad/s].
+    """
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+    yaw_rate_radps: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps"):
+            object.__setattr__(self, name, _float(f"VehicleState.{name}", getattr(self, name)))
+
+    def is_finite(self) -> bool:
+        """True if every field is finite."""
+        return all(math.isfinite(v) for v in (self.x_m, self.y_m, self.yaw_rad, self.vx_mps,
+                                               self.vy_mps, self.yaw_rate_radps))
+
+    @property
+    def speed_mps(self) -> float:
+        """Signed speed: |v| with the sign of v_x (negative when reversing) [m/s]."""
+        s = math.hypot(self.vx_mps, self.vy_mps)
+        return s if self.vx_mps >= 0 else -s
+
+
+@dataclass(frozen=True, slots=True)
+class SlipState:
+    """Slip of the four wheels and of the vehicle body.
+
+    Parameters
+    ----------
+    slip_ratio
+        Longitudinal slip ratio s_i of each wheel [I eq 15], shape (4,).
+    slip_angle_rad
+        Wheel slip angle β_i = atan(v_iy / v_ix) in the wheel frame [I eq 4], shape (4,) [rad].
+    vehicle_slip_angle_rad
+        Vehicle slip angle β0 = atan(v_y / v_x) in the body frame [I eq 1] [rad].
+    cov
+        Optional covariance of (s_1..s_4, β_1..β_4, β0), shape (9, 9).
+    valid
+        False when the source could not produce an estimate; ``reason`` says why.
+    reason
+        Empty when valid; otherwise a short explanation.
+    """
+
+    slip_ratio: np.ndarray
+    slip_angle_rad: np.ndarray
+    vehicle_slip_angle_rad: float
+    cov: np.ndarray | None = None
+    valid: bool = True
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "slip_ratio", wheel_array("SlipState.slip_ratio", self.slip_ratio))
+        object.__setattr__(self, "slip_angle_rad",
+                           wheel_array("SlipState.slip_angle_rad", self.slip_angle_rad))
+        object.__setattr__(self, "vehicle_slip_angle_rad",
+                           _float("SlipState.vehicle_slip_angle_rad", self.vehicle_slip_angle_rad))
+        if self.cov is not None:
+            cov = np.array(self.cov, dtype=float)
+            if cov.shape != (2 * N_WHEELS + 1, 2 * N_WHEELS + 1):
+                raise ShapeError(f"SlipState.cov must have shape (9, 9), got {cov.shape}")
+            cov.setflags(write=False)
+            object.__setattr__(self, "cov", cov)
+        object.__setattr__(self, "valid", bool(self.valid))
+
+    @classmethod
+    def zero(cls) -> SlipState:
+        """No slip on any wheel and no vehicle sideslip."""
+        return cls(np.zeros(N_WHEELS), np.zeros(N_WHEELS), 0.0)
+
+    def is_finite(self) -> bool:
+        """True if all slips are finite."""
+        return bool(np.all(np.isfinite(self.slip_ratio)) and np.all(np.isfinite(self.slip_angle_rad))
+                    and math.isfinite(self.vehicle_slip_angle_rad))
+
+
+@dataclass(frozen=True, slots=True)
+class WheelCommand:
+    """Steering angles and wheel rates for the four wheels.
+
+    Parameters
+    ----------
+    steer_rad
+        Steering angle δ_i of each wheel relative to the body x axis, positive to the left [rad].
+    omega_radps
+        Wheel angular velocity ω_i [rad/s].
+    """
+
+    steer_rad: np.ndarray
+    omega_radps: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "steer_rad", wheel_array("WheelCommand.steer_rad", self.steer_rad))
+        object.__setattr__(self, "omega_radps",
+                           wheel_array("WheelCommand.omega_radps", self.omega_radps))
+
+    @classmethod
+    def stop(cls, steer_rad: Any = 0.0) -> WheelCommand:
+        """All wheels stopped, steering held at ``steer_rad``."""
+        return cls(steer_rad, np.zeros(N_WHEELS))
+
+    def is_finite(self) -> bool:
+        """True if all entries are finite."""
+        return bool(np.all(np.isfinite(self.steer_rad)) and np.all(np.isfinite(self.omega_radps)))
+
+
+# StepInfo.status values.
+STATUS_OK = "ok"
+STATUS_INVALID_INPUT = "invalid_input"
+STATUS_SOLVER_FAILED = "solver_failed"
+STATUS_TIME_BUDGET = "time_budget_exceeded"
+STATUS_PATH_END = "path_end"
+
+
+@dataclass(frozen=True, slots=True)
+class StepInfo:
+    """What a controller step did.
+
+    Parameters
+    ----------
+    status
+        ``"ok"``, or why the command is a fallback: ``"invalid_input"`` (non-finite state or
+        slip), ``"solver_failed"``, ``"time_budget_exceeded"``, ``"path_end"``.
+    fallback
+        True if the command is a fallback rather than the controller's own answer.
+    solve_time_s
+        Wall-clock time of the step [s].
+    message
+        Human-readable detail (empty when all is well).
+    """
+
+    status: str
+    fallback: bool
+    solve_time_s: float
+    message: str = ""
