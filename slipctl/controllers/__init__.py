@@ -1,1 +1,7 @@
-"""Reference-path following controllers behind one protocol."""
+"""Reference-path following controllers behind one protocol (:class:`Controller`)."""
+
+from slipctl.controllers.base import Controller
+from slipctl.controllers.no_control import NoControl
+from slipctl.controllers.paper import SlipCompensationController
+
+__all__ = ["Controller", "NoControl", "SlipCompensationController"]

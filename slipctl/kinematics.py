@@ -1,0 +1,233 @@
+"""Four-wheel kinematics with slip, and the slip-compensated inverse kinematics of [I].
+
+Written once for NumPy and CasADi: every function takes NumPy arrays (wheel quantities in the last
+axis, length 4, broadcasting over leading axes) or CasADi expressions (wheel quantities as 4×1
+column vectors, body quantities as scalars). Wheel order and frames as DESIGN.md §3: 1 front-left
+(+l, +d), 2 rear-left (−l, +d), 3 rear-right (−l, −d), 4 front-right (+l, −d); body x forward,
+y left; steering angles positive to the left.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from slipctl._backend import is_symbolic, ops, sign_nonneg
+from slipctl.params import RoverParams
+from slipctl.slip import slip_ratio, travel_velocity
+
+FRONT = np.array([True, False, False, True])  # wheels 1 and 4
+REAR = ~FRONT
+
+
+def wheel_offsets(half_wheelbase_m: float, half_tread_m: float) -> np.ndarray:
+    """Body-frame positions of the four wheels relative to the CG, shape (4, 2) [m] [I eqs 7–8]."""
+    l, d = half_wheelbase_m, half_tread_m
+    return np.array([[l, d], [-l, d], [-l, -d], [l, -d]], dtype=float)
+
+
+def rover_wheel_offsets(rover: RoverParams) -> np.ndarray:
+    """:func:`wheel_offsets` of a rover."""
+    return wheel_offsets(rover.half_wheelbase_m, rover.half_tread_m)
+
+
+def _cols(o: Any, offsets: np.ndarray) -> tuple[Any, Any]:
+    offsets = np.asarray(offsets, dtype=float)
+    return o.const(offsets[:, 0]), o.const(offsets[:, 1])
+
+
+def _body(o: Any, x: Any) -> Any:
+    """Body scalars broadcast against the wheel axis (NumPy: add a trailing axis)."""
+    return x if o.name == "casadi" else np.asarray(x, dtype=float)[..., None]
+
+
+def wheel_velocities(vx_mps: Any, vy_mps: Any, yaw_rate_radps: Any,
+                     offsets: np.ndarray) -> tuple[Any, Any]:
+    """Body-frame velocity of each wheel centre for a body twist, v_i = v + ω ẑ × p_i.
+
+    Returns
+    -------
+    (v_ix, v_iy) in the body frame [m/s], each with a wheel axis of 4.
+    """
+    o = ops(vx_mps, vy_mps, yaw_rate_radps)
+    px, py = _cols(o, offsets)
+    vx, vy, w = _body(o, vx_mps), _body(o, vy_mps), _body(o, yaw_rate_radps)
+    return vx - w * py, vy + w * px
+
+
+def to_wheel_frame(v_bx: Any, v_by: Any, steer_rad: Any) -> tuple[Any, Any]:
+    """Rotate body-frame wheel velocities into each wheel's frame (x along the wheel heading).
+
+    Returns (v_long, v_lat) [m/s].
+    """
+    o = ops(v_bx, v_by, steer_rad)
+    c, s = o.cos(steer_rad), o.sin(steer_rad)
+    return c * v_bx + s * v_by, -s * v_bx + c * v_by
+
+
+def from_wheel_frame(v_long: Any, v_lat: Any, steer_rad: Any) -> tuple[Any, Any]:
+    """Rotate wheel-frame velocities back into the body frame (inverse of :func:`to_wheel_frame`)."""
+    o = ops(v_long, v_lat, steer_rad)
+    c, s = o.cos(steer_rad), o.sin(steer_rad)
+    return c * v_long - s * v_lat, s * v_long + c * v_lat
+
+
+def twist_matrix(offsets: np.ndarray) -> np.ndarray:
+    """The 8×3 map A from body twist (v_x, v_y, ω) to stacked wheel velocities.
+
+    Rows 0–3 give v_ix, rows 4–7 give v_iy.
+    """
+    offsets = np.asarray(offsets, dtype=float)
+    a = np.zeros((8, 3))
+    a[:4, 0] = 1.0
+    a[:4, 2] = -offsets[:, 1]
+    a[4:, 1] = 1.0
+    a[4:, 2] = offsets[:, 0]
+    return a
+
+
+def twist_from_wheel_velocities(v_bx: Any, v_by: Any,
+                                offsets: np.ndarray) -> tuple[Any, Any, Any, Any]:
+    """Least-squares rigid-body twist of four wheel velocity vectors, and its residual.
+
+    Four wheel velocity vectors are 8 numbers, a planar rigid body has 3 degrees of freedom: the
+    twist is the least-squares solution (a constant 3×8 pseudo-inverse) and the residual norm
+    measures how much the wheels fight each other (DESIGN.md §7).
+
+    Parameters
+    ----------
+    v_bx, v_by
+        Body-frame wheel velocities, wheel axis of 4 [m/s].
+    offsets
+        Wheel positions, shape (4, 2) [m].
+
+    Returns
+    -------
+    (v_x, v_y, ω, residual) — residual is the 2-norm of the 8 velocity misfits [m/s].
+    """
+    o = ops(v_bx, v_by)
+    a = twist_matrix(offsets)
+    pinv = np.linalg.pinv(a)  # 3×8
+    if o.name == "casadi":
+        import casadi as ca
+
+        stacked = ca.vertcat(v_bx, v_by)
+        t = ca.DM(pinv) @ stacked
+        r = stacked - ca.DM(a) @ t
+        return t[0], t[1], t[2], ca.sqrt(ca.sumsqr(r))
+    stacked = np.concatenate([np.asarray(v_bx, float), np.asarray(v_by, float)], axis=-1)
+    t = stacked @ pinv.T
+    r = stacked - t @ a.T
+    return t[..., 0], t[..., 1], t[..., 2], np.linalg.norm(r, axis=-1)
+
+
+def slip_angle(v_long: Any, v_lat: Any) -> Any:
+    """Slip angle atan(v_lat / v_long) [I eqs 1, 4], in [−π/2, π/2] [rad].
+
+    Computed as atan2(v_lat·sgn(v_long), |v_long|) so that a wheel or body moving backwards still
+    gets the angle of the printed formula, and v_long = 0 gives ±π/2 instead of a division by 0.
+    Both the vehicle slip angle β0 (body velocities) and wheel slip angles β_i (wheel-frame
+    velocities) use it.
+    """
+    o = ops(v_long, v_lat)
+    return o.atan2(v_lat * sign_nonneg(o, v_long), o.abs(v_long))
+
+
+def wheel_slips(vx_mps: Any, vy_mps: Any, yaw_rate_radps: Any, steer_rad: Any, omega_radps: Any,
+                offsets: np.ndarray, r_s_m: float) -> tuple[Any, Any, Any]:
+    """Slip ratios s_i [I eq 15], wheel slip angles β_i [I eq 4] and β0 [I eq 1] of a twist.
+
+    Returns
+    -------
+    (s, β, β0): s and β with a wheel axis of 4, β0 a body quantity.
+    """
+    v_bx, v_by = wheel_velocities(vx_mps, vy_mps, yaw_rate_radps, offsets)
+    v_long, v_lat = to_wheel_frame(v_bx, v_by, steer_rad)
+    return (slip_ratio(v_long, omega_radps, r_s_m), slip_angle(v_long, v_lat),
+            slip_angle(vx_mps, vy_mps))
+
+
+def wheel_velocities_from_slips(omega_radps: Any, slip: Any, slip_angle_rad: Any, steer_rad: Any,
+                                r_s_m: float) -> tuple[Any, Any]:
+    """Body-frame velocity of each wheel that turns at ω with slip s and slip angle β.
+
+    v_long = r_s ω (1 − s) (or r_s ω / (1 + s) when skidding) [D eq 7], v_lat = v_long tan β,
+    rotated by the steering angle. The inverse of :func:`wheel_slips` for one wheel.
+    """
+    o = ops(omega_radps, slip, slip_angle_rad, steer_rad)
+    v_long = travel_velocity(omega_radps, slip, r_s_m)
+    return from_wheel_frame(v_long, v_long * o.tan(slip_angle_rad), steer_rad)
+
+
+# --- Slip-compensated inverse kinematics of the paper's law [I eqs 7–16] -----------------------
+
+
+def desired_wheel_velocities(v_d_mps: Any, theta_d_rad: Any, yaw_rad: Any, theta_dot_d: Any,
+                             offsets: np.ndarray) -> tuple[Any, Any]:
+    """World-frame wheel velocities of a body moving at v_d along θ_d and turning at θ̇_d.
+
+    ẋ_i = v_d cos θ_d + Ẋ_i, ẏ_i = v_d sin θ_d + Ẏ_i with Ẋ_i = −(p_x sin θ0 + p_y cos θ0) θ̇_d and
+    Ẏ_i = (p_x cos θ0 − p_y sin θ0) θ̇_d: the time derivative of the wheel offsets of [I eqs 7–8]
+    under a turn rate θ̇_d. (The printed [I eq 10] has minus signs before Ẋ_i, Ẏ_i; the rigid-body
+    relation [I eqs 7–8] and [I eq 14] need plus — DESIGN.md §7.)
+
+    ``theta_dot_d`` has a wheel axis (u_p on the front pair, u_β on the rear pair [I eq 11]).
+    """
+    o = ops(v_d_mps, theta_d_rad, yaw_rad, theta_dot_d)
+    px, py = _cols(o, offsets)
+    th0, thd, vd = _body(o, yaw_rad), _body(o, theta_d_rad), _body(o, v_d_mps)
+    x_dot = -(px * o.sin(th0) + py * o.cos(th0)) * theta_dot_d
+    y_dot = (px * o.cos(th0) - py * o.sin(th0)) * theta_dot_d
+    return vd * o.cos(thd) + x_dot, vd * o.sin(thd) + y_dot
+
+
+def paper_steering(v_d_mps: Any, theta_d_rad: Any, yaw_rad: Any, theta_dot_d: Any,
+                   wheel_slip_angle_rad: Any, offsets: np.ndarray) -> Any:
+    """Desired steering angles δ_di of [I eq 10] (sign-corrected, DESIGN.md §7).
+
+    δ_di = atan2(v_d sin θ_d + Ẏ_i, v_d cos θ_d + Ẋ_i) − θ_d − β_i, wrapped to (−π, π]. The
+    reference direction is θ_d as printed (not θ0): this is what turns a heading error into
+    lateral motion back toward the path.
+    """
+    o = ops(v_d_mps, theta_d_rad, yaw_rad, theta_dot_d, wheel_slip_angle_rad)
+    xd, yd = desired_wheel_velocities(v_d_mps, theta_d_rad, yaw_rad, theta_dot_d, offsets)
+    delta = o.atan2(yd, xd) - _body(o, theta_d_rad) - wheel_slip_angle_rad
+    return wrap_angle(delta)
+
+
+def paper_wheel_rate(v_d_mps: Any, theta_d_rad: Any, yaw_rad: Any, theta_dot_d: Any,
+                     wheel_slip_angle_rad: Any, offsets: np.ndarray, r_m: float) -> Any:
+    """Desired wheel rates ω_di = |v_i| cos β_i / r [I eqs 12–14] [rad/s].
+
+    |v_i| is the magnitude of the desired wheel velocity (:func:`desired_wheel_velocities`); the
+    magnitude form is [I eq 14] without its case split at θ_d = π/4.
+    """
+    o = ops(v_d_mps, theta_d_rad, yaw_rad, theta_dot_d, wheel_slip_angle_rad)
+    xd, yd = desired_wheel_velocities(v_d_mps, theta_d_rad, yaw_rad, theta_dot_d, offsets)
+    return o.hypot(xd, yd) * o.cos(wheel_slip_angle_rad) / r_m
+
+
+def slip_regulated_rate(omega_d_radps: Any, slip: Any, s_ref: float) -> Any:
+    """Slip regulation ω̂_di = ω_di / (1 − (s_ref − s_i)) [I eq 16] [rad/s]."""
+    return omega_d_radps / (1.0 - (s_ref - slip))
+
+
+def speed_compensating_rate(v_long_mps: Any, slip: Any, r_m: float) -> Any:
+    """Variant of [I eq 16] that restores the travel speed: ω = v_ix / (r (1 − s_i)) [rad/s].
+
+    Not the paper's law; offered for comparison (DESIGN.md §7). Slip is capped at 0.95 so that a
+    stalled wheel does not demand an infinite rate.
+    """
+    o = ops(v_long_mps, slip)
+    return v_long_mps / (r_m * (1.0 - o.fmin(slip, 0.95)))
+
+
+def wrap_angle(a: Any) -> Any:
+    """Wrap angles to (−π, π] (NumPy or CasADi)."""
+    if is_symbolic(a):
+        import casadi as ca
+
+        return ca.atan2(ca.sin(a), ca.cos(a))
+    a = np.asarray(a, dtype=float)
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
