@@ -1,0 +1,156 @@
+"""The kinematic, quasi-static slope simulator.
+
+Each step: the actuators move toward the command; the terrain gives the local slope and soil
+under each wheel; the wheel loads follow from static equilibrium; the slip model gives the body
+twist in the surface plane; the pose is integrated on the terrain; the truth (with slips computed
+by the shared kinematics) is recorded. Deterministic for a given generator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.actuators import ActuatorConfig, Actuators
+from sim.attitude import body_axes, gravity_in_body, heading_rate, roll_pitch
+from sim.slip_model import SlipContext, SlipModel, SlipSolution
+from sim.terrain import Terrain
+from sim.truth import TruthSample
+from slipctl._validate import check_range
+from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wrap_angle
+from slipctl.params import RoverParams, SoilParams
+from slipctl.types import SlipState, VehicleState, WheelCommand
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class InitialPose:
+    """Initial pose [m, m, rad]; the rover starts at rest with straight wheels."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("x_m", "y_m", "yaw_rad"):
+            check_range("InitialPose", name, getattr(self, name))
+
+
+class Simulator:
+    """A rover on a terrain, driven by wheel commands.
+
+    Parameters
+    ----------
+    rover
+        Rover parameters.
+    terrain
+        The terrain (plane or height map, with soil patches).
+    soil
+        Default soil where the terrain names none.
+    slip_model
+        How the body moves for given commands (:mod:`sim.slip_model`).
+    dt_s
+        Integration step [s].
+    initial
+        Initial pose.
+    actuators
+        Actuator dynamics.
+    """
+
+    def __init__(self, rover: RoverParams, terrain: Terrain, soil: SoilParams,
+                 slip_model: SlipModel, *, dt_s: float = 0.1,
+                 initial: InitialPose | None = None,
+                 actuators: ActuatorConfig | None = None) -> None:
+        self.rover = rover
+        self.terrain = terrain
+        self.soil = soil
+        self.slip_model = slip_model
+        self.dt_s = check_range("Simulator", "dt_s", dt_s, 0.0, 1.0, lo_open=True)
+        self._offsets = rover_wheel_offsets(rover)
+        self._actuators = Actuators(rover, actuators)
+        init = initial or InitialPose()
+        self.t_s = 0.0
+        self._x, self._y, self._yaw = init.x_m, init.y_m, init.yaw_rad
+        self._previous: SlipSolution | None = None
+        self._twist = (0.0, 0.0, 0.0)
+        self.truth = self._record(SlipSolution(0.0, 0.0, 0.0), *self._frame(), np.zeros(4),
+                                  np.zeros(4), (0.0, 0.0), np.full(4, np.nan))
+
+    # --- what a controller or estimator may read (truth) -------------------------------------
+
+    @property
+    def vehicle_state(self) -> VehicleState:
+        """The true pose and twist."""
+        t = self.truth
+        return VehicleState(t.x_m, t.y_m, t.yaw_rad, t.vx_mps, t.vy_mps, t.yaw_rate_radps)
+
+    @property
+    def slip_state(self) -> SlipState:
+        """The true slips."""
+        t = self.truth
+        return SlipState(t.slip_ratio, t.slip_angle_rad, t.vehicle_slip_angle_rad)
+
+    # --- stepping -------------------------------------------------------------------------
+
+    def _frame(self) -> tuple[np.ndarray, np.ndarray]:
+        gx, gy = self.terrain.gradient(self._x, self._y)
+        r = body_axes(self._yaw, float(gx), float(gy))
+        return r, gravity_in_body(r, self.rover.gravity_mps2)
+
+    def _soils(self, r: np.ndarray) -> tuple[SoilParams, ...]:
+        world = np.array([self._x, self._y]) + self._offsets @ r[:2, :2].T
+        return tuple(self.terrain.soil_at(float(px), float(py)) or self.soil for px, py in world)
+
+    def _loads(self, g_body: np.ndarray) -> np.ndarray:
+        # Equal sharing of the normal weight component between the wheels.
+        return np.full(4, -g_body[2] * self.rover.mass_kg / 4.0)
+
+    def step(self, command: WheelCommand, stuck: np.ndarray | None = None) -> TruthSample:
+        """Advance by one step ``dt_s`` under ``command``; returns the new truth sample."""
+        dt = self.dt_s
+        steer, omega = self._actuators.update(command, dt, stuck)
+        r, g_body = self._frame()
+        loads = self._loads(g_body)
+        ctx = SlipContext(self.rover, steer, omega, g_body, loads, self._soils(r), dt,
+                          self._previous)
+        sol = self.slip_model.solve(ctx)
+        self._previous = sol
+        vx, vy, w = sol.vx_mps, sol.vy_mps, sol.yaw_rate_radps
+        # Midpoint heading for the position update, the exact surface-to-heading rate for yaw.
+        yaw_rate = heading_rate(w, r)
+        yaw_mid = self._yaw + 0.5 * yaw_rate * dt
+        r_mid = body_axes(yaw_mid, *map(float, self.terrain.gradient(self._x, self._y)))
+        v_world = r_mid[:, 0] * vx + r_mid[:, 1] * vy
+        self._x += v_world[0] * dt
+        self._y += v_world[1] * dt
+        self._yaw = float(wrap_angle(self._yaw + yaw_rate * dt))
+        self.t_s += dt
+        # Body-frame acceleration a = dv/dt + ω × v from the change of twist.
+        pvx, pvy, _ = self._twist
+        accel = ((vx - pvx) / dt - w * vy, (vy - pvy) / dt + w * vx)
+        self._twist = (vx, vy, w)
+        r_new, g_new = self._frame()
+        self.truth = self._record(sol, r_new, g_new, steer, omega, accel, loads)
+        return self.truth
+
+    def _record(self, sol: SlipSolution, r: np.ndarray, g_body: np.ndarray, steer: np.ndarray,
+                omega: np.ndarray, accel: tuple[float, float], loads: np.ndarray) -> TruthSample:
+        s, beta, beta0 = wheel_slips(sol.vx_mps, sol.vy_mps, sol.yaw_rate_radps, steer, omega,
+                                     self._offsets, self.rover.wheel.shearing_radius_m)
+        roll, pitch = roll_pitch(r)
+        return TruthSample(
+            t_s=self.t_s, x_m=self._x, y_m=self._y,
+            z_m=float(self.terrain.height(self._x, self._y)), yaw_rad=self._yaw,
+            roll_rad=roll, pitch_rad=pitch, vx_mps=sol.vx_mps, vy_mps=sol.vy_mps,
+            yaw_rate_radps=sol.yaw_rate_radps, ax_mps2=float(accel[0]), ay_mps2=float(accel[1]),
+            gravity_body_mps2=g_body, steer_rad=steer, omega_radps=omega,
+            slip_ratio=np.asarray(s, float), slip_angle_rad=np.asarray(beta, float),
+            vehicle_slip_angle_rad=float(beta0), load_N=loads,
+            drawbar_pull_N=sol.drawbar_pull_N, lateral_force_N=sol.lateral_force_N,
+            torque_Nm=sol.torque_Nm, sinkage_m=sol.sinkage_m, traction_lost=sol.traction_lost)
+
+
+def slope_of(g_body: np.ndarray) -> float:
+    """Local slope angle [rad] from gravity in the body frame."""
+    return math.acos(min(1.0, abs(g_body[2]) / float(np.linalg.norm(g_body))))
