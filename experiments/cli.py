@@ -1,0 +1,147 @@
+"""The ``slipctl`` command line: ``demo``, ``run``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+
+from slipctl.errors import SlipctlError
+
+
+def _progress_bar(desc: str):  # type: ignore[no-untyped-def]
+    from tqdm import tqdm
+
+    bar = None
+
+    def update(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=total, desc=desc, unit="run", file=sys.stderr,
+                       disable=not sys.stderr.isatty())
+        bar.n = done
+        bar.refresh()
+        if done >= total:
+            bar.close()
+
+    return update
+
+
+def packaged_config(name: str) -> Path:
+    """Path of a configuration shipped in ``experiments/configs``."""
+    return Path(str(resources.files("experiments") / "configs" / name))
+
+
+def _default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from experiments.batch import run_batch
+    from experiments.config import load_runs
+
+    specs = load_runs(args.config, args.set)
+    records = run_batch(specs, args.out, workers=args.workers, resume=not args.no_resume,
+                        progress=_progress_bar("runs"))
+    failed = [r for r in records if r["status"] != "ok"]
+    print(f"{len(records) - len(failed)} of {len(records)} runs ok; metrics in "
+          f"{Path(args.out) / 'metrics.csv'}")
+    for rec in failed:
+        last = rec.get("traceback", "").strip().splitlines()[-1:] or ["?"]
+        print(f"run {rec['run_id']} failed: {last[0]}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from experiments.batch import run_batch
+    from experiments.config import load_runs
+    from experiments.report import plot_motion_traces, table2_markdown, table2_rows
+    from experiments.scenario import build_path
+    from experiments.storage import atomic_write_text, read_timeseries, write_csv
+
+    out = Path(args.out)
+    specs = load_runs(packaged_config("table2.toml"), args.set)
+    print(f"Reproducing [I Table II]: {len(specs)} runs (no control vs the paper's law, "
+          f"slopes 5/7.5/10 deg, two seeds) into {out}/", flush=True)
+    records = run_batch(specs, out, workers=args.workers, resume=not args.no_resume,
+                        progress=_progress_bar("demo"))
+    failed = [r for r in records if r["status"] != "ok"]
+    rows = table2_rows(records)
+    write_csv(out / "table2.csv", rows, first=[
+        "controller", "slope_deg", "seed", "rms_distance_m", "rms_distance_pct",
+        "final_distance_m", "rms_orientation_deg", "final_orientation_deg"])
+    length = specs[0].config["path"]["length_m"]
+    md = table2_markdown(rows, length)
+    atomic_write_text(out / "table2.md", md)
+    path = build_path(specs[0].config)
+    s = np.linspace(0.0, path.length_m, 200)
+    path_xy = np.array([[p.x_m, p.y_m] for p in map(path.point_at, s)])
+    traces = [(rec, read_timeseries(out / "runs" / f"{rec['run_id']}.parquet"))
+              for rec in records if rec["status"] == "ok"]
+    plot_motion_traces(traces, path_xy, out / "motion_traces.png")
+    print()
+    print(md)
+    print(f"Wrote {out / 'table2.csv'}, {out / 'table2.md'}, {out / 'motion_traces.png'}, "
+          f"{out / 'metrics.csv'} and one time series per run in {out / 'runs'}/")
+    for rec in failed:
+        last = rec.get("traceback", "").strip().splitlines()[-1:] or ["?"]
+        print(f"run {rec['run_id']} failed: {last[0]}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="slipctl",
+        description="Slip-compensated path following for planetary rovers: run experiments.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                        help="override a config value (TOML syntax, e.g. terrain.slope_deg=7.5 or "
+                             "'grid.seed=[1,2,3]'); may be repeated")
+        sp.add_argument("--workers", type=int, default=_default_workers(),
+                        help="worker processes (default: %(default)s)")
+        sp.add_argument("--no-resume", action="store_true",
+                        help="rerun runs whose results already exist in the output directory")
+
+    d = sub.add_parser("demo", help="reproduce [I Table II]: no control vs the paper's law",
+                       description="The main job: the paper's side-slope scenario (straight "
+                                   "1.07 m path, slopes 5, 7.5, 10 deg, two seeds), no control "
+                                   "vs the paper's law. Prints a Table II-style table and writes "
+                                   "table2.csv, table2.md and motion_traces.png.")
+    d.add_argument("--out", default="results/demo", help="output directory (default: %(default)s)")
+    common(d)
+    d.set_defaults(func=cmd_demo)
+
+    r = sub.add_parser("run", help="run the runs of a TOML config",
+                       description="Run every run of a TOML config (its [grid] expands to the "
+                                   "cartesian product) and write DIR/metrics.csv and one time "
+                                   "series per run in DIR/runs/.")
+    r.add_argument("config", help="TOML config file")
+    r.add_argument("--out", required=True, help="output directory")
+    common(r)
+    r.set_defaults(func=cmd_run)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except SlipctlError as exc:
+        print(f"slipctl: error: {exc}", file=sys.stderr)
+        return 2
+    except ImportError as exc:
+        print(f"slipctl: error: {exc}. Install the experiment tools with "
+              f"pip install 'slipctl[experiments]'.", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,363 @@
+"""Run configurations: TOML files with validated keys, dotted overrides and grids.
+
+A configuration is a nested table. Every key must be known (an unknown key is an error that
+names it and suggests the nearest known key); values are type- and range-checked when the run's
+objects are built. Tables that stand for a parameter dataclass (``rover``, ``rover.wheel``,
+``soil``, ``controller.gains``, ``sim.scripted``, ``sim.actuators``) take a ``preset`` plus any
+field of the dataclass by its name; a field ``<name>_rad`` may also be given in degrees as
+``<name>_deg``.
+
+A ``[grid]`` table maps dotted keys to lists of values; a file with a grid stands for the
+cartesian product of runs.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sim.actuators import ActuatorConfig
+from sim.slip_model import ScriptedSlipConfig
+from slipctl.errors import ConfigError
+from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
+
+# --- schema --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Leaf:
+    """A scalar or list setting: accepted Python types, optional choices and range."""
+
+    types: tuple[type, ...]
+    choices: tuple[Any, ...] | None = None
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class ParamTable:
+    """A table that builds a parameter dataclass from a preset and field overrides."""
+
+    cls: type
+    presets: Mapping[str, Callable[[], Any]] = field(default_factory=dict)
+    nested: Mapping[str, ParamTable] = field(default_factory=dict)
+
+    def field_names(self) -> list[str]:
+        return [f.name for f in dataclasses.fields(self.cls)]
+
+
+FLOAT = (float, int)
+WHEEL = ParamTable(WheelParams, presets={
+    "ishigami_testbed": WheelParams.ishigami_testbed,
+    "ding_wh1": WheelParams.ding_wh1,
+    "ding_wh2": WheelParams.ding_wh2,
+})
+ROVER = ParamTable(RoverParams, presets={"ishigami_testbed": RoverParams.ishigami_testbed},
+                   nested={"wheel": WHEEL})
+SOIL = ParamTable(SoilParams, presets={
+    "ding_simulant_wh1": SoilParams.ding_simulant_wh1,
+    "ding_simulant_wh2": SoilParams.ding_simulant_wh2,
+})
+GAINS = ParamTable(PaperGains, presets={"table1": PaperGains.table1})
+
+SCHEMA: dict[str, Any] = {
+    "name": Leaf((str,), doc="a label for the run"),
+    "seed": Leaf((int,), lo=0, doc="seed of every random choice in the run"),
+    "duration_s": Leaf(FLOAT, lo=0.0, lo_open=True, doc="longest run time [s]"),
+    "control_period_s": Leaf(FLOAT, lo=0.0, lo_open=True, doc="controller period [s]"),
+    "sim": {
+        "dt_s": Leaf(FLOAT, lo=0.0, lo_open=True, hi=1.0, doc="simulator step [s]"),
+        "slip_model": Leaf((str,), choices=("scripted",)),
+        "scripted": ParamTable(ScriptedSlipConfig),
+        "actuators": ParamTable(ActuatorConfig),
+        "initial": {
+            "lateral_std_m": Leaf(FLOAT, lo=0.0, doc="std of the initial offset from the path"),
+            "yaw_std_deg": Leaf(FLOAT, lo=0.0, doc="std of the initial heading error"),
+        },
+    },
+    "rover": ROVER,
+    "soil": SOIL,
+    "terrain": {
+        "kind": Leaf((str,), choices=("plane",)),
+        "slope_deg": Leaf(FLOAT, lo=0.0, hi=60.0),
+        "downhill_deg": Leaf(FLOAT, lo=-360.0, hi=360.0),
+    },
+    "path": {
+        "kind": Leaf((str,), choices=("straight", "arc", "polyline")),
+        "length_m": Leaf(FLOAT, lo=0.0, lo_open=True),
+        "heading_deg": Leaf(FLOAT, lo=-360.0, hi=360.0),
+        "radius_m": Leaf(FLOAT, doc="arc radius, > 0 turns left, < 0 right"),
+        "points": Leaf((list,), doc="polyline vertices [[x, y], ...] in m"),
+        "corner_radius_m": Leaf(FLOAT, lo=0.0, lo_open=True),
+    },
+    "controller": {
+        "kind": Leaf((str,), choices=("none", "paper")),
+        "omega_radps": Leaf(FLOAT, doc="wheel rate of the 'none' controller"),
+        "slip_regulation": Leaf((str,), choices=("paper", "speed")),
+        "gains": GAINS,
+    },
+    "estimator": {"kind": Leaf((str,), choices=("truth",))},
+}
+
+DEFAULTS: dict[str, Any] = {
+    "name": "run",
+    "seed": 0,
+    "duration_s": 90.0,
+    "control_period_s": 0.5,
+    "sim": {"dt_s": 0.1, "slip_model": "scripted", "scripted": {}, "actuators": {},
+            "initial": {"lateral_std_m": 0.003, "yaw_std_deg": 1.0}},
+    "rover": {"preset": "ishigami_testbed"},
+    "soil": {"preset": "ding_simulant_wh2"},
+    "terrain": {"kind": "plane", "slope_deg": 10.0, "downhill_deg": -90.0},
+    "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
+             "points": [], "corner_radius_m": 0.3},
+    "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
+                   "gains": {"preset": "table1"}},
+    "estimator": {"kind": "truth"},
+}
+
+
+# --- validation of keys ----------------------------------------------------------------------
+
+
+def _suggest(key: str, known: Iterable[str]) -> str:
+    near = difflib.get_close_matches(key, list(known), n=1)
+    return f" (did you mean '{near[0]}'?)" if near else ""
+
+
+def _param_keys(table: ParamTable) -> list[str]:
+    keys = ["preset"] + table.field_names()
+    keys += [n[:-4] + "_deg" for n in table.field_names() if n.endswith("_rad")]
+    return keys
+
+
+def check_keys(data: Mapping[str, Any], schema: Any = None, prefix: str = "") -> None:
+    """Raise :class:`ConfigError` for the first key of ``data`` that the schema does not know."""
+    schema = SCHEMA if schema is None else schema
+    if isinstance(schema, ParamTable):
+        known = _param_keys(schema)
+        for k, v in data.items():
+            if k in schema.nested:
+                if not isinstance(v, Mapping):
+                    raise ConfigError(f"'{prefix}{k}' must be a table")
+                check_keys(v, schema.nested[k], f"{prefix}{k}.")
+            elif k not in known:
+                raise ConfigError(f"unknown key '{prefix}{k}'{_suggest(k, known)}; "
+                                  f"known keys of '{prefix[:-1]}': {', '.join(known)}")
+        return
+    for k, v in data.items():
+        if k not in schema:
+            raise ConfigError(f"unknown key '{prefix}{k}'{_suggest(k, schema)}; "
+                              f"known keys{' of ' + repr(prefix[:-1]) if prefix else ''}: "
+                              f"{', '.join(schema)}")
+        sub = schema[k]
+        if isinstance(sub, (dict, ParamTable)):
+            if not isinstance(v, Mapping):
+                raise ConfigError(f"'{prefix}{k}' must be a table, got {v!r}")
+            check_keys(v, sub, f"{prefix}{k}.")
+        else:
+            _check_leaf(f"{prefix}{k}", v, sub)
+
+
+def _check_leaf(key: str, value: Any, leaf: Leaf) -> None:
+    if isinstance(value, bool) and bool not in leaf.types:
+        raise ConfigError(f"'{key}' = {value!r} has the wrong type: expected "
+                          f"{' or '.join(t.__name__ for t in leaf.types)}")
+    if not isinstance(value, leaf.types):
+        raise ConfigError(f"'{key}' = {value!r} has the wrong type: expected "
+                          f"{' or '.join(t.__name__ for t in leaf.types)}")
+    if leaf.choices is not None and value not in leaf.choices:
+        raise ConfigError(f"'{key}' = {value!r} is not one of: "
+                          f"{', '.join(map(repr, leaf.choices))}")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        v = float(value)
+        bad = not math.isfinite(v)
+        bad |= leaf.lo is not None and (v <= leaf.lo if leaf.lo_open else v < leaf.lo)
+        bad |= leaf.hi is not None and v > leaf.hi
+        if bad:
+            lo = "-inf" if leaf.lo is None else f"{leaf.lo:g}"
+            hi = "inf" if leaf.hi is None else f"{leaf.hi:g}"
+            br = "(" if leaf.lo_open or leaf.lo is None else "["
+            raise ConfigError(f"'{key}' = {value!r} is out of range: must be in {br}{lo}, {hi}]")
+
+
+def _schema_at(path: list[str]) -> Any:
+    node: Any = SCHEMA
+    for i, part in enumerate(path):
+        if isinstance(node, ParamTable):
+            if part in node.nested:
+                node = node.nested[part]
+                continue
+            if part in _param_keys(node) and i == len(path) - 1:
+                return None
+            raise ConfigError(f"unknown key '{'.'.join(path)}'{_suggest(part, _param_keys(node))}")
+        if not isinstance(node, dict) or part not in node:
+            known = node.keys() if isinstance(node, dict) else []
+            raise ConfigError(f"unknown key '{'.'.join(path)}'{_suggest(part, known)}")
+        node = node[part]
+    return node
+
+
+# --- merging, overrides, grids ---------------------------------------------------------------
+
+
+def deep_merge(base: dict[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of ``base`` with ``top`` laid over it (tables merge, other values replace)."""
+    out = copy.deepcopy(base)
+    for k, v in top.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    """Set ``data['a']['b']['c'] = value`` for ``key = 'a.b.c'`` after checking the key exists."""
+    parts = key.split(".")
+    if not all(parts):
+        raise ConfigError(f"malformed key '{key}'")
+    _schema_at(parts)
+    node = data
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"'{key}': '{part}' is not a table")
+    node[parts[-1]] = value
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: TOML syntax (``10``, ``1.5``, ``true``, ``[1, 2]``, ``"x"``) or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """Split ``key.path=value`` into the key and the parsed value."""
+    if "=" not in item:
+        raise ConfigError(f"--set expects key.path=value, got '{item}'")
+    key, text = item.split("=", 1)
+    return key.strip(), parse_value(text.strip())
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One fully resolved run: the configuration table and the keys that vary in its batch."""
+
+    config: dict[str, Any]
+    varying: dict[str, Any]
+
+    @property
+    def run_id(self) -> str:
+        return config_hash(self.config)
+
+
+def config_hash(config: Mapping[str, Any]) -> str:
+    """A short, stable hash of a resolved configuration (canonical JSON, SHA-256)."""
+    text = json.dumps(config, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file, with a clear error for a missing file or bad syntax."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {p}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: invalid TOML: {exc}") from None
+
+
+def expand(data: Mapping[str, Any], overrides: Iterable[str] = ()) -> list[RunSpec]:
+    """Validate a configuration table, apply ``--set`` overrides and expand its grid.
+
+    Returns one :class:`RunSpec` per run, in grid order (the last grid key varies fastest).
+    """
+    data = dict(data)
+    grid = dict(data.pop("grid", {}) or {})
+    if not isinstance(grid, dict):
+        raise ConfigError("'grid' must be a table of key = [values]")
+    check_keys(data)
+    config = deep_merge(DEFAULTS, data)
+    for item in overrides:
+        key, value = parse_override(item)
+        if key.startswith("grid."):
+            grid_key = key[5:]
+            _schema_at(grid_key.split("."))
+            grid[grid_key] = value if isinstance(value, list) else [value]
+            continue
+        grid.pop(key, None)
+        set_dotted(config, key, value)
+    for key, values in grid.items():
+        _schema_at(key.split("."))
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"grid '{key}' must be a non-empty list of values")
+    check_keys(config)
+    keys = list(grid)
+    runs = []
+    for combo in itertools.product(*(grid[k] for k in keys)):
+        cfg = copy.deepcopy(config)
+        for k, v in zip(keys, combo, strict=True):
+            set_dotted(cfg, k, v)
+        check_keys(cfg)
+        runs.append(RunSpec(cfg, dict(zip(keys, combo, strict=True))))
+    return runs
+
+
+def load_runs(path: str | Path, overrides: Iterable[str] = ()) -> list[RunSpec]:
+    """:func:`expand` applied to a TOML file."""
+    return expand(load_toml(path), overrides)
+
+
+# --- building parameter objects ----------------------------------------------------------
+
+
+def build_params(table: ParamTable, data: Mapping[str, Any], key: str, base: Any = None) -> Any:
+    """Build the dataclass of ``table`` from ``data`` (preset + field overrides).
+
+    ``base`` is the object to start from when ``data`` names no preset (e.g. the rover preset's
+    wheel for ``rover.wheel``).
+    """
+    data = dict(data)
+    preset = data.pop("preset", None)
+    if preset is not None:
+        if preset not in table.presets:
+            raise ConfigError(f"'{key}.preset' = {preset!r} is not one of: "
+                              f"{', '.join(map(repr, table.presets))}")
+        base = table.presets[preset]()
+    kwargs: dict[str, Any] = {}
+    names = table.field_names()
+    for k, v in data.items():
+        if k in table.nested:
+            nested_base = getattr(base, k) if base is not None else None
+            kwargs[k] = build_params(table.nested[k], v, f"{key}.{k}", nested_base)
+        elif k.endswith("_deg") and (k[:-4] + "_rad") in names:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"'{key}.{k}' = {v!r} must be a number (degrees)")
+            kwargs[k[:-4] + "_rad"] = math.radians(v)
+        else:
+            kwargs[k] = v
+    try:
+        if base is not None:
+            return dataclasses.replace(base, **kwargs)
+        return table.cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"'{key}': {exc}") from None
+    except TypeError as exc:
+        raise ConfigError(f"'{key}': {exc}") from None

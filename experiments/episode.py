@@ -1,0 +1,105 @@
+"""One closed-loop episode: simulator, estimator and controller on a reference path."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from experiments.metrics import path_metrics
+from experiments.scenario import build_controller, build_scenario, build_simulator
+from slipctl.kinematics import wrap_angle
+from slipctl.types import SlipState, VehicleState
+
+WHEELS = (1, 2, 3, 4)
+
+
+@dataclass
+class EpisodeResult:
+    """Time series (one row per simulator step, plus the start) and metrics of a run."""
+
+    timeseries: dict[str, np.ndarray]
+    metrics: dict[str, float]
+    config: dict[str, Any]
+
+
+class TruthEstimator:
+    """Hands the simulator's truth to the controller (the paper's motion-capture set-up)."""
+
+    def estimate(self, sim: Any) -> tuple[VehicleState, SlipState]:
+        return sim.vehicle_state, sim.slip_state
+
+
+def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray) -> dict[str, float]:
+    t = sim.truth
+    pp = path.project(t.x_m, t.y_m)
+    row = {
+        "t_s": t.t_s, "x_m": t.x_m, "y_m": t.y_m, "yaw_rad": t.yaw_rad,
+        "vx_mps": t.vx_mps, "vy_mps": t.vy_mps, "yaw_rate_radps": t.yaw_rate_radps,
+        "beta0_rad": t.vehicle_slip_angle_rad, "l_e_m": pp.l_e_m, "theta_d_rad": pp.theta_d_rad,
+        "theta_e_rad": float(wrap_angle(t.yaw_rad - pp.theta_d_rad)), "progress_m": pp.progress_m,
+        "traction_lost": float(t.traction_lost),
+    }
+    for i, w in enumerate(WHEELS):
+        row[f"steer{w}_rad"] = t.steer_rad[i]
+        row[f"omega{w}_radps"] = t.omega_radps[i]
+        row[f"cmd_steer{w}_rad"] = cmd_steer[i]
+        row[f"cmd_omega{w}_radps"] = cmd_omega[i]
+        row[f"slip{w}"] = t.slip_ratio[i]
+        row[f"beta{w}_rad"] = t.slip_angle_rad[i]
+        row[f"load{w}_N"] = t.load_N[i]
+        row[f"torque{w}_Nm"] = t.torque_Nm[i]
+        row[f"sinkage{w}_m"] = t.sinkage_m[i]
+    return row
+
+
+def run_episode(config: dict[str, Any]) -> EpisodeResult:
+    """Run one episode of a resolved configuration (see :func:`experiments.config.expand`).
+
+    The controller runs every ``control_period_s`` on the estimator's output and its command is
+    held in between; the simulator steps at ``sim.dt_s``. The run ends when the rover's progress
+    reaches the path's length or at ``duration_s``.
+    """
+    sc = build_scenario(config)
+    rngs = sc.rngs()
+    sim = build_simulator(sc, rngs)
+    controller = build_controller(sc)
+    estimator = TruthEstimator()
+    dt = sim.dt_s
+    steps_per_control = max(1, round(config["control_period_s"] / dt))
+    n_steps = math.ceil(config["duration_s"] / dt - 1e-9)
+    rows = [_row(sim, sc.path, np.zeros(4), np.zeros(4))]
+    fallbacks = 0
+    solve_times = []
+    command = None
+    wall0 = time.perf_counter()
+    for k in range(n_steps):
+        if k % steps_per_control == 0:
+            state, slip = estimator.estimate(sim)
+            command, info = controller.step(state, slip, sc.path, sim.t_s)
+            fallbacks += int(info.fallback)
+            solve_times.append(info.solve_time_s)
+        assert command is not None
+        sim.step(command)
+        rows.append(_row(sim, sc.path, command.steer_rad, command.omega_radps))
+        if rows[-1]["progress_m"] >= sc.path.length_m:
+            break
+    wall = time.perf_counter() - wall0
+    ts = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    metrics = path_metrics(ts, sc.path.length_m)
+    slips = np.stack([ts[f"slip{w}"] for w in WHEELS], axis=-1)
+    betas = np.degrees(np.stack([ts[f"beta{w}_rad"] for w in WHEELS], axis=-1))
+    metrics.update({
+        "duration_s": float(ts["t_s"][-1]),
+        "mean_slip": float(np.mean(slips[1:])) if len(slips) > 1 else math.nan,
+        "max_abs_slip_angle_deg": float(np.max(np.abs(betas))),
+        "max_abs_vehicle_slip_deg": float(np.max(np.abs(np.degrees(ts["beta0_rad"])))),
+        "traction_lost_fraction": float(np.mean(ts["traction_lost"][1:])) if len(rows) > 1 else 0.0,
+        "fallback_steps": float(fallbacks),
+        "median_step_time_ms": 1e3 * float(np.median(solve_times)) if solve_times else math.nan,
+        "realtime_factor": float(ts["t_s"][-1] / wall) if wall > 0 else math.nan,
+    })
+    return EpisodeResult(ts, metrics, config)
