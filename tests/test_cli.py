@@ -1,0 +1,66 @@
+"""The slipctl command line, as a user runs it."""
+
+import csv
+import json
+
+import pytest
+
+from experiments.cli import main
+
+SHORT = """
+name = "short"
+duration_s = 3.0
+[grid]
+"controller.kind" = ["none", "paper"]
+"""
+
+
+@pytest.fixture
+def config_file(tmp_path):
+    p = tmp_path / "short.toml"
+    p.write_text(SHORT)
+    return p
+
+
+def read_csv(path):
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_run_writes_metrics_and_honours_set_overrides(config_file, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["run", str(config_file), "--out", str(out), "--workers", "1",
+               "--set", "terrain.slope_deg=7.5", "--set", "grid.seed=[3,4]"])
+    assert rc == 0
+    rows = read_csv(out / "metrics.csv")
+    assert len(rows) == 4
+    assert {r["controller.kind"] for r in rows} == {"none", "paper"}
+    assert {r["seed"] for r in rows} == {"3", "4"}
+    for col in ("rms_distance_m", "rms_distance_pct", "final_distance_m", "rms_orientation_deg",
+                "final_orientation_deg", "path_completed"):
+        assert all(float(r[col]) >= 0.0 for r in rows)
+    rec = json.loads((out / "runs" / f"{rows[0]['run_id']}.json").read_text())
+    assert rec["config"]["terrain"]["slope_deg"] == 7.5 and rec["status"] == "ok"
+    assert (out / "runs" / f"{rows[0]['run_id']}.parquet").exists()
+    assert "4 of 4 runs ok" in capsys.readouterr().out
+
+
+def test_run_resumes_finished_runs(config_file, tmp_path):
+    out = tmp_path / "out"
+    assert main(["run", str(config_file), "--out", str(out), "--workers", "1"]) == 0
+    rows = read_csv(out / "metrics.csv")
+    target = out / "runs" / f"{rows[0]['run_id']}.parquet"
+    mtime = target.stat().st_mtime_ns
+    assert main(["run", str(config_file), "--out", str(out), "--workers", "1"]) == 0
+    assert target.stat().st_mtime_ns == mtime  # not rerun
+    assert main(["run", str(config_file), "--out", str(out), "--workers", "1", "--no-resume"]) == 0
+    assert target.stat().st_mtime_ns != mtime
+
+
+def test_bad_config_exits_2_with_the_key_named(tmp_path, capsys):
+    p = tmp_path / "bad.toml"
+    p.write_text("[terrain]\nslop_deg = 5\n")
+    assert main(["run", str(p), "--out", str(tmp_path / "o")]) == 2
+    assert "unknown key 'terrain.slop_deg'" in capsys.readouterr().err
+    assert main(["run", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "config file not found" in capsys.readouterr().err

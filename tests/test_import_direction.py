@@ -1,0 +1,27 @@
+"""Imports run one way (DESIGN.md §2): checked in fresh interpreters."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+FORBIDDEN = {
+    "slipctl": {"sim", "estimation", "experiments", "matplotlib", "pandas", "dask", "cv2"},
+    "sim": {"estimation", "experiments"},
+    "estimation": {"sim", "experiments"},
+}
+
+
+def loaded_modules(package: str) -> set[str]:
+    code = (f"import sys, json, importlib, pkgutil; import {package}; "
+            f"[importlib.import_module(m.name) for m in pkgutil.walk_packages({package}.__path__, "
+            f"'{package}.')]; print(json.dumps(sorted(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return {m.split(".")[0] for m in json.loads(out.stdout)}
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_package_does_not_import_what_it_must_not(package):
+    bad = loaded_modules(package) & FORBIDDEN[package]
+    assert not bad, f"{package} imports {sorted(bad)}"
