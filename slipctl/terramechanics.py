@@ -1,0 +1,341 @@
+"""Wheel–soil interaction of a rigid lugged wheel on loose soil [D eqs 16–22], plus lateral shear.
+
+The forward model maps the entry angle θ1, the slip ratio s and the wheel slip angle β to the
+vertical load W, drawbar pull DP, driving torque T, lateral force F_y and sinkage z of one wheel.
+Everything is vectorised NumPy: inputs broadcast against each other and the integrals over the
+contact patch use fixed Gauss–Legendre quadrature on two panels split at the maximum-stress angle
+θm, where the normal stress has a kink (DESIGN.md §5).
+
+Conventions (wheel frame: x heading, y left, z up):
+
+- ``drawbar_pull_N``: soil force on the wheel along +x (positive = traction).
+- ``lateral_N``: soil force on the wheel along +y. The slip angle is β = atan(v_lat / v_long) in
+  the wheel frame, so a wheel sliding to its left (β > 0) gets ``lateral_N`` < 0 (resisting).
+- ``torque_Nm``: driving torque the motor must apply about the axle (positive when driving).
+- ``load_N``: vertical load the soil carries, W (positive up on the wheel).
+- ``sinkage_m``: z = r (1 − cos θ1) [D eq 17].
+
+Model choices where [D] is open (DESIGN.md §5):
+
+- R_j = r + h (lug-tip radius) in θ1' = acos((r − z)/R_j) [D eq 17]; c3, c1, c2 from
+  :class:`~slipctl.params.SoilParams` (θ2 = c3 θ1, θm = (c1 + c2 s) θ1 [D eqs 18–19]).
+- Slip-sinkage exponent N = n0 + n1·max(s, 0) [D eq 16]: the fit of [D] is for driving; for a
+  skidding wheel the exponent is held at n0 (with Ding's soils n0 − n1 < 0, so the linear law
+  would give a meaningless negative exponent).
+- Shear displacement [D eq 21] with the shearing radius r_s = r + λ_s h and the velocity ratio
+  ρ = v/(r_s ω) = 1 − s for s ≥ 0 and 1/(1 + s) for s < 0 (the skid branch of [D eq 1]):
+  j(θ) = r_s[(θ1' − θ) − ρ (sin θ1' − sin θ)]. The shear stress takes the sign of j, so a
+  skidding wheel feels braking shear near the exit: τ = (c + σ tan φ)(1 − exp(−|j|/K)) sign j.
+- Lateral shear (Ishigami's model, DESIGN.md §5): j_y(θ) = r_s ρ (θ1 − θ) tan β (the lateral
+  travel of a soil element while it is under the wheel), τ_y = (c + σ tan φ)
+  (1 − exp(−|j_y|/K_y)) sign j_y and F_y = −b ∫ r_s τ_y dθ. The shear acts on the same shearing
+  surface (radius r_s) as the longitudinal shear in [D eq 22]; for a smooth wheel r_s = r, which
+  is DESIGN.md's formula. **No side-wall bulldozing term is used.** The slip angle does not change
+  W, DP or T (no combined-slip reduction).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from slipctl.params import SoilParams, WheelParams
+from slipctl.slip import travel_velocity
+
+# Gauss–Legendre nodes per panel (two panels split at θm). 16 keeps the quadrature error well
+# below 1e-4 relative for the slip range of interest (tested against scipy.integrate.quad).
+N_NODES = 16
+
+# Largest entry angle the load solver considers [rad]: sinkage equal to the rim radius.
+THETA1_MAX_RAD = 0.5 * math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class WheelForces:
+    """Forces and sinkage of one or many wheels (arrays of a common broadcast shape).
+
+    Attributes
+    ----------
+    load_N
+        Vertical load carried by the soil, W [N] [D eq 22].
+    drawbar_pull_N
+        Soil force along the wheel's +x axis, DP [N] (positive = traction) [D eq 22].
+    torque_Nm
+        Driving torque the motor applies, T [N·m] (positive when driving) [D eq 22].
+    lateral_N
+        Soil force along the wheel's +y (left) axis, F_y [N]; negative for β > 0.
+    sinkage_m
+        Sinkage z = r (1 − cos θ1) [m] [D eq 17].
+    theta1_rad
+        Entry angle θ1 [rad].
+    """
+
+    load_N: np.ndarray
+    drawbar_pull_N: np.ndarray
+    torque_Nm: np.ndarray
+    lateral_N: np.ndarray
+    sinkage_m: np.ndarray
+    theta1_rad: np.ndarray
+
+
+@functools.lru_cache(maxsize=8)
+def _gauss(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nodes and weights of the two-panel rule, memoised (computing them costs more than a
+    force evaluation).
+
+    Returns ``(u, w, upper)`` of length 2n: node positions on [0, 1] within their panel
+    (increasing), Gauss–Legendre weights summing to 1 per panel, and a mask that is True on the
+    upper panel (θm..θ1). All read-only.
+    """
+    x, wx = np.polynomial.legendre.leggauss(n)
+    u = np.concatenate([0.5 * (x + 1.0)] * 2)
+    w = np.concatenate([0.5 * wx] * 2)
+    upper = np.arange(2 * n) >= n
+    for a in (u, w, upper):
+        a.setflags(write=False)
+    return u, w, upper
+
+
+def _exponent(slip: Any, soil: SoilParams) -> Any:
+    """Slip-sinkage exponent N = n0 + n1·max(s, 0) [D eq 16] (held at n0 when skidding)."""
+    return soil.n0 + soil.n1 * np.maximum(slip, 0.0)
+
+
+def _integrate(theta1: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None,
+               wheel: WheelParams, soil: SoilParams, n_nodes: int, load_only: bool
+               ) -> tuple[np.ndarray, ...]:
+    """Quadrature of [D eq 22] (and the lateral force) on broadcast arrays.
+
+    Returns (W,) if ``load_only`` else (W, DP, T, F_y). Written for few NumPy calls: at the
+    sizes of a rover (4–32 wheels) the cost is per call, not per element.
+    """
+    u, w, upper = _gauss(n_nodes)
+    n = n_nodes
+    r = wheel.radius_m
+    rs = wheel.shearing_radius_m
+    b = wheel.width_m
+    t1 = theta1[..., None]
+    s = slip[..., None]
+    n_exp = _exponent(s, soil)
+    t2 = soil.c3 * t1
+    tm = (soil.c1 + soil.c2 * s) * t1
+    # Nodes of the lower panel θ2..θm and the upper panel θm..θ1, side by side.
+    span = np.where(upper, t1 - tm, tm - t2)
+    th = np.where(upper, tm, t2) + span * u
+    wq = span * w
+    cos_t1 = np.cos(t1)
+    # σ on the upper panel [D eq 20]; on the lower panel [D eq 20] maps θ linearly onto
+    # θ1 − u (θ1 − θm), i.e. the upper-panel node with u → 1 − u. The Gauss nodes are symmetric,
+    # so the lower panel's stress is the upper panel's read in reverse order.
+    coef = (soil.k_c / b + soil.k_phi) * np.power(r, n_exp)
+    sig_up = coef * np.power(np.maximum(np.cos(th[..., n:]) - cos_t1, 0.0), n_exp)
+    sig = np.concatenate([sig_up[..., ::-1], sig_up], axis=-1)
+    # Shear displacement with the lug-tip entry angle θ1' [D eqs 17, 21], R_j = r + h.
+    t1p = np.arccos(r / wheel.lug_tip_radius_m * cos_t1)
+    rho = travel_velocity(1.0, s, 1.0)
+    sin_th = np.sin(th)
+    cos_th = np.cos(th)
+    j = (t1p - th) - rho * (np.sin(t1p) - sin_th)  # j / r_s
+    tau_max = (soil.cohesion_Pa + math.tan(soil.friction_angle_rad) * sig) * wq
+    tau = tau_max * np.copysign(-np.expm1(np.abs(j) * (-rs / soil.shear_modulus_m)), j)
+    sig = sig * wq
+    load = b * (r * np.vecdot(sig, cos_th) + rs * np.vecdot(tau, sin_th))
+    if load_only:
+        return (load,)
+    dp = b * (rs * np.vecdot(tau, cos_th) - r * np.vecdot(sig, sin_th))
+    torque = (rs * rs * b) * np.sum(tau, axis=-1)
+    if tan_beta is None:
+        lat = np.zeros_like(load)
+    else:
+        jy = (t1 - th) * (rho * tan_beta[..., None])  # j_y / r_s
+        tau_y = tau_max * np.copysign(
+            -np.expm1(np.abs(jy) * (-rs / soil.lateral_shear_modulus)), jy)
+        lat = (-b * rs) * np.sum(tau_y, axis=-1)
+    return load, dp, torque, lat
+
+
+def wheel_forces(theta1_rad: Any, slip: Any, wheel: WheelParams, soil: SoilParams,
+                 slip_angle_rad: Any = 0.0, *, n_nodes: int = N_NODES) -> WheelForces:
+    """Load, drawbar pull, torque, lateral force and sinkage at a given entry angle [D eqs 16–22].
+
+    Parameters
+    ----------
+    theta1_rad
+        Entry angle θ1 [rad], ≥ 0 (0 gives zero forces). Array-like.
+    slip
+        Longitudinal slip ratio s ∈ [−1, 1] with the shearing radius r_s of ``wheel``
+        (s < 0: skidding, [D eq 1]). Array-like.
+    wheel, soil
+        Wheel and soil parameters.
+    slip_angle_rad
+        Wheel slip angle β = atan(v_lat / v_long) [rad], |β| < π/2. Array-like.
+    n_nodes
+        Gauss–Legendre nodes per panel (two panels split at θm).
+
+    Returns
+    -------
+    WheelForces
+        Arrays of the broadcast shape of the three inputs. Sign conventions in the module
+        docstring; lateral shear without a bulldozing term.
+    """
+    t1, s, beta = np.broadcast_arrays(np.asarray(theta1_rad, dtype=float),
+                                      np.asarray(slip, dtype=float),
+                                      np.asarray(slip_angle_rad, dtype=float))
+    tan_b = np.tan(beta) if np.any(beta != 0.0) else None
+    load, dp, torque, lat = _integrate(t1, s, tan_b, wheel, soil, n_nodes, load_only=False)
+    z = wheel.radius_m * (1.0 - np.cos(t1))
+    return WheelForces(load_N=load, drawbar_pull_N=dp, torque_Nm=torque, lateral_N=lat,
+                       sinkage_m=z, theta1_rad=t1.copy())
+
+
+def _initial_theta1(load: np.ndarray, slip: np.ndarray, wheel: WheelParams, soil: SoilParams,
+                    n_nodes: int) -> np.ndarray:
+    """Start value of θ1 from the power law W ∝ θ1^(2N+1) through one evaluation at 0.3 rad."""
+    (w_ref,) = _integrate(np.full_like(load, 0.3), slip, None, wheel, soil, n_nodes, True)
+    p = 2.0 * _exponent(slip, soil) + 1.0
+    return np.minimum(0.3 * np.power(load / w_ref, 1.0 / p), THETA1_MAX_RAD)
+
+
+def _solve(load: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None, wheel: WheelParams,
+           soil: SoilParams, guess: np.ndarray | None, n_nodes: int, full: bool,
+           close_rtol: float = 1e-4, max_iter: int = 30
+           ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """θ1 with W(θ1, s) = load for load > 0 (1-D arrays), and the outputs there.
+
+    Newton's method on θ1 with the derivative from a forward difference evaluated in the same
+    vectorised call, inside a bracket [lo, hi] ⊂ [0, θ1_max] that bisection keeps valid (W grows
+    monotonically with θ1, tested). Once |W/load − 1| < ``close_rtol`` the last Newton step is
+    not re-evaluated: the outputs are carried to the new θ1 by the same forward-difference
+    slopes, which leaves an error of second order in the step (≲ 1e-8 relative for the default
+    1e-4). If W(θ1_max) < load the
+    wheel is buried: θ1_max is returned with the outputs there.
+
+    Returns ``(theta1, outputs)`` with outputs (W, DP, T, F_y) if ``full`` else (W,).
+    """
+    m = load.shape[0]
+    theta = _initial_theta1(load, slip, wheel, soil, n_nodes) if guess is None else \
+        np.clip(guess, 1e-4, THETA1_MAX_RAD)
+    lo = np.zeros(m)
+    hi = np.full(m, THETA1_MAX_RAD)
+    eps = 1e-6
+    s2 = np.concatenate([slip, slip])
+    tb2 = None if tan_beta is None else np.concatenate([tan_beta, tan_beta])
+    outs: tuple[np.ndarray, ...] = ()
+    for _ in range(max_iter):
+        h = eps * theta
+        res = _integrate(np.concatenate([theta, theta + h]), s2, tb2, wheel, soil, n_nodes,
+                         not full)
+        outs = tuple(q[:m] for q in res)
+        slopes = tuple((q[m:] - q[:m]) / h for q in res)
+        w_now, dw = outs[0], slopes[0]
+        below = w_now < load
+        lo = np.where(below, np.maximum(lo, theta), lo)
+        hi = np.where(below, hi, np.minimum(hi, theta))
+        step = (load - w_now) / dw
+        new = theta + step
+        new = np.where((new > lo) & (new < hi) & (dw > 0.0), new, 0.5 * (lo + hi))
+        buried = (hi >= THETA1_MAX_RAD) & (theta >= THETA1_MAX_RAD) & below
+        new = np.where(buried, THETA1_MAX_RAD, new)
+        close = np.abs(w_now - load) <= close_rtol * load
+        if np.all(close | buried):
+            step = np.where(buried, 0.0, new - theta)
+            outs = tuple(q + d * step for q, d in zip(outs, slopes, strict=True))
+            return theta + step, outs
+        theta = new
+    return theta, outs
+def entry_angle_for_load(load_N: Any, slip: Any, wheel: WheelParams, soil: SoilParams,
+                         slip_angle_rad: Any = 0.0, *, theta1_guess_rad: Any = None,
+                         n_nodes: int = N_NODES) -> np.ndarray:
+    """Entry angle θ1 [rad] at which the wheel carries ``load_N`` at slip ``slip`` [D eq 22].
+
+    Solves W(θ1, s) = W_m element-wise (W is monotone in θ1). The slip angle does not enter W in
+    this model and is accepted for interface symmetry.
+
+    Parameters
+    ----------
+    load_N
+        Vertical load [N]. Loads ≤ 0 give θ1 = 0 (a lifted wheel); a load beyond
+        W(θ1_max = π/2) gives θ1_max (the wheel is buried; check the returned load).
+    slip
+        Slip ratio s ∈ [−1, 1].
+    wheel, soil
+        Wheel and soil parameters.
+    slip_angle_rad
+        Unused by W (broadcast only).
+    theta1_guess_rad
+        Optional warm start (e.g. the previous step's θ1).
+
+    Returns
+    -------
+    numpy.ndarray
+        θ1 [rad], broadcast shape of the inputs.
+    """
+    load, s, _ = np.broadcast_arrays(np.asarray(load_N, dtype=float),
+                                     np.asarray(slip, dtype=float),
+                                     np.asarray(slip_angle_rad, dtype=float))
+    shape = load.shape
+    load = load.ravel()
+    s = s.ravel()
+    out = np.zeros_like(load)
+    pos = load > 0.0
+    if np.any(pos):
+        guess = None
+        if theta1_guess_rad is not None:
+            guess = np.broadcast_to(np.asarray(theta1_guess_rad, dtype=float), shape).ravel()[pos]
+        out[pos] = _solve(load[pos], s[pos], None, wheel, soil, guess, n_nodes, False,
+                          close_rtol=1e-8)[0]
+    return out.reshape(shape)
+
+
+def forces_at_load(load_N: Any, slip: Any, slip_angle_rad: Any, wheel: WheelParams,
+                   soil: SoilParams, *, theta1_guess_rad: Any = None,
+                   n_nodes: int = N_NODES) -> WheelForces:
+    """Forces of wheels carrying given loads: θ1 solved for the load, then [D eq 22].
+
+    Parameters
+    ----------
+    load_N
+        Vertical load [N]; ≤ 0 means a lifted wheel: zero forces, zero sinkage, θ1 = 0.
+    slip, slip_angle_rad
+        Slip ratio s ∈ [−1, 1] and slip angle β [rad].
+    wheel, soil
+        Wheel and soil parameters.
+    theta1_guess_rad
+        Optional warm start for θ1 (e.g. ``previous.theta1_rad``).
+
+    Returns
+    -------
+    WheelForces
+        Arrays of the broadcast input shape, equal to ``wheel_forces`` at the exact root to
+        ≲ 1e-8 relative. ``load_N`` is the model load at the solved θ1 (the input, unless the
+        wheel is buried at θ1_max = π/2, where it is smaller).
+    """
+    load, s, beta = np.broadcast_arrays(np.asarray(load_N, dtype=float),
+                                        np.asarray(slip, dtype=float),
+                                        np.asarray(slip_angle_rad, dtype=float))
+    shape = load.shape
+    load, s, beta = load.ravel(), s.ravel(), beta.ravel()
+    res = [np.zeros(load.shape) for _ in range(5)]  # W, DP, T, F_y, θ1
+    pos = load > 0.0
+    if np.any(pos):
+        guess = None
+        if theta1_guess_rad is not None:
+            guess = np.broadcast_to(np.asarray(theta1_guess_rad, dtype=float), shape).ravel()
+        if not np.all(pos):
+            load, s, beta = load[pos], s[pos], beta[pos]
+            guess = None if guess is None else guess[pos]
+        tan_b = np.tan(beta) if np.any(beta != 0.0) else None
+        t1, outs = _solve(load, s, tan_b, wheel, soil, guess, n_nodes, True)
+        for dst, src in zip(res, (*outs, t1), strict=True):
+            dst[pos] = src
+    load_o, dp, torque, lat, t1 = (a.reshape(shape) for a in res)
+    return WheelForces(load_N=load_o, drawbar_pull_N=dp, torque_Nm=torque, lateral_N=lat,
+                       sinkage_m=wheel.radius_m * (1.0 - np.cos(t1)), theta1_rad=t1)
+
+
+__all__ = ["WheelForces", "wheel_forces", "entry_angle_for_load", "forces_at_load", "N_NODES",
+           "THETA1_MAX_RAD"]

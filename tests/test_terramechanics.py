@@ -1,0 +1,181 @@
+"""Tests of the wheel–soil model slipctl.terramechanics [D eqs 16–22]."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+from scipy.integrate import quad
+
+from slipctl.params import SoilParams, WheelParams
+from slipctl.terramechanics import (
+    entry_angle_for_load,
+    forces_at_load,
+    wheel_forces,
+)
+
+WH2 = WheelParams.ding_wh2(0.015)
+SOIL2 = SoilParams.ding_simulant_wh2()
+SOIL1 = SoilParams.ding_simulant_wh1()
+
+
+def _reference(theta1: float, s: float, beta: float, wheel: WheelParams, soil: SoilParams):
+    """(W, DP, T, F_y) of [D eqs 16–22] and DESIGN.md §5 by adaptive scipy quadrature.
+
+    Written independently from the equations, scalar by scalar.
+    """
+    r, b, h = wheel.radius_m, wheel.width_m, wheel.lug_height_m
+    rs = r + wheel.shear_coefficient * h
+    n_exp = soil.n0 + soil.n1 * max(s, 0.0)
+    t2 = soil.c3 * theta1
+    tm = (soil.c1 + soil.c2 * s) * theta1
+    z = r * (1 - math.cos(theta1))
+    t1p = math.acos((r - z) / (r + h))
+    rho = 1 - s if s >= 0 else 1 / (1 + s)
+    k = (soil.k_c / b + soil.k_phi) * r**n_exp
+
+    def sigma(t):
+        if t >= tm:
+            return k * max(math.cos(t) - math.cos(theta1), 0.0) ** n_exp
+        ang = theta1 - (t - t2) / (tm - t2) * (theta1 - tm)
+        return k * max(math.cos(ang) - math.cos(theta1), 0.0) ** n_exp
+
+    def tau(t):
+        j = rs * ((t1p - t) - rho * (math.sin(t1p) - math.sin(t)))
+        tmax = soil.cohesion_Pa + sigma(t) * math.tan(soil.friction_angle_rad)
+        return math.copysign(tmax * (1 - math.exp(-abs(j) / soil.shear_modulus_m)), j)
+
+    def tau_y(t):
+        jy = rs * rho * (theta1 - t) * math.tan(beta)
+        tmax = soil.cohesion_Pa + sigma(t) * math.tan(soil.friction_angle_rad)
+        return math.copysign(tmax * (1 - math.exp(-abs(jy) / soil.lateral_shear_modulus)), jy)
+
+    def integ(f):
+        return quad(f, t2, theta1, points=[tm], epsabs=0.0, epsrel=1e-11, limit=200)[0]
+
+    w = b * integ(lambda t: r * sigma(t) * math.cos(t) + rs * tau(t) * math.sin(t))
+    dp = b * integ(lambda t: rs * tau(t) * math.cos(t) - r * sigma(t) * math.sin(t))
+    torque = rs**2 * b * integ(tau)
+    fy = -b * rs * integ(tau_y)
+    return w, dp, torque, fy
+
+
+def test_design_sanity_figure():
+    """DESIGN.md §5: Wh2 h = 15 mm, λ_s = 0.75, W = 80 N, s = 0.2."""
+    assert WH2.shear_coefficient == 0.75
+    f = forces_at_load(80.0, 0.2, 0.0, WH2, SOIL2)
+    assert_allclose(math.degrees(float(f.theta1_rad)), 19.7, rtol=0.01)
+    assert_allclose(float(f.sinkage_m), 9.2e-3, rtol=0.01)
+    assert_allclose(float(f.drawbar_pull_N), 26.6, rtol=0.01)
+    assert_allclose(float(f.torque_Nm), 6.66, rtol=0.01)
+    assert_allclose(float(f.load_N), 80.0, rtol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("theta1_deg", "s", "beta_deg"),
+    [(19.7, 0.2, 0.0), (10.0, 0.0, 5.0), (30.0, 0.6, -20.0), (15.0, -0.3, 10.0),
+     (25.0, 0.9, 45.0), (5.0, -0.6, 0.0)],
+)
+def test_quadrature_matches_adaptive_quad(theta1_deg, s, beta_deg):
+    t1, beta = math.radians(theta1_deg), math.radians(beta_deg)
+    ref = _reference(t1, s, beta, WH2, SOIL2)
+    f = wheel_forces(t1, s, WH2, SOIL2, beta)
+    got = (f.load_N, f.drawbar_pull_N, f.torque_Nm, f.lateral_N)
+    for g, r_, name in zip(got, ref, ("W", "DP", "T", "Fy"), strict=True):
+        # 0.1 % of the value, or of the load scale for quantities that pass through zero.
+        assert abs(float(g) - r_) <= 1e-3 * max(abs(r_), 1e-2 * abs(ref[0])), (name, g, r_)
+
+
+def test_broadcasting_and_zero_entry_angle():
+    t1 = np.linspace(0.0, 0.5, 6)[:, None]
+    s = np.array([-0.4, 0.0, 0.3])
+    f = wheel_forces(t1, s, WH2, SOIL2, slip_angle_rad=0.2)
+    for a in (f.load_N, f.drawbar_pull_N, f.torque_Nm, f.lateral_N, f.sinkage_m, f.theta1_rad):
+        assert a.shape == (6, 3)
+        assert np.all(np.isfinite(a))
+    assert_allclose(f.load_N[0], 0.0, atol=1e-12)
+    assert_allclose(f.torque_Nm[0], 0.0, atol=1e-12)
+    # Element-wise equal to scalar calls.
+    one = wheel_forces(float(t1[3, 0]), float(s[2]), WH2, SOIL2, 0.2)
+    assert_allclose(f.drawbar_pull_N[3, 2], one.drawbar_pull_N, rtol=1e-12)
+
+
+@pytest.mark.parametrize("wheel,soil", [(WheelParams.ding_wh1(0.005), SOIL1),
+                                        (WheelParams.ding_wh1(0.015), SOIL1),
+                                        (WheelParams.ding_wh2(0.010), SOIL2),
+                                        (WheelParams(radius_m=0.05, width_m=0.064), SOIL2)])
+def test_load_is_monotone_in_entry_angle(wheel, soil):
+    t1 = np.linspace(1e-3, 0.5 * math.pi, 400)[:, None]
+    s = np.array([-0.8, -0.3, 0.0, 0.2, 0.5, 0.9, 1.0])
+    w = wheel_forces(t1, s, wheel, soil).load_N
+    assert np.all(np.diff(w, axis=0) > 0.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(load=st.floats(1.0, 400.0), s=st.floats(-0.9, 1.0))
+def test_entry_angle_for_load_round_trip(load, s):
+    t1 = entry_angle_for_load(load, s, WH2, SOIL2)
+    assert_allclose(wheel_forces(t1, s, WH2, SOIL2).load_N, load, rtol=1e-9)
+
+
+def test_forces_at_load_matches_wheel_forces_and_warm_start():
+    load = np.array([40.0, 80.0, 120.0, 0.0, -5.0])
+    s = np.array([0.05, 0.2, 0.5, 0.2, 0.2])
+    beta = np.array([0.1, -0.2, 0.0, 0.3, 0.0])
+    f = forces_at_load(load, s, beta, WH2, SOIL2)
+    t1 = entry_angle_for_load(load, s, WH2, SOIL2)
+    g = wheel_forces(t1, s, WH2, SOIL2, beta)
+    for name in ("load_N", "drawbar_pull_N", "torque_Nm", "lateral_N", "sinkage_m"):
+        assert_allclose(getattr(f, name), getattr(g, name), rtol=1e-7, atol=1e-9, err_msg=name)
+    # Lifted wheels: everything zero.
+    for name in ("load_N", "drawbar_pull_N", "torque_Nm", "lateral_N", "sinkage_m",
+                 "theta1_rad"):
+        assert np.all(getattr(f, name)[3:] == 0.0), name
+    warm = forces_at_load(load * 1.01, s, beta, WH2, SOIL2, theta1_guess_rad=f.theta1_rad)
+    cold = forces_at_load(load * 1.01, s, beta, WH2, SOIL2)
+    assert_allclose(warm.drawbar_pull_N, cold.drawbar_pull_N, rtol=1e-7, atol=1e-9)
+    assert_allclose(warm.load_N[:3], load[:3] * 1.01, rtol=1e-8)
+    truth = wheel_forces(warm.theta1_rad, s, WH2, SOIL2, beta)
+    assert_allclose(truth.load_N[:3], load[:3] * 1.01, rtol=1e-8)
+
+
+def test_buried_wheel_saturates_without_nan():
+    f = forces_at_load(1e7, 0.3, 0.0, WH2, SOIL2)
+    assert_allclose(f.theta1_rad, 0.5 * math.pi)
+    assert float(f.load_N) < 1e7
+    assert np.isfinite(float(f.drawbar_pull_N))
+
+
+@pytest.mark.parametrize("maker,soil", [(WheelParams.ding_wh1, SOIL1),
+                                        (WheelParams.ding_wh2, SOIL2)])
+@pytest.mark.parametrize("h", [0.005, 0.010, 0.015])
+def test_drawbar_pull_and_torque_rise_with_slip(maker, soil, h):
+    s = np.linspace(0.0, 0.4, 41)
+    f = forces_at_load(80.0, s, 0.0, maker(h), soil)
+    assert np.all(np.diff(f.drawbar_pull_N) > 0.0)
+    assert np.all(np.diff(f.torque_Nm) > 0.0)
+
+
+def test_lateral_force_resists_sideslip():
+    beta = np.radians([-30.0, -5.0, 0.0, 5.0, 30.0])
+    f = forces_at_load(80.0, 0.2, beta, WH2, SOIL2)
+    assert f.lateral_N[2] == 0.0
+    assert np.all(f.lateral_N[3:] < 0.0) and np.all(f.lateral_N[:2] > 0.0)
+    assert_allclose(f.lateral_N[::-1], -f.lateral_N, rtol=1e-12)
+    assert abs(f.lateral_N[4]) > abs(f.lateral_N[3])
+    # The slip angle leaves W, DP and T unchanged (no combined-slip reduction).
+    assert_allclose(f.drawbar_pull_N, f.drawbar_pull_N[2], rtol=1e-9)
+
+
+def test_skidding_wheel_brakes():
+    """s < 0 [D eq 1]: the wheel is pushed along, the soil shear turns against its motion."""
+    s = np.linspace(-0.6, 0.0, 13)
+    f = forces_at_load(80.0, s, 0.0, WH2, SOIL2)
+    assert np.all(np.isfinite(f.drawbar_pull_N)) and np.all(np.isfinite(f.torque_Nm))
+    assert np.all(np.diff(f.drawbar_pull_N) > 0.0)
+    assert np.all(np.diff(f.torque_Nm) > 0.0)
+    assert f.drawbar_pull_N[0] < 0.0 and f.torque_Nm[0] < 0.0
