@@ -235,12 +235,14 @@ def _solve(load: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None, whee
         below = w_now < load
         lo = np.where(below, np.maximum(lo, theta), lo)
         hi = np.where(below, hi, np.minimum(hi, theta))
-        step = (load - w_now) / dw
-        new = theta + step
-        new = np.where((new > lo) & (new < hi) & (dw > 0.0), new, 0.5 * (lo + hi))
-        buried = (hi >= THETA1_MAX_RAD) & (theta >= THETA1_MAX_RAD) & below
-        new = np.where(buried, THETA1_MAX_RAD, new)
+        new = theta + (load - w_now) / dw
         close = np.abs(w_now - load) <= close_rtol * load
+        # A Newton step that leaves the bracket is replaced by bisection, except when already
+        # close (the bracket may then be degenerate at θ itself).
+        ok_step = close | ((new >= lo) & (new <= hi) & (dw > 0.0))
+        new = np.where(ok_step, new, 0.5 * (lo + hi))
+        buried = (theta >= THETA1_MAX_RAD) & below
+        new = np.where(buried, THETA1_MAX_RAD, new)
         if np.all(close | buried):
             step = np.where(buried, 0.0, new - theta)
             outs = tuple(q + d * step for q, d in zip(outs, slopes, strict=True))

@@ -179,3 +179,19 @@ def test_skidding_wheel_brakes():
     assert np.all(np.diff(f.drawbar_pull_N) > 0.0)
     assert np.all(np.diff(f.torque_Nm) > 0.0)
     assert f.drawbar_pull_N[0] < 0.0 and f.torque_Nm[0] < 0.0
+
+
+def test_forces_at_load_large_random_batch_solves_every_element():
+    """Each element of a mixed batch is solved on its own (no coupling through the bracket)."""
+    rng = np.random.default_rng(7)
+    n = 3000
+    load = rng.uniform(0.5, 400.0, n)
+    s = rng.uniform(-0.9, 1.0, n)
+    beta = rng.uniform(-1.0, 1.0, n)
+    f = forces_at_load(load, s, beta, WH2, SOIL2)
+    g = wheel_forces(f.theta1_rad, s, WH2, SOIL2, beta)
+    assert_allclose(g.load_N, load, rtol=1e-8)
+    assert_allclose(f.load_N, load, rtol=1e-8)
+    for name in ("drawbar_pull_N", "torque_Nm", "lateral_N"):
+        err = np.abs(getattr(f, name) - getattr(g, name))
+        assert np.all(err <= 1e-7 * load), name
