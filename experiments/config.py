@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from sim.actuators import ActuatorConfig
+from sim.equilibrium import EquilibriumConfig
 from sim.slip_model import ScriptedSlipConfig
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
@@ -69,6 +70,7 @@ ROVER = ParamTable(RoverParams, presets={"ishigami_testbed": RoverParams.ishigam
 SOIL = ParamTable(SoilParams, presets={
     "ding_simulant_wh1": SoilParams.ding_simulant_wh1,
     "ding_simulant_wh2": SoilParams.ding_simulant_wh2,
+    "ding_simulant_testbed": SoilParams.ding_simulant_testbed,
 })
 GAINS = ParamTable(PaperGains, presets={"table1": PaperGains.table1})
 
@@ -79,8 +81,9 @@ SCHEMA: dict[str, Any] = {
     "control_period_s": Leaf(FLOAT, lo=0.0, lo_open=True, doc="controller period [s]"),
     "sim": {
         "dt_s": Leaf(FLOAT, lo=0.0, lo_open=True, hi=1.0, doc="simulator step [s]"),
-        "slip_model": Leaf((str,), choices=("scripted",)),
+        "slip_model": Leaf((str,), choices=("quasi_static", "scripted")),
         "scripted": ParamTable(ScriptedSlipConfig),
+        "equilibrium": ParamTable(EquilibriumConfig),
         "actuators": ParamTable(ActuatorConfig),
         "initial": {
             "lateral_std_m": Leaf(FLOAT, lo=0.0, doc="std of the initial offset from the path"),
@@ -116,10 +119,11 @@ DEFAULTS: dict[str, Any] = {
     "seed": 0,
     "duration_s": 90.0,
     "control_period_s": 0.5,
-    "sim": {"dt_s": 0.1, "slip_model": "scripted", "scripted": {}, "actuators": {},
+    "sim": {"dt_s": 0.1, "slip_model": "quasi_static", "scripted": {}, "equilibrium": {},
+            "actuators": {},
             "initial": {"lateral_std_m": 0.003, "yaw_std_deg": 1.0}},
     "rover": {"preset": "ishigami_testbed"},
-    "soil": {"preset": "ding_simulant_wh2"},
+    "soil": {"preset": "ding_simulant_testbed"},
     "terrain": {"kind": "plane", "slope_deg": 10.0, "downhill_deg": -90.0},
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},

@@ -10,6 +10,7 @@ import numpy as np
 
 from experiments.config import GAINS, ROVER, SOIL, ParamTable, build_params
 from sim.actuators import ActuatorConfig
+from sim.equilibrium import EquilibriumConfig, ForceBalanceSlipModel, exact_forces
 from sim.simulator import InitialPose, Simulator
 from sim.slip_model import ScriptedSlipConfig, ScriptedSlipModel, SlipModel
 from sim.terrain import PlaneTerrain, Terrain
@@ -80,6 +81,9 @@ def build_slip_model(sc: Scenario, rng: np.random.Generator) -> SlipModel:
     if s["slip_model"] == "scripted":
         conf = build_params(ParamTable(ScriptedSlipConfig), s["scripted"], "sim.scripted")
         return ScriptedSlipModel(conf, rng)
+    if s["slip_model"] == "quasi_static":
+        eq = build_params(ParamTable(EquilibriumConfig), s["equilibrium"], "sim.equilibrium")
+        return ForceBalanceSlipModel(exact_forces, eq)
     raise ConfigError(f"'sim.slip_model' = {s['slip_model']!r} is not supported")
 
 

@@ -10,8 +10,6 @@ import math
 
 import numpy as np
 
-from sim.terrain import surface_normal
-
 
 def body_axes(yaw_rad: float, dzdx: float, dzdy: float) -> np.ndarray:
     """Rotation matrix body → world (columns: body x, y, z in world coordinates).
@@ -23,12 +21,15 @@ def body_axes(yaw_rad: float, dzdx: float, dzdy: float) -> np.ndarray:
     dzdx, dzdy
         Surface gradient at the rover [-].
     """
-    n = surface_normal(dzdx, dzdy)
+    # Scalar arithmetic: this runs several times per simulator step.
+    inv = 1.0 / math.sqrt(dzdx * dzdx + dzdy * dzdy + 1.0)
+    n = (-dzdx * inv, -dzdy * inv, inv)
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    tx = np.array([c, s, dzdx * c + dzdy * s])
-    tx /= np.linalg.norm(tx)
-    ty = np.cross(n, tx)
-    return np.column_stack((tx, ty, n))
+    tz = dzdx * c + dzdy * s
+    k = 1.0 / math.sqrt(1.0 + tz * tz)
+    tx = (c * k, s * k, tz * k)
+    ty = (n[1] * tx[2] - n[2] * tx[1], n[2] * tx[0] - n[0] * tx[2], n[0] * tx[1] - n[1] * tx[0])
+    return np.array([tx, ty, n]).T
 
 
 def roll_pitch(r_body_to_world: np.ndarray) -> tuple[float, float]:

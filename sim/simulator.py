@@ -74,6 +74,7 @@ class Simulator:
         self._x, self._y, self._yaw = init.x_m, init.y_m, init.yaw_rad
         self._previous: SlipSolution | None = None
         self._twist = (0.0, 0.0, 0.0)
+        self._frame_key: tuple[float, float, float] | None = None
         self.truth = self._record(SlipSolution(0.0, 0.0, 0.0), *self._frame(), np.zeros(4),
                                   np.zeros(4), (0.0, 0.0), np.full(4, np.nan))
 
@@ -94,9 +95,15 @@ class Simulator:
     # --- stepping -------------------------------------------------------------------------
 
     def _frame(self) -> tuple[np.ndarray, np.ndarray]:
-        gx, gy = self.terrain.gradient(self._x, self._y)
-        r = body_axes(self._yaw, float(gx), float(gy))
-        return r, gravity_in_body(r, self.rover.gravity_mps2)
+        """Body axes and gravity in the body frame at the current pose (cached per pose)."""
+        key = (self._x, self._y, self._yaw)
+        if self._frame_key != key:
+            gx, gy = self.terrain.gradient(self._x, self._y)
+            self._grad = (float(gx), float(gy))
+            r = body_axes(self._yaw, *self._grad)
+            self._frame_val = (r, gravity_in_body(r, self.rover.gravity_mps2))
+            self._frame_key = key
+        return self._frame_val
 
     def _soils(self, r: np.ndarray) -> tuple[SoilParams, ...]:
         world = np.array([self._x, self._y]) + self._offsets @ r[:2, :2].T
@@ -120,7 +127,7 @@ class Simulator:
         # Midpoint heading for the position update, the exact surface-to-heading rate for yaw.
         yaw_rate = heading_rate(w, r)
         yaw_mid = self._yaw + 0.5 * yaw_rate * dt
-        r_mid = body_axes(yaw_mid, *map(float, self.terrain.gradient(self._x, self._y)))
+        r_mid = body_axes(yaw_mid, *self._grad)
         v_world = r_mid[:, 0] * vx + r_mid[:, 1] * vy
         self._x += v_world[0] * dt
         self._y += v_world[1] * dt

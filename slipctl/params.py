@@ -200,6 +200,17 @@ class SoilParams:
         return cls.ding_simulant(n0=0.76, n1=1.27, shear_modulus_m=0.012)
 
     @classmethod
+    def ding_simulant_testbed(cls) -> SoilParams:
+        """Ding's simulant with the slip-sinkage exponent reduced to n1 = 0.3 (Wh2's n0, K).
+
+        The default soil of the paper's side-slope scenario (DESIGN.md §8): with the Wh2 fit
+        n1 = 1.16 the 5-cm test-bed wheel of [I] sinks so deep (flat-ground slip ≈ 0.24) that
+        no quasi-static equilibrium exists on 10° once the law steers uphill; n1 = 0.3 gives a
+        flat-ground equilibrium slip ≈ 0.17.
+        """
+        return cls.ding_simulant(n0=0.81, n1=0.3, shear_modulus_m=0.011)
+
+    @classmethod
     def ding_simulant_wh2(cls) -> SoilParams:
         """Ding's simulant with the slip-sinkage fit of wheel Wh2: n0 0.81, n1 1.16, K 11 mm."""
         return cls.ding_simulant(n0=0.81, n1=1.16, shear_modulus_m=0.011)

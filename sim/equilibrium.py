@@ -1,0 +1,223 @@
+"""Quasi-static slip truth: the body twist at which the wheel–soil forces balance gravity.
+
+Each step, for given steering angles δ_i, wheel rates ω_i and loads W_i, find the body twist
+x = (v_x, v_y, ω) in the surface plane such that the four wheels' drawbar pulls DP_i (along each
+wheel) and lateral forces F_y,i (across it) balance the in-plane pull of gravity (DESIGN.md §8):
+
+    Σ_i R(δ_i) [DP_i, F_y,i]ᵀ + m g_xy = 0                    (2 force equations)
+    Σ_i p_i × R(δ_i) [DP_i, F_y,i]ᵀ = 0                         (yaw moment about the CG)
+
+where s_i and β_i follow from x and the commands through the shared kinematics
+(:func:`slipctl.kinematics.wheel_slips`, [I eqs 4, 15]) and DP_i, F_y,i from the terramechanics
+(:mod:`slipctl.terramechanics`) or a table of it. The moment equation is divided by the half
+wheelbase so that all three residuals are forces [N].
+
+Solver: Levenberg–Marquardt (a damped Newton method), warm-started from the previous step's
+twist and Jacobian (Broyden-updated; recomputed by forward differences, three perturbed twists
+in one vectorised call of 12 wheels, when progress stalls).
+It converges when the residual norm is below ``tol_rel`` · m g. When it cannot get there (no
+equilibrium exists: traction is exhausted and the rover is stuck or sliding), it keeps the
+least-squares twist and flags ``traction_lost`` (DESIGN.md §8) — it never invents an equilibrium.
+
+A rover whose wheels are all stopped is taken to be held by its locked wheels (zero twist):
+a locked wheel's static friction is not modelled.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.slip_model import SlipContext, SlipSolution
+from slipctl._validate import check_int, check_range
+from slipctl.kinematics import rover_wheel_offsets, slip_angle, to_wheel_frame, wheel_velocities
+from slipctl.params import SoilParams, WheelParams
+from slipctl.slip import slip_ratio
+from slipctl.terramechanics import WheelForces, forces_at_load
+
+# Largest wheel slip angle passed to the force model [rad] (tan β grows without bound at 90°).
+_MAX_SLIP_ANGLE_RAD = np.radians(85.0)
+
+ForceFunction = Callable[[np.ndarray, np.ndarray, np.ndarray, WheelParams, SoilParams,
+                          np.ndarray | None], WheelForces]
+
+
+def exact_forces(load_N: np.ndarray, slip: np.ndarray, slip_angle_rad: np.ndarray,
+                 wheel: WheelParams, soil: SoilParams,
+                 theta1_guess_rad: np.ndarray | None) -> WheelForces:
+    """The terramechanics model itself (θ1 solved for each load) as a force function."""
+    return forces_at_load(load_N, slip, slip_angle_rad, wheel, soil,
+                          theta1_guess_rad=theta1_guess_rad)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EquilibriumConfig:
+    """Settings of the force-balance solver.
+
+    Attributes
+    ----------
+    tol_rel
+        Convergence: residual norm ≤ tol_rel · m g.
+    traction_lost_rel
+        A final residual above traction_lost_rel · m g means no equilibrium exists.
+    max_iter
+        Largest number of Levenberg–Marquardt iterations per step.
+    fd_step_mps
+        Forward-difference step of the velocity components [m/s] (the yaw rate uses it divided
+        by the half wheelbase).
+    """
+
+    tol_rel: float = 1e-6
+    traction_lost_rel: float = 1e-3
+    max_iter: int = 30
+    fd_step_mps: float = 1e-7
+
+    def __post_init__(self) -> None:
+        o = "EquilibriumConfig"
+        check_range(o, "tol_rel", self.tol_rel, 0.0, 1e-2, lo_open=True)
+        check_range(o, "traction_lost_rel", self.traction_lost_rel, self.tol_rel, 1.0)
+        check_int(o, "max_iter", self.max_iter, 1, 1000)
+        check_range(o, "fd_step_mps", self.fd_step_mps, 0.0, 1e-3, lo_open=True)
+
+
+class ForceBalanceSlipModel:
+    """Slip truth from the quasi-static force balance of the four wheels (DESIGN.md §8).
+
+    Parameters
+    ----------
+    forces
+        Wheel force function: :func:`exact_forces` (the terramechanics model, the default) or a
+        tabulated map with the same signature (the fast option).
+    config
+        Solver settings.
+    """
+
+    def __init__(self, forces: ForceFunction = exact_forces,
+                 config: EquilibriumConfig | None = None) -> None:
+        self.forces = forces
+        self.config = config or EquilibriumConfig()
+        self._theta1: np.ndarray | None = None
+        self._jac: np.ndarray | None = None
+
+    # -- the residual, vectorised over a batch of twists ---------------------------------
+
+    def _wheel_forces(self, ctx: SlipContext, twists: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, WheelForces]:
+        """Slips and forces of each wheel for each twist of ``twists`` (B, 3)."""
+        offsets = rover_wheel_offsets(ctx.rover)
+        bx, by = wheel_velocities(twists[:, 0], twists[:, 1], twists[:, 2], offsets)
+        v_long, v_lat = to_wheel_frame(bx, by, ctx.steer_rad)
+        r_s = ctx.rover.wheel.shearing_radius_m
+        s = slip_ratio(v_long, ctx.omega_radps, r_s)
+        beta = np.clip(slip_angle(v_long, v_lat), -_MAX_SLIP_ANGLE_RAD, _MAX_SLIP_ANGLE_RAD)
+        load = np.broadcast_to(ctx.load_N, s.shape)
+        guess = None if self._theta1 is None else np.broadcast_to(self._theta1, s.shape)
+        f = _forces_by_soil(self.forces, load, s, beta, ctx.rover.wheel, ctx.soils, guess)
+        return s, beta, load, f
+
+    def _residual(self, ctx: SlipContext, twists: np.ndarray) -> tuple[np.ndarray, WheelForces]:
+        _, _, _, f = self._wheel_forces(ctx, twists)
+        c, s_ = np.cos(ctx.steer_rad), np.sin(ctx.steer_rad)
+        fx = c * f.drawbar_pull_N - s_ * f.lateral_N
+        fy = s_ * f.drawbar_pull_N + c * f.lateral_N
+        offsets = rover_wheel_offsets(ctx.rover)
+        m = ctx.rover.mass_kg
+        res = np.stack([
+            fx.sum(axis=-1) + m * ctx.gravity_body_mps2[0],
+            fy.sum(axis=-1) + m * ctx.gravity_body_mps2[1],
+            (offsets[:, 0] * fy - offsets[:, 1] * fx).sum(axis=-1) / ctx.rover.half_wheelbase_m,
+        ], axis=-1)
+        return res, f
+
+    # -- the solve -------------------------------------------------------------------------
+
+    def _initial_twist(self, ctx: SlipContext) -> np.ndarray:
+        r_s = ctx.rover.wheel.shearing_radius_m
+        v = r_s * np.mean(ctx.omega_radps * np.cos(ctx.steer_rad)) * 0.8
+        return np.array([v, 0.0, 0.0])
+
+    def solve(self, ctx: SlipContext) -> SlipSolution:
+        cfg = self.config
+        if np.all(np.abs(ctx.omega_radps) < 1e-9):
+            self._theta1 = None
+            self._jac = None
+            zero = np.zeros(4)
+            return SlipSolution(0.0, 0.0, 0.0, zero, zero, zero, zero.copy(), False, 0.0, 0)
+        prev = ctx.previous
+        warm = prev is not None and not prev.traction_lost
+        x = (np.array([prev.vx_mps, prev.vy_mps, prev.yaw_rate_radps]) if warm
+             else self._initial_twist(ctx))
+        weight = ctx.rover.mass_kg * ctx.rover.gravity_mps2
+        tol = cfg.tol_rel * weight
+        h = cfg.fd_step_mps * np.array([1.0, 1.0, 1.0 / ctx.rover.half_wheelbase_m])
+        res_x, f_x = self._single(ctx, x)
+        norm = float(np.linalg.norm(res_x))
+        # The Jacobian changes slowly from step to step: reuse the last one (with Broyden
+        # updates) and recompute it by finite differences only when progress stalls.
+        jac = self._jac if warm else None
+        fresh = False
+        mu = 1e-6
+        it = 0
+        while norm > tol and it < cfg.max_iter:
+            it += 1
+            if jac is None:
+                jac = self._fd_jacobian(ctx, x, res_x, h)
+                fresh = True
+            jtj = jac.T @ jac
+            step = -np.linalg.solve(jtj + mu * np.diag(np.diag(jtj) + 1e-12), jac.T @ res_x)
+            trial = x + step
+            res_t, f_t = self._single(ctx, trial)
+            norm_t = float(np.linalg.norm(res_t))
+            if norm_t < norm:
+                dr = res_t - res_x
+                jac = jac + np.outer(dr - jac @ step, step) / float(step @ step)
+                slow = norm_t > 0.5 * norm
+                x, res_x, f_x, norm = trial, res_t, f_t, norm_t
+                mu = max(mu / 5.0, 1e-9)
+                if slow and not fresh:
+                    jac = None
+                fresh = False
+            elif not fresh:
+                jac = None  # a stale Jacobian: recompute before damping
+            else:
+                mu *= 8.0
+                if mu > 1e8:
+                    break
+        lost = norm > cfg.traction_lost_rel * weight
+        self._jac = None if lost else jac
+        self._theta1 = None if lost else np.asarray(f_x.theta1_rad).copy()
+        return SlipSolution(float(x[0]), float(x[1]), float(x[2]),
+                            drawbar_pull_N=np.asarray(f_x.drawbar_pull_N, float).copy(),
+                            lateral_force_N=np.asarray(f_x.lateral_N, float).copy(),
+                            torque_Nm=np.asarray(f_x.torque_Nm, float).copy(),
+                            sinkage_m=np.asarray(f_x.sinkage_m, float).copy(),
+                            traction_lost=bool(lost), residual=norm, iterations=it)
+
+    def _single(self, ctx: SlipContext, x: np.ndarray) -> tuple[np.ndarray, WheelForces]:
+        res, f = self._residual(ctx, x[None, :])
+        return res[0], WheelForces(*(np.asarray(getattr(f, k))[0] for k in WheelForces.__slots__))
+
+    def _fd_jacobian(self, ctx: SlipContext, x: np.ndarray, res_x: np.ndarray,
+                     h: np.ndarray) -> np.ndarray:
+        """Forward-difference Jacobian: the three perturbed twists in one vectorised call."""
+        res, _ = self._residual(ctx, x + np.diag(h))
+        return (res - res_x).T / h
+
+
+def _forces_by_soil(fn: ForceFunction, load: np.ndarray, s: np.ndarray, beta: np.ndarray,
+                    wheel: WheelParams, soils: Sequence[SoilParams],
+                    guess: np.ndarray | None) -> WheelForces:
+    """Evaluate ``fn`` for a (B, 4) batch where each wheel column may stand on its own soil."""
+    first = soils[0]
+    if all(sl is first or sl == first for sl in soils):
+        return fn(load, s, beta, wheel, first, guess)
+    out = {k: np.zeros(s.shape) for k in WheelForces.__slots__}
+    for sl in {id(x): x for x in soils}.values():
+        cols = np.array([x is sl or x == sl for x in soils])
+        f = fn(load[:, cols], s[:, cols], beta[:, cols], wheel, sl,
+               None if guess is None else guess[:, cols])
+        for k in out:
+            out[k][:, cols] = getattr(f, k)
+    return WheelForces(**out)
