@@ -8,11 +8,13 @@ scenario).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
+from slipctl._validate import check_range
 from slipctl.errors import ConfigError
 from slipctl.params import SoilParams
 
@@ -76,3 +78,278 @@ class PlaneTerrain:
 
     def soil_at(self, x_m: float, y_m: float) -> SoilParams | None:
         return None
+
+
+def _check_pair(owner: str, name: str, value: Any) -> tuple[float, float]:
+    """A finite pair (a, b) as floats, or raise ConfigError naming the field."""
+    try:
+        a, b = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{owner}.{name} = {value!r} must be a pair of numbers") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ConfigError(f"{owner}.{name} = {value!r} must be finite")
+    return a, b
+
+
+def _check_range_pair(owner: str, name: str, value: Any) -> tuple[float, float]:
+    """A finite pair (lo, hi) with lo < hi."""
+    lo, hi = _check_pair(owner, name, value)
+    if not lo < hi:
+        raise ConfigError(f"{owner}.{name} = {value!r} must be (lo, hi) with lo < hi")
+    return lo, hi
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class HeightMapTerrain:
+    """Terrain heights on a regular grid, bilinearly interpolated.
+
+    ``heights_m[iy][ix]`` is the height at (x0 + ix·cell_m, y0 + iy·cell_m). Inside a cell the
+    height is the bilinear interpolant of its four corners and :meth:`gradient` is the exact
+    derivative of that interpolant (so it is continuous along a cell edge only in the edge's
+    direction; on an edge the cell on the +x / +y side is used).
+
+    Outside the grid the query point is clamped to the nearest grid edge: the height continues
+    the edge value, and the gradient component across the edge is 0 there (the exact derivative
+    of the clamped surface). Make the grid larger than the region the rover can reach.
+
+    Parameters
+    ----------
+    origin_xy_m
+        World position (x0, y0) of grid node [0][0] [m].
+    cell_m
+        Grid spacing, equal in x and y [m], > 0.
+    heights_m
+        Nested sequence (or 2-D array) of heights [m], shape (ny, nx) with nx, ny ≥ 2; stored as
+        a tuple of tuples so the dataclass stays hashable and TOML-friendly.
+    """
+
+    origin_xy_m: tuple[float, float]
+    cell_m: float
+    heights_m: tuple[tuple[float, ...], ...]
+    _z: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        o = "HeightMapTerrain"
+        object.__setattr__(self, "origin_xy_m", _check_pair(o, "origin_xy_m", self.origin_xy_m))
+        object.__setattr__(self, "cell_m",
+                           check_range(o, "cell_m", self.cell_m, 0.0, None, lo_open=True))
+        try:
+            z = np.array(self.heights_m, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{o}.heights_m must be a rectangular 2-D grid of numbers") from None
+        if z.ndim != 2 or z.shape[0] < 2 or z.shape[1] < 2:
+            raise ConfigError(f"{o}.heights_m has shape {z.shape}: must be a 2-D grid (ny, nx) "
+                              "with nx >= 2 and ny >= 2")
+        if not np.all(np.isfinite(z)):
+            bad = np.argwhere(~np.isfinite(z))[0]
+            val = float(z[tuple(bad)])
+            raise ConfigError(f"{o}.heights_m[{bad[0]}][{bad[1]}] = {val!r} is not finite: "
+                              "all heights must be finite numbers")
+        z.setflags(write=False)
+        object.__setattr__(self, "_z", z)
+        object.__setattr__(self, "heights_m", tuple(tuple(float(v) for v in row) for row in z))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Grid shape (ny, nx)."""
+        return self._z.shape  # type: ignore[return-value]
+
+    @property
+    def heights_array(self) -> np.ndarray:
+        """Heights as a read-only array of shape (ny, nx) [m]."""
+        return self._z
+
+    @property
+    def extent_m(self) -> tuple[float, float, float, float]:
+        """Grid extent (x_min, x_max, y_min, y_max) [m]."""
+        ny, nx = self._z.shape
+        x0, y0 = self.origin_xy_m
+        return x0, x0 + (nx - 1) * self.cell_m, y0, y0 + (ny - 1) * self.cell_m
+
+    @classmethod
+    def from_function(cls, f: Callable[[np.ndarray, np.ndarray], Any],
+                      x_range: tuple[float, float], y_range: tuple[float, float],
+                      cell_m: float) -> HeightMapTerrain:
+        """Sample ``f(x, y)`` [m] on a grid covering ``x_range`` × ``y_range``.
+
+        The grid starts at the lower ends of the ranges and has enough nodes to reach (or just
+        pass) the upper ends. ``f`` is called once with 2-D coordinate arrays; a function that
+        only takes scalars is evaluated point by point.
+        """
+        o = "HeightMapTerrain.from_function"
+        x0, x1 = _check_range_pair(o, "x_range", x_range)
+        y0, y1 = _check_range_pair(o, "y_range", y_range)
+        cell = check_range(o, "cell_m", cell_m, 0.0, None, lo_open=True)
+        # 1e-9 keeps a range that is an exact multiple of the cell from gaining a node.
+        nx = int(math.ceil((x1 - x0) / cell - 1e-9)) + 1
+        ny = int(math.ceil((y1 - y0) / cell - 1e-9)) + 1
+        xs = x0 + cell * np.arange(max(nx, 2))
+        ys = y0 + cell * np.arange(max(ny, 2))
+        xg, yg = np.meshgrid(xs, ys)  # shape (ny, nx): row index is y
+        try:
+            z = np.asarray(f(xg, yg), dtype=float)
+            z = np.broadcast_to(z, xg.shape)
+        except (TypeError, ValueError):
+            z = np.vectorize(lambda a, b: float(f(a, b)))(xg, yg)
+        return cls(origin_xy_m=(x0, y0), cell_m=cell, heights_m=z)
+
+    @classmethod
+    def from_plane(cls, slope_rad: float, downhill_rad: float,
+                   extent: tuple[float, float, float, float], cell_m: float) -> HeightMapTerrain:
+        """The :class:`PlaneTerrain` with this slope and downhill direction, sampled on a grid.
+
+        ``extent`` is (x_min, x_max, y_min, y_max) [m]. Bilinear interpolation reproduces a plane
+        exactly, so inside the grid the result equals the plane.
+        """
+        plane = PlaneTerrain(slope_rad=slope_rad, downhill_rad=downhill_rad)
+        try:
+            xa, xb, ya, yb = extent
+        except (TypeError, ValueError):
+            raise ConfigError(f"HeightMapTerrain.from_plane.extent = {extent!r} must be "
+                              "(x_min, x_max, y_min, y_max)") from None
+        return cls.from_function(plane.height, (xa, xb), (ya, yb), cell_m)
+
+    def _locate(self, x_m: Any, y_m: Any) -> tuple[np.ndarray, ...]:
+        """Cell indices, fractional positions in the cell and 'inside' masks per axis."""
+        ny, nx = self._z.shape
+        x0, y0 = self.origin_xy_m
+        u = (np.asarray(x_m, float) - x0) / self.cell_m
+        v = (np.asarray(y_m, float) - y0) / self.cell_m
+        u, v = np.broadcast_arrays(u, v)
+        in_u = (u >= 0.0) & (u <= nx - 1)
+        in_v = (v >= 0.0) & (v <= ny - 1)
+        uc = np.clip(u, 0.0, nx - 1)
+        vc = np.clip(v, 0.0, ny - 1)
+        # NaN positions give NaN results rather than an exception (loop code must not raise).
+        finite = np.isfinite(uc) & np.isfinite(vc)
+        uc = np.where(finite, uc, 0.0)
+        vc = np.where(finite, vc, 0.0)
+        ix = np.minimum(np.floor(uc).astype(np.intp), nx - 2)
+        iy = np.minimum(np.floor(vc).astype(np.intp), ny - 2)
+        return ix, iy, uc - ix, vc - iy, in_u, in_v, finite
+
+    def height(self, x_m: Any, y_m: Any) -> Any:
+        """Bilinear height [m] at horizontal positions (broadcasting); clamped outside the grid."""
+        ix, iy, fu, fv, _, _, finite = self._locate(x_m, y_m)
+        z = self._z
+        z00, z10 = z[iy, ix], z[iy, ix + 1]
+        z01, z11 = z[iy + 1, ix], z[iy + 1, ix + 1]
+        h = (1 - fu) * (1 - fv) * z00 + fu * (1 - fv) * z10 + (1 - fu) * fv * z01 + fu * fv * z11
+        return np.where(finite, h, np.nan)[()]
+
+    def gradient(self, x_m: Any, y_m: Any) -> tuple[Any, Any]:
+        """Exact gradient (∂z/∂x, ∂z/∂y) of the bilinear interpolant [-].
+
+        Outside the grid the component across the nearest edge is 0 (the surface is clamped).
+        """
+        ix, iy, fu, fv, in_u, in_v, finite = self._locate(x_m, y_m)
+        z = self._z
+        z00, z10 = z[iy, ix], z[iy, ix + 1]
+        z01, z11 = z[iy + 1, ix], z[iy + 1, ix + 1]
+        gx = ((z10 - z00) * (1 - fv) + (z11 - z01) * fv) / self.cell_m
+        gy = ((z01 - z00) * (1 - fu) + (z11 - z10) * fu) / self.cell_m
+        gx = np.where(finite, np.where(in_u, gx, 0.0), np.nan)
+        gy = np.where(finite, np.where(in_v, gy, 0.0), np.nan)
+        return gx[()], gy[()]
+
+    def soil_at(self, x_m: float, y_m: float) -> SoilParams | None:
+        return None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SoilPatch:
+    """A region of the ground with its own soil: an axis-aligned rectangle or a circle.
+
+    Give either both ``x_range_m`` and ``y_range_m`` (rectangle, edges included) or both
+    ``center_xy_m`` and ``radius_m`` (disc, boundary included).
+
+    Parameters
+    ----------
+    soil
+        The soil inside the region.
+    x_range_m, y_range_m
+        Rectangle extent (lo, hi) in world x and y [m].
+    center_xy_m, radius_m
+        Disc centre [m] and radius [m] (> 0).
+    """
+
+    soil: SoilParams
+    x_range_m: tuple[float, float] | None = None
+    y_range_m: tuple[float, float] | None = None
+    center_xy_m: tuple[float, float] | None = None
+    radius_m: float | None = None
+
+    def __post_init__(self) -> None:
+        o = "SoilPatch"
+        if not isinstance(self.soil, SoilParams):
+            raise ConfigError(f"{o}.soil = {self.soil!r} must be a SoilParams")
+        rect = (self.x_range_m is not None, self.y_range_m is not None)
+        disc = (self.center_xy_m is not None, self.radius_m is not None)
+        if any(rect) and any(disc):
+            raise ConfigError(f"{o}: give either x_range_m and y_range_m (rectangle) or "
+                              "center_xy_m and radius_m (circle), not both")
+        if any(rect):
+            if not all(rect):
+                raise ConfigError(f"{o}: a rectangle needs both x_range_m and y_range_m")
+            object.__setattr__(self, "x_range_m", _check_range_pair(o, "x_range_m",
+                                                                    self.x_range_m))
+            object.__setattr__(self, "y_range_m", _check_range_pair(o, "y_range_m",
+                                                                    self.y_range_m))
+        elif any(disc):
+            if not all(disc):
+                raise ConfigError(f"{o}: a circle needs both center_xy_m and radius_m")
+            object.__setattr__(self, "center_xy_m", _check_pair(o, "center_xy_m",
+                                                                self.center_xy_m))
+            object.__setattr__(self, "radius_m",
+                               check_range(o, "radius_m", self.radius_m, 0.0, None, lo_open=True))
+        else:
+            raise ConfigError(f"{o}: needs a region: x_range_m and y_range_m (rectangle) or "
+                              "center_xy_m and radius_m (circle)")
+
+    def contains(self, x_m: float, y_m: float) -> bool:
+        """True if the horizontal position lies in the patch (boundary included)."""
+        if self.x_range_m is not None and self.y_range_m is not None:
+            (xa, xb), (ya, yb) = self.x_range_m, self.y_range_m
+            return bool(xa <= x_m <= xb and ya <= y_m <= yb)
+        cx, cy = self.center_xy_m  # type: ignore[misc]
+        return bool((x_m - cx) ** 2 + (y_m - cy) ** 2 <= self.radius_m ** 2)  # type: ignore[operator]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PatchedTerrain:
+    """A terrain with soil patches: geometry from ``base``, soil from the first matching patch.
+
+    Parameters
+    ----------
+    base
+        Any :class:`Terrain`; height and gradient are delegated to it. Its own ``soil_at`` is
+        used where no patch matches.
+    patches
+        Soil patches, searched in order (earlier patches take precedence where they overlap).
+    """
+
+    base: Terrain
+    patches: tuple[SoilPatch, ...] = ()
+
+    def __post_init__(self) -> None:
+        patches = tuple(self.patches)
+        for i, p in enumerate(patches):
+            if not isinstance(p, SoilPatch):
+                raise ConfigError(f"PatchedTerrain.patches[{i}] = {p!r} must be a SoilPatch")
+        object.__setattr__(self, "patches", patches)
+        for name in ("height", "gradient", "soil_at"):
+            if not callable(getattr(self.base, name, None)):
+                raise ConfigError(f"PatchedTerrain.base = {self.base!r} is not a Terrain "
+                                  f"(no {name} method)")
+
+    def height(self, x_m: Any, y_m: Any) -> Any:
+        return self.base.height(x_m, y_m)
+
+    def gradient(self, x_m: Any, y_m: Any) -> tuple[Any, Any]:
+        return self.base.gradient(x_m, y_m)
+
+    def soil_at(self, x_m: float, y_m: float) -> SoilParams | None:
+        for p in self.patches:
+            if p.contains(x_m, y_m):
+                return p.soil
+        return self.base.soil_at(x_m, y_m)
