@@ -3,6 +3,11 @@
 World frame: x, y horizontal, z up (DESIGN.md §3). A terrain answers, at horizontal positions,
 the surface height, its gradient and the soil found there (``None`` for the default soil of the
 scenario).
+
+- :class:`PlaneTerrain`: a tilted plane (slope angle, downhill direction).
+- :class:`HeightMapTerrain`: heights on a regular grid, bilinear height and its exact gradient,
+  clamped to the edge outside the grid.
+- :class:`PatchedTerrain`: any terrain's geometry with :class:`SoilPatch` regions of other soil.
 """
 
 from __future__ import annotations
@@ -78,6 +83,10 @@ class PlaneTerrain:
 
     def soil_at(self, x_m: float, y_m: float) -> SoilParams | None:
         return None
+
+
+# Types taken by the pure-Python scalar path of HeightMapTerrain (np.ndim costs microseconds).
+_SCALAR = (int, float, np.floating, np.integer)
 
 
 def _check_pair(owner: str, name: str, value: Any) -> tuple[float, float]:
@@ -228,8 +237,31 @@ class HeightMapTerrain:
         iy = np.minimum(np.floor(vc).astype(np.intp), ny - 2)
         return ix, iy, uc - ix, vc - iy, in_u, in_v, finite
 
+    def _scalar_cell(self, x_m: float, y_m: float) -> tuple[Any, ...] | None:
+        """Pure-Python cell lookup for one point (the simulator's hot path); None if not finite."""
+        ny, nx = self._z.shape
+        u = (x_m - self.origin_xy_m[0]) / self.cell_m
+        v = (y_m - self.origin_xy_m[1]) / self.cell_m
+        if not (math.isfinite(u) and math.isfinite(v)):
+            return None
+        in_u = 0.0 <= u <= nx - 1
+        in_v = 0.0 <= v <= ny - 1
+        u = min(max(u, 0.0), nx - 1.0)
+        v = min(max(v, 0.0), ny - 1.0)
+        ix = min(int(u), nx - 2)
+        iy = min(int(v), ny - 2)
+        row0, row1 = self.heights_m[iy], self.heights_m[iy + 1]
+        return (u - ix, v - iy, in_u, in_v, row0[ix], row0[ix + 1], row1[ix], row1[ix + 1])
+
     def height(self, x_m: Any, y_m: Any) -> Any:
         """Bilinear height [m] at horizontal positions (broadcasting); clamped outside the grid."""
+        if isinstance(x_m, _SCALAR) and isinstance(y_m, _SCALAR):
+            c = self._scalar_cell(float(x_m), float(y_m))
+            if c is None:
+                return math.nan
+            fu, fv, _, _, z00, z10, z01, z11 = c
+            return ((1 - fu) * (1 - fv) * z00 + fu * (1 - fv) * z10 + (1 - fu) * fv * z01
+                    + fu * fv * z11)
         ix, iy, fu, fv, _, _, finite = self._locate(x_m, y_m)
         z = self._z
         z00, z10 = z[iy, ix], z[iy, ix + 1]
@@ -242,6 +274,14 @@ class HeightMapTerrain:
 
         Outside the grid the component across the nearest edge is 0 (the surface is clamped).
         """
+        if isinstance(x_m, _SCALAR) and isinstance(y_m, _SCALAR):
+            c = self._scalar_cell(float(x_m), float(y_m))
+            if c is None:
+                return math.nan, math.nan
+            fu, fv, in_u, in_v, z00, z10, z01, z11 = c
+            gx = ((z10 - z00) * (1 - fv) + (z11 - z01) * fv) / self.cell_m if in_u else 0.0
+            gy = ((z01 - z00) * (1 - fu) + (z11 - z10) * fu) / self.cell_m if in_v else 0.0
+            return gx, gy
         ix, iy, fu, fv, in_u, in_v, finite = self._locate(x_m, y_m)
         z = self._z
         z00, z10 = z[iy, ix], z[iy, ix + 1]

@@ -145,3 +145,21 @@ def test_soil_patch_validation() -> None:
         PatchedTerrain(base=PlaneTerrain(slope_rad=0.0), patches=("x",))  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="is not a Terrain"):
         PatchedTerrain(base=3.0, patches=())  # type: ignore[arg-type]
+
+
+def test_scalar_and_array_paths_agree_inside_and_outside() -> None:
+    hm = HeightMapTerrain.from_function(_bumpy, (-1.0, 1.0), (0.0, 1.5), 0.1)
+    rng = np.random.default_rng(9)
+    x = rng.uniform(-2.0, 2.0, 300)
+    y = rng.uniform(-1.0, 2.5, 300)
+    x[:3] = [-1.0, 1.0, 0.3]  # grid edges and a node
+    y[:3] = [0.0, 1.5, 0.7]
+    h_arr = hm.height(x, y)
+    gx_arr, gy_arr = hm.gradient(x, y)
+    for i in range(x.size):
+        np.testing.assert_allclose(hm.height(float(x[i]), float(y[i])), h_arr[i],
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(hm.gradient(x[i], y[i]), (gx_arr[i], gy_arr[i]),
+                                   rtol=0, atol=1e-12)
+    bad = hm.gradient(np.array([np.nan, 0.0]), np.array([0.5, 0.5]))
+    assert math.isnan(bad[0][0]) and math.isfinite(bad[0][1])
