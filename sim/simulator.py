@@ -15,6 +15,9 @@ import numpy as np
 
 from sim.actuators import ActuatorConfig, Actuators
 from sim.attitude import body_axes, gravity_in_body, heading_rate, roll_pitch
+from sim.faults import FaultSchedule
+from sim.loads import static_wheel_loads_checked
+from sim.sensors import Measurement, SensorSuite
 from sim.slip_model import SlipContext, SlipModel, SlipSolution
 from sim.terrain import Terrain
 from sim.truth import TruthSample
@@ -56,12 +59,21 @@ class Simulator:
         Initial pose.
     actuators
         Actuator dynamics.
+    sensors
+        The sensors sampled after every step (``None``: no measurements).
+    faults
+        Faults to inject: stuck wheels, soil changes, sensor dropouts and bias steps.
+
+    After each :meth:`step`, :attr:`truth` holds the new ground truth and :attr:`measurements`
+    the sensor samples of the step (faults applied).
     """
 
     def __init__(self, rover: RoverParams, terrain: Terrain, soil: SoilParams,
                  slip_model: SlipModel, *, dt_s: float = 0.1,
                  initial: InitialPose | None = None,
-                 actuators: ActuatorConfig | None = None) -> None:
+                 actuators: ActuatorConfig | None = None,
+                 sensors: SensorSuite | None = None,
+                 faults: FaultSchedule | None = None) -> None:
         self.rover = rover
         self.terrain = terrain
         self.soil = soil
@@ -69,14 +81,19 @@ class Simulator:
         self.dt_s = check_range("Simulator", "dt_s", dt_s, 0.0, 1.0, lo_open=True)
         self._offsets = rover_wheel_offsets(rover)
         self._actuators = Actuators(rover, actuators)
+        self.sensors = sensors
+        self.faults = faults or FaultSchedule()
+        self.measurements: list[Measurement] = []
         init = initial or InitialPose()
         self.t_s = 0.0
         self._x, self._y, self._yaw = init.x_m, init.y_m, init.yaw_rad
         self._previous: SlipSolution | None = None
         self._twist = (0.0, 0.0, 0.0)
         self._frame_key: tuple[float, float, float] | None = None
+        _, g0 = self._frame()
+        loads0, tipped0 = static_wheel_loads_checked(rover, g0)
         self.truth = self._record(SlipSolution(0.0, 0.0, 0.0), *self._frame(), np.zeros(4),
-                                  np.zeros(4), (0.0, 0.0), np.full(4, np.nan))
+                                  np.zeros(4), (0.0, 0.0), loads0, tipped0)
 
     # --- what a controller or estimator may read (truth) -------------------------------------
 
@@ -106,19 +123,21 @@ class Simulator:
         return self._frame_val
 
     def _soils(self, r: np.ndarray) -> tuple[SoilParams, ...]:
+        override = self.faults.soil_override(self.t_s)
+        if override is not None:
+            return (override,) * 4
         world = np.array([self._x, self._y]) + self._offsets @ r[:2, :2].T
         return tuple(self.terrain.soil_at(float(px), float(py)) or self.soil for px, py in world)
-
-    def _loads(self, g_body: np.ndarray) -> np.ndarray:
-        # Equal sharing of the normal weight component between the wheels.
-        return np.full(4, -g_body[2] * self.rover.mass_kg / 4.0)
 
     def step(self, command: WheelCommand, stuck: np.ndarray | None = None) -> TruthSample:
         """Advance by one step ``dt_s`` under ``command``; returns the new truth sample."""
         dt = self.dt_s
-        steer, omega = self._actuators.update(command, dt, stuck)
+        stuck_now = self.faults.stuck_mask(self.t_s)
+        if stuck is not None:
+            stuck_now = stuck_now | np.asarray(stuck, bool)
+        steer, omega = self._actuators.update(command, dt, stuck_now)
         r, g_body = self._frame()
-        loads = self._loads(g_body)
+        loads, tipped = static_wheel_loads_checked(self.rover, g_body)
         ctx = SlipContext(self.rover, steer, omega, g_body, loads, self._soils(r), dt,
                           self._previous)
         sol = self.slip_model.solve(ctx)
@@ -138,11 +157,14 @@ class Simulator:
         accel = ((vx - pvx) / dt - w * vy, (vy - pvy) / dt + w * vx)
         self._twist = (vx, vy, w)
         r_new, g_new = self._frame()
-        self.truth = self._record(sol, r_new, g_new, steer, omega, accel, loads)
+        self.truth = self._record(sol, r_new, g_new, steer, omega, accel, loads, tipped)
+        if self.sensors is not None:
+            self.measurements = self.faults.filter(self.sensors.sample(self.truth))
         return self.truth
 
     def _record(self, sol: SlipSolution, r: np.ndarray, g_body: np.ndarray, steer: np.ndarray,
-                omega: np.ndarray, accel: tuple[float, float], loads: np.ndarray) -> TruthSample:
+                omega: np.ndarray, accel: tuple[float, float], loads: np.ndarray,
+                tipped: bool) -> TruthSample:
         s, beta, beta0 = wheel_slips(sol.vx_mps, sol.vy_mps, sol.yaw_rate_radps, steer, omega,
                                      self._offsets, self.rover.wheel.shearing_radius_m)
         roll, pitch = roll_pitch(r)
@@ -155,7 +177,8 @@ class Simulator:
             slip_ratio=np.asarray(s, float), slip_angle_rad=np.asarray(beta, float),
             vehicle_slip_angle_rad=float(beta0), load_N=loads,
             drawbar_pull_N=sol.drawbar_pull_N, lateral_force_N=sol.lateral_force_N,
-            torque_Nm=sol.torque_Nm, sinkage_m=sol.sinkage_m, traction_lost=sol.traction_lost)
+            torque_Nm=sol.torque_Nm, sinkage_m=sol.sinkage_m, traction_lost=sol.traction_lost,
+            tipped=tipped)
 
 
 def slope_of(g_body: np.ndarray) -> float:

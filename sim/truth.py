@@ -37,6 +37,8 @@ class TruthSample:
         Wheel–soil quantities (NaN where the slip model does not compute them).
     traction_lost
         True if the slip model found no force equilibrium this step.
+    tipped
+        True if the static loads found fewer than three wheels able to carry the rover.
     """
 
     t_s: float
@@ -63,3 +65,4 @@ class TruthSample:
     torque_Nm: np.ndarray
     sinkage_m: np.ndarray
     traction_lost: bool = False
+    tipped: bool = False

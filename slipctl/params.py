@@ -207,8 +207,14 @@ class SoilParams:
         n1 = 1.16 the 5-cm test-bed wheel of [I] sinks so deep (flat-ground slip ≈ 0.24) that
         no quasi-static equilibrium exists on 10° once the law steers uphill; n1 = 0.3 gives a
         flat-ground equilibrium slip ≈ 0.17.
+
+        [D] gives no lateral shear data; the lateral modulus K_y = 6 mm (about half of K) is
+        chosen so that the simulator's no-control drift matches [I Table II] at 5° and 10°
+        (≈ 4–5 % and ≈ 9–10 % RMS of the 1.07 m path).
         """
-        return cls.ding_simulant(n0=0.81, n1=0.3, shear_modulus_m=0.011)
+        return cls(k_c=15.6e3, k_phi=2407.4e3, sinkage_exponent=1.10, cohesion_Pa=251.0,
+                   friction_angle_rad=math.radians(31.9), n0=0.81, n1=0.3,
+                   shear_modulus_m=0.011, lateral_shear_modulus_m=0.006)
 
     @classmethod
     def ding_simulant_wh2(cls) -> SoilParams:
