@@ -94,6 +94,14 @@ class Measurement:
         object.__setattr__(self, "std", s)
         object.__setattr__(self, "t_s", float(self.t_s))
 
+    def __eq__(self, other: object) -> bool:
+        # The generated __eq__ would compare arrays with ==, whose truth value is ambiguous.
+        if not isinstance(other, Measurement):
+            return NotImplemented
+        return (self.sensor == other.sensor and self.t_s == other.t_s
+                and np.array_equal(self.value, other.value, equal_nan=True)
+                and np.array_equal(self.std, other.std, equal_nan=True))
+
 
 def _trusted_measurement(sensor: str, t_s: float, value: np.ndarray,
                          std: np.ndarray) -> Measurement:

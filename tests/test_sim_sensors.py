@@ -11,6 +11,7 @@ import pytest
 from sim.attitude import body_axes, gravity_in_body, roll_pitch
 from sim.sensors import (
     SENSOR_NAMES,
+    GyroSensor,
     ImuConfig,
     Measurement,
     MotorTorqueConfig,
@@ -198,22 +199,17 @@ def test_gyro_constant_bias_and_rates_from_attitude_change() -> None:
         np.testing.assert_allclose(m.value, [0.11, -0.22, 0.53], rtol=0, atol=1e-12)
 
 
-def imu_only(imu: ImuConfig) -> SensorSuiteConfig:
-    return SensorSuiteConfig(imu=imu, wheel_encoders=WheelEncoderConfig(enabled=False),
-                             steering_encoders=SteeringEncoderConfig(enabled=False),
-                             motor_torque=MotorTorqueConfig(enabled=False))
-
-
 def test_gyro_turn_on_bias_and_random_walk_statistics() -> None:
     sigma_on, sigma_w, t_end = 0.002, 0.001, 4.0
     imu = dataclasses.replace(QUIET_IMU, gyro_bias_turn_on_std_radps=sigma_on)
     imu_w = dataclasses.replace(QUIET_IMU, gyro_bias_walk_radps_per_sqrt_s=sigma_w)
     first, walked = [], []
     for seed in range(300):
-        ms = run(imu_only(imu), seed, 0.0)
-        first.append(values(ms, "gyro")[0])
-        ms = run(imu_only(imu_w), seed, t_end, dt=t_end)
-        walked.append(values(ms, "gyro")[-1])
+        gyro = GyroSensor(imu, np.random.default_rng(seed))
+        first.append(gyro.sample(truth(0.0))[0].value)
+        gyro = GyroSensor(imu_w, np.random.default_rng(seed))
+        gyro.sample(truth(0.0))
+        walked.append(gyro.sample(truth(t_end))[-1].value)
     first_a, walked_a = np.ravel(first), np.ravel(walked)
     n = first_a.size
     np.testing.assert_allclose(first_a.std(), sigma_on, rtol=5 / math.sqrt(2 * n))
@@ -287,9 +283,12 @@ def test_plugged_in_sensor() -> None:
         suite.add(object())  # type: ignore[arg-type]
 
 
-def test_measurement_is_read_only() -> None:
+def test_measurement_is_read_only_and_compares_by_value() -> None:
     m = Measurement("gyro", 0.0, [1.0, 2.0, 3.0], 0.1)
     assert m.std.shape == (3,)
+    assert m == Measurement("gyro", 0.0, np.array([1.0, 2.0, 3.0]), [0.1, 0.1, 0.1])
+    assert m != Measurement("gyro", 0.0, [1.0, 2.0, 3.5], 0.1)
+    assert m != Measurement("accel", 0.0, [1.0, 2.0, 3.0], 0.1)
     with pytest.raises(ValueError, match="read-only"):
         m.value[0] = 5.0
 
