@@ -21,11 +21,11 @@ stream does not depend on how samples are grouped into steps or on ``dropout_pro
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from scipy.special import ndtri
 
 from sim.truth import TruthSample
 from slipctl._validate import check_int, check_range
@@ -52,6 +52,15 @@ _T_EPS_S = 1e-9
 def _wrap(a: Any) -> Any:
     """Angle(s) wrapped to [−π, π)."""
     return (np.asarray(a, float) + math.pi) % (2 * math.pi) - math.pi
+
+
+def _normal_quantile(p: float) -> float:
+    """Φ⁻¹(p) of the standard normal, with Φ⁻¹(0) = −inf and Φ⁻¹(1) = +inf."""
+    if p <= 0.0:
+        return -math.inf
+    if p >= 1.0:
+        return math.inf
+    return statistics.NormalDist().inv_cdf(p)
 
 
 def _wrap_scalar(a: float) -> float:
@@ -463,7 +472,7 @@ class _PeriodicSensor:
         self._bias = np.broadcast_to(np.asarray(bias, float), (n,)).copy()
         self._walk = np.broadcast_to(np.asarray(bias_walk, float), (n,)) * math.sqrt(self._dt)
         self._has_walk = bool(np.any(self._walk > 0.0))
-        self._z_drop = float(ndtri(dropout_prob))  # −inf for p = 0, +inf for p = 1
+        self._z_drop = _normal_quantile(dropout_prob)  # z < this happens with probability p
 
     @property
     def name(self) -> str:

@@ -200,7 +200,8 @@ class HeightMapTerrain:
             z = np.broadcast_to(z, xg.shape)
         except (TypeError, ValueError):
             z = np.vectorize(lambda a, b: float(f(a, b)))(xg, yg)
-        return cls(origin_xy_m=(x0, y0), cell_m=cell, heights_m=z)
+        rows = tuple(tuple(row) for row in np.asarray(z, float).tolist())
+        return cls(origin_xy_m=(x0, y0), cell_m=cell, heights_m=rows)
 
     @classmethod
     def from_plane(cls, slope_rad: float, downhill_rad: float,
