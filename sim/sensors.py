@@ -7,9 +7,8 @@ drawn once, and a random walk) and random dropout, all from its config and from 
 Timing. Sample k of a sensor is due at t_k = k / rate_hz. :meth:`SensorSuite.sample` is called
 once per simulator step with the truth at the end of the step; each sensor emits every sample due
 since the previous call, with its own timestamp t_k ≤ truth.t_s. The truth is held constant over
-the step (samples at t_k inside the step see the state at its end); the finite-difference gyro
-roll/pitch rates are likewise constant over a step. With steps no longer than the sensor period
-this is exact up to that hold.
+the step (samples at t_k inside the step see the state at its end); the gyro's x/y rates, from
+the attitude change between calls, are likewise constant over a step.
 
 Randomness. The suite spawns one child generator per built-in sensor (in a fixed order, whether
 or not the sensor is enabled), so enabling one sensor or changing its rate does not change the
@@ -61,11 +60,6 @@ def _normal_quantile(p: float) -> float:
     if p >= 1.0:
         return math.inf
     return statistics.NormalDist().inv_cdf(p)
-
-
-def _wrap_scalar(a: float) -> float:
-    """An angle wrapped to [−π, π)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 # ---------------------------------------------------------------------------------------------
@@ -512,13 +506,46 @@ class _PeriodicSensor:
                 for i in range(k) if keep[i]]
 
 
+def attitude_matrix(yaw_rad: float, roll_rad: float, pitch_rad: float) -> np.ndarray:
+    """Body → world rotation from yaw, roll and pitch as :mod:`sim.attitude` defines them.
+
+    ``sim.attitude.roll_pitch`` reads roll = atan2(r21, r22) and pitch = atan2(r20, …), and the
+    yaw is the heading of the body x axis: that is the z-y-x convention
+    R = R_z(yaw) · R_y(−pitch) · R_x(roll) (minus, because pitch is positive nose-up).
+    """
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    # R_y(−pitch) = [[cp, 0, −sp], [0, 1, 0], [sp, 0, cp]]
+    return np.array([
+        [cy * cp, -sy * cr - cy * sp * sr, sy * sr - cy * sp * cr],
+        [sy * cp, cy * cr - sy * sp * sr, -cy * sr - sy * sp * cr],
+        [sp, cp * sr, cp * cr],
+    ])
+
+
+def _rotation_vector(r: np.ndarray) -> np.ndarray:
+    """Axis·angle of a rotation matrix (the matrix logarithm), for angles below π."""
+    vee = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    s = float(np.linalg.norm(vee))  # sin(angle)
+    c = 0.5 * (float(np.trace(r)) - 1.0)  # cos(angle)
+    angle = math.atan2(s, c)
+    # angle / sin(angle) → 1 as the angle → 0 (series to keep small steps exact).
+    scale = angle / s if s > 1e-8 else 1.0 + angle * angle / 6.0
+    return vee * scale
+
+
 class GyroSensor(_PeriodicSensor):
     """3-axis gyro: body angular rates (ω_x, ω_y, ω_z) [rad/s].
 
-    On the quasi-static plane the body rotates about its x axis at the roll rate and about its
-    y axis at minus the pitch rate (pitch is positive nose-up, and a positive rotation about
-    body y, which points left, lowers the nose); both come from the change of roll and pitch
-    between successive calls (0 on the first). ω_z is the truth yaw rate about the normal.
+    ω_z is the truth yaw rate about the surface normal (``TruthSample.yaw_rate_radps``). ω_x and
+    ω_y come from the change of attitude between successive calls: the rotation
+    R_prev^T · R_now of the attitude matrices (:func:`attitude_matrix` of yaw, roll, pitch),
+    divided by the time between the calls (0 on the first call). On a plane this gives
+    ω_x = ω_y = 0 for any turn about the normal, even though roll and pitch then trade with the
+    heading; for a pure roll change ω_x is the roll rate, for a pure pitch change ω_y is minus
+    the pitch rate (pitch is positive nose-up; a positive rotation about body y, which points
+    left, lowers the nose). On a height map the normal's change as the rover moves shows up here.
     """
 
     def __init__(self, config: ImuConfig, rng: np.random.Generator) -> None:
@@ -526,23 +553,25 @@ class GyroSensor(_PeriodicSensor):
         super().__init__(GYRO, config.rate_hz, config.dropout_prob, rng,
                          config.gyro_noise_std_radps, np.asarray(config.gyro_bias_radps) + turn_on,
                          config.gyro_bias_walk_radps_per_sqrt_s, 3)
-        self._prev: tuple[float, float, float] | None = None
+        self._prev: tuple[float, np.ndarray] | None = None
 
     def _truth_values(self, truth: TruthSample, times: np.ndarray) -> np.ndarray:
         rates = np.array([0.0, 0.0, truth.yaw_rate_radps])
         if self._prev is not None:
-            t0, roll0, pitch0 = self._prev
+            t0, r0 = self._prev
             dt = truth.t_s - t0
             if dt > 0.0:
-                rates[0] = _wrap_scalar(truth.roll_rad - roll0) / dt
-                rates[1] = -_wrap_scalar(truth.pitch_rad - pitch0) / dt
+                r1 = attitude_matrix(truth.yaw_rad, truth.roll_rad, truth.pitch_rad)
+                w = _rotation_vector(r0.T @ r1) / dt
+                rates[0], rates[1] = w[0], w[1]
         return rates
 
     def sample(self, truth: TruthSample) -> list[Measurement]:
         out = super().sample(truth)
         # Remember the attitude at every call (not only at sample times) for the rate estimate.
         if math.isfinite(truth.t_s):
-            self._prev = (truth.t_s, truth.roll_rad, truth.pitch_rad)
+            self._prev = (truth.t_s,
+                          attitude_matrix(truth.yaw_rad, truth.roll_rad, truth.pitch_rad))
         return out
 
 
@@ -711,6 +740,6 @@ __all__ = [
     "Measurement", "Sensor", "SampleClock", "SENSOR_NAMES", "SENSOR_DIMS",
     "ImuConfig", "WheelEncoderConfig", "SteeringEncoderConfig", "MotorTorqueConfig",
     "PoseFixConfig", "SensorSuiteConfig",
-    "GyroSensor", "AccelSensor", "WheelEncoderSensor", "SteeringEncoderSensor",
+    "attitude_matrix", "GyroSensor", "AccelSensor", "WheelEncoderSensor", "SteeringEncoderSensor",
     "MotorTorqueSensor", "PoseFixSensor", "SensorSuite",
 ]

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from sim.attitude import body_axes, gravity_in_body, roll_pitch
 from sim.sensors import (
@@ -21,6 +22,8 @@ from sim.sensors import (
     SensorSuiteConfig,
     SteeringEncoderConfig,
     WheelEncoderConfig,
+    _rotation_vector,
+    attitude_matrix,
 )
 from sim.terrain import PlaneTerrain
 from sim.truth import TruthSample
@@ -190,13 +193,54 @@ def test_gyro_constant_bias_and_rates_from_attitude_change() -> None:
     suite = SensorSuite(SensorSuiteConfig(imu=imu), np.random.default_rng(0))
     m0 = [m for m in suite.sample(truth(0.0)) if m.sensor == "gyro"]
     np.testing.assert_allclose(m0[0].value, [0.01, -0.02, 0.03], rtol=0, atol=1e-15)
-    # Roll +0.01 rad and pitch +0.02 rad (nose up) over 0.1 s, yaw rate 0.5 rad/s:
-    # ω = (+0.1, −0.2, 0.5) rad/s (a nose-up pitch is a negative rotation about body y).
-    m1 = [m for m in suite.sample(truth(0.1, roll_rad=0.01, pitch_rad=0.02, yaw_rate_radps=0.5))
+    # Roll +0.01 rad over 0.1 s at yaw rate 0.5 rad/s: ω = (+0.1, 0, 0.5) rad/s + bias.
+    m1 = [m for m in suite.sample(truth(0.1, roll_rad=0.01, yaw_rate_radps=0.5))
           if m.sensor == "gyro"]
     assert len(m1) == 10
     for m in m1:
-        np.testing.assert_allclose(m.value, [0.11, -0.22, 0.53], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(m.value, [0.11, -0.02, 0.53], rtol=0, atol=1e-12)
+    # Then pitch +0.02 rad (nose up) over 0.1 s at zero roll: a nose-up pitch is a negative
+    # rotation about body y, ω_y = −0.2 rad/s.
+    suite.sample(truth(0.2))
+    m2 = [m for m in suite.sample(truth(0.3, pitch_rad=0.02)) if m.sensor == "gyro"]
+    np.testing.assert_allclose(m2[-1].value, [0.01, -0.22, 0.03], rtol=0, atol=1e-12)
+
+
+def test_gyro_turning_on_a_plane_has_no_roll_pitch_rate() -> None:
+    # Turning about the normal of a 15° plane changes roll and pitch (they trade with the
+    # heading), but the body rotates about its z axis only: ω_x = ω_y = 0.
+    plane = PlaneTerrain(slope_rad=math.radians(15.0), downhill_rad=-math.pi / 2)
+    grad = plane.gradient(0.0, 0.0)
+    suite = SensorSuite(SensorSuiteConfig(imu=QUIET_IMU), np.random.default_rng(0))
+    rolls = []
+    for k in range(6):
+        yaw = 0.3 * k
+        roll, pitch = roll_pitch(body_axes(yaw, *grad))
+        rolls.append(roll)
+        ms = suite.sample(truth(0.1 * k, yaw_rad=yaw, roll_rad=roll, pitch_rad=pitch,
+                                yaw_rate_radps=0.7))
+        for m in (m for m in ms if m.sensor == "gyro"):
+            np.testing.assert_allclose(m.value, [0.0, 0.0, 0.7], rtol=0, atol=1e-12)
+    assert np.ptp(rolls) > 0.05  # roll did change by several degrees
+
+
+def test_attitude_matrix_inverts_roll_pitch() -> None:
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        yaw = rng.uniform(-math.pi, math.pi)
+        r = body_axes(yaw, *rng.uniform(-0.8, 0.8, 2))
+        np.testing.assert_allclose(attitude_matrix(yaw, *roll_pitch(r)), r, rtol=0, atol=1e-12)
+
+
+def test_rotation_vector_matches_scipy() -> None:
+    rng = np.random.default_rng(5)
+    axes = rng.normal(size=(100, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    vecs = axes * np.concatenate([10.0 ** rng.uniform(-9, -3, 30), rng.uniform(1e-3, 3.1, 70)])[
+        :, None]  # angles below π, including tiny ones (series branch)
+    for v in vecs:
+        r = Rotation.from_rotvec(v).as_matrix()
+        np.testing.assert_allclose(_rotation_vector(r), v, rtol=1e-9, atol=1e-12)
 
 
 def test_gyro_turn_on_bias_and_random_walk_statistics() -> None:
