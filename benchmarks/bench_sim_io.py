@@ -17,10 +17,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from sim.loads import static_wheel_loads_checked
 from sim.sensors import SensorSuite, SensorSuiteConfig
 from sim.terrain import HeightMapTerrain, PlaneTerrain
 from sim.truth import TruthSample
+from slipctl.loads import static_wheel_loads_checked
 from slipctl.params import RoverParams
 
 

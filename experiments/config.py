@@ -28,6 +28,14 @@ from typing import Any
 
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import EquilibriumConfig
+from sim.sensors import (
+    ImuConfig,
+    MotorTorqueConfig,
+    PoseFixConfig,
+    SensorSuiteConfig,
+    SteeringEncoderConfig,
+    WheelEncoderConfig,
+)
 from sim.slip_model import ScriptedSlipConfig
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
@@ -73,6 +81,10 @@ SOIL = ParamTable(SoilParams, presets={
     "ding_simulant_testbed": SoilParams.ding_simulant_testbed,
 })
 GAINS = ParamTable(PaperGains, presets={"table1": PaperGains.table1})
+SENSORS = ParamTable(SensorSuiteConfig, nested={
+    "imu": ParamTable(ImuConfig), "wheel_encoders": ParamTable(WheelEncoderConfig),
+    "steering_encoders": ParamTable(SteeringEncoderConfig),
+    "motor_torque": ParamTable(MotorTorqueConfig), "pose_fix": ParamTable(PoseFixConfig)})
 
 SCHEMA: dict[str, Any] = {
     "name": Leaf((str,), doc="a label for the run"),
@@ -93,9 +105,17 @@ SCHEMA: dict[str, Any] = {
     "rover": ROVER,
     "soil": SOIL,
     "terrain": {
-        "kind": Leaf((str,), choices=("plane",)),
+        "kind": Leaf((str,), choices=("plane", "heightmap")),
         "slope_deg": Leaf(FLOAT, lo=0.0, hi=60.0),
         "downhill_deg": Leaf(FLOAT, lo=-360.0, hi=360.0),
+        "heightmap_file": Leaf((str,), doc=".npy or .csv grid of heights [m], rows along y"),
+        "origin_xy_m": Leaf((list,), doc="world position of the file's grid node [0][0]"),
+        "cell_m": Leaf(FLOAT, lo=0.0, lo_open=True, doc="height-map grid spacing [m]"),
+        "extent_m": Leaf((list,), doc="[x_min, x_max, y_min, y_max] of a generated height map"),
+        "undulation_m": Leaf(FLOAT, lo=0.0, doc="std of random smooth bumps on the slope [m]"),
+        "undulation_wavelength_m": Leaf(FLOAT, lo=0.0, lo_open=True),
+        "patches": Leaf((list,), doc="soil patches: [{x_range_m, y_range_m | center_xy_m, "
+                                     "radius_m, soil = {preset, fields}}]"),
     },
     "path": {
         "kind": Leaf((str,), choices=("straight", "arc", "polyline")),
@@ -112,6 +132,14 @@ SCHEMA: dict[str, Any] = {
         "gains": GAINS,
     },
     "estimator": {"kind": Leaf((str,), choices=("truth",))},
+    "sensors": {"enabled": Leaf((bool,), doc="sample the sensors and store the measurements"),
+                "config": SENSORS},
+    "faults": {
+        "dropouts": Leaf((list,), doc="[{sensor, t_start_s, t_end_s}]"),
+        "bias_steps": Leaf((list,), doc="[{sensor, t_s, bias = [..]}]"),
+        "stuck_wheels": Leaf((list,), doc="[{wheel (1-4), t_start_s, t_end_s}]"),
+        "soil_changes": Leaf((list,), doc="[{t_s, soil = {preset, fields}}]"),
+    },
 }
 
 DEFAULTS: dict[str, Any] = {
@@ -124,12 +152,16 @@ DEFAULTS: dict[str, Any] = {
             "initial": {"lateral_std_m": 0.003, "yaw_std_deg": 1.0}},
     "rover": {"preset": "ishigami_testbed"},
     "soil": {"preset": "ding_simulant_testbed"},
-    "terrain": {"kind": "plane", "slope_deg": 10.0, "downhill_deg": -90.0},
+    "terrain": {"kind": "plane", "slope_deg": 10.0, "downhill_deg": -90.0, "cell_m": 0.05,
+                "extent_m": [-1.0, 4.0, -2.5, 2.5], "undulation_m": 0.0,
+                "undulation_wavelength_m": 0.6, "patches": []},
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
                    "gains": {"preset": "table1"}},
     "estimator": {"kind": "truth"},
+    "sensors": {"enabled": False, "config": {}},
+    "faults": {"dropouts": [], "bias_steps": [], "stuck_wheels": [], "soil_changes": []},
 }
 
 
@@ -332,6 +364,36 @@ def load_runs(path: str | Path, overrides: Iterable[str] = ()) -> list[RunSpec]:
 # --- building parameter objects ----------------------------------------------------------
 
 
+def build_items(cls: type, items: Any, key: str,
+                convert: Callable[[str, Any], Any] | None = None) -> tuple[Any, ...]:
+    """Build a tuple of ``cls`` from a list of tables, rejecting unknown keys by name.
+
+    ``convert(field, value)`` may turn a table value into the field's type (e.g. a soil table
+    into :class:`SoilParams`).
+    """
+    if not isinstance(items, list):
+        raise ConfigError(f"'{key}' must be a list of tables")
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    out = []
+    for i, item in enumerate(items):
+        where = f"{key}[{i}]"
+        if not isinstance(item, Mapping):
+            raise ConfigError(f"'{where}' must be a table, got {item!r}")
+        for k in item:
+            if k not in names:
+                raise ConfigError(f"unknown key '{where}.{k}'{_suggest(k, names)}; known: "
+                                  f"{', '.join(names)}")
+        kwargs = {k: (convert(k, v) if convert else v) for k, v in item.items()}
+        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
+        try:
+            out.append(cls(**kwargs))
+        except ConfigError as exc:
+            raise ConfigError(f"'{where}': {exc}") from None
+        except TypeError as exc:
+            raise ConfigError(f"'{where}': {exc}") from None
+    return tuple(out)
+
+
 def build_params(table: ParamTable, data: Mapping[str, Any], key: str, base: Any = None) -> Any:
     """Build the dataclass of ``table`` from ``data`` (preset + field overrides).
 
@@ -356,7 +418,7 @@ def build_params(table: ParamTable, data: Mapping[str, Any], key: str, base: Any
                 raise ConfigError(f"'{key}.{k}' = {v!r} must be a number (degrees)")
             kwargs[k[:-4] + "_rad"] = math.radians(v)
         else:
-            kwargs[k] = v
+            kwargs[k] = tuple(v) if isinstance(v, list) else v
     try:
         if base is not None:
             return dataclasses.replace(base, **kwargs)

@@ -8,12 +8,14 @@ from typing import Any
 
 import numpy as np
 
-from experiments.config import GAINS, ROVER, SOIL, ParamTable, build_params
+from experiments.config import GAINS, ROVER, SENSORS, SOIL, ParamTable, build_items, build_params
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import EquilibriumConfig, ForceBalanceSlipModel, exact_forces
+from sim.faults import BiasStep, DropoutWindow, FaultSchedule, SoilChange, StuckWheel
+from sim.sensors import SensorSuite
 from sim.simulator import InitialPose, Simulator
 from sim.slip_model import ScriptedSlipConfig, ScriptedSlipModel, SlipModel
-from sim.terrain import PlaneTerrain, Terrain
+from sim.terrain import HeightMapTerrain, PatchedTerrain, PlaneTerrain, SoilPatch, Terrain
 from slipctl.controllers import Controller, NoControl, SlipCompensationController
 from slipctl.errors import ConfigError
 from slipctl.params import RoverParams, SoilParams
@@ -33,17 +35,70 @@ class Scenario:
 
     def rngs(self) -> dict[str, np.random.Generator]:
         """Independent generators for each random part of the run, from the run's seed."""
-        names = ("initial", "slip", "sensors", "estimator")
+        names = ("initial", "slip", "sensors", "estimator", "terrain")
         seqs = np.random.SeedSequence(self.seed).spawn(len(names))
         return {n: np.random.default_rng(s) for n, s in zip(names, seqs, strict=True)}
 
 
-def build_terrain(cfg: dict[str, Any]) -> Terrain:
+def _soil_table(key: str, default_soil: SoilParams) -> Any:
+    """Converter of ``soil`` tables in lists: a preset and/or fields over the run's soil."""
+    def convert(field: str, value: Any) -> Any:
+        if field == "soil":
+            if not isinstance(value, dict):
+                raise ConfigError(f"'{key}.soil' must be a table (preset and/or fields)")
+            return build_params(SOIL, value, f"{key}.soil", base=default_soil)
+        return value
+    return convert
+
+
+def _load_grid(path: str) -> np.ndarray:
+    try:
+        if path.endswith(".npy"):
+            return np.load(path)
+        return np.loadtxt(path, delimiter=",")
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"'terrain.heightmap_file' = {path!r} cannot be read: {exc}") from None
+
+
+def build_terrain(cfg: dict[str, Any], rng: np.random.Generator | None = None) -> Terrain:
+    """The terrain of a run: a plane, or a height map (from a file, or the plane with random
+    smooth undulations drawn from ``rng``), with soil patches."""
     t = cfg["terrain"]
+    slope, downhill = math.radians(t["slope_deg"]), math.radians(t["downhill_deg"])
+    base: Terrain
     if t["kind"] == "plane":
-        return PlaneTerrain(slope_rad=math.radians(t["slope_deg"]),
-                            downhill_rad=math.radians(t["downhill_deg"]))
-    raise ConfigError(f"'terrain.kind' = {t['kind']!r} is not supported")
+        base = PlaneTerrain(slope_rad=slope, downhill_rad=downhill)
+    elif t.get("heightmap_file"):
+        origin = t.get("origin_xy_m", [0.0, 0.0])
+        base = HeightMapTerrain(origin_xy_m=tuple(origin), cell_m=t["cell_m"],
+                                heights_m=_load_grid(t["heightmap_file"]))
+    else:
+        ext = t["extent_m"]
+        if not (isinstance(ext, list) and len(ext) == 4):
+            raise ConfigError(f"'terrain.extent_m' = {ext!r} must be [x_min, x_max, y_min, y_max]")
+        plane = HeightMapTerrain.from_plane(slope, downhill, tuple(ext), t["cell_m"])
+        amp, lam = t["undulation_m"], t["undulation_wavelength_m"]
+        if amp > 0:
+            rng = rng or np.random.default_rng(int(cfg["seed"]))
+            z = np.asarray(plane.heights_m) + amp * _smooth_field(
+                np.asarray(plane.heights_m).shape, lam / t["cell_m"], rng)
+            plane = HeightMapTerrain(origin_xy_m=plane.origin_xy_m, cell_m=plane.cell_m,
+                                     heights_m=z)
+        base = plane
+    soil = build_params(SOIL, cfg["soil"], "soil")
+    patches = build_items(SoilPatch, t["patches"], "terrain.patches",
+                          _soil_table("terrain.patches", soil))
+    return PatchedTerrain(base=base, patches=patches) if patches else base
+
+
+def _smooth_field(shape: tuple[int, ...], length_cells: float,
+                  rng: np.random.Generator) -> np.ndarray:
+    """A zero-mean, unit-std random field with a Gaussian correlation of ``length_cells``."""
+    from scipy.ndimage import gaussian_filter
+
+    field = gaussian_filter(rng.standard_normal(shape), sigma=max(length_cells / 2.0, 0.5),
+                            mode="wrap")
+    return (field - field.mean()) / (field.std() or 1.0)
 
 
 def build_path(cfg: dict[str, Any]) -> Path:
@@ -63,7 +118,19 @@ def build_path(cfg: dict[str, Any]) -> Path:
 def build_scenario(cfg: dict[str, Any]) -> Scenario:
     rover = build_params(ROVER, cfg["rover"], "rover")
     soil = build_params(SOIL, cfg["soil"], "soil")
-    return Scenario(cfg, rover, soil, build_terrain(cfg), build_path(cfg), int(cfg["seed"]))
+    seed = int(cfg["seed"])
+    terrain_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(5)[4])
+    return Scenario(cfg, rover, soil, build_terrain(cfg, terrain_rng), build_path(cfg), seed)
+
+
+def build_faults(cfg: dict[str, Any], soil: SoilParams) -> FaultSchedule:
+    f = cfg["faults"]
+    return FaultSchedule(
+        dropouts=build_items(DropoutWindow, f["dropouts"], "faults.dropouts"),
+        bias_steps=build_items(BiasStep, f["bias_steps"], "faults.bias_steps"),
+        stuck_wheels=build_items(StuckWheel, f["stuck_wheels"], "faults.stuck_wheels"),
+        soil_changes=build_items(SoilChange, f["soil_changes"], "faults.soil_changes",
+                                 _soil_table("faults.soil_changes", soil)))
 
 
 def build_controller(sc: Scenario) -> Controller:
@@ -98,5 +165,10 @@ def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simul
                        y_m=start.y_m + lateral * math.cos(start.theta_d_rad),
                        yaw_rad=start.theta_d_rad + yaw_err)
     actuators = build_params(ParamTable(ActuatorConfig), s["actuators"], "sim.actuators")
+    sensors = None
+    if sc.config["sensors"]["enabled"]:
+        conf = build_params(SENSORS, sc.config["sensors"]["config"], "sensors.config")
+        sensors = SensorSuite(conf, rngs["sensors"])
     return Simulator(sc.rover, sc.terrain, sc.soil, build_slip_model(sc, rngs["slip"]),
-                     dt_s=s["dt_s"], initial=pose, actuators=actuators)
+                     dt_s=s["dt_s"], initial=pose, actuators=actuators, sensors=sensors,
+                     faults=build_faults(sc.config, sc.soil))

@@ -67,12 +67,16 @@ class EquilibriumConfig:
     fd_step_mps
         Forward-difference step of the velocity components [m/s] (the yaw rate uses it divided
         by the half wheelbase).
+    stuck_regularisation
+        Weight of the pull toward rest when no equilibrium exists: the twist minimises
+        |R|² + (w · m g · |v| / v_ref)² with w this value and v_ref = r_s · max|ω|.
     """
 
     tol_rel: float = 1e-6
     traction_lost_rel: float = 1e-3
     max_iter: int = 30
     fd_step_mps: float = 1e-7
+    stuck_regularisation: float = 1e-3
 
     def __post_init__(self) -> None:
         o = "EquilibriumConfig"
@@ -80,6 +84,7 @@ class EquilibriumConfig:
         check_range(o, "traction_lost_rel", self.traction_lost_rel, self.tol_rel, 1.0)
         check_int(o, "max_iter", self.max_iter, 1, 1000)
         check_range(o, "fd_step_mps", self.fd_step_mps, 0.0, 1e-3, lo_open=True)
+        check_range(o, "stuck_regularisation", self.stuck_regularisation, 0.0, 1.0, lo_open=True)
 
 
 class ForceBalanceSlipModel:
@@ -147,16 +152,57 @@ class ForceBalanceSlipModel:
             return SlipSolution(0.0, 0.0, 0.0, zero, zero, zero, zero.copy(), False, 0.0, 0)
         prev = ctx.previous
         warm = prev is not None and not prev.traction_lost
-        x = (np.array([prev.vx_mps, prev.vy_mps, prev.yaw_rate_radps]) if warm
-             else self._initial_twist(ctx))
+        x0 = (np.array([prev.vx_mps, prev.vy_mps, prev.yaw_rate_radps]) if warm
+              else self._initial_twist(ctx))
+        weight = ctx.rover.mass_kg * ctx.rover.gravity_mps2
+        x, norm, f_x, it, jac = self._levenberg_marquardt(ctx, x0, self._jac if warm else None,
+                                                          0.0)
+        lost = norm > cfg.traction_lost_rel * weight
+        if lost:
+            # No equilibrium: the residual is flat where the wheels' forces saturate, so a plain
+            # least-squares twist is ill-determined. Take the least-squares twist closest to
+            # rest (a small Tikhonov term, started from rest): a rover whose wheels cannot
+            # balance the load stays stuck unless gravity drags it along.
+            x, _, f_x, it2, _ = self._levenberg_marquardt(ctx, np.zeros(3), None,
+                                                          cfg.stuck_regularisation)
+            res, _ = self._single(ctx, x)
+            norm = float(np.linalg.norm(res))
+            it += it2
+        self._jac = None if lost else jac
+        self._theta1 = None if lost else np.asarray(f_x.theta1_rad).copy()
+        return SlipSolution(float(x[0]), float(x[1]), float(x[2]),
+                            drawbar_pull_N=np.asarray(f_x.drawbar_pull_N, float).copy(),
+                            lateral_force_N=np.asarray(f_x.lateral_N, float).copy(),
+                            torque_Nm=np.asarray(f_x.torque_Nm, float).copy(),
+                            sinkage_m=np.asarray(f_x.sinkage_m, float).copy(),
+                            traction_lost=bool(lost), residual=norm, iterations=it)
+
+    def _levenberg_marquardt(self, ctx: SlipContext, x: np.ndarray, jac: np.ndarray | None,
+                             reg: float) -> tuple[np.ndarray, float, WheelForces, int,
+                                                  np.ndarray | None]:
+        """Minimise |R(x)|² + |reg·m g·x/v_ref|² from ``x`` (``jac``: a Jacobian to start with).
+
+        Returns (x, |R| of the minimised residual, forces at x, iterations, Jacobian of R).
+        """
+        cfg = self.config
         weight = ctx.rover.mass_kg * ctx.rover.gravity_mps2
         tol = cfg.tol_rel * weight
         h = cfg.fd_step_mps * np.array([1.0, 1.0, 1.0 / ctx.rover.half_wheelbase_m])
+        v_ref = ctx.rover.wheel.shearing_radius_m * max(float(np.max(np.abs(ctx.omega_radps))),
+                                                        1e-3)
+        scale = reg * weight / v_ref * np.array([1.0, 1.0, ctx.rover.half_wheelbase_m])
+
+        def aug(res: np.ndarray, x_: np.ndarray) -> np.ndarray:
+            return np.concatenate([res, scale * x_]) if reg > 0 else res
+
+        def aug_j(j: np.ndarray) -> np.ndarray:
+            return np.vstack([j, np.diag(scale)]) if reg > 0 else j
+
         res_x, f_x = self._single(ctx, x)
-        norm = float(np.linalg.norm(res_x))
+        r_x = aug(res_x, x)
+        norm = float(np.linalg.norm(r_x))
         # The Jacobian changes slowly from step to step: reuse the last one (with Broyden
         # updates) and recompute it by finite differences only when progress stalls.
-        jac = self._jac if warm else None
         fresh = False
         mu = 1e-6
         it = 0
@@ -165,16 +211,17 @@ class ForceBalanceSlipModel:
             if jac is None:
                 jac = self._fd_jacobian(ctx, x, res_x, h)
                 fresh = True
-            jtj = jac.T @ jac
-            step = -np.linalg.solve(jtj + mu * np.diag(np.diag(jtj) + 1e-12), jac.T @ res_x)
+            ja = aug_j(jac)
+            jtj = ja.T @ ja
+            step = -np.linalg.solve(jtj + mu * np.diag(np.diag(jtj) + 1e-12), ja.T @ r_x)
             trial = x + step
             res_t, f_t = self._single(ctx, trial)
-            norm_t = float(np.linalg.norm(res_t))
+            r_t = aug(res_t, trial)
+            norm_t = float(np.linalg.norm(r_t))
             if norm_t < norm:
-                dr = res_t - res_x
-                jac = jac + np.outer(dr - jac @ step, step) / float(step @ step)
+                jac = jac + np.outer(res_t - res_x - jac @ step, step) / float(step @ step)
                 slow = norm_t > 0.5 * norm
-                x, res_x, f_x, norm = trial, res_t, f_t, norm_t
+                x, res_x, r_x, f_x, norm = trial, res_t, r_t, f_t, norm_t
                 mu = max(mu / 5.0, 1e-9)
                 if slow and not fresh:
                     jac = None
@@ -185,15 +232,7 @@ class ForceBalanceSlipModel:
                 mu *= 8.0
                 if mu > 1e8:
                     break
-        lost = norm > cfg.traction_lost_rel * weight
-        self._jac = None if lost else jac
-        self._theta1 = None if lost else np.asarray(f_x.theta1_rad).copy()
-        return SlipSolution(float(x[0]), float(x[1]), float(x[2]),
-                            drawbar_pull_N=np.asarray(f_x.drawbar_pull_N, float).copy(),
-                            lateral_force_N=np.asarray(f_x.lateral_N, float).copy(),
-                            torque_Nm=np.asarray(f_x.torque_Nm, float).copy(),
-                            sinkage_m=np.asarray(f_x.sinkage_m, float).copy(),
-                            traction_lost=bool(lost), residual=norm, iterations=it)
+        return x, float(np.linalg.norm(res_x)), f_x, it, jac
 
     def _single(self, ctx: SlipContext, x: np.ndarray) -> tuple[np.ndarray, WheelForces]:
         res, f = self._residual(ctx, x[None, :])

@@ -16,13 +16,13 @@ import numpy as np
 from sim.actuators import ActuatorConfig, Actuators
 from sim.attitude import body_axes, gravity_in_body, heading_rate, roll_pitch
 from sim.faults import FaultSchedule
-from sim.loads import static_wheel_loads_checked
 from sim.sensors import Measurement, SensorSuite
 from sim.slip_model import SlipContext, SlipModel, SlipSolution
 from sim.terrain import Terrain
 from sim.truth import TruthSample
 from slipctl._validate import check_range
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wrap_angle
+from slipctl.loads import static_wheel_loads_checked
 from slipctl.params import RoverParams, SoilParams
 from slipctl.types import SlipState, VehicleState, WheelCommand
 

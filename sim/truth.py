@@ -23,7 +23,8 @@ class TruthSample:
     vx_mps, vy_mps, yaw_rate_radps
         Body-frame twist in the local surface plane [m/s, m/s, rad/s].
     ax_mps2, ay_mps2
-        Body-frame acceleration in the surface plane (finite difference of the twist) [m/s²].
+        Body-frame acceleration of the CG in the surface plane, a = v̇ + ω × v (finite difference
+        of the twist plus the rotation term) [m/s²].
     gravity_body_mps2
         Gravity vector expressed in the body frame, shape (3,) [m/s²]; an ideal accelerometer
         reads acceleration minus this.

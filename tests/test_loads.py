@@ -1,4 +1,4 @@
-"""Static wheel loads of the rigid four-wheel rover (sim/loads.py)."""
+"""Static wheel loads of the rigid four-wheel rover (slipctl.loads)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.attitude import body_axes, gravity_in_body
-from sim.loads import static_wheel_loads, static_wheel_loads_checked
 from sim.terrain import PlaneTerrain
 from slipctl.errors import ShapeError
+from slipctl.loads import static_wheel_loads, static_wheel_loads_checked
 from slipctl.params import RoverParams
 
 ROVER = RoverParams.ishigami_testbed()  # l 0.22, d 0.15, h 0.12, m 13.5
