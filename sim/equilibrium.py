@@ -72,7 +72,7 @@ class EquilibriumConfig:
         |R|² + (w · m g · |v| / v_ref)² with w this value and v_ref = r_s · max|ω|.
     """
 
-    tol_rel: float = 1e-6
+    tol_rel: float = 1e-5
     traction_lost_rel: float = 1e-3
     max_iter: int = 30
     fd_step_mps: float = 1e-7
