@@ -339,5 +339,178 @@ def forces_at_load(load_N: Any, slip: Any, slip_angle_rad: Any, wheel: WheelPara
                        sinkage_m=wheel.radius_m * (1.0 - np.cos(t1)), theta1_rad=t1)
 
 
-__all__ = ["WheelForces", "wheel_forces", "entry_angle_for_load", "forces_at_load", "N_NODES",
-           "THETA1_MAX_RAD"]
+# Slip range of the solvers [−]: skidding down to −0.9 (ρ = 1/(1+s) grows without bound at −1),
+# driving up to full slip.
+SLIP_BOUNDS = (-0.9, 1.0)
+
+# Smallest entry angle the 2-D solver considers [rad] (W and T vanish at θ1 = 0).
+_THETA1_MIN_RAD = 1e-4
+
+# Slips of the cold-start scan of the 2-D solver.
+_SCAN_SLIPS = np.array([-0.9, -0.6, -0.35, -0.15, 0.0, 0.08, 0.16, 0.25, 0.35, 0.5, 0.7, 1.0])
+
+
+@dataclass(frozen=True, slots=True)
+class SlipSolution:
+    """Result of :func:`solve_slip_and_entry_angle` (1-D arrays, one entry per wheel).
+
+    Attributes
+    ----------
+    slip, theta1_rad
+        Solution (s, θ1) (the last iterate where not converged).
+    forces
+        :class:`WheelForces` at (s, θ1).
+    jacobian
+        ∂(W, X)/∂(s, θ1) at the solution, shape (m, 2, 2) (X = T or DP) [N, N/rad; N·m or N].
+    converged
+        True where both equations hold to the tolerance.
+    """
+
+    slip: np.ndarray
+    theta1_rad: np.ndarray
+    forces: WheelForces
+    jacobian: np.ndarray
+    converged: np.ndarray
+
+
+def _pick(f: WheelForces, quantity: str) -> np.ndarray:
+    return f.torque_Nm if quantity == "torque" else f.drawbar_pull_N
+
+
+def _scan_start(load: np.ndarray, target: np.ndarray, quantity: str, wheel: WheelParams,
+                soil: SoilParams, slip_bounds: tuple[float, float], n_nodes: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Cold start: X along the load curve W = load at a few slips; first crossing, interpolated.
+
+    Taking the first crossing from low slip picks the stable (rising) branch of DP(s), which
+    falls again past its peak at high loads.
+    """
+    slips = np.clip(_SCAN_SLIPS, *slip_bounds)
+    m, k = load.shape[0], slips.shape[0]
+    f = forces_at_load(np.repeat(load, k), np.tile(slips, m), 0.0, wheel, soil,
+                       n_nodes=n_nodes)
+    x = _pick(f, quantity).reshape(m, k)
+    th = f.theta1_rad.reshape(m, k)
+    up = (x[:, :-1] <= target[:, None]) & (x[:, 1:] > target[:, None])
+    has = up.any(axis=1)
+    i = np.where(has, np.argmax(up, axis=1), np.where(target[:, None] < x[:, :1], 0, k - 2)[:, 0])
+    rows = np.arange(m)
+    x0, x1 = x[rows, i], x[rows, i + 1]
+    a = np.clip((target - x0) / np.where(x1 != x0, x1 - x0, 1.0), 0.0, 1.0)
+    # Off the scanned range: start at the nearer end.
+    a = np.where(has, a, np.where(target < x[:, 0], 0.0, 1.0))
+    s0 = slips[i] + a * (slips[i + 1] - slips[i])
+    t0 = th[rows, i] + a * (th[rows, i + 1] - th[rows, i])
+    return s0, t0
+
+
+def solve_slip_and_entry_angle(
+    load_N: Any, target: Any, quantity: str, wheel: WheelParams, soil: SoilParams, *,
+    slip_guess: Any = None, theta1_guess_rad: Any = None,
+    slip_bounds: tuple[float, float] = SLIP_BOUNDS, tol: float = 1e-10, max_iter: int = 40,
+    n_nodes: int = N_NODES,
+) -> SlipSolution:
+    """Solve W(θ1, s) = load and X(θ1, s) = target for (s, θ1), X = T or DP [D eqs 23–24].
+
+    Bounded 2-D Newton method: the Jacobian comes from forward differences evaluated in the same
+    vectorised call as the residual; steps are clipped to the box ``slip_bounds`` ×
+    [1e-4, π/2] rad, and a step that increases the scaled residual is halved back towards the
+    previous point. Residuals are scaled by the load (W, DP) and by load·r (T), and convergence
+    means a scaled residual norm ≤ ``tol``. Without a guess the start comes from a scan of X along
+    the load curve (first crossing from low slip, i.e. the rising branch of DP).
+
+    This is the numerical core of the torque inversion in ``estimation.terramechanics`` and of
+    :func:`slip_for_forces`. It expects valid input: load > 0, finite target (callers check).
+
+    Parameters
+    ----------
+    load_N
+        Vertical load(s) W [N], > 0; 1-D array-like (scalars are promoted).
+    target
+        Torque T [N·m] or drawbar pull DP [N] to match, same length.
+    quantity
+        ``"torque"`` or ``"drawbar_pull"``.
+    wheel, soil
+        Wheel and soil parameters.
+    slip_guess, theta1_guess_rad
+        Optional warm start (both or neither).
+    slip_bounds
+        Search range of the slip ratio.
+
+    Returns
+    -------
+    SlipSolution
+    """
+    if quantity not in ("torque", "drawbar_pull"):
+        raise ValueError(f"quantity = {quantity!r} must be 'torque' or 'drawbar_pull'")
+    load = np.atleast_1d(np.asarray(load_N, dtype=float)).ravel()
+    tgt = np.broadcast_to(np.asarray(target, dtype=float), load.shape).astype(float)
+    m = load.shape[0]
+    lo_s, hi_s = slip_bounds
+    if slip_guess is None or theta1_guess_rad is None:
+        s, th = _scan_start(load, tgt, quantity, wheel, soil, slip_bounds, n_nodes)
+    else:
+        s = np.broadcast_to(np.asarray(slip_guess, dtype=float), load.shape).astype(float)
+        th = np.broadcast_to(np.asarray(theta1_guess_rad, dtype=float), load.shape).astype(float)
+    s = np.clip(np.nan_to_num(s, nan=0.1), lo_s, hi_s)
+    th = np.clip(np.nan_to_num(th, nan=0.3), _THETA1_MIN_RAD, THETA1_MAX_RAD)
+    sc_x = load * wheel.radius_m if quantity == "torque" else load
+    out_w, out_dp, out_t, out_th = (np.zeros(m) for _ in range(4))
+    jac = np.zeros((m, 2, 2))
+    conv = np.zeros(m, dtype=bool)
+    prev_s, prev_th, prev_merit = s.copy(), th.copy(), np.full(m, np.inf)
+    act = np.arange(m)
+    for _ in range(max_iter):
+        sa, ta = s[act], th[act]
+        n = act.shape[0]
+        hs = np.where(sa + 1e-6 <= hi_s, 1e-6, -1e-6)
+        ht = 1e-6 * ta
+        f = wheel_forces(np.concatenate([ta, ta, ta + ht]), np.concatenate([sa, sa + hs, sa]),
+                         wheel, soil, n_nodes=n_nodes)
+        w3, x3 = f.load_N, _pick(f, quantity)
+        fw = (w3[:n] - load[act]) / load[act]
+        fx = (x3[:n] - tgt[act]) / sc_x[act]
+        merit = np.hypot(fw, fx)
+        j11 = (w3[n:2 * n] - w3[:n]) / hs / load[act]
+        j12 = (w3[2 * n:] - w3[:n]) / ht / load[act]
+        j21 = (x3[n:2 * n] - x3[:n]) / hs / sc_x[act]
+        j22 = (x3[2 * n:] - x3[:n]) / ht / sc_x[act]
+        # Record the state at this iterate (final for the converged ones).
+        out_w[act], out_t[act] = f.load_N[:n], f.torque_Nm[:n]
+        out_dp[act], out_th[act] = f.drawbar_pull_N[:n], ta
+        jac[act] = np.stack([np.stack([j11 * load[act], j12 * load[act]], -1),
+                             np.stack([j21 * sc_x[act], j22 * sc_x[act]], -1)], -2)
+        done = merit <= tol
+        conv[act] = done
+        worse = merit > prev_merit[act]
+        # Newton step, clipped to the box.
+        det = j11 * j22 - j12 * j21
+        safe = np.where(det != 0.0, det, 1.0)
+        ds = -(j22 * fw - j12 * fx) / safe
+        dt = -(-j21 * fw + j11 * fx) / safe
+        ns = np.clip(sa + ds, lo_s, hi_s)
+        nt = np.clip(ta + dt, _THETA1_MIN_RAD, THETA1_MAX_RAD)
+        # Worse than the previous accepted point: go halfway back instead.
+        ps, pt = prev_s[act], prev_th[act]
+        ns = np.where(worse, 0.5 * (sa + ps), ns)
+        nt = np.where(worse, 0.5 * (ta + pt), nt)
+        acc = ~worse
+        prev_s[act] = np.where(acc, sa, ps)
+        prev_th[act] = np.where(acc, ta, pt)
+        prev_merit[act] = np.where(acc, merit, prev_merit[act])
+        stuck = (np.abs(ns - sa) < 1e-13) & (np.abs(nt - ta) < 1e-13 * ta)
+        s[act] = np.where(done, sa, ns)
+        th[act] = np.where(done, ta, nt)
+        act = act[~(done | stuck)]
+        if act.size == 0:
+            break
+    forces = WheelForces(load_N=out_w, drawbar_pull_N=out_dp, torque_Nm=out_t,
+                         lateral_N=np.zeros(m), sinkage_m=wheel.radius_m * (1 - np.cos(out_th)),
+                         theta1_rad=out_th)
+    return SlipSolution(slip=np.where(conv, s, s), theta1_rad=out_th, forces=forces,
+                        jacobian=jac, converged=conv)
+
+
+__all__ = ["WheelForces", "wheel_forces", "entry_angle_for_load", "forces_at_load",
+           "SlipSolution", "solve_slip_and_entry_angle", "N_NODES", "THETA1_MAX_RAD",
+           "SLIP_BOUNDS"]

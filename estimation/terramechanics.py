@@ -1,0 +1,214 @@
+"""Slip ratio and entry angle from measured wheel load and torque, with covariance [D eqs 23–24].
+
+W comes from a quasi-static force analysis of the rover on its measured attitude, T from the
+motor current. Solving W(θ1, s) = W_m, T(θ1, s) = T_m (the forward model of
+:mod:`slipctl.terramechanics`) gives (s, θ1); the linearised measurement noise gives the
+covariance J⁻¹ R J⁻ᵀ with J = ∂(W, T)/∂(s, θ1) and R = diag(σ_W², σ_T²) (DESIGN.md §5). Where the
+torque flattens with slip (high slip) ∂T/∂s → 0 and the slip variance grows accordingly.
+
+The inversion runs inside the estimator loop, so it never raises for bad measurements: such
+wheels get ``ok=False``, a reason string, slip 0.0, θ1 0.0, sinkage 0.0, drawbar pull 0.0 and an
+infinite covariance (no NaN). The exact reason strings are the module constants ``REASON_*``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from slipctl._validate import check_range
+from slipctl.params import SoilParams, WheelParams
+from slipctl.terramechanics import (
+    SLIP_BOUNDS,
+    SlipSolution,
+    WheelForces,
+    solve_slip_and_entry_angle,
+)
+
+REASON_OK = "ok"
+REASON_NON_FINITE = "non-finite input"
+REASON_NEGATIVE_LOAD = "negative load"
+REASON_ZERO_LOAD = "zero load"
+REASON_NO_SOLUTION = "no solution in bounds"
+REASON_SINGULAR = "singular jacobian"
+
+
+@dataclass(frozen=True, slots=True)
+class Inversion:
+    """Result of :func:`invert_load_torque`.
+
+    For scalar inputs the fields are Python floats/bool/str and ``cov`` has shape (2, 2); for
+    array inputs they are arrays of the input's broadcast shape and ``cov`` has shape
+    (..., 2, 2).
+
+    Attributes
+    ----------
+    slip
+        Slip ratio s (with the shearing radius of the wheel) [−]; 0.0 where not ok.
+    theta1_rad
+        Entry angle θ1 [rad]; 0.0 where not ok.
+    sinkage_m
+        Sinkage z = r (1 − cos θ1) [m] [D eq 17]; 0.0 where not ok.
+    drawbar_pull_N
+        Predicted drawbar pull DP [N] [D eq 22]; 0.0 where not ok.
+    cov
+        Covariance of (s, θ1) [−², rad²], J⁻¹ R J⁻ᵀ; +inf entries where not ok.
+    ok
+        True where a solution inside the bounds was found.
+    reason
+        ``REASON_OK`` or why not (one of the ``REASON_*`` strings).
+    """
+
+    slip: Any
+    theta1_rad: Any
+    sinkage_m: Any
+    drawbar_pull_N: Any
+    cov: np.ndarray
+    ok: Any
+    reason: Any
+
+
+def _initial_arrays(initial: Any, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray] | None:
+    if initial is None:
+        return None
+    if isinstance(initial, Inversion):
+        s0, t0, ok0 = initial.slip, initial.theta1_rad, initial.ok
+    else:
+        s0, t0 = initial
+        ok0 = True
+    s0 = np.broadcast_to(np.asarray(s0, dtype=float), shape).ravel()
+    t0 = np.broadcast_to(np.asarray(t0, dtype=float), shape).ravel()
+    ok0 = np.broadcast_to(np.asarray(ok0, dtype=bool), shape).ravel()
+    # A failed earlier result carries no information: restart those wheels from the scan.
+    good = ok0 & np.isfinite(s0) & np.isfinite(t0) & (t0 > 0.0)
+    return (np.where(good, s0, np.nan), np.where(good, t0, np.nan))
+
+
+def invert_load_torque(
+    load_N: Any, torque_Nm: Any, wheel: WheelParams, soil: SoilParams, *,
+    load_std_N: float, torque_std_Nm: float, initial: Any = None,
+    slip_bounds: tuple[float, float] = SLIP_BOUNDS,
+) -> Inversion:
+    """Slip ratio and entry angle of wheels from measured load and torque [D eqs 23–24].
+
+    Parameters
+    ----------
+    load_N
+        Measured vertical load(s) W_m [N]. Array-like; broadcasts with ``torque_Nm``.
+    torque_Nm
+        Measured driving torque(s) T_m [N·m] (negative when the wheel brakes/skids).
+    wheel, soil
+        The estimator's wheel and soil model.
+    load_std_N, torque_std_Nm
+        Standard deviations σ_W [N] and σ_T [N·m] of the measurement noise (> 0). An invalid
+        value is a caller error and raises :class:`slipctl.errors.ConfigError`.
+    initial
+        Warm start: an earlier :class:`Inversion` (wheels where it failed restart cold) or a
+        pair (slip, θ1 [rad]) of scalars or arrays.
+    slip_bounds
+        Slip range searched (default (−0.9, 1.0)).
+
+    Returns
+    -------
+    Inversion
+        Estimates with covariance; failed wheels have ``ok=False`` and ``reason`` one of
+        "non-finite input", "negative load", "zero load", "no solution in bounds",
+        "singular jacobian" (slip etc. 0.0, covariance +inf).
+    """
+    sig_w = check_range("invert_load_torque", "load_std_N", load_std_N, 0.0, None, lo_open=True)
+    sig_t = check_range("invert_load_torque", "torque_std_Nm", torque_std_Nm, 0.0, None,
+                        lo_open=True)
+    load, torque = np.broadcast_arrays(np.asarray(load_N, dtype=float),
+                                       np.asarray(torque_Nm, dtype=float))
+    shape = load.shape
+    load, torque = load.ravel(), torque.ravel()
+    m = load.shape[0]
+    reason = np.full(m, REASON_OK, dtype=object)
+    finite = np.isfinite(load) & np.isfinite(torque)
+    reason[~finite] = REASON_NON_FINITE
+    reason[finite & (load < 0.0)] = REASON_NEGATIVE_LOAD
+    reason[finite & (load == 0.0)] = REASON_ZERO_LOAD
+    valid = finite & (load > 0.0)
+    slip, th, dp = np.zeros(m), np.zeros(m), np.zeros(m)
+    cov = np.full((m, 2, 2), np.inf)
+    idx = np.flatnonzero(valid)
+    if idx.size:
+        init = _initial_arrays(initial, shape)
+        s0 = t0 = None
+        if init is not None:
+            s0, t0 = init[0][idx], init[1][idx]
+        sol = _solve_with_restart(load[idx], torque[idx], wheel, soil, s0, t0, slip_bounds)
+        jac = sol.jacobian
+        det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
+        good = sol.converged & np.isfinite(det) & (det != 0.0)
+        safe = np.where(good, det, 1.0)
+        # J⁻¹ for 2×2, then J⁻¹ R J⁻ᵀ.
+        inv = np.stack([np.stack([jac[:, 1, 1], -jac[:, 0, 1]], -1),
+                        np.stack([-jac[:, 1, 0], jac[:, 0, 0]], -1)], -2) / safe[:, None, None]
+        r = np.diag([sig_w**2, sig_t**2])
+        c = inv @ r @ np.swapaxes(inv, -1, -2)
+        ok_idx = idx[good]
+        slip[ok_idx] = sol.slip[good]
+        th[ok_idx] = sol.theta1_rad[good]
+        dp[ok_idx] = sol.forces.drawbar_pull_N[good]
+        cov[ok_idx] = c[good]
+        reason[idx[~sol.converged]] = REASON_NO_SOLUTION
+        reason[idx[sol.converged & ~good]] = REASON_SINGULAR
+    ok = reason == REASON_OK
+    z = wheel.radius_m * (1.0 - np.cos(th))
+    if shape == ():
+        return Inversion(slip=float(slip[0]), theta1_rad=float(th[0]), sinkage_m=float(z[0]),
+                         drawbar_pull_N=float(dp[0]), cov=cov[0], ok=bool(ok[0]),
+                         reason=str(reason[0]))
+    return Inversion(slip=slip.reshape(shape), theta1_rad=th.reshape(shape),
+                     sinkage_m=z.reshape(shape), drawbar_pull_N=dp.reshape(shape),
+                     cov=cov.reshape(*shape, 2, 2), ok=ok.reshape(shape),
+                     reason=reason.astype(str).reshape(shape))
+
+
+def _solve_with_restart(load: np.ndarray, torque: np.ndarray, wheel: WheelParams,
+                        soil: SoilParams, s0: np.ndarray | None, t0: np.ndarray | None,
+                        slip_bounds: tuple[float, float]) -> SlipSolution:
+    """Solve warm where there is a start value, cold elsewhere; warm failures retry cold."""
+    m = load.shape[0]
+    warm = np.zeros(m, dtype=bool) if s0 is None or t0 is None else (
+        np.isfinite(s0) & np.isfinite(t0))
+    sol: SlipSolution | None = None
+    if np.any(warm):
+        part = solve_slip_and_entry_angle(load[warm], torque[warm], "torque", wheel, soil,
+                                          slip_guess=s0[warm], theta1_guess_rad=t0[warm],
+                                          slip_bounds=slip_bounds)
+        sol = part if np.all(warm) else _merge(None, part, warm)
+    cold = ~warm if sol is None else ~sol.converged
+    if np.any(cold):
+        part = solve_slip_and_entry_angle(load[cold], torque[cold], "torque", wheel, soil,
+                                          slip_bounds=slip_bounds)
+        sol = part if np.all(cold) else _merge(sol, part, cold)
+    assert sol is not None
+    return sol
+
+
+def _merge(base: SlipSolution | None, part: SlipSolution, mask: np.ndarray) -> SlipSolution:
+    """``base`` (or zeros) with the entries of ``mask`` replaced by ``part`` (solved on mask)."""
+
+    def put(a: np.ndarray | None, b: np.ndarray) -> np.ndarray:
+        out = np.zeros(mask.shape + b.shape[1:], dtype=b.dtype) if a is None else a.copy()
+        out[mask] = b
+        return out
+
+    names = ("load_N", "drawbar_pull_N", "torque_Nm", "lateral_N", "sinkage_m", "theta1_rad")
+    bf = None if base is None else base.forces
+    forces = WheelForces(**{k: put(None if bf is None else getattr(bf, k),
+                                   getattr(part.forces, k)) for k in names})
+    return SlipSolution(
+        slip=put(None if base is None else base.slip, part.slip),
+        theta1_rad=put(None if base is None else base.theta1_rad, part.theta1_rad),
+        forces=forces,
+        jacobian=put(None if base is None else base.jacobian, part.jacobian),
+        converged=put(None if base is None else base.converged, part.converged))
+
+
+__all__ = ["Inversion", "invert_load_torque", "REASON_OK", "REASON_NON_FINITE",
+           "REASON_NEGATIVE_LOAD", "REASON_ZERO_LOAD", "REASON_NO_SOLUTION", "REASON_SINGULAR"]
