@@ -511,6 +511,101 @@ def solve_slip_and_entry_angle(
                         jacobian=jac, converged=conv)
 
 
+# Slip-angle range of :func:`slip_for_forces` [rad] (and the default of the force map).
+SLIP_ANGLE_MAX_RAD = math.radians(60.0)
+
+
+def _slip_angle_for_lateral(theta1: np.ndarray, slip: np.ndarray, lateral: np.ndarray,
+                            wheel: WheelParams, soil: SoilParams, n_nodes: int,
+                            max_iter: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """β with F_y(θ1, s, β) = lateral (1-D arrays); F_y falls monotonically with β.
+
+    Bracketed Newton on β ∈ [−β_max, β_max] with a forward-difference slope from the same
+    vectorised call. Returns (β, inside) where ``inside`` is False if the target lies beyond
+    F_y(∓β_max) (β is then the bound).
+    """
+    m = theta1.shape[0]
+    lo = np.full(m, -SLIP_ANGLE_MAX_RAD)
+    hi = np.full(m, SLIP_ANGLE_MAX_RAD)
+    ends = wheel_forces(np.concatenate([theta1, theta1]), np.concatenate([slip, slip]), wheel,
+                        soil, np.concatenate([lo, hi]), n_nodes=n_nodes).lateral_N
+    f_lo, f_hi = ends[:m], ends[m:]  # f_lo > 0 > f_hi
+    inside = (lateral <= f_lo) & (lateral >= f_hi)
+    beta = np.where(lateral > f_lo, lo, np.where(lateral < f_hi, hi, 0.0))
+    # Start from the linear (small-angle) estimate.
+    beta = np.where(inside, np.clip(lateral / np.where(f_hi < 0, f_hi, -1.0) * hi, lo, hi), beta)
+    act = np.flatnonzero(inside & (lateral != 0.0))
+    beta[inside & (lateral == 0.0)] = 0.0
+    scale = np.maximum(np.abs(f_lo), 1e-9)
+    for _ in range(max_iter):
+        if act.size == 0:
+            break
+        b, n = beta[act], act.size
+        h = 1e-7
+        f = wheel_forces(np.concatenate([theta1[act]] * 2), np.concatenate([slip[act]] * 2),
+                         wheel, soil, np.concatenate([b, b + h]), n_nodes=n_nodes).lateral_N
+        g = f[:n] - lateral[act]
+        dg = (f[n:] - f[:n]) / h
+        lo[act] = np.where(g > 0.0, np.maximum(lo[act], b), lo[act])
+        hi[act] = np.where(g > 0.0, hi[act], np.minimum(hi[act], b))
+        done = np.abs(g) <= 1e-10 * scale[act]
+        new = b - g / np.where(dg < 0.0, dg, -1.0)
+        good = (dg < 0.0) & (new >= lo[act]) & (new <= hi[act])
+        new = np.where(good, new, 0.5 * (lo[act] + hi[act]))
+        beta[act] = np.where(done, b, new)
+        act = act[~done]
+    return beta, inside
+
+
+def slip_for_forces(load_N: Any, drawbar_pull_N: Any, wheel: WheelParams, soil: SoilParams,
+                    lateral_N: Any = 0.0, *, n_nodes: int = N_NODES
+                    ) -> tuple[Any, Any, Any]:
+    """Slip ratio and slip angle at which a wheel under a load delivers given DP and F_y.
+
+    Solves W(θ1, s) = load, DP(θ1, s) = DP_req for (s, θ1) with
+    :func:`solve_slip_and_entry_angle` (the rising branch of DP(s): DP peaks and falls again at
+    high slip under heavy loads, and the lower slip is returned), then F_y(θ1, s, β) = F_y,req
+    for β ∈ [−60°, 60°] (in this model the slip angle does not change W, DP or T).
+
+    Parameters
+    ----------
+    load_N
+        Vertical load [N]. Array-like; broadcasts with the forces.
+    drawbar_pull_N
+        Required drawbar pull along the wheel's +x axis [N] (negative: braking).
+    wheel, soil
+        Wheel and soil parameters.
+    lateral_N
+        Required lateral force along the wheel's +y axis [N] (β < 0 gives F_y > 0).
+
+    Returns
+    -------
+    slip, slip_angle_rad, ok
+        Floats/bool for scalar input, else arrays. ``ok`` is False where the load is not
+        positive or an input is not finite (slip and β are then 0.0), or where the demand lies
+        beyond what the wheel can deliver inside s ∈ [−0.9, 1], |β| ≤ 60° (the slip is then the
+        solver's last iterate and β the bound nearest the demand).
+    """
+    load, dp, lat = np.broadcast_arrays(np.asarray(load_N, dtype=float),
+                                        np.asarray(drawbar_pull_N, dtype=float),
+                                        np.asarray(lateral_N, dtype=float))
+    shape = load.shape
+    load, dp, lat = load.ravel(), dp.ravel(), lat.ravel()
+    m = load.shape[0]
+    slip, beta, ok = np.zeros(m), np.zeros(m), np.zeros(m, dtype=bool)
+    valid = np.isfinite(load) & np.isfinite(dp) & np.isfinite(lat) & (load > 0.0)
+    idx = np.flatnonzero(valid)
+    if idx.size:
+        sol = solve_slip_and_entry_angle(load[idx], dp[idx], "drawbar_pull", wheel, soil,
+                                         n_nodes=n_nodes)
+        b, inside = _slip_angle_for_lateral(sol.theta1_rad, sol.slip, lat[idx], wheel, soil,
+                                            n_nodes)
+        slip[idx], beta[idx], ok[idx] = sol.slip, b, sol.converged & inside
+    if shape == ():
+        return float(slip[0]), float(beta[0]), bool(ok[0])
+    return slip.reshape(shape), beta.reshape(shape), ok.reshape(shape)
+
+
 __all__ = ["WheelForces", "wheel_forces", "entry_angle_for_load", "forces_at_load",
            "SlipSolution", "solve_slip_and_entry_angle", "N_NODES", "THETA1_MAX_RAD",
-           "SLIP_BOUNDS"]
+           "SLIP_BOUNDS", "SLIP_ANGLE_MAX_RAD", "slip_for_forces"]

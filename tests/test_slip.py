@@ -101,7 +101,8 @@ def test_conversion_round_trips(s, ra, rb):
     assert -1.0 <= there <= 1.0
     assert_allclose(convert_slip_ratio(there, rb, ra), s, rtol=1e-9, atol=1e-9)
     # The travel velocity per unit wheel rate is the same under both definitions [D eq 7].
-    assert_allclose(travel_velocity(1.0, there, rb), travel_velocity(1.0, s, ra), rtol=1e-9)
+    assert_allclose(travel_velocity(1.0, there, rb), travel_velocity(1.0, s, ra), rtol=1e-9,
+                    atol=1e-12)
 
 
 @settings(max_examples=100, deadline=None)

@@ -15,6 +15,7 @@ from slipctl.params import SoilParams, WheelParams
 from slipctl.terramechanics import (
     entry_angle_for_load,
     forces_at_load,
+    slip_for_forces,
     wheel_forces,
 )
 
@@ -195,3 +196,29 @@ def test_forces_at_load_large_random_batch_solves_every_element():
     for name in ("drawbar_pull_N", "torque_Nm", "lateral_N"):
         err = np.abs(getattr(f, name) - getattr(g, name))
         assert np.all(err <= 1e-7 * load), name
+
+
+def test_slip_for_forces_round_trip():
+    rng = np.random.default_rng(11)
+    n = 300
+    load = rng.uniform(20.0, 200.0, n)
+    s = rng.uniform(-0.5, 0.25, n)  # the rising branch of DP(s) for these loads
+    beta = np.radians(rng.uniform(-50.0, 50.0, n))
+    f = forces_at_load(load, s, beta, WH2, SOIL2)
+    s_got, b_got, ok = slip_for_forces(load, f.drawbar_pull_N, WH2, SOIL2, f.lateral_N)
+    assert np.all(ok)
+    assert_allclose(s_got, s, atol=1e-7)
+    assert_allclose(b_got, beta, atol=1e-7)
+
+
+def test_slip_for_forces_scalar_zero_lateral_and_failures():
+    s, b, ok = slip_for_forces(80.0, 26.551, WH2, SOIL2)
+    assert isinstance(s, float) and ok is True and b == 0.0
+    assert_allclose(s, 0.2, atol=1e-4)  # DESIGN.md §5: DP ≈ 26.6 N at s = 0.2
+    dp_max = float(np.max(forces_at_load(80.0, np.linspace(0, 1, 101), 0.0, WH2, SOIL2)
+                          .drawbar_pull_N))
+    s_hi, b_hi, ok_hi = slip_for_forces(80.0, 1.2 * dp_max, WH2, SOIL2, -1e3)
+    assert ok_hi is False and np.isfinite(s_hi) and -0.9 <= s_hi <= 1.0
+    assert_allclose(b_hi, math.radians(60.0))  # the bound nearest the demand
+    for bad in ((-1.0, 5.0), (0.0, 5.0), (math.nan, 5.0), (80.0, math.inf)):
+        assert slip_for_forces(*bad, WH2, SOIL2) == (0.0, 0.0, False)

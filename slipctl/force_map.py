@@ -1,0 +1,248 @@
+"""Tabulated, smooth wheel-force map for the simulator's fast model and for the NMPC (CasADi).
+
+:class:`ForceMap` tabulates the exact model of :mod:`slipctl.terramechanics` (θ1 solved for the
+load, then [D eq 22] with lateral shear) on a grid of load × slip × slip angle and interpolates it
+with interpolating cubic B-splines (not-a-knot), evaluated by ``casadi.bspline``. The spline
+coefficients are fitted axis by axis with scipy in milliseconds; ``casadi.interpolant(...,
+'bspline', ...)`` builds the same kind of spline but its global fit takes seconds on the 3-D
+grid. The same spline serves the numerical evaluation (:meth:`ForceMap.evaluate`, vectorised)
+and the symbolic one (:meth:`ForceMap.casadi_function`), so a simulator and a controller using
+the map see identical forces.
+
+In this model only F_y depends on the slip angle, so DP, T, z and θ1 are tabulated on the 2-D
+grid (load, slip) and F_y on the 3-D grid (load, slip, β).
+
+Outside the grid inputs are clamped to it, except that loads below the smallest grid load scale
+every output linearly down to zero at zero load (a lifted wheel gives zero forces), and loads
+≤ 0 give zero.
+
+Error against the exact model, measured on random off-grid points inside the grid box of the
+default grids (tests/test_force_map.py; Wh2 h = 15 mm on the Wh2 simulant and Wh1 h = 10 mm on
+the Wh1 simulant, loads 5–250 N, slips −0.5…0.9, slip angles ±60°). ``ERROR_BOUND`` states it:
+
+- everywhere: |ΔDP| and |ΔF_y| ≤ 0.5 % of the load, |ΔT| ≤ 0.6 % of load × r, |Δz| ≤ 0.25 mm,
+  |Δθ1| ≤ 0.3°;
+- for |s| ≥ 0.05 (away from the kink of N = n0 + n1·max(s, 0) at s = 0, which a cubic spline
+  rounds off): DP, T and F_y within 0.4 %, |Δz| ≤ 0.1 mm, |Δθ1| ≤ 0.1°.
+
+(Largest errors seen on 4 000 points per wheel: DP 0.35 %, T 0.46 %, F_y 0.44 %, z 0.19 mm,
+θ1 0.24°, all next to s = 0; elsewhere DP 0.26 %, T 0.31 %, F_y 0.10 %, z 0.05 mm, θ1 0.06°.)
+Finer grids shrink these; rebuild with ``loads_N``, ``slips``, ``slip_angles_rad``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from dataclasses import asdict
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from scipy.interpolate import make_interp_spline
+
+from slipctl.errors import ConfigError
+from slipctl.params import SoilParams, WheelParams
+from slipctl.terramechanics import N_NODES, WheelForces, forces_at_load, wheel_forces
+
+# Accuracy of the default grids (module docstring). Fractions of the load (DP, F_y) or of
+# load × r (T); sinkage in m; θ1 in rad. "far" holds for |s| >= 0.05.
+ERROR_BOUND = {
+    "all": {"drawbar_pull": 0.005, "lateral": 0.005, "torque": 0.006, "sinkage_m": 2.5e-4,
+            "theta1_rad": math.radians(0.3)},
+    "far": {"drawbar_pull": 0.004, "lateral": 0.004, "torque": 0.004, "sinkage_m": 1e-4,
+            "theta1_rad": math.radians(0.1)},
+}
+
+_DEFAULT_LOADS_N = np.geomspace(5.0, 250.0, 18)
+_DEFAULT_SLIPS = np.round(np.linspace(-0.5, 0.9, 29), 12)  # holds s = 0 exactly
+# Denser near β = 0, where F_y rises steeply for a skidding wheel (ρ = 1/(1+s) > 1).
+_BETA_DEG = np.array([0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.5, 7.0, 9.0, 11.5, 14.0, 17.0, 21.0,
+                      26.0, 32.0, 39.0, 47.0, 60.0])
+_DEFAULT_SLIP_ANGLES_RAD = np.radians(np.concatenate([-_BETA_DEG[:0:-1], _BETA_DEG]))
+
+_FORMAT_VERSION = 1
+
+
+def _grid(name: str, value: Any, default: np.ndarray, n_min: int = 4) -> np.ndarray:
+    g = default.copy() if value is None else np.array(value, dtype=float).ravel()
+    if g.size < n_min or not np.all(np.isfinite(g)) or not np.all(np.diff(g) > 0.0):
+        raise ConfigError(f"ForceMap.{name} must be at least {n_min} finite, strictly increasing "
+                          f"values, got {value!r}")
+    return g
+
+
+def _fingerprint(wheel: WheelParams, soil: SoilParams) -> str:
+    return repr(sorted(asdict(wheel).items())) + repr(sorted(asdict(soil).items()))
+
+
+def _bspline(grid: list[np.ndarray], values: np.ndarray) -> Callable[[Any], Any]:
+    """Tensor-product cubic interpolating spline of ``values`` (grid shape + (m,)) for CasADi.
+
+    The coefficients are fitted axis by axis with scipy's not-a-knot interpolation (the tensor
+    product of 1-D interpolants interpolates the grid), which takes milliseconds where
+    ``casadi.interpolant``'s own global fit takes seconds on a 3-D grid; ``casadi.bspline`` then
+    evaluates the spline, symbolically and numerically.
+    """
+    c = values
+    knots = []
+    for ax, g in enumerate(grid):
+        sp = make_interp_spline(g, np.moveaxis(c, ax, 0), k=3, axis=0)
+        c = np.moveaxis(sp.c, 0, ax)
+        knots.append([float(v) for v in sp.t])
+    m = values.shape[-1]
+    # CasADi wants the output index fastest, then the grid axes in Fortran order.
+    coeffs = ca.DM(np.moveaxis(c, -1, 0).ravel(order="F"))
+    x = ca.MX.sym("x", len(grid))
+    f = ca.Function("bspline", [x], [ca.bspline(x, coeffs, knots, [3] * len(grid), m, {})])
+    return f
+
+
+class ForceMap:
+    """Cubic-spline table of DP, F_y, T, z and θ1 over (load, slip, slip angle).
+
+    Parameters
+    ----------
+    wheel, soil
+        Wheel and soil of the exact model that is tabulated.
+    loads_N
+        Load grid [N], > 0, increasing (default 18 geometric steps over 5–250 N).
+    slips
+        Slip grid (default −0.5 … 0.9 in steps of 0.05).
+    slip_angles_rad
+        Slip-angle grid [rad] (default 37 angles over −60° … 60°, 0.5° apart near 0 and 13°
+        apart at the ends).
+
+    Notes
+    -----
+    The table is built in ``__init__`` (about 0.2 s for the default grids); use
+    :meth:`save` / :meth:`from_file` / :meth:`cached` to keep it in an ``.npz`` file. Sign
+    conventions as in :mod:`slipctl.terramechanics`. Accuracy: module docstring.
+    """
+
+    def __init__(self, wheel: WheelParams, soil: SoilParams, *, loads_N: Any = None,
+                 slips: Any = None, slip_angles_rad: Any = None,
+                 _tables: dict[str, np.ndarray] | None = None) -> None:
+        self.wheel = wheel
+        self.soil = soil
+        self.loads_N = _grid("loads_N", loads_N, _DEFAULT_LOADS_N)
+        self.slips = _grid("slips", slips, _DEFAULT_SLIPS)
+        self.slip_angles_rad = _grid("slip_angles_rad", slip_angles_rad,
+                                     _DEFAULT_SLIP_ANGLES_RAD)
+        if self.loads_N[0] <= 0.0:
+            raise ConfigError(f"ForceMap.loads_N must be > 0, got {self.loads_N[0]:g}")
+        if np.any(np.abs(self.slip_angles_rad) >= 0.5 * math.pi):
+            raise ConfigError("ForceMap.slip_angles_rad must lie inside (-pi/2, pi/2)")
+        self._tables = self._build() if _tables is None else _tables
+        self._function = self._make_function()
+        for g in (self.loads_N, self.slips, self.slip_angles_rad):
+            g.setflags(write=False)
+
+    # -- construction -------------------------------------------------------------------------
+
+    def _build(self) -> dict[str, np.ndarray]:
+        ll, ss = np.meshgrid(self.loads_N, self.slips, indexing="ij")
+        f2 = forces_at_load(ll, ss, 0.0, self.wheel, self.soil, n_nodes=N_NODES)
+        nb = self.slip_angles_rad.size
+        f3 = wheel_forces(f2.theta1_rad[..., None], ss[..., None], self.wheel, self.soil,
+                          self.slip_angles_rad[None, None, :], n_nodes=N_NODES)
+        assert f3.lateral_N.shape == (*ll.shape, nb)
+        return {"drawbar_pull_N": f2.drawbar_pull_N, "torque_Nm": f2.torque_Nm,
+                "sinkage_m": f2.sinkage_m, "theta1_rad": f2.theta1_rad,
+                "lateral_N": f3.lateral_N}
+
+    def _make_function(self) -> ca.Function:
+        t = self._tables
+        v2 = np.stack([t["drawbar_pull_N"], t["torque_Nm"], t["sinkage_m"], t["theta1_rad"]],
+                      axis=-1)
+        f2 = _bspline([self.loads_N, self.slips], v2)
+        f3 = _bspline([self.loads_N, self.slips, self.slip_angles_rad],
+                      t["lateral_N"][..., None])
+        lm, sm, bm = ca.MX.sym("load_N"), ca.MX.sym("slip"), ca.MX.sym("slip_angle_rad")
+        lc = ca.fmin(ca.fmax(lm, self.loads_N[0]), self.loads_N[-1])
+        sc = ca.fmin(ca.fmax(sm, self.slips[0]), self.slips[-1])
+        bc = ca.fmin(ca.fmax(bm, self.slip_angles_rad[0]), self.slip_angles_rad[-1])
+        # Below the smallest grid load, scale to zero at zero load (a lifted wheel).
+        k = ca.fmin(ca.fmax(lm, 0.0) / self.loads_N[0], 1.0)
+        out2 = f2(ca.vertcat(lc, sc))
+        lat = f3(ca.vertcat(lc, sc, bc))
+        return ca.Function(
+            "force_map", [lm, sm, bm],
+            [k * out2[0], k * lat, k * out2[1], k * out2[2], k * out2[3]],
+            ["load_N", "slip", "slip_angle_rad"],
+            ["drawbar_pull_N", "lateral_N", "torque_Nm", "sinkage_m", "theta1_rad"])
+
+    # -- evaluation ---------------------------------------------------------------------------
+
+    def casadi_function(self) -> ca.Function:
+        """The map as a CasADi function.
+
+        ``(load_N, slip, slip_angle_rad) -> (drawbar_pull_N, lateral_N, torque_Nm, sinkage_m,
+        theta1_rad)``, scalar inputs (use ``.map(n)`` for n wheels, or call it with 1×n rows).
+        Differentiable (cubic B-splines; clamping outside the grid makes it flat there).
+        """
+        return self._function
+
+    def evaluate(self, load_N: Any, slip: Any, slip_angle_rad: Any = 0.0) -> WheelForces:
+        """Tabulated forces at (load, slip, slip angle); arrays broadcast.
+
+        Returns a :class:`~slipctl.terramechanics.WheelForces` like
+        :func:`~slipctl.terramechanics.forces_at_load` (``load_N`` is the input load clipped at
+        zero).
+        """
+        load, s, b = np.broadcast_arrays(np.asarray(load_N, dtype=float),
+                                         np.asarray(slip, dtype=float),
+                                         np.asarray(slip_angle_rad, dtype=float))
+        shape = load.shape
+        res = self._function(load.reshape(1, -1), s.reshape(1, -1), b.reshape(1, -1))
+        dp, lat, torque, z, t1 = (np.asarray(r, dtype=float).reshape(shape) for r in res)
+        return WheelForces(load_N=np.maximum(load, 0.0), drawbar_pull_N=dp, torque_Nm=torque,
+                           lateral_N=lat, sinkage_m=z, theta1_rad=t1)
+
+    # -- storage ------------------------------------------------------------------------------
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the grids, tables and the parameter fingerprint to an ``.npz`` file."""
+        np.savez_compressed(path, version=_FORMAT_VERSION,
+                            fingerprint=_fingerprint(self.wheel, self.soil),
+                            loads_N=self.loads_N, slips=self.slips,
+                            slip_angles_rad=self.slip_angles_rad, **self._tables)
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike[str], wheel: WheelParams,
+                  soil: SoilParams) -> ForceMap:
+        """Load a map saved by :meth:`save`; raises ConfigError if it was built for other
+        parameters or by another format version."""
+        with np.load(path, allow_pickle=False) as d:
+            if int(d["version"]) != _FORMAT_VERSION:
+                raise ConfigError(f"ForceMap file {os.fspath(path)!r} has format version "
+                                  f"{int(d['version'])}, expected {_FORMAT_VERSION}")
+            if str(d["fingerprint"]) != _fingerprint(wheel, soil):
+                raise ConfigError(f"ForceMap file {os.fspath(path)!r} was built for other wheel "
+                                  f"or soil parameters")
+            tables = {k: np.array(d[k]) for k in ("drawbar_pull_N", "torque_Nm", "sinkage_m",
+                                                  "theta1_rad", "lateral_N")}
+            return cls(wheel, soil, loads_N=d["loads_N"], slips=d["slips"],
+                       slip_angles_rad=d["slip_angles_rad"], _tables=tables)
+
+    @classmethod
+    def cached(cls, path: str | os.PathLike[str], wheel: WheelParams, soil: SoilParams,
+               **grids: Any) -> ForceMap:
+        """Load the map from ``path`` if it holds one for these parameters and grids, else
+        build it and write it there."""
+        if os.path.exists(path):
+            try:
+                fm = cls.from_file(path, wheel, soil)
+            except (ConfigError, OSError, KeyError, ValueError):
+                fm = None
+            if fm is not None and all(
+                    np.array_equal(getattr(fm, k), _grid(k, v, getattr(fm, k)))
+                    for k, v in grids.items()):
+                return fm
+        fm = cls(wheel, soil, **grids)
+        fm.save(path)
+        return fm
+
+
+__all__ = ["ForceMap", "ERROR_BOUND"]
