@@ -39,7 +39,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -83,21 +83,27 @@ class WheelForces:
 
 
 @functools.lru_cache(maxsize=8)
-def _gauss(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nodes and weights of the two-panel rule, memoised (computing them costs more than a
-    force evaluation).
+def _gauss(n: int, c3: float) -> tuple[np.ndarray, ...]:
+    """Node and weight vectors of the two-panel rule, memoised (computing them costs more than
+    a force evaluation). All read-only, length 2n (lower panel θ2..θm, then upper θm..θ1).
 
-    Returns ``(u, w, upper)`` of length 2n: node positions on [0, 1] within their panel
-    (increasing), Gauss–Legendre weights summing to 1 per panel, and a mask that is True on the
-    upper panel (θm..θ1). All read-only.
+    With θ2 = c3 θ1 and θm = a θ1, a = c1 + c2 s [D eqs 18–19], the Gauss–Legendre node at
+    u ∈ [0, 1] of the lower panel sits at θ1 (c3 + (a − c3) u) and of the upper panel at
+    θ1 (a + (1 − a) u); its weight is θ1 (a − c3) w or θ1 (1 − a) w. So node/θ1 = p + a q and
+    weight/θ1 = pw + a qw with the constant vectors returned here: ``(u, p, q, pw, qw)``
+    (``u`` on the upper panel only, length n).
     """
     x, wx = np.polynomial.legendre.leggauss(n)
-    u = np.concatenate([0.5 * (x + 1.0)] * 2)
-    w = np.concatenate([0.5 * wx] * 2)
-    upper = np.arange(2 * n) >= n
-    for a in (u, w, upper):
+    u = 0.5 * (x + 1.0)
+    w = 0.5 * wx
+    p = np.concatenate([c3 * (1.0 - u), u])
+    q = np.concatenate([u, 1.0 - u])
+    pw = np.concatenate([-c3 * w, w])
+    qw = np.concatenate([w, -w])
+    out = (u, p, q, pw, qw)
+    for a in out:
         a.setflags(write=False)
-    return u, w, upper
+    return out
 
 
 def _exponent(slip: Any, soil: SoilParams) -> Any:
@@ -105,7 +111,101 @@ def _exponent(slip: Any, soil: SoilParams) -> Any:
     return soil.n0 + soil.n1 * np.maximum(slip, 0.0)
 
 
-def _integrate(theta1: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None,
+def _stress_coefficient(n_exp: Any, wheel: WheelParams, soil: SoilParams) -> Any:
+    """(k_c/b + k_φ) r^N of [D eq 20] [Pa]."""
+    return (soil.k_c / wheel.width_m + soil.k_phi) * np.power(wheel.radius_m, n_exp)
+
+
+def _normal_stress(theta_eq: Any, cos_t1: Any, n_exp: Any, coef: Any) -> Any:
+    """σ = (k_c/b + k_φ) r^N (cos θ_eq − cos θ1)^N [D eq 20], θ_eq the (mapped) angle."""
+    return coef * np.power(np.maximum(np.cos(theta_eq) - cos_t1, 0.0), n_exp)
+
+
+def _entry_angle_lug_tip(cos_t1: Any, wheel: WheelParams) -> Any:
+    """θ1' = acos((r − z)/R_j) with z = r(1 − cos θ1) and R_j = r + h [D eq 17]."""
+    return np.arccos(wheel.radius_m / wheel.lug_tip_radius_m * cos_t1)
+
+
+def _shear_displacement(theta: Any, sin_theta: Any, t1p: Any, rho: Any) -> Any:
+    """j / r_s = (θ1' − θ) − ρ (sin θ1' − sin θ) [D eq 21] with ρ = v/(r_s ω)."""
+    return (t1p - theta) - rho * (np.sin(t1p) - sin_theta)
+
+
+def _janosi(tau_max: Any, j_over_rs: Any, rs: float, modulus_m: float) -> Any:
+    """τ = τ_max (1 − exp(−|j|/K)) sign j [D eq 21], j = r_s · ``j_over_rs``."""
+    return tau_max * np.copysign(-np.expm1(np.abs(j_over_rs) * (-rs / modulus_m)), j_over_rs)
+
+
+def _velocity_ratio(slip: Any) -> Any:
+    """ρ = v/(r_s ω): 1 − s driving, 1/(1 + s) skidding [D eqs 1, 7]."""
+    return travel_velocity(1.0, slip, 1.0)
+
+
+def stresses(theta_rad: Any, theta1_rad: Any, slip: Any, wheel: WheelParams, soil: SoilParams,
+             slip_angle_rad: Any = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normal, shear and lateral shear stress at angle θ of the contact patch [D eqs 16–21].
+
+    Parameters
+    ----------
+    theta_rad
+        Angle θ from the vertical, θ2 ≤ θ ≤ θ1 [rad] (zero stress outside).
+    theta1_rad, slip, slip_angle_rad
+        Entry angle θ1 [rad], slip ratio s, slip angle β [rad]. All inputs broadcast.
+    wheel, soil
+        Wheel and soil parameters.
+
+    Returns
+    -------
+    sigma_Pa, tau_Pa, tau_y_Pa
+        σ(θ) [D eq 20], τ(θ) [D eq 21] (positive: drives the wheel forward) and the lateral
+        shear τ_y(θ) (positive along the wheel's +y axis for β > 0; it acts on the wheel as
+        −τ_y), in Pa.
+    """
+    th, t1, s, beta = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in
+                                            (theta_rad, theta1_rad, slip, slip_angle_rad)))
+    n_exp = _exponent(s, soil)
+    t2 = soil.c3 * t1
+    tm = (soil.c1 + soil.c2 * s) * t1
+    cos_t1 = np.cos(t1)
+    inside = (th >= t2) & (th <= t1)
+    # Below θm, [D eq 20] maps θ ∈ [θ2, θm] linearly onto [θm, θ1] (reversed).
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mapped = t1 - (th - t2) / (tm - t2) * (t1 - tm)
+    th_eq = np.where(th >= tm, th, np.where(tm > t2, mapped, t1))
+    coef = _stress_coefficient(n_exp, wheel, soil)
+    sig = np.where(inside, _normal_stress(th_eq, cos_t1, n_exp, coef), 0.0)
+    rho = _velocity_ratio(s)
+    rs = wheel.shearing_radius_m
+    j = _shear_displacement(th, np.sin(th), _entry_angle_lug_tip(cos_t1, wheel), rho)
+    tau_max = soil.cohesion_Pa + math.tan(soil.friction_angle_rad) * sig
+    tau = np.where(inside, _janosi(tau_max, j, rs, soil.shear_modulus_m), 0.0)
+    jy = (t1 - th) * rho * np.tan(beta)
+    tau_y = np.where(inside, _janosi(tau_max, jy, rs, soil.lateral_shear_modulus), 0.0)
+    return sig, tau, tau_y
+
+
+class _SlipTerms(NamedTuple):
+    """Per-element quantities that depend on the slip only (reused across solver iterations)."""
+
+    n_exp: np.ndarray   # N [D eq 16], shape (..., 1)
+    coef: np.ndarray    # (k_c/b + k_φ) r^N [D eq 20], shape (..., 1)
+    rho: np.ndarray     # v/(r_s ω), shape (..., 1)
+    node: np.ndarray    # θ/θ1 at the quadrature nodes, shape (..., 2n)
+    weight: np.ndarray  # quadrature weight / θ1, shape (..., 2n)
+
+
+def _slip_terms(slip: np.ndarray, wheel: WheelParams, soil: SoilParams,
+                n_nodes: int) -> _SlipTerms:
+    """Nodes and weights (as fractions of θ1), exponent, stress coefficient and ρ for a slip."""
+    _, p, q, pw, qw = _gauss(n_nodes, soil.c3)
+    s = slip[..., None]
+    a = soil.c1 + soil.c2 * s
+    n_exp = _exponent(s, soil)
+    return _SlipTerms(n_exp=n_exp, coef=_stress_coefficient(n_exp, wheel, soil),
+                      rho=_velocity_ratio(s), node=p + a * q, weight=pw + a * qw)
+
+
+def _integrate(theta1: np.ndarray, terms: _SlipTerms, tan_beta: np.ndarray | None,
                wheel: WheelParams, soil: SoilParams, n_nodes: int, load_only: bool
                ) -> tuple[np.ndarray, ...]:
     """Quadrature of [D eq 22] (and the lateral force) on broadcast arrays.
@@ -113,35 +213,27 @@ def _integrate(theta1: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None
     Returns (W,) if ``load_only`` else (W, DP, T, F_y). Written for few NumPy calls: at the
     sizes of a rover (4–32 wheels) the cost is per call, not per element.
     """
-    u, w, upper = _gauss(n_nodes)
     n = n_nodes
     r = wheel.radius_m
     rs = wheel.shearing_radius_m
     b = wheel.width_m
     t1 = theta1[..., None]
-    s = slip[..., None]
-    n_exp = _exponent(s, soil)
-    t2 = soil.c3 * t1
-    tm = (soil.c1 + soil.c2 * s) * t1
-    # Nodes of the lower panel θ2..θm and the upper panel θm..θ1, side by side.
-    span = np.where(upper, t1 - tm, tm - t2)
-    th = np.where(upper, tm, t2) + span * u
-    wq = span * w
+    n_exp, rho = terms.n_exp, terms.rho
+    th = t1 * terms.node
+    wq = t1 * terms.weight
     cos_t1 = np.cos(t1)
     # σ on the upper panel [D eq 20]; on the lower panel [D eq 20] maps θ linearly onto
     # θ1 − u (θ1 − θm), i.e. the upper-panel node with u → 1 − u. The Gauss nodes are symmetric,
     # so the lower panel's stress is the upper panel's read in reverse order.
-    coef = (soil.k_c / b + soil.k_phi) * np.power(r, n_exp)
-    sig_up = coef * np.power(np.maximum(np.cos(th[..., n:]) - cos_t1, 0.0), n_exp)
+    sig_up = _normal_stress(th[..., n:], cos_t1, n_exp, terms.coef)
     sig = np.concatenate([sig_up[..., ::-1], sig_up], axis=-1)
-    # Shear displacement with the lug-tip entry angle θ1' [D eqs 17, 21], R_j = r + h.
-    t1p = np.arccos(r / wheel.lug_tip_radius_m * cos_t1)
-    rho = travel_velocity(1.0, s, 1.0)
+    t1p = _entry_angle_lug_tip(cos_t1, wheel)
     sin_th = np.sin(th)
     cos_th = np.cos(th)
-    j = (t1p - th) - rho * (np.sin(t1p) - sin_th)  # j / r_s
+    j = _shear_displacement(th, sin_th, t1p, rho)
+    # Quadrature weights folded into the stresses once.
     tau_max = (soil.cohesion_Pa + math.tan(soil.friction_angle_rad) * sig) * wq
-    tau = tau_max * np.copysign(-np.expm1(np.abs(j) * (-rs / soil.shear_modulus_m)), j)
+    tau = _janosi(tau_max, j, rs, soil.shear_modulus_m)
     sig = sig * wq
     load = b * (r * np.vecdot(sig, cos_th) + rs * np.vecdot(tau, sin_th))
     if load_only:
@@ -152,10 +244,35 @@ def _integrate(theta1: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None
         lat = np.zeros_like(load)
     else:
         jy = (t1 - th) * (rho * tan_beta[..., None])  # j_y / r_s
-        tau_y = tau_max * np.copysign(
-            -np.expm1(np.abs(jy) * (-rs / soil.lateral_shear_modulus)), jy)
-        lat = (-b * rs) * np.sum(tau_y, axis=-1)
+        lat = (-b * rs) * np.sum(_janosi(tau_max, jy, rs, soil.lateral_shear_modulus), axis=-1)
     return load, dp, torque, lat
+
+
+def wheel_forces_quad(theta1_rad: float, slip: float, wheel: WheelParams, soil: SoilParams,
+                      slip_angle_rad: float = 0.0, *, epsrel: float = 1e-10
+                      ) -> tuple[float, float, float, float]:
+    """Reference (W, DP, T, F_y) of one wheel by adaptive ``scipy.integrate.quad`` [D eq 22].
+
+    Slow (milliseconds); for validation and as the benchmark baseline, never in a loop. Uses
+    :func:`stresses` and breaks the integral at θm.
+    """
+    from scipy.integrate import quad  # only this reference needs scipy.integrate
+
+    r, rs, b = wheel.radius_m, wheel.shearing_radius_m, wheel.width_m
+    t2 = soil.c3 * theta1_rad
+    tm = (soil.c1 + soil.c2 * slip) * theta1_rad
+
+    def integral(fn: Any) -> float:
+        def g(th: float) -> float:
+            sig, tau, tau_y = stresses(th, theta1_rad, slip, wheel, soil, slip_angle_rad)
+            return float(fn(th, sig, tau, tau_y))
+        return quad(g, t2, theta1_rad, points=[tm], epsabs=0.0, epsrel=epsrel, limit=200)[0]
+
+    w = b * integral(lambda th, sg, ta, ty: r * sg * math.cos(th) + rs * ta * math.sin(th))
+    dp = b * integral(lambda th, sg, ta, ty: rs * ta * math.cos(th) - r * sg * math.sin(th))
+    torque = rs * rs * b * integral(lambda th, sg, ta, ty: ta)
+    fy = -b * rs * integral(lambda th, sg, ta, ty: ty)
+    return w, dp, torque, fy
 
 
 def wheel_forces(theta1_rad: Any, slip: Any, wheel: WheelParams, soil: SoilParams,
@@ -186,18 +303,30 @@ def wheel_forces(theta1_rad: Any, slip: Any, wheel: WheelParams, soil: SoilParam
                                       np.asarray(slip, dtype=float),
                                       np.asarray(slip_angle_rad, dtype=float))
     tan_b = np.tan(beta) if np.any(beta != 0.0) else None
-    load, dp, torque, lat = _integrate(t1, s, tan_b, wheel, soil, n_nodes, load_only=False)
+    load, dp, torque, lat = _integrate(t1, _slip_terms(s, wheel, soil, n_nodes), tan_b, wheel, soil,
+                                       n_nodes, load_only=False)
     z = wheel.radius_m * (1.0 - np.cos(t1))
     return WheelForces(load_N=load, drawbar_pull_N=dp, torque_Nm=torque, lateral_N=lat,
                        sinkage_m=z, theta1_rad=t1.copy())
 
 
-def _initial_theta1(load: np.ndarray, slip: np.ndarray, wheel: WheelParams, soil: SoilParams,
-                    n_nodes: int) -> np.ndarray:
-    """Start value of θ1 from the power law W ∝ θ1^(2N+1) through one evaluation at 0.3 rad."""
-    (w_ref,) = _integrate(np.full_like(load, 0.3), slip, None, wheel, soil, n_nodes, True)
-    p = 2.0 * _exponent(slip, soil) + 1.0
-    return np.minimum(0.3 * np.power(load / w_ref, 1.0 / p), THETA1_MAX_RAD)
+def _initial_theta1(load: np.ndarray, terms: _SlipTerms, wheel: WheelParams, n_nodes: int
+                    ) -> np.ndarray:
+    """Start value of θ1 from the shallow-sinkage power law of the normal stress alone.
+
+    With cos θ − cos θ1 ≈ (θ1² − θ²)/2 and cos θ ≈ 1, W ≈ b r (k_c/b + k_φ) r^N 2^−N θ1^(2N+1) S
+    with S = ∫ (1 − (θ_eq/θ1)²)^N d(θ/θ1) over the patch, evaluated on the quadrature nodes
+    (the lower panel repeats the upper panel's values, scaled by its width). Neglecting the
+    shear's share of W makes θ1 a few per cent too large, which Newton's method then removes.
+    """
+    n = n_nodes
+    v = terms.node[..., n:]
+    w_up = terms.weight[..., n:]
+    s_up = np.vecdot(w_up, np.power(np.maximum(1.0 - v * v, 0.0), terms.n_exp))
+    widen = np.sum(terms.weight, axis=-1) / np.sum(w_up, axis=-1)
+    n_exp = terms.n_exp[..., 0]
+    c = wheel.width_m * wheel.radius_m * terms.coef[..., 0] * np.power(0.5, n_exp) * s_up * widen
+    return np.minimum(np.power(load / c, 1.0 / (2.0 * n_exp + 1.0)), THETA1_MAX_RAD)
 
 
 def _solve(load: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None, wheel: WheelParams,
@@ -211,23 +340,26 @@ def _solve(load: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None, whee
     monotonically with θ1, tested). Once |W/load − 1| < ``close_rtol`` the last Newton step is
     not re-evaluated: the outputs are carried to the new θ1 by the same forward-difference
     slopes, which leaves an error of second order in the step (≲ 1e-8 relative for the default
-    1e-4). If W(θ1_max) < load the
-    wheel is buried: θ1_max is returned with the outputs there.
+    1e-4). If W(θ1_max) < load the wheel is buried: θ1_max is returned with the outputs there.
 
     Returns ``(theta1, outputs)`` with outputs (W, DP, T, F_y) if ``full`` else (W,).
     """
     m = load.shape[0]
-    theta = _initial_theta1(load, slip, wheel, soil, n_nodes) if guess is None else \
-        np.clip(guess, 1e-4, THETA1_MAX_RAD)
+    s2 = np.concatenate([slip, slip])
+    terms2 = _slip_terms(s2, wheel, soil, n_nodes)
+    if guess is None:
+        terms = _SlipTerms(*(a[:m] for a in terms2))
+        theta = _initial_theta1(load, terms, wheel, n_nodes)
+    else:
+        theta = np.clip(guess, 1e-4, THETA1_MAX_RAD)
     lo = np.zeros(m)
     hi = np.full(m, THETA1_MAX_RAD)
     eps = 1e-6
-    s2 = np.concatenate([slip, slip])
     tb2 = None if tan_beta is None else np.concatenate([tan_beta, tan_beta])
     outs: tuple[np.ndarray, ...] = ()
     for _ in range(max_iter):
         h = eps * theta
-        res = _integrate(np.concatenate([theta, theta + h]), s2, tb2, wheel, soil, n_nodes,
+        res = _integrate(np.concatenate([theta, theta + h]), terms2, tb2, wheel, soil, n_nodes,
                          not full)
         outs = tuple(q[:m] for q in res)
         slopes = tuple((q[m:] - q[:m]) / h for q in res)
@@ -606,6 +738,6 @@ def slip_for_forces(load_N: Any, drawbar_pull_N: Any, wheel: WheelParams, soil: 
     return slip.reshape(shape), beta.reshape(shape), ok.reshape(shape)
 
 
-__all__ = ["WheelForces", "wheel_forces", "entry_angle_for_load", "forces_at_load",
-           "SlipSolution", "solve_slip_and_entry_angle", "N_NODES", "THETA1_MAX_RAD",
-           "SLIP_BOUNDS", "SLIP_ANGLE_MAX_RAD", "slip_for_forces"]
+__all__ = ["WheelForces", "wheel_forces", "stresses", "wheel_forces_quad",
+           "entry_angle_for_load", "forces_at_load", "SlipSolution", "solve_slip_and_entry_angle",
+           "slip_for_forces", "N_NODES", "THETA1_MAX_RAD", "SLIP_BOUNDS", "SLIP_ANGLE_MAX_RAD"]
