@@ -16,7 +16,9 @@ from slipctl.terramechanics import (
     entry_angle_for_load,
     forces_at_load,
     slip_for_forces,
+    stresses,
     wheel_forces,
+    wheel_forces_quad,
 )
 
 WH2 = WheelParams.ding_wh2(0.015)
@@ -222,3 +224,43 @@ def test_slip_for_forces_scalar_zero_lateral_and_failures():
     assert_allclose(b_hi, math.radians(60.0))  # the bound nearest the demand
     for bad in ((-1.0, 5.0), (0.0, 5.0), (math.nan, 5.0), (80.0, math.inf)):
         assert slip_for_forces(*bad, WH2, SOIL2) == (0.0, 0.0, False)
+
+
+def test_stress_profile_by_hand():
+    t1, s = math.radians(20.0), 0.2
+    tm = (SOIL2.c1 + SOIL2.c2 * s) * t1          # θm = 0.44 θ1 [D eq 19]
+    n_exp = SOIL2.n0 + SOIL2.n1 * s              # [D eq 16]
+    k = (SOIL2.k_c / WH2.width_m + SOIL2.k_phi) * WH2.radius_m**n_exp
+    sig_m = k * (math.cos(tm) - math.cos(t1)) ** n_exp
+    th = np.array([t1, tm, tm - 1e-9, 0.0, -0.01, t1 + 0.01])
+    sig, tau, tau_y = stresses(th, t1, s, WH2, SOIL2, 0.0)
+    assert_allclose(sig[:4], [0.0, sig_m, sig_m, 0.0], rtol=1e-6, atol=1e-9)
+    assert np.all(sig[4:] == 0.0) and np.all(tau[4:] == 0.0)
+    assert np.all(tau_y == 0.0)
+    # Lower panel: θ = θm/2 maps onto θ1 − (θ1 − θm)/2 [D eq 20].
+    mid = stresses(0.5 * tm, t1, s, WH2, SOIL2)[0]
+    assert_allclose(mid, k * (math.cos(0.5 * (t1 + tm)) - math.cos(t1)) ** n_exp, rtol=1e-12)
+    # Shear at the exit (θ = 0) [D eq 21] with θ1' from R_j = r + h [D eq 17].
+    r, rs = WH2.radius_m, WH2.shearing_radius_m
+    t1p = math.acos(r * math.cos(t1) / (r + WH2.lug_height_m))
+    j = rs * (t1p - (1 - s) * math.sin(t1p))
+    assert_allclose(tau[3], SOIL2.cohesion_Pa * (1 - math.exp(-j / SOIL2.shear_modulus_m)),
+                    rtol=1e-12)
+
+
+def test_skidding_shear_turns_negative_near_exit():
+    t1 = math.radians(20.0)
+    th = np.linspace(0.0, t1, 50)
+    tau_skid = stresses(th, t1, -0.4, WH2, SOIL2)[1]
+    tau_drive = stresses(th, t1, 0.3, WH2, SOIL2)[1]
+    assert tau_skid[0] < 0.0 and np.all(tau_drive[:-1] > 0.0)
+
+
+def test_quad_reference_agrees():
+    for t1, s, b in ((0.344, 0.2, 0.1), (0.3, -0.3, -0.4), (0.5, 0.8, 0.0)):
+        ref = wheel_forces_quad(t1, s, WH2, SOIL2, b)
+        ind = _reference(t1, s, b, WH2, SOIL2)
+        assert_allclose(ref, ind, rtol=1e-8, atol=1e-9)
+        f = wheel_forces(t1, s, WH2, SOIL2, b)
+        got = [float(f.load_N), float(f.drawbar_pull_N), float(f.torque_Nm), float(f.lateral_N)]
+        assert_allclose(got, ref, rtol=1e-4, atol=1e-9)
