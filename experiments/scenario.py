@@ -150,7 +150,7 @@ def build_slip_model(sc: Scenario, rng: np.random.Generator) -> SlipModel:
         return ScriptedSlipModel(conf, rng)
     if s["slip_model"] == "quasi_static":
         eq = build_params(ParamTable(EquilibriumConfig), s["equilibrium"], "sim.equilibrium")
-        return ForceBalanceSlipModel(exact_forces, eq)
+        return ForceBalanceSlipModel(exact_forces, eq, rng)
     raise ConfigError(f"'sim.slip_model' = {s['slip_model']!r} is not supported")
 
 

@@ -70,6 +70,12 @@ class EquilibriumConfig:
     stuck_regularisation
         Weight of the pull toward rest when no equilibrium exists: the twist minimises
         |R|² + (w · m g · |v| / v_ref)² with w this value and v_ref = r_s · max|ω|.
+    variability_std
+        Ground inhomogeneity: each wheel's drawbar pull and lateral force are scaled by 1 + ε_i,
+        ε_i a Gauss–Markov process in distance travelled with this standard deviation (0: off).
+        A simple stand-in for patchy soil strength that makes repeated runs differ.
+    variability_length_m
+        Correlation length of ε_i along the path [m].
     """
 
     tol_rel: float = 1e-5
@@ -77,6 +83,8 @@ class EquilibriumConfig:
     max_iter: int = 30
     fd_step_mps: float = 1e-7
     stuck_regularisation: float = 1e-3
+    variability_std: float = 0.0
+    variability_length_m: float = 0.2
 
     def __post_init__(self) -> None:
         o = "EquilibriumConfig"
@@ -85,6 +93,9 @@ class EquilibriumConfig:
         check_int(o, "max_iter", self.max_iter, 1, 1000)
         check_range(o, "fd_step_mps", self.fd_step_mps, 0.0, 1e-3, lo_open=True)
         check_range(o, "stuck_regularisation", self.stuck_regularisation, 0.0, 1.0, lo_open=True)
+        check_range(o, "variability_std", self.variability_std, 0.0, 0.5)
+        check_range(o, "variability_length_m", self.variability_length_m, 0.0, None,
+                    lo_open=True)
 
 
 class ForceBalanceSlipModel:
@@ -97,12 +108,19 @@ class ForceBalanceSlipModel:
         tabulated map with the same signature (the fast option).
     config
         Solver settings.
+    rng
+        Generator of the ground-inhomogeneity process (needed when ``variability_std > 0``).
     """
 
     def __init__(self, forces: ForceFunction = exact_forces,
-                 config: EquilibriumConfig | None = None) -> None:
+                 config: EquilibriumConfig | None = None,
+                 rng: np.random.Generator | None = None) -> None:
         self.forces = forces
         self.config = config or EquilibriumConfig()
+        if self.config.variability_std > 0 and rng is None:
+            raise ValueError("ForceBalanceSlipModel needs an rng when variability_std > 0")
+        self._rng = rng
+        self._strength = np.zeros(4)
         self._theta1: np.ndarray | None = None
         self._jac: np.ndarray | None = None
 
@@ -124,6 +142,10 @@ class ForceBalanceSlipModel:
 
     def _residual(self, ctx: SlipContext, twists: np.ndarray) -> tuple[np.ndarray, WheelForces]:
         _, _, _, f = self._wheel_forces(ctx, twists)
+        if self.config.variability_std > 0:
+            k = 1.0 + self._strength
+            f = WheelForces(f.load_N, f.drawbar_pull_N * k, f.torque_Nm, f.lateral_N * k,
+                            f.sinkage_m, f.theta1_rad)
         c, s_ = np.cos(ctx.steer_rad), np.sin(ctx.steer_rad)
         fx = c * f.drawbar_pull_N - s_ * f.lateral_N
         fy = s_ * f.drawbar_pull_N + c * f.lateral_N
@@ -151,6 +173,14 @@ class ForceBalanceSlipModel:
             zero = np.zeros(4)
             return SlipSolution(0.0, 0.0, 0.0, zero, zero, zero, zero.copy(), False, 0.0, 0)
         prev = ctx.previous
+        if cfg.variability_std > 0 and self._rng is not None:
+            moved = 0.0 if prev is None else float(np.hypot(prev.vx_mps, prev.vy_mps)) * ctx.dt_s
+            a = np.exp(-moved / cfg.variability_length_m)
+            if prev is None:
+                self._strength = cfg.variability_std * self._rng.standard_normal(4)
+            else:
+                self._strength = a * self._strength + cfg.variability_std * np.sqrt(1 - a * a) \
+                    * self._rng.standard_normal(4)
         warm = prev is not None and not prev.traction_lost
         x0 = (np.array([prev.vx_mps, prev.vy_mps, prev.yaw_rate_radps]) if warm
               else self._initial_twist(ctx))
