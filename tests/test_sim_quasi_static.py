@@ -10,7 +10,7 @@ from scipy.optimize import brentq
 from experiments.config import expand
 from experiments.episode import run_episode
 from experiments.scenario import build_controller, build_scenario, build_simulator
-from sim.equilibrium import ForceBalanceSlipModel
+from sim.equilibrium import EquilibriumConfig, ForceBalanceSlipModel
 from sim.simulator import Simulator
 from sim.terrain import PlaneTerrain
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips
@@ -21,6 +21,8 @@ from slipctl.types import WheelCommand
 ROVER = RoverParams.ishigami_testbed()
 SOIL = SoilParams.ding_simulant_testbed()
 WEIGHT = ROVER.mass_kg * ROVER.gravity_mps2
+# The solver stops at |R| <= tol_rel m g; the entry-angle solve adds ~1e-8 relative on top.
+TOL_N = 1.05 * EquilibriumConfig().tol_rel * WEIGHT
 
 
 def sim_on(slope_deg, downhill_deg=-90.0, soil=SOIL):
@@ -56,8 +58,7 @@ def independent_residual(truth, gravity_body):
 def test_force_balance_holds_at_the_solved_twist(slope, steer):
     before, truth = drive(sim_on(slope), 30, steer=steer)[-2:]
     assert not truth.traction_lost
-    # Tolerance: the solver's 1e-6 m g plus the entry-angle solve's ~1e-8 relative error.
-    assert np.linalg.norm(independent_residual(truth, before.gravity_body_mps2)) < 2e-6 * WEIGHT
+    assert np.linalg.norm(independent_residual(truth, before.gravity_body_mps2)) < TOL_N
 
 
 def test_flat_ground_straight_drive_has_the_flat_ground_equilibrium_slip():
@@ -87,7 +88,7 @@ def test_driving_down_the_slope_skids():
     assert not truth.traction_lost
     assert np.all(truth.slip_ratio < 0)
     assert np.all(truth.drawbar_pull_N < 0)
-    assert np.linalg.norm(independent_residual(truth, before.gravity_body_mps2)) < 2e-6 * WEIGHT
+    assert np.linalg.norm(independent_residual(truth, before.gravity_body_mps2)) < TOL_N
 
 
 def test_too_steep_a_climb_loses_traction_without_inventing_motion():
