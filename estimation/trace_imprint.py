@@ -1,0 +1,636 @@
+"""Slip ratio and side-slip angle from an image of a wheel's trace imprint [T Sec. IV–V].
+
+Two layers:
+
+* the estimation models, plain functions of measured features: the slip ratio from the
+  trace-unit spacing [T eq 18], the side-slip angle from the departure-phase shape [T eq 17],
+  and the lug-trace slip of the s2 definition [D eq 15];
+* :class:`ImprintEstimator`, the image pipeline of [T Sec. V]: view correction (homography),
+  Retinex illumination correction, Otsu threshold, morphological opening, small-region
+  elimination, segmentation into trace units and Hough lines, followed by the features above.
+  Beside the segmentation-based spacing it measures the spacing spectrally (the fundamental of
+  the de-skewed trace profile) and refines the Hough angle with the structure tensor; the
+  spectral spacing and the refined angle are the reported values, the others are kept for
+  comparison.
+
+Nothing inside :meth:`ImprintEstimator.estimate` raises: a bad image, a missing trace or a
+merged/broken trace (slip beyond the method's range, [T Sec. VI-B]) give ``ok=False``, a
+``reason`` string from :data:`REASONS` and NaN for every number.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from slipctl._validate import check_range
+from slipctl.errors import ConfigError
+from slipctl.imprint_camera import ImprintCamera
+from slipctl.params import WheelParams
+
+# ---------------------------------------------------------------------------------------------
+# Estimation models
+# ---------------------------------------------------------------------------------------------
+
+
+def slip_ratio_from_trace(dx_p_m: Any, n_lugs: int, r_s_m: float,
+                          theta1_rad: Any = math.pi / 2) -> Any:
+    """Slip ratio from the trace-unit spacing, s = 1 − Δx_p n sin θ1 / (2π r_s) [T eq 18].
+
+    Parameters
+    ----------
+    dx_p_m
+        Trace-unit spacing along the track Δx_p [m].
+    n_lugs
+        Number of lugs n.
+    r_s_m
+        Shearing radius r_s [m] (the slip definition follows from it, [D eq 2]).
+    theta1_rad
+        Angle θ1 between the departure-phase centreline and the trace contour [rad];
+        π/2 without side slip.
+
+    Returns
+    -------
+    Slip ratio s̄ [-] (float for scalar input).
+    """
+    s = 1.0 - np.asarray(dx_p_m, dtype=float) * n_lugs * np.sin(
+        np.asarray(theta1_rad, dtype=float)) / (2.0 * np.pi * r_s_m)
+    return float(s) if s.ndim == 0 else s
+
+
+def side_slip_from_trace(b1_m: Any, l1_m: Any) -> Any:
+    """Side-slip angle from the departure phase, β = π/2 − atan(b1 / l1) [T eq 17].
+
+    Written with ``atan2(b1, l1)`` so that l1 = 0 (no side slip) gives β = 0 and a negative
+    (signed) l1 gives a negative β.
+
+    Parameters
+    ----------
+    b1_m
+        Width of the departure phase across the track, b1 = b_w sin θ1 [m].
+    l1_m
+        Signed length of the departure phase along the track, l1 = b_w cos θ1 [m].
+
+    Returns
+    -------
+    β_s [rad] (float for scalar input).
+    """
+    beta = 0.5 * np.pi - np.arctan2(np.asarray(b1_m, dtype=float), np.asarray(l1_m, dtype=float))
+    return float(beta) if beta.ndim == 0 else beta
+
+
+def slip_ratio_from_lug_spacing(L_m: Any, n_lugs: int, r_tip_m: float) -> Any:
+    """Slip ratio s2 from the lug-trace spacing L [D eq 15].
+
+    ŝ2 = 1 − L / ((r + h) γ_L) when L ≤ (r + h) γ_L (driving), and
+    ŝ2 = (r + h) γ_L / L − 1 when L > (r + h) γ_L (skidding), with γ_L = 2π / n.
+    Convert to another definition with :func:`slipctl.slip.convert_slip_ratio`.
+
+    Parameters
+    ----------
+    L_m
+        Distance between the prints of two neighbouring lugs [m] (> 0).
+    n_lugs
+        Number of lugs n_L.
+    r_tip_m
+        Lug-tip radius r + h [m].
+
+    Returns
+    -------
+    ŝ2 ∈ [−1, 1] (float for scalar input; NaN where L ≤ 0).
+    """
+    L = np.asarray(L_m, dtype=float)
+    arc = r_tip_m * 2.0 * np.pi / n_lugs
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(L <= arc, 1.0 - L / arc, arc / L - 1.0)
+    s = np.where(L > 0.0, s, np.nan)
+    return float(s) if s.ndim == 0 else s
+
+
+# ---------------------------------------------------------------------------------------------
+# Image pipeline
+# ---------------------------------------------------------------------------------------------
+
+#: Every reason string :meth:`ImprintEstimator.estimate` can return with ``ok=False``.
+REASONS = (
+    "wrong dtype: expected uint8",
+    "wrong shape: expected 2-D gray image",
+    "wrong size: image does not match the camera",
+    "blank image",
+    "no trace found",
+    "trace merged or broken",
+    "internal error",
+)
+
+_NAN = float("nan")
+
+
+@dataclass(frozen=True, slots=True)
+class TraceEstimate:
+    """Result of :meth:`ImprintEstimator.estimate`. All numbers are NaN when ``ok`` is False.
+
+    Attributes
+    ----------
+    ok, reason
+        Whether the estimate is valid; ``reason`` is "" when ok, else one of :data:`REASONS`.
+    slip
+        Slip ratio s̄ [T eq 18] with the wheel's shearing radius [-].
+    side_slip_rad
+        Side-slip angle β_s [T eq 17] [rad].
+    dx_p_m
+        Trace-unit spacing Δx_p along the track (spectral estimate) [m].
+    theta1_rad
+        θ1 = π/2 − β_s: departure-phase centreline to contour [rad].
+    b1_m, l1_m
+        Departure-phase width and signed length of a lug of the wheel's width b_w along the
+        measured centreline, b1 = b_w sin θ1, l1 = b_w cos θ1 [m].
+    dx_p_spectral_m, dx_p_segmentation_m
+        Δx_p from the fundamental of the de-skewed profile, and from the centroids of the
+        segmented trace units (NaN if fewer than three units were segmented) [m].
+    theta1_hough_rad
+        θ1 from the Hough lines alone (before the structure-tensor refinement) [rad].
+    slip_std, side_slip_std_rad, dx_p_std_m
+        One-sigma uncertainty: Δx_p from the spread of its harmonic and segmentation
+        estimates, β from the Hough/tensor disagreement, both with a floor; slip propagated
+        from the two through [T eq 18].
+    track_width_m
+        Distance between the detected trace contours, b_all [m].
+    n_units
+        Number of segmented trace units.
+    spectral_snr
+        Power of the spectral peak over the median power of the searched band.
+    """
+
+    ok: bool
+    reason: str
+    slip: float = _NAN
+    side_slip_rad: float = _NAN
+    dx_p_m: float = _NAN
+    theta1_rad: float = _NAN
+    b1_m: float = _NAN
+    l1_m: float = _NAN
+    dx_p_spectral_m: float = _NAN
+    dx_p_segmentation_m: float = _NAN
+    theta1_hough_rad: float = _NAN
+    slip_std: float = _NAN
+    side_slip_std_rad: float = _NAN
+    dx_p_std_m: float = _NAN
+    track_width_m: float = _NAN
+    n_units: int = 0
+    spectral_snr: float = _NAN
+
+    @classmethod
+    def failed(cls, reason: str) -> TraceEstimate:
+        """A failed estimate: ``ok=False``, the reason, NaN everywhere."""
+        return cls(ok=False, reason=reason)
+
+
+# Floors of the reported uncertainties (quantisation of the pipeline).
+_DX_STD_FLOOR_PX = 0.1
+_BETA_STD_FLOOR_RAD = math.radians(0.1)
+# Largest sin of the lug-engagement angle the central band allows for (sinkage ≲ 0.08 r).
+_SIN_ENGAGE = 0.55
+
+
+class ImprintEstimator:
+    """Trace-imprint image → (s, β) [T Sec. V], for one wheel and one calibrated camera.
+
+    Parameters
+    ----------
+    wheel
+        The imaged wheel (n, r_s, b_w, r + h).
+    camera
+        The camera model: scale [m/px] and view homography.
+    max_slip
+        Largest slip the method reports; a larger estimate means the trace units have merged
+        [T Sec. VI-B: the method fails beyond s ≈ 0.6]. Default 0.65.
+    min_snr
+        Smallest spectral peak-to-median power ratio accepted as a periodic trace.
+    min_slip
+        Smallest slip searched for (skidding wheels space their units wider) [-].
+    """
+
+    def __init__(self, wheel: WheelParams, camera: ImprintCamera, *, max_slip: float = 0.65,
+                 min_snr: float = 30.0, min_slip: float = -0.4) -> None:
+        if not isinstance(wheel, WheelParams) or wheel.n_lugs < 1:
+            raise ConfigError(f"ImprintEstimator.wheel = {wheel!r} must be a WheelParams "
+                              "with n_lugs >= 1")
+        if not isinstance(camera, ImprintCamera):
+            raise ConfigError(f"ImprintEstimator.camera = {camera!r} must be an ImprintCamera")
+        self.wheel = wheel
+        self.camera = camera
+        self.max_slip = check_range("ImprintEstimator", "max_slip", max_slip, 0.0, 0.99)
+        self.min_slip = check_range("ImprintEstimator", "min_slip", min_slip, -0.9, 0.0)
+        self.min_snr = check_range("ImprintEstimator", "min_snr", min_snr, 1.0, None)
+        hgt, wid = camera.image_size
+        self._k = camera.px_per_m
+        self._pitch_px = 2.0 * math.pi * wheel.shearing_radius_m / wheel.n_lugs * self._k
+        # View correction: fixed maps rectified pixel → observed pixel, built once.
+        if camera.is_nadir:
+            self._maps = None
+            self._valid = None
+        else:
+            uu, vv = np.meshgrid(np.arange(wid, dtype=np.float64),
+                                 np.arange(hgt, dtype=np.float64))
+            mu, mv = camera.rect_to_observed(uu, vv)
+            self._valid = ((mu >= 0) & (mu <= wid - 1) & (mv >= 0) & (mv <= hgt - 1))
+            self._valid = cv2.erode(self._valid.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+            self._maps = cv2.convertMaps(mu.astype(np.float32), mv.astype(np.float32),
+                                         cv2.CV_16SC2)
+        self._open_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+        self._min_area_px = max(12, int(0.0002 * hgt * wid))
+
+    # -- public -------------------------------------------------------------------------------
+
+    def estimate(self, image: Any) -> TraceEstimate:
+        """Estimate slip ratio and side-slip angle from one gray image (never raises)."""
+        return self._run(image, None)
+
+    def estimate_with_stages(self, image: Any) -> tuple[TraceEstimate, dict[str, np.ndarray]]:
+        """Like :meth:`estimate`, also returning the image of each stage (uint8), in order:
+        input, view-corrected, Retinex, Otsu binary, opened, filtered (small regions removed),
+        segmentation (labels of the trace units in the analysed band), features (lines)."""
+        stages: dict[str, np.ndarray] = {}
+        est = self._run(image, stages)
+        return est, stages
+
+    # -- pipeline -----------------------------------------------------------------------------
+
+    def _run(self, image: Any, stages: dict[str, np.ndarray] | None) -> TraceEstimate:
+        reason = self._check(image)
+        if reason:
+            return TraceEstimate.failed(reason)
+        try:
+            return self._pipeline(image, stages)
+        except Exception:  # noqa: BLE001 — the estimator must never raise inside the loop
+            return TraceEstimate.failed("internal error")
+
+    def _check(self, image: Any) -> str:
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
+            return "wrong dtype: expected uint8"
+        if image.ndim != 2:
+            return "wrong shape: expected 2-D gray image"
+        if tuple(image.shape) != tuple(self.camera.image_size):
+            return "wrong size: image does not match the camera"
+        lo, hi = cv2.minMaxLoc(image)[:2]
+        if hi - lo < 8.0:
+            return "blank image"
+        return ""
+
+    def _pipeline(self, image: np.ndarray, stages: dict[str, np.ndarray] | None
+                  ) -> TraceEstimate:
+        keep = stages is not None
+        hgt, wid = image.shape
+        k = self._k
+        wheel = self.wheel
+        b_px = wheel.width_m * k
+        if keep:
+            stages["0_input"] = image
+
+        # 1. View correction (homography), with fixed maps built in __init__.
+        if self._maps is None:
+            rect = image
+            valid = None
+        else:
+            rect = cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+            valid = self._valid
+        if keep:
+            stages["1_view_corrected"] = rect
+
+        # 2. Retinex: log image minus the log of a smooth surround (computed downsampled).
+        f32 = rect.astype(np.float32)
+        small = cv2.resize(f32, (max(8, wid // 8), max(8, hgt // 8)),
+                           interpolation=cv2.INTER_AREA)
+        surround = cv2.resize(cv2.GaussianBlur(small, (0, 0), 5.0), (wid, hgt),
+                              interpolation=cv2.INTER_LINEAR)
+        ret = cv2.log(f32 + 1.0) - cv2.log(surround + 1.0)
+        if valid is not None:
+            ret[~valid] = 0.0
+        if keep:
+            stages["2_retinex"] = np.clip(ret * 400.0 + 128.0, 0, 255).astype(np.uint8)
+
+        # Trace contours: the rows where the along-track gradient energy is high.
+        # (Smoothed and differenced over 3 columns so that the faint, smooth units of a
+        # high-slip trace stand out of the pixel noise.)
+        sm = cv2.GaussianBlur(f32, (0, 0), 2.0)
+        gx = cv2.absdiff(sm[:, 3:], sm[:, :-3])
+        if valid is not None:
+            vm = valid[:, 3:] & valid[:, :-3]
+            gx = np.where(vm, gx, 0.0)
+            prof = gx.sum(axis=1, dtype=np.float64) / np.maximum(vm.sum(axis=1), 1)
+        else:
+            prof = cv2.reduce(gx, 1, cv2.REDUCE_AVG, dtype=cv2.CV_32F).ravel()
+        prof = np.convolve(prof, np.full(9, 1.0 / 9.0), mode="same")
+        bg = float(np.percentile(prof, 10))
+        top = float(np.percentile(prof, 90))
+        inside = np.flatnonzero(prof > bg + 0.25 * (top - bg))
+        if (not top > 1.5 * bg or top <= 0.0 or inside.size == 0
+                or inside[-1] - inside[0] < 0.3 * b_px):
+            # No trace units: a rut whose walls still show is a merged trace, else no trace.
+            return TraceEstimate.failed("trace merged or broken" if _has_rut(sm, valid)
+                                        else "no trace found")
+        v_top, v_bot = int(inside[0]), int(inside[-1])
+        v_c = 0.5 * (v_top + v_bot)
+        b_all_px = v_bot - v_top + 1.0
+
+        # Coarse angle: structure tensor in a narrow band on the track's centreline.
+        hw0 = max(6, int(0.06 * b_px))
+        beta_c, _ = _tensor_beta(ret[int(v_c) - hw0:int(v_c) + hw0 + 1])
+        if not math.isfinite(beta_c):
+            return TraceEstimate.failed("trace merged or broken")
+        # Band of pure departure-phase lines: the lug sweeps sideways by up to
+        # c = (b_all − b_w cos β)/2 beyond its own width (see sim.imprint), so lines keep the
+        # departure-phase angle only within b_w cos β − b_all/2 of the centreline.
+        hw = 0.85 * (b_px * math.cos(beta_c) - 0.5 * b_all_px)
+        hw = int(max(hw0, min(hw, 0.45 * b_all_px)))
+        va, vb = max(0, int(v_c) - hw), min(hgt, int(v_c) + hw + 1)
+        band = ret[va:vb]
+
+        # 3.–5. Otsu threshold (from the track's pixels), opening, small-region elimination;
+        # the dark, lug-sheared parts are foreground. Done on the track rows only.
+        ta, tb_ = max(0, v_top), min(hgt, v_bot + 1)
+        track8 = np.clip(ret[ta:tb_] * 400.0 + 128.0, 0, 255).astype(np.uint8)
+        _, binary = cv2.threshold(track8, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+        if valid is not None:
+            binary[~valid[ta:tb_]] = 0
+        opened = cv2.morphologyEx(binary, cv2.MORPH_OPEN, self._open_kernel)
+        n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+        big = stats[:, cv2.CC_STAT_AREA] >= self._min_area_px
+        big[0] = False
+        filtered = (big[labels] * 255).astype(np.uint8)
+        if keep:
+            for name, arr in (("3_binary", binary), ("4_opened", opened),
+                              ("5_filtered", filtered)):
+                full = np.zeros((hgt, wid), np.uint8)
+                full[ta:tb_] = arr
+                stages[name] = full
+
+        # 6. Hough lines on the unit boundaries in the band → θ1 as in [T Sec. V] (searched
+        # within ±6° of the coarse angle).
+        band_bin = filtered[va - ta:vb - ta]
+        edges = cv2.morphologyEx(band_bin, cv2.MORPH_GRADIENT, self._open_kernel)
+        beta_h = _hough_beta(edges, max(8, int(0.6 * (vb - va))), beta_c)
+
+        # 7. Angle refinement: orientation of the structure tensor over the whole band.
+        beta_t, _ = _tensor_beta(band)
+        if not math.isfinite(beta_t):
+            return TraceEstimate.failed("trace merged or broken")
+
+        # 8. Spectral spacing: the fundamental of the profile along the track, with the
+        # lines de-skewed to be across-track.
+        tan_b = math.tan(beta_t)
+        profile, x_first = _deskewed_profile(band, va - v_c, tan_b,
+                                             None if valid is None else valid[va:vb])
+        if profile.size < 32:
+            return TraceEstimate.failed("trace merged or broken")
+        cos_b = math.cos(beta_t)
+        p_max = self._pitch_px * (1.0 - self.min_slip) / cos_b
+        p_min = max(3.0, self._pitch_px * 0.02 / cos_b)
+        period_px, period_std_px, snr = _fundamental_period(profile, p_min, p_max)
+        if not math.isfinite(period_px) or snr < self.min_snr:
+            return TraceEstimate.failed("trace merged or broken")
+
+        # 9. Segmentation into trace units: components of the filtered binary that cross the
+        # band; their de-skewed centroids give the segmentation-based spacing.
+        n_u, lab_u, st_u, cen_u = cv2.connectedComponentsWithStats(band_bin, connectivity=8)
+        tall = st_u[1:, cv2.CC_STAT_HEIGHT] >= 0.6 * (vb - va)
+        cen = cen_u[1:][tall]
+        x_units = cen[:, 0] - (cen[:, 1] + va - v_c) * tan_b
+        period_seg = _period_from_positions(np.sort(x_units), period_px)
+        if keep:
+            seg_vis = np.zeros((hgt, wid), np.uint8)
+            lut = np.zeros(n_u, np.uint8)
+            lut[1:][tall] = (np.arange(int(tall.sum())) * 47 % 200 + 55).astype(np.uint8)
+            seg_vis[va:vb] = lut[lab_u]
+            stages["6_segmentation"] = seg_vis
+            stages["7_features"] = _draw_features(rect, v_top, v_bot, va, vb, v_c, tan_b,
+                                                  period_px, profile, x_first)
+
+        # 10. Features → estimates [T eqs 16–18].
+        dx_p = period_px / k
+        theta1 = 0.5 * math.pi - beta_t
+        b1 = wheel.width_m * math.sin(theta1)
+        l1 = wheel.width_m * math.cos(theta1)
+        beta = side_slip_from_trace(b1, l1)
+        slip = slip_ratio_from_trace(dx_p, wheel.n_lugs, wheel.shearing_radius_m, theta1)
+        if not slip <= self.max_slip:
+            return TraceEstimate.failed("trace merged or broken")
+
+        seg_dev = abs(period_seg - period_px) if math.isfinite(period_seg) else 0.0
+        dx_std = math.hypot(max(period_std_px, _DX_STD_FLOOR_PX), 0.5 * seg_dev) / k
+        h_dev = abs(beta_h - beta_t) if math.isfinite(beta_h) else math.radians(1.0)
+        beta_std = math.hypot(_BETA_STD_FLOOR_RAD, 0.5 * h_dev)
+        gain = wheel.n_lugs / (2.0 * math.pi * wheel.shearing_radius_m)
+        slip_std = math.hypot(gain * math.sin(theta1) * dx_std,
+                              gain * dx_p * math.cos(theta1) * beta_std)
+        return TraceEstimate(
+            ok=True, reason="", slip=slip, side_slip_rad=beta, dx_p_m=dx_p, theta1_rad=theta1,
+            b1_m=b1, l1_m=l1, dx_p_spectral_m=dx_p,
+            dx_p_segmentation_m=period_seg / k if math.isfinite(period_seg) else _NAN,
+            theta1_hough_rad=0.5 * math.pi - beta_h if math.isfinite(beta_h) else _NAN,
+            slip_std=slip_std, side_slip_std_rad=beta_std, dx_p_std_m=dx_std,
+            track_width_m=b_all_px / k, n_units=int(tall.sum()), spectral_snr=snr)
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def _tensor_beta(band: np.ndarray) -> tuple[float, float]:
+    """β of straight lines in a band from its structure tensor, and the coherence.
+
+    The mean gradient outer product of a pattern g(u − v tan β) points along the lines'
+    normal (cos β, −sin β) whatever g is; isotropic noise and blur leave that direction
+    unchanged. A light pre-smoothing keeps the Scharr kernel's small anisotropy at high
+    frequencies from biasing the angle.
+    """
+    if band.shape[0] < 8 or band.shape[1] < 8:
+        return _NAN, 0.0
+    sm = cv2.GaussianBlur(band, (0, 0), 1.0)
+    gx = cv2.Scharr(sm, cv2.CV_32F, 1, 0)[2:-2, 2:-2].ravel()
+    gy = cv2.Scharr(sm, cv2.CV_32F, 0, 1)[2:-2, 2:-2].ravel()
+    jxx = float(np.dot(gx, gx))
+    jyy = float(np.dot(gy, gy))
+    jxy = float(np.dot(gx, gy))
+    tr = jxx + jyy
+    if not tr > 0.0:
+        return _NAN, 0.0
+    coh = math.hypot(jxx - jyy, 2.0 * jxy) / tr
+    return -0.5 * math.atan2(2.0 * jxy, jxx - jyy), coh
+
+
+def _has_rut(smooth: np.ndarray, valid: np.ndarray | None) -> bool:
+    """True if the smoothed image shows a rut: rows where the across-track gradient peaks
+    far above its median (the contour walls), whether or not trace units are visible."""
+    gy = cv2.absdiff(smooth[3:], smooth[:-3])
+    if valid is not None:
+        gy = np.where(valid[3:] & valid[:-3], gy, 0.0)
+    prof = gy.mean(axis=1)
+    med = float(np.median(prof))
+    return bool(prof.max() > 4.0 * med + 0.5)
+
+
+def _longest_run(mask: np.ndarray) -> tuple[int, int]:
+    """First and last index of the longest run of True (0, -1 if none)."""
+    m = np.concatenate([[False], mask.astype(bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    starts = np.flatnonzero(d == 1)
+    ends = np.flatnonzero(d == -1) - 1
+    if starts.size == 0:
+        return 0, -1
+    i = int(np.argmax(ends - starts))
+    return int(starts[i]), int(ends[i])
+
+
+def _hough_beta(edges: np.ndarray, min_votes: int, beta_guess: float) -> float:
+    """β from the strongest Hough lines of a band of unit boundaries [rad] (NaN if none).
+
+    The band is transposed so the nearly across-track lines become nearly horizontal and
+    their normal angle θ' = π/2 + β stays away from the 0/π wrap of cv2.HoughLines. Only
+    ±6° around ``beta_guess`` are searched, at 0.25° steps.
+    """
+    lo = 0.5 * math.pi + beta_guess - math.radians(6.0)
+    hi = 0.5 * math.pi + beta_guess + math.radians(6.0)
+    lines = cv2.HoughLines(np.ascontiguousarray(edges.T), 1.0, math.pi / 720.0, min_votes,
+                           min_theta=max(0.0, lo), max_theta=min(math.pi, hi))
+    if lines is None or len(lines) == 0:
+        return _NAN
+    ang = lines[:40, 0, 1] - 0.5 * math.pi
+    near = ang[np.abs(ang - ang[0]) < math.radians(2.0)]
+    return float(np.median(near))
+
+
+def _deskewed_profile(band: np.ndarray, v0: float, tan_beta: float,
+                      valid: np.ndarray | None) -> tuple[np.ndarray, float]:
+    """Column means of ``band`` after shearing its lines u − (v − v_c) tan β = const upright.
+
+    ``v0`` is the first band row relative to the band centre v_c. Returns the profile over
+    the fully covered columns and the de-skewed coordinate x̃ = u − (v − v_c) tan β of its
+    first sample.
+    """
+    rows, cols = band.shape
+    d = (v0 + np.array([0.0, rows - 1.0])) * tan_beta
+    x_off = float(-d.min())
+    width = int(math.floor(cols - 1 - (d.max() - d.min()))) + 1
+    if width < 8:
+        return np.zeros(0), 0.0
+    mat = np.array([[1.0, tan_beta, x_off + v0 * tan_beta], [0.0, 1.0, 0.0]])
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    sheared = cv2.warpAffine(band, mat, (width, rows), flags=flags,
+                             borderMode=cv2.BORDER_REPLICATE)
+    profile = cv2.reduce(sheared, 0, cv2.REDUCE_AVG, dtype=cv2.CV_32F).ravel().astype(float)
+    if valid is None:
+        return profile, x_off
+    vw = cv2.warpAffine(valid.astype(np.float32), mat, (width, rows), flags=flags,
+                        borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    good = cv2.reduce(vw, 0, cv2.REDUCE_MIN).ravel() > 0.99
+    a, b = _longest_run(good)
+    return profile[a:b + 1], x_off + a
+
+
+def _fundamental_period(profile: np.ndarray, p_min: float, p_max: float
+                        ) -> tuple[float, float, float]:
+    """Period of the fundamental of a periodic profile [px], its spread, and the peak SNR.
+
+    The strongest spectral peak in the allowed band may be a harmonic (shading turns a groove
+    into a bright and a dark edge, so the second harmonic can dominate): the lowest integer
+    fraction of it that is itself a clear peak is taken as the fundamental. The frequency is
+    refined by parabolic interpolation of the log power at the fundamental and at its
+    harmonics; their spread gives the uncertainty.
+    """
+    p = profile - profile.mean()
+    n = p.size
+    n_fft = 1 << max(14, int(math.ceil(math.log2(8 * n))))
+    spec = np.abs(np.fft.rfft(p * np.hanning(n), n_fft)) ** 2
+    df = 1.0 / n_fft
+    lo = max(1, int(math.floor(1.0 / p_max / df)))
+    hi = min(spec.size - 2, int(math.ceil(1.0 / p_min / df)))
+    if hi <= lo + 2:
+        return _NAN, _NAN, 0.0
+    seg = spec[lo:hi + 1]
+    i_pk = lo + int(np.argmax(seg))
+    floor = float(np.median(seg)) + 1e-30
+    snr = float(spec[i_pk] / floor)
+    # Width of a spectral line of the Hann window, in bins of the padded spectrum.
+    half_w = max(2, int(2.0 * n_fft / n))
+    fund = i_pk
+    for m in (4, 3, 2):
+        c = int(round(i_pk / m))
+        if c < lo:
+            continue
+        a, b = max(lo, c - half_w), min(hi, c + half_w)
+        j = a + int(np.argmax(spec[a:b + 1]))
+        if spec[j] > 0.08 * spec[i_pk] and spec[j] > 8.0 * floor and a < j < b:
+            fund = j
+            break
+    freqs = []
+    weights = []
+    for m in (1, 2, 3):
+        c = fund * m
+        if c + half_w >= spec.size - 1:
+            break
+        a, b = max(1, c - half_w), c + half_w
+        j = a + int(np.argmax(spec[a:b + 1]))
+        if spec[j] < 8.0 * floor and m > 1:
+            continue
+        y0, y1, y2 = np.log(spec[j - 1:j + 2] + 1e-30)
+        den = y0 - 2 * y1 + y2
+        off = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+        freqs.append((j + off) * df / m)
+        weights.append(spec[j])
+    f = np.average(freqs, weights=weights)
+    spread = float(np.std(freqs) / math.sqrt(len(freqs))) if len(freqs) > 1 else 0.0
+    period = 1.0 / f
+    return float(period), spread * period * period, snr
+
+
+def _period_from_positions(x: np.ndarray, period_guess: float) -> float:
+    """Spacing of trace units from their sorted positions (least squares on unit indices)."""
+    if x.size < 3 or not math.isfinite(period_guess):
+        return _NAN
+    idx = np.rint((x - x[0]) / period_guess)
+    # Two components on one unit (split) share an index: keep the first of each.
+    _, first = np.unique(idx, return_index=True)
+    if first.size < 3:
+        return _NAN
+    xi, ii = x[first], idx[first]
+    a = np.vstack([ii, np.ones_like(ii)]).T
+    sol, *_ = np.linalg.lstsq(a, xi, rcond=None)
+    return float(sol[0])
+
+
+def _draw_features(rect: np.ndarray, v_top: int, v_bot: int, va: int, vb: int, v_c: float,
+                   tan_beta: float, period_px: float, profile: np.ndarray,
+                   x_first: float) -> np.ndarray:
+    """The view-corrected image with the contours (white), the analysed band (black) and the
+    fitted trace-unit lines (white) drawn in."""
+    out = rect.copy()
+    hgt, wid = out.shape
+    for v in (v_top, v_bot):
+        cv2.line(out, (0, v), (wid - 1, v), 255, 1)
+    for v in (va, vb - 1):
+        cv2.line(out, (0, v), (wid - 1, v), 0, 1)
+    n0 = max(2, min(profile.size, int(period_px)))
+    x_dark = x_first + float(np.argmin(profile[:n0]))
+    reach = abs(tan_beta) * hgt
+    j_lo = int(math.floor((-reach - x_dark) / period_px))
+    j_hi = int(math.ceil((wid + reach - x_dark) / period_px))
+    for j in range(j_lo, j_hi + 1):
+        xt = x_dark + j * period_px
+        p1 = (int(round(xt + (v_top - v_c) * tan_beta)), int(v_top))
+        p2 = (int(round(xt + (v_bot - v_c) * tan_beta)), int(v_bot))
+        cv2.line(out, p1, p2, 255, 1)
+    return out
+
+
+__all__ = [
+    "REASONS", "TraceEstimate", "ImprintEstimator",
+    "slip_ratio_from_trace", "side_slip_from_trace", "slip_ratio_from_lug_spacing",
+]
+
