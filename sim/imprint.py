@@ -286,7 +286,7 @@ def _depth_field(*, s: float, beta: float, r: float, h: float, n: int, r_s: floa
     speed = (abs(a_fwd) + rho_max) * (1.0 + abs(sb))  # max |d(f, c)/dψ| [m/rad]
     n_psi = max(16, int(math.ceil(2 * psi_t * speed * k / _SAMPLE_STEP_PX)))
     n_rho = max(2, int(math.ceil(h * (1.0 + abs(sb)) * k / _SAMPLE_STEP_PX)) + 1)
-    psi = np.linspace(-psi_t, psi_t, n_psi)
+    psi = np.linspace(-psi_t, psi_t, n_psi | 1)  # odd count: ψ = 0 (deepest) is sampled
     rho = np.linspace(r, rho_max, n_rho)
     sin_psi = np.sin(psi)[:, None]
     depth = rho[None, :] * np.cos(psi)[:, None] - (r - z0)
@@ -297,8 +297,8 @@ def _depth_field(*, s: float, beta: float, r: float, h: float, n: int, r_s: floa
 
     # Rim (continuous, every f): depth as a function of c alone.
     psi_r = math.acos(max(-1.0, min(1.0, (r - z0) / r)))
-    psi_rim = np.linspace(-psi_r, psi_r, max(16, int(math.ceil(2 * psi_r * r * abs(sb) * k /
-                                                               _SAMPLE_STEP_PX))))
+    n_rim = max(17, int(math.ceil(2 * psi_r * r * abs(sb) * k / _SAMPLE_STEP_PX)) | 1)
+    psi_rim = np.linspace(-psi_r, psi_r, n_rim)
     c_rim = r * np.sin(psi_rim) * sb
     d_rim = r * np.cos(psi_rim) - (r - z0)
 
