@@ -233,6 +233,7 @@ class ImprintEstimator:
         if camera.is_nadir:
             self._maps = None
             self._valid = None
+            self._valid_gx = None
         else:
             uu, vv = np.meshgrid(np.arange(wid, dtype=np.float64),
                                  np.arange(hgt, dtype=np.float64))
@@ -241,6 +242,7 @@ class ImprintEstimator:
             self._valid = cv2.erode(self._valid.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
             self._maps = cv2.convertMaps(mu.astype(np.float32), mv.astype(np.float32),
                                          cv2.CV_16SC2)
+            self._valid_gx = self._valid[:, 3:] & self._valid[:, :-3]
         self._open_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         self._min_area_px = max(12, int(0.0002 * hgt * wid))
 
@@ -302,32 +304,20 @@ class ImprintEstimator:
         if keep:
             stages["1_view_corrected"] = rect
 
-        # 2. Retinex: log image minus the log of a smooth surround (computed downsampled).
-        f32 = rect.astype(np.float32)
-        small = cv2.resize(f32, (max(8, wid // 8), max(8, hgt // 8)),
-                           interpolation=cv2.INTER_AREA)
-        surround = cv2.resize(cv2.GaussianBlur(small, (0, 0), 5.0), (wid, hgt),
-                              interpolation=cv2.INTER_LINEAR)
-        ret = cv2.log(f32 + 1.0) - cv2.log(surround + 1.0)
-        if valid is not None:
-            ret[~valid] = 0.0
-        if keep:
-            stages["2_retinex"] = np.clip(ret * 400.0 + 128.0, 0, 255).astype(np.uint8)
-
-        # Trace contours: the rows where the along-track gradient energy is high.
-        # (Smoothed and differenced over 3 columns so that the faint, smooth units of a
-        # high-slip trace stand out of the pixel noise.)
-        sm = cv2.GaussianBlur(f32, (0, 0), 2.0)
+        # Trace contours: the rows where the along-track gradient is strong. The image is
+        # box-summed over 5×5 px and differenced over 3 columns so that the faint, smooth
+        # units of a high-slip trace stand out of the pixel noise (exact integer sums).
+        sm = cv2.boxFilter(rect, cv2.CV_16U, (5, 5), normalize=False)
         gx = cv2.absdiff(sm[:, 3:], sm[:, :-3])
         if valid is not None:
-            vm = valid[:, 3:] & valid[:, :-3]
-            gx = np.where(vm, gx, 0.0)
-            prof = gx.sum(axis=1, dtype=np.float64) / np.maximum(vm.sum(axis=1), 1)
+            vm = self._valid_gx
+            prof = (np.where(vm, gx, 0).sum(axis=1, dtype=np.float64)
+                    / np.maximum(vm.sum(axis=1), 1))
         else:
             prof = cv2.reduce(gx, 1, cv2.REDUCE_AVG, dtype=cv2.CV_32F).ravel()
         prof = np.convolve(prof, np.full(9, 1.0 / 9.0), mode="same")
-        bg = float(np.percentile(prof, 10))
-        top = float(np.percentile(prof, 90))
+        q = np.partition(prof, (prof.size // 10, (9 * prof.size) // 10))
+        bg, top = float(q[prof.size // 10]), float(q[(9 * prof.size) // 10])
         inside = np.flatnonzero(prof > bg + 0.25 * (top - bg))
         if (not top > 1.5 * bg or top <= 0.0 or inside.size == 0
                 or inside[-1] - inside[0] < 0.3 * b_px):
@@ -338,9 +328,28 @@ class ImprintEstimator:
         v_c = 0.5 * (v_top + v_bot)
         b_all_px = v_bot - v_top + 1.0
 
+        # 2. Retinex: log image minus the log of a smooth surround. The surround is computed
+        # on an 8× downsampled image and brought back only for the rows analysed.
+        small = cv2.resize(rect, (max(8, wid // 8), max(8, hgt // 8)),
+                           interpolation=cv2.INTER_AREA).astype(np.float32)
+        surround_small = cv2.GaussianBlur(small, (0, 0), 5.0)
+        f_u, f_v = small.shape[1] / wid, small.shape[0] / hgt
+
+        def retinex(a: int, b: int) -> np.ndarray:
+            # Bilinear upsampling of rows a..b-1 with cv2.resize's pixel-centre convention.
+            mat = np.array([[f_u, 0.0, 0.5 * f_u - 0.5], [0.0, f_v, (a + 0.5) * f_v - 0.5]])
+            sur = cv2.warpAffine(surround_small, mat, (wid, b - a),
+                                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_REPLICATE)
+            out = cv2.log(rect[a:b].astype(np.float32) + 1.0) - cv2.log(sur + 1.0)
+            if valid is not None:
+                out[~valid[a:b]] = 0.0
+            return out
+
         # Coarse angle: structure tensor in a narrow band on the track's centreline.
         hw0 = max(6, int(0.06 * b_px))
-        beta_c, _ = _tensor_beta(ret[int(v_c) - hw0:int(v_c) + hw0 + 1])
+        vc_i = int(v_c)
+        beta_c, _ = _tensor_beta(retinex(max(0, vc_i - hw0), min(hgt, vc_i + hw0 + 1)))
         if not math.isfinite(beta_c):
             return TraceEstimate.failed("trace merged or broken")
         # Band of pure departure-phase lines: the lug sweeps sideways by up to
@@ -348,44 +357,49 @@ class ImprintEstimator:
         # departure-phase angle only within b_w cos β − b_all/2 of the centreline.
         hw = 0.85 * (b_px * math.cos(beta_c) - 0.5 * b_all_px)
         hw = int(max(hw0, min(hw, 0.45 * b_all_px)))
-        va, vb = max(0, int(v_c) - hw), min(hgt, int(v_c) + hw + 1)
-        band = ret[va:vb]
+        va, vb = max(0, vc_i - hw), min(hgt, vc_i + hw + 1)
+        band = retinex(va, vb)
+        band_valid = None if valid is None else valid[va:vb]
+        if keep:
+            full = np.full((hgt, wid), 128, np.uint8)
+            full[v_top:v_bot + 1] = _to_u8(retinex(v_top, v_bot + 1))
+            stages["2_retinex"] = full
 
-        # 3.–5. Otsu threshold (from the track's pixels), opening, small-region elimination;
-        # the dark, lug-sheared parts are foreground. Done on the track rows only.
-        ta, tb_ = max(0, v_top), min(hgt, v_bot + 1)
-        track8 = np.clip(ret[ta:tb_] * 400.0 + 128.0, 0, 255).astype(np.uint8)
-        _, binary = cv2.threshold(track8, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
-        if valid is not None:
-            binary[~valid[ta:tb_]] = 0
+        # 3.–5. Otsu threshold, morphological opening and small-region elimination on the
+        # band; the dark, lug-sheared parts are the foreground.
+        band8 = _to_u8(band)
+        _, binary = cv2.threshold(band8, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+        if band_valid is not None:
+            binary[~band_valid] = 0
         opened = cv2.morphologyEx(binary, cv2.MORPH_OPEN, self._open_kernel)
-        n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+        n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(opened, connectivity=8)
         big = stats[:, cv2.CC_STAT_AREA] >= self._min_area_px
         big[0] = False
-        filtered = (big[labels] * 255).astype(np.uint8)
+        filtered = np.where(big[labels], np.uint8(255), np.uint8(0))
         if keep:
             for name, arr in (("3_binary", binary), ("4_opened", opened),
                               ("5_filtered", filtered)):
                 full = np.zeros((hgt, wid), np.uint8)
-                full[ta:tb_] = arr
+                full[va:vb] = arr
                 stages[name] = full
 
-        # 6. Hough lines on the unit boundaries in the band → θ1 as in [T Sec. V] (searched
-        # within ±6° of the coarse angle).
-        band_bin = filtered[va - ta:vb - ta]
-        edges = cv2.morphologyEx(band_bin, cv2.MORPH_GRADIENT, self._open_kernel)
+        # 6. Segmentation into trace units: the kept components that cross the band.
+        tall = big & (stats[:, cv2.CC_STAT_HEIGHT] >= 0.6 * (vb - va))
+
+        # 7. Hough lines on the unit boundaries → θ1 as in [T Sec. V] (searched within ±4°
+        # of the coarse angle).
+        edges = cv2.subtract(filtered, cv2.erode(filtered, self._open_kernel))
         beta_h = _hough_beta(edges, max(8, int(0.6 * (vb - va))), beta_c)
 
-        # 7. Angle refinement: orientation of the structure tensor over the whole band.
+        # 8. Angle refinement: orientation of the structure tensor over the whole band.
         beta_t, _ = _tensor_beta(band)
         if not math.isfinite(beta_t):
             return TraceEstimate.failed("trace merged or broken")
 
-        # 8. Spectral spacing: the fundamental of the profile along the track, with the
+        # 9. Spectral spacing: the fundamental of the profile along the track, with the
         # lines de-skewed to be across-track.
         tan_b = math.tan(beta_t)
-        profile, x_first = _deskewed_profile(band, va - v_c, tan_b,
-                                             None if valid is None else valid[va:vb])
+        profile, x_first = _deskewed_profile(band, va - v_c, tan_b, band_valid)
         if profile.size < 32:
             return TraceEstimate.failed("trace merged or broken")
         cos_b = math.cos(beta_t)
@@ -395,18 +409,15 @@ class ImprintEstimator:
         if not math.isfinite(period_px) or snr < self.min_snr:
             return TraceEstimate.failed("trace merged or broken")
 
-        # 9. Segmentation into trace units: components of the filtered binary that cross the
-        # band; their de-skewed centroids give the segmentation-based spacing.
-        n_u, lab_u, st_u, cen_u = cv2.connectedComponentsWithStats(band_bin, connectivity=8)
-        tall = st_u[1:, cv2.CC_STAT_HEIGHT] >= 0.6 * (vb - va)
-        cen = cen_u[1:][tall]
+        # Segmentation-based spacing from the de-skewed unit centroids.
+        cen = cents[tall]
         x_units = cen[:, 0] - (cen[:, 1] + va - v_c) * tan_b
         period_seg = _period_from_positions(np.sort(x_units), period_px)
         if keep:
+            lut = np.zeros(n_lab, np.uint8)
+            lut[tall] = (np.arange(int(tall.sum())) * 47 % 200 + 55).astype(np.uint8)
             seg_vis = np.zeros((hgt, wid), np.uint8)
-            lut = np.zeros(n_u, np.uint8)
-            lut[1:][tall] = (np.arange(int(tall.sum())) * 47 % 200 + 55).astype(np.uint8)
-            seg_vis[va:vb] = lut[lab_u]
+            seg_vis[va:vb] = lut[labels]
             stages["6_segmentation"] = seg_vis
             stages["7_features"] = _draw_features(rect, v_top, v_bot, va, vb, v_c, tan_b,
                                                   period_px, profile, x_first)
@@ -442,6 +453,11 @@ class ImprintEstimator:
 # ---------------------------------------------------------------------------------------------
 
 
+def _to_u8(ret: np.ndarray) -> np.ndarray:
+    """Retinex output (log ratio) to a gray image: 128 ± 400·ratio, clipped."""
+    return np.clip(ret * 400.0 + 128.0, 0, 255).astype(np.uint8)
+
+
 def _tensor_beta(band: np.ndarray) -> tuple[float, float]:
     """β of straight lines in a band from its structure tensor, and the coherence.
 
@@ -465,15 +481,15 @@ def _tensor_beta(band: np.ndarray) -> tuple[float, float]:
     return -0.5 * math.atan2(2.0 * jxy, jxx - jyy), coh
 
 
-def _has_rut(smooth: np.ndarray, valid: np.ndarray | None) -> bool:
-    """True if the smoothed image shows a rut: rows where the across-track gradient peaks
-    far above its median (the contour walls), whether or not trace units are visible."""
-    gy = cv2.absdiff(smooth[3:], smooth[:-3])
+def _has_rut(sums: np.ndarray, valid: np.ndarray | None) -> bool:
+    """True if the (box-summed) image shows a rut: rows where the across-track gradient
+    peaks far above its median (the contour walls), whether or not units are visible."""
+    gy = cv2.absdiff(sums[3:], sums[:-3]).astype(np.float64)
     if valid is not None:
         gy = np.where(valid[3:] & valid[:-3], gy, 0.0)
     prof = gy.mean(axis=1)
     med = float(np.median(prof))
-    return bool(prof.max() > 4.0 * med + 0.5)
+    return bool(prof.max() > 4.0 * med + 12.0)
 
 
 def _longest_run(mask: np.ndarray) -> tuple[int, int]:
@@ -493,10 +509,10 @@ def _hough_beta(edges: np.ndarray, min_votes: int, beta_guess: float) -> float:
 
     The band is transposed so the nearly across-track lines become nearly horizontal and
     their normal angle θ' = π/2 + β stays away from the 0/π wrap of cv2.HoughLines. Only
-    ±6° around ``beta_guess`` are searched, at 0.25° steps.
+    ±4° around ``beta_guess`` are searched, at 0.25° steps.
     """
-    lo = 0.5 * math.pi + beta_guess - math.radians(6.0)
-    hi = 0.5 * math.pi + beta_guess + math.radians(6.0)
+    lo = 0.5 * math.pi + beta_guess - math.radians(4.0)
+    hi = 0.5 * math.pi + beta_guess + math.radians(4.0)
     lines = cv2.HoughLines(np.ascontiguousarray(edges.T), 1.0, math.pi / 720.0, min_votes,
                            min_theta=max(0.0, lo), max_theta=min(math.pi, hi))
     if lines is None or len(lines) == 0:
