@@ -229,20 +229,29 @@ class ImprintEstimator:
         hgt, wid = camera.image_size
         self._k = camera.px_per_m
         self._pitch_px = 2.0 * math.pi * wheel.shearing_radius_m / wheel.n_lugs * self._k
-        # View correction: fixed maps rectified pixel → observed pixel, built once.
+        # View correction: fixed maps rectified pixel → observed pixel, built once. Rows are
+        # remapped only where needed: every other row for the contour search, full rows for
+        # the analysed bands.
         if camera.is_nadir:
             self._maps = None
             self._valid = None
-            self._valid_gx = None
         else:
             uu, vv = np.meshgrid(np.arange(wid, dtype=np.float64),
                                  np.arange(hgt, dtype=np.float64))
             mu, mv = camera.rect_to_observed(uu, vv)
-            self._valid = ((mu >= 0) & (mu <= wid - 1) & (mv >= 0) & (mv <= hgt - 1))
-            self._valid = cv2.erode(self._valid.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+            valid = (mu >= 0) & (mu <= wid - 1) & (mv >= 0) & (mv <= hgt - 1)
+            self._valid = cv2.erode(valid.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
             self._maps = cv2.convertMaps(mu.astype(np.float32), mv.astype(np.float32),
                                          cv2.CV_16SC2)
-            self._valid_gx = self._valid[:, 3:] & self._valid[:, :-3]
+            self._maps_half = tuple(np.ascontiguousarray(m[::2]) for m in self._maps)
+            vh = self._valid[::2]
+            vgx = vh[:, 3:] & vh[:, :-3]
+            # Masks in the forms the cv2 calls below want (0/0xFFFF, 0/255, 0/1).
+            self._valid_half = vh
+            self._valid_gx16 = np.where(vgx, np.uint16(0xFFFF), np.uint16(0))
+            self._valid_gx_n = np.maximum(vgx.sum(axis=1), 1).astype(np.float64)
+            self._valid_u8 = np.where(self._valid, np.uint8(255), np.uint8(0))
+            self._valid_f32 = self._valid.astype(np.float32)
         self._open_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         self._min_area_px = max(12, int(0.0002 * hgt * wid))
 
@@ -293,44 +302,53 @@ class ImprintEstimator:
         if keep:
             stages["0_input"] = image
 
-        # 1. View correction (homography), with fixed maps built in __init__.
-        if self._maps is None:
-            rect = image
-            valid = None
-        else:
-            rect = cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR,
+        # 1. View correction (homography), with the fixed maps built in __init__.
+        def rect_rows(a: int, b: int) -> np.ndarray:
+            if self._maps is None:
+                return image[a:b]
+            return cv2.remap(image, self._maps[0][a:b], self._maps[1][a:b], cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_REPLICATE)
+
+        if self._maps is None:
+            valid = None
+            half = image[::2]
+        else:
             valid = self._valid
+            half = cv2.remap(image, self._maps_half[0], self._maps_half[1], cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+        rect = rect_rows(0, hgt) if keep or self._maps is None else None
         if keep:
             stages["1_view_corrected"] = rect
 
-        # Trace contours: the rows where the along-track gradient is strong. The image is
-        # box-summed over 5×5 px and differenced over 3 columns so that the faint, smooth
-        # units of a high-slip trace stand out of the pixel noise (exact integer sums).
-        sm = cv2.boxFilter(rect, cv2.CV_16U, (5, 5), normalize=False)
+        # Trace contours: the rows where the along-track gradient is strong, searched on every
+        # other row. The image is box-summed over 5×5 px and differenced over 3 columns so
+        # that the faint, smooth units of a high-slip trace stand out of the pixel noise
+        # (exact integer sums).
+        sm = cv2.boxFilter(half, cv2.CV_16U, (5, 5), normalize=False)
         gx = cv2.absdiff(sm[:, 3:], sm[:, :-3])
         if valid is not None:
-            vm = self._valid_gx
-            prof = (np.where(vm, gx, 0).sum(axis=1, dtype=np.float64)
-                    / np.maximum(vm.sum(axis=1), 1))
+            gx = cv2.bitwise_and(gx, self._valid_gx16)
+            prof = (cv2.reduce(gx, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
+                    / self._valid_gx_n)
         else:
             prof = cv2.reduce(gx, 1, cv2.REDUCE_AVG, dtype=cv2.CV_32F).ravel()
-        prof = np.convolve(prof, np.full(9, 1.0 / 9.0), mode="same")
+        prof = np.convolve(prof, np.full(5, 1.0 / 5.0), mode="same")
         q = np.partition(prof, (prof.size // 10, (9 * prof.size) // 10))
         bg, top = float(q[prof.size // 10]), float(q[(9 * prof.size) // 10])
         inside = np.flatnonzero(prof > bg + 0.25 * (top - bg))
         if (not top > 1.5 * bg or top <= 0.0 or inside.size == 0
-                or inside[-1] - inside[0] < 0.3 * b_px):
+                or 2 * (inside[-1] - inside[0]) < 0.3 * b_px):
             # No trace units: a rut whose walls still show is a merged trace, else no trace.
-            return TraceEstimate.failed("trace merged or broken" if _has_rut(sm, valid)
+            has_rut = _has_rut(sm, None if valid is None else self._valid_half)
+            return TraceEstimate.failed("trace merged or broken" if has_rut
                                         else "no trace found")
-        v_top, v_bot = int(inside[0]), int(inside[-1])
+        v_top, v_bot = 2 * int(inside[0]), min(hgt - 1, 2 * int(inside[-1]) + 1)
         v_c = 0.5 * (v_top + v_bot)
         b_all_px = v_bot - v_top + 1.0
 
         # 2. Retinex: log image minus the log of a smooth surround. The surround is computed
         # on an 8× downsampled image and brought back only for the rows analysed.
-        small = cv2.resize(rect, (max(8, wid // 8), max(8, hgt // 8)),
+        small = cv2.resize(half, (max(8, wid // 8), max(8, hgt // 8)),
                            interpolation=cv2.INTER_AREA).astype(np.float32)
         surround_small = cv2.GaussianBlur(small, (0, 0), 5.0)
         f_u, f_v = small.shape[1] / wid, small.shape[0] / hgt
@@ -341,9 +359,9 @@ class ImprintEstimator:
             sur = cv2.warpAffine(surround_small, mat, (wid, b - a),
                                  flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                  borderMode=cv2.BORDER_REPLICATE)
-            out = cv2.log(rect[a:b].astype(np.float32) + 1.0) - cv2.log(sur + 1.0)
+            out = cv2.log(rect_rows(a, b).astype(np.float32) + 1.0) - cv2.log(sur + 1.0)
             if valid is not None:
-                out[~valid[a:b]] = 0.0
+                out = cv2.multiply(out, self._valid_f32[a:b])
             return out
 
         # Coarse angle: structure tensor in a narrow band on the track's centreline.
@@ -359,7 +377,7 @@ class ImprintEstimator:
         hw = int(max(hw0, min(hw, 0.45 * b_all_px)))
         va, vb = max(0, vc_i - hw), min(hgt, vc_i + hw + 1)
         band = retinex(va, vb)
-        band_valid = None if valid is None else valid[va:vb]
+        band_valid = None if valid is None else self._valid_f32[va:vb]
         if keep:
             full = np.full((hgt, wid), 128, np.uint8)
             full[v_top:v_bot + 1] = _to_u8(retinex(v_top, v_bot + 1))
@@ -370,7 +388,7 @@ class ImprintEstimator:
         band8 = _to_u8(band)
         _, binary = cv2.threshold(band8, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
         if band_valid is not None:
-            binary[~band_valid] = 0
+            binary = cv2.bitwise_and(binary, self._valid_u8[va:vb])
         opened = cv2.morphologyEx(binary, cv2.MORPH_OPEN, self._open_kernel)
         n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(opened, connectivity=8)
         big = stats[:, cv2.CC_STAT_AREA] >= self._min_area_px
@@ -543,7 +561,7 @@ def _deskewed_profile(band: np.ndarray, v0: float, tan_beta: float,
     profile = cv2.reduce(sheared, 0, cv2.REDUCE_AVG, dtype=cv2.CV_32F).ravel().astype(float)
     if valid is None:
         return profile, x_off
-    vw = cv2.warpAffine(valid.astype(np.float32), mat, (width, rows), flags=flags,
+    vw = cv2.warpAffine(valid, mat, (width, rows), flags=flags,
                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
     good = cv2.reduce(vw, 0, cv2.REDUCE_MIN).ravel() > 0.99
     a, b = _longest_run(good)
