@@ -252,6 +252,8 @@ class ImprintEstimator:
             self._valid_gx_n = np.maximum(vgx.sum(axis=1), 1).astype(np.float64)
             self._valid_u8 = np.where(self._valid, np.uint8(255), np.uint8(0))
             self._valid_f32 = self._valid.astype(np.float32)
+            # Gradients next to the edge of the view are not the trace's: keep them out.
+            self._valid_tensor = cv2.erode(self._valid_f32, np.ones((9, 9), np.uint8))
         self._open_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         self._min_area_px = max(12, int(0.0002 * hgt * wid))
 
@@ -367,7 +369,9 @@ class ImprintEstimator:
         # Coarse angle: structure tensor in a narrow band on the track's centreline.
         hw0 = max(6, int(0.06 * b_px))
         vc_i = int(v_c)
-        beta_c, _ = _tensor_beta(retinex(max(0, vc_i - hw0), min(hgt, vc_i + hw0 + 1)))
+        ca, cb = max(0, vc_i - hw0), min(hgt, vc_i + hw0 + 1)
+        beta_c, _ = _tensor_beta(retinex(ca, cb),
+                                 None if valid is None else self._valid_tensor[ca:cb])
         if not math.isfinite(beta_c):
             return TraceEstimate.failed("trace merged or broken")
         # Band of pure departure-phase lines: the lug sweeps sideways by up to
@@ -410,14 +414,14 @@ class ImprintEstimator:
         beta_h = _hough_beta(edges, max(8, int(0.6 * (vb - va))), beta_c)
 
         # 8. Angle refinement: orientation of the structure tensor over the whole band.
-        beta_t, _ = _tensor_beta(band)
+        beta_t, _ = _tensor_beta(band, None if valid is None else self._valid_tensor[va:vb])
         if not math.isfinite(beta_t):
             return TraceEstimate.failed("trace merged or broken")
 
         # 9. Spectral spacing: the fundamental of the profile along the track, with the
         # lines de-skewed to be across-track.
         tan_b = math.tan(beta_t)
-        profile, x_first = _deskewed_profile(band, va - v_c, tan_b, band_valid)
+        profile, x_first, halves = _deskewed_profile(band, va - v_c, tan_b, band_valid)
         if profile.size < 32:
             return TraceEstimate.failed("trace merged or broken")
         cos_b = math.cos(beta_t)
@@ -426,6 +430,16 @@ class ImprintEstimator:
         period_px, period_std_px, snr = _fundamental_period(profile, p_min, p_max)
         if not math.isfinite(period_px) or snr < self.min_snr:
             return TraceEstimate.failed("trace merged or broken")
+
+        # Final angle from the phase of the fundamental in the upper and lower half of the
+        # band: a residual lean of the de-skewed lines shifts one half against the other.
+        # This uses only the fundamental's energy, so it stays precise when the units are
+        # faint and pixel noise dominates the structure tensor.
+        beta_f = _phase_refined_beta(halves, tan_b, period_px)
+        if abs(beta_f - beta_t) < math.radians(3.0):
+            tan_b = math.tan(beta_f)
+        else:
+            beta_f = beta_t
 
         # Segmentation-based spacing from the de-skewed unit centroids.
         cen = cents[tall]
@@ -442,7 +456,7 @@ class ImprintEstimator:
 
         # 10. Features → estimates [T eqs 16–18].
         dx_p = period_px / k
-        theta1 = 0.5 * math.pi - beta_t
+        theta1 = 0.5 * math.pi - beta_f
         b1 = wheel.width_m * math.sin(theta1)
         l1 = wheel.width_m * math.cos(theta1)
         beta = side_slip_from_trace(b1, l1)
@@ -452,8 +466,8 @@ class ImprintEstimator:
 
         seg_dev = abs(period_seg - period_px) if math.isfinite(period_seg) else 0.0
         dx_std = math.hypot(max(period_std_px, _DX_STD_FLOOR_PX), 0.5 * seg_dev) / k
-        h_dev = abs(beta_h - beta_t) if math.isfinite(beta_h) else math.radians(1.0)
-        beta_std = math.hypot(_BETA_STD_FLOOR_RAD, 0.5 * h_dev)
+        h_dev = abs(beta_h - beta_f) if math.isfinite(beta_h) else math.radians(1.0)
+        beta_std = math.hypot(_BETA_STD_FLOOR_RAD, 0.5 * max(h_dev, abs(beta_t - beta_f)))
         gain = wheel.n_lugs / (2.0 * math.pi * wheel.shearing_radius_m)
         slip_std = math.hypot(gain * math.sin(theta1) * dx_std,
                               gain * dx_p * math.cos(theta1) * beta_std)
@@ -476,19 +490,22 @@ def _to_u8(ret: np.ndarray) -> np.ndarray:
     return np.clip(ret * 400.0 + 128.0, 0, 255).astype(np.uint8)
 
 
-def _tensor_beta(band: np.ndarray) -> tuple[float, float]:
+def _tensor_beta(band: np.ndarray, weight: np.ndarray | None = None) -> tuple[float, float]:
     """β of straight lines in a band from its structure tensor, and the coherence.
 
     The mean gradient outer product of a pattern g(u − v tan β) points along the lines'
     normal (cos β, −sin β) whatever g is; isotropic noise and blur leave that direction
     unchanged. A light pre-smoothing keeps the Scharr kernel's small anisotropy at high
-    frequencies from biasing the angle.
+    frequencies from biasing the angle. ``weight`` (0/1 per pixel) masks pixels out.
     """
     if band.shape[0] < 8 or band.shape[1] < 8:
         return _NAN, 0.0
     sm = cv2.GaussianBlur(band, (0, 0), 1.0)
-    gx = cv2.Scharr(sm, cv2.CV_32F, 1, 0)[2:-2, 2:-2].ravel()
-    gy = cv2.Scharr(sm, cv2.CV_32F, 0, 1)[2:-2, 2:-2].ravel()
+    gx = cv2.Scharr(sm, cv2.CV_32F, 1, 0)
+    gy = cv2.Scharr(sm, cv2.CV_32F, 0, 1)
+    if weight is not None:
+        gx, gy = cv2.multiply(gx, weight), cv2.multiply(gy, weight)
+    gx, gy = gx[2:-2, 2:-2].ravel(), gy[2:-2, 2:-2].ravel()
     jxx = float(np.dot(gx, gx))
     jyy = float(np.dot(gy, gy))
     jxy = float(np.dot(gx, gy))
@@ -541,31 +558,59 @@ def _hough_beta(edges: np.ndarray, min_votes: int, beta_guess: float) -> float:
 
 
 def _deskewed_profile(band: np.ndarray, v0: float, tan_beta: float,
-                      valid: np.ndarray | None) -> tuple[np.ndarray, float]:
+                      valid: np.ndarray | None
+                      ) -> tuple[np.ndarray, float, tuple[np.ndarray, np.ndarray, float]]:
     """Column means of ``band`` after shearing its lines u − (v − v_c) tan β = const upright.
 
     ``v0`` is the first band row relative to the band centre v_c. Returns the profile over
-    the fully covered columns and the de-skewed coordinate x̃ = u − (v − v_c) tan β of its
-    first sample.
+    the fully covered columns, the de-skewed coordinate x̃ = u − (v − v_c) tan β of its
+    first sample, and the profiles of the upper and lower half of the band with the row
+    distance between the halves' centres.
     """
     rows, cols = band.shape
     d = (v0 + np.array([0.0, rows - 1.0])) * tan_beta
     x_off = float(-d.min())
     width = int(math.floor(cols - 1 - (d.max() - d.min()))) + 1
-    if width < 8:
-        return np.zeros(0), 0.0
+    if width < 8 or rows < 4:
+        return np.zeros(0), 0.0, (np.zeros(0), np.zeros(0), 1.0)
     mat = np.array([[1.0, tan_beta, x_off + v0 * tan_beta], [0.0, 1.0, 0.0]])
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     sheared = cv2.warpAffine(band, mat, (width, rows), flags=flags,
                              borderMode=cv2.BORDER_REPLICATE)
-    profile = cv2.reduce(sheared, 0, cv2.REDUCE_AVG, dtype=cv2.CV_32F).ravel().astype(float)
+    mid = rows // 2
+    top = cv2.reduce(sheared[:mid], 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel().astype(float)
+    bot = cv2.reduce(sheared[mid:], 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel().astype(float)
+    profile = (top + bot) / rows
+    top /= mid
+    bot /= rows - mid
+    dv = 0.5 * rows
     if valid is None:
-        return profile, x_off
+        return profile, x_off, (top, bot, dv)
     vw = cv2.warpAffine(valid, mat, (width, rows), flags=flags,
                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
     good = cv2.reduce(vw, 0, cv2.REDUCE_MIN).ravel() > 0.99
     a, b = _longest_run(good)
-    return profile[a:b + 1], x_off + a
+    return profile[a:b + 1], x_off + a, (top[a:b + 1], bot[a:b + 1], dv)
+
+
+def _phase_refined_beta(halves: tuple[np.ndarray, np.ndarray, float], tan_beta: float,
+                        period_px: float) -> float:
+    """β corrected by the shift between the two half-band profiles at the fundamental.
+
+    A line through x̃0 in the de-skewed frame sits at x̃0 + (v − v_c)(tan β_true − tan β) in
+    row v, so the lower half is shifted by Δx = dv (tan β_true − tan β) against the upper;
+    at frequency f0 that is a phase change −2π f0 Δx.
+    """
+    top, bot, dv = halves
+    if top.size < 8 or not math.isfinite(period_px):
+        return math.atan(tan_beta)
+    x = np.arange(top.size)
+    kern = np.hanning(top.size) * np.exp(-2j * math.pi * x / period_px)
+    z_top = complex(np.dot(top - top.mean(), kern))
+    z_bot = complex(np.dot(bot - bot.mean(), kern))
+    dphi = float(np.angle(z_bot * z_top.conjugate()))
+    dx = -dphi * period_px / (2.0 * math.pi)
+    return math.atan(tan_beta + dx / dv)
 
 
 def _fundamental_period(profile: np.ndarray, p_min: float, p_max: float
