@@ -435,8 +435,12 @@ class ImprintEstimator:
         # band: a residual lean of the de-skewed lines shifts one half against the other.
         # This uses only the fundamental's energy, so it stays precise when the units are
         # faint and pixel noise dominates the structure tensor.
+        # A large correction is re-checked once on the band de-skewed at the new angle.
         beta_f = _phase_refined_beta(halves, tan_b, period_px)
-        if abs(beta_f - beta_t) < math.radians(3.0):
+        if abs(beta_f - beta_t) > math.radians(0.5):
+            _, _, halves2 = _deskewed_profile(band, va - v_c, math.tan(beta_f), band_valid)
+            beta_f = _phase_refined_beta(halves2, math.tan(beta_f), period_px)
+        if abs(beta_f - beta_t) < math.radians(10.0):
             tan_b = math.tan(beta_f)
         else:
             beta_f = beta_t
