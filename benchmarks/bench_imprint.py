@@ -60,10 +60,12 @@ def main() -> None:
         med_st = _median_s(est.estimate_with_stages, images, repeats=3)
         print(f"             with stage images: median {med_st * 1e3:6.2f} ms/image "
               f"({1.0 / med_st:.1f} Hz)")
-    med_r = _median_s(lambda c: render_imprint(c[0], math.radians(c[1]), wheel,
-                                               rng=np.random.default_rng(0)), cases, repeats=2)
-    print(f"  renderer: median {med_r * 1e3:6.2f} ms/image ({1.0 / med_r:.1f} Hz; a simulated "
-          "camera needs 2 Hz)")
+    for tilt in (0.0, 10.0):
+        med_r = _median_s(lambda c, t=tilt: render_imprint(
+            c[0], math.radians(c[1]), wheel, camera_tilt_rad=math.radians(t),
+            rng=np.random.default_rng(0)), cases, repeats=2)
+        print(f"  renderer, tilt {tilt:4.1f} deg: median {med_r * 1e3:6.2f} ms/image "
+              f"({1.0 / med_r:.1f} Hz; a simulated camera needs 2 Hz)")
 
 
 if __name__ == "__main__":

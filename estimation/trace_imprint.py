@@ -9,9 +9,17 @@ Two layers:
   Retinex illumination correction, Otsu threshold, morphological opening, small-region
   elimination, segmentation into trace units and Hough lines, followed by the features above.
   Beside the segmentation-based spacing it measures the spacing spectrally (the fundamental of
-  the de-skewed trace profile) and refines the Hough angle with the structure tensor; the
-  spectral spacing and the refined angle are the reported values, the others are kept for
-  comparison.
+  the de-skewed trace profile), and beside the Hough angle it measures the angle with the
+  structure tensor, refined by the phase of the fundamental in the two halves of the band.
+  The spectral spacing and the refined angle are the reported values; the segmentation and
+  Hough values are kept for comparison (they need clean binary units, which faint high-slip
+  traces do not give).
+
+Geometry of the image (see :mod:`slipctl.imprint_camera`): after view correction the track
+runs along the image columns (u, direction of travel) and across the rows (v); the scale is
+the camera's. The departure-phase lines lean by β from the across-track direction, so the
+analysis band is kept inside the region where only departure-phase lines exist: within
+b_w cos β − b_all/2 of the track centreline, with b_all the measured contour distance.
 
 Nothing inside :meth:`ImprintEstimator.estimate` raises: a bad image, a missing trace or a
 merged/broken trace (slip beyond the method's range, [T Sec. VI-B]) give ``ok=False``, a
@@ -192,8 +200,6 @@ class TraceEstimate:
 # Floors of the reported uncertainties (quantisation of the pipeline).
 _DX_STD_FLOOR_PX = 0.1
 _BETA_STD_FLOOR_RAD = math.radians(0.1)
-# Largest sin of the lug-engagement angle the central band allows for (sinkage ≲ 0.08 r).
-_SIN_ENGAGE = 0.55
 
 
 class ImprintEstimator:

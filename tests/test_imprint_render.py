@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -192,3 +194,12 @@ def test_sensor_clips_and_validates():
         ImprintCameraSensor(WHEEL, rng=np.random.default_rng(0))
     with pytest.raises(ConfigError, match="ImprintCameraSensor.rate_hz"):
         ImprintCameraSensor(WHEEL, rate_hz=0.0)
+
+
+def test_core_camera_and_kinematics_do_not_need_cv2():
+    code = ("import sys, slipctl.imprint_camera, slipctl.trace; "
+            "bad = [m for m in ('cv2', 'sim', 'estimation') if m in sys.modules]; "
+            "sys.exit(1 if bad else 0)")
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+    code = "import sys, sim.imprint; sys.exit(1 if 'estimation' in sys.modules else 0)"
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

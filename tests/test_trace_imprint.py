@@ -271,3 +271,13 @@ def test_stages_are_images(estimator):
         assert img.dtype == np.uint8 and img.shape == (480, 640)
     # Same numbers with and without the stage images.
     assert estimator.estimate(shot.image) == est
+
+
+def test_stages_with_a_tilted_camera():
+    shot = render_imprint(0.3, math.radians(10), WHEEL, camera_tilt_rad=math.radians(10),
+                          rng=np.random.default_rng(15))
+    est_obj = ImprintEstimator(WHEEL, shot.camera)
+    est, stages = est_obj.estimate_with_stages(shot.image)
+    assert est.ok and len(stages) == 8
+    assert not np.array_equal(stages["0_input"], stages["1_view_corrected"])
+    assert est_obj.estimate(shot.image) == est
