@@ -281,3 +281,13 @@ def test_stages_with_a_tilted_camera():
     assert est.ok and len(stages) == 8
     assert not np.array_equal(stages["0_input"], stages["1_view_corrected"])
     assert est_obj.estimate(shot.image) == est
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.floats(0.0, 0.6), st.floats(-30.0, 30.0), st.integers(0, 2**31 - 1))
+def test_round_trip_anywhere_in_the_valid_range(s, beta_deg, seed):
+    shot = render_imprint(s, math.radians(beta_deg), WHEEL, rng=np.random.default_rng(seed))
+    est = ImprintEstimator(WHEEL, shot.camera).estimate(shot.image)
+    assert est.ok, est.reason
+    assert abs(est.slip - s) <= 0.02
+    assert abs(math.degrees(est.side_slip_rad) - beta_deg) <= 1.0
