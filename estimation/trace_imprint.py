@@ -272,7 +272,9 @@ class ImprintEstimator:
     def estimate_with_stages(self, image: Any) -> tuple[TraceEstimate, dict[str, np.ndarray]]:
         """Like :meth:`estimate`, also returning the image of each stage (uint8), in order:
         input, view-corrected, Retinex, Otsu binary, opened, filtered (small regions removed),
-        segmentation (labels of the trace units in the analysed band), features (lines)."""
+        segmentation (labels of the trace units in the analysed band), features (contours,
+        band and fitted unit lines). Binary stages cover the analysed band, Retinex the
+        track; a failed estimate returns the stages reached before the failure."""
         stages: dict[str, np.ndarray] = {}
         est = self._run(image, stages)
         return est, stages
