@@ -76,7 +76,7 @@ def main() -> None:
         es, eb, eseg, fails = run_grid(tilt, args.seeds, wheel)
         view = "nadir camera" if tilt == 0 else f"camera tilted {tilt:g}°, view-corrected"
         print(f"### {view} (max over {args.seeds} renders per cell)\n")
-        print(markdown("|Δs| (spectral Δx_p, tensor θ1)", es, ".4f"))
+        print(markdown("|Δs| (spectral Δx_p, phase-refined θ1)", es, ".4f"))
         print(markdown("|Δβ| [deg]", eb, ".3f"))
         print(markdown("|Δ(Δx_p)| / Δx_p of the segmentation estimate (— : < 3 units)", eseg,
                        ".4f"))
