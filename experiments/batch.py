@@ -23,6 +23,8 @@ def _run_one(spec: RunSpec, out_dir: str, commit: str) -> dict[str, Any]:
     try:
         result = run_episode(spec.config)
         write_timeseries(runs / f"{spec.run_id}.parquet", result.timeseries)
+        for name, table in result.tables.items():
+            write_timeseries(runs / f"{spec.run_id}.{name}.parquet", table)
         record.update(status="ok", metrics=result.metrics)
     except Exception:  # a crashing run is recorded and the batch goes on
         record.update(status="error", metrics={}, traceback=traceback.format_exc())

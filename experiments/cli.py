@@ -1,4 +1,4 @@
-"""The ``slipctl`` command line: ``demo``, ``run``."""
+"""The ``slipctl`` command line: ``demo``, ``run``, ``imprint``."""
 
 from __future__ import annotations
 
@@ -126,6 +126,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="output directory")
     common(r)
     r.set_defaults(func=cmd_run)
+
+    from experiments import imprint_inspect
+
+    i = sub.add_parser("imprint", help="render a wheel-track image and read slip from it",
+                       description="Render the track of a lugged wheel at a given slip and side "
+                                   "slip, run the trace-imprint pipeline on it, print truth and "
+                                   "estimate and save every stage as PNG (like [T Fig. 15]).")
+    imprint_inspect.add_arguments(i)
+    i.set_defaults(func=imprint_inspect.run)
     return p
 
 

@@ -133,7 +133,14 @@ SCHEMA: dict[str, Any] = {
     },
     "estimator": {"kind": Leaf((str,), choices=("truth",))},
     "sensors": {"enabled": Leaf((bool,), doc="sample the sensors and store the measurements"),
-                "config": SENSORS},
+                "config": SENSORS,
+                "imprint": {
+                    "enabled": Leaf((bool,), doc="image one wheel's track and read slip from it"),
+                    "rate_hz": Leaf(FLOAT, lo=0.0, lo_open=True, hi=100.0),
+                    "wheel": Leaf((int,), lo=1, hi=4, doc="imaged wheel, 1-4 as DESIGN.md §3"),
+                    "camera_tilt_deg": Leaf(FLOAT, lo=0.0, hi=30.0),
+                    "noise_std": Leaf(FLOAT, lo=0.0, hi=50.0, doc="image noise [gray levels]"),
+                }},
     "faults": {
         "dropouts": Leaf((list,), doc="[{sensor, t_start_s, t_end_s}]"),
         "bias_steps": Leaf((list,), doc="[{sensor, t_s, bias = [..]}]"),
@@ -161,7 +168,9 @@ DEFAULTS: dict[str, Any] = {
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
                    "gains": {"preset": "table1"}},
     "estimator": {"kind": "truth"},
-    "sensors": {"enabled": False, "config": {}},
+    "sensors": {"enabled": False, "config": {},
+                "imprint": {"enabled": False, "rate_hz": 2.0, "wheel": 2, "camera_tilt_deg": 0.0,
+                            "noise_std": 3.0}},
     "faults": {"dropouts": [], "bias_steps": [], "stuck_wheels": [], "soil_changes": []},
 }
 

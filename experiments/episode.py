@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -19,11 +19,16 @@ WHEELS = (1, 2, 3, 4)
 
 @dataclass
 class EpisodeResult:
-    """Time series (one row per simulator step, plus the start) and metrics of a run."""
+    """Time series (one row per simulator step, plus the start) and metrics of a run.
+
+    ``tables`` holds further tables of the run by name: ``"measurements"`` (one row per sensor
+    sample, when sensors are on) and ``"imprint"`` (truth and estimate per imprint image).
+    """
 
     timeseries: dict[str, np.ndarray]
     metrics: dict[str, float]
     config: dict[str, Any]
+    tables: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
 
 class TruthEstimator:
@@ -72,6 +77,8 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     steps_per_control = max(1, round(config["control_period_s"] / dt))
     n_steps = math.ceil(config["duration_s"] / dt - 1e-9)
     rows = [_row(sim, sc.path, np.zeros(4), np.zeros(4))]
+    meas_rows: list[dict[str, Any]] = []
+    imprint = _ImprintLog(sc) if sim.imprint_camera is not None else None
     fallbacks = 0
     solve_times = []
     command = None
@@ -85,6 +92,12 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         assert command is not None
         sim.step(command)
         rows.append(_row(sim, sc.path, command.steer_rad, command.omega_radps))
+        for m in sim.measurements:
+            meas_rows.append({"t_s": m.t_s, "sensor": m.sensor,
+                              **{f"v{j}": float(v) for j, v in enumerate(m.value)}})
+        if imprint is not None:
+            for shot in sim.images:
+                imprint.add(shot)
         if rows[-1]["progress_m"] >= sc.path.length_m:
             break
     wall = time.perf_counter() - wall0
@@ -102,4 +115,47 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         "median_step_time_ms": 1e3 * float(np.median(solve_times)) if solve_times else math.nan,
         "realtime_factor": float(ts["t_s"][-1] / wall) if wall > 0 else math.nan,
     })
-    return EpisodeResult(ts, metrics, config)
+    tables: dict[str, dict[str, np.ndarray]] = {}
+    if meas_rows:
+        cols = sorted({k for r in meas_rows for k in r}, key=lambda k: (k != "t_s", k != "sensor", k))
+        tables["measurements"] = {c: np.array([r.get(c, np.nan) for r in meas_rows]) for c in cols}
+    if imprint is not None:
+        tables["imprint"] = imprint.table()
+        metrics.update(imprint.metrics())
+    return EpisodeResult(ts, metrics, config, tables)
+
+
+class _ImprintLog:
+    """Runs the trace-imprint estimator on each image and keeps truth beside the estimate."""
+
+    def __init__(self, sc: Any) -> None:
+        from estimation.trace_imprint import ImprintEstimator
+
+        self._make = lambda camera: ImprintEstimator(sc.rover.wheel, camera)
+        self._estimator: Any = None
+        self.rows: list[dict[str, Any]] = []
+
+    def add(self, shot: Any) -> None:
+        if self._estimator is None:
+            self._estimator = self._make(shot.camera)
+        est = self._estimator.estimate(shot.image)
+        self.rows.append({"t_s": shot.t_s, "wheel": shot.wheel_index + 1,
+                          "slip_true": shot.truth.slip, "side_slip_true_rad": shot.truth.side_slip_rad,
+                          "slip_est": est.slip, "side_slip_est_rad": est.side_slip_rad,
+                          "ok": float(est.ok), "reason": est.reason})
+
+    def table(self) -> dict[str, np.ndarray]:
+        keys = ("t_s", "wheel", "slip_true", "side_slip_true_rad", "slip_est", "side_slip_est_rad",
+                "ok", "reason")
+        return {k: np.array([r[k] for r in self.rows]) for k in keys}
+
+    def metrics(self) -> dict[str, float]:
+        ok = [r for r in self.rows if r["ok"]]
+        out = {"imprint_images": float(len(self.rows)),
+               "imprint_ok_fraction": len(ok) / len(self.rows) if self.rows else math.nan}
+        if ok:
+            ds = np.array([r["slip_est"] - r["slip_true"] for r in ok])
+            db = np.degrees([r["side_slip_est_rad"] - r["side_slip_true_rad"] for r in ok])
+            out["imprint_slip_rmse"] = float(np.sqrt(np.mean(ds ** 2)))
+            out["imprint_side_slip_rmse_deg"] = float(np.sqrt(np.mean(db ** 2)))
+        return out

@@ -12,6 +12,7 @@ from experiments.config import GAINS, ROVER, SENSORS, SOIL, ParamTable, build_it
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import EquilibriumConfig, ForceBalanceSlipModel, exact_forces
 from sim.faults import BiasStep, DropoutWindow, FaultSchedule, SoilChange, StuckWheel
+from sim.imprint import ImprintCameraSensor
 from sim.sensors import SensorSuite
 from sim.simulator import InitialPose, Simulator
 from sim.slip_model import ScriptedSlipConfig, ScriptedSlipModel, SlipModel
@@ -35,7 +36,7 @@ class Scenario:
 
     def rngs(self) -> dict[str, np.random.Generator]:
         """Independent generators for each random part of the run, from the run's seed."""
-        names = ("initial", "slip", "sensors", "estimator", "terrain")
+        names = ("initial", "slip", "sensors", "estimator", "terrain", "imprint")
         seqs = np.random.SeedSequence(self.seed).spawn(len(names))
         return {n: np.random.default_rng(s) for n, s in zip(names, seqs, strict=True)}
 
@@ -169,6 +170,14 @@ def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simul
     if sc.config["sensors"]["enabled"]:
         conf = build_params(SENSORS, sc.config["sensors"]["config"], "sensors.config")
         sensors = SensorSuite(conf, rngs["sensors"])
+    imp = sc.config["sensors"]["imprint"]
+    camera = None
+    if imp["enabled"]:
+        camera = ImprintCameraSensor(sc.rover.wheel, rate_hz=imp["rate_hz"],
+                                     wheel_index=imp["wheel"] - 1,
+                                     camera_tilt_rad=math.radians(imp["camera_tilt_deg"]),
+                                     noise_std=imp["noise_std"])
     return Simulator(sc.rover, sc.terrain, sc.soil, build_slip_model(sc, rngs["slip"]),
                      dt_s=s["dt_s"], initial=pose, actuators=actuators, sensors=sensors,
-                     faults=build_faults(sc.config, sc.soil))
+                     faults=build_faults(sc.config, sc.soil), imprint_camera=camera,
+                     imprint_rng=rngs["imprint"])

@@ -242,6 +242,11 @@ class FaultSchedule:
         # Stable sort: equal times keep their listed order, so the last listed wins.
         _set(self, "_soil_sorted", tuple(sorted(self.soil_changes, key=lambda c: c.t_s)))
 
+    def sensor_dropped(self, sensor: str, t_s: float) -> bool:
+        """True if a dropout window of ``sensor`` covers time ``t_s`` (t_start ≤ t < t_end)."""
+        windows = self._drop_by_sensor.get(sensor)
+        return bool(windows) and any(a <= t_s < b for a, b in windows)
+
     def filter(self, measurements: list[Measurement]) -> list[Measurement]:
         """Measurements with dropout windows removed and bias steps added (order kept).
 
@@ -254,8 +259,7 @@ class FaultSchedule:
             return list(measurements)
         out: list[Measurement] = []
         for m in measurements:
-            windows = self._drop_by_sensor.get(m.sensor)
-            if windows and any(a <= m.t_s < b for a, b in windows):
+            if self.sensor_dropped(m.sensor, m.t_s):
                 continue
             steps = self._bias_by_sensor.get(m.sensor)
             if steps:

@@ -16,6 +16,7 @@ import numpy as np
 from sim.actuators import ActuatorConfig, Actuators
 from sim.attitude import body_axes, gravity_in_body, heading_rate, roll_pitch
 from sim.faults import FaultSchedule
+from sim.imprint import ImprintCameraSensor, ImprintImage
 from sim.sensors import Measurement, SensorSuite
 from sim.slip_model import SlipContext, SlipModel, SlipSolution
 from sim.terrain import Terrain
@@ -63,9 +64,14 @@ class Simulator:
         The sensors sampled after every step (``None``: no measurements).
     faults
         Faults to inject: stuck wheels, soil changes, sensor dropouts and bias steps.
+    imprint_camera
+        A camera imaging one wheel's track (``None``: no images).
+    imprint_rng
+        Generator for the images' noise (required with ``imprint_camera``).
 
-    After each :meth:`step`, :attr:`truth` holds the new ground truth and :attr:`measurements`
-    the sensor samples of the step (faults applied).
+    After each :meth:`step`, :attr:`truth` holds the new ground truth, :attr:`measurements` the
+    sensor samples of the step (faults applied) and :attr:`images` the imprint images taken in
+    it (a dropout window of sensor ``"imprint"`` suppresses them).
     """
 
     def __init__(self, rover: RoverParams, terrain: Terrain, soil: SoilParams,
@@ -73,7 +79,9 @@ class Simulator:
                  initial: InitialPose | None = None,
                  actuators: ActuatorConfig | None = None,
                  sensors: SensorSuite | None = None,
-                 faults: FaultSchedule | None = None) -> None:
+                 faults: FaultSchedule | None = None,
+                 imprint_camera: ImprintCameraSensor | None = None,
+                 imprint_rng: np.random.Generator | None = None) -> None:
         self.rover = rover
         self.terrain = terrain
         self.soil = soil
@@ -84,6 +92,11 @@ class Simulator:
         self.sensors = sensors
         self.faults = faults or FaultSchedule()
         self.measurements: list[Measurement] = []
+        if imprint_camera is not None and imprint_rng is None:
+            raise ValueError("Simulator: an imprint camera needs imprint_rng")
+        self.imprint_camera = imprint_camera
+        self._imprint_rng = imprint_rng
+        self.images: list[ImprintImage] = []
         init = initial or InitialPose()
         self.t_s = 0.0
         self._x, self._y, self._yaw = init.x_m, init.y_m, init.yaw_rad
@@ -160,7 +173,21 @@ class Simulator:
         self.truth = self._record(sol, r_new, g_new, steer, omega, accel, loads, tipped)
         if self.sensors is not None:
             self.measurements = self.faults.filter(self.sensors.sample(self.truth))
+        self.images = self._capture()
         return self.truth
+
+    def _capture(self) -> list[ImprintImage]:
+        cam, t = self.imprint_camera, self.truth
+        if cam is None or self._imprint_rng is None:
+            return []
+        i = cam.wheel_index
+        sink = float(t.sinkage_m[i]) if np.isfinite(t.sinkage_m[i]) else None
+        shot = cam.maybe_capture(t.t_s, float(t.slip_ratio[i]), float(t.slip_angle_rad[i]), sink,
+                                 self._imprint_rng)
+        # The camera keeps its schedule through a dropout; the images taken then are lost.
+        if shot is None or self.faults.sensor_dropped("imprint", t.t_s):
+            return []
+        return [shot]
 
     def _record(self, sol: SlipSolution, r: np.ndarray, g_body: np.ndarray, steer: np.ndarray,
                 omega: np.ndarray, accel: tuple[float, float], loads: np.ndarray,

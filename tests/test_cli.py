@@ -64,3 +64,19 @@ def test_bad_config_exits_2_with_the_key_named(tmp_path, capsys):
     assert "unknown key 'terrain.slop_deg'" in capsys.readouterr().err
     assert main(["run", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "config file not found" in capsys.readouterr().err
+
+
+def test_run_with_sensors_and_imprint_writes_their_tables(tmp_path):
+    p = tmp_path / "sensed.toml"
+    p.write_text('duration_s = 2.0\n[sensors]\nenabled = true\n[sensors.imprint]\nenabled = true\n')
+    out = tmp_path / "out"
+    assert main(["run", str(p), "--out", str(out), "--workers", "1"]) == 0
+    (row,) = read_csv(out / "metrics.csv")
+    assert float(row["imprint_images"]) == 4.0 and float(row["imprint_ok_fraction"]) == 1.0
+    assert float(row["imprint_slip_rmse"]) < 0.02
+    from experiments.storage import read_timeseries
+
+    meas = read_timeseries(out / "runs" / f"{row['run_id']}.measurements.parquet")
+    assert set(meas["sensor"]) >= {"gyro", "accel", "wheel_encoders", "motor_torque"}
+    imp = read_timeseries(out / "runs" / f"{row['run_id']}.imprint.parquet")
+    assert len(imp["t_s"]) == 4

@@ -1,5 +1,6 @@
-"""The README's Python examples run as written."""
+"""The README's Python examples run as written and give what their comments say."""
 
+import math
 import re
 from pathlib import Path
 
@@ -8,9 +9,12 @@ README = Path(__file__).resolve().parent.parent / "README.md"
 
 def test_readme_python_examples_run():
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert len(blocks) >= 3
-    namespace: dict = {}
+    assert len(blocks) == 3
+    ns: dict = {}
     for block in blocks:
-        exec(compile(block, str(README), "exec"), namespace)  # noqa: S102
-    assert namespace["info"].status == "ok"
-    assert abs(namespace["est"].slip - 0.2) < 0.05 or namespace["est"].ok
+        exec(compile(block, str(README), "exec"), ns)  # noqa: S102
+    assert ns["info"].status == "ok" and ns["command"].steer_rad.shape == (4,)
+    assert ns["est"].ok and abs(ns["est"].slip - 0.2) < 0.01
+    assert ns["est"].cov.shape == (2, 2)
+    assert ns["track"].ok and abs(ns["track"].slip - 0.2) < 0.01
+    assert abs(math.degrees(ns["track"].side_slip_rad) - 10.0) < 0.5

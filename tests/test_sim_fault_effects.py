@@ -4,6 +4,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numpy.testing import assert_allclose
 
 from sim.equilibrium import ForceBalanceSlipModel
 from sim.faults import BiasStep, DropoutWindow, FaultSchedule, SoilChange, StuckWheel
@@ -73,3 +74,26 @@ def test_bias_step_shifts_the_readings():
     shift = gyro[t >= 4.0, 2].mean() - gyro[t < 4.0, 2].mean()
     # Straight drive on flat ground: true yaw rate 0; noise 0.1°/s per sample, ~400 samples.
     assert abs(shift - bias) < 0.002
+
+
+def test_imprint_camera_captures_at_its_rate_and_drops_out_in_a_window():
+    from sim.imprint import ImprintCameraSensor
+
+    sim = Simulator(ROVER, PlaneTerrain(slope_rad=math.radians(10.0)), SOIL,
+                    ForceBalanceSlipModel(), dt_s=0.1,
+                    faults=FaultSchedule(dropouts=(DropoutWindow(sensor="imprint", t_start_s=2.0,
+                                                                 t_end_s=3.0),)),
+                    imprint_camera=ImprintCameraSensor(ROVER.wheel, rate_hz=2.0, wheel_index=1),
+                    imprint_rng=np.random.default_rng(0))
+    shots = []
+    for _ in range(40):
+        truth = sim.step(CMD)
+        for shot in sim.images:
+            shots.append(shot)
+            # The image shows the imaged wheel's true slip at the time of capture.
+            assert shot.truth.slip == float(truth.slip_ratio[1])
+            assert shot.truth.side_slip_rad == float(truth.slip_angle_rad[1])
+    times = np.array([s.t_s for s in shots])
+    assert not np.any((times >= 2.0) & (times < 3.0))
+    # 2 Hz from the first step on (0.1, 0.6, ..., 3.6 s): the two inside the window are lost.
+    assert_allclose(times, [0.1, 0.6, 1.1, 1.6, 3.1, 3.6], atol=1e-9)
