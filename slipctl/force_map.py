@@ -5,9 +5,10 @@ load, then [D eq 22] with lateral shear) on a grid of load × slip × slip angle
 with interpolating cubic B-splines (not-a-knot), evaluated by ``casadi.bspline``. The spline
 coefficients are fitted axis by axis with scipy in milliseconds; ``casadi.interpolant(...,
 'bspline', ...)`` builds the same kind of spline but its global fit takes seconds on the 3-D
-grid. The same spline serves the numerical evaluation (:meth:`ForceMap.evaluate`, vectorised)
-and the symbolic one (:meth:`ForceMap.casadi_function`), so a simulator and a controller using
-the map see identical forces.
+grid. The same spline (knots and coefficients) serves the numerical evaluation
+(:meth:`ForceMap.evaluate`, vectorised, through scipy's ``NdBSpline``) and the symbolic one
+(:meth:`ForceMap.casadi_function`), so a simulator and a controller using the map see the same
+forces (to rounding).
 
 In this model only F_y depends on the slip angle, so DP, T, z and θ1 are tabulated on the 2-D
 grid (load, slip) and F_y on the 3-D grid (load, slip, β).
@@ -34,13 +35,12 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
 from dataclasses import asdict
 from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.interpolate import make_interp_spline
+from scipy.interpolate import NdBSpline, make_interp_spline
 
 from slipctl.errors import ConfigError
 from slipctl.params import SoilParams, WheelParams
@@ -77,26 +77,28 @@ def _fingerprint(wheel: WheelParams, soil: SoilParams) -> str:
     return repr(sorted(asdict(wheel).items())) + repr(sorted(asdict(soil).items()))
 
 
-def _bspline(grid: list[np.ndarray], values: np.ndarray) -> Callable[[Any], Any]:
-    """Tensor-product cubic interpolating spline of ``values`` (grid shape + (m,)) for CasADi.
+def _bspline(grid: list[np.ndarray], values: np.ndarray) -> tuple[ca.Function, NdBSpline]:
+    """Tensor-product cubic interpolating spline of ``values`` (grid shape + (m,)).
 
     The coefficients are fitted axis by axis with scipy's not-a-knot interpolation (the tensor
     product of 1-D interpolants interpolates the grid), which takes milliseconds where
-    ``casadi.interpolant``'s own global fit takes seconds on a 3-D grid; ``casadi.bspline`` then
-    evaluates the spline, symbolically and numerically.
+    ``casadi.interpolant``'s own global fit takes seconds on a 3-D grid. Returns the spline as
+    a CasADi function (``casadi.bspline``: symbolic, differentiable) and as a scipy
+    ``NdBSpline`` with the same knots and coefficients (fast vectorised numerics).
     """
     c = values
     knots = []
     for ax, g in enumerate(grid):
         sp = make_interp_spline(g, np.moveaxis(c, ax, 0), k=3, axis=0)
         c = np.moveaxis(sp.c, 0, ax)
-        knots.append([float(v) for v in sp.t])
+        knots.append(np.asarray(sp.t, dtype=float))
     m = values.shape[-1]
     # CasADi wants the output index fastest, then the grid axes in Fortran order.
     coeffs = ca.DM(np.moveaxis(c, -1, 0).ravel(order="F"))
     x = ca.MX.sym("x", len(grid))
-    f = ca.Function("bspline", [x], [ca.bspline(x, coeffs, knots, [3] * len(grid), m, {})])
-    return f
+    f = ca.Function("bspline", [x], [ca.bspline(x, coeffs, [k.tolist() for k in knots],
+                                                 [3] * len(grid), m, {})])
+    return f, NdBSpline(tuple(knots), c, 3)
 
 
 class ForceMap:
@@ -156,9 +158,9 @@ class ForceMap:
         t = self._tables
         v2 = np.stack([t["drawbar_pull_N"], t["torque_Nm"], t["sinkage_m"], t["theta1_rad"]],
                       axis=-1)
-        f2 = _bspline([self.loads_N, self.slips], v2)
-        f3 = _bspline([self.loads_N, self.slips, self.slip_angles_rad],
-                      t["lateral_N"][..., None])
+        f2, self._nd2 = _bspline([self.loads_N, self.slips], v2)
+        f3, self._nd3 = _bspline([self.loads_N, self.slips, self.slip_angles_rad],
+                                 t["lateral_N"][..., None])
         lm, sm, bm = ca.MX.sym("load_N"), ca.MX.sym("slip"), ca.MX.sym("slip_angle_rad")
         lc = ca.fmin(ca.fmax(lm, self.loads_N[0]), self.loads_N[-1])
         sc = ca.fmin(ca.fmax(sm, self.slips[0]), self.slips[-1])
@@ -195,10 +197,18 @@ class ForceMap:
                                          np.asarray(slip, dtype=float),
                                          np.asarray(slip_angle_rad, dtype=float))
         shape = load.shape
-        res = self._function(load.reshape(1, -1), s.reshape(1, -1), b.reshape(1, -1))
-        dp, lat, torque, z, t1 = (np.asarray(r, dtype=float).reshape(shape) for r in res)
-        return WheelForces(load_N=np.maximum(load, 0.0), drawbar_pull_N=dp, torque_Nm=torque,
-                           lateral_N=lat, sinkage_m=z, theta1_rad=t1)
+        # The same clamping and low-load scaling as the CasADi function.
+        lc = np.clip(load.ravel(), self.loads_N[0], self.loads_N[-1])
+        sc = np.clip(s.ravel(), self.slips[0], self.slips[-1])
+        bc = np.clip(b.ravel(), self.slip_angles_rad[0], self.slip_angles_rad[-1])
+        k = np.clip(load.ravel() / self.loads_N[0], 0.0, 1.0)
+        out2 = self._nd2(np.stack([lc, sc], axis=-1)) * k[:, None]
+        lat = self._nd3(np.stack([lc, sc, bc], axis=-1))[:, 0] * k
+        return WheelForces(load_N=np.maximum(load, 0.0),
+                           drawbar_pull_N=out2[:, 0].reshape(shape),
+                           torque_Nm=out2[:, 1].reshape(shape), lateral_N=lat.reshape(shape),
+                           sinkage_m=out2[:, 2].reshape(shape),
+                           theta1_rad=out2[:, 3].reshape(shape))
 
     # -- storage ------------------------------------------------------------------------------
 
