@@ -29,6 +29,12 @@ the Wh1 simulant, loads 5–250 N, slips −0.5…0.9, slip angles ±60°). ``ER
 (Largest errors seen on 4 000 points per wheel: DP 0.35 %, T 0.46 %, F_y 0.44 %, z 0.19 mm,
 θ1 0.24°, all next to s = 0; elsewhere DP 0.26 %, T 0.31 %, F_y 0.10 %, z 0.05 mm, θ1 0.06°.)
 Finer grids shrink these; rebuild with ``loads_N``, ``slips``, ``slip_angles_rad``.
+
+Inverse map (:meth:`ForceMap.slip_for_drawbar_pull`): the slip it returns makes the exact
+model's DP match the demand within 0.6 % of the load (``ERROR_BOUND["inverse_drawbar_pull"]``;
+largest seen 0.43 %). The slip itself is ill-conditioned where DP(s) flattens near its peak
+(there a DP error of 0.4 % of the load can mean 0.1–0.2 in slip); below s = 0.3 it agrees with
+the exact :func:`~slipctl.terramechanics.slip_for_forces` within 0.02.
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.interpolate import NdBSpline, make_interp_spline
+from scipy.interpolate import NdBSpline, RegularGridInterpolator, make_interp_spline
 
 from slipctl.errors import ConfigError
 from slipctl.params import SoilParams, WheelParams
@@ -53,6 +59,7 @@ ERROR_BOUND = {
             "theta1_rad": math.radians(0.3)},
     "far": {"drawbar_pull": 0.004, "lateral": 0.004, "torque": 0.004, "sinkage_m": 1e-4,
             "theta1_rad": math.radians(0.1)},
+    "inverse_drawbar_pull": 0.006,
 }
 
 _DEFAULT_LOADS_N = np.geomspace(5.0, 250.0, 18)
@@ -138,6 +145,7 @@ class ForceMap:
             raise ConfigError("ForceMap.slip_angles_rad must lie inside (-pi/2, pi/2)")
         self._tables = self._build() if _tables is None else _tables
         self._function = self._make_function()
+        self._inverse = self._make_inverse()
         for g in (self.loads_N, self.slips, self.slip_angles_rad):
             g.setflags(write=False)
 
@@ -174,6 +182,56 @@ class ForceMap:
             [k * out2[0], k * lat, k * out2[1], k * out2[2], k * out2[3]],
             ["load_N", "slip", "slip_angle_rad"],
             ["drawbar_pull_N", "lateral_N", "torque_Nm", "sinkage_m", "theta1_rad"])
+
+    def _make_inverse(self) -> tuple[np.ndarray, np.ndarray, RegularGridInterpolator]:
+        """Table of slip over (load, q) on the rising branch of DP(s), q ∈ [0, 1] the position
+        between DP at the lowest grid slip and the peak of DP along the row."""
+        s_dense = np.linspace(self.slips[0], self.slips[-1], 20 * (self.slips.size - 1) + 1)
+        ll, ss = np.meshgrid(self.loads_N, s_dense, indexing="ij")
+        dp = self._nd2(np.stack([ll.ravel(), ss.ravel()], axis=-1))[:, 0].reshape(ll.shape)
+        # Denser towards the peak (q → 1), where the slip changes fast with DP.
+        q = 1.0 - np.linspace(1.0, 0.0, 101) ** 2
+        dp_lo = dp[:, 0]
+        peak = np.argmax(dp, axis=1)
+        dp_hi = dp[np.arange(dp.shape[0]), peak]
+        table = np.empty((self.loads_N.size, q.size))
+        for i, k in enumerate(peak):
+            # Rising branch only; enforce monotonicity against spline wiggles at the ends.
+            rise = np.maximum.accumulate(dp[i, :k + 1])
+            table[i] = np.interp(dp_lo[i] + q * (dp_hi[i] - dp_lo[i]), rise, s_dense[:k + 1])
+        interp = RegularGridInterpolator((self.loads_N, q), table, method="linear")
+        return dp_lo, dp_hi, interp
+
+    def slip_for_drawbar_pull(self, load_N: Any, drawbar_pull_N: Any) -> tuple[Any, Any]:
+        """Inverse map: the slip at which the tabulated DP equals ``drawbar_pull_N`` [N].
+
+        Rising branch of DP(s) only (the lower slip where DP peaks and falls again). Linear
+        interpolation of a slip table over (load, position of DP between DP(s_min) and the DP
+        peak). ``ok`` is False where the load is not positive, an input is not finite or the
+        demand lies outside [DP(s_min), DP_peak] at that load (slip is then clipped to the end
+        of the branch; 0.0 for bad input). Accuracy: module docstring.
+
+        Returns
+        -------
+        slip, ok
+            Arrays of the broadcast shape (floats/bool for scalars).
+        """
+        load, dp = np.broadcast_arrays(np.asarray(load_N, dtype=float),
+                                       np.asarray(drawbar_pull_N, dtype=float))
+        shape = load.shape
+        load, dp = load.ravel(), dp.ravel()
+        dp_lo, dp_hi, interp = self._inverse
+        valid = np.isfinite(load) & np.isfinite(dp) & (load > 0.0)
+        lc = np.clip(np.where(valid, load, self.loads_N[0]), self.loads_N[0], self.loads_N[-1])
+        k = np.clip(np.where(valid, load, 1.0) / self.loads_N[0], 1e-12, 1.0)
+        lo = np.interp(lc, self.loads_N, dp_lo)
+        hi = np.interp(lc, self.loads_N, dp_hi)
+        q = (np.where(valid, dp, 0.0) / k - lo) / (hi - lo)
+        ok = valid & (q >= 0.0) & (q <= 1.0)
+        slip = np.where(valid, interp(np.stack([lc, np.clip(q, 0.0, 1.0)], axis=-1)), 0.0)
+        if shape == ():
+            return float(slip[0]), bool(ok[0])
+        return slip.reshape(shape), ok.reshape(shape)
 
     # -- evaluation ---------------------------------------------------------------------------
 

@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 from slipctl.errors import ConfigError
 from slipctl.force_map import ERROR_BOUND, ForceMap
 from slipctl.params import SoilParams, WheelParams
-from slipctl.terramechanics import forces_at_load
+from slipctl.terramechanics import forces_at_load, slip_for_forces
 
 CASES = {
     "wh2": (WheelParams.ding_wh2(0.015), SoilParams.ding_simulant_wh2()),
@@ -141,3 +141,25 @@ def test_invalid_grids_raise():
         ForceMap(wheel, soil, loads_N=[0.0, 10.0, 20.0, 40.0])
     with pytest.raises(ConfigError, match=r"slip_angles_rad must lie inside"):
         ForceMap(wheel, soil, slip_angles_rad=[-math.pi / 2, 0.0, 0.5, 1.0])
+
+
+def test_inverse_slip_map(case):
+    wheel, soil, fm = case
+    rng = np.random.default_rng(123)
+    n = 2000
+    load = rng.uniform(5.0, 250.0, n)
+    s = rng.uniform(-0.5, 0.9, n)
+    dp = forces_at_load(load, s, 0.0, wheel, soil).drawbar_pull_N
+    s_map, ok = fm.slip_for_drawbar_pull(load, dp)
+    assert ok.mean() > 0.9  # the rest lie past the DP peak (falling branch)
+    dp_back = forces_at_load(load[ok], s_map[ok], 0.0, wheel, soil).drawbar_pull_N
+    err = np.abs(dp_back - dp[ok]) / load[ok]
+    assert err.max() <= ERROR_BOUND["inverse_drawbar_pull"], err.max()
+    s_exact, _, ok_exact = slip_for_forces(load, dp, wheel, soil)
+    low = ok & ok_exact & (s_exact < 0.3)
+    assert np.max(np.abs(s_map[low] - s_exact[low])) < 0.02
+    # Beyond the peak or bad input: not ok, finite slip.
+    s_hi, ok_hi = fm.slip_for_drawbar_pull(80.0, 500.0)
+    assert ok_hi is False and np.isfinite(s_hi)
+    assert fm.slip_for_drawbar_pull(-1.0, 5.0) == (0.0, False)
+    assert fm.slip_for_drawbar_pull(80.0, float("nan")) == (0.0, False)
