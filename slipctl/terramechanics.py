@@ -357,30 +357,42 @@ def _solve(load: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None, whee
     eps = 1e-6
     tb2 = None if tan_beta is None else np.concatenate([tan_beta, tan_beta])
     outs: tuple[np.ndarray, ...] = ()
+    # The full set of outputs is only evaluated once the load error is small enough for the
+    # next Newton step to land within close_rtol (quadratic convergence); before that, W alone.
+    err_max = 1.0 if guess is None else 0.0
     for _ in range(max_iter):
         h = eps * theta
-        res = _integrate(np.concatenate([theta, theta + h]), terms2, tb2, wheel, soil, n_nodes,
-                         not full)
-        outs = tuple(q[:m] for q in res)
-        slopes = tuple((q[m:] - q[:m]) / h for q in res)
-        w_now, dw = outs[0], slopes[0]
+        with_all = full and err_max < 1e-2
+        res = _integrate(np.concatenate([theta, theta + h]), terms2,
+                         tb2 if with_all else None, wheel, soil, n_nodes, not with_all)
+        w2 = res[0]
+        w_now = w2[:m]
+        dw = (w2[m:] - w_now) / h
+        err = np.abs(w_now - load)
+        close = err <= close_rtol * load
+        new = theta + (load - w_now) / dw
         below = w_now < load
+        buried = (theta >= THETA1_MAX_RAD) & below
+        if np.all(close | buried):
+            if not full or with_all:
+                step = np.where(buried, 0.0, new - theta)
+                outs = tuple(q[:m] + (q[m:] - q[:m]) * (step / h) for q in res)
+                return theta + step, outs
+            err_max = 0.0  # converged on W alone: one more step with every output
+        else:
+            err_max = float(np.max(err / load))
         lo = np.where(below, np.maximum(lo, theta), lo)
         hi = np.where(below, hi, np.minimum(hi, theta))
-        new = theta + (load - w_now) / dw
-        close = np.abs(w_now - load) <= close_rtol * load
         # A Newton step that leaves the bracket is replaced by bisection, except when already
         # close (the bracket may then be degenerate at θ itself).
         ok_step = close | ((new >= lo) & (new <= hi) & (dw > 0.0))
-        new = np.where(ok_step, new, 0.5 * (lo + hi))
-        buried = (theta >= THETA1_MAX_RAD) & below
-        new = np.where(buried, THETA1_MAX_RAD, new)
-        if np.all(close | buried):
-            step = np.where(buried, 0.0, new - theta)
-            outs = tuple(q + d * step for q, d in zip(outs, slopes, strict=True))
-            return theta + step, outs
-        theta = new
-    return theta, outs
+        theta = np.where(buried, THETA1_MAX_RAD, np.where(ok_step, new, 0.5 * (lo + hi)))
+    if full:
+        # Not converged within max_iter (not seen in tests): report the outputs at the last θ1.
+        res = _integrate(theta, _SlipTerms(*(a[:m] for a in terms2)), tan_beta, wheel, soil,
+                         n_nodes, False)
+        return theta, res
+    return theta, tuple(q[:m] for q in res)
 def entry_angle_for_load(load_N: Any, slip: Any, wheel: WheelParams, soil: SoilParams,
                          slip_angle_rad: Any = 0.0, *, theta1_guess_rad: Any = None,
                          n_nodes: int = N_NODES) -> np.ndarray:
@@ -453,19 +465,25 @@ def forces_at_load(load_N: Any, slip: Any, slip_angle_rad: Any, wheel: WheelPara
                                         np.asarray(slip_angle_rad, dtype=float))
     shape = load.shape
     load, s, beta = load.ravel(), s.ravel(), beta.ravel()
-    res = [np.zeros(load.shape) for _ in range(5)]  # W, DP, T, F_y, θ1
     pos = load > 0.0
-    if np.any(pos):
+    all_pos = bool(np.all(pos))
+    if all_pos or np.any(pos):
         guess = None
         if theta1_guess_rad is not None:
             guess = np.broadcast_to(np.asarray(theta1_guess_rad, dtype=float), shape).ravel()
-        if not np.all(pos):
+        if not all_pos:
             load, s, beta = load[pos], s[pos], beta[pos]
             guess = None if guess is None else guess[pos]
-        tan_b = np.tan(beta) if np.any(beta != 0.0) else None
+        tan_b = np.tan(beta) if np.any(beta) else None
         t1, outs = _solve(load, s, tan_b, wheel, soil, guess, n_nodes, True)
-        for dst, src in zip(res, (*outs, t1), strict=True):
-            dst[pos] = src
+        res = (*outs, t1)  # W, DP, T, F_y, θ1
+        if not all_pos:
+            full_res = [np.zeros(pos.shape) for _ in range(5)]
+            for dst, src in zip(full_res, res, strict=True):
+                dst[pos] = src
+            res = tuple(full_res)
+    else:
+        res = tuple(np.zeros(pos.shape) for _ in range(5))
     load_o, dp, torque, lat, t1 = (a.reshape(shape) for a in res)
     return WheelForces(load_N=load_o, drawbar_pull_N=dp, torque_Nm=torque, lateral_N=lat,
                        sinkage_m=wheel.radius_m * (1.0 - np.cos(t1)), theta1_rad=t1)
@@ -639,7 +657,7 @@ def solve_slip_and_entry_angle(
     forces = WheelForces(load_N=out_w, drawbar_pull_N=out_dp, torque_Nm=out_t,
                          lateral_N=np.zeros(m), sinkage_m=wheel.radius_m * (1 - np.cos(out_th)),
                          theta1_rad=out_th)
-    return SlipSolution(slip=np.where(conv, s, s), theta1_rad=out_th, forces=forces,
+    return SlipSolution(slip=s, theta1_rad=out_th, forces=forces,
                         jacobian=jac, converged=conv)
 
 
