@@ -32,6 +32,19 @@ Model choices where [D] is open (DESIGN.md §5):
   surface (radius r_s) as the longitudinal shear in [D eq 22]; for a smooth wheel r_s = r, which
   is DESIGN.md's formula. **No side-wall bulldozing term is used.** The slip angle does not change
   W, DP or T (no combined-slip reduction).
+
+Solvers built on the forward model :func:`wheel_forces`:
+
+- :func:`entry_angle_for_load` / :func:`forces_at_load`: θ1 with W(θ1, s) = W_m (W rises
+  monotonically with θ1, tested), bracketed Newton, warm-startable; a load ≤ 0 is a lifted wheel
+  (zero forces and sinkage).
+- :func:`solve_slip_and_entry_angle`: (s, θ1) with W = W_m and T = T_m (or DP = DP_m) [D eqs
+  23–24], bounded 2-D Newton; the core of ``estimation.terramechanics.invert_load_torque``.
+- :func:`slip_for_forces`: slip ratio and slip angle that deliver a required DP and F_y.
+
+:func:`stresses` gives the stress profile at any angle and :func:`wheel_forces_quad` the
+adaptive-quadrature reference (slow; for validation only). :mod:`slipctl.force_map` tabulates
+the model for fast and CasADi use.
 """
 
 from __future__ import annotations
@@ -605,7 +618,7 @@ def solve_slip_and_entry_angle(
     s = np.clip(np.nan_to_num(s, nan=0.1), lo_s, hi_s)
     th = np.clip(np.nan_to_num(th, nan=0.3), _THETA1_MIN_RAD, THETA1_MAX_RAD)
     sc_x = load * wheel.radius_m if quantity == "torque" else load
-    out_w, out_dp, out_t, out_th = (np.zeros(m) for _ in range(4))
+    out_w, out_dp, out_t, out_th, out_s = (np.zeros(m) for _ in range(5))
     jac = np.zeros((m, 2, 2))
     conv = np.zeros(m, dtype=bool)
     prev_s, prev_th, prev_merit = s.copy(), th.copy(), np.full(m, np.inf)
@@ -627,7 +640,7 @@ def solve_slip_and_entry_angle(
         j22 = (x3[2 * n:] - x3[:n]) / ht / sc_x[act]
         # Record the state at this iterate (final for the converged ones).
         out_w[act], out_t[act] = f.load_N[:n], f.torque_Nm[:n]
-        out_dp[act], out_th[act] = f.drawbar_pull_N[:n], ta
+        out_dp[act], out_th[act], out_s[act] = f.drawbar_pull_N[:n], ta, sa
         jac[act] = np.stack([np.stack([j11 * load[act], j12 * load[act]], -1),
                              np.stack([j21 * sc_x[act], j22 * sc_x[act]], -1)], -2)
         done = merit <= tol
@@ -657,7 +670,7 @@ def solve_slip_and_entry_angle(
     forces = WheelForces(load_N=out_w, drawbar_pull_N=out_dp, torque_Nm=out_t,
                          lateral_N=np.zeros(m), sinkage_m=wheel.radius_m * (1 - np.cos(out_th)),
                          theta1_rad=out_th)
-    return SlipSolution(slip=s, theta1_rad=out_th, forces=forces,
+    return SlipSolution(slip=out_s, theta1_rad=out_th, forces=forces,
                         jacobian=jac, converged=conv)
 
 
