@@ -255,14 +255,18 @@ class ForceMap:
                                          np.asarray(slip, dtype=float),
                                          np.asarray(slip_angle_rad, dtype=float))
         shape = load.shape
-        # The same clamping and low-load scaling as the CasADi function.
-        lc = np.clip(load.ravel(), self.loads_N[0], self.loads_N[-1])
-        sc = np.clip(s.ravel(), self.slips[0], self.slips[-1])
-        bc = np.clip(b.ravel(), self.slip_angles_rad[0], self.slip_angles_rad[-1])
-        k = np.clip(load.ravel() / self.loads_N[0], 0.0, 1.0)
-        out2 = self._nd2(np.stack([lc, sc], axis=-1)) * k[:, None]
-        lat = self._nd3(np.stack([lc, sc, bc], axis=-1))[:, 0] * k
-        return WheelForces(load_N=np.maximum(load, 0.0),
+        load = load.ravel()
+        # The same clamping and low-load scaling as the CasADi function (written for few NumPy
+        # calls: small batches are dominated by per-call cost).
+        pts = np.empty((load.size, 3))
+        np.minimum(np.maximum(load, self.loads_N[0]), self.loads_N[-1], out=pts[:, 0])
+        np.minimum(np.maximum(s.ravel(), self.slips[0]), self.slips[-1], out=pts[:, 1])
+        np.minimum(np.maximum(b.ravel(), self.slip_angles_rad[0]), self.slip_angles_rad[-1],
+                   out=pts[:, 2])
+        k = np.minimum(np.maximum(load * (1.0 / self.loads_N[0]), 0.0), 1.0)
+        out2 = self._nd2(pts[:, :2]) * k[:, None]
+        lat = self._nd3(pts)[:, 0] * k
+        return WheelForces(load_N=np.maximum(load, 0.0).reshape(shape),
                            drawbar_pull_N=out2[:, 0].reshape(shape),
                            torque_Nm=out2[:, 1].reshape(shape), lateral_N=lat.reshape(shape),
                            sinkage_m=out2[:, 2].reshape(shape),
