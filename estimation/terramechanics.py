@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from slipctl._validate import check_range
+from slipctl.errors import ShapeError
 from slipctl.params import SoilParams, WheelParams
 from slipctl.terramechanics import (
     SLIP_BOUNDS,
@@ -78,9 +79,14 @@ def _initial_arrays(initial: Any, shape: tuple[int, ...]) -> tuple[np.ndarray, n
     else:
         s0, t0 = initial
         ok0 = True
-    s0 = np.broadcast_to(np.asarray(s0, dtype=float), shape).ravel()
-    t0 = np.broadcast_to(np.asarray(t0, dtype=float), shape).ravel()
-    ok0 = np.broadcast_to(np.asarray(ok0, dtype=bool), shape).ravel()
+    try:
+        s0 = np.broadcast_to(np.asarray(s0, dtype=float), shape).ravel()
+        t0 = np.broadcast_to(np.asarray(t0, dtype=float), shape).ravel()
+        ok0 = np.broadcast_to(np.asarray(ok0, dtype=bool), shape).ravel()
+    except ValueError:
+        raise ShapeError(f"invert_load_torque: initial (slip, theta1) of shapes "
+                         f"{np.shape(s0)}, {np.shape(t0)} do not broadcast to the measurement "
+                         f"shape {shape}") from None
     # A failed earlier result carries no information: restart those wheels from the scan.
     good = ok0 & np.isfinite(s0) & np.isfinite(t0) & (t0 > 0.0)
     return (np.where(good, s0, np.nan), np.where(good, t0, np.nan))
@@ -106,7 +112,8 @@ def invert_load_torque(
         value is a caller error and raises :class:`slipctl.errors.ConfigError`.
     initial
         Warm start: an earlier :class:`Inversion` (wheels where it failed restart cold) or a
-        pair (slip, θ1 [rad]) of scalars or arrays.
+        pair (slip, θ1 [rad]) of scalars or arrays; a shape that does not broadcast to the
+        measurements is a caller error (:class:`slipctl.errors.ShapeError`).
     slip_bounds
         Slip range searched (default (−0.9, 1.0)).
 

@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from estimation.terramechanics import Inversion, invert_load_torque
-from slipctl.errors import ConfigError
+from slipctl.errors import ConfigError, ShapeError
 from slipctl.params import SoilParams, WheelParams
 from slipctl.terramechanics import forces_at_load, wheel_forces
 
@@ -164,3 +164,8 @@ def test_inversion_is_a_frozen_result():
     assert isinstance(inv, Inversion)
     with pytest.raises(AttributeError):
         inv.slip = 1.0  # type: ignore[misc]
+
+
+def test_warm_start_of_wrong_shape_is_a_caller_error():
+    with pytest.raises(ShapeError, match=r"do not broadcast to the measurement shape \(4,\)"):
+        _invert(np.full(4, 80.0), np.full(4, 6.0), initial=(np.zeros(3), np.zeros(3)))
