@@ -1,7 +1,8 @@
 """Simulator speed as a multiple of real time on one core, the paper's law driving.
 
-Scenario: the paper's side slope (10°, straight 1.07 m path, test-bed rover), 30 s of simulated
-time at the default 0.1 s step, control every 0.5 s with truth slip. Baseline: real time (1×).
+Scenario: the paper's side slope (10°, straight path, test-bed rover), 30 s of simulated time,
+control every 0.5 s with truth slip, default ground inhomogeneity. Each slip model at the default
+0.1 s step, and the exact model also at 0.25 s. Baseline: real time (1×).
 
     python benchmarks/bench_simulator.py
 """
@@ -16,9 +17,9 @@ from experiments.scenario import build_controller, build_scenario, build_simulat
 SIM_SECONDS = 30.0
 
 
-def run(slip_model: str) -> float:
+def run(slip_model: str, dt_s: float = 0.1) -> float:
     (spec,) = expand({"terrain": {"slope_deg": 10.0}, "path": {"length_m": 5.0},
-                      "sim": {"slip_model": slip_model}})
+                      "sim": {"slip_model": slip_model, "dt_s": dt_s}})
     sc = build_scenario(spec.config)
     rngs = sc.rngs()
     sim = build_simulator(sc, rngs)
@@ -40,11 +41,12 @@ def run(slip_model: str) -> float:
 def main() -> None:
     _common.pin_to_one_core()
     print(f"simulator speed, paper's law on a 10° side slope, {SIM_SECONDS:g} s simulated, "
-          "dt 0.1 s, one core (median of 3)")
-    print("| slip model | × real time |")
-    print("|---|---|")
-    for model in ("quasi_static", "scripted"):
-        print(f"| {model} | {run(model):.0f} |")
+          "one core (median of 3); baseline: real time = 1×")
+    print("| slip model | step [s] | × real time |")
+    print("|---|---|---|")
+    for model, dt in (("quasi_static", 0.1), ("tabulated", 0.1), ("scripted", 0.1),
+                      ("quasi_static", 0.25)):
+        print(f"| {model} | {dt:g} | {run(model, dt):.0f} |")
 
 
 if __name__ == "__main__":

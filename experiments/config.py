@@ -93,7 +93,7 @@ SCHEMA: dict[str, Any] = {
     "control_period_s": Leaf(FLOAT, lo=0.0, lo_open=True, doc="controller period [s]"),
     "sim": {
         "dt_s": Leaf(FLOAT, lo=0.0, lo_open=True, hi=1.0, doc="simulator step [s]"),
-        "slip_model": Leaf((str,), choices=("quasi_static", "scripted")),
+        "slip_model": Leaf((str,), choices=("quasi_static", "tabulated", "scripted")),
         "scripted": ParamTable(ScriptedSlipConfig),
         "equilibrium": ParamTable(EquilibriumConfig),
         "actuators": ParamTable(ActuatorConfig),

@@ -10,7 +10,12 @@ import numpy as np
 
 from experiments.config import GAINS, ROVER, SENSORS, SOIL, ParamTable, build_items, build_params
 from sim.actuators import ActuatorConfig
-from sim.equilibrium import EquilibriumConfig, ForceBalanceSlipModel, exact_forces
+from sim.equilibrium import (
+    EquilibriumConfig,
+    ForceBalanceSlipModel,
+    TabulatedForces,
+    exact_forces,
+)
 from sim.faults import BiasStep, DropoutWindow, FaultSchedule, SoilChange, StuckWheel
 from sim.imprint import ImprintCameraSensor
 from sim.sensors import SensorSuite
@@ -149,9 +154,10 @@ def build_slip_model(sc: Scenario, rng: np.random.Generator) -> SlipModel:
     if s["slip_model"] == "scripted":
         conf = build_params(ParamTable(ScriptedSlipConfig), s["scripted"], "sim.scripted")
         return ScriptedSlipModel(conf, rng)
-    if s["slip_model"] == "quasi_static":
+    if s["slip_model"] in ("quasi_static", "tabulated"):
         eq = build_params(ParamTable(EquilibriumConfig), s["equilibrium"], "sim.equilibrium")
-        return ForceBalanceSlipModel(exact_forces, eq, rng)
+        forces = exact_forces if s["slip_model"] == "quasi_static" else TabulatedForces()
+        return ForceBalanceSlipModel(forces, eq, rng)
     raise ConfigError(f"'sim.slip_model' = {s['slip_model']!r} is not supported")
 
 

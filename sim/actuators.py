@@ -32,6 +32,11 @@ class ActuatorConfig:
         check_range("ActuatorConfig", "steer_lag_s", self.steer_lag_s, 0.0, 100.0)
 
 
+def _zero_nan(x: np.ndarray) -> np.ndarray:
+    """A command with NaN entries replaced by 0 (a garbled command must not move anything)."""
+    return np.where(np.isnan(x), 0.0, x)
+
+
 def _lag(current: np.ndarray, target: np.ndarray, tau_s: float, dt_s: float) -> np.ndarray:
     if tau_s <= 0.0:
         return target
@@ -57,12 +62,11 @@ class Actuators:
                stuck: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance the actuators by ``dt_s`` toward ``command``; returns (steer, omega)."""
         r, c = self.rover, self.config
-        target = np.clip(np.nan_to_num(command.steer_rad, nan=0.0), -r.steer_limit_rad,
-                         r.steer_limit_rad)
+        target = np.clip(_zero_nan(command.steer_rad), -r.steer_limit_rad, r.steer_limit_rad)
         target = _lag(self.steer_rad, target, c.steer_lag_s, dt_s)
         max_step = r.steer_rate_limit_radps * dt_s
         self.steer_rad = self.steer_rad + np.clip(target - self.steer_rad, -max_step, max_step)
-        w_target = np.clip(np.nan_to_num(command.omega_radps, nan=0.0), -r.omega_limit_radps,
+        w_target = np.clip(_zero_nan(command.omega_radps), -r.omega_limit_radps,
                            r.omega_limit_radps)
         self.omega_radps = _lag(self.omega_radps, w_target, c.wheel_lag_s, dt_s)
         if stuck is not None:

@@ -32,6 +32,7 @@ import numpy as np
 
 from sim.slip_model import SlipContext, SlipSolution
 from slipctl._validate import check_int, check_range
+from slipctl.force_map import ForceMap
 from slipctl.kinematics import rover_wheel_offsets, slip_angle, to_wheel_frame, wheel_velocities
 from slipctl.params import SoilParams, WheelParams
 from slipctl.slip import slip_ratio
@@ -50,6 +51,26 @@ def exact_forces(load_N: np.ndarray, slip: np.ndarray, slip_angle_rad: np.ndarra
     """The terramechanics model itself (θ1 solved for each load) as a force function."""
     return forces_at_load(load_N, slip, slip_angle_rad, wheel, soil,
                           theta1_guess_rad=theta1_guess_rad)
+
+
+class TabulatedForces:
+    """The fast force function: :class:`slipctl.force_map.ForceMap` tables, one per (wheel, soil).
+
+    Each table is built on first use (≈ 0.2 s) and kept. Accuracy against the exact model:
+    ``slipctl.force_map.ERROR_BOUND`` (≤ 0.5 % of the load for DP and F_y on the default grids).
+    """
+
+    def __init__(self) -> None:
+        self._maps: dict[tuple[WheelParams, SoilParams], ForceMap] = {}
+
+    def __call__(self, load_N: np.ndarray, slip: np.ndarray, slip_angle_rad: np.ndarray,
+                 wheel: WheelParams, soil: SoilParams,
+                 theta1_guess_rad: np.ndarray | None) -> WheelForces:
+        key = (wheel, soil)
+        fm = self._maps.get(key)
+        if fm is None:
+            fm = self._maps[key] = ForceMap(wheel, soil)
+        return fm.evaluate(load_N, slip, slip_angle_rad)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -78,7 +99,7 @@ class EquilibriumConfig:
         Correlation length of ε_i along the path [m].
     """
 
-    tol_rel: float = 1e-5
+    tol_rel: float = 1e-4
     traction_lost_rel: float = 1e-3
     max_iter: int = 30
     fd_step_mps: float = 1e-7
@@ -121,15 +142,24 @@ class ForceBalanceSlipModel:
             raise ValueError("ForceBalanceSlipModel needs an rng when variability_std > 0")
         self._rng = rng
         self._strength = np.zeros(4)
+        self._gravity_xy: np.ndarray | None = None
+        self._offsets_for: object = None
+        self._offsets_cache = np.zeros((4, 2))
         self._theta1: np.ndarray | None = None
         self._jac: np.ndarray | None = None
 
     # -- the residual, vectorised over a batch of twists ---------------------------------
 
+    def _offsets(self, ctx: SlipContext) -> np.ndarray:
+        if self._offsets_for is not ctx.rover:
+            self._offsets_cache = rover_wheel_offsets(ctx.rover)
+            self._offsets_for = ctx.rover
+        return self._offsets_cache
+
     def _wheel_forces(self, ctx: SlipContext, twists: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, WheelForces]:
         """Slips and forces of each wheel for each twist of ``twists`` (B, 3)."""
-        offsets = rover_wheel_offsets(ctx.rover)
+        offsets = self._offsets(ctx)
         bx, by = wheel_velocities(twists[:, 0], twists[:, 1], twists[:, 2], offsets)
         v_long, v_lat = to_wheel_frame(bx, by, ctx.steer_rad)
         r_s = ctx.rover.wheel.shearing_radius_m
@@ -146,17 +176,21 @@ class ForceBalanceSlipModel:
             k = 1.0 + self._strength
             f = WheelForces(f.load_N, f.drawbar_pull_N * k, f.torque_Nm, f.lateral_N * k,
                             f.sinkage_m, f.theta1_rad)
-        c, s_ = np.cos(ctx.steer_rad), np.sin(ctx.steer_rad)
-        fx = c * f.drawbar_pull_N - s_ * f.lateral_N
-        fy = s_ * f.drawbar_pull_N + c * f.lateral_N
-        offsets = rover_wheel_offsets(ctx.rover)
+        res = self._wheel_sum(ctx, f.drawbar_pull_N, f.lateral_N)
         m = ctx.rover.mass_kg
-        res = np.stack([
-            fx.sum(axis=-1) + m * ctx.gravity_body_mps2[0],
-            fy.sum(axis=-1) + m * ctx.gravity_body_mps2[1],
-            (offsets[:, 0] * fy - offsets[:, 1] * fx).sum(axis=-1) / ctx.rover.half_wheelbase_m,
-        ], axis=-1)
+        res[..., 0] += m * ctx.gravity_body_mps2[0]
+        res[..., 1] += m * ctx.gravity_body_mps2[1]
         return res, f
+
+    def _wheel_sum(self, ctx: SlipContext, dp: np.ndarray, lat: np.ndarray) -> np.ndarray:
+        """Total body-frame force (x, y) and yaw moment / l of wheel-frame forces (..., 4)."""
+        c, s_ = np.cos(ctx.steer_rad), np.sin(ctx.steer_rad)
+        fx = c * dp - s_ * lat
+        fy = s_ * dp + c * lat
+        offsets = self._offsets(ctx)
+        return np.stack([fx.sum(axis=-1), fy.sum(axis=-1),
+                         (offsets[:, 0] * fy - offsets[:, 1] * fx).sum(axis=-1)
+                         / ctx.rover.half_wheelbase_m], axis=-1)
 
     # -- the solve -------------------------------------------------------------------------
 
@@ -173,6 +207,7 @@ class ForceBalanceSlipModel:
             zero = np.zeros(4)
             return SlipSolution(0.0, 0.0, 0.0, zero, zero, zero, zero.copy(), False, 0.0, 0)
         prev = ctx.previous
+        old_strength = self._strength
         if cfg.variability_std > 0 and self._rng is not None:
             moved = 0.0 if prev is None else float(np.hypot(prev.vx_mps, prev.vy_mps)) * ctx.dt_s
             a = np.exp(-moved / cfg.variability_length_m)
@@ -184,6 +219,22 @@ class ForceBalanceSlipModel:
         warm = prev is not None and not prev.traction_lost
         x0 = (np.array([prev.vx_mps, prev.vy_mps, prev.yaw_rate_radps]) if warm
               else self._initial_twist(ctx))
+        g_xy = np.asarray(ctx.gravity_body_mps2[:2], float)
+        if warm and prev is not None and self._jac is not None and self._gravity_xy is not None:
+            # Predictor: the residual moves with the in-plane gravity by exactly m Δg and with
+            # the ground-strength factors by the last forces times their change; one Newton step
+            # on the last Jacobian absorbs both before any force evaluation.
+            dres = np.zeros(3)
+            dres[:2] = ctx.rover.mass_kg * (g_xy - self._gravity_xy)
+            if cfg.variability_std > 0:
+                gain = (self._strength - old_strength) / (1.0 + old_strength)
+                dres += self._wheel_sum(ctx, prev.drawbar_pull_N * gain,
+                                        prev.lateral_force_N * gain)
+            try:
+                x0 = x0 - np.linalg.solve(self._jac, dres)
+            except np.linalg.LinAlgError:
+                pass
+        self._gravity_xy = g_xy
         weight = ctx.rover.mass_kg * ctx.rover.gravity_mps2
         x, norm, f_x, it, jac = self._levenberg_marquardt(ctx, x0, self._jac if warm else None,
                                                           0.0)
@@ -266,7 +317,8 @@ class ForceBalanceSlipModel:
 
     def _single(self, ctx: SlipContext, x: np.ndarray) -> tuple[np.ndarray, WheelForces]:
         res, f = self._residual(ctx, x[None, :])
-        return res[0], WheelForces(*(np.asarray(getattr(f, k))[0] for k in WheelForces.__slots__))
+        return res[0], WheelForces(f.load_N[0], f.drawbar_pull_N[0], f.torque_Nm[0], f.lateral_N[0],
+                                   f.sinkage_m[0], f.theta1_rad[0])
 
     def _fd_jacobian(self, ctx: SlipContext, x: np.ndarray, res_x: np.ndarray,
                      h: np.ndarray) -> np.ndarray:

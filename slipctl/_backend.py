@@ -19,7 +19,10 @@ _CASADI_TYPES = (ca.SX, ca.MX, ca.DM)
 
 def is_symbolic(*args: Any) -> bool:
     """True if any argument is a CasADi SX, MX or DM object."""
-    return any(isinstance(a, _CASADI_TYPES) for a in args)
+    for a in args:  # a plain loop: this runs in every numerical call of the shared models
+        if isinstance(a, _CASADI_TYPES):
+            return True
+    return False
 
 
 def _np_const(x: Any) -> np.ndarray:

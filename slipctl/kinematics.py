@@ -9,6 +9,7 @@ y left; steering angles positive to the left.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -87,6 +88,16 @@ def twist_matrix(offsets: np.ndarray) -> np.ndarray:
     return a
 
 
+@lru_cache(maxsize=16)
+def _twist_maps(offsets_key: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(A, pinv(A)) for wheel offsets given as a flat tuple (memoised: constant per rover)."""
+    a = twist_matrix(np.array(offsets_key).reshape(4, 2))
+    a.setflags(write=False)
+    pinv = np.linalg.pinv(a)
+    pinv.setflags(write=False)
+    return a, pinv
+
+
 def twist_from_wheel_velocities(v_bx: Any, v_by: Any,
                                 offsets: np.ndarray) -> tuple[Any, Any, Any, Any]:
     """Least-squares rigid-body twist of four wheel velocity vectors, and its residual.
@@ -107,8 +118,7 @@ def twist_from_wheel_velocities(v_bx: Any, v_by: Any,
     (v_x, v_y, ω, residual) — residual is the 2-norm of the 8 velocity misfits [m/s].
     """
     o = ops(v_bx, v_by)
-    a = twist_matrix(offsets)
-    pinv = np.linalg.pinv(a)  # 3×8
+    a, pinv = _twist_maps(tuple(np.asarray(offsets, dtype=float).ravel().tolist()))  # 8×3, 3×8
     if o.name == "casadi":
         import casadi as ca
 
