@@ -135,3 +135,15 @@ def test_soil_patch_changes_the_slip_under_the_wheels():
     off = ts["x_m"] < 0.3 - 0.23  # no wheel on it yet
     assert on.any() and off.any()
     assert np.min(ts["slip1"][on]) > np.max(ts["slip1"][off][1:]) + 0.03
+
+
+def test_tabulated_model_follows_the_exact_model():
+    base = {"terrain": {"slope_deg": 10.0}, "controller": {"kind": "none"}, "duration_s": 15.0,
+            "sim": {"equilibrium": {"variability_std": 0.0}}}
+    (exact,) = expand(base)
+    (table,) = expand({**base, "sim": {**base["sim"], "slip_model": "tabulated"}})
+    a, b = run_episode(exact.config).timeseries, run_episode(table.config).timeseries
+    # The map is within 0.5 % of the load of the exact forces: the drift agrees to a few %.
+    assert_allclose(b["y_m"][-1], a["y_m"][-1], rtol=0.03)
+    assert_allclose(b["x_m"][-1], a["x_m"][-1], rtol=0.01)
+    assert_allclose(b["slip1"][-1], a["slip1"][-1], atol=0.01)
