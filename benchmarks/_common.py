@@ -27,10 +27,35 @@ def pin_to_one_core() -> None:
 
 
 def median_time(fn: Callable[[], object], repeats: int = 5) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls [s]."""
+    """Median wall time of ``fn()`` over ``repeats`` calls [s] (for long calls)."""
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def time_per_call(fn: Callable[[], object], repeats: int = 7, min_time_s: float = 0.2,
+                  number: int | None = None) -> float:
+    """Median wall time of one call [s] over ``repeats`` timed blocks of several calls.
+
+    Blocks have ``number`` calls, or, by default, a length that doubles until a block takes
+    ``min_time_s / repeats`` (for short calls whose single timing would drown in timer noise).
+    """
+    fn()
+    n = number or 1
+    while number is None:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        if time.perf_counter() - t0 >= min_time_s / repeats or n >= 1 << 20:
+            break
+        n *= 2
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        times.append((time.perf_counter() - t0) / n)
     return statistics.median(times)

@@ -11,10 +11,7 @@ Prints medians over repeats and the ratio to a baseline measured in the same run
 
 from __future__ import annotations
 
-import statistics
-import time
-from collections.abc import Callable
-
+import _common  # noqa: I001  (first: one core, import path)
 import numpy as np
 
 from sim.sensors import SensorSuite, SensorSuiteConfig
@@ -22,16 +19,6 @@ from sim.terrain import HeightMapTerrain, PlaneTerrain
 from sim.truth import TruthSample
 from slipctl.loads import static_wheel_loads_checked
 from slipctl.params import RoverParams
-
-
-def _median_s(fn: Callable[[], object], number: int, repeats: int = 7) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        times.append((time.perf_counter() - t0) / number)
-    return statistics.median(times)
 
 
 def _truth(t: float) -> TruthSample:
@@ -46,14 +33,14 @@ def main() -> None:
     suite = SensorSuite(SensorSuiteConfig(), np.random.default_rng(0))
     truths = [_truth(k * dt) for k in range(200_000)]
     it = iter(truths)
-    t_sens = _median_s(lambda: suite.sample(next(it)), number=2000)
+    t_sens = _common.time_per_call(lambda: suite.sample(next(it)), number=2000)
     print(f"sensor suite, per {dt} s step: {t_sens * 1e6:8.1f} us median "
           f"-> {dt / t_sens:7.0f} x real time")
 
     hm = HeightMapTerrain.from_plane(0.1, -1.5, (-5.0, 5.0, -5.0, 5.0), 0.1)
     plane = PlaneTerrain(slope_rad=0.1, downhill_rad=-1.5)
-    t_hm = _median_s(lambda: (hm.height(0.31, 0.22), hm.gradient(0.31, 0.22)), number=20000)
-    t_pl = _median_s(lambda: (plane.height(0.31, 0.22), plane.gradient(0.31, 0.22)),
+    t_hm = _common.time_per_call(lambda: (hm.height(0.31, 0.22), hm.gradient(0.31, 0.22)), number=20000)
+    t_pl = _common.time_per_call(lambda: (plane.height(0.31, 0.22), plane.gradient(0.31, 0.22)),
                      number=20000)
     print(f"height map height+gradient:  {t_hm * 1e6:8.2f} us median; plane {t_pl * 1e6:.2f} us"
           f" -> ratio {t_hm / t_pl:.2f}")
@@ -62,8 +49,8 @@ def main() -> None:
     g = np.array([0.3, -1.2, -9.7])
     a_mat = np.vstack([np.ones(4), [0.15, 0.15, -0.15, -0.15], [0.22, -0.22, -0.22, 0.22]])
     rhs = np.array([13.5 * 9.7, 0.12 * 13.5 * -1.2, 0.12 * 13.5 * 0.3])
-    t_ld = _median_s(lambda: static_wheel_loads_checked(rover, g), number=20000)
-    t_ls = _median_s(lambda: np.linalg.lstsq(a_mat, rhs, rcond=None), number=20000)
+    t_ld = _common.time_per_call(lambda: static_wheel_loads_checked(rover, g), number=20000)
+    t_ls = _common.time_per_call(lambda: np.linalg.lstsq(a_mat, rhs, rcond=None), number=20000)
     print(f"static wheel loads:          {t_ld * 1e6:8.2f} us median; lstsq {t_ls * 1e6:.2f} us"
           f" -> ratio {t_ld / t_ls:.2f}")
 

@@ -10,16 +10,10 @@ timed too), and for the inversion ``scipy.optimize.fsolve`` on that quad model.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("MKL_NUM_THREADS", "1")
-
 import math  # noqa: E402
-import statistics  # noqa: E402
 import time  # noqa: E402
 
+import _common  # noqa: I001  (first: one core, import path)
 import numpy as np  # noqa: E402
 from scipy.integrate import quad  # noqa: E402
 from scipy.optimize import fsolve  # noqa: E402
@@ -80,26 +74,6 @@ def quad_scalar(theta1: float, s: float, beta: float, epsrel: float = 1e-6
             -b * rs * integ(lambda th: stress(th)[2]))
 
 
-def median_time(fn, repeats: int = 7, min_time_s: float = 0.2) -> float:
-    """Median wall time of one call [s] over ``repeats`` timed blocks of several calls."""
-    fn()
-    n = 1
-    while True:
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        if time.perf_counter() - t0 >= min_time_s / repeats or n >= 1 << 20:
-            break
-        n *= 2
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        times.append((time.perf_counter() - t0) / n)
-    return statistics.median(times)
-
-
 def main() -> None:
     rng = np.random.default_rng(0)
     print("slipctl terramechanics benchmark (Wh2 h = 15 mm on the Wh2 simulant, one core)")
@@ -124,8 +98,8 @@ def main() -> None:
         for a, b, c in zip(t1_q[:3], s_q[:3], b_q[:3], strict=True):
             wheel_forces_quad(a, b, WHEEL, SOIL, c, epsrel=1e-6)
 
-    t_quad = median_time(quad_all, repeats=5) / n_q
-    t_lib = median_time(quad_lib, repeats=3) / 3
+    t_quad = _common.time_per_call(quad_all, repeats=5) / n_q
+    t_lib = _common.time_per_call(quad_lib, repeats=3) / 3
     print(f"\nwheel_forces (θ1 given): baseline scipy.integrate.quad, scalar math integrand "
           f"{1 / t_quad:8.0f} eval/s ({t_quad * 1e6:.0f} µs each, epsrel 1e-6); "
           f"library wheel_forces_quad {1 / t_lib:6.1f} eval/s")
@@ -133,7 +107,7 @@ def main() -> None:
         t1 = rng.uniform(0.15, 0.6, batch)
         s = rng.uniform(-0.3, 0.8, batch)
         b = rng.uniform(-0.5, 0.5, batch)
-        dt = median_time(lambda t1=t1, s=s, b=b: wheel_forces(t1, s, WHEEL, SOIL, b))
+        dt = _common.time_per_call(lambda t1=t1, s=s, b=b: wheel_forces(t1, s, WHEEL, SOIL, b))
         print(f"  batch {batch:6d}: {dt * 1e6:9.1f} µs/call  {batch / dt:10.0f} eval/s  "
               f"x{t_quad * batch / dt:8.0f} vs quad")
 
@@ -143,11 +117,11 @@ def main() -> None:
         load = rng.uniform(40.0, 120.0, batch)
         s = rng.uniform(-0.3, 0.8, batch)
         b = rng.uniform(-0.5, 0.5, batch)
-        dt_cold = median_time(lambda load=load, s=s, b=b: forces_at_load(load, s, b, WHEEL,
+        dt_cold = _common.time_per_call(lambda load=load, s=s, b=b: forces_at_load(load, s, b, WHEEL,
                                                                          SOIL))
         prev = forces_at_load(load, s, b, WHEEL, SOIL).theta1_rad
         load2 = load * (1.0 + 0.002 * rng.standard_normal(batch))  # next step of a simulation
-        dt_warm = median_time(lambda load2=load2, s=s, b=b, prev=prev: forces_at_load(
+        dt_warm = _common.time_per_call(lambda load2=load2, s=s, b=b, prev=prev: forces_at_load(
             load2, s, b, WHEEL, SOIL, theta1_guess_rad=prev))
         print(f"  batch {batch:6d}: cold {dt_cold * 1e6:9.1f} µs/call ({batch / dt_cold:8.0f}/s)"
               f"   warm (0.2 % load change) {dt_warm * 1e6:9.1f} µs/call "
@@ -162,7 +136,7 @@ def main() -> None:
         load = rng.uniform(40.0, 120.0, batch)
         s = rng.uniform(-0.3, 0.8, batch)
         b = rng.uniform(-0.5, 0.5, batch)
-        dt = median_time(lambda load=load, s=s, b=b: fm.evaluate(load, s, b))
+        dt = _common.time_per_call(lambda load=load, s=s, b=b: fm.evaluate(load, s, b))
         print(f"  evaluate batch {batch:6d}: {dt * 1e6:9.1f} µs/call  {batch / dt:10.0f} eval/s")
 
     # -- inversion -------------------------------------------------------------------------------
@@ -181,19 +155,19 @@ def main() -> None:
         for w_m, t_m in zip(load_b, tq_b, strict=True):
             fsolve_one(w_m, t_m)
 
-    t_fs = median_time(fsolve_all, repeats=3) / n_b
+    t_fs = _common.time_per_call(fsolve_all, repeats=3) / n_b
     print(f"\ninvert_load_torque: baseline scipy fsolve on the quad model {1 / t_fs:8.1f} inv/s "
           f"({t_fs * 1e3:.1f} ms each)")
     for batch in (1, 4, 32, 1000):
         load = rng.uniform(40.0, 120.0, batch)
         s = rng.uniform(0.0, 0.5, batch)
         tq = forces_at_load(load, s, 0.0, WHEEL, SOIL).torque_Nm
-        cold = median_time(lambda load=load, tq=tq: invert_load_torque(
+        cold = _common.time_per_call(lambda load=load, tq=tq: invert_load_torque(
             load, tq, WHEEL, SOIL, load_std_N=2.0, torque_std_Nm=0.05), repeats=5)
         first = invert_load_torque(load, tq, WHEEL, SOIL, load_std_N=2.0, torque_std_Nm=0.05)
         load2 = load * 1.002
         tq2 = tq * 1.002
-        warm = median_time(lambda load2=load2, tq2=tq2, first=first: invert_load_torque(
+        warm = _common.time_per_call(lambda load2=load2, tq2=tq2, first=first: invert_load_torque(
             load2, tq2, WHEEL, SOIL, load_std_N=2.0, torque_std_Nm=0.05, initial=first),
             repeats=5)
         print(f"  batch {batch:6d}: cold {batch / cold:9.0f} inv/s ({cold * 1e3:7.2f} ms/call, "
