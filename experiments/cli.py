@@ -49,10 +49,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     failed = [r for r in records if r["status"] != "ok"]
     print(f"{len(records) - len(failed)} of {len(records)} runs ok; metrics in "
           f"{Path(args.out) / 'metrics.csv'}")
-    for rec in failed:
-        last = rec.get("traceback", "").strip().splitlines()[-1:] or ["?"]
-        print(f"run {rec['run_id']} failed: {last[0]}", file=sys.stderr)
-    return 1 if failed else 0
+    return _report_failures(failed)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -88,6 +85,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(md)
     print(f"Wrote {out / 'table2.csv'}, {out / 'table2.md'}, {out / 'motion_traces.png'}, "
           f"{out / 'metrics.csv'} and one time series per run in {out / 'runs'}/")
+    return _report_failures(failed)
+
+
+def _report_failures(failed: list[dict]) -> int:
+    """Name each failed run with the last line of its traceback; exit status 1 if any."""
     for rec in failed:
         last = rec.get("traceback", "").strip().splitlines()[-1:] or ["?"]
         print(f"run {rec['run_id']} failed: {last[0]}", file=sys.stderr)
