@@ -80,3 +80,16 @@ def test_run_with_sensors_and_imprint_writes_their_tables(tmp_path):
     assert set(meas["sensor"]) >= {"gyro", "accel", "wheel_encoders", "motor_torque"}
     imp = read_timeseries(out / "runs" / f"{row['run_id']}.imprint.parquet")
     assert len(imp["t_s"]) == 4
+
+
+def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path, capsys):
+    p = tmp_path / "mixed.toml"
+    p.write_text('duration_s = 1.0\n[path]\nkind = "polyline"\n'
+                 '[grid]\n"path.points" = [[[0.0, 0.0], [1.0, 0.0]], []]\n')
+    out = tmp_path / "out"
+    assert main(["run", str(p), "--out", str(out), "--workers", "1"]) == 1
+    rows = read_csv(out / "metrics.csv")
+    assert [r["status"] for r in rows] == ["ok", "error"]
+    rec = json.loads((out / "runs" / f"{rows[1]['run_id']}.json").read_text())
+    assert "path.points" in rec["traceback"]
+    assert "failed" in capsys.readouterr().err
