@@ -77,7 +77,8 @@ def build_terrain(cfg: dict[str, Any], rng: np.random.Generator | None = None) -
     elif t.get("heightmap_file"):
         origin = t.get("origin_xy_m", [0.0, 0.0])
         base = HeightMapTerrain(origin_xy_m=tuple(origin), cell_m=t["cell_m"],
-                                heights_m=_load_grid(t["heightmap_file"]))
+                                heights_m=tuple(map(tuple, _load_grid(t["heightmap_file"])
+                                                    .tolist())))
     else:
         ext = t["extent_m"]
         if not (isinstance(ext, list) and len(ext) == 4):
@@ -89,7 +90,7 @@ def build_terrain(cfg: dict[str, Any], rng: np.random.Generator | None = None) -
             z = np.asarray(plane.heights_m) + amp * _smooth_field(
                 np.asarray(plane.heights_m).shape, lam / t["cell_m"], rng)
             plane = HeightMapTerrain(origin_xy_m=plane.origin_xy_m, cell_m=plane.cell_m,
-                                     heights_m=z)
+                                     heights_m=tuple(map(tuple, z.tolist())))
         base = plane
     soil = build_params(SOIL, cfg["soil"], "soil")
     patches = build_items(SoilPatch, t["patches"], "terrain.patches",

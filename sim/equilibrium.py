@@ -217,8 +217,8 @@ class ForceBalanceSlipModel:
                 self._strength = a * self._strength + cfg.variability_std * np.sqrt(1 - a * a) \
                     * self._rng.standard_normal(4)
         warm = prev is not None and not prev.traction_lost
-        x0 = (np.array([prev.vx_mps, prev.vy_mps, prev.yaw_rate_radps]) if warm
-              else self._initial_twist(ctx))
+        x0 = (np.array([prev.vx_mps, prev.vy_mps, prev.yaw_rate_radps])
+              if warm and prev is not None else self._initial_twist(ctx))
         g_xy = np.asarray(ctx.gravity_body_mps2[:2], float)
         if warm and prev is not None and self._jac is not None and self._gravity_xy is not None:
             # Predictor: the residual moves with the in-plane gravity by exactly m Δg and with

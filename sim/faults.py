@@ -245,7 +245,9 @@ class FaultSchedule:
     def sensor_dropped(self, sensor: str, t_s: float) -> bool:
         """True if a dropout window of ``sensor`` covers time ``t_s`` (t_start ≤ t < t_end)."""
         windows = self._drop_by_sensor.get(sensor)
-        return bool(windows) and any(a <= t_s < b for a, b in windows)
+        if not windows:
+            return False
+        return any(a <= t_s < b for a, b in windows)
 
     def filter(self, measurements: list[Measurement]) -> list[Measurement]:
         """Measurements with dropout windows removed and bias steps added (order kept).

@@ -55,7 +55,7 @@ class SlipContext:
     omega_radps: np.ndarray
     gravity_body_mps2: np.ndarray
     load_N: np.ndarray
-    soils: tuple[SoilParams, SoilParams, SoilParams, SoilParams]
+    soils: tuple[SoilParams, ...]
     dt_s: float
     previous: SlipSolution | None = None
 

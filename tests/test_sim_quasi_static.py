@@ -147,3 +147,33 @@ def test_tabulated_model_follows_the_exact_model():
     assert_allclose(b["y_m"][-1], a["y_m"][-1], rtol=0.03)
     assert_allclose(b["x_m"][-1], a["x_m"][-1], rtol=0.01)
     assert_allclose(b["slip1"][-1], a["slip1"][-1], atol=0.01)
+
+
+@pytest.mark.parametrize("suffix", [".npy", ".csv"])
+def test_a_height_map_file_gives_the_plane_result(tmp_path, suffix):
+    from sim.terrain import HeightMapTerrain
+
+    slope, downhill = math.radians(8.0), math.radians(-70.0)
+    grid = HeightMapTerrain.from_plane(slope, downhill, (-1.0, 3.0, -2.0, 2.0), 0.1)
+    z = np.asarray(grid.heights_m)
+    path = tmp_path / f"h{suffix}"
+    if suffix == ".npy":
+        np.save(path, z)
+    else:
+        np.savetxt(path, z, delimiter=",")
+    base = {"terrain": {"slope_deg": 8.0, "downhill_deg": -70.0}, "duration_s": 8.0}
+    (plane,) = expand(base)
+    (hmap,) = expand({**base, "terrain": {"kind": "heightmap", "heightmap_file": str(path),
+                                          "origin_xy_m": [-1.0, -2.0], "cell_m": 0.1}})
+    a, b = run_episode(plane.config), run_episode(hmap.config)
+    assert_allclose(b.timeseries["y_m"], a.timeseries["y_m"], atol=1e-8)
+    assert_allclose(b.timeseries["slip2"], a.timeseries["slip2"], atol=1e-8)
+
+
+def test_an_unreadable_height_map_file_is_a_config_error(tmp_path):
+    from slipctl.errors import ConfigError
+
+    (spec,) = expand({"terrain": {"kind": "heightmap",
+                                  "heightmap_file": str(tmp_path / "missing.npy")}})
+    with pytest.raises(ConfigError, match="terrain.heightmap_file"):
+        build_scenario(spec.config)

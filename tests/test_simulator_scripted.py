@@ -72,3 +72,15 @@ def test_initial_pose_and_tilted_gravity():
     assert_allclose(t.roll_rad, math.radians(10.0), atol=1e-12)
     assert_allclose(t.gravity_body_mps2, [0.0, -9.81 * math.sin(math.radians(10)),
                                           -9.81 * math.cos(math.radians(10))], atol=1e-12)
+
+
+def test_first_order_actuator_lags():
+    from sim.actuators import ActuatorConfig, Actuators
+
+    act = Actuators(ROVER, ActuatorConfig(wheel_lag_s=1.0, steer_lag_s=0.5))
+    steer, omega = act.update(WheelCommand(np.full(4, 0.1), np.full(4, 0.9)), 0.1)
+    assert_allclose(omega, 0.9 * (1 - math.exp(-0.1 / 1.0)), rtol=1e-12)
+    assert_allclose(steer, 0.1 * (1 - math.exp(-0.1 / 0.5)), rtol=1e-12)  # under the rate limit
+    # A NaN command moves nothing toward NaN: it counts as 0.
+    steer2, omega2 = act.update(WheelCommand(np.full(4, np.nan), np.full(4, np.nan)), 0.1)
+    assert np.all(np.isfinite(steer2)) and np.all(omega2 < omega)
