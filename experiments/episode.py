@@ -111,6 +111,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         "max_abs_slip_angle_deg": float(np.max(np.abs(betas))),
         "max_abs_vehicle_slip_deg": float(np.max(np.abs(np.degrees(ts["beta0_rad"])))),
         "traction_lost_fraction": float(np.mean(ts["traction_lost"][1:])) if len(rows) > 1 else 0.0,
+        "energy_J": _energy(ts, dt),
         "fallback_steps": float(fallbacks),
         "median_step_time_ms": 1e3 * float(np.median(solve_times)) if solve_times else math.nan,
         "realtime_factor": float(ts["t_s"][-1] / wall) if wall > 0 else math.nan,
@@ -123,6 +124,12 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         tables["imprint"] = imprint.table()
         metrics.update(imprint.metrics())
     return EpisodeResult(ts, metrics, config, tables)
+
+
+def _energy(ts: dict[str, np.ndarray], dt_s: float) -> float:
+    """Energy proxy Σ_i Σ_k |T_i ω_i| dt [J] (DESIGN.md §11); NaN if torques are not modelled."""
+    power = sum(np.abs(ts[f"torque{w}_Nm"][1:] * ts[f"omega{w}_radps"][1:]) for w in WHEELS)
+    return float(np.sum(power) * dt_s)
 
 
 class _ImprintLog:
