@@ -41,9 +41,16 @@ class Scenario:
 
     def rngs(self) -> dict[str, np.random.Generator]:
         """Independent generators for each random part of the run, from the run's seed."""
-        names = ("initial", "slip", "sensors", "estimator", "terrain", "imprint")
-        seqs = np.random.SeedSequence(self.seed).spawn(len(names))
-        return {n: np.random.default_rng(s) for n, s in zip(names, seqs, strict=True)}
+        return random_streams(self.seed)
+
+
+STREAMS = ("initial", "slip", "sensors", "estimator", "terrain", "imprint")
+
+
+def random_streams(seed: int) -> dict[str, np.random.Generator]:
+    """One generator per random part of a run (:data:`STREAMS`), spawned from ``seed``."""
+    seqs = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {n: np.random.default_rng(s) for n, s in zip(STREAMS, seqs, strict=True)}
 
 
 def _soil_table(key: str, default_soil: SoilParams) -> Any:
@@ -66,7 +73,8 @@ def _load_grid(path: str) -> np.ndarray:
         raise ConfigError(f"'terrain.heightmap_file' = {path!r} cannot be read: {exc}") from None
 
 
-def build_terrain(cfg: dict[str, Any], rng: np.random.Generator | None = None) -> Terrain:
+def build_terrain(cfg: dict[str, Any], rng: np.random.Generator | None = None,
+                  soil: SoilParams | None = None) -> Terrain:
     """The terrain of a run: a plane, or a height map (from a file, or the plane with random
     smooth undulations drawn from ``rng``), with soil patches."""
     t = cfg["terrain"]
@@ -92,7 +100,8 @@ def build_terrain(cfg: dict[str, Any], rng: np.random.Generator | None = None) -
             plane = HeightMapTerrain(origin_xy_m=plane.origin_xy_m, cell_m=plane.cell_m,
                                      heights_m=tuple(map(tuple, z.tolist())))
         base = plane
-    soil = build_params(SOIL, cfg["soil"], "soil")
+    if soil is None:
+        soil = build_params(SOIL, cfg["soil"], "soil")
     patches = build_items(SoilPatch, t["patches"], "terrain.patches",
                           _soil_table("terrain.patches", soil))
     return PatchedTerrain(base=base, patches=patches) if patches else base
@@ -126,8 +135,8 @@ def build_scenario(cfg: dict[str, Any]) -> Scenario:
     rover = build_params(ROVER, cfg["rover"], "rover")
     soil = build_params(SOIL, cfg["soil"], "soil")
     seed = int(cfg["seed"])
-    terrain_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(5)[4])
-    return Scenario(cfg, rover, soil, build_terrain(cfg, terrain_rng), build_path(cfg), seed)
+    terrain = build_terrain(cfg, random_streams(seed)["terrain"], soil)
+    return Scenario(cfg, rover, soil, terrain, build_path(cfg), seed)
 
 
 def build_faults(cfg: dict[str, Any], soil: SoilParams) -> FaultSchedule:

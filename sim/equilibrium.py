@@ -33,9 +33,8 @@ import numpy as np
 from sim.slip_model import SlipContext, SlipSolution
 from slipctl._validate import check_int, check_range
 from slipctl.force_map import ForceMap
-from slipctl.kinematics import rover_wheel_offsets, slip_angle, to_wheel_frame, wheel_velocities
+from slipctl.kinematics import rover_wheel_offsets, wheel_slips
 from slipctl.params import SoilParams, WheelParams
-from slipctl.slip import slip_ratio
 from slipctl.terramechanics import WheelForces, forces_at_load
 
 # Largest wheel slip angle passed to the force model [rad] (tan β grows without bound at 90°).
@@ -156,22 +155,18 @@ class ForceBalanceSlipModel:
             self._offsets_for = ctx.rover
         return self._offsets_cache
 
-    def _wheel_forces(self, ctx: SlipContext, twists: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, WheelForces]:
-        """Slips and forces of each wheel for each twist of ``twists`` (B, 3)."""
-        offsets = self._offsets(ctx)
-        bx, by = wheel_velocities(twists[:, 0], twists[:, 1], twists[:, 2], offsets)
-        v_long, v_lat = to_wheel_frame(bx, by, ctx.steer_rad)
-        r_s = ctx.rover.wheel.shearing_radius_m
-        s = slip_ratio(v_long, ctx.omega_radps, r_s)
-        beta = np.clip(slip_angle(v_long, v_lat), -_MAX_SLIP_ANGLE_RAD, _MAX_SLIP_ANGLE_RAD)
+    def _wheel_forces(self, ctx: SlipContext, twists: np.ndarray) -> WheelForces:
+        """Forces of each wheel for each twist of ``twists`` (B, 3), from the slips it implies."""
+        s, beta, _ = wheel_slips(twists[:, 0], twists[:, 1], twists[:, 2], ctx.steer_rad,
+                                 ctx.omega_radps, self._offsets(ctx),
+                                 ctx.rover.wheel.shearing_radius_m)
+        beta = np.clip(beta, -_MAX_SLIP_ANGLE_RAD, _MAX_SLIP_ANGLE_RAD)
         load = np.broadcast_to(ctx.load_N, s.shape)
         guess = None if self._theta1 is None else np.broadcast_to(self._theta1, s.shape)
-        f = _forces_by_soil(self.forces, load, s, beta, ctx.rover.wheel, ctx.soils, guess)
-        return s, beta, load, f
+        return _forces_by_soil(self.forces, load, s, beta, ctx.rover.wheel, ctx.soils, guess)
 
     def _residual(self, ctx: SlipContext, twists: np.ndarray) -> tuple[np.ndarray, WheelForces]:
-        _, _, _, f = self._wheel_forces(ctx, twists)
+        f = self._wheel_forces(ctx, twists)
         if self.config.variability_std > 0:
             k = 1.0 + self._strength
             f = WheelForces(f.load_N, f.drawbar_pull_N * k, f.torque_Nm, f.lateral_N * k,

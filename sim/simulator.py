@@ -8,7 +8,6 @@ by the shared kinematics) is recorded. Deterministic for a given generator.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -207,7 +206,3 @@ class Simulator:
             torque_Nm=sol.torque_Nm, sinkage_m=sol.sinkage_m, traction_lost=sol.traction_lost,
             tipped=tipped)
 
-
-def slope_of(g_body: np.ndarray) -> float:
-    """Local slope angle [rad] from gravity in the body frame."""
-    return math.acos(min(1.0, abs(g_body[2]) / float(np.linalg.norm(g_body))))

@@ -24,7 +24,7 @@ from slipctl.kinematics import (
     wrap_angle,
 )
 from slipctl.params import PaperGains, RoverParams
-from slipctl.path import Path
+from slipctl.path import Path, PathPoint
 from slipctl.types import (
     STATUS_INVALID_INPUT,
     STATUS_OK,
@@ -88,8 +88,11 @@ class SlipCompensationController:
     def turn_rates(self, state: VehicleState, slip: SlipState, path: Path,
                    t_s: float) -> tuple[float, float]:
         """(u_p, u_β) [rad/s] for the current state; updates the θ̇_e memory."""
+        return self._turn_rates(state, slip, path.project(state.x_m, state.y_m), t_s)
+
+    def _turn_rates(self, state: VehicleState, slip: SlipState, pp: PathPoint,
+                    t_s: float) -> tuple[float, float]:
         g = self.gains
-        pp = path.project(state.x_m, state.y_m)
         theta_e = float(wrap_angle(state.yaw_rad - pp.theta_d_rad))
         theta_e_dot = 0.0
         if self._prev_theta_e is not None and self._prev_t is not None and t_s > self._prev_t:
@@ -114,7 +117,7 @@ class SlipCompensationController:
             slip = SlipState.zero()
         g = self.gains
         pp = path.project(state.x_m, state.y_m)
-        u_p, u_b = self.turn_rates(state, slip, path, t_s)
+        u_p, u_b = self._turn_rates(state, slip, pp, t_s)
         theta_dot_d = np.where(FRONT, u_p, u_b)
         beta = np.asarray(slip.slip_angle_rad)
         steer = paper_steering(g.v_d_mps, pp.theta_d_rad, state.yaw_rad, theta_dot_d, beta,
