@@ -18,16 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from sim.sensors import SENSOR_DIMS, SENSOR_NAMES, Measurement
 from slipctl._validate import check_int, check_range
 from slipctl.errors import ConfigError, ShapeError
+from slipctl.messages import IMPRINT, SENSOR_DIMS, SENSOR_NAMES, Measurement
 from slipctl.params import SoilParams
 
 _DATACLASS = dict(frozen=True, slots=True, kw_only=True)
 
 #: Sensor names a fault may name without ``extra_sensor_names``: the built-ins and the imprint
 #: camera that plugs into :class:`sim.sensors.SensorSuite` under the name ``"imprint"``.
-KNOWN_SENSOR_NAMES: tuple[str, ...] = (*SENSOR_NAMES, "imprint")
+KNOWN_SENSOR_NAMES: tuple[str, ...] = (*SENSOR_NAMES, IMPRINT)
 
 
 def _set(obj: object, name: str, value: object) -> None:

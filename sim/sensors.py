@@ -29,20 +29,18 @@ import numpy as np
 from sim.truth import TruthSample
 from slipctl._validate import check_int, check_range
 from slipctl.errors import ConfigError
+from slipctl.messages import (
+    ACCEL,
+    GYRO,
+    MOTOR_TORQUE,
+    POSE_FIX,
+    STEERING_ENCODERS,
+    WHEEL_ENCODERS,
+    Measurement,
+    trusted_measurement,
+)
 
 _DATACLASS = dict(frozen=True, slots=True, kw_only=True)
-
-GYRO = "gyro"
-ACCEL = "accel"
-WHEEL_ENCODERS = "wheel_encoders"
-STEERING_ENCODERS = "steering_encoders"
-MOTOR_TORQUE = "motor_torque"
-POSE_FIX = "pose_fix"
-
-#: Names of the built-in sensors and the size of their measurement vectors.
-SENSOR_DIMS: dict[str, int] = {GYRO: 3, ACCEL: 3, WHEEL_ENCODERS: 4, STEERING_ENCODERS: 4,
-                               MOTOR_TORQUE: 4, POSE_FIX: 3}
-SENSOR_NAMES: tuple[str, ...] = tuple(SENSOR_DIMS)
 
 # Timestamps within this of a due time count as reaching it [s] (float round-off of k / rate).
 _T_EPS_S = 1e-9
@@ -63,67 +61,7 @@ def _normal_quantile(p: float) -> float:
 
 
 # ---------------------------------------------------------------------------------------------
-# Measurement and the sensor protocol
-
-
-@dataclass(frozen=True, slots=True)
-class Measurement:
-    """One sample of one sensor.
-
-    Parameters
-    ----------
-    sensor
-        Sensor name (see :data:`SENSOR_NAMES`).
-    t_s
-        Time the sample was taken [s].
-    value
-        Measured values (read-only array), in the sensor's units.
-    std
-        Standard deviation of the white noise the sensor was configured with, same shape as
-        ``value`` (biases are not included).
-    """
-
-    sensor: str
-    t_s: float
-    value: np.ndarray
-    std: np.ndarray
-
-    def __post_init__(self) -> None:
-        v = _frozen_array(self.value)
-        s = _frozen_array(self.std)
-        if s.shape != v.shape:
-            s = _frozen_array(np.broadcast_to(s, v.shape))
-        object.__setattr__(self, "value", v)
-        object.__setattr__(self, "std", s)
-        object.__setattr__(self, "t_s", float(self.t_s))
-
-    def __eq__(self, other: object) -> bool:
-        # The generated __eq__ would compare arrays with ==, whose truth value is ambiguous.
-        if not isinstance(other, Measurement):
-            return NotImplemented
-        return (self.sensor == other.sensor and self.t_s == other.t_s
-                and np.array_equal(self.value, other.value, equal_nan=True)
-                and np.array_equal(self.std, other.std, equal_nan=True))
-
-
-def _trusted_measurement(sensor: str, t_s: float, value: np.ndarray,
-                         std: np.ndarray) -> Measurement:
-    """A Measurement from already read-only float arrays of one shape, skipping the checks."""
-    m = object.__new__(Measurement)
-    object.__setattr__(m, "sensor", sensor)
-    object.__setattr__(m, "t_s", t_s)
-    object.__setattr__(m, "value", value)
-    object.__setattr__(m, "std", std)
-    return m
-
-
-def _frozen_array(x: Any) -> np.ndarray:
-    """``x`` as a read-only float array; read-only float arrays pass through without a copy."""
-    if isinstance(x, np.ndarray) and x.dtype == np.float64 and not x.flags.writeable:
-        return x
-    a = np.array(x, dtype=float)
-    a.setflags(write=False)
-    return a
+# The sensor protocol
 
 
 @runtime_checkable
@@ -502,7 +440,7 @@ class _PeriodicSensor:
         keep = (z[:, 2 * n] >= self._z_drop).tolist()
         t_list = times.tolist()
         name, std = self._name, self._std
-        return [_trusted_measurement(name, t_list[i], values[i], std)
+        return [trusted_measurement(name, t_list[i], values[i], std)
                 for i in range(k) if keep[i]]
 
 
@@ -737,7 +675,7 @@ class SensorSuite:
 
 
 __all__ = [
-    "Measurement", "Sensor", "SampleClock", "SENSOR_NAMES", "SENSOR_DIMS",
+    "Sensor", "SampleClock",
     "ImuConfig", "WheelEncoderConfig", "SteeringEncoderConfig", "MotorTorqueConfig",
     "PoseFixConfig", "SensorSuiteConfig",
     "attitude_matrix", "GyroSensor", "AccelSensor", "WheelEncoderSensor", "SteeringEncoderSensor",

@@ -16,13 +16,14 @@ from sim.actuators import ActuatorConfig, Actuators
 from sim.attitude import body_axes, gravity_in_body, heading_rate, roll_pitch
 from sim.faults import FaultSchedule
 from sim.imprint import ImprintCameraSensor, ImprintImage
-from sim.sensors import Measurement, SensorSuite
+from sim.sensors import SensorSuite
 from sim.slip_model import SlipContext, SlipModel, SlipSolution
 from sim.terrain import Terrain
 from sim.truth import TruthSample
 from slipctl._validate import check_range
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wrap_angle
 from slipctl.loads import static_wheel_loads_checked
+from slipctl.messages import IMPRINT, Measurement
 from slipctl.params import RoverParams, SoilParams
 from slipctl.types import SlipState, VehicleState, WheelCommand
 
@@ -184,7 +185,7 @@ class Simulator:
         shot = cam.maybe_capture(t.t_s, float(t.slip_ratio[i]), float(t.slip_angle_rad[i]), sink,
                                  self._imprint_rng)
         # The camera keeps its schedule through a dropout; the images taken then are lost.
-        if shot is None or self.faults.sensor_dropped("imprint", t.t_s):
+        if shot is None or self.faults.sensor_dropped(IMPRINT, t.t_s):
             return []
         return [shot]
 

@@ -46,7 +46,11 @@ def _float(name: str, value: Any) -> float:
 
 @dataclass(frozen=True, slots=True)
 class VehicleState:
-    """Pose in the world frame and body-frame twist of the rover.
+    """Pose in the world frame and body-frame twist of the rover, with what an estimator knows.
+
+    The first six fields are what every source gives; the optional ones are filled by sources
+    that have them (an estimator with steering encoders and an IMU, the simulator's truth) and
+    stay ``None`` otherwise, so callers that only know a pose and a twist keep working.
 
     Parameters
     ----------
@@ -58,6 +62,12 @@ class VehicleState:
         Body-frame velocity (x forward, y left) [m/s].
     yaw_rate_radps
         Yaw rate about the body z axis [rad/s].
+    steer_rad
+        Measured steering angles δ_i, shape (4,) [rad], or ``None`` when not measured.
+    roll_rad, pitch_rad
+        Attitude: roll (left side up positive) and pitch (nose up positive) [rad], or ``None``.
+    cov
+        Covariance of (x, y, yaw, v_x, v_y, yaw rate), shape (6, 6), or ``None``.
     """
 
     x_m: float
@@ -66,13 +76,29 @@ class VehicleState:
     vx_mps: float = 0.0
     vy_mps: float = 0.0
     yaw_rate_radps: float = 0.0
+    steer_rad: np.ndarray | None = None
+    roll_rad: float | None = None
+    pitch_rad: float | None = None
+    cov: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for name in ("x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps"):
             object.__setattr__(self, name, _float(f"VehicleState.{name}", getattr(self, name)))
+        if self.steer_rad is not None:
+            object.__setattr__(self, "steer_rad",
+                               wheel_array("VehicleState.steer_rad", self.steer_rad))
+        for name in ("roll_rad", "pitch_rad"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _float(f"VehicleState.{name}", getattr(self, name)))
+        if self.cov is not None:
+            cov = np.array(self.cov, dtype=float)
+            if cov.shape != (6, 6):
+                raise ShapeError(f"VehicleState.cov must have shape (6, 6), got {cov.shape}")
+            cov.setflags(write=False)
+            object.__setattr__(self, "cov", cov)
 
     def is_finite(self) -> bool:
-        """True if every field is finite."""
+        """True if every pose and twist field is finite (the optional fields are not checked)."""
         return all(math.isfinite(v) for v in (self.x_m, self.y_m, self.yaw_rad, self.vx_mps,
                                                self.vy_mps, self.yaw_rate_radps))
 
@@ -165,12 +191,15 @@ class WheelCommand:
         return bool(np.all(np.isfinite(self.steer_rad)) and np.all(np.isfinite(self.omega_radps)))
 
 
-# StepInfo.status values.
+# StepInfo.status values (docs/design.md lists what each one means).
 STATUS_OK = "ok"
+STATUS_PATH_END = "path_end"
 STATUS_INVALID_INPUT = "invalid_input"
+STATUS_DEGRADED = "degraded"
+STATUS_FALLBACK = "fallback"
+STATUS_SLIP_CHECK = "slip_check"
 STATUS_SOLVER_FAILED = "solver_failed"
 STATUS_TIME_BUDGET = "time_budget_exceeded"
-STATUS_PATH_END = "path_end"
 
 
 @dataclass(frozen=True, slots=True)

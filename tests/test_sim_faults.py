@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from sim.faults import BiasStep, DropoutWindow, FaultSchedule, SoilChange, StuckWheel
-from sim.sensors import Measurement, SensorSuite, SensorSuiteConfig
+from sim.sensors import SensorSuite, SensorSuiteConfig
 from sim.truth import TruthSample
 from slipctl.errors import ConfigError, ShapeError
+from slipctl.messages import Measurement
 from slipctl.params import SoilParams
 
 SOIL_A = SoilParams.ding_simulant(n0=1.1, n1=0.3, shear_modulus_m=0.011)

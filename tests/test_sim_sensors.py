@@ -11,10 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from sim.attitude import body_axes, gravity_in_body, roll_pitch
 from sim.sensors import (
-    SENSOR_NAMES,
     GyroSensor,
     ImuConfig,
-    Measurement,
     MotorTorqueConfig,
     PoseFixConfig,
     SampleClock,
@@ -28,6 +26,7 @@ from sim.sensors import (
 from sim.terrain import PlaneTerrain
 from sim.truth import TruthSample
 from slipctl.errors import ConfigError
+from slipctl.messages import SENSOR_NAMES, Measurement
 
 G = 9.81
 
