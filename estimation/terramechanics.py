@@ -3,7 +3,7 @@
 W comes from a quasi-static force analysis of the rover on its measured attitude, T from the
 motor current. Solving W(θ1, s) = W_m, T(θ1, s) = T_m (the forward model of
 :mod:`slipctl.terramechanics`) gives (s, θ1); the linearised measurement noise gives the
-covariance J⁻¹ R J⁻ᵀ with J = ∂(W, T)/∂(s, θ1) and R = diag(σ_W², σ_T²) (DESIGN.md §5). Where the
+covariance J⁻¹ R J⁻ᵀ with J = ∂(W, T)/∂(s, θ1) and R = diag(σ_W², σ_T²) (docs/design.md §5). Where the
 torque flattens with slip (high slip) ∂T/∂s → 0 and the slip variance grows accordingly.
 
 The inversion runs inside the estimator loop, so it never raises for bad measurements: such

@@ -137,7 +137,7 @@ SCHEMA: dict[str, Any] = {
                 "imprint": {
                     "enabled": Leaf((bool,), doc="image one wheel's track and read slip from it"),
                     "rate_hz": Leaf(FLOAT, lo=0.0, lo_open=True, hi=100.0),
-                    "wheel": Leaf((int,), lo=1, hi=4, doc="imaged wheel, 1-4 as DESIGN.md §3"),
+                    "wheel": Leaf((int,), lo=1, hi=4, doc="imaged wheel, 1-4 as docs/design.md §3"),
                     "camera_tilt_deg": Leaf(FLOAT, lo=0.0, hi=30.0),
                     "noise_std": Leaf(FLOAT, lo=0.0, hi=50.0, doc="image noise [gray levels]"),
                 }},

@@ -127,7 +127,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
 
 
 def _energy(ts: dict[str, np.ndarray], dt_s: float) -> float:
-    """Energy proxy Σ_i Σ_k |T_i ω_i| dt [J] (DESIGN.md §11); NaN if torques are not modelled."""
+    """Energy proxy Σ_i Σ_k |T_i ω_i| dt [J] (docs/design.md §11); NaN if torques are not modelled."""
     power = sum(np.abs(ts[f"torque{w}_Nm"][1:] * ts[f"omega{w}_radps"][1:]) for w in WHEELS)
     return float(np.sum(power) * dt_s)
 

@@ -2,7 +2,7 @@
 
 Each step, for given steering angles δ_i, wheel rates ω_i and loads W_i, find the body twist
 x = (v_x, v_y, ω) in the surface plane such that the four wheels' drawbar pulls DP_i (along each
-wheel) and lateral forces F_y,i (across it) balance the in-plane pull of gravity (DESIGN.md §8):
+wheel) and lateral forces F_y,i (across it) balance the in-plane pull of gravity (docs/design.md §8):
 
     Σ_i R(δ_i) [DP_i, F_y,i]ᵀ + m g_xy = 0                    (2 force equations)
     Σ_i p_i × R(δ_i) [DP_i, F_y,i]ᵀ = 0                         (yaw moment about the CG)
@@ -17,7 +17,7 @@ twist and Jacobian (Broyden-updated; recomputed by forward differences, three pe
 in one vectorised call of 12 wheels, when progress stalls).
 It converges when the residual norm is below ``tol_rel`` · m g. When it cannot get there (no
 equilibrium exists: traction is exhausted and the rover is stuck or sliding), it keeps the
-least-squares twist and flags ``traction_lost`` (DESIGN.md §8) — it never invents an equilibrium.
+least-squares twist and flags ``traction_lost`` (docs/design.md §8) — it never invents an equilibrium.
 
 A rover whose wheels are all stopped is taken to be held by its locked wheels (zero twist):
 a locked wheel's static friction is not modelled.
@@ -119,7 +119,7 @@ class EquilibriumConfig:
 
 
 class ForceBalanceSlipModel:
-    """Slip truth from the quasi-static force balance of the four wheels (DESIGN.md §8).
+    """Slip truth from the quasi-static force balance of the four wheels (docs/design.md §8).
 
     Parameters
     ----------

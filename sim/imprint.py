@@ -33,7 +33,7 @@ from slipctl.params import WheelParams
 from slipctl.trace import trace_unit_spacing
 
 # Default sinkage of the rim bottom as a fraction of the rim radius: ≈ 9 mm for Ding's Wh2,
-# close to DESIGN.md §5's sanity figure (z ≈ 9.2 mm at W = 80 N, s = 0.2).
+# close to docs/design.md §5's sanity figure (z ≈ 9.2 mm at W = 80 N, s = 0.2).
 _DEFAULT_SINKAGE_PER_RADIUS = 0.06
 # Default lug thickness as a fraction of the rim radius (≈ 2.4 mm for r = 157 mm).
 _DEFAULT_LUG_THICKNESS_PER_RADIUS = 0.015
@@ -90,7 +90,7 @@ class ImprintImage:
     t_s
         Capture time [s] when taken by :class:`ImprintCameraSensor`, else ``None``.
     wheel_index
-        Index of the imaged wheel (DESIGN.md §3 order, 0-based) when taken by a sensor.
+        Index of the imaged wheel (docs/design.md §3 order, 0-based) when taken by a sensor.
     """
 
     image: np.ndarray
@@ -406,7 +406,7 @@ class ImprintCameraSensor:
     rate_hz
         Capture rate [Hz].
     wheel_index
-        Index of the imaged wheel, 0-based in the order of DESIGN.md §3 (default 1: rear-left).
+        Index of the imaged wheel, 0-based in the order of docs/design.md §3 (default 1: rear-left).
     **render_options
         Keyword arguments passed on to :func:`render_imprint` (image size, scale, tilt, light,
         noise, …). ``rng`` and ``sinkage_m`` come with each capture instead.

@@ -1,6 +1,6 @@
 """Terrain for the slope simulator: surface height, gradient, normal and soil.
 
-World frame: x, y horizontal, z up (DESIGN.md §3). A terrain answers, at horizontal positions,
+World frame: x, y horizontal, z up (docs/design.md §3). A terrain answers, at horizontal positions,
 the surface height, its gradient and the soil found there (``None`` for the default soil of the
 scenario).
 

@@ -9,7 +9,7 @@ import numpy as np
 
 @dataclass(frozen=True, slots=True)
 class TruthSample:
-    """Ground truth at time ``t_s``. Wheel arrays have shape (4,) in the order of DESIGN.md §3.
+    """Ground truth at time ``t_s``. Wheel arrays have shape (4,) in the order of docs/design.md §3.
 
     Attributes
     ----------

@@ -2,7 +2,7 @@
 
 Written once for NumPy and CasADi: every function takes NumPy arrays (wheel quantities in the last
 axis, length 4, broadcasting over leading axes) or CasADi expressions (wheel quantities as 4×1
-column vectors, body quantities as scalars). Wheel order and frames as DESIGN.md §3: 1 front-left
+column vectors, body quantities as scalars). Wheel order and frames as docs/design.md §3: 1 front-left
 (+l, +d), 2 rear-left (−l, +d), 3 rear-right (−l, −d), 4 front-right (+l, −d); body x forward,
 y left; steering angles positive to the left.
 """
@@ -104,7 +104,7 @@ def twist_from_wheel_velocities(v_bx: Any, v_by: Any,
 
     Four wheel velocity vectors are 8 numbers, a planar rigid body has 3 degrees of freedom: the
     twist is the least-squares solution (a constant 3×8 pseudo-inverse) and the residual norm
-    measures how much the wheels fight each other (DESIGN.md §7).
+    measures how much the wheels fight each other (docs/design.md §7).
 
     Parameters
     ----------
@@ -180,7 +180,7 @@ def desired_wheel_velocities(v_d_mps: Any, theta_d_rad: Any, yaw_rad: Any, theta
     ẋ_i = v_d cos θ_d + Ẋ_i, ẏ_i = v_d sin θ_d + Ẏ_i with Ẋ_i = −(p_x sin θ0 + p_y cos θ0) θ̇_d and
     Ẏ_i = (p_x cos θ0 − p_y sin θ0) θ̇_d: the time derivative of the wheel offsets of [I eqs 7–8]
     under a turn rate θ̇_d. (The printed [I eq 10] has minus signs before Ẋ_i, Ẏ_i; the rigid-body
-    relation [I eqs 7–8] and [I eq 14] need plus — DESIGN.md §7.)
+    relation [I eqs 7–8] and [I eq 14] need plus — docs/design.md §7.)
 
     ``theta_dot_d`` has a wheel axis (u_p on the front pair, u_β on the rear pair [I eq 11]).
     """
@@ -194,7 +194,7 @@ def desired_wheel_velocities(v_d_mps: Any, theta_d_rad: Any, yaw_rad: Any, theta
 
 def paper_steering(v_d_mps: Any, theta_d_rad: Any, yaw_rad: Any, theta_dot_d: Any,
                    wheel_slip_angle_rad: Any, offsets: np.ndarray) -> Any:
-    """Desired steering angles δ_di of [I eq 10] (sign-corrected, DESIGN.md §7).
+    """Desired steering angles δ_di of [I eq 10] (sign-corrected, docs/design.md §7).
 
     δ_di = atan2(v_d sin θ_d + Ẏ_i, v_d cos θ_d + Ẋ_i) − θ_d − β_i, wrapped to (−π, π]. The
     reference direction is θ_d as printed (not θ0): this is what turns a heading error into
@@ -226,7 +226,7 @@ def slip_regulated_rate(omega_d_radps: Any, slip: Any, s_ref: float) -> Any:
 def speed_compensating_rate(v_long_mps: Any, slip: Any, r_m: float) -> Any:
     """Variant of [I eq 16] that restores the travel speed: ω = v_ix / (r (1 − s_i)) [rad/s].
 
-    Not the paper's law; offered for comparison (DESIGN.md §7). Slip is capped at 0.95 so that a
+    Not the paper's law; offered for comparison (docs/design.md §7). Slip is capped at 0.95 so that a
     stalled wheel does not demand an infinite rate.
     """
     o = ops(v_long_mps, slip)

@@ -1,7 +1,7 @@
 """Static normal loads of the four wheels of a rigid rover resting on the local surface plane.
 
 Body frame: x forward, y left, z along the surface normal; the contact points lie in the plane
-z = 0 at p_1 = (+l, +d), p_2 = (−l, +d), p_3 = (−l, −d), p_4 = (+l, −d) (DESIGN.md §3) and the
+z = 0 at p_1 = (+l, +d), p_2 = (−l, +d), p_3 = (−l, −d), p_4 = (+l, −d) (docs/design.md §3) and the
 centre of gravity at (0, 0, h), h = ``RoverParams.cg_height_m``.
 
 Equilibrium of the rover under its weight m·g (g in body coordinates), the normal loads W_i
@@ -41,7 +41,7 @@ import numpy as np
 from slipctl.errors import ShapeError
 from slipctl.params import RoverParams
 
-# Wheel contact positions in units of (l, d), wheel order of DESIGN.md §3.
+# Wheel contact positions in units of (l, d), wheel order of docs/design.md §3.
 _SX = (1.0, -1.0, -1.0, 1.0)
 _SY = (1.0, 1.0, -1.0, -1.0)
 

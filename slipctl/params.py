@@ -5,7 +5,7 @@ All dataclasses are frozen and validated on construction: an invalid value raise
 :func:`dataclasses.replace` to derive variants (e.g. in a parameter sweep).
 
 Sources: wheels and soil of the lugged-wheel paper [D Sec. III-B, V-A]; the rover test bed and
-gains of the slope-traversal paper [I Sec. IV-A, Table I]. DESIGN.md §5 and §7 list the values.
+gains of the slope-traversal paper [I Sec. IV-A, Table I]. docs/design.md §5 and §7 list the values.
 """
 
 from __future__ import annotations
@@ -127,11 +127,11 @@ class SoilParams:
     shear_modulus_m
         Shear deformation modulus K [m] [D eq 21].
     lateral_shear_modulus_m
-        Lateral shear deformation modulus K_y [m]; ``None`` means K_y = K (DESIGN.md §5).
+        Lateral shear deformation modulus K_y [m]; ``None`` means K_y = K (docs/design.md §5).
     c1, c2
         Maximum-stress angle θm = (c1 + c2 s) θ1 [D eq 19].
     c3
-        Exit angle θ2 = c3 θ1 [D eq 18]; 0 as in DESIGN.md §5.
+        Exit angle θ2 = c3 θ1 [D eq 18]; 0 as in docs/design.md §5.
     """
 
     k_c: float
@@ -203,7 +203,7 @@ class SoilParams:
     def ding_simulant_testbed(cls) -> SoilParams:
         """Ding's simulant with the slip-sinkage exponent reduced to n1 = 0.3 (Wh2's n0, K).
 
-        The default soil of the paper's side-slope scenario (DESIGN.md §8): with the Wh2 fit
+        The default soil of the paper's side-slope scenario (docs/design.md §8): with the Wh2 fit
         n1 = 1.16 the 5-cm test-bed wheel of [I] sinks so deep (flat-ground slip ≈ 0.24) that
         no quasi-static equilibrium exists on 10° once the law steers uphill; n1 = 0.3 gives a
         flat-ground equilibrium slip ≈ 0.17.
@@ -224,7 +224,7 @@ class SoilParams:
 
 @dataclass(**_DATACLASS)
 class RoverParams:
-    """A four-wheel, four-steer rover (wheel numbering of DESIGN.md §3).
+    """A four-wheel, four-steer rover (wheel numbering of docs/design.md §3).
 
     Parameters
     ----------
@@ -324,7 +324,7 @@ class PaperGains:
 
     @classmethod
     def table1(cls) -> PaperGains:
-        """The gains of [I Table I] in DESIGN.md §7's reading of the scrambled table."""
+        """The gains of [I Table I] in docs/design.md §7's reading of the scrambled table."""
         return cls(k1=10.0, k2=2.0, k3=0.30, k4=0.10, k5=0.30, k6=0.0, v_d_mps=0.045, s_ref=0.1)
 
 

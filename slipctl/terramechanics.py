@@ -4,7 +4,7 @@ The forward model maps the entry angle θ1, the slip ratio s and the wheel slip 
 vertical load W, drawbar pull DP, driving torque T, lateral force F_y and sinkage z of one wheel.
 Everything is vectorised NumPy: inputs broadcast against each other and the integrals over the
 contact patch use fixed Gauss–Legendre quadrature on two panels split at the maximum-stress angle
-θm, where the normal stress has a kink (DESIGN.md §5).
+θm, where the normal stress has a kink (docs/design.md §5).
 
 Conventions (wheel frame: x heading, y left, z up):
 
@@ -15,7 +15,7 @@ Conventions (wheel frame: x heading, y left, z up):
 - ``load_N``: vertical load the soil carries, W (positive up on the wheel).
 - ``sinkage_m``: z = r (1 − cos θ1) [D eq 17].
 
-Model choices where [D] is open (DESIGN.md §5):
+Model choices where [D] is open (docs/design.md §5):
 
 - R_j = r + h (lug-tip radius) in θ1' = acos((r − z)/R_j) [D eq 17]; c3, c1, c2 from
   :class:`~slipctl.params.SoilParams` (θ2 = c3 θ1, θm = (c1 + c2 s) θ1 [D eqs 18–19]).
@@ -26,12 +26,12 @@ Model choices where [D] is open (DESIGN.md §5):
   ρ = v/(r_s ω) = 1 − s for s ≥ 0 and 1/(1 + s) for s < 0 (the skid branch of [D eq 1]):
   j(θ) = r_s[(θ1' − θ) − ρ (sin θ1' − sin θ)]. The shear stress takes the sign of j, so a
   skidding wheel feels braking shear near the exit: τ = (c + σ tan φ)(1 − exp(−|j|/K)) sign j.
-- Lateral shear (Ishigami's model, DESIGN.md §5): j_y(θ) = r_s ρ (θ1 − θ) tan β (the lateral
+- Lateral shear (Ishigami's model, docs/design.md §5): j_y(θ) = r_s ρ (θ1 − θ) tan β (the lateral
   travel of a soil element while it is under the wheel), τ_y = (c + σ tan φ)
   (1 − exp(−|j_y|/K_y)) sign j_y and F_y = −b ∫ r_s τ_y dθ. The shear acts on the same shearing
   surface (radius r_s) as the longitudinal shear in [D eq 22]; for a smooth wheel r_s = r, which
-  is DESIGN.md's formula. **No side-wall bulldozing term is used.** The slip angle does not change
-  W, DP or T (no combined-slip reduction).
+  is the formula of docs/design.md §5. **No side-wall bulldozing term is used.** The slip angle
+  does not change W, DP or T (no combined-slip reduction).
 
 Solvers built on the forward model :func:`wheel_forces`:
 

@@ -35,7 +35,7 @@ def lug_point_position(
     z_p = (r + h_p)(1 − cos φ) − z_0 − h_p.
 
     [T eq 13] prints "+h_p" in z_p; [T eqs 5 and 14] give "−h_p", which puts the lug tip
-    (h_p = h) lowest at φ = 0 as the geometry requires (DESIGN.md §6).
+    (h_p = h) lowest at φ = 0 as the geometry requires (docs/design.md §6).
 
     Parameters
     ----------

@@ -1,7 +1,7 @@
 """The values that cross the controller and estimator interfaces.
 
 Rover software constructs these directly; the simulator and the estimators produce them. Wheel
-arrays always have four entries in the wheel order of DESIGN.md §3: 1 front-left, 2 rear-left,
+arrays always have four entries in the wheel order of docs/design.md §3: 1 front-left, 2 rear-left,
 3 rear-right, 4 front-right. Constructors check shapes (a caller error raises
 :class:`slipctl.errors.ShapeError`) but accept NaN: a controller that receives NaN answers with a
 safe command rather than an exception.

@@ -1,4 +1,4 @@
-"""Imports run one way (DESIGN.md §2): checked in fresh interpreters."""
+"""Imports run one way (docs/design.md §2): checked in fresh interpreters."""
 
 import json
 import subprocess

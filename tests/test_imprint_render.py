@@ -54,7 +54,7 @@ def test_truth_spacing_matches_kinematics_and_eq15(s, beta_deg):
 
 
 def test_lug_tip_is_lowest_at_the_bottom():
-    # [T eq 14] with "−h_p": at φ = 0 the tip is h below the rim bottom (DESIGN.md §6).
+    # [T eq 14] with "−h_p": at φ = 0 the tip is h below the rim bottom (docs/design.md §6).
     x, y, z = lug_point_position(0.0, slip=0.2, side_slip_rad=0.0, r_m=0.15, r_s_m=0.16,
                                  h_p_m=0.01, l_p_m=0.05, width_m=0.2, sinkage_m=0.008)
     assert_allclose([x, y, z], [0.0, 0.05, -0.018], atol=1e-15)

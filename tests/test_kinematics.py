@@ -145,7 +145,7 @@ def test_paper_steering_subtracts_the_wheel_slip_angle():
 @given(st.floats(-3.1, 3.1), st.floats(-0.3, 0.3))
 def test_sign_corrected_steering_reproduces_the_commanded_rigid_twist(theta, turn):
     # With β_i = 0 and θ0 = θ_d the wheels must move as a rigid body that travels at v_d along
-    # θ_d while turning at θ̇_d (DESIGN.md §7: the printed minus signs of [I eq 10] fail this).
+    # θ_d while turning at θ̇_d (docs/design.md §7: the printed minus signs of [I eq 10] fail this).
     vd = 0.045
     xd, yd = kin.desired_wheel_velocities(vd, theta, theta, np.full(4, turn), OFF)
     c, s = math.cos(theta), math.sin(theta)

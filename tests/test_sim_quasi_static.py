@@ -68,7 +68,7 @@ def test_flat_ground_straight_drive_has_the_flat_ground_equilibrium_slip():
                                   .drawbar_pull_N), 0.0, 0.9, xtol=1e-10)
     assert_allclose(truth.slip_ratio, s_eq, atol=1e-4)
     assert_allclose([truth.y_m, truth.yaw_rad, truth.vy_mps], 0.0, atol=1e-9)
-    assert 0.1 < s_eq < 0.25  # DESIGN.md §8: ≈ 0.17 on the test-bed soil
+    assert 0.1 < s_eq < 0.25  # docs/design.md §8: ≈ 0.17 on the test-bed soil
     assert_allclose(truth.load_N, WEIGHT / 4, rtol=1e-12)
 
 

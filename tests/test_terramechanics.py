@@ -27,7 +27,7 @@ SOIL1 = SoilParams.ding_simulant_wh1()
 
 
 def _reference(theta1: float, s: float, beta: float, wheel: WheelParams, soil: SoilParams):
-    """(W, DP, T, F_y) of [D eqs 16–22] and DESIGN.md §5 by adaptive scipy quadrature.
+    """(W, DP, T, F_y) of [D eqs 16–22] and docs/design.md §5 by adaptive scipy quadrature.
 
     Written independently from the equations, scalar by scalar.
     """
@@ -68,7 +68,7 @@ def _reference(theta1: float, s: float, beta: float, wheel: WheelParams, soil: S
 
 
 def test_design_sanity_figure():
-    """DESIGN.md §5: Wh2 h = 15 mm, λ_s = 0.75, W = 80 N, s = 0.2."""
+    """docs/design.md §5: Wh2 h = 15 mm, λ_s = 0.75, W = 80 N, s = 0.2."""
     assert WH2.shear_coefficient == 0.75
     f = forces_at_load(80.0, 0.2, 0.0, WH2, SOIL2)
     assert_allclose(math.degrees(float(f.theta1_rad)), 19.7, rtol=0.01)
@@ -216,7 +216,7 @@ def test_slip_for_forces_round_trip():
 def test_slip_for_forces_scalar_zero_lateral_and_failures():
     s, b, ok = slip_for_forces(80.0, 26.551, WH2, SOIL2)
     assert isinstance(s, float) and ok is True and b == 0.0
-    assert_allclose(s, 0.2, atol=1e-4)  # DESIGN.md §5: DP ≈ 26.6 N at s = 0.2
+    assert_allclose(s, 0.2, atol=1e-4)  # docs/design.md §5: DP ≈ 26.6 N at s = 0.2
     dp_max = float(np.max(forces_at_load(80.0, np.linspace(0, 1, 101), 0.0, WH2, SOIL2)
                           .drawbar_pull_N))
     s_hi, b_hi, ok_hi = slip_for_forces(80.0, 1.2 * dp_max, WH2, SOIL2, -1e3)

@@ -102,7 +102,7 @@ def test_lug_spacing_slip_matches_smooth_wheel_definition(ratio):
 @given(st.floats(0.05, 0.99))
 def test_both_papers_agree_after_conversion(ratio):
     # [T eq 18] with r_s and [D eq 15] with r + h describe the same spacing: converting ŝ2 to
-    # the r_s definition (DESIGN.md §4) must give [T eq 18]'s value (both driving here).
+    # the r_s definition (docs/design.md §4) must give [T eq 18]'s value (both driving here).
     wh = WHEEL
     L = ratio * 2 * math.pi * wh.shearing_radius_m / wh.n_lugs
     s2 = slip_ratio_from_lug_spacing(L, wh.n_lugs, wh.lug_tip_radius_m)

@@ -2,7 +2,7 @@
 
 Front wheels follow the path with u_p [I eq 2], rear wheels cancel the vehicle's sideslip with
 u_β [I eq 3] ([I eq 11] assigns them); steering by [I eq 10] with the sign correction of
-DESIGN.md §7, wheel rates by [I eqs 12–14] and slip regulation [I eq 16].
+docs/design.md §7, wheel rates by [I eqs 12–14] and slip regulation [I eq 16].
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ class SlipCompensationController:
         Gains and set-points (:meth:`PaperGains.table1` for the paper's values).
     slip_regulation
         ``"paper"`` for [I eq 16]; ``"speed"`` for the speed-compensating variant
-        ω = v_ix / (r_s (1 − s_i)) (not the paper's law; DESIGN.md §7).
+        ω = v_ix / (r_s (1 − s_i)) (not the paper's law; docs/design.md §7).
 
     Inside :meth:`step` nothing raises: a non-finite state or slip gives a stop command with the
     steering held (status ``"invalid_input"``); invalid slip estimates (``valid=False``) are
