@@ -1,0 +1,148 @@
+"""Path metrics [I Table II] and the energy proxy on hand-made trajectories, worked by hand."""
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from experiments.episode import _energy
+from experiments.metrics import path_metrics
+from slipctl.path import StraightPath
+
+LENGTH = 1.07
+PATH = StraightPath((0.0, 0.0), 0.0, LENGTH)
+
+
+def trajectory(x, y, yaw_deg, beta0_deg, path=PATH):
+    """A time series as the episode logs it, from CG positions, heading and β0 (degrees)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    n = x.size
+    pps = [path.project(a, b) for a, b in zip(x, y, strict=True)]
+    return {"l_e_m": np.array([p.l_e_m for p in pps]),
+            "theta_d_rad": np.array([p.theta_d_rad for p in pps]),
+            "progress_m": np.array([p.progress_m for p in pps]),
+            "yaw_rad": np.radians(np.broadcast_to(yaw_deg, n)),
+            "beta0_rad": np.radians(np.broadcast_to(beta0_deg, n))}
+
+
+def test_parallel_offset():
+    # 2 cm left of the path all the way, heading along it: every distance error is 0.02 m,
+    # 0.02 / 1.07 = 1.8692 % of the path; no orientation error; the path is completed.
+    x = np.linspace(0.0, LENGTH, 11)
+    m = path_metrics(trajectory(x, np.full(11, 0.02), 0.0, 0.0), LENGTH)
+    assert_allclose(m["rms_distance_m"], 0.02, rtol=1e-12)
+    assert_allclose(m["final_distance_m"], 0.02, rtol=1e-12)
+    assert_allclose(m["rms_distance_pct"], 1.869159, rtol=1e-6)
+    assert_allclose(m["final_distance_pct"], 1.869159, rtol=1e-6)
+    assert m["rms_orientation_deg"] == 0.0 and m["final_orientation_deg"] == 0.0
+    assert m["path_completed"] == 1.0
+
+
+def test_offset_to_the_right_counts_as_a_distance():
+    x = np.linspace(0.0, LENGTH, 5)
+    m = path_metrics(trajectory(x, np.full(5, -0.03), 0.0, 0.0), LENGTH)
+    assert_allclose(m["final_distance_m"], 0.03, rtol=1e-12)   # a distance: |l_e|
+    assert_allclose(m["final_lateral_m"], -0.03, rtol=1e-12)   # signed: right of the path
+    assert_allclose(m["rms_distance_m"], 0.03, rtol=1e-12)
+
+
+def test_constant_heading_error():
+    # Driving straight at 3° to the path from its start: at the k-th of 11 equally spaced
+    # samples (k = 0..10) the rover has gone d_k = k·D/10 and is d_k sin 3° left of the path.
+    # RMS of k over 0..10 is sqrt(Σk² / 11) = sqrt(385 / 11) = sqrt(35) = 5.91608, so the RMS
+    # distance is D sin 3° · 5.91608 / 10; the final distance D sin 3°.
+    D = 1.0
+    d = np.linspace(0.0, D, 11)
+    th = math.radians(3.0)
+    m = path_metrics(trajectory(d * math.cos(th), d * math.sin(th), 3.0, 0.0), LENGTH)
+    assert_allclose(m["rms_distance_m"], D * 0.0523360 * 0.591608, rtol=1e-5)
+    assert_allclose(m["final_distance_m"], D * 0.0523360, rtol=1e-5)
+    assert_allclose(m["rms_orientation_deg"], 3.0, rtol=1e-12)
+    assert_allclose(m["final_orientation_deg"], 3.0, rtol=1e-12)
+    # Progress is the distance along the path: D cos 3° = 0.99863 of 1.07 m.
+    assert_allclose(m["path_completed"], 0.998630 / 1.07, rtol=1e-5)
+
+
+def test_vehicle_slip_angle_with_zero_heading_error():
+    # Heading along the path but sliding downhill at β0 = −4°: the direction of travel is 4°
+    # off the path, and that is the orientation error of [I Table II] (θ0 + β0).
+    x = np.linspace(0.0, LENGTH, 6)
+    m = path_metrics(trajectory(x, np.zeros(6), 0.0, -4.0), LENGTH)
+    assert_allclose(m["rms_orientation_deg"], 4.0, rtol=1e-12)
+    assert_allclose(m["final_orientation_deg"], 4.0, rtol=1e-12)
+
+
+def test_crabbing_along_the_path_has_no_orientation_error():
+    # Yawed 4° uphill and sliding 4° downhill: it travels along the path, θ0 + β0 = 0.
+    x = np.linspace(0.0, LENGTH, 6)
+    m = path_metrics(trajectory(x, np.zeros(6), 4.0, -4.0), LENGTH)
+    assert_allclose(m["rms_orientation_deg"], 0.0, atol=1e-12)
+
+
+def test_orientation_error_wraps_around():
+    # θ0 = 179°, path heading −179° (a path toward −x, slightly turned): 2° apart, not 358°.
+    path = StraightPath((0.0, 0.0), math.radians(-179.0), LENGTH)
+    m = path_metrics(trajectory([0.0, -0.5], [0.0, 0.0], 179.0, 0.0, path), LENGTH)
+    assert_allclose(m["final_orientation_deg"], 2.0, rtol=1e-9)
+
+
+def test_a_run_that_stops_short():
+    # The rover covers 0.4 m of the 1.07 m path and stops: 0.4 / 1.07 = 0.373832 done.
+    x = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.4, 0.4])
+    m = path_metrics(trajectory(x, np.zeros(7), 0.0, 0.0), LENGTH)
+    assert_allclose(m["path_completed"], 0.373832, rtol=1e-6)
+    assert m["path_completed"] < 1.0
+
+
+@pytest.mark.parametrize(("x_end", "done"), [(1.3, 1.0), (-0.2, 0.0)])
+def test_path_completed_is_clipped_to_the_path(x_end, done):
+    m = path_metrics(trajectory([0.0, x_end], [0.0, 0.0], 0.0, 0.0), LENGTH)
+    assert m["path_completed"] == done
+
+
+def test_final_values_are_those_of_the_last_sample():
+    # l_e = 0, 0.05, 0.01, 0.03 m: final 0.03 m (not the first sample's 0, nor the maximum);
+    # RMS sqrt((0 + 0.0025 + 0.0001 + 0.0009) / 4) = sqrt(0.000875) = 0.0295804 m.
+    # Orientation: θ0 + β0 = 1°, 5°, −2°, −3°: final 3°, RMS sqrt(39 / 4) = 3.1225°.
+    ts = trajectory([0.0, 0.3, 0.6, 0.9], [0.0, 0.05, 0.01, 0.03],
+                    [0.0, 6.0, -1.0, -2.0], [1.0, -1.0, -1.0, -1.0])
+    m = path_metrics(ts, LENGTH)
+    assert_allclose(m["final_distance_m"], 0.03, rtol=1e-12)
+    assert_allclose(m["final_lateral_m"], 0.03, rtol=1e-12)
+    assert_allclose(m["max_distance_m"], 0.05, rtol=1e-12)
+    assert_allclose(m["rms_distance_m"], 0.0295804, rtol=1e-6)
+    assert_allclose(m["final_orientation_deg"], 3.0, rtol=1e-12)
+    assert_allclose(m["rms_orientation_deg"], 3.122499, rtol=1e-6)
+    assert_allclose(m["final_distance_pct"], 100 * 0.03 / 1.07, rtol=1e-12)
+
+
+# --- energy proxy Σ_i Σ_k |T_i ω_i| dt (docs/design.md §11) -------------------------------------
+
+
+def _series(n, torque, omega):
+    """Four-wheel torque/rate columns: row 0 is the start (before any step), rows 1..n the steps."""
+    ts = {}
+    for w in range(1, 5):
+        ts[f"torque{w}_Nm"] = np.asarray(torque[w - 1], float) * np.ones(n + 1)
+        ts[f"omega{w}_radps"] = np.asarray(omega[w - 1], float) * np.ones(n + 1)
+    return ts
+
+
+def test_energy_of_constant_wheel_power():
+    # Torques 1, 2, −1, 0.5 N·m at 2, 1, 3, −2 rad/s: |T ω| = 2 + 2 + 3 + 1 = 8 W on every step
+    # (a wheel braking, T ω < 0, still costs energy in this proxy). Ten steps of 0.1 s: 8 J.
+    ts = _series(10, [1.0, 2.0, -1.0, 0.5], [2.0, 1.0, 3.0, -2.0])
+    # The start row is not a step: a large value there must not count.
+    for w in range(1, 5):
+        ts[f"torque{w}_Nm"][0] = 100.0
+        ts[f"omega{w}_radps"][0] = 100.0
+    assert_allclose(_energy(ts, 0.1), 8.0, rtol=1e-12)
+
+
+def test_energy_of_a_ramp_on_one_wheel():
+    # Wheel 3 only: T = 2 N·m while ω rises 0.5, 1.0, 1.5, 2.0 rad/s over four steps of 0.25 s:
+    # 2 · 0.25 · (0.5 + 1.0 + 1.5 + 2.0) = 2.5 J.
+    ts = _series(4, [0.0, 0.0, 2.0, 0.0], [0.0, 0.0, 0.0, 0.0])
+    ts["omega3_radps"] = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
+    assert_allclose(_energy(ts, 0.25), 2.5, rtol=1e-12)
