@@ -9,7 +9,7 @@ README = Path(__file__).resolve().parent.parent / "README.md"
 
 def test_readme_python_examples_run():
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert len(blocks) == 3
+    assert len(blocks) == 4
     ns: dict = {}
     for block in blocks:
         exec(compile(block, str(README), "exec"), ns)  # noqa: S102
@@ -18,3 +18,4 @@ def test_readme_python_examples_run():
     assert ns["est"].cov.shape == (2, 2)
     assert ns["track"].ok and abs(ns["track"].slip - 0.2) < 0.01
     assert abs(math.degrees(ns["track"].side_slip_rad) - 10.0) < 0.5
+    assert not ns["sol"].traction_lost and ns["sol"].vy_mps < 0  # drifts downhill
