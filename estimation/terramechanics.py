@@ -180,14 +180,15 @@ def _solve_with_restart(load: np.ndarray, torque: np.ndarray, wheel: WheelParams
                         slip_bounds: tuple[float, float]) -> SlipSolution:
     """Solve warm where there is a start value, cold elsewhere; warm failures retry cold."""
     m = load.shape[0]
-    warm = np.zeros(m, dtype=bool) if s0 is None or t0 is None else (
-        np.isfinite(s0) & np.isfinite(t0))
+    warm = np.zeros(m, dtype=bool)
     sol: SlipSolution | None = None
-    if np.any(warm):
-        part = solve_slip_and_entry_angle(load[warm], torque[warm], "torque", wheel, soil,
-                                          slip_guess=s0[warm], theta1_guess_rad=t0[warm],
-                                          slip_bounds=slip_bounds)
-        sol = part if np.all(warm) else _merge(None, part, warm)
+    if s0 is not None and t0 is not None:
+        warm = np.isfinite(s0) & np.isfinite(t0)
+        if np.any(warm):
+            part = solve_slip_and_entry_angle(load[warm], torque[warm], "torque", wheel, soil,
+                                              slip_guess=s0[warm], theta1_guess_rad=t0[warm],
+                                              slip_bounds=slip_bounds)
+            sol = part if np.all(warm) else _merge(None, part, warm)
     cold = ~warm if sol is None else ~sol.converged
     if np.any(cold):
         part = solve_slip_and_entry_angle(load[cold], torque[cold], "torque", wheel, soil,

@@ -304,12 +304,11 @@ class ImprintEstimator:
 
     def _pipeline(self, image: np.ndarray, stages: dict[str, np.ndarray] | None
                   ) -> TraceEstimate:
-        keep = stages is not None
         hgt, wid = image.shape
         k = self._k
         wheel = self.wheel
         b_px = wheel.width_m * k
-        if keep:
+        if stages is not None:
             stages["0_input"] = image
 
         # 1. View correction (homography), with the fixed maps built in __init__.
@@ -326,9 +325,8 @@ class ImprintEstimator:
             valid = self._valid
             half = cv2.remap(image, self._maps_half[0], self._maps_half[1], cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_REPLICATE)
-        rect = rect_rows(0, hgt) if keep or self._maps is None else None
-        if keep:
-            stages["1_view_corrected"] = rect
+        if stages is not None:
+            stages["1_view_corrected"] = rect_rows(0, hgt)
 
         # Trace contours: the rows where the along-track gradient is strong, searched on every
         # other row. The image is box-summed over 5×5 px and differenced over 3 columns so
@@ -369,7 +367,8 @@ class ImprintEstimator:
             sur = cv2.warpAffine(surround_small, mat, (wid, b - a),
                                  flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                  borderMode=cv2.BORDER_REPLICATE)
-            out = cv2.log(rect_rows(a, b).astype(np.float32) + 1.0) - cv2.log(sur + 1.0)
+            out: np.ndarray = (cv2.log(rect_rows(a, b).astype(np.float32) + 1.0)
+                               - cv2.log(sur + 1.0))
             if valid is not None:
                 out = cv2.multiply(out, self._valid_f32[a:b])
             return out
@@ -390,7 +389,7 @@ class ImprintEstimator:
         va, vb = max(0, vc_i - hw), min(hgt, vc_i + hw + 1)
         band = retinex(va, vb)
         band_valid = None if valid is None else self._valid_f32[va:vb]
-        if keep:
+        if stages is not None:
             full = np.full((hgt, wid), 128, np.uint8)
             full[v_top:v_bot + 1] = _to_u8(retinex(v_top, v_bot + 1))
             stages["2_retinex"] = full
@@ -406,7 +405,7 @@ class ImprintEstimator:
         big = stats[:, cv2.CC_STAT_AREA] >= self._min_area_px
         big[0] = False
         filtered = np.where(big[labels], np.uint8(255), np.uint8(0))
-        if keep:
+        if stages is not None:
             for name, arr in (("3_binary", binary), ("4_opened", opened),
                               ("5_filtered", filtered)):
                 full = np.zeros((hgt, wid), np.uint8)
@@ -457,14 +456,15 @@ class ImprintEstimator:
         cen = cents[tall]
         x_units = cen[:, 0] - (cen[:, 1] + va - v_c) * tan_b
         period_seg = _period_from_positions(np.sort(x_units), period_px)
-        if keep:
+        if stages is not None:
             lut = np.zeros(n_lab, np.uint8)
             lut[tall] = (np.arange(int(tall.sum())) * 47 % 200 + 55).astype(np.uint8)
             seg_vis = np.zeros((hgt, wid), np.uint8)
             seg_vis[va:vb] = lut[labels]
             stages["6_segmentation"] = seg_vis
-            stages["7_features"] = _draw_features(rect, v_top, v_bot, va, vb, v_c, tan_b,
-                                                  period_px, profile, x_first)
+            stages["7_features"] = _draw_features(stages["1_view_corrected"], v_top, v_bot,
+                                                  va, vb, v_c, tan_b, period_px, profile,
+                                                  x_first)
 
         # 10. Features → estimates [T eqs 16–18].
         dx_p = period_px / k

@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
 
 from slipctl.errors import SlipctlError
 
 
-def _progress_bar(desc: str):  # type: ignore[no-untyped-def]
+def _progress_bar(desc: str) -> Callable[[int, int], None]:
     from tqdm import tqdm
 
     bar = None

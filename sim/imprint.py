@@ -305,7 +305,6 @@ def _depth_field(*, s: float, beta: float, r: float, h: float, n: int, r_s: floa
     c_max = max(float(np.abs(c_loc).max(initial=0.0)), float(np.abs(c_rim).max()))
     j_half = int(math.ceil(c_max * k)) + 1
     n_cols = 2 * j_half + 1  # column j ↔ c = (j − j_half)·m
-    table = np.zeros(n_rows * n_cols, np.float64)
 
     # Every lug whose sweep reaches the canvas; lug k is at the bottom at f = A·φ_k.
     pitch_f = a_fwd * 2.0 * math.pi / n
@@ -320,12 +319,12 @@ def _depth_field(*, s: float, beta: float, r: float, h: float, n: int, r_s: floa
     r_min = int(math.floor(f_loc.min(initial=0.0) * k)) - 1
     r_max = int(math.ceil(f_loc.max(initial=0.0) * k)) + 2
     n_sheet = r_max - r_min + 1
-    sheets = np.zeros((_N_SUBPX, n_sheet * n_cols), np.float64)
+    flat = np.zeros((_N_SUBPX, n_sheet * n_cols), np.float64)
     for j in range(_N_SUBPX):
         rr = np.rint(f_loc * k + j / _N_SUBPX).astype(np.int64) - r_min
-        np.maximum.at(sheets[j], rr * n_cols + cols, depth)
-    sheets = sheets.reshape(_N_SUBPX, n_sheet, n_cols).astype(np.float32)
-    table = np.zeros((n_rows, n_cols), np.float32)
+        np.maximum.at(flat[j], rr * n_cols + cols, depth)
+    sheets = flat.reshape(_N_SUBPX, n_sheet, n_cols).astype(np.float32)
+    table: np.ndarray = np.zeros((n_rows, n_cols), np.float32)
     pos = (f_bottom - f_lo) * k
     base = np.floor(pos).astype(np.int64)
     sub = np.rint((pos - base) * _N_SUBPX).astype(np.int64)

@@ -161,7 +161,7 @@ class HeightMapTerrain:
     @property
     def shape(self) -> tuple[int, int]:
         """Grid shape (ny, nx)."""
-        return self._z.shape  # type: ignore[return-value]
+        return self._z.shape
 
     @property
     def heights_array(self) -> np.ndarray:
@@ -352,8 +352,10 @@ class SoilPatch:
         if self.x_range_m is not None and self.y_range_m is not None:
             (xa, xb), (ya, yb) = self.x_range_m, self.y_range_m
             return bool(xa <= x_m <= xb and ya <= y_m <= yb)
-        cx, cy = self.center_xy_m  # type: ignore[misc]
-        return bool((x_m - cx) ** 2 + (y_m - cy) ** 2 <= self.radius_m ** 2)  # type: ignore[operator]
+        if self.center_xy_m is not None and self.radius_m is not None:
+            cx, cy = self.center_xy_m
+            return bool((x_m - cx) ** 2 + (y_m - cy) ** 2 <= self.radius_m ** 2)
+        return False  # not reached: __post_init__ requires a rectangle or a circle
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

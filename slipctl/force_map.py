@@ -276,7 +276,7 @@ class ForceMap:
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the grids, tables and the parameter fingerprint to an ``.npz`` file."""
-        np.savez_compressed(path, version=_FORMAT_VERSION,
+        np.savez_compressed(path, allow_pickle=False, version=_FORMAT_VERSION,
                             fingerprint=_fingerprint(self.wheel, self.soil),
                             loads_N=self.loads_N, slips=self.slips,
                             slip_angles_rad=self.slip_angles_rad, **self._tables)
