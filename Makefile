@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= results/demo
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test typecheck bench lint clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "slipctl needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -18,8 +18,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/slipctl demo --out $(OUT)
 
-test: $(STAMP)
+# The type check runs first, so a type error fails the tests (and CI) before pytest starts.
+test: typecheck
 	$(BIN)/python -m pytest
+
+typecheck: $(STAMP)
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
@@ -28,4 +32,4 @@ lint: $(STAMP)
 	$(BIN)/ruff check slipctl estimation sim experiments tests benchmarks
 
 clean:
-	rm -rf $(VENV) results build *.egg-info .pytest_cache .hypothesis
+	rm -rf $(VENV) results build *.egg-info .pytest_cache .hypothesis .mypy_cache
