@@ -3,7 +3,7 @@
 Prints the median time per image of the whole estimator pipeline (view correction, Retinex,
 Otsu, opening, small-region elimination, segmentation, Hough, structure tensor, spectrum),
 with a nadir and with a tilted (view-corrected) camera, and its ratio to the trace paper's
-image-processing rate of 43 Hz [T Sec. VI-B] and to the 150 Hz target (docs/design.md §12). For
+image-processing rate of 43 Hz [T Sec. VI-B] and to the 150 Hz target (docs/design.md §13). For
 reference it also times the same pipeline when it returns every stage image, and the
 renderer (the simulator's sensor, needed at ≈ 2 Hz).
 

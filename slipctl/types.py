@@ -191,7 +191,7 @@ class WheelCommand:
         return bool(np.all(np.isfinite(self.steer_rad)) and np.all(np.isfinite(self.omega_radps)))
 
 
-# StepInfo.status values (docs/design.md lists what each one means).
+# StepInfo.status values (docs/design.md §14 lists what each one means).
 STATUS_OK = "ok"
 STATUS_PATH_END = "path_end"
 STATUS_INVALID_INPUT = "invalid_input"
