@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from slipctl._backend import is_symbolic, ops, sign_nonneg
+from slipctl._backend import clip, is_symbolic, ops, sign_nonneg
 from slipctl.params import RoverParams
 from slipctl.slip import slip_ratio, travel_velocity
 
@@ -218,9 +218,54 @@ def paper_wheel_rate(v_d_mps: Any, theta_d_rad: Any, yaw_rad: Any, theta_dot_d: 
     return o.hypot(xd, yd) * o.cos(wheel_slip_angle_rad) / r_m
 
 
-def slip_regulated_rate(omega_d_radps: Any, slip: Any, s_ref: float) -> Any:
-    """Slip regulation ω̂_di = ω_di / (1 − (s_ref − s_i)) [I eq 16] [rad/s]."""
-    return omega_d_radps / (1.0 - (s_ref - slip))
+#: Smallest divisor 1 − (s_ref − s_i) of the slip regulation [I eq 16]: the regulation at most
+#: doubles a wheel's rate. Without a floor the divisor reaches 0 at s_i = s_ref − 1 (a wheel
+#: skidding at s_i ≈ −0.9 for s_ref = 0.1) and turns negative below it, which would divide by
+#: zero or reverse the wheel (docs/design.md §7).
+SLIP_REGULATION_MIN_DIVISOR = 0.5
+
+
+def slip_regulation_divisor(slip: Any, s_ref: float) -> Any:
+    """The divisor 1 − (s_ref − s_i) of [I eq 16], bounded below by
+    :data:`SLIP_REGULATION_MIN_DIVISOR`.
+
+    The slip ratio is first clipped to its defined range [−1, 1] [I eq 15], so the divisor lies
+    in [0.5, 2 − s_ref]. With NumPy input a non-finite slip counts as s_ref (divisor 1: no
+    regulation, the wheel keeps its kinematic rate).
+    """
+    o = ops(slip)
+    if o.name == "numpy":
+        slip = np.asarray(slip, dtype=float)
+        slip = np.where(np.isfinite(slip), slip, s_ref)
+    return o.fmax(1.0 - (s_ref - clip(o, slip, -1.0, 1.0)), SLIP_REGULATION_MIN_DIVISOR)
+
+
+def slip_regulation_bounded(slip: Any, s_ref: float) -> np.ndarray:
+    """Where the bounds of :func:`slip_regulation_divisor` change [I eq 16] (NumPy only).
+
+    True for a non-finite slip, a slip outside [−1, 1] and a slip whose divisor
+    1 − (s_ref − s_i) is below :data:`SLIP_REGULATION_MIN_DIVISOR`.
+    """
+    s = np.asarray(slip, dtype=float)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(s) & (np.abs(s) <= 1.0) & (1.0 - (s_ref - s) >= SLIP_REGULATION_MIN_DIVISOR)
+    return ~ok
+
+
+def slip_regulated_rate(omega_d_radps: Any, slip: Any, s_ref: float,
+                        omega_limit_radps: float | None = None) -> Any:
+    """Slip regulation ω̂_di = ω_di / (1 − (s_ref − s_i)) [I eq 16] [rad/s], bounded.
+
+    The divisor is :func:`slip_regulation_divisor` (never below
+    :data:`SLIP_REGULATION_MIN_DIVISOR`, so ω̂ keeps the sign of ω_d and is at most 2 ω_d);
+    with ``omega_limit_radps`` the result is also clipped to ±limit. Use
+    :func:`slip_regulation_bounded` to report where the bounds acted.
+    """
+    o = ops(omega_d_radps, slip)
+    out = omega_d_radps / slip_regulation_divisor(slip, s_ref)
+    if omega_limit_radps is not None:
+        out = clip(o, out, -omega_limit_radps, omega_limit_radps)
+    return out
 
 
 def speed_compensating_rate(v_long_mps: Any, slip: Any, r_m: float) -> Any:

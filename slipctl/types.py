@@ -210,7 +210,10 @@ class StepInfo:
     ----------
     status
         ``"ok"``, or why the command is a fallback: ``"invalid_input"`` (non-finite state or
-        slip), ``"solver_failed"``, ``"time_budget_exceeded"``, ``"path_end"``.
+        slip), ``"solver_failed"``, ``"time_budget_exceeded"``, ``"path_end"``; or
+        ``"degraded"``: the controller's own command, computed under a stated limitation
+        (``message`` says which, e.g. an unusable slip estimate replaced by zero slip, or the
+        paper's slip regulation [I eq 16] bounded), with ``fallback`` False.
     fallback
         True if the command is a fallback rather than the controller's own answer.
     solve_time_s

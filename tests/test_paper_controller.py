@@ -118,7 +118,7 @@ def test_invalid_slip_estimate_falls_back_to_zero_slip():
     c = SlipCompensationController(ROVER, G)
     bad = SlipState(np.full(4, np.nan), np.zeros(4), 0.0, valid=False, reason="no image")
     cmd, info = c.step(VehicleState(1.0, 0.0, 0.0, 0.045, 0.0, 0.0), bad, PATH, 0.0)
-    assert info.status == "ok" and "no image" in info.message
+    assert info.status == "degraded" and "no image" in info.message
     assert np.all(np.isfinite(cmd.omega_radps))
     assert_allclose(cmd.omega_radps, G.v_d_mps / R_S / (1 - G.s_ref), rtol=1e-12)
 

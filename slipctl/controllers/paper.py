@@ -16,16 +16,19 @@ import numpy as np
 from slipctl.errors import ConfigError
 from slipctl.kinematics import (
     FRONT,
+    SLIP_REGULATION_MIN_DIVISOR,
     paper_steering,
     paper_wheel_rate,
     rover_wheel_offsets,
     slip_regulated_rate,
+    slip_regulation_bounded,
     speed_compensating_rate,
     wrap_angle,
 )
 from slipctl.params import PaperGains, RoverParams
 from slipctl.path import Path, PathPoint
 from slipctl.types import (
+    STATUS_DEGRADED,
     STATUS_INVALID_INPUT,
     STATUS_OK,
     SlipState,
@@ -44,7 +47,10 @@ class SlipCompensationController:
     - u_p = −k1 v0 l_e − k2 |v0| θ_e − k3 |v0| θ̇_e (front wheels) [I eq 2],
     - u_β = k4 β0 − k5 |v0| θ_e − k6 |v0| θ̇_e (rear wheels) [I eq 3],
     - δ_i by [I eq 10] with θ̇_d = u_p or u_β, wrapped and clipped to the steering limit,
-    - ω_i = |v_i| cos β_i / r_s [I eqs 12–14], then ω̂_i = ω_i / (1 − (s_ref − s_i)) [I eq 16].
+    - ω_i = |v_i| cos β_i / r_s [I eqs 12–14], then ω̂_i = ω_i / (1 − (s_ref − s_i)) [I eq 16]
+      with the divisor bounded below by
+      :data:`~slipctl.kinematics.SLIP_REGULATION_MIN_DIVISOR` (0.5) and the slip clipped to
+      [−1, 1], then clipped to the wheel-rate limit.
 
     θ̇_e is the backward difference (θ_e,k − θ_e,k−1)/(t_k − t_k−1) of the wrapped error; it is 0
     on the first step after construction or :meth:`reset`, and when time does not advance.
@@ -63,9 +69,12 @@ class SlipCompensationController:
         ``"paper"`` for [I eq 16]; ``"speed"`` for the speed-compensating variant
         ω = v_ix / (r_s (1 − s_i)) (not the paper's law; docs/design.md §7).
 
-    Inside :meth:`step` nothing raises: a non-finite state or slip gives a stop command with the
-    steering held (status ``"invalid_input"``); invalid slip estimates (``valid=False``) are
-    replaced by zero slip, so the law degrades to plain path following.
+    Inside :meth:`step` nothing raises. A non-finite state gives a stop command with the
+    steering held (status ``"invalid_input"``, ``fallback=True``). Status ``"degraded"`` (the
+    law's own command, ``fallback=False``, the reason in ``message``) when the slip estimate is
+    unusable (``valid=False`` or non-finite: it is replaced by zero slip, so the law becomes
+    plain path following) or when the slip regulation [I eq 16] had to be bounded (a wheel
+    skidding at s_i < s_ref − 0.5, or a slip outside [−1, 1]).
     """
 
     def __init__(self, rover: RoverParams, gains: PaperGains | None = None,
@@ -111,9 +120,10 @@ class SlipCompensationController:
             return (WheelCommand.stop(self._last_steer),
                     StepInfo(STATUS_INVALID_INPUT, True, time.perf_counter() - t0,
                              "non-finite vehicle state or time"))
-        message = ""
+        notes = []
         if not slip.valid or not slip.is_finite():
-            message = f"slip estimate unusable ({slip.reason or 'non-finite'}); zero slip assumed"
+            notes.append(f"slip estimate unusable ({slip.reason or 'non-finite'}); "
+                         "zero slip assumed")
             slip = SlipState.zero()
         g = self.gains
         pp = path.project(state.x_m, state.y_m)
@@ -126,13 +136,20 @@ class SlipCompensationController:
         steer = np.clip(steer, -lim, lim)
         omega = paper_wheel_rate(g.v_d_mps, pp.theta_d_rad, state.yaw_rad, theta_dot_d, beta,
                                  self._offsets, self._r_s)
+        s = np.asarray(slip.slip_ratio)
+        lim = self.rover.omega_limit_radps
         if self.slip_regulation == "paper":
-            omega = slip_regulated_rate(omega, np.asarray(slip.slip_ratio), g.s_ref)
+            bounded = slip_regulation_bounded(s, g.s_ref)
+            if bounded.any():
+                wheels = ", ".join(str(i + 1) for i in np.flatnonzero(bounded))
+                slips = ", ".join(f"{v:.2f}" for v in s[bounded])
+                notes.append(f"slip regulation [I eq 16] bounded on wheel {wheels} (slip "
+                             f"{slips}; divisor floor {SLIP_REGULATION_MIN_DIVISOR:g})")
+            omega = slip_regulated_rate(omega, s, g.s_ref, lim)
         else:
-            omega = speed_compensating_rate(omega * self._r_s, np.asarray(slip.slip_ratio),
-                                            self._r_s)
-        omega = np.clip(omega, -self.rover.omega_limit_radps, self.rover.omega_limit_radps)
+            omega = speed_compensating_rate(omega * self._r_s, s, self._r_s)
+        omega = np.clip(omega, -lim, lim)
         self._last_steer = steer
-        status = STATUS_OK
+        status = STATUS_DEGRADED if notes else STATUS_OK
         return WheelCommand(steer, omega), StepInfo(status, False, time.perf_counter() - t0,
-                                                    message)
+                                                    "; ".join(notes))
