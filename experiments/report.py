@@ -14,12 +14,15 @@ TABLE2_COLUMNS = ("controller", "slope_deg", "seed", "rms_distance_m", "rms_dist
                   "final_distance_m", "rms_orientation_deg", "final_orientation_deg",
                   "path_completed")
 
-# [I Table II] averages over the six runs, for reference beside ours.
+# [I Table II] averages over the six runs, for reference beside ours. The paper does not report
+# how much of the path each run covered.
 PAPER_TABLE2_AVERAGES = {
     "paper": {"rms_orientation_deg": 5.82, "final_orientation_deg": 2.41,
-              "rms_distance_m": 0.014, "rms_distance_pct": 1.34, "final_distance_m": 0.011},
+              "rms_distance_m": 0.014, "rms_distance_pct": 1.34, "final_distance_m": 0.011,
+              "final_distance_pct": 1.09},
     "none": {"rms_orientation_deg": 9.61, "final_orientation_deg": 6.66,
-             "rms_distance_m": 0.088, "rms_distance_pct": 8.13, "final_distance_m": 0.146},
+             "rms_distance_m": 0.088, "rms_distance_pct": 8.13, "final_distance_m": 0.146,
+             "final_distance_pct": 13.45},
 }
 
 CONTROLLER_LABELS = {"paper": "slip compensation", "none": "no control", "nmpc": "NMPC"}
@@ -80,7 +83,8 @@ def table2_markdown(rows: Sequence[Mapping[str, Any]], path_length_m: float) -> 
         if paper is not None:
             ref += [f"{paper['rms_orientation_deg']:.2f}", f"{paper['final_orientation_deg']:.2f}",
                     f"{paper['rms_distance_m']:.3f} ({paper['rms_distance_pct']:.2f} %)",
-                    f"{paper['final_distance_m']:.3f}", "100 %"]
+                    f"{paper['final_distance_m']:.3f} ({paper['final_distance_pct']:.2f} %)",
+                    "–"]
         else:
             ref += ["–"] * 5
     lines.append("| " + " | ".join(avg) + " |")
