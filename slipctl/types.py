@@ -25,6 +25,8 @@ def wheel_array(name: str, value: Any) -> np.ndarray:
 
     A scalar is broadcast to all four wheels.
     """
+    if value is None or isinstance(value, (bool, np.bool_, str, bytes)):
+        raise ShapeError(f"{name} must be 4 numbers (one per wheel), got {value!r}")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -38,6 +40,8 @@ def wheel_array(name: str, value: Any) -> np.ndarray:
 
 
 def _float(name: str, value: Any) -> float:
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise ShapeError(f"{name} must be a number, got {value!r}")
     try:
         return float(value)
     except (TypeError, ValueError):
@@ -148,7 +152,11 @@ class SlipState:
                 raise ShapeError(f"SlipState.cov must have shape (9, 9), got {cov.shape}")
             cov.setflags(write=False)
             object.__setattr__(self, "cov", cov)
+        if not isinstance(self.valid, (bool, np.bool_)):
+            raise ShapeError(f"SlipState.valid must be True or False, got {self.valid!r}")
         object.__setattr__(self, "valid", bool(self.valid))
+        if not isinstance(self.reason, str):
+            raise ShapeError(f"SlipState.reason must be a string, got {self.reason!r}")
 
     @classmethod
     def zero(cls) -> SlipState:
@@ -191,7 +199,8 @@ class WheelCommand:
         return bool(np.all(np.isfinite(self.steer_rad)) and np.all(np.isfinite(self.omega_radps)))
 
 
-# StepInfo.status values (docs/design.md §14 lists what each one means).
+# StepInfo.status values. docs/design.md §14 has the table of what each one means, which
+# command comes with it and which controllers return it.
 STATUS_OK = "ok"
 STATUS_PATH_END = "path_end"
 STATUS_INVALID_INPUT = "invalid_input"
@@ -200,6 +209,64 @@ STATUS_FALLBACK = "fallback"
 STATUS_SLIP_CHECK = "slip_check"
 STATUS_SOLVER_FAILED = "solver_failed"
 STATUS_TIME_BUDGET = "time_budget_exceeded"
+STATUS_CONTROLLER_FAULT = "controller_fault"
+
+#: Every status a controller or the safety supervisor may return.
+STATUSES: tuple[str, ...] = (STATUS_OK, STATUS_PATH_END, STATUS_INVALID_INPUT, STATUS_DEGRADED,
+                             STATUS_FALLBACK, STATUS_SLIP_CHECK, STATUS_SOLVER_FAILED,
+                             STATUS_TIME_BUDGET, STATUS_CONTROLLER_FAULT)
+
+#: The statuses that come with a stop command (all wheel rates 0, steering held).
+STOP_STATUSES: frozenset[str] = frozenset({STATUS_PATH_END, STATUS_INVALID_INPUT,
+                                           STATUS_SLIP_CHECK, STATUS_CONTROLLER_FAULT})
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorReport:
+    """What the safety supervisor saw and decided in one step (docs/design.md §14).
+
+    Attributes
+    ----------
+    action
+        ``"pass"``: the wrapped controller's command went out (possibly clamped to the rover's
+        limits, see ``clamped``); ``"stop"``: the supervisor sent a stop command.
+    latched
+        True while a stop is latched (until ``resume()`` or ``reset()``).
+    trigger
+        Empty, or which check latched the stop: ``"slip_high"``, ``"slip_invalid"``,
+        ``"distance_error"``, ``"tipping"`` or ``"controller_fault"``; it stays set while latched.
+    reason
+        Human-readable explanation of the latch, with the values that tripped it.
+    inner_status
+        Status returned by the wrapped controller in this step; empty if it was not called.
+    slip
+        The monitored slip ratio (mean or largest of the four wheels) [-]; NaN when the
+        estimate is unusable.
+    slip_high_s
+        For how long the usable slip estimates have been above the limit [s].
+    slip_invalid_s
+        For how long the slip estimates have been unusable [s].
+    distance_error_m
+        |l_e| of the estimated position against the path [m]; NaN if not known.
+    tip_margin_rad
+        Smallest angle by which the estimated attitude may still tilt before the rover tips
+        statically [rad]; NaN when the attitude is not estimated.
+    clamped
+        True if the wrapped controller's command exceeded the rover's steering or wheel-rate
+        limits and was clamped to them.
+    """
+
+    action: str
+    latched: bool
+    trigger: str
+    reason: str
+    inner_status: str
+    slip: float
+    slip_high_s: float
+    slip_invalid_s: float
+    distance_error_m: float
+    tip_margin_rad: float
+    clamped: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -209,20 +276,27 @@ class StepInfo:
     Parameters
     ----------
     status
-        ``"ok"``, or why the command is a fallback: ``"invalid_input"`` (non-finite state or
-        slip), ``"solver_failed"``, ``"time_budget_exceeded"``, ``"path_end"``; or
-        ``"degraded"``: the controller's own command, computed under a stated limitation
-        (``message`` says which, e.g. an unusable slip estimate replaced by zero slip, or the
-        paper's slip regulation [I eq 16] bounded), with ``fallback`` False.
+        One of :data:`STATUSES`; docs/design.md §14 says what each one means. In short:
+        ``"ok"`` the controller's own command from usable inputs; ``"degraded"`` its own command
+        under a limitation named in ``message`` (a substituted slip estimate, a bounded slip
+        regulation); ``"path_end"`` a stop at the end of the path; ``"invalid_input"`` a stop
+        because the state, time or path was unusable; ``"fallback"``, ``"solver_failed"``,
+        ``"time_budget_exceeded"`` a backup law's command; ``"slip_check"`` a latched stop of
+        the safety supervisor; ``"controller_fault"`` a stop because a controller raised or
+        produced an unusable command.
     fallback
-        True if the command is a fallback rather than the controller's own answer.
+        True if the command is not the controller's own answer (a stop for bad input or a
+        fault, a backup law's command, a supervisor stop).
     solve_time_s
         Wall-clock time of the step [s].
     message
         Human-readable detail (empty when all is well).
+    supervisor
+        What the safety supervisor saw and decided, when one wrapped the controller; else None.
     """
 
     status: str
     fallback: bool
     solve_time_s: float
     message: str = ""
+    supervisor: SupervisorReport | None = None

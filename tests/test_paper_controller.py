@@ -1,5 +1,6 @@
 """The paper's slip-compensation law [I eqs 2, 3, 10–16] and the no-control baseline."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -98,11 +99,13 @@ def test_heading_error_rate_is_a_backward_difference():
 
 
 def test_steering_is_clipped_to_the_limit():
-    c = SlipCompensationController(ROVER, G)
-    cmd, _ = c.step(VehicleState(1.0, 0.0, 0.0, 0.045, 0.0, 0.0),
-                    SlipState(np.full(4, 0.1), np.full(4, -2.5), 0.0), PATH, 0.0)
-    assert np.all(np.abs(cmd.steer_rad) <= ROVER.steer_limit_rad + 1e-15)
-    assert_allclose(cmd.steer_rad, ROVER.steer_limit_rad)
+    # A rover that steers ±0.5 rad; slip angles of -1.0 rad ask for δ = +1.0 on every wheel.
+    rover = dataclasses.replace(ROVER, steer_limit_rad=0.5)
+    c = SlipCompensationController(rover, G)
+    cmd, info = c.step(VehicleState(1.0, 0.0, 0.0, 0.045, 0.0, 0.0),
+                       SlipState(np.full(4, 0.1), np.full(4, -1.0), 0.0), PATH, 0.0)
+    assert info.status == "ok"
+    assert_allclose(cmd.steer_rad, 0.5)
 
 
 def test_non_finite_state_gives_a_stop_command_not_an_exception():

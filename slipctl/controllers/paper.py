@@ -7,12 +7,12 @@ docs/design.md §7, wheel rates by [I eqs 12–14] and slip regulation [I eq 16]
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Literal
 
 import numpy as np
 
+from slipctl.controllers import _inputs
 from slipctl.errors import ConfigError
 from slipctl.kinematics import (
     FRONT,
@@ -28,14 +28,20 @@ from slipctl.kinematics import (
 from slipctl.params import PaperGains, RoverParams
 from slipctl.path import Path, PathPoint
 from slipctl.types import (
+    STATUS_CONTROLLER_FAULT,
     STATUS_DEGRADED,
     STATUS_INVALID_INPUT,
     STATUS_OK,
+    STATUS_PATH_END,
     SlipState,
     StepInfo,
     VehicleState,
     WheelCommand,
 )
+
+#: Shortest time step over which θ̇_e is differenced [s]; a smaller one counts as "time does
+#: not advance" (θ̇_e = 0), which keeps the law's products finite.
+MIN_DERIVATIVE_DT_S = 1e-6
 
 
 class SlipCompensationController:
@@ -53,7 +59,8 @@ class SlipCompensationController:
       [−1, 1], then clipped to the wheel-rate limit.
 
     θ̇_e is the backward difference (θ_e,k − θ_e,k−1)/(t_k − t_k−1) of the wrapped error; it is 0
-    on the first step after construction or :meth:`reset`, and when time does not advance.
+    on the first step after construction or :meth:`reset`, and when time advances by less than
+    :data:`MIN_DERIVATIVE_DT_S`.
 
     The wheel radius in [I eq 12] is the shearing radius r_s of the slip definition: a wheel that
     turns at v / r_s moves at v when its slip is zero (for the paper's 5 mm paddles and λ_s = 1/2
@@ -69,12 +76,17 @@ class SlipCompensationController:
         ``"paper"`` for [I eq 16]; ``"speed"`` for the speed-compensating variant
         ω = v_ix / (r_s (1 − s_i)) (not the paper's law; docs/design.md §7).
 
-    Inside :meth:`step` nothing raises. A non-finite state gives a stop command with the
-    steering held (status ``"invalid_input"``, ``fallback=True``). Status ``"degraded"`` (the
-    law's own command, ``fallback=False``, the reason in ``message``) when the slip estimate is
-    unusable (``valid=False`` or non-finite: it is replaced by zero slip, so the law becomes
-    plain path following) or when the slip regulation [I eq 16] had to be bounded (a wheel
-    skidding at s_i < s_ref − 0.5, or a slip outside [−1, 1]).
+    Inside :meth:`step` nothing raises (docs/design.md §14). A state, time or path that cannot
+    be used (:mod:`slipctl.controllers._inputs`: not a :class:`VehicleState`, non-finite,
+    outside the plausible range) gives a stop command with the steering held, status
+    ``"invalid_input"``, ``fallback=True``. A state whose progress has reached the end of the
+    path gives a stop command, status ``"path_end"``. Status ``"degraded"`` (the law's own
+    command, ``fallback=False``, the reason in ``message``) when the slip estimate is unusable
+    (``valid=False``, non-finite, |s_i| > 1, |β_i| or |β0| > π/2, or not a :class:`SlipState`:
+    it is replaced by zero slip, so the law becomes plain path following) or when the slip
+    regulation [I eq 16] had to be bounded (a wheel skidding at s_i < s_ref − 0.5). An exception
+    inside the law, or a non-finite command, gives a stop with status ``"controller_fault"``.
+    Every command has |δ_i| ≤ the steering limit and 0 ≤ ω_i ≤ the wheel-rate limit.
     """
 
     def __init__(self, rover: RoverParams, gains: PaperGains | None = None,
@@ -82,7 +94,10 @@ class SlipCompensationController:
         if slip_regulation not in ("paper", "speed"):
             raise ConfigError(f"SlipCompensationController.slip_regulation = {slip_regulation!r}: "
                               "must be 'paper' or 'speed'")
-        self.rover = rover
+        if gains is not None and not isinstance(gains, PaperGains):
+            raise ConfigError(f"SlipCompensationController.gains = {gains!r} must be a "
+                              "PaperGains or None")
+        self.rover = _inputs.check_rover("SlipCompensationController", rover)
         self.gains = gains if gains is not None else PaperGains.table1()
         self.slip_regulation = slip_regulation
         self._offsets = rover_wheel_offsets(rover)
@@ -104,7 +119,8 @@ class SlipCompensationController:
         g = self.gains
         theta_e = float(wrap_angle(state.yaw_rad - pp.theta_d_rad))
         theta_e_dot = 0.0
-        if self._prev_theta_e is not None and self._prev_t is not None and t_s > self._prev_t:
+        if (self._prev_theta_e is not None and self._prev_t is not None
+                and t_s - self._prev_t >= MIN_DERIVATIVE_DT_S):
             theta_e_dot = float(wrap_angle(theta_e - self._prev_theta_e)) / (t_s - self._prev_t)
         self._prev_theta_e, self._prev_t = theta_e, t_s
         v0 = state.speed_mps
@@ -116,17 +132,35 @@ class SlipCompensationController:
     def step(self, state: VehicleState, slip: SlipState, path: Path,
              t_s: float) -> tuple[WheelCommand, StepInfo]:
         t0 = time.perf_counter()
-        if not (state.is_finite() and math.isfinite(t_s)):
-            return (WheelCommand.stop(self._last_steer),
-                    StepInfo(STATUS_INVALID_INPUT, True, time.perf_counter() - t0,
-                             "non-finite vehicle state or time"))
+        try:
+            with np.errstate(all="ignore"):
+                cmd, status, fallback, message = self._step(state, slip, path, t_s)
+            if not cmd.is_finite():
+                raise FloatingPointError("non-finite command")
+        except Exception as exc:  # noqa: BLE001 - the control loop never raises
+            cmd = WheelCommand.stop(_inputs.held_steering(self._last_steer))
+            status, fallback = STATUS_CONTROLLER_FAULT, True
+            message = f"the law failed: {type(exc).__name__}: {exc}"
+        return cmd, StepInfo(status, fallback, time.perf_counter() - t0, message)
+
+    def _step(self, state: VehicleState, slip: SlipState, path: Path,
+              t_s: float) -> tuple[WheelCommand, str, bool, str]:
+        why = _inputs.state_problem(state, t_s) or _inputs.path_problem(path)
+        pp = None
+        if not why:
+            pp, why = _inputs.project(path, state)
+        if why or pp is None:
+            return WheelCommand.stop(self._last_steer), STATUS_INVALID_INPUT, True, why
+        if _inputs.at_path_end(pp, path):
+            return (WheelCommand.stop(self._last_steer), STATUS_PATH_END, False,
+                    "end of the path reached")
+        t_s = float(t_s)
         notes = []
-        if not slip.valid or not slip.is_finite():
-            notes.append(f"slip estimate unusable ({slip.reason or 'non-finite'}); "
-                         "zero slip assumed")
+        why_slip = _inputs.slip_problem(slip)
+        if why_slip:
+            notes.append(f"{why_slip}; zero slip assumed")
             slip = SlipState.zero()
         g = self.gains
-        pp = path.project(state.x_m, state.y_m)
         u_p, u_b = self._turn_rates(state, slip, pp, t_s)
         theta_dot_d = np.where(FRONT, u_p, u_b)
         beta = np.asarray(slip.slip_angle_rad)
@@ -148,8 +182,8 @@ class SlipCompensationController:
             omega = slip_regulated_rate(omega, s, g.s_ref, lim)
         else:
             omega = speed_compensating_rate(omega * self._r_s, s, self._r_s)
-        omega = np.clip(omega, -lim, lim)
-        self._last_steer = steer
-        status = STATUS_DEGRADED if notes else STATUS_OK
-        return WheelCommand(steer, omega), StepInfo(status, False, time.perf_counter() - t0,
-                                                    "; ".join(notes))
+        omega = np.clip(omega, 0.0, lim)
+        cmd = WheelCommand(steer, omega)
+        if cmd.is_finite():
+            self._last_steer = steer
+        return cmd, (STATUS_DEGRADED if notes else STATUS_OK), False, "; ".join(notes)
