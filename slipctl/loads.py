@@ -137,4 +137,67 @@ def static_wheel_loads(
     return static_wheel_loads_checked(rover, gravity_body_mps2, accel_body_mps2)[0]
 
 
-__all__ = ["static_wheel_loads", "static_wheel_loads_checked"]
+def gravity_direction_from_attitude(roll_rad: float, pitch_rad: float) -> np.ndarray:
+    """Unit vector of gravity in body coordinates for a roll and pitch, shape (3,).
+
+    With roll φ (left side up positive) and pitch θ (nose up positive) as the simulator defines
+    them (the body x axis rises by θ; tan φ is the ratio of the body y and z axes' heights),
+    the world's up axis reads (sin θ, cos θ sin φ, cos θ cos φ) in body coordinates and gravity
+    points the other way.
+    """
+    sp, cp = math.sin(pitch_rad), math.cos(pitch_rad)
+    sr, cr = math.sin(roll_rad), math.cos(roll_rad)
+    return -np.array([sp, cp * sr, cp * cr])
+
+
+def tipping_angles_rad(rover: RoverParams) -> tuple[float, float]:
+    """Static tipping angles of the rigid rover: (atan(d/h), atan(l/h)) [rad].
+
+    Tilted sideways by more than atan(d/h), or nose up/down by more than atan(l/h), the centre
+    of pressure h·(g_x, g_y)/(−g_z) of the module docstring leaves the wheel rectangle and the
+    rover tips over the downhill wheels' edge.
+    """
+    h = rover.cg_height_m
+    return math.atan2(rover.half_tread_m, h), math.atan2(rover.half_wheelbase_m, h)
+
+
+def tip_margin_rad(rover: RoverParams, gravity_body: np.ndarray) -> float:
+    """Angle by which gravity may still turn before the rover tips statically [rad].
+
+    The smallest of the two margins atan(d/h) − atan(|g_y|/(−g_z)) (side edges) and
+    atan(l/h) − atan(|g_x|/(−g_z)) (front and rear edges): negative exactly where
+    :func:`static_wheel_loads_checked` reports ``tipped`` (the centre of pressure outside the
+    wheel rectangle, or gravity not pressing the rover onto the ground). NaN for non-finite
+    input; never raises for numbers.
+
+    Parameters
+    ----------
+    rover
+        Geometry (l, d) and CG height h.
+    gravity_body
+        Gravity (any magnitude) in body coordinates, shape (3,).
+    """
+    g = np.asarray(gravity_body, dtype=float)
+    if g.shape != (3,):
+        raise ShapeError(f"gravity_body must have shape (3,), got {g.shape}")
+    if not np.all(np.isfinite(g)):
+        return math.nan
+    gx, gy, gz = (float(v) for v in g)
+    roll_tip, pitch_tip = tipping_angles_rad(rover)
+    side = roll_tip - math.atan2(abs(gy), -gz)
+    ends = pitch_tip - math.atan2(abs(gx), -gz)
+    return min(side, ends)
+
+
+def attitude_tip_margin_rad(rover: RoverParams, roll_rad: float | None,
+                            pitch_rad: float | None) -> float:
+    """:func:`tip_margin_rad` for an estimated roll and pitch [rad]; NaN if either is unknown."""
+    if roll_rad is None or pitch_rad is None:
+        return math.nan
+    if not (math.isfinite(roll_rad) and math.isfinite(pitch_rad)):
+        return math.nan
+    return tip_margin_rad(rover, gravity_direction_from_attitude(roll_rad, pitch_rad))
+
+
+__all__ = ["static_wheel_loads", "static_wheel_loads_checked", "gravity_direction_from_attitude",
+           "tipping_angles_rad", "tip_margin_rad", "attitude_tip_margin_rad"]
