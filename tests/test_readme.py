@@ -14,6 +14,7 @@ def test_readme_python_examples_run():
     for block in blocks:
         exec(compile(block, str(README), "exec"), ns)  # noqa: S102
     assert ns["info"].status == "ok" and ns["command"].steer_rad.shape == (4,)
+    assert ns["checked"].status == "slip_check" and ns["checked"].supervisor.trigger == "slip_high"
     assert ns["est"].ok and abs(ns["est"].slip - 0.2) < 0.01
     assert ns["est"].cov.shape == (2, 2)
     assert ns["track"].ok and abs(ns["track"].slip - 0.2) < 0.01

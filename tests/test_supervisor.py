@@ -1,0 +1,286 @@
+"""The safety supervisor: each check trips where the hand-worked timeline says, and nowhere else."""
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from slipctl.controllers import (
+    Controller,
+    NoControl,
+    SafetySupervisor,
+    SlipCompensationController,
+    SupervisorLimits,
+)
+from slipctl.errors import ConfigError
+from slipctl.params import PaperGains, RoverParams
+from slipctl.path import StraightPath
+from slipctl.types import SlipState, StepInfo, VehicleState, WheelCommand
+
+ROVER = RoverParams.ishigami_testbed()  # l = 0.22, d = 0.15, h = 0.12
+PATH = StraightPath((0.0, 0.0), 0.0, 5.0)
+DT = 0.5
+
+
+def state(x=1.0, y=0.0, roll=None, pitch=None):
+    return VehicleState(x, y, 0.0, 0.045, 0.0, 0.0, roll_rad=roll, pitch_rad=pitch)
+
+
+def slip(s):
+    return SlipState(np.broadcast_to(s, 4), np.zeros(4), 0.0)
+
+
+INVALID = SlipState(np.zeros(4), np.zeros(4), 0.0, valid=False, reason="no data")
+
+
+def run(sup, slips, **kw):
+    """Step at t = 0, 0.5, 1.0, ... with the given slip estimates; return the StepInfos."""
+    out = []
+    for k, sl in enumerate(slips):
+        cmd, info = sup.step(kw.get("state", state()), sl, PATH, k * DT)
+        out.append((cmd, info))
+    return out
+
+
+def first_stop(results):
+    return next((k for k, (_, info) in enumerate(results) if info.status == "slip_check"), None)
+
+
+def paper_sup(**limits):
+    return SafetySupervisor(SlipCompensationController(ROVER, PaperGains.table1()),
+                            SupervisorLimits(**limits))
+
+
+def test_is_a_controller_with_the_mer_defaults():
+    sup = paper_sup()
+    assert isinstance(sup, Controller)
+    lim = sup.limits
+    assert lim.slip_limit == 0.40 and lim.slip_measure == "mean"
+
+
+def test_opportunity_slip_stops_after_the_window_and_stays_stopped():
+    # The MER case: 0.445 against 0.40. Above from t = 0; the window of 2 s is full at t = 2.0,
+    # the fifth step (index 4). Afterwards the slip drops, but the stop is latched.
+    sup = paper_sup(slip_window_s=2.0)
+    res = run(sup, [slip(0.445)] * 5 + [slip(0.1)] * 3)
+    assert [info.status for _, info in res[:4]] == ["ok"] * 4
+    assert first_stop(res) == 4
+    for cmd, info in res[4:]:
+        assert info.status == "slip_check" and info.fallback
+        assert_allclose(cmd.omega_radps, 0.0)
+        assert info.supervisor.latched and info.supervisor.trigger == "slip_high"
+        assert info.supervisor.action == "stop" and info.supervisor.inner_status == ""
+        assert "0.4" in info.message and "2.00 s" in info.message
+    assert sup.latched and sup.trigger == "slip_high"
+
+
+def test_resume_is_the_only_way_out():
+    sup = paper_sup(slip_window_s=0.0)
+    _, info = sup.step(state(), slip(0.5), PATH, 0.0)
+    assert info.status == "slip_check"
+    _, info = sup.step(state(), slip(0.1), PATH, 0.5)
+    assert info.status == "slip_check"
+    sup.resume()
+    assert not sup.latched
+    cmd, info = sup.step(state(), slip(0.1), PATH, 1.0)
+    assert info.status == "ok" and info.supervisor.action == "pass"
+    assert np.all(cmd.omega_radps > 0)
+
+
+def test_slip_at_the_limit_is_not_above_it():
+    res = run(paper_sup(slip_window_s=0.0), [slip(0.40)] * 6)
+    assert first_stop(res) is None
+    assert_allclose(res[-1][1].supervisor.slip, 0.40)
+
+
+def test_a_dip_below_the_limit_restarts_the_window():
+    # Above at 0, 0.5, 1.0; below at 1.5; above again from 2.0: the window is full at 4.0.
+    slips = [slip(0.5)] * 3 + [slip(0.3)] + [slip(0.5)] * 6
+    res = run(paper_sup(slip_window_s=2.0), slips)
+    assert first_stop(res) == 8
+
+
+def test_unusable_estimates_do_not_end_the_time_above_the_limit():
+    # High, unusable, high, unusable, high: the window keeps counting through the gaps.
+    res = run(paper_sup(slip_window_s=2.0, invalid_slip_window_s=None),
+              [slip(0.5), INVALID, slip(0.5), INVALID, slip(0.5)])
+    assert first_stop(res) == 4
+    assert res[4][1].supervisor.trigger == "slip_high"
+
+
+def test_mean_or_largest_wheel():
+    one_wheel = SlipState([0.9, 0.1, 0.1, 0.1], np.zeros(4), 0.0)  # mean 0.3, max 0.9
+    assert first_stop(run(paper_sup(slip_window_s=0.0), [one_wheel] * 3)) is None
+    res = run(paper_sup(slip_window_s=0.0, slip_measure="max"), [one_wheel])
+    assert first_stop(res) == 0
+    assert_allclose(res[0][1].supervisor.slip, 0.9)
+
+
+def test_unusable_slip_for_too_long_stops():
+    # The paper's law runs on zero slip (degraded) meanwhile; at t = 2.0 the window is full.
+    res = run(paper_sup(invalid_slip_window_s=2.0), [INVALID] * 6)
+    assert [info.status for _, info in res[:4]] == ["degraded"] * 4
+    assert first_stop(res) == 4
+    assert res[4][1].supervisor.trigger == "slip_invalid"
+    assert_allclose(res[3][1].supervisor.slip_invalid_s, 1.5)
+
+
+def test_a_usable_estimate_ends_the_time_unusable():
+    res = run(paper_sup(invalid_slip_window_s=2.0), [INVALID] * 4 + [slip(0.1)] + [INVALID] * 4)
+    assert first_stop(res) is None
+    assert_allclose(res[-1][1].supervisor.slip_invalid_s, 1.5)
+
+
+@pytest.mark.parametrize("bad", [
+    SlipState(np.full(4, math.nan), np.zeros(4), 0.0),
+    SlipState(np.zeros(4), np.full(4, 3.0), 0.0),   # outside the slip-angle domain
+    SlipState(np.full(4, 1.5), np.zeros(4), 0.0),   # outside the slip-ratio domain
+    None,
+])
+def test_every_kind_of_unusable_slip_counts(bad):
+    res = run(paper_sup(invalid_slip_window_s=1.0), [bad] * 3)
+    assert first_stop(res) == 2
+
+
+def test_distance_error_beyond_the_bound_stops_at_once():
+    sup = paper_sup(max_distance_error_m=0.2)
+    _, info = sup.step(state(y=0.19), slip(0.1), PATH, 0.0)
+    assert info.status == "ok"
+    assert_allclose(info.supervisor.distance_error_m, 0.19)
+    cmd, info = sup.step(state(y=-0.21), slip(0.1), PATH, 0.5)
+    assert info.status == "slip_check" and info.supervisor.trigger == "distance_error"
+    assert_allclose(cmd.omega_radps, 0.0)
+
+
+def test_tipping_margin_from_the_geometry():
+    # Side tipping angle atan(d/h) = atan(0.15/0.12) = 51.34°; nose atan(l/h) = 61.39°.
+    roll_tip, pitch_tip = math.atan2(0.15, 0.12), math.atan2(0.22, 0.12)
+    sup = paper_sup(tip_margin_rad=math.radians(10.0))
+    _, info = sup.step(state(roll=roll_tip - math.radians(11.0), pitch=0.0), slip(0.1), PATH, 0.0)
+    assert info.status == "ok"
+    assert_allclose(info.supervisor.tip_margin_rad, math.radians(11.0), rtol=1e-12)
+    _, info = sup.step(state(roll=-(roll_tip - math.radians(9.0)), pitch=0.0), slip(0.1),
+                       PATH, 0.5)
+    assert info.status == "slip_check" and info.supervisor.trigger == "tipping"
+    sup = paper_sup(tip_margin_rad=math.radians(10.0))
+    _, info = sup.step(state(roll=0.0, pitch=pitch_tip - math.radians(9.0)), slip(0.1), PATH, 0.0)
+    assert info.supervisor.trigger == "tipping"
+
+
+def test_without_attitude_the_tipping_check_cannot_act():
+    sup = paper_sup()
+    _, info = sup.step(state(roll=None, pitch=None), slip(0.1), PATH, 0.0)
+    assert info.status == "ok" and math.isnan(info.supervisor.tip_margin_rad)
+    _, info = sup.step(state(roll=math.nan, pitch=0.0), slip(0.1), PATH, 0.5)
+    assert info.status == "ok" and math.isnan(info.supervisor.tip_margin_rad)
+
+
+def test_switched_off_checks_never_trip():
+    sup = paper_sup(slip_limit=None, invalid_slip_window_s=None, max_distance_error_m=None,
+                    tip_margin_rad=None)
+    for k, sl in enumerate([slip(0.9), INVALID] * 5):
+        _, info = sup.step(state(y=3.0, roll=1.2, pitch=0.0), sl, PATH, k * DT)
+        assert info.status != "slip_check"
+
+
+def test_stop_holds_the_last_steering():
+    sup = paper_sup(max_distance_error_m=0.2)
+    first, _ = sup.step(state(y=0.1), slip(0.1), PATH, 0.0)
+    assert np.any(first.steer_rad != 0.0)
+    cmd, info = sup.step(state(y=0.5), slip(0.1), PATH, 0.5)
+    assert info.status == "slip_check"
+    assert_allclose(cmd.steer_rad, first.steer_rad)
+    assert_allclose(cmd.omega_radps, 0.0)
+
+
+def test_time_going_back_adds_nothing():
+    sup = paper_sup(slip_window_s=1.0)
+    for t in (5.0, 5.5, 4.0, 4.2, 4.4):
+        _, info = sup.step(state(), slip(0.5), PATH, t)
+    assert_allclose(info.supervisor.slip_high_s, 0.5)
+    assert info.status == "ok"
+
+
+def test_bad_state_is_invalid_input_and_not_latched():
+    sup = paper_sup()
+    for bad_state, t in ((None, 0.0), (state(x=math.nan), 0.0), (state(), math.inf)):
+        cmd, info = sup.step(bad_state, slip(0.1), PATH, t)
+        assert info.status == "invalid_input" and info.fallback
+        assert_allclose(cmd.omega_radps, 0.0)
+    assert not sup.latched
+    _, info = sup.step(state(), slip(0.1), PATH, 1.0)
+    assert info.status == "ok"
+
+
+class _Broken:
+    """A controller that fails in a chosen way."""
+
+    def __init__(self, how):
+        self.rover = ROVER
+        self.how = how
+        self.resets = 0
+
+    def reset(self):
+        self.resets += 1
+
+    def step(self, state, slip, path, t_s):
+        if self.how == "raise":
+            raise RuntimeError("boom")
+        if self.how == "nan":
+            return WheelCommand(np.zeros(4), np.full(4, math.nan)), StepInfo("ok", False, 0.0)
+        if self.how == "garbage":
+            return None
+        # Beyond the test bed's limits (±90°, 3 rad/s).
+        return WheelCommand(np.full(4, 2.0), np.full(4, 5.0)), StepInfo("ok", False, 0.0)
+
+
+@pytest.mark.parametrize("how", ["raise", "nan", "garbage"])
+def test_a_failing_controller_is_stopped_and_latched(how):
+    sup = SafetySupervisor(_Broken(how))
+    cmd, info = sup.step(state(), slip(0.1), PATH, 0.0)
+    assert info.status == "controller_fault" and info.fallback
+    assert info.supervisor.trigger == "controller_fault" and sup.latched
+    assert_allclose(cmd.omega_radps, 0.0)
+    assert cmd.is_finite()
+
+
+def test_commands_beyond_the_limits_are_clamped():
+    sup = SafetySupervisor(_Broken("over"))
+    cmd, info = sup.step(state(), slip(0.1), PATH, 0.0)
+    assert info.status == "ok" and info.supervisor.clamped
+    assert_allclose(cmd.steer_rad, ROVER.steer_limit_rad)
+    assert_allclose(cmd.omega_radps, ROVER.omega_limit_radps)
+    assert "clamped" in info.message
+
+
+def test_resume_and_reset_reset_the_wrapped_controller():
+    inner = _Broken("over")
+    sup = SafetySupervisor(inner)
+    n = inner.resets
+    sup.resume()
+    sup.reset()
+    assert inner.resets == n + 2
+
+
+def test_the_inner_status_passes_through():
+    sup = SafetySupervisor(NoControl(ROVER))
+    _, info = sup.step(state(x=5.5), slip(0.1), PATH, 0.0)
+    assert info.status == "path_end" and info.supervisor.inner_status == "path_end"
+
+
+def test_caller_errors_at_construction():
+    with pytest.raises(ConfigError, match="must be a Controller"):
+        SafetySupervisor(object())
+    with pytest.raises(ConfigError, match="SupervisorLimits"):
+        SafetySupervisor(NoControl(ROVER), limits={"slip_limit": 0.4})
+    with pytest.raises(ConfigError, match="pass rover="):
+        SafetySupervisor(type("C", (), {"step": lambda *a: None, "reset": lambda s: None})())
+    with pytest.raises(ConfigError, match=r"SupervisorLimits.slip_limit = 1.5 is out of range"):
+        SupervisorLimits(slip_limit=1.5)
+    with pytest.raises(ConfigError, match="SupervisorLimits.slip_window_s"):
+        SupervisorLimits(slip_window_s=-1.0)
+    with pytest.raises(ConfigError, match="slip_measure"):
+        SupervisorLimits(slip_measure="median")
+    with pytest.raises(ConfigError, match="tip_margin_rad"):
+        SupervisorLimits(tip_margin_rad=math.pi)
