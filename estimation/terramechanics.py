@@ -146,16 +146,21 @@ def invert_load_torque(
         s0 = t0 = None
         if init is not None:
             s0, t0 = init[0][idx], init[1][idx]
-        sol = _solve_with_restart(load[idx], torque[idx], wheel, soil, s0, t0, slip_bounds)
+        # Absurd but finite measurements (1e300 N) overflow inside the solver; they end as
+        # "no solution in bounds" and must not print NumPy warnings inside the loop.
+        with np.errstate(all="ignore"):
+            sol = _solve_with_restart(load[idx], torque[idx], wheel, soil, s0, t0, slip_bounds)
         jac = sol.jacobian
-        det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
-        good = sol.converged & np.isfinite(det) & (det != 0.0)
-        safe = np.where(good, det, 1.0)
-        # J⁻¹ for 2×2, then J⁻¹ R J⁻ᵀ.
-        inv = np.stack([np.stack([jac[:, 1, 1], -jac[:, 0, 1]], -1),
-                        np.stack([-jac[:, 1, 0], jac[:, 0, 0]], -1)], -2) / safe[:, None, None]
-        r = np.diag([sig_w**2, sig_t**2])
-        c = inv @ r @ np.swapaxes(inv, -1, -2)
+        with np.errstate(all="ignore"):
+            det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
+            good = sol.converged & np.isfinite(det) & (det != 0.0)
+            safe = np.where(good, det, 1.0)
+            # J⁻¹ for 2×2, then J⁻¹ R J⁻ᵀ.
+            inv = np.stack([np.stack([jac[:, 1, 1], -jac[:, 0, 1]], -1),
+                            np.stack([-jac[:, 1, 0], jac[:, 0, 0]], -1)], -2) / safe[:, None, None]
+            r = np.diag([sig_w**2, sig_t**2])
+            c = inv @ r @ np.swapaxes(inv, -1, -2)
+            good &= np.all(np.isfinite(c), axis=(-2, -1))
         ok_idx = idx[good]
         slip[ok_idx] = sol.slip[good]
         th[ok_idx] = sol.theta1_rad[good]

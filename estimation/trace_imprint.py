@@ -217,7 +217,8 @@ class ImprintEstimator:
     min_snr
         Smallest spectral peak-to-median power ratio accepted as a periodic trace.
     min_slip
-        Smallest slip searched for (skidding wheels space their units wider) [-].
+        Smallest slip searched for and reported (skidding wheels space their units wider) [-];
+        an estimate below it is refused like one above ``max_slip``.
     """
 
     def __init__(self, wheel: WheelParams, camera: ImprintCamera, *, max_slip: float = 0.65,
@@ -473,7 +474,9 @@ class ImprintEstimator:
         l1 = wheel.width_m * math.cos(theta1)
         beta = side_slip_from_trace(b1, l1)
         slip = slip_ratio_from_trace(dx_p, wheel.n_lugs, wheel.shearing_radius_m, theta1)
-        if not slip <= self.max_slip:
+        # Outside the searched range the spacing is not a trace unit's: above max_slip the
+        # units have merged, below min_slip a damaged image has put the peak on a multiple.
+        if not self.min_slip <= slip <= self.max_slip:
             return TraceEstimate.failed("trace merged or broken")
 
         seg_dev = abs(period_seg - period_px) if math.isfinite(period_seg) else 0.0

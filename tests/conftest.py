@@ -3,8 +3,12 @@ import os
 from hypothesis import HealthCheck, settings
 
 # Machines running the suite are small and noisy: no per-example deadline. CI is derandomised
-# so that a red run can be reproduced.
+# so that a red run can be reproduced, with the default budget of examples per test (tests of
+# slow targets take a fraction of it). To search far longer by hand (minutes):
+#   HYPOTHESIS_PROFILE=thorough python -m pytest tests/test_properties.py
 settings.register_profile("default", deadline=None, max_examples=60,
                           suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("ci", parent=settings.get_profile("default"), derandomize=True)
-settings.load_profile("ci" if os.environ.get("CI") else "default")
+settings.register_profile("thorough", parent=settings.get_profile("default"), max_examples=2000)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if os.environ.get("CI")
+                                                               else "default"))

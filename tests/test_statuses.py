@@ -1,0 +1,135 @@
+"""Every controller answers the same input with the same status (docs/design.md §14)."""
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from slipctl.controllers import (
+    NoControl,
+    SafetySupervisor,
+    SlipCompensationController,
+    SupervisorLimits,
+)
+from slipctl.errors import ConfigError, ShapeError
+from slipctl.params import PaperGains, RoverParams
+from slipctl.path import StraightPath
+from slipctl.types import STATUSES, STOP_STATUSES, SlipState, VehicleState, WheelCommand
+
+ROVER = RoverParams.ishigami_testbed()
+PATH = StraightPath((0.0, 0.0), 0.0, 1.07)
+ON_PATH = VehicleState(0.5, 0.0, 0.0, 0.045, 0.0, 0.0)
+SLIP = SlipState(np.full(4, 0.15), np.full(4, -0.05), -0.1)
+
+
+def make(kind):
+    if kind == "none":
+        return NoControl(ROVER)
+    if kind == "paper":
+        return SlipCompensationController(ROVER, PaperGains.table1())
+    if kind == "supervised none":
+        return SafetySupervisor(NoControl(ROVER), SupervisorLimits())
+    return SafetySupervisor(SlipCompensationController(ROVER), SupervisorLimits())
+
+
+KINDS = ["none", "paper", "supervised none", "supervised paper"]
+
+
+def assert_stop(cmd):
+    assert_allclose(cmd.omega_radps, 0.0)
+    assert cmd.is_finite()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize(("state", "slip", "path", "t"), [
+    (None, SLIP, PATH, 0.0),
+    ("x=0.5", SLIP, PATH, 0.0),
+    (VehicleState(math.nan, 0.0, 0.0), SLIP, PATH, 0.0),
+    (VehicleState(0.5, 0.0, 0.0, vx_mps=math.inf), SLIP, PATH, 0.0),
+    (VehicleState(0.5, 0.0, 0.0, vx_mps=1e6), SLIP, PATH, 0.0),   # beyond any rover's speed
+    (ON_PATH, SLIP, None, 0.0),
+    (ON_PATH, SLIP, PATH, math.nan),
+    (ON_PATH, SLIP, PATH, None),
+])
+def test_unusable_state_time_or_path_is_a_stop_with_invalid_input(kind, state, slip, path, t):
+    cmd, info = make(kind).step(state, slip, path, t)
+    assert info.status == "invalid_input" and info.fallback
+    assert info.message
+    assert_stop(cmd)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_end_of_path_is_a_stop_with_path_end(kind):
+    c = make(kind)
+    _, info = c.step(VehicleState(1.069, 0.0, 0.0, 0.045, 0.0, 0.0), SLIP, PATH, 0.0)
+    assert info.status == "ok"
+    cmd, info = c.step(VehicleState(1.07, 0.0, 0.0, 0.045, 0.0, 0.0), SLIP, PATH, 0.5)
+    assert info.status == "path_end" and not info.fallback
+    assert_stop(cmd)
+
+
+@pytest.mark.parametrize("kind", ["paper", "supervised paper"])
+@pytest.mark.parametrize("bad", [
+    SlipState(np.zeros(4), np.full(4, 3.0), 0.0),                       # the issue's 3 rad
+    SlipState(np.zeros(4), np.zeros(4), -2.0),                          # β0 outside ±π/2
+    SlipState(np.full(4, -1.5), np.zeros(4), 0.0),                      # s outside [-1, 1]
+    SlipState(np.full(4, math.nan), np.zeros(4), 0.0),
+    SlipState(np.zeros(4), np.zeros(4), 0.0, valid=False, reason="camera blind"),
+    None,
+])
+def test_unusable_slip_runs_the_law_on_zero_slip_as_degraded(kind, bad):
+    cmd, info = make(kind).step(ON_PATH, bad, PATH, 0.0)
+    assert info.status == "degraded" and not info.fallback
+    assert "zero slip assumed" in info.message
+    # Zero slip, on the path: straight wheels at v_d / r_s / (1 − s_ref), never reversed.
+    ref, _ = SlipCompensationController(ROVER).step(ON_PATH, SlipState.zero(), PATH, 0.0)
+    assert_allclose(cmd.steer_rad, ref.steer_rad, atol=1e-15)
+    assert_allclose(cmd.omega_radps, ref.omega_radps, rtol=1e-12)
+    assert np.all(cmd.omega_radps > 0)
+
+
+@pytest.mark.parametrize("kind", ["none", "supervised none"])
+def test_no_control_does_not_use_the_slip(kind):
+    _, info = make(kind).step(ON_PATH, SlipState(np.zeros(4), np.full(4, 3.0), 0.0), PATH, 0.0)
+    assert info.status == "ok"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_statuses_are_known_and_stops_stop(kind):
+    c = make(kind)
+    states = [ON_PATH, VehicleState(2.0, 0.0, 0.0), None, VehicleState(0.2, 0.5, 1.0, 0.04)]
+    slips = [SLIP, None, SlipState(np.full(4, 0.6), np.zeros(4), 0.0)]
+    t = 0.0
+    for s in states:
+        for sl in slips:
+            cmd, info = c.step(s, sl, PATH, t)
+            t += 0.5
+            assert info.status in STATUSES
+            assert isinstance(info.fallback, bool) and info.solve_time_s >= 0.0
+            if info.status in STOP_STATUSES:
+                assert_stop(cmd)
+
+
+def test_interface_types_reject_what_is_not_a_number():
+    with pytest.raises(ShapeError, match="SlipState.valid must be True or False"):
+        SlipState(np.zeros(4), np.zeros(4), 0.0, valid="no")
+    with pytest.raises(ShapeError, match="SlipState.reason"):
+        SlipState(np.zeros(4), np.zeros(4), 0.0, reason=None)
+    with pytest.raises(ShapeError, match="WheelCommand.steer_rad must be 4 numbers"):
+        WheelCommand(None, np.zeros(4))
+    with pytest.raises(ShapeError, match="VehicleState.x_m must be a number"):
+        VehicleState(True, 0.0, 0.0)
+    with pytest.raises(ShapeError, match="shape"):
+        WheelCommand(np.zeros(3), np.zeros(4))
+
+
+def test_controllers_reject_caller_errors_at_construction():
+    with pytest.raises(ConfigError, match="NoControl.rover = None must be a RoverParams"):
+        NoControl(None)
+    with pytest.raises(ConfigError, match="SlipCompensationController.rover"):
+        SlipCompensationController("testbed")
+    with pytest.raises(ConfigError, match="SlipCompensationController.gains"):
+        SlipCompensationController(ROVER, {"k1": 1.0})
+    with pytest.raises(ConfigError, match=r"NoControl.omega_radps = 4 is out of range"):
+        NoControl(ROVER, 4.0)
