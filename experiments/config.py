@@ -37,6 +37,7 @@ from sim.sensors import (
     WheelEncoderConfig,
 )
 from sim.slip_model import ScriptedSlipConfig
+from slipctl.controllers.nmpc import NMPCOptions, NMPCWeights
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 
@@ -81,6 +82,7 @@ SOIL = ParamTable(SoilParams, presets={
     "ding_simulant_testbed": SoilParams.ding_simulant_testbed,
 })
 GAINS = ParamTable(PaperGains, presets={"table1": PaperGains.table1})
+NMPC = ParamTable(NMPCOptions, nested={"weights": ParamTable(NMPCWeights), "fallback_gains": GAINS})
 SENSORS = ParamTable(SensorSuiteConfig, nested={
     "imu": ParamTable(ImuConfig), "wheel_encoders": ParamTable(WheelEncoderConfig),
     "steering_encoders": ParamTable(SteeringEncoderConfig),
@@ -126,10 +128,11 @@ SCHEMA: dict[str, Any] = {
         "corner_radius_m": Leaf(FLOAT, lo=0.0, lo_open=True),
     },
     "controller": {
-        "kind": Leaf((str,), choices=("none", "paper")),
+        "kind": Leaf((str,), choices=("none", "paper", "nmpc")),
         "omega_radps": Leaf(FLOAT, doc="wheel rate of the 'none' controller"),
         "slip_regulation": Leaf((str,), choices=("paper", "speed")),
         "gains": GAINS,
+        "nmpc": NMPC,
     },
     "estimator": {"kind": Leaf((str,), choices=("truth",))},
     "sensors": {"enabled": Leaf((bool,), doc="sample the sensors and store the measurements"),
@@ -166,7 +169,7 @@ DEFAULTS: dict[str, Any] = {
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
-                   "gains": {"preset": "table1"}},
+                   "gains": {"preset": "table1"}, "nmpc": {}},
     "estimator": {"kind": "truth"},
     "sensors": {"enabled": False, "config": {},
                 "imprint": {"enabled": False, "rate_hz": 2.0, "wheel": 2, "camera_tilt_deg": 0.0,

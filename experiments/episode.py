@@ -114,6 +114,9 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         "energy_J": _energy(ts, dt),
         "fallback_steps": float(fallbacks),
         "median_step_time_ms": 1e3 * float(np.median(solve_times)) if solve_times else math.nan,
+        "solve_time_median_ms": _ms(solve_times, 50.0),
+        "solve_time_p99_ms": _ms(solve_times, 99.0),
+        "fallback_frac": fallbacks / len(solve_times) if solve_times else math.nan,
         "realtime_factor": float(ts["t_s"][-1] / wall) if wall > 0 else math.nan,
     })
     tables: dict[str, dict[str, np.ndarray]] = {}
@@ -124,6 +127,11 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         tables["imprint"] = imprint.table()
         metrics.update(imprint.metrics())
     return EpisodeResult(ts, metrics, config, tables)
+
+
+def _ms(times_s: list[float], q: float) -> float:
+    """The q-th percentile of controller step times, in ms (NaN without steps)."""
+    return 1e3 * float(np.percentile(times_s, q)) if times_s else math.nan
 
 
 def _energy(ts: dict[str, np.ndarray], dt_s: float) -> float:

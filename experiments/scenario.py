@@ -8,7 +8,16 @@ from typing import Any
 
 import numpy as np
 
-from experiments.config import GAINS, ROVER, SENSORS, SOIL, ParamTable, build_items, build_params
+from experiments.config import (
+    GAINS,
+    NMPC,
+    ROVER,
+    SENSORS,
+    SOIL,
+    ParamTable,
+    build_items,
+    build_params,
+)
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import (
     EquilibriumConfig,
@@ -22,7 +31,8 @@ from sim.sensors import SensorSuite
 from sim.simulator import InitialPose, Simulator
 from sim.slip_model import ScriptedSlipConfig, ScriptedSlipModel, SlipModel
 from sim.terrain import HeightMapTerrain, PatchedTerrain, PlaneTerrain, SoilPatch, Terrain
-from slipctl.controllers import Controller, NoControl, SlipCompensationController
+from slipctl.controllers import Controller, NMPCController, NoControl, SlipCompensationController
+from slipctl.controllers.nmpc import NMPCOptions
 from slipctl.errors import ConfigError
 from slipctl.params import RoverParams, SoilParams
 from slipctl.path import ArcPath, Path, PolylinePath, StraightPath
@@ -156,7 +166,18 @@ def build_controller(sc: Scenario) -> Controller:
     if c["kind"] == "paper":
         gains = build_params(GAINS, c["gains"], "controller.gains")
         return SlipCompensationController(sc.rover, gains, slip_regulation=c["slip_regulation"])
+    if c["kind"] == "nmpc":
+        return NMPCController(sc.rover, build_nmpc_options(sc.config))
     raise ConfigError(f"'controller.kind' = {c['kind']!r} is not supported")
+
+
+def build_nmpc_options(cfg: dict[str, Any]) -> NMPCOptions:
+    """The NMPC's options from ``controller.nmpc``: its stage length defaults to the control
+    period and its fallback law to the paper's law with ``controller.gains``."""
+    c = cfg["controller"]
+    gains = build_params(GAINS, c["gains"], "controller.gains")
+    base = NMPCOptions(dt_s=float(cfg["control_period_s"]), fallback_gains=gains)
+    return build_params(NMPC, c.get("nmpc", {}), "controller.nmpc", base=base)
 
 
 def build_slip_model(sc: Scenario, rng: np.random.Generator) -> SlipModel:

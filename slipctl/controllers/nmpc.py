@@ -1,0 +1,748 @@
+"""Nonlinear model-predictive path following over the four-wheel slip model (docs/design.md §10).
+
+The model is the four-wheel kinematics with slip of [I eqs 1, 4–8] as written once in
+:mod:`slipctl.kinematics`:
+
+- states x = (progress p, lateral error l_e, heading error θ_e, steering angles δ_1..δ_4),
+- inputs u = (steering rates δ̇_1..δ̇_4, wheel rates ω_1..ω_4, slip slack σ),
+- each wheel moves at v_long = r_s ω (1 − s) [D eq 7] along its heading and v_lat = v_long tan β
+  across it (:func:`~slipctl.kinematics.wheel_velocities_from_slips`); the body twist
+  (v_x, v_y, ω_z) is the least-squares rigid motion of the four wheel velocities
+  (:func:`~slipctl.kinematics.twist_from_wheel_velocities`) and its residual measures the wheels
+  fighting each other;
+- path-frame error dynamics with the path curvature κ as a stage parameter:
+  ṗ = (v_x cos θ_e − v_y sin θ_e)/(1 − κ l_e), l̇_e = v_x sin θ_e + v_y cos θ_e,
+  θ̇_e = ω_z − κ ṗ.
+
+Slip over the horizon is ``"hold"``: the slip ratios and slip angles of the current
+:class:`~slipctl.types.SlipState` for every stage (they are stage parameters, so a caller may
+also pass a time-varying forecast).
+
+The optimal control problem is built once per process and structure (horizon, step, solver,
+integrator) with ``casadi.nlpsol`` on SX with ``expand=True``, laid out stage by stage
+[x0, u0, x1, u1, …, xN] with gap constraints x_{k+1} − F(x_k, u_k) = 0, as FATROP's structure
+detection needs. The initial state, the previous input, the path preview, the slips, the
+weights and the terminal weight are parameters; limits are variable bounds. A weight change or a
+new episode therefore reuses the built solver.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+
+from slipctl._validate import check_int, check_range
+from slipctl.controllers.paper import SlipCompensationController
+from slipctl.errors import ConfigError
+from slipctl.kinematics import (
+    rover_wheel_offsets,
+    slip_angle,
+    twist_from_wheel_velocities,
+    wheel_velocities,
+    wheel_velocities_from_slips,
+    wrap_angle,
+)
+from slipctl.params import PaperGains, RoverParams
+from slipctl.path import Path
+from slipctl.types import (
+    STATUS_INVALID_INPUT,
+    STATUS_OK,
+    STATUS_SOLVER_FAILED,
+    STATUS_TIME_BUDGET,
+    SlipState,
+    StepInfo,
+    VehicleState,
+    WheelCommand,
+)
+
+_DATACLASS = dict(frozen=True, slots=True, kw_only=True)
+
+NXC = 7  # the model's own states: p, l_e, θ_e, δ1..δ4
+NX = NXC + 8  # ... and the previous input (δ̇, ω), so that input changes are stage-wise costs
+NT = 6   # terminal cost on l_e, θ_e, δ1..δ4
+NU_HOLD = 8   # δ̇1..δ̇4, ω1..ω4
+SOLVERS = ("ipopt", "fatrop", "sqp-rti")
+SLIP_MODES = ("hold",)
+INTEGRATORS = ("rk4", "euler")
+QP_SOLVERS = ("osqp", "qrqp", "qpoases", "daqp", "proxqp", "hpipm")
+
+# Order of the weights in the parameter vector (NMPCWeights fields).
+_WEIGHT_NAMES = ("lateral", "heading", "vehicle_slip", "speed", "steer_rate", "steer_rate_change",
+                 "omega_change", "residual", "slip_slack", "terminal")
+
+
+@dataclass(**_DATACLASS)
+class NMPCWeights:
+    """Cost weights of the NMPC (docs/design.md §10). All ≥ 0; each term is summed over the stages
+    and multiplied by the step length, so the weights do not depend on the horizon's resolution.
+
+    Attributes
+    ----------
+    lateral
+        On l_e² [1/m²].
+    heading
+        On θ_e² [1/rad²].
+    vehicle_slip
+        On β0² [1/rad²] (vehicle slip angle [I eq 1]).
+    speed
+        On (ṗ − v_ref)², the progress speed against its reference [s²/m²].
+    steer_rate
+        On Σ δ̇_i² [s²/rad²].
+    steer_rate_change
+        On Σ (δ̇_i,k − δ̇_i,k−1)² [s²/rad²].
+    omega_change
+        On Σ (ω_i,k − ω_i,k−1)² [s²/rad²].
+    residual
+        On the squared least-squares residual of the body twist (wheels fighting) [s²/m²].
+    slip_slack
+        On σ² + σ, σ ≥ 0 the excess of the predicted slip over ``NMPCOptions.slip_max``.
+    terminal
+        Scale of the terminal cost from the discrete LQR of the linearised error dynamics.
+    """
+
+    lateral: float = 2.0e4
+    heading: float = 400.0
+    vehicle_slip: float = 400.0
+    speed: float = 2.0e4
+    steer_rate: float = 1.0
+    steer_rate_change: float = 1.0
+    omega_change: float = 2.0
+    residual: float = 2.0e4
+    slip_slack: float = 1.0e3
+    terminal: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in _WEIGHT_NAMES:
+            object.__setattr__(self, name, check_range("NMPCWeights", name, getattr(self, name),
+                                                       0.0, 1e9))
+
+    def vector(self) -> np.ndarray:
+        return np.array([getattr(self, n) for n in _WEIGHT_NAMES], dtype=float)
+
+
+@dataclass(**_DATACLASS)
+class NMPCOptions:
+    """Settings of :class:`NMPCController`.
+
+    Attributes
+    ----------
+    horizon
+        Number of stages N.
+    dt_s
+        Stage length [s]; choose the control period (the warm start shifts by one stage).
+    solver
+        ``"ipopt"`` (reference), ``"fatrop"`` (structure-exploiting interior point) or
+        ``"sqp-rti"`` (one SQP iteration per step, a real-time iteration).
+    qp_solver
+        QP solver of ``"sqp-rti"`` (a QP solver shipped with CasADi).
+    integrator
+        ``"euler"`` (one explicit Euler step per stage) or ``"rk4"`` (one classical
+        Runge–Kutta step per stage; more accurate within a stage, about twice the solve time).
+    slip_mode
+        ``"hold"``: the slips of the current estimate over the whole horizon.
+    v_ref_mps
+        Reference progress speed [m/s]; ``None``: the fallback law's v_d.
+    slip_max
+        Soft bound on the predicted slip ratio (the MER limit 0.4).
+    steer_rate_limit_radps, omega_max_radps
+        Limits |δ̇| and 0 ≤ ω ≤ ω_max; ``None``: the rover's.
+    max_iter
+        Iteration limit of ``"ipopt"`` and ``"fatrop"``.
+    tol
+        Convergence tolerance of ``"ipopt"`` and ``"fatrop"``.
+    time_budget_s
+        A step whose solve takes longer returns the fallback command [s].
+    weights
+        The cost weights (parameters of the built problem: changing them does not rebuild).
+    fallback_gains
+        Gains of the paper's law used as the fallback command.
+    """
+
+    horizon: int = 20
+    dt_s: float = 0.5
+    solver: Literal["ipopt", "fatrop", "sqp-rti"] = "fatrop"
+    qp_solver: str = "osqp"
+    integrator: Literal["euler", "rk4"] = "euler"
+    slip_mode: Literal["hold"] = "hold"
+    v_ref_mps: float | None = None
+    slip_max: float = 0.4
+    steer_rate_limit_radps: float | None = None
+    omega_max_radps: float | None = None
+    max_iter: int = 50
+    tol: float = 1e-6
+    time_budget_s: float = 0.25
+    weights: NMPCWeights = field(default_factory=NMPCWeights)
+    fallback_gains: PaperGains = field(default_factory=PaperGains.table1)
+
+    def __post_init__(self) -> None:
+        o = "NMPCOptions"
+        object.__setattr__(self, "horizon", check_int(o, "horizon", self.horizon, 2, 500))
+        object.__setattr__(self, "dt_s", check_range(o, "dt_s", self.dt_s, 0.0, 10.0,
+                                                     lo_open=True))
+        for name, choices in (("solver", SOLVERS), ("qp_solver", QP_SOLVERS),
+                              ("integrator", INTEGRATORS), ("slip_mode", SLIP_MODES)):
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"{o}.{name} = {getattr(self, name)!r} is not one of: "
+                                  f"{', '.join(map(repr, choices))}")
+        if self.v_ref_mps is not None:
+            object.__setattr__(self, "v_ref_mps", check_range(o, "v_ref_mps", self.v_ref_mps,
+                                                              0.0, 10.0, lo_open=True))
+        object.__setattr__(self, "slip_max", check_range(o, "slip_max", self.slip_max, 0.0, 1.0,
+                                                         lo_open=True))
+        for name in ("steer_rate_limit_radps", "omega_max_radps"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, check_range(o, name, getattr(self, name), 0.0,
+                                                           None, lo_open=True))
+        object.__setattr__(self, "max_iter", check_int(o, "max_iter", self.max_iter, 1, 10000))
+        object.__setattr__(self, "tol", check_range(o, "tol", self.tol, 0.0, 1.0, lo_open=True))
+        object.__setattr__(self, "time_budget_s",
+                           check_range(o, "time_budget_s", self.time_budget_s, 0.0, None,
+                                       lo_open=True))
+        if not isinstance(self.weights, NMPCWeights):
+            raise ConfigError(f"{o}.weights = {self.weights!r} must be NMPCWeights")
+        if not isinstance(self.fallback_gains, PaperGains):
+            raise ConfigError(f"{o}.fallback_gains = {self.fallback_gains!r} must be PaperGains")
+
+
+# --- the model, symbolic -----------------------------------------------------------------------
+
+
+def _model_outputs(x: Any, u: Any, kappa: Any, slip: Any, beta: Any, offsets: np.ndarray,
+                   r_s: float) -> tuple[Any, Any, Any, Any, Any]:
+    """(ẋ, body twist (v_x, v_y, ω_z), twist residual (8), β0, ṗ) of the model (module docstring).
+
+    Works on CasADi SX (and on DM); ``slip`` and ``beta`` are 4×1.
+    """
+    l_e, th_e, delta = x[1], x[2], x[3:7]
+    steer_rate, omega = u[0:4], u[4:8]
+    v_bx, v_by = wheel_velocities_from_slips(omega, slip, beta, delta, r_s)
+    vx, vy, wz, _ = twist_from_wheel_velocities(v_bx, v_by, offsets)
+    # The residual vector: wheel velocities minus those of the least-squares rigid motion (its
+    # norm, which the kinematics returns, has no derivative at zero).
+    rx, ry = wheel_velocities(vx, vy, wz, offsets)
+    res = ca.vertcat(v_bx - rx, v_by - ry)
+    p_dot = (vx * ca.cos(th_e) - vy * ca.sin(th_e)) / (1.0 - kappa * l_e)
+    le_dot = vx * ca.sin(th_e) + vy * ca.cos(th_e)
+    th_dot = wz - kappa * p_dot
+    xdot = ca.vertcat(p_dot, le_dot, th_dot, steer_rate)
+    # β0 [I eq 1] with v_x kept off zero: atan2 has no derivative at (0, 0) (a standing rover).
+    beta0 = slip_angle(ca.fmax(vx, 1e-4), vy)
+    return xdot, ca.vertcat(vx, vy, wz), res, beta0, p_dot
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """What a built solver depends on (the cache key)."""
+
+    horizon: int
+    dt_s: float
+    solver: str
+    qp_solver: str
+    integrator: str
+    slip_mode: str
+    offsets: tuple[float, ...]
+    r_s_m: float
+    max_iter: int
+    tol: float
+
+
+class _Problem:
+    """The built NLP of one structure, its bounds layout and helper functions."""
+
+    def __init__(self, st: _Structure) -> None:
+        self.st = st
+        n, dt = st.horizon, st.dt_s
+        # Predicted slip can exceed its soft bound: a slack input σ ≥ 0 per stage; held slip
+        # is a parameter, so the bound would have nothing to act on.
+        self.soft_slip = st.slip_mode != "hold"
+        NU = self.nu = NU_HOLD + (1 if self.soft_slip else 0)
+        offsets = np.array(st.offsets).reshape(4, 2)
+        xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        kap, sl, be = ca.SX.sym("kappa"), ca.SX.sym("s", 4), ca.SX.sym("beta", 4)
+
+        def f(x: Any, u: Any) -> Any:
+            return _model_outputs(x, u, kap, sl, be, offsets, st.r_s_m)[0]
+
+        xc = xs[:NXC]
+        if st.integrator == "euler":
+            xc_next = xc + dt * f(xc, us)
+        else:
+            k1 = f(xc, us)
+            k2 = f(xc + 0.5 * dt * k1, us)
+            k3 = f(xc + 0.5 * dt * k2, us)
+            k4 = f(xc + dt * k3, us)
+            xc_next = xc + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x_next = ca.vertcat(xc_next, us[0:8])
+        self.F = ca.Function("F", [xs, us, kap, sl, be], [x_next], ["x", "u", "kappa", "s", "beta"],
+                             ["x_next"])
+        _, twist, res, beta0, p_dot = _model_outputs(xs, us, kap, sl, be, offsets, st.r_s_m)
+        self.outputs = ca.Function("outputs", [xs, us, kap, sl, be], [twist, res, beta0, p_dot],
+                                   ["x", "u", "kappa", "s", "beta"],
+                                   ["twist", "residual", "beta0", "p_dot"])
+
+        # Parameter vector layout.
+        nw = len(_WEIGHT_NAMES)
+        self.p_layout = {"x0": (0, NX)}
+        off = NX
+        self.p_layout["stage"] = (off, off + 9 * n)   # per stage: κ, s(4), β(4)
+        off += 9 * n
+        self.p_layout["weights"] = (off, off + nw)
+        off += nw
+        self.p_layout["v_ref"] = (off, off + 1)
+        self.p_layout["slip_max"] = (off + 1, off + 2)
+        off += 2
+        nt = NT
+        self.p_layout["terminal_P"] = (off, off + nt * nt)
+        off += nt * nt
+        self.p_layout["terminal_ref"] = (off, off + nt)
+        off += nt
+        self.n_p = off
+        P = ca.SX.sym("p", off)
+
+        def part(name: str) -> Any:
+            a, b = self.p_layout[name]
+            return P[a:b]
+
+        x0p, stage = part("x0"), part("stage")
+        w = part("weights")
+        wv = {name: w[i] for i, name in enumerate(_WEIGHT_NAMES)}
+        v_ref, s_max = part("v_ref"), part("slip_max")
+        p_term = ca.reshape(part("terminal_P"), nt, nt)
+        x_ref_term = part("terminal_ref")
+
+        X = [ca.SX.sym(f"X{k}", NX) for k in range(n + 1)]
+        U = [ca.SX.sym(f"U{k}", NU) for k in range(n)]
+        w_list: list[Any] = []
+        g: list[Any] = []
+        self.equality: list[bool] = []
+        self.g_kinds: list[str] = []
+        cost = 0
+        residuals: list[Any] = []
+        for k in range(n):
+            w_list += [X[k], U[k]]
+            kap_k = stage[9 * k]
+            s_k = stage[9 * k + 1:9 * k + 5]
+            b_k = stage[9 * k + 5:9 * k + 9]
+            g.append(X[k + 1] - self.F(X[k], U[k], kap_k, s_k, b_k))
+            self.equality += [True] * NX
+            self.g_kinds += ["gap"] * NX
+            if k == 0:
+                g.append(X[0] - x0p)
+                self.equality += [True] * NX
+                self.g_kinds += ["init"] * NX
+            sig = 0
+            if self.soft_slip:
+                # Soft slip bound s_i ≤ s_max + σ (σ = U[8] ≥ 0 by its bounds).
+                sig = U[k][8]
+                g.append(s_k - sig - s_max)
+                self.equality += [False] * 4
+                self.g_kinds += ["slip"] * 4
+            _, res, beta0, p_dot = self.outputs(X[k], U[k], kap_k, s_k, b_k)
+            prev = X[k][NXC:]
+            sr, om = U[k][0:4], U[k][4:8]
+            # The stage cost as a sum of squares r_k'r_k (plus the slack's linear term), so that
+            # the real-time iteration can use its Gauss-Newton Hessian.
+            sq = {name: ca.sqrt(dt * wv[name]) for name in _WEIGHT_NAMES}
+            r_k = ca.vertcat(sq["lateral"] * X[k][1], sq["heading"] * X[k][2],
+                             sq["vehicle_slip"] * beta0, sq["speed"] * (p_dot - v_ref),
+                             sq["steer_rate"] * sr, sq["steer_rate_change"] * (sr - prev[0:4]),
+                             sq["omega_change"] * (om - prev[4:8]), sq["residual"] * res,
+                             sq["slip_slack"] * sig)
+            residuals.append(r_k)
+            cost += ca.sumsqr(r_k) + dt * wv["slip_slack"] * sig
+        w_list.append(X[n])
+        e_term = X[n][1:NXC] - x_ref_term
+        terminal = wv["terminal"] * ca.bilin(p_term, e_term, e_term)
+        cost += terminal
+        self.w = ca.vertcat(*w_list)
+        self.n_w = int(self.w.numel())
+        self.g = ca.vertcat(*g)
+        self.n_g = int(self.g.numel())
+        self._gn_hessian = None
+        if st.solver == "sqp-rti":
+            # Gauss-Newton Hessian of the Lagrangian: 2 J_r' J_r for the sum of squares and the
+            # exact Hessian of the quadratic terminal cost, both times the cost multiplier; the
+            # constraints' curvature is left out. Positive semi-definite, block banded.
+            r_all = ca.vertcat(*residuals)
+            jr = ca.jacobian(r_all, self.w)
+            lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.n_g)
+            h = lam_f * (2.0 * ca.mtimes(jr.T, jr) + ca.hessian(terminal, self.w)[0])
+            self._gn_hessian = ca.Function("nlp_hess_l", [self.w, P, lam_f, lam_g], [h],
+                                           ["x", "p", "lam_f", "lam_g"],
+                                           ["hess_gamma_x_x"])
+        nlp = {"x": self.w, "p": P, "f": cost, "g": self.g}
+        self.solver = ca.nlpsol("nmpc", self._plugin_name(st), nlp, self._options(st))
+        # Index helpers: stage k's state starts at k (NX + NU).
+        self.stride = NX + NU
+        self.lam_x0 = np.zeros(self.n_w)
+        self.lam_g0 = np.zeros(self.n_g)
+        self._lin = self._linearisation(offsets, st.r_s_m, dt)
+        self.lock = threading.Lock()
+
+    @staticmethod
+    def _plugin_name(st: _Structure) -> str:
+        return {"ipopt": "ipopt", "fatrop": "fatrop", "sqp-rti": "sqpmethod"}[st.solver]
+
+    def _options(self, st: _Structure) -> dict[str, Any]:
+        base: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False,
+                                "show_eval_warnings": False}
+        if st.solver == "ipopt":
+            base["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": st.max_iter,
+                             "tol": st.tol, "warm_start_init_point": "yes",
+                             "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
+                             "mu_init": 1e-3}
+        elif st.solver == "fatrop":
+            base.update({"structure_detection": "auto", "equality": self.equality,
+                         "debug": False})
+            base["fatrop"] = {"print_level": -1, "max_iter": st.max_iter, "tol": st.tol,
+                              "mu_init": 1e-3, "bound_push": 1e-6}
+        else:
+            qp_opts: dict[str, Any] = {"error_on_fail": False, "print_time": False}
+            if st.qp_solver == "osqp":
+                qp_opts["osqp"] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
+                                   "max_iter": 4000, "polish": True}
+            elif st.qp_solver == "qrqp":
+                qp_opts["print_iter"] = False
+                qp_opts["print_header"] = False
+            elif st.qp_solver == "qpoases":
+                qp_opts["printLevel"] = "none"
+            elif st.qp_solver == "daqp":
+                pass
+            elif st.qp_solver == "hpipm":
+                qp_opts["hpipm"] = {"mode": "speed", "iter_max": 50, "warm_start": 1}
+            base.update({"qpsol": st.qp_solver, "qpsol_options": qp_opts, "max_iter": 1,
+                         "print_header": False, "print_iteration": False, "print_status": False,
+                         "hess_lag": self._gn_hessian, "max_iter_ls": 0})
+        return base
+
+    def _linearisation(self, offsets: np.ndarray, r_s: float, dt: float) -> ca.Function:
+        """Jacobians of the discrete dynamics at straight driving without slip (for the LQR)."""
+        xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", self.nu)
+        zero4 = ca.DM.zeros(4, 1)
+        xn = self.F(xs, us, 0.0, zero4, zero4)
+        return ca.Function("lin", [xs, us], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+
+    def terminal_weight(self, weights: np.ndarray, v_ref: float) -> np.ndarray:
+        """P of the discrete LQR on the linearised error dynamics of (l_e, θ_e, δ_1..δ_4).
+
+        The linearisation is at straight driving at ``v_ref`` with zero slip and straight wheels;
+        the state weight is the stage cost's on (l_e, θ_e) (plus a small weight on the steering
+        angles), the input weight its steering-rate and wheel-rate weights, both times dt as in
+        the stage cost. Solved with python-control's ``dlqr``.
+        """
+        import control  # python-control, only needed when the weights change
+
+        st = self.st
+        wd = dict(zip(_WEIGHT_NAMES, weights, strict=True))
+        omega = v_ref / st.r_s_m
+        x_nom = np.zeros(NX)
+        u_nom = np.concatenate([np.zeros(4), np.full(4, omega), np.zeros(self.nu - 8)])
+        a, b = (np.array(m) for m in self._lin(x_nom, u_nom))
+        a, b = a[1:NXC, 1:NXC], b[1:NXC, :8]
+        dt = st.dt_s
+        q = dt * np.diag([max(wd["lateral"], 1e-6), max(wd["heading"], 1e-6)] + [1e-3] * 4)
+        r = dt * np.diag([max(wd["steer_rate"] + wd["steer_rate_change"], 1e-3)] * 4
+                         + [max(wd["omega_change"], 1e-3)] * 4)
+        try:
+            _, p, _ = control.dlqr(a, b, q, r)
+        except Exception:  # noqa: BLE001 - an unstabilisable linearisation: no terminal cost
+            return np.zeros((NT, NT))
+        return np.asarray(p, dtype=float)
+
+
+_CACHE: dict[_Structure, _Problem] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def _problem(st: _Structure) -> _Problem:
+    """The built problem of a structure, built on first use and kept for the process."""
+    with _CACHE_LOCK:
+        pb = _CACHE.get(st)
+        if pb is None:
+            pb = _CACHE[st] = _Problem(st)
+        return pb
+
+
+def build_count() -> int:
+    """Number of distinct NMPC problems built in this process (each is built once)."""
+    return len(_CACHE)
+
+
+class NMPCController:
+    """Nonlinear MPC over the four-wheel slip model, behind the :class:`Controller` protocol.
+
+    Parameters
+    ----------
+    rover
+        The controller's rover model (its own wheel, limits and geometry).
+    options
+        :class:`NMPCOptions`; the built solver is shared by every controller with the same
+        structure in the process.
+
+    Each :meth:`step` projects the state on the path, fills the parameters (state, previous
+    command, curvature preview at the predicted progress, slips, weights, terminal weight),
+    solves from the shifted previous solution and returns the steering at the end of the first
+    stage and the first stage's wheel rates. On a solver failure, a non-finite result or a solve
+    longer than ``time_budget_s`` it returns the paper's law's command with
+    ``StepInfo.fallback = True`` and the status (``solver_failed``, ``time_budget_exceeded``);
+    a non-finite state or slip gives the law's command with ``invalid_input``. It never raises
+    or prints.
+    """
+
+    def __init__(self, rover: RoverParams, options: NMPCOptions | None = None) -> None:
+        self.rover = rover
+        self.options = options if options is not None else NMPCOptions()
+        o = self.options
+        self._offsets = rover_wheel_offsets(rover)
+        self._r_s = rover.wheel.shearing_radius_m
+        self._structure = _Structure(o.horizon, o.dt_s, o.solver, o.qp_solver, o.integrator,
+                                     o.slip_mode, tuple(self._offsets.ravel().tolist()),
+                                     self._r_s, o.max_iter, o.tol)
+        self._pb = _problem(self._structure)
+        self._fallback = SlipCompensationController(rover, o.fallback_gains)
+        self._terminal_key: tuple[float, ...] | None = None
+        self._terminal_p = np.zeros((NT, NT))
+        self.reset()
+
+    # -- public API ---------------------------------------------------------------------------
+
+    @property
+    def structure(self) -> _Structure:
+        return self._structure
+
+    def with_weights(self, weights: NMPCWeights) -> None:
+        """Use new cost weights from the next step on (no rebuild: they are NLP parameters)."""
+        self.options = dataclasses.replace(self.options, weights=weights)
+
+    def reset(self) -> None:
+        """Forget the warm start, the last command and the fallback law's memory."""
+        self._fallback.reset()
+        self._w_prev: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+        self._last_steer = np.zeros(4)
+        self._u_prev = np.zeros(self._pb.nu)
+        self._last_progress: float | None = None
+        self.last_solution: dict[str, np.ndarray] | None = None
+        self.last_stats: dict[str, Any] = {}
+
+    def step(self, state: VehicleState, slip: SlipState, path: Path,
+             t_s: float) -> tuple[WheelCommand, StepInfo]:
+        t0 = time.perf_counter()
+        try:
+            return self._step(state, slip, path, t_s, t0)
+        except Exception as exc:  # noqa: BLE001 - the loop must never raise
+            cmd, _ = self._safe_fallback(state, slip, path, t_s)
+            return cmd, StepInfo(STATUS_SOLVER_FAILED, True, time.perf_counter() - t0,
+                                 f"NMPC step failed: {type(exc).__name__}: {exc}")
+
+    # -- internals ------------------------------------------------------------------------------
+
+    def _safe_fallback(self, state: VehicleState, slip: SlipState, path: Path,
+                       t_s: float) -> tuple[WheelCommand, StepInfo]:
+        try:
+            cmd, info = self._fallback.step(state, slip, path, t_s)
+        except Exception:  # noqa: BLE001
+            cmd, info = (WheelCommand.stop(self._last_steer),
+                         StepInfo(STATUS_INVALID_INPUT, True, 0.0))
+        if not cmd.is_finite():
+            cmd = WheelCommand.stop(np.nan_to_num(self._last_steer))
+        return cmd, info
+
+    def _fallback_result(self, status: str, message: str, state: VehicleState, slip: SlipState,
+                         path: Path, t_s: float, t0: float,
+                         cmd: WheelCommand | None = None) -> tuple[WheelCommand, StepInfo]:
+        if cmd is None:
+            cmd, _ = self._safe_fallback(state, slip, path, t_s)
+        self._last_steer = np.array(cmd.steer_rad, dtype=float)
+        self._u_prev = np.concatenate([np.zeros(4), cmd.omega_radps, np.zeros(self._pb.nu - 8)])
+        # A fallback breaks the warm start's continuity.
+        self._w_prev = None
+        self._lam_x = self._lam_g = None
+        return cmd, StepInfo(status, True, time.perf_counter() - t0, message)
+
+    def _step(self, state: VehicleState, slip: SlipState, path: Path, t_s: float,
+              t0: float) -> tuple[WheelCommand, StepInfo]:
+        o = self.options
+        pb = self._pb
+        n = o.horizon
+        if not (state.is_finite() and math.isfinite(t_s)) or not slip.is_finite() \
+                or not slip.valid:
+            return self._fallback_result(STATUS_INVALID_INPUT,
+                                         "non-finite or invalid state or slip: fallback law",
+                                         state, slip, path, t_s, t0)
+        # The fallback law runs every step so its derivative memory stays current.
+        fb_cmd, _ = self._safe_fallback(state, slip, path, t_s)
+        pp = path.project(state.x_m, state.y_m)
+        theta_e = float(wrap_angle(state.yaw_rad - pp.theta_d_rad))
+        if state.steer_rad is not None and np.all(np.isfinite(state.steer_rad)):
+            delta0 = np.asarray(state.steer_rad, dtype=float)
+        else:
+            delta0 = self._last_steer
+        lim = self.rover.steer_limit_rad
+        delta0 = np.clip(delta0, -lim, lim)
+        x0 = np.concatenate([[0.0, pp.l_e_m, theta_e], delta0, self._u_prev[:8]])
+        v_ref = o.v_ref_mps if o.v_ref_mps is not None else o.fallback_gains.v_d_mps
+        weights = o.weights.vector()
+
+        w0, prog = self._initial_guess(x0, v_ref, slip)
+        # Path preview at the predicted progress.
+        s_now = float(pp.progress_m)
+        stage = np.empty(9 * n)
+        s_arr = np.clip(np.asarray(slip.slip_ratio, float), -0.9, 0.95)
+        b_arr = np.clip(np.asarray(slip.slip_angle_rad, float), -1.2, 1.2)
+        for k in range(n):
+            ahead = s_now + max(float(prog[k]), 0.0)
+            kappa = path.point_at(ahead).curvature_1pm if ahead < path.length_m else 0.0
+            stage[9 * k] = kappa
+            stage[9 * k + 1:9 * k + 5] = s_arr
+            stage[9 * k + 5:9 * k + 9] = b_arr
+        key = (*weights.tolist(), v_ref)
+        if key != self._terminal_key:
+            self._terminal_p = pb.terminal_weight(weights, v_ref)
+            self._terminal_key = key
+        term_ref = np.concatenate([[0.0, 0.0], -b_arr])  # steering that cancels the held β
+        p = np.concatenate([x0, stage, weights, [v_ref, o.slip_max],
+                            self._terminal_p.ravel(order="F"), term_ref])
+        lbw, ubw = self._bounds(n)
+        lbg = np.zeros(pb.n_g)
+        ubg = np.zeros(pb.n_g)
+        kinds = pb.g_kinds
+        for i, kind in enumerate(kinds):
+            if kind == "slip":
+                lbg[i] = -np.inf
+        args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbw, "ubx": ubw, "lbg": lbg,
+                                "ubg": ubg}
+        self._shift_duals()
+        if self._lam_x is not None and self._lam_g is not None:
+            args["lam_x0"] = self._lam_x
+            args["lam_g0"] = self._lam_g
+        t_solve = time.perf_counter()
+        with pb.lock:
+            sol = pb.solver(**args)
+            stats = pb.solver.stats()
+        solve_s = time.perf_counter() - t_solve
+        self.last_stats = {"return_status": stats.get("return_status", ""),
+                           "success": bool(stats.get("success", False)),
+                           "iter_count": stats.get("iter_count", -1), "solve_s": solve_s}
+        w = np.asarray(sol["x"], dtype=float).ravel()
+        status_txt = str(stats.get("return_status", ""))
+        success = bool(stats.get("success", False))
+        if o.solver == "sqp-rti":
+            # One iteration by design: it "fails" to converge; judge the QP instead.
+            success = np.all(np.isfinite(w)) and "QP" not in status_txt.upper().replace(
+                "MAXIMUM", "")
+            success = success and status_txt not in ("Infeasible_Problem_Detected",)
+        if not np.all(np.isfinite(w)):
+            return self._fallback_result(STATUS_SOLVER_FAILED,
+                                         f"non-finite solution ({status_txt})", state, slip, path,
+                                         t_s, t0, fb_cmd)
+        if not success:
+            return self._fallback_result(STATUS_SOLVER_FAILED, f"solver: {status_txt}", state,
+                                         slip, path, t_s, t0, fb_cmd)
+        if solve_s > o.time_budget_s:
+            return self._fallback_result(STATUS_TIME_BUDGET,
+                                         f"solve took {1e3 * solve_s:.1f} ms > budget "
+                                         f"{1e3 * o.time_budget_s:.1f} ms ({status_txt})",
+                                         state, slip, path, t_s, t0, fb_cmd)
+        self._w_prev = w
+        self._lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
+        self._lam_g = np.asarray(sol["lam_g"], dtype=float).ravel()
+        stride = pb.stride
+        steer_next = w[stride:stride + NX][3:7]
+        u0 = w[NX:stride]
+        steer = np.clip(steer_next, -lim, lim)
+        omega = np.clip(u0[4:8], 0.0, self._omega_max())
+        self._last_steer = steer
+        self._u_prev = u0.copy()
+        self.last_solution = {"w": w, "x": self._states(w), "u": self._inputs(w), "p": p}
+        return WheelCommand(steer, omega), StepInfo(STATUS_OK, False, time.perf_counter() - t0,
+                                                    status_txt)
+
+    def _initial_guess(self, x0: np.ndarray, v_ref: float,
+                       slip: SlipState) -> tuple[np.ndarray, np.ndarray]:
+        """Primal start: the last solution shifted by one stage, or a straight-driving guess.
+
+        Returns the guess and the predicted progress of each stage (relative to now) [m].
+        """
+        o, pb = self.options, self._pb
+        n, stride = o.horizon, pb.stride
+        if self._w_prev is not None:
+            wp = self._w_prev
+            w0 = np.concatenate([wp[stride:], wp[(n - 1) * stride + NX:n * stride],
+                                 wp[n * stride:]])
+            prog = w0[0:n * stride + 1:stride].copy()
+            prog -= prog[0]
+            w0[0:n * stride + 1:stride] = prog
+        else:
+            mean_slip = float(np.clip(np.mean(slip.slip_ratio), 0.0, 0.9))
+            omega0 = min(v_ref / (self._r_s * (1.0 - mean_slip)), self._omega_max())
+            u_guess = np.concatenate([np.zeros(4), np.full(4, omega0), np.zeros(pb.nu - 8)])
+            prog = v_ref * o.dt_s * np.arange(n + 1)
+            w0 = np.empty(pb.n_w)
+            for k in range(n + 1):
+                xk = x0.copy()
+                xk[0] = prog[k]
+                if k > 0:
+                    xk[NXC:] = u_guess[:8]
+                w0[k * stride:k * stride + NX] = xk
+                if k < n:
+                    w0[k * stride + NX:(k + 1) * stride] = u_guess
+        w0[0:NX] = x0
+        return w0, prog
+
+    def _shift_duals(self) -> None:
+        """Shift the multipliers of the last solution by one stage, like the primal guess."""
+        if self._lam_x is None or self._lam_g is None:
+            return
+        n, stride = self.options.horizon, self._pb.stride
+        lx = self._lam_x
+        self._lam_x = np.concatenate([lx[stride:], lx[(n - 1) * stride + NX:n * stride],
+                                      lx[n * stride:]])
+        lg = self._lam_g
+        ns = 4 if self._pb.soft_slip else 0
+        first = 2 * NX + ns
+        other = NX + ns
+        blocks = [lg[:first]] + [lg[first + k * other:first + (k + 1) * other]
+                                 for k in range(n - 1)]
+        b1 = blocks[1] if n > 1 else blocks[0][:NX].tolist() + blocks[0][2 * NX:].tolist()
+        b1 = np.asarray(b1)
+        new0 = np.concatenate([b1[:NX], blocks[0][NX:2 * NX], b1[NX:]])
+        rest = blocks[2:] + [blocks[-1]] if n > 1 else []
+        self._lam_g = np.concatenate([new0, *rest]) if rest else new0
+
+    def _omega_max(self) -> float:
+        o = self.options
+        return o.omega_max_radps if o.omega_max_radps is not None else self.rover.omega_limit_radps
+
+    def _bounds(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        o = self.options
+        lim = self.rover.steer_limit_rad
+        rate = o.steer_rate_limit_radps if o.steer_rate_limit_radps is not None \
+            else self.rover.steer_rate_limit_radps
+        xl = np.array([-np.inf, -np.inf, -np.inf] + [-lim] * 4 + [-np.inf] * 8)
+        xu = np.array([np.inf, np.inf, np.inf] + [lim] * 4 + [np.inf] * 8)
+        extra = self._pb.nu - 8
+        ul = np.array([-rate] * 4 + [0.0] * 4 + [0.0] * extra)
+        uu = np.array([rate] * 4 + [self._omega_max()] * 4 + [np.inf] * extra)
+        lb = np.concatenate([np.tile(np.concatenate([xl, ul]), n), xl])
+        ub = np.concatenate([np.tile(np.concatenate([xu, uu]), n), xu])
+        return lb, ub
+
+    def _states(self, w: np.ndarray) -> np.ndarray:
+        n, s = self.options.horizon, self._pb.stride
+        return np.stack([w[k * s:k * s + NX] for k in range(n + 1)])
+
+    def _inputs(self, w: np.ndarray) -> np.ndarray:
+        n, s = self.options.horizon, self._pb.stride
+        return np.stack([w[k * s + NX:(k + 1) * s] for k in range(n)])
+
+
+__all__ = ["NMPCController", "NMPCOptions", "NMPCWeights", "build_count"]

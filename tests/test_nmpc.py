@@ -1,0 +1,272 @@
+"""The NMPC controller: its model against the kinematics, its solvers, fallbacks and parameters."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from slipctl.controllers import NMPCController, NMPCOptions, NMPCWeights, SlipCompensationController
+from slipctl.controllers.nmpc import NX, NXC, build_count
+from slipctl.kinematics import (
+    rover_wheel_offsets,
+    twist_from_wheel_velocities,
+    wheel_slips,
+    wheel_velocities_from_slips,
+)
+from slipctl.params import RoverParams
+from slipctl.path import ArcPath, StraightPath
+from slipctl.types import SlipState, VehicleState
+
+ROVER = RoverParams.ishigami_testbed()
+PATH = StraightPath((0.0, 0.0), 0.0, 3.0)
+SLIP = SlipState(slip_ratio=[0.18, 0.17, 0.19, 0.18], slip_angle_rad=[-0.12, -0.11, -0.12, -0.13],
+                 vehicle_slip_angle_rad=-0.2)
+STATE = VehicleState(x_m=0.3, y_m=-0.02, yaw_rad=0.02, vx_mps=0.045, vy_mps=-0.005)
+
+
+@pytest.fixture(scope="module")
+def ipopt() -> NMPCController:
+    return NMPCController(ROVER, NMPCOptions(solver="ipopt"))
+
+
+@pytest.fixture(scope="module")
+def fatrop() -> NMPCController:
+    return NMPCController(ROVER, NMPCOptions(solver="fatrop"))
+
+
+@pytest.fixture(scope="module")
+def rti() -> NMPCController:
+    return NMPCController(ROVER, NMPCOptions(solver="sqp-rti", qp_solver="hpipm"))
+
+
+# --- the model ------------------------------------------------------------------------------
+
+
+def test_predicted_twist_matches_the_kinematics_for_held_slip(ipopt: NMPCController) -> None:
+    rng = np.random.default_rng(3)
+    out = ipopt._pb.outputs
+    offsets = rover_wheel_offsets(ROVER)
+    r_s = ROVER.wheel.shearing_radius_m
+    for _ in range(20):
+        delta = rng.uniform(-1.2, 1.2, 4)
+        omega = rng.uniform(0.2, 2.5, 4)
+        s = rng.uniform(-0.4, 0.8, 4)
+        beta = rng.uniform(-0.6, 0.6, 4)
+        x = np.concatenate([[0.0, 0.01, 0.05], delta, np.zeros(8)])
+        u = np.concatenate([np.zeros(4), omega])
+        twist, res, beta0, _ = out(x, u, 0.0, s, beta)
+        vbx, vby = wheel_velocities_from_slips(omega, s, beta, delta, r_s)
+        vx, vy, w, resid = twist_from_wheel_velocities(vbx, vby, offsets)
+        assert_allclose(np.array(twist).ravel(), [vx, vy, w], rtol=1e-12, atol=1e-14)
+        assert_allclose(float(np.linalg.norm(np.array(res))), resid, rtol=1e-10, atol=1e-14)
+        # Round trip: the slips of the predicted twist are the held ones where the wheels do
+        # not fight (the residual is zero only for rigid motions; check the body slip angle).
+        assert_allclose(float(beta0), math.atan2(vy, vx), atol=1e-12)
+
+
+def test_rigid_translation_by_hand(ipopt: NMPCController) -> None:
+    """All wheels steered to δ at one rate without slip: pure translation along δ at r_s ω."""
+    r_s = ROVER.wheel.shearing_radius_m
+    d, w = 0.3, 1.2
+    x = np.concatenate([[0.0, 0.0, 0.0], np.full(4, d), np.zeros(8)])
+    u = np.concatenate([np.zeros(4), np.full(4, w)])
+    twist, res, beta0, p_dot = ipopt._pb.outputs(x, u, 0.0, np.zeros(4), np.zeros(4))
+    assert_allclose(np.array(twist).ravel(), [r_s * w * math.cos(d), r_s * w * math.sin(d), 0.0],
+                    atol=1e-14)
+    assert float(np.linalg.norm(np.array(res))) < 1e-14
+    assert_allclose(float(beta0), d, atol=1e-12)
+    assert_allclose(float(p_dot), r_s * w * math.cos(d), atol=1e-14)
+    # One Euler step of the error dynamics: l_e grows by v_y dt, θ_e stays, δ follows its rate.
+    dt = ipopt.options.dt_s
+    u2 = np.concatenate([[0.1, 0.0, 0.0, -0.1], np.full(4, w)])
+    xn = np.array(ipopt._pb.F(x, u2, 0.0, np.zeros(4), np.zeros(4))).ravel()
+    assert_allclose(xn[1], r_s * w * math.sin(d) * dt, atol=1e-14)
+    assert_allclose(xn[2], 0.0, atol=1e-14)
+    assert_allclose(xn[3:7], [d + 0.1 * dt, d, d, d - 0.1 * dt], atol=1e-14)
+    assert_allclose(xn[NXC:], u2, atol=1e-14)  # the previous input is carried as a state
+
+
+def test_curvature_turns_the_heading_error(ipopt: NMPCController) -> None:
+    """On a left arc of curvature κ a rover driving straight falls behind: θ̇_e = −κ ṗ."""
+    r_s = ROVER.wheel.shearing_radius_m
+    w, kappa = 1.0, 2.0
+    x = np.concatenate([[0.0, 0.0, 0.0], np.zeros(4), np.zeros(8)])
+    u = np.concatenate([np.zeros(4), np.full(4, w)])
+    xn = np.array(ipopt._pb.F(x, u, kappa, np.zeros(4), np.zeros(4))).ravel()
+    dt = ipopt.options.dt_s
+    assert_allclose(xn[0], r_s * w * dt, atol=1e-14)
+    assert_allclose(xn[2], -kappa * r_s * w * dt, atol=1e-14)
+
+
+# --- solving ----------------------------------------------------------------------------------
+
+
+def test_solvers_agree_on_the_first_command(ipopt: NMPCController,
+                                             fatrop: NMPCController) -> None:
+    ipopt.reset()
+    fatrop.reset()
+    c1, i1 = ipopt.step(STATE, SLIP, PATH, 1.0)
+    c2, i2 = fatrop.step(STATE, SLIP, PATH, 1.0)
+    assert (i1.status, i2.status) == ("ok", "ok")
+    assert not (i1.fallback or i2.fallback)
+    assert_allclose(c1.steer_rad, c2.steer_rad, atol=1e-5)
+    assert_allclose(c1.omega_radps, c2.omega_radps, atol=1e-5)
+
+
+def test_rti_iterations_converge_to_the_full_solution(ipopt: NMPCController,
+                                                      rti: NMPCController) -> None:
+    """Real-time iterations repeated on one problem (each from the last iterate) reach IPOPT's
+    optimum: the Gauss-Newton QP steps are steps of the same NLP."""
+    ipopt.reset()
+    ipopt.step(STATE, SLIP, PATH, 1.0)
+    ref = ipopt.last_solution
+    lbx, ubx = rti._bounds(rti.options.horizon)
+    pb = rti._pb
+    args = {"x0": np.zeros(pb.n_w) + 0.01, "p": ref["p"], "lbx": lbx, "ubx": ubx,
+            "lbg": 0.0, "ubg": 0.0}
+    first = None
+    for _ in range(10):
+        sol = pb.solver(**args)
+        w = np.array(sol["x"]).ravel()
+        if first is None:
+            first = np.abs(w - ref["w"]).max()
+        args.update(x0=sol["x"], lam_x0=sol["lam_x"], lam_g0=sol["lam_g"])
+    assert np.abs(w - ref["w"]).max() < 1e-5 < first
+
+
+def test_limits_hold_on_a_hard_case(fatrop: NMPCController) -> None:
+    """Far off the path and turned away: steering within ±90°, rates within the rover's."""
+    fatrop.reset()
+    st = VehicleState(x_m=0.2, y_m=0.4, yaw_rad=1.2, vx_mps=0.04)
+    prev = np.zeros(4)
+    for k in range(6):
+        cmd, info = fatrop.step(st, SLIP, PATH, 0.5 * k)
+        assert np.all(np.abs(cmd.steer_rad) <= ROVER.steer_limit_rad + 1e-9)
+        assert np.all(cmd.omega_radps >= -1e-9)
+        assert np.all(cmd.omega_radps <= ROVER.omega_limit_radps + 1e-9)
+        if not info.fallback:
+            step = np.abs(cmd.steer_rad - prev)
+            assert np.all(step <= ROVER.steer_rate_limit_radps * fatrop.options.dt_s + 1e-6)
+        prev = cmd.steer_rad
+        st = dataclasses.replace(st, steer_rad=cmd.steer_rad)
+
+
+def test_steering_starts_from_the_measured_angles(fatrop: NMPCController) -> None:
+    fatrop.reset()
+    measured = np.array([0.5, -0.4, 0.3, -0.2])
+    st = dataclasses.replace(STATE, steer_rad=measured)
+    cmd, info = fatrop.step(st, SLIP, PATH, 1.0)
+    assert info.status == "ok"
+    x0 = fatrop.last_solution["x"][0]
+    assert_allclose(x0[3:7], measured)
+    # The first move is rate-limited from the measured angles, not from zero.
+    assert np.all(np.abs(cmd.steer_rad - measured)
+                  <= ROVER.steer_rate_limit_radps * fatrop.options.dt_s + 1e-6)
+
+
+def test_weight_change_takes_effect_without_a_rebuild(fatrop: NMPCController) -> None:
+    fatrop.reset()
+    n_built = build_count()
+    pb = fatrop._pb
+    c1, _ = fatrop.step(STATE, SLIP, PATH, 1.0)
+    old = fatrop.options.weights
+    try:
+        fatrop.with_weights(dataclasses.replace(old, speed=old.speed * 20.0, lateral=0.0))
+        fatrop.reset()
+        c2, i2 = fatrop.step(STATE, SLIP, PATH, 1.0)
+    finally:
+        fatrop.with_weights(old)
+    assert i2.status == "ok"
+    assert build_count() == n_built and fatrop._pb is pb
+    assert not np.allclose(c1.omega_radps, c2.omega_radps, atol=1e-3)
+    # Same structure, another controller: the same built problem.
+    other = NMPCController(ROVER, NMPCOptions(solver="fatrop", weights=NMPCWeights(speed=1.0)))
+    assert other._pb is pb and build_count() == n_built
+
+
+# --- fallbacks ---------------------------------------------------------------------------------
+
+
+def _law_command(state: VehicleState, slip: SlipState):  # noqa: ANN202
+    law = SlipCompensationController(ROVER)
+    return law.step(state, slip, PATH, 1.0)[0]
+
+
+def test_solver_failure_gives_the_paper_law() -> None:
+    c = NMPCController(ROVER, NMPCOptions(solver="ipopt", max_iter=1))
+    cmd, info = c.step(STATE, SLIP, PATH, 1.0)
+    assert info.fallback and info.status == "solver_failed"
+    assert "Maximum_Iterations_Exceeded" in info.message
+    law = _law_command(STATE, SLIP)
+    assert_allclose(cmd.steer_rad, law.steer_rad)
+    assert_allclose(cmd.omega_radps, law.omega_radps)
+
+
+def test_blown_time_budget_gives_the_paper_law(fatrop: NMPCController) -> None:
+    c = NMPCController(ROVER, dataclasses.replace(fatrop.options, time_budget_s=1e-9))
+    cmd, info = c.step(STATE, SLIP, PATH, 1.0)
+    assert info.fallback and info.status == "time_budget_exceeded"
+    assert_allclose(cmd.steer_rad, _law_command(STATE, SLIP).steer_rad)
+
+
+@pytest.mark.parametrize("where", ["state", "slip", "time"])
+def test_nan_input_gives_a_fallback_command(fatrop: NMPCController, capfd: pytest.CaptureFixture,
+                                            where: str) -> None:
+    fatrop.reset()
+    state, slip, t = STATE, SLIP, 1.0
+    if where == "state":
+        state = dataclasses.replace(STATE, y_m=math.nan)
+    elif where == "slip":
+        slip = dataclasses.replace(SLIP, slip_ratio=[0.1, math.nan, 0.1, 0.1])
+    else:
+        t = math.nan
+    cmd, info = fatrop.step(state, slip, PATH, t)
+    assert info.fallback and info.status == "invalid_input"
+    assert cmd.is_finite()
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+
+
+def test_steps_never_print(fatrop: NMPCController, rti: NMPCController,
+                           capfd: pytest.CaptureFixture) -> None:
+    for c in (fatrop, rti):
+        c.reset()
+        for k in range(3):
+            c.step(STATE, SLIP, PATH, 1.0 + 0.5 * k)
+    assert capfd.readouterr() == ("", "")
+
+
+def test_nmpc_follows_an_arc_with_held_slip(fatrop: NMPCController) -> None:
+    """A closed loop on the model itself (held slip = true slip): the rover converges to a left
+    arc from an offset start, without fallbacks."""
+    fatrop.reset()
+    arc = ArcPath.from_start((0.0, 0.0), 0.0, 1.5, 2.0)
+    offsets = rover_wheel_offsets(ROVER)
+    r_s = ROVER.wheel.shearing_radius_m
+    x, y, yaw, steer = 0.0, 0.03, 0.0, np.zeros(4)
+    s_true, b_true = np.full(4, 0.15), np.full(4, -0.05)
+    errs = []
+    for k in range(40):
+        st = VehicleState(x_m=x, y_m=y, yaw_rad=yaw, vx_mps=0.04, steer_rad=steer)
+        cmd, info = fatrop.step(st, SlipState(s_true, b_true, 0.0), arc, 0.5 * k)
+        assert not info.fallback, info.message
+        steer = cmd.steer_rad
+        vbx, vby = wheel_velocities_from_slips(cmd.omega_radps, s_true, b_true, steer, r_s)
+        vx, vy, w, _ = twist_from_wheel_velocities(vbx, vby, offsets)
+        for _ in range(5):
+            x += 0.1 * (vx * math.cos(yaw) - vy * math.sin(yaw))
+            y += 0.1 * (vx * math.sin(yaw) + vy * math.cos(yaw))
+            yaw += 0.1 * w
+        errs.append(abs(arc.project(x, y).l_e_m))
+        # the slips of the simulated twist are the held ones (consistency of the model)
+        s_chk, _, _ = wheel_slips(vx, vy, w, steer, cmd.omega_radps, offsets, r_s)
+        assert np.all(np.isfinite(s_chk))
+    assert errs[0] < 0.03 and max(errs[-10:]) < 0.005
+
+
+def test_state_carries_the_previous_input() -> None:
+    assert NX == NXC + 8

@@ -1,0 +1,50 @@
+"""``controller.kind = "nmpc"`` through the configuration and an episode."""
+
+from __future__ import annotations
+
+import pytest
+
+from experiments.config import expand
+from experiments.episode import run_episode
+from experiments.scenario import build_controller, build_nmpc_options, build_scenario
+from slipctl.controllers import NMPCController
+from slipctl.errors import ConfigError
+
+
+def test_nmpc_options_from_the_config() -> None:
+    cfg = expand({"controller": {"kind": "nmpc",
+                                 "nmpc": {"solver": "ipopt", "horizon": 12,
+                                          "weights": {"lateral": 5.0},
+                                          "fallback_gains": {"k1": 3.0}},
+                                 "gains": {"k2": 1.5}},
+                  "control_period_s": 0.4})[0].config
+    opts = build_nmpc_options(cfg)
+    assert (opts.solver, opts.horizon, opts.dt_s) == ("ipopt", 12, 0.4)
+    assert opts.weights.lateral == 5.0
+    assert opts.fallback_gains.k1 == 3.0 and opts.fallback_gains.k2 == 1.5
+    assert isinstance(build_controller(build_scenario(cfg)), NMPCController)
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"solver": "snopt"}, "solver"),
+    ({"horizon": 1}, "horizon"),
+    ({"weights": {"lateral": -1.0}}, "lateral"),
+])
+def test_bad_nmpc_options_are_named(bad: dict, match: str) -> None:
+    cfg = expand({"controller": {"kind": "nmpc", "nmpc": bad}})[0].config
+    with pytest.raises(ConfigError, match=match):
+        build_nmpc_options(cfg)
+
+
+def test_unknown_nmpc_key_is_rejected() -> None:
+    with pytest.raises(ConfigError, match="horizn"):
+        expand({"controller": {"nmpc": {"horizn": 10}}})
+
+
+def test_nmpc_episode_reports_solve_times() -> None:
+    cfg = expand({"controller": {"kind": "nmpc"}, "terrain": {"slope_deg": 7.5},
+                  "duration_s": 6.0, "seed": 2})[0].config
+    m = run_episode(cfg).metrics
+    assert m["fallback_frac"] == 0.0
+    assert 0.0 < m["solve_time_median_ms"] <= m["solve_time_p99_ms"]
+    assert m["rms_distance_m"] < 0.01
