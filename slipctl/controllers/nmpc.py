@@ -323,7 +323,7 @@ class _Problem:
         g: list[Any] = []
         self.equality: list[bool] = []
         self.g_kinds: list[str] = []
-        cost = 0
+        cost: Any = 0
         residuals: list[Any] = []
         for k in range(n):
             w_list += [X[k], U[k]]
@@ -627,7 +627,10 @@ class NMPCController:
         t_solve = time.perf_counter()
         with pb.lock:
             sol = pb.solver(**args)
-            stats = pb.solver.stats()
+            try:
+                stats = pb.solver.stats()
+            except RuntimeError:  # seen when a QP fails inside sqpmethod (no status string)
+                stats = {"return_status": "no status (QP failed)", "success": False}
         solve_s = time.perf_counter() - t_solve
         self.last_stats = {"return_status": stats.get("return_status", ""),
                            "success": bool(stats.get("success", False)),
@@ -636,10 +639,9 @@ class NMPCController:
         status_txt = str(stats.get("return_status", ""))
         success = bool(stats.get("success", False))
         if o.solver == "sqp-rti":
-            # One iteration by design: it "fails" to converge; judge the QP instead.
-            success = np.all(np.isfinite(w)) and "QP" not in status_txt.upper().replace(
-                "MAXIMUM", "")
-            success = success and status_txt not in ("Infeasible_Problem_Detected",)
+            # One iteration by design: "Maximum_Iterations_Exceeded" is its normal end; a failed
+            # QP ends it with another status.
+            success = status_txt in ("Maximum_Iterations_Exceeded", "Solve_Succeeded")
         if not np.all(np.isfinite(w)):
             return self._fallback_result(STATUS_SOLVER_FAILED,
                                          f"non-finite solution ({status_txt})", state, slip, path,
