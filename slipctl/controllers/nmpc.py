@@ -337,7 +337,7 @@ class _Problem:
                 g.append(X[0] - x0p)
                 self.equality += [True] * NX
                 self.g_kinds += ["init"] * NX
-            sig = 0
+            sig: Any = 0
             if self.soft_slip:
                 # Soft slip bound s_i ≤ s_max + σ (σ = U[8] ≥ 0 by its bounds).
                 sig = U[k][8]
