@@ -82,7 +82,8 @@ SOIL = ParamTable(SoilParams, presets={
     "ding_simulant_testbed": SoilParams.ding_simulant_testbed,
 })
 GAINS = ParamTable(PaperGains, presets={"table1": PaperGains.table1})
-NMPC = ParamTable(NMPCOptions, nested={"weights": ParamTable(NMPCWeights), "fallback_gains": GAINS})
+NMPC = ParamTable(NMPCOptions, nested={"weights": ParamTable(NMPCWeights), "fallback_gains": GAINS,
+                                       "soil": SOIL, "wheel": WHEEL})
 SENSORS = ParamTable(SensorSuiteConfig, nested={
     "imu": ParamTable(ImuConfig), "wheel_encoders": ParamTable(WheelEncoderConfig),
     "steering_encoders": ParamTable(SteeringEncoderConfig),

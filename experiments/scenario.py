@@ -172,11 +172,17 @@ def build_controller(sc: Scenario) -> Controller:
 
 
 def build_nmpc_options(cfg: dict[str, Any]) -> NMPCOptions:
-    """The NMPC's options from ``controller.nmpc``: its stage length defaults to the control
-    period and its fallback law to the paper's law with ``controller.gains``."""
+    """The NMPC's options from ``controller.nmpc``.
+
+    Its stage length defaults to the control period, its fallback law to the paper's law with
+    ``controller.gains``, and the slope it assumes when the state has no attitude to the
+    terrain's (standing for the rover's inclinometers); its soil and wheel are its own.
+    """
     c = cfg["controller"]
     gains = build_params(GAINS, c["gains"], "controller.gains")
-    base = NMPCOptions(dt_s=float(cfg["control_period_s"]), fallback_gains=gains)
+    t = cfg["terrain"]
+    base = NMPCOptions(dt_s=float(cfg["control_period_s"]), fallback_gains=gains,
+                       slope_deg=float(t["slope_deg"]), downhill_deg=float(t["downhill_deg"]))
     return build_params(NMPC, c.get("nmpc", {}), "controller.nmpc", base=base)
 
 

@@ -39,7 +39,7 @@ def _ca_const(x: Any) -> Any:
 NUMPY = SimpleNamespace(
     name="numpy",
     sin=np.sin, cos=np.cos, tan=np.tan, atan=np.arctan, atan2=np.arctan2, asin=np.arcsin,
-    sqrt=np.sqrt, abs=np.abs, exp=np.exp, hypot=np.hypot,
+    sqrt=np.sqrt, abs=np.abs, exp=np.exp, log=np.log, tanh=np.tanh, hypot=np.hypot,
     where=np.where, fmax=np.maximum, fmin=np.minimum,
     const=_np_const,
 )
@@ -47,7 +47,8 @@ NUMPY = SimpleNamespace(
 CASADI = SimpleNamespace(
     name="casadi",
     sin=ca.sin, cos=ca.cos, tan=ca.tan, atan=ca.atan, atan2=ca.atan2, asin=ca.asin,
-    sqrt=ca.sqrt, abs=ca.fabs, exp=ca.exp, hypot=lambda a, b: ca.sqrt(a * a + b * b),
+    sqrt=ca.sqrt, abs=ca.fabs, exp=ca.exp, log=ca.log, tanh=ca.tanh,
+    hypot=lambda a, b: ca.sqrt(a * a + b * b),
     where=ca.if_else, fmax=ca.fmax, fmin=ca.fmin,
     const=_ca_const,
 )

@@ -41,16 +41,20 @@ import numpy as np
 from slipctl._validate import check_int, check_range
 from slipctl.controllers.paper import SlipCompensationController
 from slipctl.errors import ConfigError
+from slipctl.force_balance import balance_residual, plane_gravity_body
 from slipctl.kinematics import (
     rover_wheel_offsets,
     slip_angle,
     twist_from_wheel_velocities,
+    wheel_slips,
     wheel_velocities,
     wheel_velocities_from_slips,
     wrap_angle,
 )
-from slipctl.params import PaperGains, RoverParams
+from slipctl.loads import static_wheel_loads_checked
+from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 from slipctl.path import Path
+from slipctl.smooth_forces import smooth_force_model
 from slipctl.types import (
     STATUS_INVALID_INPUT,
     STATUS_OK,
@@ -69,7 +73,8 @@ NX = NXC + 8  # ... and the previous input (δ̇, ω), so that input changes are
 NT = 6   # terminal cost on l_e, θ_e, δ1..δ4
 NU_HOLD = 8   # δ̇1..δ̇4, ω1..ω4
 SOLVERS = ("ipopt", "fatrop", "sqp-rti")
-SLIP_MODES = ("hold",)
+SLIP_MODES = ("hold", "predict")
+NS = 15  # stage parameters: κ, s(4), β(4), in-plane gravity (g_x, g_y), loads W(4)
 INTEGRATORS = ("rk4", "euler")
 QP_SOLVERS = ("osqp", "qrqp", "qpoases", "daqp", "proxqp", "hpipm")
 
@@ -146,7 +151,16 @@ class NMPCOptions:
         ``"euler"`` (one explicit Euler step per stage) or ``"rk4"`` (one classical
         Runge–Kutta step per stage; more accurate within a stage, about twice the solve time).
     slip_mode
-        ``"hold"``: the slips of the current estimate over the whole horizon.
+        ``"hold"``: the slips of the current estimate over the whole horizon; ``"predict"``:
+        the body twist of each stage is a decision variable held to the force balance of
+        :mod:`slipctl.force_balance` with the smooth force model of
+        :mod:`slipctl.smooth_forces` (the controller's own wheel and soil), at the loads and
+        downhill pull of the stage's predicted heading; slips follow from that twist.
+    soil, wheel
+        The controller's own soil and wheel for ``"predict"`` (``wheel`` ``None``: the rover's).
+    slope_deg, downhill_deg
+        The slope the controller assumes when the vehicle state carries no attitude: its angle
+        and the world direction in which it falls [deg] (``"predict"`` only).
     v_ref_mps
         Reference progress speed [m/s]; ``None``: the fallback law's v_d.
     slip_max
@@ -170,7 +184,11 @@ class NMPCOptions:
     solver: Literal["ipopt", "fatrop", "sqp-rti"] = "fatrop"
     qp_solver: str = "osqp"
     integrator: Literal["euler", "rk4"] = "euler"
-    slip_mode: Literal["hold"] = "hold"
+    slip_mode: Literal["hold", "predict"] = "hold"
+    soil: SoilParams = field(default_factory=SoilParams.ding_simulant_testbed)
+    wheel: WheelParams | None = None
+    slope_deg: float = 0.0
+    downhill_deg: float = -90.0
     v_ref_mps: float | None = None
     slip_max: float = 0.4
     steer_rate_limit_radps: float | None = None
@@ -205,6 +223,14 @@ class NMPCOptions:
         object.__setattr__(self, "time_budget_s",
                            check_range(o, "time_budget_s", self.time_budget_s, 0.0, None,
                                        lo_open=True))
+        object.__setattr__(self, "slope_deg", check_range(o, "slope_deg", self.slope_deg, 0.0,
+                                                          60.0))
+        object.__setattr__(self, "downhill_deg", check_range(o, "downhill_deg",
+                                                             self.downhill_deg, -360.0, 360.0))
+        if not isinstance(self.soil, SoilParams):
+            raise ConfigError(f"{o}.soil = {self.soil!r} must be SoilParams")
+        if self.wheel is not None and not isinstance(self.wheel, WheelParams):
+            raise ConfigError(f"{o}.wheel = {self.wheel!r} must be WheelParams or None")
         if not isinstance(self.weights, NMPCWeights):
             raise ConfigError(f"{o}.weights = {self.weights!r} must be NMPCWeights")
         if not isinstance(self.fallback_gains, PaperGains):
@@ -228,13 +254,31 @@ def _model_outputs(x: Any, u: Any, kappa: Any, slip: Any, beta: Any, offsets: np
     # norm, which the kinematics returns, has no derivative at zero).
     rx, ry = wheel_velocities(vx, vy, wz, offsets)
     res = ca.vertcat(v_bx - rx, v_by - ry)
-    p_dot = (vx * ca.cos(th_e) - vy * ca.sin(th_e)) / (1.0 - kappa * l_e)
-    le_dot = vx * ca.sin(th_e) + vy * ca.cos(th_e)
-    th_dot = wz - kappa * p_dot
-    xdot = ca.vertcat(p_dot, le_dot, th_dot, steer_rate)
+    xdot, p_dot = _error_dynamics(l_e, th_e, steer_rate, kappa, vx, vy, wz)
     # β0 [I eq 1] with v_x kept off zero: atan2 has no derivative at (0, 0) (a standing rover).
     beta0 = slip_angle(ca.fmax(vx, 1e-4), vy)
     return xdot, ca.vertcat(vx, vy, wz), res, beta0, p_dot
+
+
+def _error_dynamics(l_e: Any, th_e: Any, steer_rate: Any, kappa: Any, vx: Any, vy: Any,
+                    wz: Any) -> tuple[Any, Any]:
+    """Path-frame error dynamics of a body twist (module docstring): (ẋ of p, l_e, θ_e, δ; ṗ)."""
+    p_dot = (vx * ca.cos(th_e) - vy * ca.sin(th_e)) / (1.0 - kappa * l_e)
+    le_dot = vx * ca.sin(th_e) + vy * ca.cos(th_e)
+    th_dot = wz - kappa * p_dot
+    return ca.vertcat(p_dot, le_dot, th_dot, steer_rate), p_dot
+
+
+def _predicted_outputs(x: Any, u: Any, kappa: Any, rover: RoverParams,
+                       offsets: np.ndarray) -> tuple[Any, Any, Any, Any, Any]:
+    """Predict mode: (ẋ, twist, slips s (4), slip angles β (4), β0, ṗ) from the twist in u[9:12]."""
+    l_e, th_e, delta = x[1], x[2], x[3:7]
+    steer_rate, omega, tw = u[0:4], u[4:8], u[9:12]
+    vx, vy, wz = tw[0], tw[1], tw[2]
+    xdot, p_dot = _error_dynamics(l_e, th_e, steer_rate, kappa, vx, vy, wz)
+    s, beta, _ = wheel_slips(vx, vy, wz, delta, omega, offsets, rover.wheel.shearing_radius_m)
+    beta0 = slip_angle(ca.fmax(vx, 1e-4), vy)
+    return xdot, s, beta, beta0, p_dot
 
 
 @dataclass(frozen=True)
@@ -251,6 +295,8 @@ class _Structure:
     r_s_m: float
     max_iter: int
     tol: float
+    rover: RoverParams
+    soil: SoilParams
 
 
 class _Problem:
@@ -261,13 +307,17 @@ class _Problem:
         n, dt = st.horizon, st.dt_s
         # Predicted slip can exceed its soft bound: a slack input σ ≥ 0 per stage; held slip
         # is a parameter, so the bound would have nothing to act on.
-        self.soft_slip = st.slip_mode != "hold"
-        NU = self.nu = NU_HOLD + (1 if self.soft_slip else 0)
+        self.soft_slip = predict = st.slip_mode == "predict"
+        NU = self.nu = NU_HOLD + (4 if predict else 0)   # + σ and the twist (v_x, v_y, ω_z)
+        if predict:
+            self.force_model = smooth_force_model(st.rover.wheel, st.soil)
         offsets = np.array(st.offsets).reshape(4, 2)
         xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
         kap, sl, be = ca.SX.sym("kappa"), ca.SX.sym("s", 4), ca.SX.sym("beta", 4)
 
         def f(x: Any, u: Any) -> Any:
+            if predict:
+                return _predicted_outputs(x, u, kap, st.rover, offsets)[0]
             return _model_outputs(x, u, kap, sl, be, offsets, st.r_s_m)[0]
 
         xc = xs[:NXC]
@@ -291,8 +341,8 @@ class _Problem:
         nw = len(_WEIGHT_NAMES)
         self.p_layout = {"x0": (0, NX)}
         off = NX
-        self.p_layout["stage"] = (off, off + 9 * n)   # per stage: κ, s(4), β(4)
-        off += 9 * n
+        self.p_layout["stage"] = (off, off + NS * n)
+        off += NS * n
         self.p_layout["weights"] = (off, off + nw)
         off += nw
         self.p_layout["v_ref"] = (off, off + 1)
@@ -327,9 +377,12 @@ class _Problem:
         residuals: list[Any] = []
         for k in range(n):
             w_list += [X[k], U[k]]
-            kap_k = stage[9 * k]
-            s_k = stage[9 * k + 1:9 * k + 5]
-            b_k = stage[9 * k + 5:9 * k + 9]
+            sp = stage[NS * k:NS * (k + 1)]
+            kap_k, s_k, b_k = sp[0], sp[1:5], sp[5:9]
+            if predict:
+                _, s_k, b_k, beta0, p_dot = _predicted_outputs(X[k], U[k], kap_k, st.rover,
+                                                               offsets)
+                res = ca.DM.zeros(8, 1)  # slips of a rigid twist: the wheels do not fight
             g.append(X[k + 1] - self.F(X[k], U[k], kap_k, s_k, b_k))
             self.equality += [True] * NX
             self.g_kinds += ["gap"] * NX
@@ -338,13 +391,28 @@ class _Problem:
                 self.equality += [True] * NX
                 self.g_kinds += ["init"] * NX
             sig: Any = 0
+            if predict:
+                # The stage's twist balances the wheel forces of its slips and gravity.
+                loads = sp[11:15]
+                fm = self.force_model
+
+                def forces(slip: Any, beta: Any, loads: Any = loads, fm: Any = fm) -> Any:
+                    return fm.forces(loads, slip, beta)
+
+                tw = U[k][9:12]
+                r_bal = balance_residual(tw[0], tw[1], tw[2], X[k][3:7], U[k][4:8], sp[9],
+                                         sp[10], st.rover, forces, offsets=offsets)
+                g.append(ca.vertcat(*r_bal))
+                self.equality += [True] * 3
+                self.g_kinds += ["balance"] * 3
             if self.soft_slip:
                 # Soft slip bound s_i ≤ s_max + σ (σ = U[8] ≥ 0 by its bounds).
                 sig = U[k][8]
                 g.append(s_k - sig - s_max)
                 self.equality += [False] * 4
                 self.g_kinds += ["slip"] * 4
-            _, res, beta0, p_dot = self.outputs(X[k], U[k], kap_k, s_k, b_k)
+            if not predict:
+                _, res, beta0, p_dot = self.outputs(X[k], U[k], kap_k, s_k, b_k)
             prev = X[k][NXC:]
             sr, om = U[k][0:4], U[k][4:8]
             # The stage cost as a sum of squares r_k'r_k (plus the slack's linear term), so that
@@ -502,9 +570,13 @@ class NMPCController:
         o = self.options
         self._offsets = rover_wheel_offsets(rover)
         self._r_s = rover.wheel.shearing_radius_m
+        model_rover = rover if o.wheel is None else dataclasses.replace(rover, wheel=o.wheel)
+        self._model_rover = model_rover
         self._structure = _Structure(o.horizon, o.dt_s, o.solver, o.qp_solver, o.integrator,
                                      o.slip_mode, tuple(self._offsets.ravel().tolist()),
-                                     self._r_s, o.max_iter, o.tol)
+                                     self._r_s, o.max_iter, o.tol, model_rover,
+                                     o.soil if o.slip_mode == "predict" else
+                                     SoilParams.ding_simulant_testbed())
         self._pb = _problem(self._structure)
         self._fallback = SlipCompensationController(rover, o.fallback_gains)
         self._terminal_key: tuple[float, ...] | None = None
@@ -582,6 +654,7 @@ class NMPCController:
         fb_cmd, _ = self._safe_fallback(state, slip, path, t_s)
         pp = path.project(state.x_m, state.y_m)
         theta_e = float(wrap_angle(state.yaw_rad - pp.theta_d_rad))
+        self._twist_guess = np.array([state.vx_mps, state.vy_mps, state.yaw_rate_radps])
         if state.steer_rad is not None and np.all(np.isfinite(state.steer_rad)):
             delta0 = np.asarray(state.steer_rad, dtype=float)
         else:
@@ -595,15 +668,20 @@ class NMPCController:
         w0, prog = self._initial_guess(x0, v_ref, slip)
         # Path preview at the predicted progress.
         s_now = float(pp.progress_m)
-        stage = np.empty(9 * n)
+        stage = np.zeros(NS * n)
+        headings = self._predicted_headings(state, pp.theta_d_rad, theta_e, prog, path, s_now)
         s_arr = np.clip(np.asarray(slip.slip_ratio, float), -0.9, 0.95)
         b_arr = np.clip(np.asarray(slip.slip_angle_rad, float), -1.2, 1.2)
         for k in range(n):
             ahead = s_now + max(float(prog[k]), 0.0)
             kappa = path.point_at(ahead).curvature_1pm if ahead < path.length_m else 0.0
-            stage[9 * k] = kappa
-            stage[9 * k + 1:9 * k + 5] = s_arr
-            stage[9 * k + 5:9 * k + 9] = b_arr
+            stage[NS * k] = kappa
+            stage[NS * k + 1:NS * k + 5] = s_arr
+            stage[NS * k + 5:NS * k + 9] = b_arr
+            if self._pb.soft_slip:
+                g_k, loads_k = self._stage_gravity(state, headings[k])
+                stage[NS * k + 9:NS * k + 11] = g_k[:2]
+                stage[NS * k + 11:NS * k + 15] = loads_k
         key = (*weights.tolist(), v_ref)
         if key != self._terminal_key:
             self._terminal_p = pb.terminal_weight(weights, v_ref)
@@ -687,6 +765,8 @@ class NMPCController:
             mean_slip = float(np.clip(np.mean(slip.slip_ratio), 0.0, 0.9))
             omega0 = min(v_ref / (self._r_s * (1.0 - mean_slip)), self._omega_max())
             u_guess = np.concatenate([np.zeros(4), np.full(4, omega0), np.zeros(pb.nu - 8)])
+            if pb.soft_slip:
+                u_guess[9:12] = self._twist_guess
             prog = v_ref * o.dt_s * np.arange(n + 1)
             w0 = np.empty(pb.n_w)
             for k in range(n + 1):
@@ -709,7 +789,7 @@ class NMPCController:
         self._lam_x = np.concatenate([lx[stride:], lx[(n - 1) * stride + NX:n * stride],
                                       lx[n * stride:]])
         lg = self._lam_g
-        ns = 4 if self._pb.soft_slip else 0
+        ns = 7 if self._pb.soft_slip else 0
         first = 2 * NX + ns
         other = NX + ns
         blocks = [lg[:first]] + [lg[first + k * other:first + (k + 1) * other]
@@ -719,6 +799,47 @@ class NMPCController:
         new0 = np.concatenate([b1[:NX], blocks[0][NX:2 * NX], b1[NX:]])
         rest = blocks[2:] + [blocks[-1]] if n > 1 else []
         self._lam_g = np.concatenate([new0, *rest]) if rest else new0
+
+    def _predicted_headings(self, state: VehicleState, theta_d_now: float, theta_e_now: float,
+                            prog: np.ndarray, path: Path, s_now: float) -> np.ndarray:
+        """Heading θ0 of each stage: the path direction at the predicted progress plus the
+        predicted heading error (of the shifted last solution; the current error otherwise)."""
+        n = self.options.horizon
+        if not self._pb.soft_slip:
+            return np.zeros(n)
+        th_e = np.full(n, theta_e_now)
+        if self._w_prev is not None:
+            stride = self._pb.stride
+            th_e = np.array([self._w_prev[(k + 1) * stride + 2] if k + 1 <= n else theta_e_now
+                             for k in range(n)])
+        out = np.empty(n)
+        for k in range(n):
+            ahead = min(s_now + max(float(prog[k]), 0.0), path.length_m)
+            out[k] = path.point_at(ahead).theta_d_rad + th_e[k]
+        out[0] = state.yaw_rad
+        return out
+
+    def _slope(self, state: VehicleState) -> tuple[float, float]:
+        """(slope α, downhill direction in the body frame at the current heading) [rad].
+
+        From the measured attitude when the state has one (body-frame gravity
+        −g (sin θ, cos θ sin φ, cos θ cos φ) for pitch θ and roll φ), else from the options.
+        """
+        o = self.options
+        if state.roll_rad is not None and state.pitch_rad is not None \
+                and math.isfinite(state.roll_rad) and math.isfinite(state.pitch_rad):
+            gx = -math.sin(state.pitch_rad)
+            gy = -math.cos(state.pitch_rad) * math.sin(state.roll_rad)
+            return math.asin(min(math.hypot(gx, gy), 1.0)), math.atan2(gy, gx)
+        return math.radians(o.slope_deg), math.radians(o.downhill_deg) - state.yaw_rad
+
+    def _stage_gravity(self, state: VehicleState, heading: float) -> tuple[np.ndarray, np.ndarray]:
+        """In-plane gravity in the body frame and static wheel loads at a predicted heading."""
+        alpha, down_now = self._slope(state)
+        g = plane_gravity_body(alpha, down_now - (heading - state.yaw_rad),
+                               self._model_rover.gravity_mps2)
+        loads, _ = static_wheel_loads_checked(self._model_rover, g)
+        return g, loads
 
     def _omega_max(self) -> float:
         o = self.options
@@ -731,9 +852,10 @@ class NMPCController:
             else self.rover.steer_rate_limit_radps
         xl = np.array([-np.inf, -np.inf, -np.inf] + [-lim] * 4 + [-np.inf] * 8)
         xu = np.array([np.inf, np.inf, np.inf] + [lim] * 4 + [np.inf] * 8)
-        extra = self._pb.nu - 8
-        ul = np.array([-rate] * 4 + [0.0] * 4 + [0.0] * extra)
-        uu = np.array([rate] * 4 + [self._omega_max()] * 4 + [np.inf] * extra)
+        extra_lo, extra_hi = ([0.0] + [-np.inf] * 3, [np.inf] * 4) if self._pb.soft_slip \
+            else ([], [])
+        ul = np.array([-rate] * 4 + [0.0] * 4 + extra_lo)
+        uu = np.array([rate] * 4 + [self._omega_max()] * 4 + extra_hi)
         lb = np.concatenate([np.tile(np.concatenate([xl, ul]), n), xl])
         ub = np.concatenate([np.tile(np.concatenate([xu, uu]), n), xu])
         return lb, ub
@@ -747,4 +869,42 @@ class NMPCController:
         return np.stack([w[k * s + NX:(k + 1) * s] for k in range(n)])
 
 
-__all__ = ["NMPCController", "NMPCOptions", "NMPCWeights", "build_count"]
+
+
+
+def predict_steady_slip(rover: RoverParams, soil: SoilParams, slope_rad: float,
+                        downhill_body_rad: float, steer_rad: Any, omega_radps: Any,
+                        twist_guess: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The slips the NMPC's ``"predict"`` model gives for a steady state on a plane.
+
+    The same equations as a stage of the OCP: static loads on the slope, the force balance of
+    :func:`slipctl.force_balance.balance_residual` with the smooth force model, solved for the
+    twist by Newton's method (``casadi.rootfinder``).
+
+    Returns
+    -------
+    (s (4,), β (4,) [rad], twist (v_x, v_y, ω_z))
+    """
+    offsets = rover_wheel_offsets(rover)
+    g = plane_gravity_body(slope_rad, downhill_body_rad, rover.gravity_mps2)
+    loads, _ = static_wheel_loads_checked(rover, g)
+    fm = smooth_force_model(rover.wheel, soil)
+    steer = np.broadcast_to(np.asarray(steer_rad, dtype=float), (4,)).copy()
+    omega = np.broadcast_to(np.asarray(omega_radps, dtype=float), (4,)).copy()
+    tw = ca.SX.sym("twist", 3)
+
+    def forces(slip: Any, beta: Any) -> Any:
+        return fm.forces(ca.DM(loads), slip, beta)
+
+    res = balance_residual(tw[0], tw[1], tw[2], ca.DM(steer), ca.DM(omega), float(g[0]),
+                           float(g[1]), rover, forces, offsets=offsets)
+    solver = ca.rootfinder("steady", "newton", ca.Function("r", [tw], [ca.vertcat(*res)]),
+                           {"error_on_fail": False, "abstol": 1e-10})
+    if twist_guess is None:
+        twist_guess = [0.8 * rover.wheel.shearing_radius_m * float(np.mean(omega)), 0.0, 0.0]
+    x = np.array(solver(ca.DM(twist_guess))).ravel()
+    s, beta, _ = wheel_slips(x[0], x[1], x[2], steer, omega, offsets,
+                             rover.wheel.shearing_radius_m)
+    return np.asarray(s, float), np.asarray(beta, float), x
+
+__all__ = ["NMPCController", "NMPCOptions", "NMPCWeights", "build_count", "predict_steady_slip"]

@@ -1,0 +1,172 @@
+"""A smooth closed form of the wheel forces, fitted to the terramechanics model, for CasADi SX.
+
+The NMPC's slip prediction writes the force balance (:mod:`slipctl.force_balance`) into an SX
+graph that is expanded and differentiated twice. The exact model
+(:func:`slipctl.terramechanics.forces_at_load`) solves for the entry angle by Newton's method,
+and :class:`slipctl.force_map.ForceMap`'s B-spline cannot be expanded in SX and clamps its inputs
+(its gradient is zero off the grid). This module fits, at build time and from the exact model
+itself, a closed form that evaluates on NumPy and on CasADi symbols, is smooth (C∞) and has
+non-zero gradients everywhere (docs/design.md §10):
+
+    DP / W  = Σ_ij a_ij T_i(ξ_W) T_j(ξ_s)
+    F_y / W = Σ_ijk b_ijk T_i(ξ_W) T_j(ξ_s) tanh(tan β / c_k)
+
+with T_n Chebyshev polynomials, ξ_W and ξ_s the load (logarithmically) and slip mapped onto
+[−1, 1] over the fitted range and passed through a soft bound ξ → 1.2 tanh(ξ / 1.2) (so the
+polynomials cannot run away outside the range; the fit absorbs the slight warp inside it), and
+c_k a geometric ladder of slip-angle scales (F_y is odd in β and saturates, as the Janosi shear
+does). The coefficients are the linear least-squares fit to the exact model on a grid of loads,
+slips and slip angles. The fit reports its own error (:attr:`SmoothForceModel.max_error`), the
+largest |error| / W over an independent set of points inside the range.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from slipctl._backend import ops
+from slipctl.params import SoilParams, WheelParams
+from slipctl.terramechanics import forces_at_load
+
+_SOFT = 1.2  # soft bound of the mapped coordinates
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SmoothFitRange:
+    """Range of the fit: loads [N], slip ratios, slip angles [rad], and the polynomial degrees."""
+
+    load_N: tuple[float, float] = (5.0, 80.0)
+    slip: tuple[float, float] = (-0.5, 0.9)
+    slip_angle_rad: float = math.radians(60.0)
+    degree_load: int = 3
+    degree_slip: int = 8
+    degree_slip_lateral: int = 6
+    lateral_scales: tuple[float, ...] = (0.02, 0.06, 0.18, 0.5, 1.5)
+
+
+def _cheb(o: Any, x: Any, n: int) -> list[Any]:
+    """T_0..T_n at x by the recurrence T_{k+1} = 2x T_k − T_{k−1}."""
+    t = [x * 0.0 + 1.0, x]
+    for _ in range(n - 1):
+        t.append(2.0 * x * t[-1] - t[-2])
+    return t[: n + 1]
+
+
+class SmoothForceModel:
+    """DP and F_y of one wheel on one soil as a fitted smooth closed form (module docstring).
+
+    Parameters
+    ----------
+    wheel, soil
+        The model's wheel and soil (the NMPC's own, not necessarily the simulator's).
+    fit_range
+        Range and degrees of the fit.
+    """
+
+    def __init__(self, wheel: WheelParams, soil: SoilParams,
+                 fit_range: SmoothFitRange | None = None) -> None:
+        self.wheel, self.soil = wheel, soil
+        self.fit_range = fr = fit_range or SmoothFitRange()
+        loads = np.geomspace(fr.load_N[0], fr.load_N[1], 9)
+        slips = np.linspace(fr.slip[0], fr.slip[1], 36)
+        bmax = fr.slip_angle_rad
+        # Denser near β = 0, where F_y rises steeply.
+        betas = bmax * np.sign(np.linspace(-1, 1, 41)) * np.linspace(-1, 1, 41) ** 2
+        ww, ss, bb = np.meshgrid(loads, slips, betas, indexing="ij")
+        f = forces_at_load(ww, ss, bb, wheel, soil)
+        self._ax = np.linalg.lstsq(self._basis_x(ww[..., 0].ravel(), ss[..., 0].ravel()),
+                                   (f.drawbar_pull_N[..., 0] / ww[..., 0]).ravel(),
+                                   rcond=None)[0]
+        self._ay = np.linalg.lstsq(self._basis_y(ww.ravel(), ss.ravel(), bb.ravel()),
+                                   (f.lateral_N / ww).ravel(), rcond=None)[0]
+        # Error on independent points (a shifted grid, never the fitting nodes).
+        rng = np.random.default_rng(12345)
+        n = 4000
+        wt = np.exp(rng.uniform(math.log(fr.load_N[0]), math.log(fr.load_N[1]), n))
+        st = rng.uniform(fr.slip[0], fr.slip[1], n)
+        bt = rng.uniform(-bmax, bmax, n)
+        ft = forces_at_load(wt, st, bt, wheel, soil)
+        dp, lat = self.forces(wt, st, bt)
+        self.max_error = {"drawbar_pull": float(np.max(np.abs(dp - ft.drawbar_pull_N) / wt)),
+                          "lateral": float(np.max(np.abs(lat - ft.lateral_N) / wt))}
+        self.rms_error = {"drawbar_pull": float(np.sqrt(np.mean(((dp - ft.drawbar_pull_N) / wt)
+                                                                ** 2))),
+                          "lateral": float(np.sqrt(np.mean(((lat - ft.lateral_N) / wt) ** 2)))}
+
+    # -- the closed form (NumPy or CasADi) ------------------------------------------------------
+
+    def _coords(self, load_N: Any, slip: Any) -> tuple[Any, Any]:
+        o = ops(load_N, slip)
+        fr = self.fit_range
+        lo, hi = math.log(fr.load_N[0]), math.log(fr.load_N[1])
+        # log of a load kept positive smoothly (a lifted wheel has no force: scaled by W below).
+        xw = (2.0 * o.log(o.sqrt(load_N * load_N + 1e-6)) - (lo + hi)) / (hi - lo)
+        xs = (2.0 * slip - (fr.slip[0] + fr.slip[1])) / (fr.slip[1] - fr.slip[0])
+        return _SOFT * o.tanh(xw / _SOFT), _SOFT * o.tanh(xs / _SOFT)
+
+    def _terms_x(self, load_N: Any, slip: Any) -> list[Any]:
+        o = ops(load_N, slip)
+        fr = self.fit_range
+        xw, xs = self._coords(load_N, slip)
+        tw, ts = _cheb(o, xw, fr.degree_load), _cheb(o, xs, fr.degree_slip)
+        return [a * b for a in tw for b in ts]
+
+    def _terms_y(self, load_N: Any, slip: Any, slip_angle_rad: Any) -> list[Any]:
+        o = ops(load_N, slip, slip_angle_rad)
+        fr = self.fit_range
+        xw, xs = self._coords(load_N, slip)
+        tw, ts = _cheb(o, xw, fr.degree_load), _cheb(o, xs, fr.degree_slip_lateral)
+        tb = o.tan(slip_angle_rad)
+        hb = [o.tanh(tb / c) for c in fr.lateral_scales]
+        return [a * b * h for a in tw for b in ts for h in hb]
+
+    def _basis_x(self, load: np.ndarray, slip: np.ndarray) -> np.ndarray:
+        return np.stack(self._terms_x(load, slip), axis=-1)
+
+    def _basis_y(self, load: np.ndarray, slip: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        return np.stack(self._terms_y(load, slip, beta), axis=-1)
+
+    def forces(self, load_N: Any, slip: Any, slip_angle_rad: Any) -> tuple[Any, Any]:
+        """(DP, F_y) [N] at loads W [N], slips s and slip angles β [rad] (NumPy or CasADi).
+
+        Sign conventions of :mod:`slipctl.terramechanics`. NumPy inputs broadcast; CasADi
+        inputs are expressions of matching shape (e.g. 4×1 for four wheels).
+        """
+        o = ops(load_N, slip, slip_angle_rad)
+        if o.name == "casadi":
+            # Nested sums: Σ_k h_k(β) Σ_i T_i(ξ_W) Σ_j b_ijk T_j(ξ_s) (fewer graph nodes).
+            fr = self.fit_range
+            xw, xs = self._coords(load_N, slip)
+            tw = _cheb(o, xw, fr.degree_load)
+            tsx = _cheb(o, xs, fr.degree_slip)
+            tsy = tsx[: fr.degree_slip_lateral + 1]
+            tb = o.tan(slip_angle_rad)
+            ax = self._ax.reshape(len(tw), len(tsx))
+            ay = self._ay.reshape(len(tw), len(tsy), len(fr.lateral_scales))
+            mx = sum(tw[i] * sum(float(ax[i, j]) * tsx[j] for j in range(len(tsx)))
+                     for i in range(len(tw)))
+            my = sum(o.tanh(tb / c) * sum(tw[i] * sum(float(ay[i, j, k]) * tsy[j]
+                                                        for j in range(len(tsy)))
+                                          for i in range(len(tw)))
+                     for k, c in enumerate(fr.lateral_scales))
+            return load_N * mx, load_N * my
+        tx = self._terms_x(load_N, slip)
+        ty = self._terms_y(load_N, slip, slip_angle_rad)
+        mx = np.stack(np.broadcast_arrays(*tx), axis=-1) @ self._ax
+        my = np.stack(np.broadcast_arrays(*ty), axis=-1) @ self._ay
+        return load_N * mx, load_N * my
+
+
+@functools.lru_cache(maxsize=8)
+def smooth_force_model(wheel: WheelParams, soil: SoilParams,
+                       fit_range: SmoothFitRange | None = None) -> SmoothForceModel:
+    """The fitted model of a wheel and soil, fitted once per process (about a second)."""
+    return SmoothForceModel(wheel, soil, fit_range)
+
+
+__all__ = ["SmoothFitRange", "SmoothForceModel", "smooth_force_model"]

@@ -1,0 +1,95 @@
+"""Slip prediction of the NMPC: the smooth force model and the predicted steady slips."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from slipctl.controllers import NMPCController, NMPCOptions
+from slipctl.controllers.nmpc import predict_steady_slip
+from slipctl.force_balance import steady_slip
+from slipctl.params import RoverParams, SoilParams
+from slipctl.path import StraightPath
+from slipctl.smooth_forces import smooth_force_model
+from slipctl.terramechanics import forces_at_load
+from slipctl.types import SlipState, VehicleState
+
+ROVER = RoverParams.ishigami_testbed()
+SOIL = SoilParams.ding_simulant_testbed()
+
+
+@pytest.fixture(scope="module")
+def model():  # noqa: ANN201
+    return smooth_force_model(ROVER.wheel, SOIL)
+
+
+def test_smooth_forces_match_the_exact_model(model) -> None:  # noqa: ANN001
+    """Its stated error holds on fresh points, and the stated error is small."""
+    rng = np.random.default_rng(7)
+    w = rng.uniform(10.0, 70.0, 500)
+    s = rng.uniform(-0.4, 0.85, 500)
+    b = rng.uniform(-1.0, 1.0, 500)
+    exact = forces_at_load(w, s, b, ROVER.wheel, SOIL)
+    dp, lat = model.forces(w, s, b)
+    assert np.max(np.abs(dp - exact.drawbar_pull_N) / w) <= 1.5 * model.max_error["drawbar_pull"]
+    assert np.max(np.abs(lat - exact.lateral_N) / w) <= 1.5 * model.max_error["lateral"]
+    assert model.max_error["drawbar_pull"] < 0.01 and model.max_error["lateral"] < 0.015
+
+
+def test_smooth_forces_evaluate_in_sx_with_gradients(model) -> None:  # noqa: ANN001
+    w, s, b = ca.SX.sym("w"), ca.SX.sym("s"), ca.SX.sym("b")
+    dp, lat = model.forces(w, s, b)
+    f = ca.Function("f", [w, s, b], [dp, lat, ca.jacobian(ca.vertcat(dp, lat),
+                                                           ca.vertcat(s, b))])
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        x = (rng.uniform(10, 70), rng.uniform(-0.4, 0.85), rng.uniform(-0.9, 0.9))
+        d, y, jac = (np.array(v) for v in f(*x))
+        nd, ny = model.forces(*x)
+        np.testing.assert_allclose([d.item(), y.item()], [nd, ny], rtol=1e-10)
+        assert jac[0, 0] != 0.0 and jac[1, 1] != 0.0  # DP rises with s, F_y responds to β
+    # Beyond the fitted slip range the gradient is small but not zero (no clamping).
+    jac = np.array(f(30.0, 0.99, 0.0)[2])
+    assert jac[0, 0] != 0.0
+    # Finite differences of the NumPy form agree with the SX Jacobian.
+    x0, h = (30.0, 0.2, 0.1), 1e-6
+    fd = (model.forces(30.0, 0.2 + h, 0.1)[0] - model.forces(30.0, 0.2 - h, 0.1)[0]) / (2 * h)
+    np.testing.assert_allclose(float(np.array(f(*x0)[2])[0, 0]), fd, rtol=1e-5)
+
+
+@pytest.mark.parametrize("slope_deg, downhill_body_deg, steer, omega", [
+    (0.0, 0.0, 0.0, 0.9),          # flat ground, straight
+    (10.0, -90.0, 0.0, 0.9),       # the paper's side slope, no control
+    (10.0, -90.0, -0.2, 0.9),      # steered toward... downhill side by 0.2 rad
+    (7.5, -90.0, 0.25, 1.2),       # steered uphill
+    (10.0, 180.0, 0.0, 0.9),       # climbing straight up
+])
+def test_predicted_slip_matches_the_simulator_steady_state(slope_deg: float,
+                                                           downhill_body_deg: float,
+                                                           steer: float, omega: float) -> None:
+    ref = steady_slip(ROVER, SOIL, math.radians(slope_deg), math.radians(downhill_body_deg),
+                      steer, omega)
+    s, beta, twist = predict_steady_slip(ROVER, SOIL, math.radians(slope_deg),
+                                         math.radians(downhill_body_deg), steer, omega)
+    assert not ref.traction_lost
+    np.testing.assert_allclose(s, ref.slip_ratio, atol=0.02)
+    np.testing.assert_allclose(beta, ref.slip_angle_rad, atol=math.radians(1.0))
+    np.testing.assert_allclose(twist[:2], [ref.vx_mps, ref.vy_mps], atol=0.02 * ref.vx_mps)
+
+
+def test_predict_mode_steps_and_its_twist_balances() -> None:
+    c = NMPCController(ROVER, NMPCOptions(slip_mode="predict", solver="ipopt", horizon=6,
+                                          slope_deg=10.0, downhill_deg=-90.0,
+                                          time_budget_s=5.0))
+    path = StraightPath((0.0, 0.0), 0.0, 3.0)
+    slip = SlipState(np.full(4, 0.2), np.full(4, -0.1), -0.1)
+    cmd, info = c.step(VehicleState(0.2, -0.01, 0.0, 0.04, -0.004), slip, path, 1.0)
+    assert info.status == "ok", info.message
+    # The first stage's twist is the steady balance for its steering and wheel rates.
+    u0, x0 = c.last_solution["u"][0], c.last_solution["x"][0]
+    s, beta, twist = predict_steady_slip(ROVER, SOIL, math.radians(10.0), math.radians(-90.0),
+                                         x0[3:7], u0[4:8], twist_guess=u0[9:12])
+    np.testing.assert_allclose(u0[9:12], twist, atol=1e-6)
