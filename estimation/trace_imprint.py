@@ -21,9 +21,13 @@ the camera's. The departure-phase lines lean by β from the across-track directi
 analysis band is kept inside the region where only departure-phase lines exist: within
 b_w cos β − b_all/2 of the track centreline, with b_all the measured contour distance.
 
-Nothing inside :meth:`ImprintEstimator.estimate` raises: a bad image, a missing trace or a
-merged/broken trace (slip beyond the method's range, [T Sec. VI-B]) give ``ok=False``, a
-``reason`` string from :data:`REASONS` and NaN for every number.
+Every expected failure has a reason: a bad image, a missing trace, a merged/broken trace (slip
+beyond the method's range, [T Sec. VI-B]) or features outside the method's range give
+``ok=False``, a ``reason`` string from :data:`REASONS` and NaN for every number; each stage of
+the pipeline checks what it needs before the next one uses it. There is no catch-all: an
+exception from :meth:`ImprintEstimator.estimate` is a defect of this code, and it propagates so
+that it is seen (a caller that must not stop, such as a rover's estimation loop, decides itself
+what to do with one).
 """
 
 from __future__ import annotations
@@ -123,7 +127,19 @@ def slip_ratio_from_lug_spacing(L_m: Any, n_lugs: int, r_tip_m: float) -> Any:
 # Image pipeline
 # ---------------------------------------------------------------------------------------------
 
-#: Every reason string :meth:`ImprintEstimator.estimate` can return with ``ok=False``.
+#: Every reason string :meth:`ImprintEstimator.estimate` can return with ``ok=False``, and the
+#: stage that gives it:
+#:
+#: - input checks: ``"wrong dtype: expected uint8"`` (not a uint8 NumPy array),
+#:   ``"wrong shape: expected 2-D gray image"``, ``"wrong size: image does not match the
+#:   camera"``, ``"blank image"`` (less than 8 gray levels between darkest and brightest pixel);
+#: - contour search: ``"no trace found"`` (no rows with a strong along-track gradient, or the
+#:   rows found are not as wide as a track of this wheel: 0.8–1.7 b_w; renders of
+#:   |β| ≤ 50° give 1.0–1.5 b_w);
+#: - contours without units, angle, spectrum, slip: ``"trace merged or broken"`` (a rut without
+#:   units, no measurable line angle, no clear spectral fundamental, or s > ``max_slip``);
+#: - final range check: ``"features out of range"`` (s < ``min_slip`` or |β| >
+#:   ``max_side_slip_rad``: the features are not those of a trace the method can read).
 REASONS = (
     "wrong dtype: expected uint8",
     "wrong shape: expected 2-D gray image",
@@ -131,8 +147,11 @@ REASONS = (
     "blank image",
     "no trace found",
     "trace merged or broken",
-    "internal error",
+    "features out of range",
 )
+
+# Accepted width of the detected track (contour distance b_all) relative to the wheel width.
+_TRACK_WIDTH_RANGE = (0.8, 1.7)
 
 _NAN = float("nan")
 
@@ -217,11 +236,16 @@ class ImprintEstimator:
     min_snr
         Smallest spectral peak-to-median power ratio accepted as a periodic trace.
     min_slip
-        Smallest slip searched for (skidding wheels space their units wider) [-].
+        Smallest slip searched for (skidding wheels space their units wider) [-]; a smaller
+        estimate is refused ("features out of range").
+    max_side_slip_rad
+        Largest side-slip angle |β| reported [rad]; default 60° (rendered tracks are read to
+        within 0.5° up to 45° and 3° at 50°; [I] saw wheel slip angles up to 55°).
     """
 
     def __init__(self, wheel: WheelParams, camera: ImprintCamera, *, max_slip: float = 0.65,
-                 min_snr: float = 30.0, min_slip: float = -0.4) -> None:
+                 min_snr: float = 30.0, min_slip: float = -0.4,
+                 max_side_slip_rad: float = math.radians(60.0)) -> None:
         if not isinstance(wheel, WheelParams) or wheel.n_lugs < 1:
             raise ConfigError(f"ImprintEstimator.wheel = {wheel!r} must be a WheelParams "
                               "with n_lugs >= 1")
@@ -232,6 +256,9 @@ class ImprintEstimator:
         self.max_slip = check_range("ImprintEstimator", "max_slip", max_slip, 0.0, 0.99)
         self.min_slip = check_range("ImprintEstimator", "min_slip", min_slip, -0.9, 0.0)
         self.min_snr = check_range("ImprintEstimator", "min_snr", min_snr, 1.0, None)
+        self.max_side_slip_rad = check_range("ImprintEstimator", "max_side_slip_rad",
+                                             max_side_slip_rad, 0.0, 0.5 * math.pi,
+                                             lo_open=True, hi_open=True)
         hgt, wid = camera.image_size
         self._k = camera.px_per_m
         self._pitch_px = 2.0 * math.pi * wheel.shearing_radius_m / wheel.n_lugs * self._k
@@ -266,7 +293,11 @@ class ImprintEstimator:
     # -- public -------------------------------------------------------------------------------
 
     def estimate(self, image: Any) -> TraceEstimate:
-        """Estimate slip ratio and side-slip angle from one gray image (never raises)."""
+        """Estimate slip ratio and side-slip angle from one gray image.
+
+        Any image gives an estimate or ``ok=False`` with a reason from :data:`REASONS`; an
+        exception means a defect of this code and is not caught.
+        """
         return self._run(image, None)
 
     def estimate_with_stages(self, image: Any) -> tuple[TraceEstimate, dict[str, np.ndarray]]:
@@ -282,13 +313,12 @@ class ImprintEstimator:
     # -- pipeline -----------------------------------------------------------------------------
 
     def _run(self, image: Any, stages: dict[str, np.ndarray] | None) -> TraceEstimate:
+        if isinstance(image, np.ndarray):
+            image = np.asarray(image)  # subclasses: memmap, masked (the mask is ignored)
         reason = self._check(image)
         if reason:
             return TraceEstimate.failed(reason)
-        try:
-            return self._pipeline(image, stages)
-        except Exception:  # noqa: BLE001 — the estimator must never raise inside the loop
-            return TraceEstimate.failed("internal error")
+        return self._pipeline(image, stages)
 
     def _check(self, image: Any) -> str:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
@@ -353,6 +383,8 @@ class ImprintEstimator:
         v_top, v_bot = 2 * int(inside[0]), min(hgt - 1, 2 * int(inside[-1]) + 1)
         v_c = 0.5 * (v_top + v_bot)
         b_all_px = v_bot - v_top + 1.0
+        if not _TRACK_WIDTH_RANGE[0] * b_px <= b_all_px <= _TRACK_WIDTH_RANGE[1] * b_px:
+            return TraceEstimate.failed("no trace found")
 
         # 2. Retinex: log image minus the log of a smooth surround. The surround is computed
         # on an 8× downsampled image and brought back only for the rows analysed.
@@ -475,6 +507,8 @@ class ImprintEstimator:
         slip = slip_ratio_from_trace(dx_p, wheel.n_lugs, wheel.shearing_radius_m, theta1)
         if not slip <= self.max_slip:
             return TraceEstimate.failed("trace merged or broken")
+        if not (slip >= self.min_slip and abs(beta) <= self.max_side_slip_rad):
+            return TraceEstimate.failed("features out of range")
 
         seg_dev = abs(period_seg - period_px) if math.isfinite(period_seg) else 0.0
         dx_std = math.hypot(max(period_std_px, _DX_STD_FLOOR_PX), 0.5 * seg_dev) / k
@@ -646,6 +680,14 @@ def _fundamental_period(profile: np.ndarray, p_min: float, p_max: float
         return _NAN, _NAN, 0.0
     seg = spec[lo:hi + 1]
     i_pk = lo + int(np.argmax(seg))
+    below = spec[max(1, lo // 2):lo]
+    if (not spec[i_pk] > 0.0 or i_pk in (lo, hi)
+            or (below.size and spec[i_pk] < 0.5 * float(below.max()))):
+        # A flat profile, power that only grows toward the edge of the searched band, or a
+        # structure longer than any trace unit (periods up to twice the longest searched)
+        # stronger than the peak: a ramp, a step or a broad blotch, not a periodic trace.
+        # Rendered traces have ratios above 1.1 here; ramps and steps below 0.25.
+        return _NAN, _NAN, 0.0
     floor = float(np.median(seg)) + 1e-30
     snr = float(spec[i_pk] / floor)
     # Width of a spectral line of the Hann window, in bins of the padded spectrum.
