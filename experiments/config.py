@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from estimation.mocap import MocapConfig
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import EquilibriumConfig
 from sim.sensors import (
@@ -86,6 +87,9 @@ SENSORS = ParamTable(SensorSuiteConfig, nested={
     "steering_encoders": ParamTable(SteeringEncoderConfig),
     "motor_torque": ParamTable(MotorTorqueConfig), "pose_fix": ParamTable(PoseFixConfig)})
 
+#: Valid values of ``estimator.kind``.
+ESTIMATOR_KINDS = ("truth", "mocap")
+
 SCHEMA: dict[str, Any] = {
     "name": Leaf((str,), doc="a label for the run"),
     "seed": Leaf((int,), lo=0, doc="seed of every random choice in the run"),
@@ -131,8 +135,18 @@ SCHEMA: dict[str, Any] = {
         "slip_regulation": Leaf((str,), choices=("paper", "speed")),
         "gains": GAINS,
     },
-    "estimator": {"kind": Leaf((str,), choices=("truth",))},
-    "sensors": {"enabled": Leaf((bool,), doc="sample the sensors and store the measurements"),
+    "estimator": {
+        "kind": Leaf((str,), choices=ESTIMATOR_KINDS,
+                     doc="what feeds the controller: the simulator's truth (ideal bound), the "
+                         "paper's overhead camera (mocap) or the EKF"),
+        "start_position_std_m": Leaf(FLOAT, lo=0.0, doc="how well the start position is known "
+                                                         "(std per axis; not used by truth)"),
+        "start_yaw_std_deg": Leaf(FLOAT, lo=0.0, doc="how well the start heading is known"),
+        "mocap": ParamTable(MocapConfig),
+    },
+    "sensors": {"enabled": Leaf((bool,), doc="store the sensor samples in the run's measurements "
+                                             "table (they are sampled anyway for an estimator "
+                                             "other than truth)"),
                 "config": SENSORS,
                 "imprint": {
                     "enabled": Leaf((bool,), doc="image one wheel's track and read slip from it"),
@@ -167,7 +181,8 @@ DEFAULTS: dict[str, Any] = {
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
                    "gains": {"preset": "table1"}},
-    "estimator": {"kind": "truth"},
+    "estimator": {"kind": "truth", "start_position_std_m": 0.005, "start_yaw_std_deg": 0.5,
+                  "mocap": {}},
     "sensors": {"enabled": False, "config": {},
                 "imprint": {"enabled": False, "rate_hz": 2.0, "wheel": 2, "camera_tilt_deg": 0.0,
                             "noise_std": 3.0}},

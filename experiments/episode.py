@@ -10,9 +10,10 @@ from typing import Any
 import numpy as np
 
 from experiments.metrics import path_metrics
-from experiments.scenario import build_controller, build_scenario, build_simulator
+from experiments.scenario import build_controller, build_estimator, build_scenario, build_simulator
 from slipctl.kinematics import wrap_angle
-from slipctl.types import SlipState, VehicleState
+from slipctl.messages import ImageFrame, Message
+from slipctl.types import SlipState, VehicleState, WheelCommand
 
 WHEELS = (1, 2, 3, 4)
 
@@ -31,14 +32,47 @@ class EpisodeResult:
     tables: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
 
-class TruthEstimator:
-    """Hands the simulator's truth to the controller (the paper's motion-capture set-up)."""
+def vehicle_nees(state: VehicleState, truth: Any) -> float:
+    """NEES of a state estimate: eᵀ P⁻¹ e over (x, y, yaw, v_x, v_y, yaw rate).
 
-    def estimate(self, sim: Any) -> tuple[VehicleState, SlipState]:
-        return sim.vehicle_state, sim.slip_state
+    e is estimate minus truth (yaw wrapped). NaN when the estimate has no covariance or one that
+    is not positive definite.
+    """
+    if state.cov is None:
+        return math.nan
+    e = np.array([state.x_m - truth.x_m, state.y_m - truth.y_m,
+                  float(wrap_angle(state.yaw_rad - truth.yaw_rad)), state.vx_mps - truth.vx_mps,
+                  state.vy_mps - truth.vy_mps, state.yaw_rate_radps - truth.yaw_rate_radps])
+    try:
+        c = np.linalg.cholesky(state.cov)
+    except np.linalg.LinAlgError:
+        return math.nan
+    z = np.linalg.solve(c, e)
+    return float(z @ z)
 
 
-def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray) -> dict[str, float]:
+def _initial_estimate(sim: Any, sc: Any, rng: np.random.Generator) -> VehicleState:
+    """The start pose as surveyed: the true pose plus the survey error, with its covariance."""
+    e = sc.config["estimator"]
+    sp, sy = e["start_position_std_m"], math.radians(e["start_yaw_std_deg"])
+    t = sim.truth
+    dx, dy, dyaw = rng.standard_normal(3) * np.array([sp, sp, sy])
+    # The rover starts at rest: its twist is known exactly (up to a tiny prior variance).
+    cov = np.diag([sp**2, sp**2, sy**2, 1e-8, 1e-8, 1e-8])
+    return VehicleState(t.x_m + dx, t.y_m + dy, float(wrap_angle(t.yaw_rad + dyaw)),
+                        steer_rad=t.steer_rad, cov=cov)
+
+
+def _messages(sim: Any) -> list[Message]:
+    """What the rover's sensors delivered in the last step: measurements and imprint images."""
+    out: list[Message] = list(sim.measurements)
+    out.extend(ImageFrame(shot.t_s, shot.wheel_index, shot.image, shot.camera)
+               for shot in sim.images)
+    return out
+
+
+def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray,
+         est: VehicleState, est_slip: SlipState) -> dict[str, float]:
     t = sim.truth
     pp = path.project(t.x_m, t.y_m)
     row = {
@@ -47,6 +81,11 @@ def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray) -> d
         "beta0_rad": t.vehicle_slip_angle_rad, "l_e_m": pp.l_e_m, "theta_d_rad": pp.theta_d_rad,
         "theta_e_rad": float(wrap_angle(t.yaw_rad - pp.theta_d_rad)), "progress_m": pp.progress_m,
         "traction_lost": float(t.traction_lost),
+        "est_x_m": est.x_m, "est_y_m": est.y_m, "est_yaw_rad": est.yaw_rad,
+        "est_vx_mps": est.vx_mps, "est_vy_mps": est.vy_mps,
+        "est_yaw_rate_radps": est.yaw_rate_radps,
+        "est_beta0_rad": est_slip.vehicle_slip_angle_rad, "est_valid": float(est_slip.valid),
+        "nees": vehicle_nees(est, t),
     }
     for i, w in enumerate(WHEELS):
         row[f"steer{w}_rad"] = t.steer_rad[i]
@@ -58,43 +97,54 @@ def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray) -> d
         row[f"load{w}_N"] = t.load_N[i]
         row[f"torque{w}_Nm"] = t.torque_Nm[i]
         row[f"sinkage{w}_m"] = t.sinkage_m[i]
+        row[f"est_slip{w}"] = est_slip.slip_ratio[i]
+        row[f"est_beta{w}_rad"] = est_slip.slip_angle_rad[i]
     return row
 
 
 def run_episode(config: dict[str, Any]) -> EpisodeResult:
     """Run one episode of a resolved configuration (see :func:`experiments.config.expand`).
 
-    The controller runs every ``control_period_s`` on the estimator's output and its command is
+    The estimator (``estimator.kind``) is started from the surveyed start pose and then called
+    after every simulator step with the messages of that step and the command being applied;
+    the controller runs every ``control_period_s`` on the latest estimate and its command is
     held in between; the simulator steps at ``sim.dt_s``. The run ends when the rover's progress
-    reaches the path's length or at ``duration_s``.
+    reaches the path's length or at ``duration_s``. The time series holds the truth and, beside
+    it, the estimate (``est_*``) and its NEES.
     """
     sc = build_scenario(config)
     rngs = sc.rngs()
     sim = build_simulator(sc, rngs)
     controller = build_controller(sc)
-    estimator = TruthEstimator()
+    estimator = build_estimator(sc, sim)
     dt = sim.dt_s
     steps_per_control = max(1, round(config["control_period_s"] / dt))
     n_steps = math.ceil(config["duration_s"] / dt - 1e-9)
-    rows = [_row(sim, sc.path, np.zeros(4), np.zeros(4))]
+    store_measurements = bool(config["sensors"]["enabled"])
+    command = WheelCommand.stop()
+    estimator.reset(_initial_estimate(sim, sc, rngs["estimator"]), sim.t_s)
+    state, slip = estimator.step([], command, sim.t_s)
+    rows = [_row(sim, sc.path, np.zeros(4), np.zeros(4), state, slip)]
     meas_rows: list[dict[str, Any]] = []
     imprint = _ImprintLog(sc) if sim.imprint_camera is not None else None
     fallbacks = 0
     solve_times = []
-    command = None
+    est_times = []
     wall0 = time.perf_counter()
     for k in range(n_steps):
         if k % steps_per_control == 0:
-            state, slip = estimator.estimate(sim)
             command, info = controller.step(state, slip, sc.path, sim.t_s)
             fallbacks += int(info.fallback)
             solve_times.append(info.solve_time_s)
-        assert command is not None
         sim.step(command)
-        rows.append(_row(sim, sc.path, command.steer_rad, command.omega_radps))
-        for m in sim.measurements:
-            meas_rows.append({"t_s": m.t_s, "sensor": m.sensor,
-                              **{f"v{j}": float(v) for j, v in enumerate(m.value)}})
+        t_est = time.perf_counter()
+        state, slip = estimator.step(_messages(sim), command, sim.t_s)
+        est_times.append(time.perf_counter() - t_est)
+        rows.append(_row(sim, sc.path, command.steer_rad, command.omega_radps, state, slip))
+        if store_measurements:
+            for m in sim.measurements:
+                meas_rows.append({"t_s": m.t_s, "sensor": m.sensor,
+                                  **{f"v{j}": float(v) for j, v in enumerate(m.value)}})
         if imprint is not None:
             for shot in sim.images:
                 imprint.add(shot)
@@ -114,6 +164,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         "energy_J": _energy(ts, dt),
         "fallback_steps": float(fallbacks),
         "median_step_time_ms": 1e3 * float(np.median(solve_times)) if solve_times else math.nan,
+        "mean_estimator_step_ms": 1e3 * float(np.mean(est_times)) if est_times else math.nan,
         "realtime_factor": float(ts["t_s"][-1] / wall) if wall > 0 else math.nan,
     })
     tables: dict[str, dict[str, np.ndarray]] = {}

@@ -2,13 +2,26 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from experiments.config import GAINS, ROVER, SENSORS, SOIL, ParamTable, build_items, build_params
+from estimation.base import Estimator
+from estimation.mocap import MocapConfig, MocapEstimator
+from experiments.config import (
+    ESTIMATOR_KINDS,
+    GAINS,
+    ROVER,
+    SENSORS,
+    SOIL,
+    ParamTable,
+    build_items,
+    build_params,
+)
+from experiments.truth import TruthEstimator
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import (
     EquilibriumConfig,
@@ -18,7 +31,15 @@ from sim.equilibrium import (
 )
 from sim.faults import BiasStep, DropoutWindow, FaultSchedule, SoilChange, StuckWheel
 from sim.imprint import ImprintCameraSensor
-from sim.sensors import SensorSuite
+from sim.sensors import (
+    ImuConfig,
+    MotorTorqueConfig,
+    PoseFixConfig,
+    SensorSuite,
+    SensorSuiteConfig,
+    SteeringEncoderConfig,
+    WheelEncoderConfig,
+)
 from sim.simulator import InitialPose, Simulator
 from sim.slip_model import ScriptedSlipConfig, ScriptedSlipModel, SlipModel
 from sim.terrain import HeightMapTerrain, PatchedTerrain, PlaneTerrain, SoilPatch, Terrain
@@ -171,6 +192,58 @@ def build_slip_model(sc: Scenario, rng: np.random.Generator) -> SlipModel:
     raise ConfigError(f"'sim.slip_model' = {s['slip_model']!r} is not supported")
 
 
+def build_mocap_config(sc: Scenario) -> MocapConfig:
+    """The overhead camera of the ``mocap`` estimator (``estimator.mocap.*``)."""
+    conf: MocapConfig = build_params(ParamTable(MocapConfig), sc.config["estimator"]["mocap"],
+                                     "estimator.mocap")
+    return conf
+
+
+def build_sensor_config(sc: Scenario) -> SensorSuiteConfig | None:
+    """The simulated sensors of a run, or ``None`` when nothing needs them.
+
+    Sensors are sampled when ``sensors.enabled`` (which also stores them in the run's
+    measurements table) or when the estimator is not ``truth``. With ``estimator.kind = mocap``
+    the pose fix *is* the mocap camera, configured by ``estimator.mocap.*`` (a pose fix enabled
+    under ``sensors.config`` as well is an error), and the other sensors are off unless
+    ``sensors.enabled``. Otherwise the pose fix is as ``sensors.config.pose_fix`` says (off by
+    default: the EKF then gets no absolute pose).
+    """
+    kind = sc.config["estimator"]["kind"]
+    store = sc.config["sensors"]["enabled"]
+    if not store and kind == "truth":
+        return None
+    conf: SensorSuiteConfig = build_params(SENSORS, sc.config["sensors"]["config"],
+                                           "sensors.config")
+    if kind == "mocap":
+        if conf.pose_fix.enabled:
+            raise ConfigError("'sensors.config.pose_fix.enabled' = true with estimator.kind = "
+                              "'mocap': the mocap camera is the pose fix; configure it under "
+                              "'estimator.mocap'")
+        cam = build_mocap_config(sc)
+        pose = PoseFixConfig(enabled=True, rate_hz=cam.rate_hz,
+                             position_noise_std_m=cam.position_noise_std_m,
+                             yaw_noise_std_rad=cam.yaw_noise_std_rad)
+        if store:
+            return dataclasses.replace(conf, pose_fix=pose)
+        return SensorSuiteConfig(imu=ImuConfig(enabled=False),
+                                 wheel_encoders=WheelEncoderConfig(enabled=False),
+                                 steering_encoders=SteeringEncoderConfig(enabled=False),
+                                 motor_torque=MotorTorqueConfig(enabled=False), pose_fix=pose)
+    return conf
+
+
+def build_estimator(sc: Scenario, sim: Any = None) -> Estimator:
+    """The estimator of ``estimator.kind`` (``truth`` reads ``sim``, the others messages)."""
+    kind = sc.config["estimator"]["kind"]
+    if kind == "truth":
+        return TruthEstimator(sim)
+    if kind == "mocap":
+        return MocapEstimator(sc.rover, build_mocap_config(sc))
+    raise ConfigError(f"'estimator.kind' = {kind!r} is not one of: "
+                      f"{', '.join(map(repr, ESTIMATOR_KINDS))}")
+
+
 def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simulator:
     s = sc.config["sim"]
     init = s["initial"]
@@ -182,10 +255,8 @@ def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simul
                        y_m=start.y_m + lateral * math.cos(start.theta_d_rad),
                        yaw_rad=start.theta_d_rad + yaw_err)
     actuators = build_params(ParamTable(ActuatorConfig), s["actuators"], "sim.actuators")
-    sensors = None
-    if sc.config["sensors"]["enabled"]:
-        conf = build_params(SENSORS, sc.config["sensors"]["config"], "sensors.config")
-        sensors = SensorSuite(conf, rngs["sensors"])
+    conf = build_sensor_config(sc)
+    sensors = None if conf is None else SensorSuite(conf, rngs["sensors"])
     imp = sc.config["sensors"]["imprint"]
     camera = None
     if imp["enabled"]:

@@ -1,0 +1,185 @@
+"""The paper's motion-capture estimator: an overhead camera, velocities by differencing.
+
+[I Sec. IV-A] measured the test bed with an overhead stereo camera that tracks a reflective
+marker on the rover's centre of gravity; "the velocity of the rover, therefore, can be
+calculated by the derivative of the time history of the position data", and slips followed
+from those velocities and the commanded wheel motion [I eqs 1, 4, 15]. This module is that
+set-up as an :class:`~estimation.base.Estimator` (docs/design.md §9):
+
+- the camera's fixes arrive as :data:`~slipctl.messages.POSE_FIX` messages (x, y, yaw of the
+  CG); the estimate's pose is the latest fix;
+- the body twist is the difference quotient of two fixes one differencing period apart
+  (default: the paper's control period, 0.5 s), expressed in the body frame at the mean heading:
+  v_world = (p_k − p_j)/(t_k − t_j), (v_x, v_y) = R(ψ̄)ᵀ v_world, ω = wrap(ψ_k − ψ_j)/(t_k − t_j);
+- wheel slips s_i, β_i and β0 from that twist and the *commanded* steering angles and wheel
+  rates through the shared kinematics (:func:`slipctl.kinematics.wheel_slips`).
+
+Nothing is filtered: the noise of two fixes goes straight into the velocity, and from there into
+the slip angles the law steers against. That is the point of this estimator — it is what the
+paper's controller was fed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from slipctl._validate import check_range
+from slipctl.errors import ConfigError
+from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wrap_angle
+from slipctl.messages import POSE_FIX, Measurement, Message
+from slipctl.params import RoverParams
+from slipctl.types import SlipState, VehicleState, WheelCommand
+
+# Half a tolerance for matching fix times to the differencing period [s].
+_T_EPS_S = 1e-9
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MocapConfig:
+    """The overhead camera and the differencing of its fixes.
+
+    Defaults, and why:
+
+    - ``rate_hz = 10``: [I] does not give the camera's rate. Any rate that puts a fresh fix at
+      each 0.5 s control instant behaves the same here, because the velocity is a difference
+      over the control period whatever the rate; 10 Hz is a modest rate for a tracking camera
+      and keeps a fix at most 0.1 s old between control instants.
+    - ``position_noise_std_m = 0.005``: [I Sec. IV-D] says its distance errors (≈ 1 cm RMS) are
+      "almost equal to the sensor accuracy of the stereo labeling camera"; 5 mm per fix and axis
+      is the camera's accuracy read that way.
+    - ``yaw_noise_std_rad = 0.9°``: a marker on the CG gives no heading; two markers one
+      wheelbase (0.44 m) apart, each with 5 mm noise, give atan(√2 · 5 mm / 0.44 m) ≈ 0.9°.
+      ([I] took yaw from an integrated gyro; a camera heading keeps this estimator free of
+      drift, so its error is noise only.)
+    - ``diff_period_s = 0.5``: the paper's control period, the interval over which it
+      differentiated positions.
+
+    Parameters
+    ----------
+    rate_hz
+        Camera frame rate [Hz].
+    position_noise_std_m
+        White noise of each fix, per axis [m].
+    yaw_noise_std_rad
+        White noise of each heading fix [rad] (configs may give ``yaw_noise_std_deg``).
+    diff_period_s
+        Time between the two fixes that are differenced [s]; the newest fix is paired with the
+        one nearest to this long before it.
+    """
+
+    rate_hz: float = 10.0
+    position_noise_std_m: float = 0.005
+    yaw_noise_std_rad: float = math.radians(0.9)
+    diff_period_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        o = "MocapConfig"
+        check_range(o, "rate_hz", self.rate_hz, 0.0, 1000.0, lo_open=True)
+        check_range(o, "position_noise_std_m", self.position_noise_std_m, 0.0, 1.0)
+        check_range(o, "yaw_noise_std_rad", self.yaw_noise_std_rad, 0.0, math.pi / 2)
+        check_range(o, "diff_period_s", self.diff_period_s, 0.0, 60.0, lo_open=True)
+        if self.diff_period_s * self.rate_hz < 1.0 - 1e-9:
+            raise ConfigError(f"{o}.diff_period_s = {self.diff_period_s:g} is shorter than one "
+                              f"camera frame (rate_hz = {self.rate_hz:g}): must be >= "
+                              f"{1.0 / self.rate_hz:g}")
+
+
+class MocapEstimator:
+    """Pose from an overhead camera, twist by differencing fixes, slips from the commands.
+
+    Parameters
+    ----------
+    rover
+        The rover whose geometry and shearing radius the slips use.
+    config
+        Camera and differencing settings (only ``diff_period_s`` and the noise figures, for the
+        reported covariance, are used here; the camera itself is whatever sends the fixes).
+
+    The covariance of the reported :class:`~slipctl.types.VehicleState` is the camera's: σ_p² on
+    x, y, σ_ψ² on the yaw, and 2σ²/T² on the differenced velocities and yaw rate (two
+    independent fixes over T); it leaves out the correlation between a fix and the velocity it
+    enters. Before two fixes T apart have arrived the twist is zero and the slip is reported
+    invalid. Messages of other sensors are ignored; a fix with a non-finite value is dropped
+    and counted in :attr:`rejected`.
+    """
+
+    def __init__(self, rover: RoverParams, config: MocapConfig | None = None) -> None:
+        self.rover = rover
+        self.config = config or MocapConfig()
+        self._offsets = rover_wheel_offsets(rover)
+        self._r_s = rover.wheel.shearing_radius_m
+        self.rejected = 0
+        self.reset()
+
+    def reset(self, initial: VehicleState | None = None, t_s: float = 0.0) -> None:
+        """Forget all fixes; report ``initial`` (default: the origin) until the first arrives."""
+        c = self.config
+        keep = int(math.ceil(c.diff_period_s * c.rate_hz)) + 4
+        self._fixes: deque[tuple[float, float, float, float]] = deque(maxlen=max(keep, 8))
+        self._initial = initial if initial is not None else VehicleState(0.0, 0.0, 0.0)
+        self._t0 = float(t_s)
+        self.rejected = 0
+
+    def _add(self, m: Measurement) -> None:
+        v = m.value
+        if v.shape != (3,) or not np.all(np.isfinite(v)) or not math.isfinite(m.t_s):
+            self.rejected += 1
+            return
+        if self._fixes and m.t_s <= self._fixes[-1][0]:
+            self.rejected += 1  # out of order or repeated: the history must stay sorted
+            return
+        self._fixes.append((m.t_s, float(v[0]), float(v[1]), float(v[2])))
+
+    def _pair(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+        """The newest fix and the one nearest to ``diff_period_s`` before it (≥ half of it)."""
+        if len(self._fixes) < 2:
+            return None
+        new = self._fixes[-1]
+        target = new[0] - self.config.diff_period_s
+        old = min(self._fixes, key=lambda f: abs(f[0] - target))
+        if new[0] - old[0] < 0.5 * self.config.diff_period_s - _T_EPS_S:
+            return None
+        return old, new
+
+    def step(self, messages: Sequence[Message], command: WheelCommand,
+             t_s: float) -> tuple[VehicleState, SlipState]:
+        for m in messages:
+            if isinstance(m, Measurement) and m.sensor == POSE_FIX:
+                self._add(m)
+        c = self.config
+        sp, sy = c.position_noise_std_m, c.yaw_noise_std_rad
+        if not self._fixes:
+            return self._initial, SlipState(np.zeros(4), np.zeros(4), 0.0, valid=False,
+                                            reason="no camera fix yet")
+        _, x, y, yaw = self._fixes[-1]
+        pair = self._pair()
+        if pair is None:
+            cov = np.diag([sp**2, sp**2, sy**2, 0.0, 0.0, 0.0])
+            return (VehicleState(x, y, yaw, cov=cov),
+                    SlipState(np.zeros(4), np.zeros(4), 0.0, valid=False,
+                              reason="no fix one differencing period old yet"))
+        (t0, x0, y0, yaw0), (t1, x1, y1, yaw1) = pair
+        dt = t1 - t0
+        dyaw = float(wrap_angle(yaw1 - yaw0))
+        mid = yaw0 + 0.5 * dyaw
+        vwx, vwy = (x1 - x0) / dt, (y1 - y0) / dt
+        cm, sm = math.cos(mid), math.sin(mid)
+        vx, vy = cm * vwx + sm * vwy, -sm * vwx + cm * vwy
+        w = dyaw / dt
+        vv, vw = 2.0 * sp**2 / dt**2, 2.0 * sy**2 / dt**2
+        state = VehicleState(x, y, yaw, vx, vy, w, cov=np.diag([sp**2, sp**2, sy**2, vv, vv, vw]))
+        s, beta, beta0 = wheel_slips(vx, vy, w, command.steer_rad, command.omega_radps,
+                                     self._offsets, self._r_s)
+        slip = SlipState(s, beta, float(beta0))
+        if not slip.is_finite():
+            return state, SlipState(np.zeros(4), np.zeros(4), 0.0, valid=False,
+                                    reason="non-finite slip from the commands")
+        return state, slip
+
+
+__all__ = ["MocapConfig", "MocapEstimator"]

@@ -1,0 +1,96 @@
+"""The episode loop runs an estimator and feeds its latest estimate to the controller."""
+
+import math
+
+import numpy as np
+import pytest
+
+import experiments.episode as episode
+from experiments.cli import main
+from experiments.config import expand
+from experiments.scenario import build_scenario, build_sensor_config, build_simulator
+from slipctl.errors import ConfigError
+from slipctl.messages import POSE_FIX
+
+SHORT = {"duration_s": 3.0, "seed": 3, "terrain": {"slope_deg": 10.0}}
+
+
+def run(**estimator):
+    (spec,) = expand({**SHORT, "estimator": estimator})
+    return episode.run_episode(spec.config)
+
+
+def test_truth_estimate_is_the_truth():
+    ts = run(kind="truth").timeseries
+    for est, true in (("est_x_m", "x_m"), ("est_y_m", "y_m"), ("est_yaw_rad", "yaw_rad"),
+                      ("est_beta0_rad", "beta0_rad"), ("est_slip2", "slip2"),
+                      ("est_beta3_rad", "beta3_rad")):
+        np.testing.assert_array_equal(ts[est], ts[true])
+    assert np.all(np.isnan(ts["nees"]))
+
+
+class Recorder:
+    """Wraps a controller and keeps what it was fed."""
+
+    def __init__(self, inner):
+        self.inner, self.fed = inner, []
+
+    def reset(self):
+        self.inner.reset()
+
+    def step(self, state, slip, path, t_s):
+        self.fed.append((t_s, state, slip))
+        return self.inner.step(state, slip, path, t_s)
+
+
+def test_controller_gets_the_latest_estimate_at_its_control_instants(monkeypatch):
+    made = []
+
+    def build(sc):
+        made.append(Recorder(episode_build(sc)))
+        return made[-1]
+
+    episode_build = episode.build_controller
+    monkeypatch.setattr(episode, "build_controller", build)
+    ts = run(kind="mocap").timeseries
+    fed = made[0].fed
+    assert [t for t, _, _ in fed] == pytest.approx(np.arange(0.0, 3.0, 0.5))
+    for t_s, state, slip in fed:
+        k = int(np.argmin(np.abs(ts["t_s"] - t_s)))
+        assert state.x_m == ts["est_x_m"][k] and state.yaw_rad == ts["est_yaw_rad"][k]
+        assert slip.vehicle_slip_angle_rad == ts["est_beta0_rad"][k] or not slip.valid
+    # The camera's estimate is not the truth, but within a few σ of it.
+    err = np.hypot(ts["est_x_m"] - ts["x_m"], ts["est_y_m"] - ts["y_m"])
+    assert 0.0 < np.max(err[1:]) < 5 * 0.005 * math.sqrt(2)
+
+
+def test_mocap_camera_is_the_pose_fix_sensor_at_the_configured_rate():
+    (spec,) = expand({**SHORT, "estimator": {"kind": "mocap", "mocap": {"rate_hz": 4.0}}})
+    sc = build_scenario(spec.config)
+    sim = build_simulator(sc, sc.rngs())
+    assert sim.sensors is not None and sim.sensors.names == (POSE_FIX,)
+    times = []
+    for _ in range(10):
+        sim.step(episode.WheelCommand.stop())
+        times += [m.t_s for m in sim.measurements]
+    assert times == pytest.approx(np.arange(1, 5) / 4.0)
+
+
+def test_pose_fix_stays_off_for_other_estimators_unless_configured():
+    (spec,) = expand({**SHORT, "sensors": {"enabled": True}})
+    assert not build_sensor_config(build_scenario(spec.config)).pose_fix.enabled
+    (spec,) = expand({**SHORT, "estimator": {"kind": "mocap"},
+                      "sensors": {"config": {"pose_fix": {"enabled": True}}}})
+    with pytest.raises(ConfigError, match=r"the mocap camera is the pose fix"):
+        build_sensor_config(build_scenario(spec.config))
+
+
+def test_unknown_estimator_kind_is_rejected_with_the_valid_ones(tmp_path, capsys):
+    with pytest.raises(ConfigError, match=r"'estimator.kind' = 'kalman' is not one of: 'truth', "
+                                          r"'mocap'"):
+        expand({"estimator": {"kind": "kalman"}})
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("duration_s = 1.0\n")
+    rc = main(["run", str(cfg), "--out", str(tmp_path / "o"), "--set", "estimator.kind='kalman'"])
+    assert rc == 2
+    assert "'estimator.kind' = 'kalman' is not one of: 'truth', 'mocap'" in capsys.readouterr().err

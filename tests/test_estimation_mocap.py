@@ -1,0 +1,101 @@
+"""The motion-capture estimator on hand-built camera fixes (no simulator)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from estimation.base import Estimator
+from estimation.mocap import MocapConfig, MocapEstimator
+from slipctl.errors import ConfigError
+from slipctl.messages import GYRO, POSE_FIX, Measurement
+from slipctl.params import RoverParams
+from slipctl.types import VehicleState, WheelCommand
+
+ROVER = RoverParams.ishigami_testbed()
+R_S = ROVER.wheel.shearing_radius_m
+
+
+def fixes_of_straight_motion(yaw, vx, vy, rate_hz=10.0, n=8):
+    """Fixes of a rover moving without turning at body velocity (vx, vy) with heading yaw."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    vwx, vwy = c * vx - s * vy, s * vx + c * vy
+    return [Measurement(POSE_FIX, k / rate_hz, [0.1 + vwx * k / rate_hz, -0.2 + vwy * k / rate_hz,
+                                                yaw], 0.0) for k in range(1, n + 1)]
+
+
+def test_is_an_estimator():
+    assert isinstance(MocapEstimator(ROVER), Estimator)
+
+
+def test_twist_and_slips_of_straight_motion_by_hand():
+    yaw, vx, vy = math.radians(30.0), 0.04, -0.01
+    est = MocapEstimator(ROVER, MocapConfig(rate_hz=10.0, diff_period_s=0.5))
+    omega = 0.9
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    state, slip = est.step(fixes_of_straight_motion(yaw, vx, vy), cmd, 0.8)
+    assert state.x_m == pytest.approx(0.1 + (math.cos(yaw) * vx - math.sin(yaw) * vy) * 0.8)
+    assert state.yaw_rad == pytest.approx(yaw)
+    assert (state.vx_mps, state.vy_mps, state.yaw_rate_radps) == pytest.approx((vx, vy, 0.0),
+                                                                               abs=1e-12)
+    # Unsteered wheels without turning all move at (vx, vy): s = 1 − vx/(r_s ω) [I eq 15],
+    # β = atan(vy/vx) [I eq 4], and β0 is the same angle [I eq 1].
+    assert slip.valid
+    np.testing.assert_allclose(slip.slip_ratio, 1.0 - vx / (R_S * omega), atol=1e-12)
+    np.testing.assert_allclose(slip.slip_angle_rad, math.atan(vy / vx), atol=1e-12)
+    assert slip.vehicle_slip_angle_rad == pytest.approx(math.atan(vy / vx), abs=1e-12)
+
+
+def test_turning_rover_chord_velocity_at_the_mean_heading():
+    # A circle of radius 0.5 m at 0.05 m/s: the chord over T has the mean heading as direction
+    # and length 2R sin(ωT/2), so the differenced speed is v sin(x)/x with x = ωT/2.
+    v, w, r = 0.05, 0.1, 0.5
+    est = MocapEstimator(ROVER, MocapConfig(rate_hz=10.0, diff_period_s=0.5))
+    msgs = [Measurement(POSE_FIX, t, [r * math.sin(w * t), r * (1 - math.cos(w * t)), w * t], 0.0)
+            for t in np.arange(1, 13) / 10.0]
+    state, _ = est.step(msgs, WheelCommand(np.zeros(4), np.full(4, 1.0)), 1.2)
+    x = w * 0.5 / 2
+    assert state.vx_mps == pytest.approx(v * math.sin(x) / x, rel=1e-12)
+    assert state.vy_mps == pytest.approx(0.0, abs=1e-12)
+    assert state.yaw_rate_radps == pytest.approx(w, rel=1e-12)
+
+
+def test_noise_goes_into_the_reported_covariance():
+    cfg = MocapConfig(position_noise_std_m=0.005, yaw_noise_std_rad=math.radians(1.0),
+                      diff_period_s=0.5)
+    est = MocapEstimator(ROVER, cfg)
+    state, _ = est.step(fixes_of_straight_motion(0.0, 0.04, 0.0), WheelCommand.stop(), 0.8)
+    np.testing.assert_allclose(np.diag(state.cov),
+                               [0.005**2, 0.005**2, math.radians(1.0)**2, 2 * 0.005**2 / 0.25,
+                                2 * 0.005**2 / 0.25, 2 * math.radians(1.0)**2 / 0.25])
+
+
+def test_before_two_fixes_the_slip_is_invalid_and_the_start_is_reported():
+    est = MocapEstimator(ROVER)
+    start = VehicleState(0.3, 0.4, 0.5)
+    est.reset(start)
+    state, slip = est.step([], WheelCommand.stop(), 0.0)
+    assert state is start and not slip.valid and slip.reason
+    state, slip = est.step(fixes_of_straight_motion(0.0, 0.04, 0.0, n=1), WheelCommand.stop(), 0.1)
+    assert not slip.valid and state.vx_mps == 0.0
+
+
+def test_bad_fixes_are_rejected_and_counted_never_raised():
+    est = MocapEstimator(ROVER)
+    good = fixes_of_straight_motion(0.0, 0.04, 0.0)
+    bad = [Measurement(POSE_FIX, 0.85, [math.nan, 0.0, 0.0], 0.0),
+           Measurement(POSE_FIX, 0.86, [0.0, math.inf, 0.0], 0.0),
+           Measurement(POSE_FIX, 0.87, [0.0, 0.0], 0.0),          # wrong size
+           Measurement(POSE_FIX, 0.3, [9.0, 9.0, 0.0], 0.0)]       # older than the newest
+    other = [Measurement(GYRO, 0.5, [0.0, 0.0, 0.1], 0.001)]      # not the camera: ignored
+    state, slip = est.step(good + bad + other, WheelCommand(np.zeros(4), np.full(4, 0.9)), 0.9)
+    assert est.rejected == 4
+    assert state.is_finite() and slip.valid
+    assert state.vx_mps == pytest.approx(0.04)
+
+
+def test_config_rejects_a_differencing_period_shorter_than_a_frame():
+    with pytest.raises(ConfigError, match=r"MocapConfig.diff_period_s = 0.05 is shorter"):
+        MocapConfig(rate_hz=10.0, diff_period_s=0.05)
+    with pytest.raises(ConfigError, match=r"MocapConfig.rate_hz = 0 is out of range"):
+        MocapConfig(rate_hz=0.0)
