@@ -38,6 +38,7 @@ from sim.sensors import (
     WheelEncoderConfig,
 )
 from sim.slip_model import ScriptedSlipConfig
+from slipctl.controllers.nmpc import NMPCOptions, NMPCWeights
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 
@@ -82,6 +83,7 @@ SOIL = ParamTable(SoilParams, presets={
     "ding_simulant_testbed": SoilParams.ding_simulant_testbed,
 })
 GAINS = ParamTable(PaperGains, presets={"table1": PaperGains.table1})
+NMPC = ParamTable(NMPCOptions, nested={"weights": ParamTable(NMPCWeights), "fallback_gains": GAINS})
 SENSORS = ParamTable(SensorSuiteConfig, nested={
     "imu": ParamTable(ImuConfig), "wheel_encoders": ParamTable(WheelEncoderConfig),
     "steering_encoders": ParamTable(SteeringEncoderConfig),
@@ -130,10 +132,11 @@ SCHEMA: dict[str, Any] = {
         "corner_radius_m": Leaf(FLOAT, lo=0.0, lo_open=True),
     },
     "controller": {
-        "kind": Leaf((str,), choices=("none", "paper")),
+        "kind": Leaf((str,), choices=("none", "paper", "nmpc")),
         "omega_radps": Leaf(FLOAT, doc="wheel rate of the 'none' controller"),
         "slip_regulation": Leaf((str,), choices=("paper", "speed")),
         "gains": GAINS,
+        "nmpc": NMPC,
     },
     "estimator": {
         "kind": Leaf((str,), choices=ESTIMATOR_KINDS,
@@ -180,7 +183,7 @@ DEFAULTS: dict[str, Any] = {
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
-                   "gains": {"preset": "table1"}},
+                   "gains": {"preset": "table1"}, "nmpc": {}},
     "estimator": {"kind": "truth", "start_position_std_m": 0.005, "start_yaw_std_deg": 0.5,
                   "mocap": {}},
     "sensors": {"enabled": False, "config": {},
