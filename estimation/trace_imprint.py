@@ -216,6 +216,42 @@ class TraceEstimate:
         return cls(ok=False, reason=reason)
 
 
+#: The stage images of :meth:`ImprintEstimator.inspect`, in pipeline order [T Fig. 15].
+STAGES = ("0_input", "1_view_corrected", "2_retinex", "3_binary", "4_opened", "5_filtered",
+          "6_segmentation", "7_features")
+
+
+@dataclass(frozen=True, slots=True)
+class ImprintInspection:
+    """What :meth:`ImprintEstimator.inspect` returns.
+
+    Attributes
+    ----------
+    estimate
+        The estimate, as :meth:`ImprintEstimator.estimate` gives it.
+    stages
+        One uint8 image of the camera's size per name in :data:`STAGES`: the input, the
+        view-corrected image, Retinex over the track rows, Otsu binary, opened and filtered
+        images and the segmentation over the analysed band, and the view-corrected image with
+        the measured features drawn in.
+    geometry
+        What the pipeline measured, in pixels of the view-corrected image, as far as it got:
+        ``v_top``, ``v_bot``, ``v_c`` (contour rows and track centre), ``va``, ``vb`` (analysed
+        band, rows va..vb−1), ``tan_beta`` (lean of the unit lines), ``period_px``, ``x_dark``
+        (unit spacing and the darkest point of the profile, on the centre row).
+    failed_step
+        The pipeline step that refused the image ("" when the estimate is valid).
+    filled
+        Stages after the input that the pipeline did not reach, computed for inspection only.
+    """
+
+    estimate: TraceEstimate
+    stages: dict[str, np.ndarray]
+    geometry: dict[str, Any]
+    failed_step: str
+    filled: tuple[str, ...]
+
+
 # Floors of the reported uncertainties (quantisation of the pipeline).
 _DX_STD_FLOOR_PX = 0.1
 _BETA_STD_FLOOR_RAD = math.radians(0.1)
@@ -301,24 +337,37 @@ class ImprintEstimator:
         return self._run(image, None)
 
     def estimate_with_stages(self, image: Any) -> tuple[TraceEstimate, dict[str, np.ndarray]]:
-        """Like :meth:`estimate`, also returning the image of each stage (uint8), in order:
-        input, view-corrected, Retinex, Otsu binary, opened, filtered (small regions removed),
-        segmentation (labels of the trace units in the analysed band), features (contours,
-        band and fitted unit lines). Binary stages cover the analysed band, Retinex the
-        track; a failed estimate returns the stages reached before the failure."""
+        """Like :meth:`estimate`, also returning the image of every stage: :meth:`inspect`'s
+        estimate and stages."""
+        insp = self.inspect(image)
+        return insp.estimate, insp.stages
+
+    def inspect(self, image: Any) -> ImprintInspection:
+        """The estimate of :meth:`estimate` with every stage image and the measured geometry.
+
+        All of :data:`STAGES` are returned, also when the estimate fails (that is when they are
+        needed): stages the pipeline did not reach are computed for inspection on what is
+        known (the track rows if they were found, else the whole image) and listed in
+        ``filled``. An image refused by the input checks is shown as far as it can be (a
+        2-D numeric array of the camera's size, scaled to 0–255; else mid-gray).
+        """
         stages: dict[str, np.ndarray] = {}
-        est = self._run(image, stages)
-        return est, stages
+        geom: dict[str, Any] = {}
+        est = self._run(image, stages, geom)
+        filled = self._fill_stages(image, stages, geom)
+        return ImprintInspection(est, {name: stages[name] for name in STAGES}, geom,
+                                 str(geom.get("failed_step", "")), filled)
 
     # -- pipeline -----------------------------------------------------------------------------
 
-    def _run(self, image: Any, stages: dict[str, np.ndarray] | None) -> TraceEstimate:
+    def _run(self, image: Any, stages: dict[str, np.ndarray] | None,
+             geom: dict[str, Any] | None = None) -> TraceEstimate:
         if isinstance(image, np.ndarray):
             image = np.asarray(image)  # subclasses: memmap, masked (the mask is ignored)
         reason = self._check(image)
         if reason:
-            return TraceEstimate.failed(reason)
-        return self._pipeline(image, stages)
+            return _failed(geom, "input check", reason)
+        return self._pipeline(image, stages, geom)
 
     def _check(self, image: Any) -> str:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
@@ -332,31 +381,90 @@ class ImprintEstimator:
             return "blank image"
         return ""
 
-    def _pipeline(self, image: np.ndarray, stages: dict[str, np.ndarray] | None
-                  ) -> TraceEstimate:
+    # Stage helpers, shared by the pipeline and by :meth:`_fill_stages`.
+
+    def _rect_rows(self, image: np.ndarray, a: int, b: int) -> np.ndarray:
+        """Rows a..b-1 of the view-corrected image (the homography, with the fixed maps)."""
+        if self._maps is None:
+            return image[a:b]
+        return cv2.remap(image, self._maps[0][a:b], self._maps[1][a:b], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+
+    def _half(self, image: np.ndarray) -> np.ndarray:
+        """Every other row of the view-corrected image."""
+        if self._maps is None:
+            return image[::2]
+        return cv2.remap(image, self._maps_half[0], self._maps_half[1], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+
+    def _surround(self, half: np.ndarray) -> np.ndarray:
+        """Retinex surround: a Gaussian blur of the image downsampled 8× (from ``half``)."""
+        hgt, wid = self.camera.image_size
+        small = cv2.resize(half, (max(8, wid // 8), max(8, hgt // 8)),
+                           interpolation=cv2.INTER_AREA).astype(np.float32)
+        return cv2.GaussianBlur(small, (0, 0), 5.0)
+
+    def _retinex_rows(self, image: np.ndarray, surround: np.ndarray, a: int,
+                      b: int) -> np.ndarray:
+        """Retinex of rows a..b-1: log image minus the log of the upsampled surround."""
+        hgt, wid = self.camera.image_size
+        f_u, f_v = surround.shape[1] / wid, surround.shape[0] / hgt
+        # Bilinear upsampling of rows a..b-1 with cv2.resize's pixel-centre convention.
+        mat = np.array([[f_u, 0.0, 0.5 * f_u - 0.5], [0.0, f_v, (a + 0.5) * f_v - 0.5]])
+        sur = cv2.warpAffine(surround, mat, (wid, b - a),
+                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_REPLICATE)
+        out: np.ndarray = (cv2.log(self._rect_rows(image, a, b).astype(np.float32) + 1.0)
+                           - cv2.log(sur + 1.0))
+        if self._valid is not None:
+            out = cv2.multiply(out, self._valid_f32[a:b])
+        return out
+
+    def _binarize(self, band: np.ndarray, va: int, vb: int) -> tuple[Any, ...]:
+        """Otsu threshold, opening and small-region elimination of a Retinex band.
+
+        Returns (binary, opened, filtered, n_labels, labels, stats, centroids, big).
+        """
+        _, binary = cv2.threshold(_to_u8(band), 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+        if self._valid is not None:
+            binary = cv2.bitwise_and(binary, self._valid_u8[va:vb])
+        opened = cv2.morphologyEx(binary, cv2.MORPH_OPEN, self._open_kernel)
+        n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(opened, connectivity=8)
+        big = stats[:, cv2.CC_STAT_AREA] >= self._min_area_px
+        big[0] = False
+        filtered = np.where(big[labels], np.uint8(255), np.uint8(0))
+        return binary, opened, filtered, n_lab, labels, stats, cents, big
+
+    def _band_stages(self, stages: dict[str, np.ndarray], va: int, vb: int, parts: tuple[Any, ...],
+                     tall: np.ndarray) -> None:
+        """Stage images 3–6 of a band: its binary images in full-size frames, and the
+        segmentation (each trace unit in its own gray level)."""
+        hgt, wid = self.camera.image_size
+        binary, opened, filtered, n_lab, labels = parts[:5]
+        for name, arr in (("3_binary", binary), ("4_opened", opened), ("5_filtered", filtered)):
+            full = np.zeros((hgt, wid), np.uint8)
+            full[va:vb] = arr
+            stages[name] = full
+        lut = np.zeros(n_lab, np.uint8)
+        lut[tall] = (np.arange(int(tall.sum())) * 47 % 200 + 55).astype(np.uint8)
+        seg_vis = np.zeros((hgt, wid), np.uint8)
+        seg_vis[va:vb] = lut[labels]
+        stages["6_segmentation"] = seg_vis
+
+    def _pipeline(self, image: np.ndarray, stages: dict[str, np.ndarray] | None,
+                  geom: dict[str, Any] | None) -> TraceEstimate:
         hgt, wid = image.shape
         k = self._k
         wheel = self.wheel
         b_px = wheel.width_m * k
+        valid = self._valid
         if stages is not None:
             stages["0_input"] = image
 
         # 1. View correction (homography), with the fixed maps built in __init__.
-        def rect_rows(a: int, b: int) -> np.ndarray:
-            if self._maps is None:
-                return image[a:b]
-            return cv2.remap(image, self._maps[0][a:b], self._maps[1][a:b], cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)
-
-        if self._maps is None:
-            valid = None
-            half = image[::2]
-        else:
-            valid = self._valid
-            half = cv2.remap(image, self._maps_half[0], self._maps_half[1], cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)
+        half = self._half(image)
         if stages is not None:
-            stages["1_view_corrected"] = rect_rows(0, hgt)
+            stages["1_view_corrected"] = self._rect_rows(image, 0, hgt)
 
         # Trace contours: the rows where the along-track gradient is strong, searched on every
         # other row. The image is box-summed over 5×5 px and differenced over 3 columns so
@@ -378,74 +486,52 @@ class ImprintEstimator:
                 or 2 * (inside[-1] - inside[0]) < 0.3 * b_px):
             # No trace units: a rut whose walls still show is a merged trace, else no trace.
             has_rut = _has_rut(sm, None if valid is None else self._valid_half)
-            return TraceEstimate.failed("trace merged or broken" if has_rut
-                                        else "no trace found")
+            return _failed(geom, "contour search", "trace merged or broken" if has_rut
+                           else "no trace found")
         v_top, v_bot = 2 * int(inside[0]), min(hgt - 1, 2 * int(inside[-1]) + 1)
         v_c = 0.5 * (v_top + v_bot)
         b_all_px = v_bot - v_top + 1.0
+        if geom is not None:
+            geom.update(v_top=v_top, v_bot=v_bot, v_c=v_c)
         if not _TRACK_WIDTH_RANGE[0] * b_px <= b_all_px <= _TRACK_WIDTH_RANGE[1] * b_px:
-            return TraceEstimate.failed("no trace found")
+            return _failed(geom, "contour search", "no trace found")
 
         # 2. Retinex: log image minus the log of a smooth surround. The surround is computed
         # on an 8× downsampled image and brought back only for the rows analysed.
-        small = cv2.resize(half, (max(8, wid // 8), max(8, hgt // 8)),
-                           interpolation=cv2.INTER_AREA).astype(np.float32)
-        surround_small = cv2.GaussianBlur(small, (0, 0), 5.0)
-        f_u, f_v = small.shape[1] / wid, small.shape[0] / hgt
-
-        def retinex(a: int, b: int) -> np.ndarray:
-            # Bilinear upsampling of rows a..b-1 with cv2.resize's pixel-centre convention.
-            mat = np.array([[f_u, 0.0, 0.5 * f_u - 0.5], [0.0, f_v, (a + 0.5) * f_v - 0.5]])
-            sur = cv2.warpAffine(surround_small, mat, (wid, b - a),
-                                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                 borderMode=cv2.BORDER_REPLICATE)
-            out: np.ndarray = (cv2.log(rect_rows(a, b).astype(np.float32) + 1.0)
-                               - cv2.log(sur + 1.0))
-            if valid is not None:
-                out = cv2.multiply(out, self._valid_f32[a:b])
-            return out
+        surround = self._surround(half)
 
         # Coarse angle: structure tensor in a narrow band on the track's centreline.
         hw0 = max(6, int(0.06 * b_px))
         vc_i = int(v_c)
         ca, cb = max(0, vc_i - hw0), min(hgt, vc_i + hw0 + 1)
-        beta_c, _ = _tensor_beta(retinex(ca, cb),
+        beta_c, _ = _tensor_beta(self._retinex_rows(image, surround, ca, cb),
                                  None if valid is None else self._valid_tensor[ca:cb])
         if not math.isfinite(beta_c):
-            return TraceEstimate.failed("trace merged or broken")
+            return _failed(geom, "coarse line angle", "trace merged or broken")
         # Band of pure departure-phase lines: the lug sweeps sideways by up to
         # c = (b_all − b_w cos β)/2 beyond its own width (see sim.imprint), so lines keep the
         # departure-phase angle only within b_w cos β − b_all/2 of the centreline.
         hw = 0.85 * (b_px * math.cos(beta_c) - 0.5 * b_all_px)
         hw = int(max(hw0, min(hw, 0.45 * b_all_px)))
         va, vb = max(0, vc_i - hw), min(hgt, vc_i + hw + 1)
-        band = retinex(va, vb)
+        band = self._retinex_rows(image, surround, va, vb)
         band_valid = None if valid is None else self._valid_f32[va:vb]
+        if geom is not None:
+            geom.update(va=va, vb=vb)
         if stages is not None:
             full = np.full((hgt, wid), 128, np.uint8)
-            full[v_top:v_bot + 1] = _to_u8(retinex(v_top, v_bot + 1))
+            full[v_top:v_bot + 1] = _to_u8(self._retinex_rows(image, surround, v_top, v_bot + 1))
             stages["2_retinex"] = full
 
         # 3.–5. Otsu threshold, morphological opening and small-region elimination on the
         # band; the dark, lug-sheared parts are the foreground.
-        band8 = _to_u8(band)
-        _, binary = cv2.threshold(band8, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
-        if band_valid is not None:
-            binary = cv2.bitwise_and(binary, self._valid_u8[va:vb])
-        opened = cv2.morphologyEx(binary, cv2.MORPH_OPEN, self._open_kernel)
-        n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(opened, connectivity=8)
-        big = stats[:, cv2.CC_STAT_AREA] >= self._min_area_px
-        big[0] = False
-        filtered = np.where(big[labels], np.uint8(255), np.uint8(0))
-        if stages is not None:
-            for name, arr in (("3_binary", binary), ("4_opened", opened),
-                              ("5_filtered", filtered)):
-                full = np.zeros((hgt, wid), np.uint8)
-                full[va:vb] = arr
-                stages[name] = full
+        parts = self._binarize(band, va, vb)
+        filtered, n_lab, labels, stats, cents, big = parts[2:]
 
         # 6. Segmentation into trace units: the kept components that cross the band.
         tall = big & (stats[:, cv2.CC_STAT_HEIGHT] >= 0.6 * (vb - va))
+        if stages is not None:
+            self._band_stages(stages, va, vb, parts, tall)
 
         # 7. Hough lines on the unit boundaries → θ1 as in [T Sec. V] (searched within ±4°
         # of the coarse angle).
@@ -455,20 +541,22 @@ class ImprintEstimator:
         # 8. Angle refinement: orientation of the structure tensor over the whole band.
         beta_t, _ = _tensor_beta(band, None if valid is None else self._valid_tensor[va:vb])
         if not math.isfinite(beta_t):
-            return TraceEstimate.failed("trace merged or broken")
+            return _failed(geom, "line angle", "trace merged or broken")
 
         # 9. Spectral spacing: the fundamental of the profile along the track, with the
         # lines de-skewed to be across-track.
         tan_b = math.tan(beta_t)
+        if geom is not None:
+            geom.update(tan_beta=tan_b)
         profile, x_first, halves = _deskewed_profile(band, va - v_c, tan_b, band_valid)
         if profile.size < 32:
-            return TraceEstimate.failed("trace merged or broken")
+            return _failed(geom, "spectral spacing", "trace merged or broken")
         cos_b = math.cos(beta_t)
         p_max = self._pitch_px * (1.0 - self.min_slip) / cos_b
         p_min = max(3.0, self._pitch_px * 0.02 / cos_b)
         period_px, period_std_px, snr = _fundamental_period(profile, p_min, p_max)
         if not math.isfinite(period_px) or snr < self.min_snr:
-            return TraceEstimate.failed("trace merged or broken")
+            return _failed(geom, "spectral spacing", "trace merged or broken")
 
         # Final angle from the phase of the fundamental in the upper and lower half of the
         # band: a residual lean of the de-skewed lines shifts one half against the other.
@@ -483,20 +571,15 @@ class ImprintEstimator:
             tan_b = math.tan(beta_f)
         else:
             beta_f = beta_t
+        if geom is not None:
+            n0 = max(2, min(profile.size, int(period_px)))
+            geom.update(tan_beta=tan_b, period_px=period_px,
+                        x_dark=x_first + float(np.argmin(profile[:n0])))
 
         # Segmentation-based spacing from the de-skewed unit centroids.
         cen = cents[tall]
         x_units = cen[:, 0] - (cen[:, 1] + va - v_c) * tan_b
         period_seg = _period_from_positions(np.sort(x_units), period_px)
-        if stages is not None:
-            lut = np.zeros(n_lab, np.uint8)
-            lut[tall] = (np.arange(int(tall.sum())) * 47 % 200 + 55).astype(np.uint8)
-            seg_vis = np.zeros((hgt, wid), np.uint8)
-            seg_vis[va:vb] = lut[labels]
-            stages["6_segmentation"] = seg_vis
-            stages["7_features"] = _draw_features(stages["1_view_corrected"], v_top, v_bot,
-                                                  va, vb, v_c, tan_b, period_px, profile,
-                                                  x_first)
 
         # 10. Features → estimates [T eqs 16–18].
         dx_p = period_px / k
@@ -506,9 +589,9 @@ class ImprintEstimator:
         beta = side_slip_from_trace(b1, l1)
         slip = slip_ratio_from_trace(dx_p, wheel.n_lugs, wheel.shearing_radius_m, theta1)
         if not slip <= self.max_slip:
-            return TraceEstimate.failed("trace merged or broken")
+            return _failed(geom, "slip from spacing", "trace merged or broken")
         if not (slip >= self.min_slip and abs(beta) <= self.max_side_slip_rad):
-            return TraceEstimate.failed("features out of range")
+            return _failed(geom, "range check", "features out of range")
 
         seg_dev = abs(period_seg - period_px) if math.isfinite(period_seg) else 0.0
         dx_std = math.hypot(max(period_std_px, _DX_STD_FLOOR_PX), 0.5 * seg_dev) / k
@@ -524,6 +607,65 @@ class ImprintEstimator:
             theta1_hough_rad=0.5 * math.pi - beta_h if math.isfinite(beta_h) else _NAN,
             slip_std=slip_std, side_slip_std_rad=beta_std, dx_p_std_m=dx_std,
             track_width_m=b_all_px / k, n_units=int(tall.sum()), spectral_snr=snr)
+
+    def _fill_stages(self, image: Any, stages: dict[str, np.ndarray],
+                     geom: dict[str, Any]) -> tuple[str, ...]:
+        """Compute, for inspection, the stages the pipeline did not reach; return their names.
+
+        Rows analysed: the pipeline's band if it got that far, else the track rows found by
+        the contour search, else the whole image.
+        """
+        hgt, wid = self.camera.image_size
+        # The features are drawn here in any case; they are "filled" when the pipeline did
+        # not get to the end.
+        filled = tuple(name for name in STAGES[1:]
+                       if name not in stages and (name != STAGES[-1] or "failed_step" in geom))
+        if "0_input" not in stages:
+            image = _displayable(image, (hgt, wid))
+            stages["0_input"] = image
+        if "1_view_corrected" not in stages:
+            stages["1_view_corrected"] = self._rect_rows(image, 0, hgt)
+        if "2_retinex" not in stages or "6_segmentation" not in stages:
+            surround = self._surround(self._half(image))
+            a, b = int(geom.get("v_top", 0)), int(geom.get("v_bot", hgt - 1)) + 1
+            if "2_retinex" not in stages:
+                full = np.full((hgt, wid), 128, np.uint8)
+                full[a:b] = _to_u8(self._retinex_rows(image, surround, a, b))
+                stages["2_retinex"] = full
+            if "6_segmentation" not in stages:
+                a, b = int(geom.get("va", a)), int(geom.get("vb", b))
+                parts = self._binarize(self._retinex_rows(image, surround, a, b), a, b)
+                stats, big = parts[5], parts[7]
+                self._band_stages(stages, a, b, parts,
+                                  big & (stats[:, cv2.CC_STAT_HEIGHT] >= 0.6 * (b - a)))
+        stages["7_features"] = _draw_features(stages["1_view_corrected"], geom)
+        return filled
+
+
+def _failed(geom: dict[str, Any] | None, step: str, reason: str) -> TraceEstimate:
+    """A failed estimate; records the pipeline step that gave it when inspecting."""
+    if geom is not None:
+        geom["failed_step"] = step
+    return TraceEstimate.failed(reason)
+
+
+def _displayable(image: Any, size: tuple[int, int]) -> np.ndarray:
+    """A uint8 picture of a refused input: itself if it is a uint8 image of ``size`` (a blank
+    one), a numeric 2-D array of ``size`` scaled to 0–255, anything else mid-gray."""
+    try:
+        arr = np.asarray(image)
+        if arr.shape == tuple(size) and arr.dtype == np.uint8:
+            return arr
+        if arr.shape == tuple(size) and arr.dtype.kind in "biuf":
+            arr = arr.astype(np.float64)
+            finite = np.isfinite(arr)
+            if finite.any():
+                lo, hi = float(arr[finite].min()), float(arr[finite].max())
+                scaled = (arr - lo) * (255.0 / (hi - lo)) if hi > lo else arr * 0.0 + 128.0
+                return np.where(finite, np.clip(scaled, 0, 255), 0).astype(np.uint8)
+    except (TypeError, ValueError):
+        pass
+    return np.full(size, 128, np.uint8)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -738,32 +880,45 @@ def _period_from_positions(x: np.ndarray, period_guess: float) -> float:
     return float(sol[0])
 
 
-def _draw_features(rect: np.ndarray, v_top: int, v_bot: int, va: int, vb: int, v_c: float,
-                   tan_beta: float, period_px: float, profile: np.ndarray,
-                   x_first: float) -> np.ndarray:
-    """The view-corrected image with the contours (white), the analysed band (black) and the
-    fitted trace-unit lines (white) drawn in."""
+def _draw_features(rect: np.ndarray, geom: dict[str, Any]) -> np.ndarray:
+    """The view-corrected image with what was measured drawn in: the contours (white), the
+    analysed band (black) and the fitted trace-unit lines (white), as far as the pipeline got."""
     out = rect.copy()
     hgt, wid = out.shape
-    for v in (v_top, v_bot):
-        cv2.line(out, (0, v), (wid - 1, v), 255, 1)
-    for v in (va, vb - 1):
-        cv2.line(out, (0, v), (wid - 1, v), 0, 1)
-    n0 = max(2, min(profile.size, int(period_px)))
-    x_dark = x_first + float(np.argmin(profile[:n0]))
-    reach = abs(tan_beta) * hgt
-    j_lo = int(math.floor((-reach - x_dark) / period_px))
-    j_hi = int(math.ceil((wid + reach - x_dark) / period_px))
-    for j in range(j_lo, j_hi + 1):
-        xt = x_dark + j * period_px
-        p1 = (int(round(xt + (v_top - v_c) * tan_beta)), int(v_top))
-        p2 = (int(round(xt + (v_bot - v_c) * tan_beta)), int(v_bot))
-        cv2.line(out, p1, p2, 255, 1)
+    if "v_top" in geom:
+        for v in (geom["v_top"], geom["v_bot"]):
+            cv2.line(out, (0, int(v)), (wid - 1, int(v)), 255, 1)
+    if "va" in geom:
+        for v in (geom["va"], geom["vb"] - 1):
+            cv2.line(out, (0, int(v)), (wid - 1, int(v)), 0, 1)
+    for p1, p2 in unit_lines(geom, wid, hgt):
+        cv2.line(out, (int(round(p1[0])), int(round(p1[1]))),
+                 (int(round(p2[0])), int(round(p2[1]))), 255, 1)
     return out
 
 
+def unit_lines(geom: dict[str, Any], width: int, height: int
+               ) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """End points (u, v) [px] of the fitted trace-unit lines between the contours, in the
+    view-corrected image: one line per period through the darkest point of the profile, leaning
+    by the measured angle. Empty if the pipeline did not measure a period."""
+    if "period_px" not in geom:
+        return []
+    period, tan_b, x_dark = geom["period_px"], geom["tan_beta"], geom["x_dark"]
+    v_top, v_bot, v_c = geom["v_top"], geom["v_bot"], geom["v_c"]
+    reach = abs(tan_b) * height
+    j_lo = int(math.floor((-reach - x_dark) / period))
+    j_hi = int(math.ceil((width + reach - x_dark) / period))
+    lines = []
+    for j in range(j_lo, j_hi + 1):
+        xt = x_dark + j * period
+        lines.append(((xt + (v_top - v_c) * tan_b, float(v_top)),
+                      (xt + (v_bot - v_c) * tan_b, float(v_bot))))
+    return lines
+
+
 __all__ = [
-    "REASONS", "TraceEstimate", "ImprintEstimator",
+    "REASONS", "STAGES", "TraceEstimate", "ImprintEstimator", "ImprintInspection", "unit_lines",
     "slip_ratio_from_trace", "side_slip_from_trace", "slip_ratio_from_lug_spacing",
 ]
 
