@@ -41,6 +41,8 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
+import zipfile
 from dataclasses import asdict
 from typing import Any
 
@@ -275,11 +277,30 @@ class ForceMap:
     # -- storage ------------------------------------------------------------------------------
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the grids, tables and the parameter fingerprint to an ``.npz`` file."""
-        np.savez_compressed(path, version=_FORMAT_VERSION,
-                            fingerprint=_fingerprint(self.wheel, self.soil),
-                            loads_N=self.loads_N, slips=self.slips,
-                            slip_angles_rad=self.slip_angles_rad, **self._tables)
+        """Write the grids, tables and the parameter fingerprint to an ``.npz`` file.
+
+        The file is written under a temporary name in the same folder and renamed into place,
+        so a reader never sees a half-written map. ``path`` is used as given (no ``.npz`` is
+        appended).
+        """
+        target = os.fspath(path)
+        folder = os.path.dirname(os.path.abspath(target))
+        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(target)}.", suffix=".tmp",
+                                   dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez_compressed(fh, version=_FORMAT_VERSION,
+                                    fingerprint=_fingerprint(self.wheel, self.soil),
+                                    loads_N=self.loads_N, slips=self.slips,
+                                    slip_angles_rad=self.slip_angles_rad, **self._tables)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, target)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
 
     @classmethod
     def from_file(cls, path: str | os.PathLike[str], wheel: WheelParams,
@@ -299,21 +320,32 @@ class ForceMap:
                        slip_angles_rad=d["slip_angles_rad"], _tables=tables)
 
     @classmethod
-    def cached(cls, path: str | os.PathLike[str], wheel: WheelParams, soil: SoilParams,
-               **grids: Any) -> ForceMap:
-        """Load the map from ``path`` if it holds one for these parameters and grids, else
-        build it and write it there."""
-        if os.path.exists(path):
+    def cached(cls, path: str | os.PathLike[str], wheel: WheelParams, soil: SoilParams, *,
+               loads_N: Any = None, slips: Any = None,
+               slip_angles_rad: Any = None) -> ForceMap:
+        """The map for these parameters and grids, from the file ``path`` if it holds exactly
+        that map, else built and written there (atomically, replacing what was there).
+
+        A missing ``.npz`` suffix is added to ``path`` (so the file written is the file read
+        next time). Grids left out mean the default grids, and a file built on other grids
+        (or for other parameters, by another format version, or unreadable) is rebuilt.
+        """
+        target = os.fspath(path)
+        if not target.endswith(".npz"):
+            target += ".npz"
+        want = {"loads_N": _grid("loads_N", loads_N, _DEFAULT_LOADS_N),
+                "slips": _grid("slips", slips, _DEFAULT_SLIPS),
+                "slip_angles_rad": _grid("slip_angles_rad", slip_angles_rad,
+                                         _DEFAULT_SLIP_ANGLES_RAD)}
+        if os.path.isfile(target):
             try:
-                fm = cls.from_file(path, wheel, soil)
-            except (ConfigError, OSError, KeyError, ValueError):
-                fm = None
-            if fm is not None and all(
-                    np.array_equal(getattr(fm, k), _grid(k, v, getattr(fm, k)))
-                    for k, v in grids.items()):
+                fm: ForceMap | None = cls.from_file(target, wheel, soil)
+            except (ConfigError, OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+                fm = None  # another map, or a damaged file: build it again
+            if fm is not None and all(np.array_equal(getattr(fm, k), v) for k, v in want.items()):
                 return fm
-        fm = cls(wheel, soil, **grids)
-        fm.save(path)
+        fm = cls(wheel, soil, **want)
+        fm.save(target)
         return fm
 
 
