@@ -21,7 +21,7 @@ import itertools
 import json
 import math
 import tomllib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,6 +53,7 @@ class Leaf:
     hi: float | None = None
     lo_open: bool = False
     doc: str = ""
+    is_path: bool = False  # a file the run reads: its content is part of the run's identity
 
 
 @dataclass(frozen=True)
@@ -108,7 +109,9 @@ SCHEMA: dict[str, Any] = {
         "kind": Leaf((str,), choices=("plane", "heightmap")),
         "slope_deg": Leaf(FLOAT, lo=0.0, hi=60.0),
         "downhill_deg": Leaf(FLOAT, lo=-360.0, hi=360.0),
-        "heightmap_file": Leaf((str,), doc=".npy or .csv grid of heights [m], rows along y"),
+        "heightmap_file": Leaf((str,), is_path=True,
+                               doc=".npy or .csv grid of heights [m], rows along y (a relative "
+                                   "path is taken from the config file's folder)"),
         "origin_xy_m": Leaf((list,), doc="world position of the file's grid node [0][0]"),
         "cell_m": Leaf(FLOAT, lo=0.0, lo_open=True, doc="height-map grid spacing [m]"),
         "extent_m": Leaf((list,), doc="[x_min, x_max, y_min, y_max] of a generated height map"),
@@ -173,6 +176,22 @@ DEFAULTS: dict[str, Any] = {
                             "noise_std": 3.0}},
     "faults": {"dropouts": [], "bias_steps": [], "stuck_wheels": [], "soil_changes": []},
 }
+
+
+def leaf_keys(schema: Any = None, prefix: str = "") -> list[tuple[str, Leaf]]:
+    """Every (dotted key, :class:`Leaf`) of the schema's plain tables."""
+    schema = SCHEMA if schema is None else schema
+    out: list[tuple[str, Leaf]] = []
+    for k, v in schema.items():
+        if isinstance(v, Leaf):
+            out.append((prefix + k, v))
+        elif isinstance(v, dict):
+            out += leaf_keys(v, f"{prefix}{k}.")
+    return out
+
+
+#: Keys that name files a run reads (their content enters the run's identity).
+PATH_KEYS = tuple(k for k, leaf in leaf_keys() if leaf.is_path)
 
 
 # --- validation of keys ----------------------------------------------------------------------
@@ -270,9 +289,32 @@ def deep_merge(base: dict[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def split_key(key: str) -> list[str]:
+    """The parts of a dotted key, read with TOML's key syntax.
+
+    ``a.b.c`` gives ``['a', 'b', 'c']``; quoted parts may hold dots, so
+    ``grid."terrain.slope_deg"`` gives ``['grid', 'terrain.slope_deg']``.
+    """
+    try:
+        data: Any = tomllib.loads(f"{key} = 0")
+    except tomllib.TOMLDecodeError:
+        raise ConfigError(f"malformed key '{key}'") from None
+    parts = []
+    while isinstance(data, dict):
+        ((part, data),) = data.items()
+        parts.append(part)
+    return parts
+
+
+def normalise_key(key: str) -> str:
+    """A dotted key in plain form: ``terrain."slope_deg"`` and ``"terrain.slope_deg"`` both give
+    ``terrain.slope_deg`` (no key of the schema holds a dot)."""
+    return ".".join(split_key(key))
+
+
 def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     """Set ``data['a']['b']['c'] = value`` for ``key = 'a.b.c'`` after checking the key exists."""
-    parts = key.split(".")
+    parts = normalise_key(key).split(".")
     if not all(parts):
         raise ConfigError(f"malformed key '{key}'")
     _schema_at(parts)
@@ -297,7 +339,7 @@ def parse_override(item: str) -> tuple[str, Any]:
     if "=" not in item:
         raise ConfigError(f"--set expects key.path=value, got '{item}'")
     key, text = item.split("=", 1)
-    return key.strip(), parse_value(text.strip())
+    return normalise_key(key.strip()), parse_value(text.strip())
 
 
 @dataclass(frozen=True)
@@ -319,8 +361,10 @@ def config_hash(config: Mapping[str, Any]) -> str:
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file, with a clear error for a missing file or bad syntax."""
+    """Read a TOML file, with a one-line error for a missing, unreadable or malformed file."""
     p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"config path {p} is a folder, not a TOML file")
     try:
         with p.open("rb") as fh:
             return tomllib.load(fh)
@@ -328,17 +372,98 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"config file not found: {p}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: invalid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a text file (TOML must be UTF-8)") from None
+    except OSError as exc:
+        raise ConfigError(f"config file {p} cannot be read: {exc.strerror or exc}") from None
+
+
+def flatten_keys(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{'a': {'b': 1}, 'c.d': 2}`` → ``{'a.b': 1, 'c.d': 2}``: nested tables as dotted keys.
+
+    Lists (including lists of tables) are values and stay whole.
+    """
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        key = f"{prefix}{normalise_key(k) if '.' in k else k}"
+        if isinstance(v, Mapping):
+            out.update(flatten_keys(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _is_path_leaf(key: str) -> bool:
+    try:
+        leaf = _schema_at(key.split("."))
+    except ConfigError:
+        return False
+    return isinstance(leaf, Leaf) and leaf.is_path
+
+
+def resolve_paths(data: Mapping[str, Any], base_dir: str | Path) -> dict[str, Any]:
+    """A copy of a config table whose relative file paths (``terrain.heightmap_file``, …) are
+    made absolute against ``base_dir`` (the folder of the TOML file that names them), including
+    those in its ``grid``."""
+    out = copy.deepcopy(dict(data))
+
+    def fix(value: Any) -> Any:
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            return str((Path(base_dir) / value).resolve())
+        return value
+
+    for key in PATH_KEYS:
+        node: Any = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and parts[-1] in node:
+            node[parts[-1]] = fix(node[parts[-1]])
+    grid = out.get("grid")
+    if isinstance(grid, dict):
+        for k, v in flatten_keys(grid).items():
+            if _is_path_leaf(k) and isinstance(v, list):
+                grid.pop(k, None)
+                grid[k] = [fix(x) for x in v]
+    return out
+
+
+def expand_product(config: Mapping[str, Any], axes: Sequence[tuple[str, Sequence[Any]]],
+                   cases: Sequence[Mapping[str, Any]] = ({},),
+                   points: Sequence[Mapping[str, Any]] = ({},)) -> list[RunSpec]:
+    """Runs of ``config`` for every case × every combination of the axes × every point.
+
+    ``axes`` are (dotted key, values) pairs (the last varies fastest); ``cases`` and ``points``
+    are tables of dotted key → value applied in that order. Each run's ``varying`` holds the
+    values set (case, then axes, then point).
+    """
+    runs = []
+    keys = [k for k, _ in axes]
+    for case in cases:
+        for combo in itertools.product(*(list(v) for _, v in axes)):
+            for point in points:
+                cfg = copy.deepcopy(dict(config))
+                varying: dict[str, Any] = {}
+                for k, v in [*case.items(), *zip(keys, combo, strict=True), *point.items()]:
+                    set_dotted(cfg, k, v)
+                    varying[k] = v
+                check_keys(cfg)
+                runs.append(RunSpec(cfg, varying))
+    return runs
 
 
 def expand(data: Mapping[str, Any], overrides: Iterable[str] = ()) -> list[RunSpec]:
     """Validate a configuration table, apply ``--set`` overrides and expand its grid.
 
     Returns one :class:`RunSpec` per run, in grid order (the last grid key varies fastest).
+    Keys are checked here; values are checked when the run's objects are built
+    (:func:`experiments.scenario.check_config`).
     """
     data = dict(data)
-    grid = dict(data.pop("grid", {}) or {})
-    if not isinstance(grid, dict):
+    raw_grid = data.pop("grid", {}) or {}
+    if not isinstance(raw_grid, dict):
         raise ConfigError("'grid' must be a table of key = [values]")
+    grid = flatten_keys(raw_grid)
     check_keys(data)
     config = deep_merge(DEFAULTS, data)
     for item in overrides:
@@ -346,8 +471,13 @@ def expand(data: Mapping[str, Any], overrides: Iterable[str] = ()) -> list[RunSp
         if key.startswith("grid."):
             grid_key = key[5:]
             _schema_at(grid_key.split("."))
-            grid[grid_key] = value if isinstance(value, list) else [value]
+            values = value if isinstance(value, list) else [value]
+            if _is_path_leaf(grid_key):
+                values = [str(Path(v).resolve()) if isinstance(v, str) else v for v in values]
+            grid[grid_key] = values
             continue
+        if _is_path_leaf(key) and isinstance(value, str) and value:
+            value = str(Path(value).resolve())
         grid.pop(key, None)
         set_dotted(config, key, value)
     for key, values in grid.items():
@@ -355,20 +485,13 @@ def expand(data: Mapping[str, Any], overrides: Iterable[str] = ()) -> list[RunSp
         if not isinstance(values, list) or not values:
             raise ConfigError(f"grid '{key}' must be a non-empty list of values")
     check_keys(config)
-    keys = list(grid)
-    runs = []
-    for combo in itertools.product(*(grid[k] for k in keys)):
-        cfg = copy.deepcopy(config)
-        for k, v in zip(keys, combo, strict=True):
-            set_dotted(cfg, k, v)
-        check_keys(cfg)
-        runs.append(RunSpec(cfg, dict(zip(keys, combo, strict=True))))
-    return runs
+    return expand_product(config, list(grid.items()))
 
 
 def load_runs(path: str | Path, overrides: Iterable[str] = ()) -> list[RunSpec]:
-    """:func:`expand` applied to a TOML file."""
-    return expand(load_toml(path), overrides)
+    """:func:`expand` applied to a TOML file; relative file paths in it are taken from the
+    file's folder, those given in ``overrides`` from the current folder."""
+    return expand(resolve_paths(load_toml(path), Path(path).resolve().parent), overrides)
 
 
 # --- building parameter objects ----------------------------------------------------------

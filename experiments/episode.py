@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from experiments.metrics import path_metrics
-from experiments.scenario import build_controller, build_scenario, build_simulator
+from experiments.scenario import build_run
 from slipctl.kinematics import wrap_angle
 from slipctl.types import SlipState, VehicleState
 
@@ -68,10 +68,8 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     held in between; the simulator steps at ``sim.dt_s``. The run ends when the rover's progress
     reaches the path's length or at ``duration_s``.
     """
-    sc = build_scenario(config)
-    rngs = sc.rngs()
-    sim = build_simulator(sc, rngs)
-    controller = build_controller(sc)
+    parts = build_run(config)
+    sc, sim, controller = parts.scenario, parts.simulator, parts.controller
     estimator = TruthEstimator()
     dt = sim.dt_s
     steps_per_control = max(1, round(config["control_period_s"] / dt))

@@ -1,8 +1,18 @@
-"""Turn a resolved run configuration into the objects of a run."""
+"""Turn a resolved run configuration into the objects of a run.
+
+:func:`build_run` builds every object of a run (scenario, random streams, simulator,
+controller) without stepping anything; :func:`experiments.episode.run_episode` runs what it
+builds, and :func:`check_config` calls it to validate a configuration before any run of a batch
+starts. So every key the builders read is checked up front, including keys added later, as
+long as the builders stay cheap: build parameter objects, defer anything slow (force-map tables,
+solvers) to first use or cache it per process.
+"""
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -65,12 +75,27 @@ def _soil_table(key: str, default_soil: SoilParams) -> Any:
 
 
 def _load_grid(path: str) -> np.ndarray:
+    """The height grid of a file, read once per process while the file is unchanged."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise ConfigError(f"'terrain.heightmap_file' = {path!r} cannot be read: "
+                          f"{exc.strerror or exc}") from None
+    return _read_grid(path, st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _read_grid(path: str, mtime_ns: int, size: int) -> np.ndarray:
     try:
         if path.endswith(".npy"):
-            return np.load(path)
-        return np.loadtxt(path, delimiter=",")
+            z = np.load(path, allow_pickle=False)
+        else:
+            z = np.loadtxt(path, delimiter=",", ndmin=2)
     except (OSError, ValueError) as exc:
         raise ConfigError(f"'terrain.heightmap_file' = {path!r} cannot be read: {exc}") from None
+    z = np.asarray(z, dtype=float)
+    z.setflags(write=False)
+    return z
 
 
 def build_terrain(cfg: dict[str, Any], rng: np.random.Generator | None = None,
@@ -129,6 +154,29 @@ def build_path(cfg: dict[str, Any]) -> Path:
             raise ConfigError("'path.points' must list at least two [x, y] points for a polyline")
         return PolylinePath(tuple(map(tuple, p["points"])), corner_radius_m=p["corner_radius_m"])
     raise ConfigError(f"'path.kind' = {p['kind']!r} is not supported")
+
+
+@dataclass(frozen=True)
+class RunParts:
+    """Everything a run needs, built and not yet stepped."""
+
+    scenario: Scenario
+    rngs: dict[str, np.random.Generator]
+    simulator: Simulator
+    controller: Controller
+
+
+def build_run(cfg: dict[str, Any]) -> RunParts:
+    """Build the objects of one run from its resolved configuration (nothing is stepped)."""
+    sc = build_scenario(cfg)
+    rngs = sc.rngs()
+    return RunParts(sc, rngs, build_simulator(sc, rngs), build_controller(sc))
+
+
+def check_config(cfg: dict[str, Any]) -> None:
+    """Raise :class:`ConfigError` (naming the key and its valid range) if the run described by
+    ``cfg`` cannot be built; builds the run's objects with :func:`build_run` and drops them."""
+    build_run(cfg)
 
 
 def build_scenario(cfg: dict[str, Any]) -> Scenario:
