@@ -1,33 +1,46 @@
-"""The ``slipctl`` command line: ``demo``, ``run``, ``imprint``."""
+"""The ``slipctl`` command line: ``demo``, ``run``, ``imprint``.
+
+Exit status: 0 when every run succeeded, 1 when some run failed (each named with the last
+line of its traceback), 2 for a usage or configuration error (one line, before any run),
+130 after a Ctrl-C (finished runs are kept; the same command resumes).
+"""
 
 from __future__ import annotations
 
 import argparse
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from slipctl.errors import SlipctlError
 
+EXIT_INTERRUPTED = 130
 
-def _progress_bar(desc: str):  # type: ignore[no-untyped-def]
-    from tqdm import tqdm
 
-    bar = None
+class _Progress:
+    """A tqdm bar (runs done, failures, ETA) on a terminal; nothing when quiet or piped."""
 
-    def update(done: int, total: int) -> None:
-        nonlocal bar
-        if bar is None:
-            bar = tqdm(total=total, desc=desc, unit="run", file=sys.stderr,
-                       disable=not sys.stderr.isatty())
-        bar.n = done
-        bar.refresh()
-        if done >= total:
-            bar.close()
+    def __init__(self, desc: str, quiet: bool = False) -> None:
+        self.desc, self.quiet = desc, quiet
+        self.bar: Any = None
 
-    return update
+    def __call__(self, done: int, total: int, failed: int = 0) -> None:
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=self.desc, unit="run", file=sys.stderr,
+                            initial=done, disable=self.quiet or not sys.stderr.isatty())
+        self.bar.n = done
+        self.bar.set_postfix(failed=failed, refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 def packaged_config(name: str) -> Path:
@@ -39,23 +52,54 @@ def _default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} must be at least 1")
+    return n
+
+
+def _execute(specs: Sequence[Any], args: argparse.Namespace, desc: str) -> Any:
+    """Run a batch as the command line asks (prints how many runs are skipped)."""
     from experiments.batch import run_batch
+    from experiments.executors import make_executor
+
+    ex = make_executor(args.workers, scheduler=getattr(args, "scheduler", None),
+                       local_cluster=getattr(args, "local_cluster", None))
+    bar = _Progress(desc, quiet=getattr(args, "quiet", False))
+    try:
+        result = run_batch(specs, args.out, executor=ex, resume=not args.no_resume,
+                           progress=bar, log=lambda line: print(line, flush=True))
+    finally:
+        bar.close()
+        ex.close()
+    return result
+
+
+def _interrupted(result: Any) -> int:
+    print(f"interrupted: {result.done} of {result.total} runs done and kept in "
+          f"{result.out_dir}; run the same command again to resume", flush=True)
+    return EXIT_INTERRUPTED
+
+
+def cmd_run(args: argparse.Namespace) -> int:
     from experiments.config import load_runs
 
-    specs = load_runs(args.config, args.set)
-    records = run_batch(specs, args.out, workers=args.workers, resume=not args.no_resume,
-                        progress=_progress_bar("runs"))
-    failed = [r for r in records if r["status"] != "ok"]
-    print(f"{len(records) - len(failed)} of {len(records)} runs ok; metrics in "
-          f"{Path(args.out) / 'metrics.csv'}")
-    return _report_failures(failed)
+    result = _execute(load_runs(args.config, args.set), args, "runs")
+    if result.interrupted:
+        return _interrupted(result)
+    print(f"{result.done - len(result.failed)} of {result.total} runs ok; metrics in "
+          f"{result.out_dir / 'metrics.csv'}")
+    return _report_failures(result.failed)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from experiments.batch import run_batch
+    from experiments.batch import validate_specs
     from experiments.config import load_runs
     from experiments.report import plot_motion_traces, table2_markdown, table2_rows
     from experiments.scenario import build_path
@@ -63,12 +107,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     specs = load_runs(packaged_config("table2.toml"), args.set)
+    validate_specs(specs)
     print(f"Reproducing [I Table II]: {len(specs)} runs (no control vs the paper's law, "
           f"slopes 5/7.5/10 deg, two seeds) into {out}/", flush=True)
-    records = run_batch(specs, out, workers=args.workers, resume=not args.no_resume,
-                        progress=_progress_bar("demo"))
-    failed = [r for r in records if r["status"] != "ok"]
+    result = _execute(specs, args, "demo")
+    if result.interrupted:
+        return _interrupted(result)
+    records = result.records
     rows = table2_rows(records)
+    if not rows:
+        print("no run finished: nothing to tabulate", file=sys.stderr)
+        return _report_failures(result.failed) or 1
     write_csv(out / "table2.csv", rows, first=[
         "controller", "slope_deg", "seed", "rms_distance_m", "rms_distance_pct",
         "final_distance_m", "rms_orientation_deg", "final_orientation_deg"])
@@ -85,7 +134,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(md)
     print(f"Wrote {out / 'table2.csv'}, {out / 'table2.md'}, {out / 'motion_traces.png'}, "
           f"{out / 'metrics.csv'} and one time series per run in {out / 'runs'}/")
-    return _report_failures(failed)
+    return _report_failures(result.failed)
 
 
 def _report_failures(failed: list[dict]) -> int:
@@ -96,20 +145,33 @@ def _report_failures(failed: list[dict]) -> int:
     return 1 if failed else 0
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        version = metadata.version("slipctl")
+    except metadata.PackageNotFoundError:
+        version = "(not installed)"
+    return f"slipctl {version}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="slipctl",
         description="Slip-compensated path following for planetary rovers: run experiments.")
+    p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                         help="override a config value (TOML syntax, e.g. terrain.slope_deg=7.5 or "
-                             "'grid.seed=[1,2,3]'); may be repeated")
-        sp.add_argument("--workers", type=int, default=_default_workers(),
-                        help="worker processes (default: %(default)s)")
+                             "'grid.seed=[1,2,3]'; quote keys holding dots: "
+                             "'grid.\"terrain.slope_deg\"=[5,10]'); may be repeated")
+        sp.add_argument("--workers", type=_positive_int, default=_default_workers(),
+                        help="worker processes, at least 1 (default: %(default)s)")
         sp.add_argument("--no-resume", action="store_true",
                         help="rerun runs whose results already exist in the output directory")
+        sp.add_argument("--quiet", action="store_true", help="no progress bar")
 
     d = sub.add_parser("demo", help="reproduce [I Table II]: no control vs the paper's law",
                        description="The main job: the paper's side-slope scenario (straight "
@@ -143,8 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
     try:
-        return int(args.func(args))
+        return int(func(args))
     except SlipctlError as exc:
         print(f"slipctl: error: {exc}", file=sys.stderr)
         return 2
@@ -152,6 +215,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"slipctl: error: {exc}. Install the experiment tools with "
               f"pip install 'slipctl[experiments]'.", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("\nslipctl: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

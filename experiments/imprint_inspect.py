@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from estimation.trace_imprint import ImprintEstimator
 from sim.imprint import render_imprint
+from slipctl.errors import ConfigError
 from slipctl.params import WheelParams
 
 _WHEELS = {
@@ -48,21 +50,62 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory for the PNG files (default results/imprint)")
 
 
+# The renderer's parameters as the flags that set them: (flag, factor from the parameter's
+# unit to the flag's, unit name).
+_FLAGS = {
+    "render_imprint.slip": ("--slip", 1.0, ""),
+    "render_imprint.side_slip_rad": ("--side-slip-deg", 180.0 / math.pi, " deg"),
+    "render_imprint.sinkage_m": ("--sinkage-mm", 1e3, " mm"),
+    "render_imprint.noise_std": ("--noise", 1.0, " gray levels"),
+    "ImprintCamera.tilt_rad": ("--tilt-deg", 180.0 / math.pi, " deg"),
+}
+_RANGE_ERROR = re.compile(r"^(?P<field>[\w.]+) = (?P<value>\S+) (?P<what>is out of range|is not "
+                          r"finite|is not a number): must be in (?P<lo>[\[(])(?P<a>[^,]+), "
+                          r"(?P<b>[^\])]+)(?P<hi>[\])])$")
+
+
+def flag_message(exc: ConfigError, args: argparse.Namespace) -> str:
+    """A renderer's range error told in the flag's own units (degrees, mm), e.g.
+    ``--side-slip-deg 95 is out of range: must be in [-60, 60] deg``; other errors unchanged."""
+    m = _RANGE_ERROR.match(str(exc))
+    if m is None or m["field"] not in _FLAGS:
+        return str(exc)
+    flag, k, unit = _FLAGS[m["field"]]
+    given = getattr(args, flag[2:].replace("-", "_"))
+
+    def conv(x: str) -> str:
+        try:
+            return f"{float(x) * k:.4g}"
+        except ValueError:
+            return x
+
+    return (f"{flag} {given:g} {m['what']}: must be in {m['lo']}{conv(m['a'])}, "
+            f"{conv(m['b'])}{m['hi']}{unit}")
+
+
 def run(args: argparse.Namespace) -> int:
     """Render, estimate, write the stage images and print truth and estimate.
 
     Returns 0 when the estimator gave an estimate, 1 when it reported a failure.
     """
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a folder")
     wheel = _WHEELS[args.wheel]()
     rng = np.random.default_rng(args.seed)
-    shot = render_imprint(
-        args.slip, math.radians(args.side_slip_deg), wheel,
-        sinkage_m=None if args.sinkage_mm is None else args.sinkage_mm * 1e-3,
-        camera_tilt_rad=math.radians(args.tilt_deg), noise_std=args.noise, rng=rng)
+    try:
+        shot = render_imprint(
+            args.slip, math.radians(args.side_slip_deg), wheel,
+            sinkage_m=None if args.sinkage_mm is None else args.sinkage_mm * 1e-3,
+            camera_tilt_rad=math.radians(args.tilt_deg), noise_std=args.noise, rng=rng)
+    except ConfigError as exc:
+        raise ConfigError(flag_message(exc, args)) from None
     est, stages = ImprintEstimator(wheel, shot.camera).estimate_with_stages(shot.image)
 
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create --out {out}: {exc.strerror or exc}") from None
     written = []
     for name, img in stages.items():
         path = out / f"stage_{name}.png"

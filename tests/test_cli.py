@@ -82,14 +82,24 @@ def test_run_with_sensors_and_imprint_writes_their_tables(tmp_path):
     assert len(imp["t_s"]) == 4
 
 
-def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path, capsys):
+def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path, capsys, monkeypatch):
+    import experiments.episode
+
+    real = experiments.episode.run_episode
+
+    def crash_on_seed_2(config):
+        if config["seed"] == 2:
+            raise RuntimeError("the simulator fell over")
+        return real(config)
+
+    monkeypatch.setattr(experiments.episode, "run_episode", crash_on_seed_2)
     p = tmp_path / "mixed.toml"
-    p.write_text('duration_s = 1.0\n[path]\nkind = "polyline"\n'
-                 '[grid]\n"path.points" = [[[0.0, 0.0], [1.0, 0.0]], []]\n')
+    p.write_text('duration_s = 1.0\n[grid]\nseed = [1, 2, 3]\n')
     out = tmp_path / "out"
     assert main(["run", str(p), "--out", str(out), "--workers", "1"]) == 1
     rows = read_csv(out / "metrics.csv")
-    assert [r["status"] for r in rows] == ["ok", "error"]
+    assert [r["status"] for r in rows] == ["ok", "error", "ok"]
+    assert rows[1]["error"] == "RuntimeError: the simulator fell over"
     rec = json.loads((out / "runs" / f"{rows[1]['run_id']}.json").read_text())
-    assert "path.points" in rec["traceback"]
-    assert "failed" in capsys.readouterr().err
+    assert "crash_on_seed_2" in rec["traceback"]
+    assert "failed: RuntimeError: the simulator fell over" in capsys.readouterr().err
