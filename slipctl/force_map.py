@@ -288,11 +288,12 @@ class ForceMap:
         fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(target)}.", suffix=".tmp",
                                    dir=folder)
         try:
+            arrays: dict[str, Any] = dict(self._tables)
+            arrays.update(version=_FORMAT_VERSION, fingerprint=_fingerprint(self.wheel, self.soil),
+                          loads_N=self.loads_N, slips=self.slips,
+                          slip_angles_rad=self.slip_angles_rad)
             with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, version=_FORMAT_VERSION,
-                                    fingerprint=_fingerprint(self.wheel, self.soil),
-                                    loads_N=self.loads_N, slips=self.slips,
-                                    slip_angles_rad=self.slip_angles_rad, **self._tables)
+                np.savez_compressed(fh, **arrays)
                 fh.flush()
                 os.fsync(fh.fileno())
             os.chmod(tmp, 0o644)
@@ -344,7 +345,8 @@ class ForceMap:
                 fm = None  # another map, or a damaged file: build it again
             if fm is not None and all(np.array_equal(getattr(fm, k), v) for k, v in want.items()):
                 return fm
-        fm = cls(wheel, soil, **want)
+        fm = cls(wheel, soil, loads_N=want["loads_N"], slips=want["slips"],
+                 slip_angles_rad=want["slip_angles_rad"])
         fm.save(target)
         return fm
 
