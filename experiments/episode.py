@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from experiments.metrics import path_metrics
-from experiments.scenario import build_controller, build_estimator, build_scenario, build_simulator
+from experiments.scenario import build_run
 from slipctl.kinematics import wrap_angle
 from slipctl.messages import ImageFrame, Message
 from slipctl.types import SlipState, VehicleState, WheelCommand
@@ -112,11 +112,9 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     reaches the path's length or at ``duration_s``. The time series holds the truth and, beside
     it, the estimate (``est_*``) and its NEES.
     """
-    sc = build_scenario(config)
-    rngs = sc.rngs()
-    sim = build_simulator(sc, rngs)
-    controller = build_controller(sc)
-    estimator = build_estimator(sc, sim)
+    parts = build_run(config)
+    sc, rngs, sim = parts.scenario, parts.rngs, parts.simulator
+    controller, estimator = parts.controller, parts.estimator
     dt = sim.dt_s
     steps_per_control = max(1, round(config["control_period_s"] / dt))
     n_steps = math.ceil(config["duration_s"] / dt - 1e-9)

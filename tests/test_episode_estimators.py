@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import experiments.episode as episode
+import experiments.scenario as scenario
 from experiments.cli import main
 from experiments.config import expand
 from experiments.scenario import build_scenario, build_sensor_config, build_simulator
@@ -50,8 +51,8 @@ def test_controller_gets_the_latest_estimate_at_its_control_instants(monkeypatch
         made.append(Recorder(episode_build(sc)))
         return made[-1]
 
-    episode_build = episode.build_controller
-    monkeypatch.setattr(episode, "build_controller", build)
+    episode_build = scenario.build_controller
+    monkeypatch.setattr(scenario, "build_controller", build)  # what build_run calls
     ts = run(kind="mocap").timeseries
     fed = made[0].fed
     assert [t for t, _, _ in fed] == pytest.approx(np.arange(0.0, 3.0, 0.5))
