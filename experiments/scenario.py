@@ -1,14 +1,38 @@
-"""Turn a resolved run configuration into the objects of a run."""
+"""Turn a resolved run configuration into the objects of a run.
+
+:func:`build_run` builds every object of a run (scenario, random streams, simulator,
+controller) without stepping anything; :func:`experiments.episode.run_episode` runs what it
+builds, and :func:`check_config` calls it to validate a configuration before any run of a batch
+starts. So every key the builders read is checked up front, including keys added later, as
+long as the builders stay cheap: build parameter objects, defer anything slow (force-map tables,
+solvers) to first use or cache it per process.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
+import os
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from experiments.config import GAINS, ROVER, SENSORS, SOIL, ParamTable, build_items, build_params
+from estimation.base import Estimator
+from estimation.mocap import MocapConfig, MocapEstimator
+from experiments.config import (
+    ESTIMATOR_KINDS,
+    GAINS,
+    NMPC,
+    ROVER,
+    SENSORS,
+    SOIL,
+    ParamTable,
+    build_items,
+    build_params,
+)
+from experiments.truth import TruthEstimator
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import (
     EquilibriumConfig,
@@ -18,11 +42,20 @@ from sim.equilibrium import (
 )
 from sim.faults import BiasStep, DropoutWindow, FaultSchedule, SoilChange, StuckWheel
 from sim.imprint import ImprintCameraSensor
-from sim.sensors import SensorSuite
+from sim.sensors import (
+    ImuConfig,
+    MotorTorqueConfig,
+    PoseFixConfig,
+    SensorSuite,
+    SensorSuiteConfig,
+    SteeringEncoderConfig,
+    WheelEncoderConfig,
+)
 from sim.simulator import InitialPose, Simulator
 from sim.slip_model import ScriptedSlipConfig, ScriptedSlipModel, SlipModel
 from sim.terrain import HeightMapTerrain, PatchedTerrain, PlaneTerrain, SoilPatch, Terrain
-from slipctl.controllers import Controller, NoControl, SlipCompensationController
+from slipctl.controllers import Controller, NMPCController, NoControl, SlipCompensationController
+from slipctl.controllers.nmpc import NMPCOptions
 from slipctl.errors import ConfigError
 from slipctl.params import RoverParams, SoilParams
 from slipctl.path import ArcPath, Path, PolylinePath, StraightPath
@@ -65,12 +98,27 @@ def _soil_table(key: str, default_soil: SoilParams) -> Any:
 
 
 def _load_grid(path: str) -> np.ndarray:
+    """The height grid of a file, read once per process while the file is unchanged."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise ConfigError(f"'terrain.heightmap_file' = {path!r} cannot be read: "
+                          f"{exc.strerror or exc}") from None
+    return _read_grid(path, st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _read_grid(path: str, mtime_ns: int, size: int) -> np.ndarray:
     try:
         if path.endswith(".npy"):
-            return np.load(path)
-        return np.loadtxt(path, delimiter=",")
+            z = np.load(path, allow_pickle=False)
+        else:
+            z = np.loadtxt(path, delimiter=",", ndmin=2)
     except (OSError, ValueError) as exc:
         raise ConfigError(f"'terrain.heightmap_file' = {path!r} cannot be read: {exc}") from None
+    z = np.asarray(z, dtype=float)
+    z.setflags(write=False)
+    return z
 
 
 def build_terrain(cfg: dict[str, Any], rng: np.random.Generator | None = None,
@@ -131,6 +179,31 @@ def build_path(cfg: dict[str, Any]) -> Path:
     raise ConfigError(f"'path.kind' = {p['kind']!r} is not supported")
 
 
+@dataclass(frozen=True)
+class RunParts:
+    """Everything a run needs, built and not yet stepped."""
+
+    scenario: Scenario
+    rngs: dict[str, np.random.Generator]
+    simulator: Simulator
+    controller: Controller
+    estimator: Estimator
+
+
+def build_run(cfg: dict[str, Any]) -> RunParts:
+    """Build the objects of one run from its resolved configuration (nothing is stepped)."""
+    sc = build_scenario(cfg)
+    rngs = sc.rngs()
+    sim = build_simulator(sc, rngs)
+    return RunParts(sc, rngs, sim, build_controller(sc), build_estimator(sc, sim))
+
+
+def check_config(cfg: dict[str, Any]) -> None:
+    """Raise :class:`ConfigError` (naming the key and its valid range) if the run described by
+    ``cfg`` cannot be built; builds the run's objects with :func:`build_run` and drops them."""
+    build_run(cfg)
+
+
 def build_scenario(cfg: dict[str, Any]) -> Scenario:
     rover = build_params(ROVER, cfg["rover"], "rover")
     soil = build_params(SOIL, cfg["soil"], "soil")
@@ -156,7 +229,24 @@ def build_controller(sc: Scenario) -> Controller:
     if c["kind"] == "paper":
         gains = build_params(GAINS, c["gains"], "controller.gains")
         return SlipCompensationController(sc.rover, gains, slip_regulation=c["slip_regulation"])
+    if c["kind"] == "nmpc":
+        return NMPCController(sc.rover, build_nmpc_options(sc.config))
     raise ConfigError(f"'controller.kind' = {c['kind']!r} is not supported")
+
+
+def build_nmpc_options(cfg: dict[str, Any]) -> NMPCOptions:
+    """The NMPC's options from ``controller.nmpc``.
+
+    Its stage length defaults to the control period, its fallback law to the paper's law with
+    ``controller.gains``, and the slope it assumes when the state has no attitude to the
+    terrain's (standing for the rover's inclinometers); its soil and wheel are its own.
+    """
+    c = cfg["controller"]
+    gains = build_params(GAINS, c["gains"], "controller.gains")
+    t = cfg["terrain"]
+    base = NMPCOptions(dt_s=float(cfg["control_period_s"]), fallback_gains=gains,
+                       slope_deg=float(t["slope_deg"]), downhill_deg=float(t["downhill_deg"]))
+    return build_params(NMPC, c.get("nmpc", {}), "controller.nmpc", base=base)
 
 
 def build_slip_model(sc: Scenario, rng: np.random.Generator) -> SlipModel:
@@ -171,6 +261,58 @@ def build_slip_model(sc: Scenario, rng: np.random.Generator) -> SlipModel:
     raise ConfigError(f"'sim.slip_model' = {s['slip_model']!r} is not supported")
 
 
+def build_mocap_config(sc: Scenario) -> MocapConfig:
+    """The overhead camera of the ``mocap`` estimator (``estimator.mocap.*``)."""
+    conf: MocapConfig = build_params(ParamTable(MocapConfig), sc.config["estimator"]["mocap"],
+                                     "estimator.mocap")
+    return conf
+
+
+def build_sensor_config(sc: Scenario) -> SensorSuiteConfig | None:
+    """The simulated sensors of a run, or ``None`` when nothing needs them.
+
+    Sensors are sampled when ``sensors.enabled`` (which also stores them in the run's
+    measurements table) or when the estimator is not ``truth``. With ``estimator.kind = mocap``
+    the pose fix *is* the mocap camera, configured by ``estimator.mocap.*`` (a pose fix enabled
+    under ``sensors.config`` as well is an error), and the other sensors are off unless
+    ``sensors.enabled``. Otherwise the pose fix is as ``sensors.config.pose_fix`` says (off by
+    default: the EKF then gets no absolute pose).
+    """
+    kind = sc.config["estimator"]["kind"]
+    store = sc.config["sensors"]["enabled"]
+    if not store and kind == "truth":
+        return None
+    conf: SensorSuiteConfig = build_params(SENSORS, sc.config["sensors"]["config"],
+                                           "sensors.config")
+    if kind == "mocap":
+        if conf.pose_fix.enabled:
+            raise ConfigError("'sensors.config.pose_fix.enabled' = true with estimator.kind = "
+                              "'mocap': the mocap camera is the pose fix; configure it under "
+                              "'estimator.mocap'")
+        cam = build_mocap_config(sc)
+        pose = PoseFixConfig(enabled=True, rate_hz=cam.rate_hz,
+                             position_noise_std_m=cam.position_noise_std_m,
+                             yaw_noise_std_rad=cam.yaw_noise_std_rad)
+        if store:
+            return dataclasses.replace(conf, pose_fix=pose)
+        return SensorSuiteConfig(imu=ImuConfig(enabled=False),
+                                 wheel_encoders=WheelEncoderConfig(enabled=False),
+                                 steering_encoders=SteeringEncoderConfig(enabled=False),
+                                 motor_torque=MotorTorqueConfig(enabled=False), pose_fix=pose)
+    return conf
+
+
+def build_estimator(sc: Scenario, sim: Any = None) -> Estimator:
+    """The estimator of ``estimator.kind`` (``truth`` reads ``sim``, the others messages)."""
+    kind = sc.config["estimator"]["kind"]
+    if kind == "truth":
+        return TruthEstimator(sim)
+    if kind == "mocap":
+        return MocapEstimator(sc.rover, build_mocap_config(sc))
+    raise ConfigError(f"'estimator.kind' = {kind!r} is not one of: "
+                      f"{', '.join(map(repr, ESTIMATOR_KINDS))}")
+
+
 def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simulator:
     s = sc.config["sim"]
     init = s["initial"]
@@ -182,10 +324,8 @@ def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simul
                        y_m=start.y_m + lateral * math.cos(start.theta_d_rad),
                        yaw_rad=start.theta_d_rad + yaw_err)
     actuators = build_params(ParamTable(ActuatorConfig), s["actuators"], "sim.actuators")
-    sensors = None
-    if sc.config["sensors"]["enabled"]:
-        conf = build_params(SENSORS, sc.config["sensors"]["config"], "sensors.config")
-        sensors = SensorSuite(conf, rngs["sensors"])
+    conf = build_sensor_config(sc)
+    sensors = None if conf is None else SensorSuite(conf, rngs["sensors"])
     imp = sc.config["sensors"]["imprint"]
     camera = None
     if imp["enabled"]:

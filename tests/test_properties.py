@@ -16,6 +16,8 @@ from estimation.terramechanics import invert_load_torque
 from estimation.trace_imprint import REASONS, ImprintEstimator
 from sim.imprint import render_imprint
 from slipctl.controllers import (
+    NMPCController,
+    NMPCOptions,
     NoControl,
     SafetySupervisor,
     SlipCompensationController,
@@ -79,18 +81,21 @@ def check_command(c, cmd, info):
     assert np.all(np.abs(cmd.steer_rad) <= rover.steer_limit_rad + 1e-12)
     assert np.all(np.abs(cmd.omega_radps) <= rover.omega_limit_radps + 1e-12)
     inner = c.inner if isinstance(c, SafetySupervisor) else c
-    if isinstance(inner, SlipCompensationController):
-        assert np.all(cmd.omega_radps >= 0.0)  # the law never reverses a wheel
+    if isinstance(inner, (SlipCompensationController, NMPCController)):
+        assert np.all(cmd.omega_radps >= 0.0)  # these laws never reverse a wheel
     assert info.status in STATUSES
     assert math.isfinite(info.solve_time_s)
     if info.status in STOP_STATUSES:
         assert np.all(cmd.omega_radps == 0.0)
 
 
-@given(st.lists(st.tuples(states(), slips() | st.none(), any_finite), min_size=1, max_size=3),
-       paths)
-def test_controllers_any_finite_input_gives_a_bounded_command(steps, path):
-    for c in controllers():
+def nmpc_controllers():
+    return [NMPCController(ROVER, NMPCOptions(horizon=10)),
+            SafetySupervisor(NMPCController(ROVER, NMPCOptions(horizon=10)))]
+
+
+def run_finite(cs, steps, path):
+    for c in cs:
         for state, slip, t in steps:
             cmd, info = c.step(state, slip, path, t)
             check_command(c, cmd, info)
@@ -99,9 +104,27 @@ def test_controllers_any_finite_input_gives_a_bounded_command(steps, path):
             assert (info.status == "invalid_input") == (not usable)
             if usable and path.project(state.x_m, state.y_m).progress_m < path.length_m:
                 allowed = {"ok", "degraded"}
+                inner = c.inner if isinstance(c, SafetySupervisor) else c
                 if isinstance(c, SafetySupervisor):
                     allowed.add("slip_check")
+                if isinstance(inner, NMPCController):
+                    allowed |= {"fallback", "solver_failed", "time_budget_exceeded"}
                 assert info.status in allowed
+
+
+step_lists = st.lists(st.tuples(states(), slips() | st.none(), any_finite), min_size=1,
+                      max_size=3)
+
+
+@given(step_lists, paths)
+def test_controllers_any_finite_input_gives_a_bounded_command(steps, path):
+    run_finite(controllers(), steps, path)
+
+
+@settings(max_examples=max(5, BUDGET // 4))
+@given(step_lists, paths)
+def test_nmpc_any_finite_input_gives_a_bounded_command(steps, path):
+    run_finite(nmpc_controllers(), steps, path)
 
 
 @given(states(), slips(), st.integers(0, 5), non_finite, any_finite, paths)
@@ -110,7 +133,7 @@ def test_controllers_non_finite_state_is_invalid_input(state, slip, field, bad, 
     kw = {n: getattr(state, n) for n in names}
     kw[names[field]] = bad
     broken = VehicleState(**kw)
-    for c in controllers():
+    for c in controllers() + nmpc_controllers():
         for s, tt in ((broken, t), (state, bad)):
             cmd, info = c.step(s, slip, path, tt)
             check_command(c, cmd, info)

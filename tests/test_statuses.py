@@ -7,6 +7,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from slipctl.controllers import (
+    NMPCController,
+    NMPCOptions,
     NoControl,
     SafetySupervisor,
     SlipCompensationController,
@@ -28,12 +30,16 @@ def make(kind):
         return NoControl(ROVER)
     if kind == "paper":
         return SlipCompensationController(ROVER, PaperGains.table1())
+    if kind == "nmpc":
+        return NMPCController(ROVER, NMPCOptions(horizon=10))
     if kind == "supervised none":
         return SafetySupervisor(NoControl(ROVER), SupervisorLimits())
+    if kind == "supervised nmpc":
+        return SafetySupervisor(NMPCController(ROVER, NMPCOptions(horizon=10)))
     return SafetySupervisor(SlipCompensationController(ROVER), SupervisorLimits())
 
 
-KINDS = ["none", "paper", "supervised none", "supervised paper"]
+KINDS = ["none", "paper", "nmpc", "supervised none", "supervised paper", "supervised nmpc"]
 
 
 def assert_stop(cmd):
@@ -62,22 +68,25 @@ def test_unusable_state_time_or_path_is_a_stop_with_invalid_input(kind, state, s
 @pytest.mark.parametrize("kind", KINDS)
 def test_end_of_path_is_a_stop_with_path_end(kind):
     c = make(kind)
-    _, info = c.step(VehicleState(1.069, 0.0, 0.0, 0.045, 0.0, 0.0), SLIP, PATH, 0.0)
-    assert info.status == "ok"
+    cmd, info = c.step(VehicleState(1.069, 0.0, 0.0, 0.045, 0.0, 0.0), SLIP, PATH, 0.0)
+    assert info.status not in STOP_STATUSES and np.all(cmd.omega_radps > 0)
     cmd, info = c.step(VehicleState(1.07, 0.0, 0.0, 0.045, 0.0, 0.0), SLIP, PATH, 0.5)
     assert info.status == "path_end" and not info.fallback
     assert_stop(cmd)
 
 
-@pytest.mark.parametrize("kind", ["paper", "supervised paper"])
-@pytest.mark.parametrize("bad", [
+SLIP_UNUSABLE = [
     SlipState(np.zeros(4), np.full(4, 3.0), 0.0),                       # the 3 rad
     SlipState(np.zeros(4), np.zeros(4), -2.0),                          # β0 outside ±π/2
     SlipState(np.full(4, -1.5), np.zeros(4), 0.0),                      # s outside [-1, 1]
     SlipState(np.full(4, math.nan), np.zeros(4), 0.0),
     SlipState(np.zeros(4), np.zeros(4), 0.0, valid=False, reason="camera blind"),
     None,
-])
+]
+
+
+@pytest.mark.parametrize("kind", ["paper", "supervised paper"])
+@pytest.mark.parametrize("bad", SLIP_UNUSABLE)
 def test_unusable_slip_runs_the_law_on_zero_slip_as_degraded(kind, bad):
     cmd, info = make(kind).step(ON_PATH, bad, PATH, 0.0)
     assert info.status == "degraded" and not info.fallback
@@ -87,6 +96,17 @@ def test_unusable_slip_runs_the_law_on_zero_slip_as_degraded(kind, bad):
     assert_allclose(cmd.steer_rad, ref.steer_rad, atol=1e-15)
     assert_allclose(cmd.omega_radps, ref.omega_radps, rtol=1e-12)
     assert np.all(cmd.omega_radps > 0)
+
+
+@pytest.mark.parametrize("kind", ["nmpc", "supervised nmpc"])
+@pytest.mark.parametrize("bad", SLIP_UNUSABLE)
+def test_unusable_slip_hands_the_nmpc_step_to_the_paper_law(kind, bad):
+    c = make(kind)
+    cmd, info = c.step(ON_PATH, bad, PATH, 0.0)
+    assert info.status == "fallback" and info.fallback
+    assert "zero slip" in info.message
+    ref, _ = SlipCompensationController(ROVER).step(ON_PATH, SlipState.zero(), PATH, 0.0)
+    assert_allclose(cmd.omega_radps, ref.omega_radps, rtol=1e-12)
 
 
 @pytest.mark.parametrize("kind", ["none", "supervised none"])
