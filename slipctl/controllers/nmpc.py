@@ -30,9 +30,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import pathlib
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path as Path_
 from typing import Any, Literal
 
 import casadi as ca
@@ -433,19 +436,12 @@ class _Problem:
         self.n_w = int(self.w.numel())
         self.g = ca.vertcat(*g)
         self.n_g = int(self.g.numel())
+        self._residuals, self._terminal, self._P = residuals, terminal, P
         self._gn_hessian = None
         if st.solver == "sqp-rti":
-            # Gauss-Newton Hessian of the Lagrangian: 2 J_r' J_r for the sum of squares and the
-            # exact Hessian of the quadratic terminal cost, both times the cost multiplier; the
-            # constraints' curvature is left out. Positive semi-definite, block banded.
-            r_all = ca.vertcat(*residuals)
-            jr = ca.jacobian(r_all, self.w)
-            lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.n_g)
-            h = lam_f * (2.0 * ca.mtimes(jr.T, jr) + ca.hessian(terminal, self.w)[0])
-            self._gn_hessian = ca.Function("nlp_hess_l", [self.w, P, lam_f, lam_g], [h],
-                                           ["x", "p", "lam_f", "lam_g"],
-                                           ["hess_gamma_x_x"])
+            self._gn_hessian = self.gn_hessian()
         nlp = {"x": self.w, "p": P, "f": cost, "g": self.g}
+        self.nlp = nlp
         self.solver = ca.nlpsol("nmpc", self._plugin_name(st), nlp, self._options(st))
         # Index helpers: stage k's state starts at k (NX + NU).
         self.stride = NX + NU
@@ -453,6 +449,19 @@ class _Problem:
         self.lam_g0 = np.zeros(self.n_g)
         self._lin = self._linearisation(offsets, st.r_s_m, dt)
         self.lock = threading.Lock()
+
+    def gn_hessian(self) -> ca.Function:
+        """Gauss-Newton Hessian of the Lagrangian: 2 J_r' J_r for the stage costs' sum of squares
+        and the exact Hessian of the quadratic terminal cost, times the cost multiplier; the
+        constraints' curvature is left out. Positive semi-definite and block banded."""
+        if getattr(self, "_gn_hessian", None) is not None:
+            return self._gn_hessian
+        r_all = ca.vertcat(*self._residuals)
+        jr = ca.jacobian(r_all, self.w)
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.n_g)
+        h = lam_f * (2.0 * ca.mtimes(jr.T, jr) + ca.hessian(self._terminal, self.w)[0])
+        return ca.Function("nlp_hess_l", [self.w, self._P, lam_f, lam_g], [h],
+                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
 
     @staticmethod
     def _plugin_name(st: _Structure) -> str:
@@ -702,6 +711,7 @@ class NMPCController:
         if self._lam_x is not None and self._lam_g is not None:
             args["lam_x0"] = self._lam_x
             args["lam_g0"] = self._lam_g
+        self._last_args = {k: np.asarray(v, dtype=float) for k, v in args.items()}
         t_solve = time.perf_counter()
         with pb.lock:
             sol = pb.solver(**args)
@@ -799,6 +809,47 @@ class NMPCController:
         new0 = np.concatenate([b1[:NX], blocks[0][NX:2 * NX], b1[NX:]])
         rest = blocks[2:] + [blocks[-1]] if n > 1 else []
         self._lam_g = np.concatenate([new0, *rest]) if rest else new0
+
+    def export_c(self, directory: str | os.PathLike[str], *, iterations: int = 1) -> Path_:
+        """Write C code of the solver for embedding, and return the path of the C file.
+
+        The exported solver is CasADi's ``sqpmethod`` with its own QP solver ``qrqp`` on this
+        controller's NLP (the same cost, dynamics, constraints and parameters), with the
+        Gauss-Newton Hessian; ``iterations = 1`` is the real-time iteration. IPOPT and FATROP
+        are libraries, not generated code: CasADi can generate their callbacks but not the
+        solvers, so they are not exported. The generated function ``nmpc_solver`` has the
+        inputs of ``casadi.nlpsol`` (x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0) and its outputs
+        (x, f, g, lam_x, lam_g, lam_p); :meth:`solver_inputs` gives the inputs this controller
+        would pass, and ``layout.txt`` beside the C file the vector layouts.
+        """
+        pb = self._pb
+        out = pathlib.Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        jr_hess = pb.gn_hessian()
+        opts = {"expand": True, "qpsol": "qrqp", "max_iter": int(iterations),
+                "print_header": False, "print_iteration": False, "print_status": False,
+                "print_time": False, "error_on_fail": False, "hess_lag": jr_hess,
+                "max_iter_ls": 0,
+                "qpsol_options": {"print_iter": False, "print_header": False,
+                                  "print_info": False, "error_on_fail": False}}
+        solver = ca.nlpsol("nmpc_solver", "sqpmethod", pb.nlp, opts)
+        cwd = os.getcwd()
+        try:
+            os.chdir(out)
+            solver.generate("nmpc_solver.c", {"with_header": True})
+        finally:
+            os.chdir(cwd)
+        n, stride = self.options.horizon, pb.stride
+        (out / "layout.txt").write_text(
+            f"horizon {n}\nstage stride {stride} (state {NX}, input {pb.nu})\n"
+            f"x: [x0, u0, x1, u1, ..., x{n}] ({pb.n_w})\n"
+            f"p: {pb.p_layout} ({pb.n_p})\ng: {pb.n_g} (gap, init, ...)\n"
+            "first command: steering = x[stride + 3 : stride + 7], wheel rates = x[NX + 4 : NX + 8]\n")
+        return out / "nmpc_solver.c"
+
+    def solver_inputs(self) -> dict[str, np.ndarray]:
+        """The solver inputs of the last successful step (x0, p, bounds), for an exported solver."""
+        return dict(self._last_args)
 
     def _predicted_headings(self, state: VehicleState, theta_d_now: float, theta_e_now: float,
                             prog: np.ndarray, path: Path, s_now: float) -> np.ndarray:
