@@ -454,8 +454,9 @@ class _Problem:
         """Gauss-Newton Hessian of the Lagrangian: 2 J_r' J_r for the stage costs' sum of squares
         and the exact Hessian of the quadratic terminal cost, times the cost multiplier; the
         constraints' curvature is left out. Positive semi-definite and block banded."""
-        if getattr(self, "_gn_hessian", None) is not None:
-            return self._gn_hessian
+        cached: ca.Function | None = getattr(self, "_gn_hessian", None)
+        if cached is not None:
+            return cached
         r_all = ca.vertcat(*self._residuals)
         jr = ca.jacobian(r_all, self.w)
         lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.n_g)
@@ -826,7 +827,7 @@ class NMPCController:
         out = pathlib.Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         jr_hess = pb.gn_hessian()
-        opts = {"expand": True, "qpsol": "qrqp", "max_iter": int(iterations),
+        opts: dict[str, Any] = {"expand": True, "qpsol": "qrqp", "max_iter": int(iterations),
                 "print_header": False, "print_iteration": False, "print_status": False,
                 "print_time": False, "error_on_fail": False, "hess_lag": jr_hess,
                 "max_iter_ls": 0,
