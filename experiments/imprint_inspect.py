@@ -334,7 +334,7 @@ def _stage_figure(name: str, insp: ImprintInspection, shot: ImprintImage) -> byt
             fig.text(0.09, y / fig_h, line, fontsize=9, color=color, va="top")
             y -= line_in
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
+    fig.savefig(buf, format="png", dpi=100, pil_kwargs={"compress_level": 1})
     plt.close(fig)
     return buf.getvalue()
 
@@ -364,7 +364,7 @@ def _depth_figure(shot: ImprintImage) -> bytes:
     fig.text(0.08, 0.05, "The soil carved by the lugs and the rim (what the image shows, before "
              "light, camera and noise).", fontsize=9)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
+    fig.savefig(buf, format="png", dpi=100, pil_kwargs={"compress_level": 1})
     plt.close(fig)
     return buf.getvalue()
 

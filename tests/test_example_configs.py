@@ -1,0 +1,108 @@
+"""The example configs beside table2.toml run, at a short duration, and show what they say."""
+
+import math
+import re
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from experiments.cli import packaged_config
+from experiments.config import load_runs
+from experiments.episode import run_episode
+from experiments.scenario import build_scenario
+from sim.terrain import HeightMapTerrain, PatchedTerrain
+
+EXAMPLES = ["arc.toml", "heightmap.toml", "sensors.toml", "faults.toml"]
+
+
+def runs(name, *overrides):
+    return [(s.config, run_episode(s.config)) for s in load_runs(packaged_config(name),
+                                                                  list(overrides))]
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_examples_are_explained(name):
+    text = packaged_config(name).read_text()
+    # An opening paragraph saying what the example is, and how to run it.
+    assert text.startswith("# ") and f"slipctl run experiments/configs/{name}" in text
+    # Every table is introduced by a comment (on its line or the line before).
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if re.match(r"^\[", line):
+            assert "#" in line or lines[i - 1].startswith("#"), f"{name}: {line} unexplained"
+
+
+def test_arc():
+    by = {cfg["controller"]["kind"]: res for cfg, res in runs("arc.toml", "duration_s=8.0")}
+    assert set(by) == {"paper", "nmpc", "none"}
+    for res in by.values():
+        ts = res.timeseries
+        # On a left-hand arc of radius 1.5 m from heading 0 the path heading is progress / R.
+        assert_allclose(ts["theta_d_rad"][-1], ts["progress_m"][-1] / 1.5, rtol=1e-9)
+        assert ts["theta_d_rad"][-1] > math.radians(5.0)
+    rms = {k: r.metrics["rms_distance_m"] for k, r in by.items()}
+    # Straight wheels leave the arc; the paper's law lags behind the turn; the NMPC follows.
+    assert rms["nmpc"] < rms["paper"] < rms["none"]
+
+
+def test_heightmap():
+    (cfg, res), = runs("heightmap.toml", "duration_s=20.0")
+    sc = build_scenario(cfg)
+    assert isinstance(sc.terrain, PatchedTerrain)
+    assert isinstance(sc.terrain.base, HeightMapTerrain)
+    # Bumps of about 8 mm on the 7.5° plane: heights off the plane by millimetres.
+    x, y = np.meshgrid(np.linspace(0.0, 1.5, 31), np.linspace(-0.5, 0.5, 21))
+    plane = -np.tan(math.radians(7.5)) * -y  # the ground falls toward −y
+    off = np.asarray(sc.terrain.height(x, y)) - plane
+    off -= off.mean()
+    assert 0.003 < np.std(off) < 0.02
+    # Without the patch the same bumpy ground slips less where the patch would be.
+    (_, flat_soil), = runs("heightmap.toml", "duration_s=20.0", "terrain.patches=[]")
+    ts, ref = res.timeseries, flat_soil.timeseries
+    n = min(len(ts["t_s"]), len(ref["t_s"]))
+    extra = ts["slip1"][:n] - ref["slip1"][:n]
+    before = ts["x_m"][:n] < 0.45 - 0.22 - 0.02   # front wheels not yet in the patch
+    assert np.all(np.abs(extra[before]) < 1e-9)
+    assert np.max(extra) > 0.03
+    # The bumps move the load between wheels, which a plane does not.
+    (_, plane_res), = runs("heightmap.toml", "duration_s=20.0", "terrain.kind='plane'",
+                           "terrain.patches=[]")
+    assert np.std(ts["load1_N"][20:]) > 20 * np.std(plane_res.timeseries["load1_N"][20:])
+
+
+def test_sensors():
+    (cfg, res), = runs("sensors.toml", "duration_s=4.0")
+    m = res.tables["measurements"]
+    names, counts = np.unique(m["sensor"], return_counts=True)
+    counts = dict(zip(names.tolist(), counts.tolist(), strict=True))
+    # Samples over the 3.9 s after the first step: 100 Hz (1 % lost), 50 Hz, 1 Hz.
+    assert 370 <= counts["gyro"] <= 391 and 370 <= counts["accel"] <= 391
+    for s in ("wheel_encoders", "steering_encoders", "motor_torque"):
+        assert 194 <= counts[s] <= 196
+    assert 3 <= counts["pose_fix"] <= 4
+    imp = res.tables["imprint"]
+    assert len(imp["t_s"]) == 8 and np.all(imp["wheel"] == 2)  # 2 Hz behind the rear left
+    assert np.all(imp["ok"] == 1.0)
+    assert np.max(np.abs(imp["slip_est"] - imp["slip_true"])) < 0.03
+
+
+def test_faults():
+    (cfg, res), = runs("faults.toml", "duration_s=20.0")
+    ts, m = res.timeseries, res.tables["measurements"]
+    t = ts["t_s"]
+    # The rear-right wheel is held still from 8 to 12 s (and turns before and after).
+    assert np.all(ts["omega3_radps"][(t > 8.15) & (t < 11.95)] == 0.0)
+    assert np.all(ts["omega3_radps"][(t > 6.0) & (t < 7.95)] > 0.5)
+    assert np.all(ts["omega3_radps"][t > 12.5] > 0.3)
+    # No gyro samples between 3 and 5 s.
+    g = m["t_s"][m["sensor"] == "gyro"]
+    assert not np.any((g >= 3.0) & (g < 5.0)) and np.any(g < 3.0) and np.any(g >= 5.0)
+    # Wheel encoder 1 reads 0.2 rad/s too high from 6 s on.
+    enc = m["sensor"] == "wheel_encoders"
+    te, err = m["t_s"][enc], m["v0"][enc] - np.interp(m["t_s"][enc], t, ts["omega1_radps"])
+    assert abs(np.mean(err[te < 5.9])) < 0.01
+    assert_allclose(np.mean(err[te > 6.2]), 0.2, atol=0.01)
+    # The looser soil from 15 s on: more slip than before it.
+    slip = ts["slip1"]
+    assert np.mean(slip[(t > 16.0) & (t < 20.0)]) > np.mean(slip[(t > 13.0) & (t < 15.0)]) + 0.1
