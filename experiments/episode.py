@@ -123,7 +123,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     store_measurements = bool(config["sensors"]["enabled"])
     command = WheelCommand.stop()
     estimator.reset(_initial_estimate(sim, sc, rngs["estimator"]), sim.t_s)
-    state, slip = estimator.step([], command, sim.t_s)
+    state, slip = estimator.step(_messages(sim), command, sim.t_s)
     rows = [_row(sim, sc.path, np.zeros(4), np.zeros(4), state, slip)]
     meas_rows: list[dict[str, Any]] = []
     imprint = _ImprintLog(sc) if sim.imprint_camera is not None else None

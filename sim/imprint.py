@@ -91,6 +91,10 @@ class ImprintImage:
         Capture time [s] when taken by :class:`ImprintCameraSensor`, else ``None``.
     wheel_index
         Index of the imaged wheel (docs/design.md §3 order, 0-based) when taken by a sensor.
+    laid_t_s
+        When taken by the simulator's camera: the time the imaged track was laid down, i.e.
+        when the wheel was ``camera.track_offset_m`` back along its track; ``truth`` is the slip
+        of that moment.
     """
 
     image: np.ndarray
@@ -99,6 +103,7 @@ class ImprintImage:
     depth_m: np.ndarray
     t_s: float | None = None
     wheel_index: int | None = None
+    laid_t_s: float | None = None
 
 
 def default_px_per_m(wheel: WheelParams, image_size: tuple[int, int] = (480, 640)) -> float:
@@ -406,13 +411,17 @@ class ImprintCameraSensor:
         Capture rate [Hz].
     wheel_index
         Index of the imaged wheel, 0-based in the order of docs/design.md §3 (default 1: rear-left).
+    track_offset_m
+        Distance along the track from the wheel's contact point back to the image centre [m]
+        (where the camera looks). Default: the wheel radius plus half the image's along-track
+        extent, the nearest stretch of track the wheel does not hide.
     **render_options
         Keyword arguments passed on to :func:`render_imprint` (image size, scale, tilt, light,
         noise, …). ``rng`` and ``sinkage_m`` come with each capture instead.
     """
 
     def __init__(self, wheel: WheelParams, rate_hz: float = 2.0, wheel_index: int = 1,
-                 **render_options: Any) -> None:
+                 track_offset_m: float | None = None, **render_options: Any) -> None:
         self.wheel = wheel
         self.rate_hz = check_range("ImprintCameraSensor", "rate_hz", rate_hz, 0.0, 1000.0,
                                    lo_open=True)
@@ -422,6 +431,12 @@ class ImprintCameraSensor:
                 raise ConfigError(f"ImprintCameraSensor: {bad} is given per capture, "
                                   "not as a render option")
         self.render_options = dict(render_options)
+        size = tuple(self.render_options.get("image_size", (480, 640)))
+        k = self.render_options.get("px_per_m") or default_px_per_m(wheel, size)
+        if track_offset_m is None:
+            track_offset_m = wheel.radius_m + 0.5 * size[1] / k
+        self.track_offset_m = check_range("ImprintCameraSensor", "track_offset_m",
+                                          track_offset_m, 0.0, 10.0)
         self._next_t_s: float | None = None
 
     @property
@@ -445,7 +460,8 @@ class ImprintCameraSensor:
         beta = float(np.clip(side_slip_rad, -math.pi / 3, math.pi / 3))
         shot = render_imprint(s, beta, self.wheel, sinkage_m=sinkage_m, rng=rng,
                               **self.render_options)
-        return replace(shot, t_s=float(t_s), wheel_index=self.wheel_index)
+        camera = replace(shot.camera, track_offset_m=self.track_offset_m)
+        return replace(shot, camera=camera, t_s=float(t_s), wheel_index=self.wheel_index)
 
 
 __all__ = ["ImprintTruth", "ImprintImage", "ImprintCameraSensor", "render_imprint",

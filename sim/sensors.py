@@ -6,9 +6,11 @@ drawn once, and a random walk) and random dropout, all from its config and from 
 
 Timing. Sample k of a sensor is due at t_k = k / rate_hz. :meth:`SensorSuite.sample` is called
 once per simulator step with the truth at the end of the step; each sensor emits every sample due
-since the previous call, with its own timestamp t_k ≤ truth.t_s. The truth is held constant over
-the step (samples at t_k inside the step see the state at its end); the gyro's x/y rates, from
-the attitude change between calls, are likewise constant over a step.
+since the previous call, with its own timestamp t_k ≤ truth.t_s, and each sample sees the truth
+*at its own time* on the motion between the previous call's truth and this one
+(:class:`sim.motion.StepMotion`: smooth twist and acceleration, linear steering and wheel
+rates), not the end-of-step value. The gyro measures about the body axes: ω_z about the surface
+normal along the step, ω_x and ω_y from the attitude change over the step.
 
 Randomness. The suite spawns one child generator per built-in sensor (in a fixed order, whether
 or not the sensor is enabled), so enabling one sensor or changing its rate does not change the
@@ -26,6 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from sim.motion import StepMotion
 from sim.truth import TruthSample
 from slipctl._validate import check_int, check_range
 from slipctl.errors import ConfigError
@@ -387,9 +390,13 @@ class SensorSuiteConfig:
 class _PeriodicSensor:
     """A sensor of n channels: value = h(truth, t) + bias(t) + white noise, sampled periodically.
 
-    Subclasses implement ``_truth_values(truth, times)``, returning the true values as an array
-    broadcastable to (len(times), n), and may override
-    ``_finish(values)`` (post-processing after noise, e.g. angle wrapping).
+    Subclasses implement ``_truth_values(motion, times)``, returning the true values at the
+    sample times on the step's :class:`~sim.motion.StepMotion` as an array broadcastable to
+    (len(times), n), and may override ``_finish(values)`` (post-processing after noise, e.g.
+    angle wrapping) and ``_advance(motion)`` (state carried from step to step).
+
+    :meth:`sample` takes a truth sample and builds the motion from the previous call's truth;
+    :class:`SensorSuite` builds one motion per step and calls :meth:`sample_motion`.
     """
 
     def __init__(self, name: str, rate_hz: float, dropout_prob: float, rng: np.random.Generator,
@@ -405,6 +412,7 @@ class _PeriodicSensor:
         self._walk = np.broadcast_to(np.asarray(bias_walk, float), (n,)) * math.sqrt(self._dt)
         self._has_walk = bool(np.any(self._walk > 0.0))
         self._z_drop = _normal_quantile(dropout_prob)  # z < this happens with probability p
+        self._prev: TruthSample | None = None
 
     @property
     def name(self) -> str:
@@ -415,19 +423,32 @@ class _PeriodicSensor:
         """Current bias (constant + turn-on + random walk so far), shape (n,)."""
         return self._bias.copy()
 
-    def _truth_values(self, truth: TruthSample, times: np.ndarray) -> np.ndarray:
+    def _truth_values(self, motion: StepMotion, times: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
     def _finish(self, values: np.ndarray) -> np.ndarray:
         return values
 
+    def _advance(self, motion: StepMotion) -> None:
+        """Carry state to the next step (called once per step, after sampling)."""
+
     def sample(self, truth: TruthSample) -> list[Measurement]:
-        times = self._clock.due(truth.t_s)
+        """Samples due since the last call, each at its time on the motion since that call."""
+        out = self.sample_motion(StepMotion(self._prev, truth))
+        if math.isfinite(truth.t_s):
+            self._prev = truth
+        return out
+
+    def sample_motion(self, motion: StepMotion) -> list[Measurement]:
+        """Samples due up to ``motion.end.t_s``, taken along ``motion``."""
+        times = self._clock.due(motion.end.t_s)
         k = times.size
         if k == 0:
+            self._advance(motion)
             return []
         n = self._n
-        true = self._truth_values(truth, times)  # broadcastable to (k, n)
+        true = self._truth_values(motion, times)  # broadcastable to (k, n)
+        self._advance(motion)
         z = self._rng.standard_normal((k, 2 * n + 1))
         if self._has_walk:
             biases = self._bias + np.cumsum(z[:, n:2 * n] * self._walk, axis=0)
@@ -444,46 +465,18 @@ class _PeriodicSensor:
                 for i in range(k) if keep[i]]
 
 
-def attitude_matrix(yaw_rad: float, roll_rad: float, pitch_rad: float) -> np.ndarray:
-    """Body → world rotation from yaw, roll and pitch as :mod:`sim.attitude` defines them.
-
-    ``sim.attitude.roll_pitch`` reads roll = atan2(r21, r22) and pitch = atan2(r20, …), and the
-    yaw is the heading of the body x axis: that is the z-y-x convention
-    R = R_z(yaw) · R_y(−pitch) · R_x(roll) (minus, because pitch is positive nose-up).
-    """
-    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    # R_y(−pitch) = [[cp, 0, −sp], [0, 1, 0], [sp, 0, cp]]
-    return np.array([
-        [cy * cp, -sy * cr - cy * sp * sr, sy * sr - cy * sp * cr],
-        [sy * cp, cy * cr - sy * sp * sr, -cy * sr - sy * sp * cr],
-        [sp, cp * sr, cp * cr],
-    ])
-
-
-def _rotation_vector(r: np.ndarray) -> np.ndarray:
-    """Axis·angle of a rotation matrix (the matrix logarithm), for angles below π."""
-    vee = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    s = float(np.linalg.norm(vee))  # sin(angle)
-    c = 0.5 * (float(np.trace(r)) - 1.0)  # cos(angle)
-    angle = math.atan2(s, c)
-    # angle / sin(angle) → 1 as the angle → 0 (series to keep small steps exact).
-    scale = angle / s if s > 1e-8 else 1.0 + angle * angle / 6.0
-    return vee * scale
-
-
 class GyroSensor(_PeriodicSensor):
-    """3-axis gyro: body angular rates (ω_x, ω_y, ω_z) [rad/s].
+    """3-axis gyro: body angular rates (ω_x, ω_y, ω_z) [rad/s], about the body axes.
 
-    ω_z is the truth yaw rate about the surface normal (``TruthSample.yaw_rate_radps``). ω_x and
-    ω_y come from the change of attitude between successive calls: the rotation
-    R_prev^T · R_now of the attitude matrices (:func:`attitude_matrix` of yaw, roll, pitch),
-    divided by the time between the calls (0 on the first call). On a plane this gives
-    ω_x = ω_y = 0 for any turn about the normal, even though roll and pitch then trade with the
-    heading; for a pure roll change ω_x is the roll rate, for a pure pitch change ω_y is minus
-    the pitch rate (pitch is positive nose-up; a positive rotation about body y, which points
-    left, lowers the nose). On a height map the normal's change as the rover moves shows up here.
+    ω_z is the rate about the surface normal (the body z axis) at the sample's time on the step's
+    motion. ω_x and ω_y come from the change of attitude over the step: the rotation
+    R_prevᵀ · R_now of the attitude matrices (:func:`slipctl.attitude.attitude_matrix` of yaw,
+    roll, pitch) at the step's ends, divided by its length (0 on the first call), so they are
+    constant within a step. On a plane this gives ω_x = ω_y = 0 for any turn about the normal,
+    even though roll and pitch then trade with the heading; for a pure roll change ω_x is the
+    roll rate, for a pure pitch change ω_y is minus the pitch rate (pitch is positive nose-up; a
+    positive rotation about body y, which points left, lowers the nose). On a height map the
+    normal's change as the rover moves shows up here.
     """
 
     def __init__(self, config: ImuConfig, rng: np.random.Generator) -> None:
@@ -491,34 +484,22 @@ class GyroSensor(_PeriodicSensor):
         super().__init__(GYRO, config.rate_hz, config.dropout_prob, rng,
                          config.gyro_noise_std_radps, np.asarray(config.gyro_bias_radps) + turn_on,
                          config.gyro_bias_walk_radps_per_sqrt_s, 3)
-        self._prev: tuple[float, np.ndarray] | None = None
 
-    def _truth_values(self, truth: TruthSample, times: np.ndarray) -> np.ndarray:
-        rates = np.array([0.0, 0.0, truth.yaw_rate_radps])
-        if self._prev is not None:
-            t0, r0 = self._prev
-            dt = truth.t_s - t0
-            if dt > 0.0:
-                r1 = attitude_matrix(truth.yaw_rad, truth.roll_rad, truth.pitch_rad)
-                w = _rotation_vector(r0.T @ r1) / dt
-                rates[0], rates[1] = w[0], w[1]
-        return rates
-
-    def sample(self, truth: TruthSample) -> list[Measurement]:
-        out = super().sample(truth)
-        # Remember the attitude at every call (not only at sample times) for the rate estimate.
-        if math.isfinite(truth.t_s):
-            self._prev = (truth.t_s,
-                          attitude_matrix(truth.yaw_rad, truth.roll_rad, truth.pitch_rad))
+    def _truth_values(self, motion: StepMotion, times: np.ndarray) -> np.ndarray:
+        wx, wy = motion.body_rates_xy()
+        wz = motion.twist(times)[2]
+        out = np.empty((times.size, 3))
+        out[:, 0], out[:, 1], out[:, 2] = wx, wy, wz
         return out
 
 
 class AccelSensor(_PeriodicSensor):
     """3-axis accelerometer: specific force f = a − g in body coordinates [m/s²].
 
-    a = (TruthSample.ax_mps2, TruthSample.ay_mps2, 0) (no acceleration along the normal on the
-    quasi-static plane) and g = TruthSample.gravity_body_mps2; at rest f = −g, the support force
-    per unit mass, pointing up along the normal tilted into the body axes.
+    a = (a_x, a_y, 0) is the body acceleration v̇ + ω × v at the sample's time on the step's
+    smooth motion (no acceleration along the normal on the quasi-static plane) and g the gravity
+    in the body frame there; at rest f = −g, the support force per unit mass, pointing up along
+    the normal tilted into the body axes.
     """
 
     def __init__(self, config: ImuConfig, rng: np.random.Generator) -> None:
@@ -527,9 +508,12 @@ class AccelSensor(_PeriodicSensor):
                          config.accel_noise_std_mps2, np.asarray(config.accel_bias_mps2) + turn_on,
                          config.accel_bias_walk_mps2_per_sqrt_s, 3)
 
-    def _truth_values(self, truth: TruthSample, times: np.ndarray) -> np.ndarray:
-        g = np.asarray(truth.gravity_body_mps2, float)
-        return np.array([truth.ax_mps2, truth.ay_mps2, 0.0]) - g
+    def _truth_values(self, motion: StepMotion, times: np.ndarray) -> np.ndarray:
+        ax, ay = motion.acceleration(times)
+        f = -motion.gravity_body(times)
+        f[:, 0] += ax
+        f[:, 1] += ay
+        return f
 
 
 class WheelEncoderSensor(_PeriodicSensor):
@@ -544,24 +528,30 @@ class WheelEncoderSensor(_PeriodicSensor):
                          config.bias_walk_radps_per_sqrt_s, 4)
         self._cpr = config.counts_per_rev
         self._count_per_rad = self._cpr / (2 * math.pi)
-        # True wheel angle [rad] at the last sample time and that time; set on the first sample.
+        # True wheel angle [rad] at the start of the current step, and the encoder count at the
+        # last sample (None until the first sample).
         self._angle = phase / self._count_per_rad if self._cpr else np.zeros(4)
-        self._t_last: float | None = None
+        self._count_last: np.ndarray | None = None
 
-    def _truth_values(self, truth: TruthSample, times: np.ndarray) -> np.ndarray:
-        omega = np.asarray(truth.omega_radps, float)
+    def _truth_values(self, motion: StepMotion, times: np.ndarray) -> np.ndarray:
+        omega = motion.omega(times)
         if not self._cpr:
             return omega
-        if self._t_last is None:
+        # True angle at each sample time on the step's motion, then count edges per period.
+        angles = self._angle + motion.wheel_angle_increment(times)
+        counts = np.floor(angles * self._count_per_rad)
+        if self._count_last is None:
             # Pretend the wheel has turned at the current rate for one period already.
-            self._t_last = float(times[0]) - self._dt
-        # Angle at each sample time (rate held over the step), then count edges per period.
-        steps = np.diff(np.concatenate(([self._t_last], times)))
-        angles = self._angle + np.cumsum(steps[:, None] * omega, axis=0)
-        counts = np.floor(np.vstack((self._angle, angles)) * self._count_per_rad)
-        self._angle = angles[-1].copy()
-        self._t_last = float(times[-1])
-        return np.diff(counts, axis=0) / (self._count_per_rad * self._dt)
+            self._count_last = np.floor((angles[0] - omega[0] * self._dt) * self._count_per_rad)
+        rates = np.diff(np.vstack((self._count_last, counts)), axis=0) / (
+            self._count_per_rad * self._dt)
+        self._count_last = counts[-1].copy()
+        return rates
+
+    def _advance(self, motion: StepMotion) -> None:
+        if self._cpr:
+            self._angle = self._angle + motion.wheel_angle_increment(
+                np.array([motion.end.t_s]))[0]
 
 
 class SteeringEncoderSensor(_PeriodicSensor):
@@ -571,8 +561,8 @@ class SteeringEncoderSensor(_PeriodicSensor):
         super().__init__(STEERING_ENCODERS, config.rate_hz, config.dropout_prob, rng,
                          config.noise_std_rad, config.bias_rad, config.bias_walk_rad_per_sqrt_s, 4)
 
-    def _truth_values(self, truth: TruthSample, times: np.ndarray) -> np.ndarray:
-        return np.asarray(truth.steer_rad, float)
+    def _truth_values(self, motion: StepMotion, times: np.ndarray) -> np.ndarray:
+        return motion.steer(times)
 
 
 class MotorTorqueSensor(_PeriodicSensor):
@@ -589,8 +579,8 @@ class MotorTorqueSensor(_PeriodicSensor):
         """Actual measurement gain 1 + e_i per wheel."""
         return self._gain.copy()
 
-    def _truth_values(self, truth: TruthSample, times: np.ndarray) -> np.ndarray:
-        return self._gain * np.asarray(truth.torque_Nm, float)
+    def _truth_values(self, motion: StepMotion, times: np.ndarray) -> np.ndarray:
+        return self._gain * motion.torque(times)
 
 
 class PoseFixSensor(_PeriodicSensor):
@@ -601,8 +591,8 @@ class PoseFixSensor(_PeriodicSensor):
         bias = (*config.position_bias_m, config.yaw_bias_rad)
         super().__init__(POSE_FIX, config.rate_hz, config.dropout_prob, rng, std, bias, 0.0, 3)
 
-    def _truth_values(self, truth: TruthSample, times: np.ndarray) -> np.ndarray:
-        return np.array([truth.x_m, truth.y_m, truth.yaw_rad])
+    def _truth_values(self, motion: StepMotion, times: np.ndarray) -> np.ndarray:
+        return motion.pose_at(times)
 
     def _finish(self, values: np.ndarray) -> np.ndarray:
         values = values.copy()
@@ -639,6 +629,8 @@ class SensorSuite:
             self._sensors.append(MotorTorqueSensor(config.motor_torque, g_torque))
         if config.pose_fix.enabled:
             self._sensors.append(PoseFixSensor(config.pose_fix, g_pose))
+        self._prev: TruthSample | None = None
+        self._motion: StepMotion | None = None
 
     @property
     def sensors(self) -> tuple[Sensor, ...]:
@@ -666,10 +658,20 @@ class SensorSuite:
         self._sensors.append(sensor)
 
     def sample(self, truth: TruthSample) -> list[Measurement]:
-        """All samples due since the last call, sorted by time (ties: sensor order)."""
+        """All samples due since the last call, sorted by time (ties: sensor order).
+
+        Built-in sensors sample along the motion from the previous call's truth to ``truth``;
+        plugged-in sensors get ``truth``.
+        """
+        motion = StepMotion(self._prev, truth, self._motion)
+        if math.isfinite(truth.t_s):
+            self._prev, self._motion = truth, motion
         out: list[Measurement] = []
         for s in self._sensors:
-            out.extend(s.sample(truth))
+            if isinstance(s, _PeriodicSensor):
+                out.extend(s.sample_motion(motion))
+            else:
+                out.extend(s.sample(truth))
         out.sort(key=lambda m: m.t_s)
         return out
 
@@ -678,6 +680,6 @@ __all__ = [
     "Sensor", "SampleClock",
     "ImuConfig", "WheelEncoderConfig", "SteeringEncoderConfig", "MotorTorqueConfig",
     "PoseFixConfig", "SensorSuiteConfig",
-    "attitude_matrix", "GyroSensor", "AccelSensor", "WheelEncoderSensor", "SteeringEncoderSensor",
+    "GyroSensor", "AccelSensor", "WheelEncoderSensor", "SteeringEncoderSensor",
     "MotorTorqueSensor", "PoseFixSensor", "SensorSuite",
 ]

@@ -2,26 +2,34 @@
 
 Each step: the actuators move toward the command; the terrain gives the local slope and soil
 under each wheel; the wheel loads follow from static equilibrium; the slip model gives the body
-twist in the surface plane; the pose is integrated on the terrain; the truth (with slips computed
+twist in the surface plane; the pose is integrated on the terrain along the step's smooth
+motion (:mod:`sim.motion`, the same motion the sensors sample); the truth (with slips computed
 by the shared kinematics) is recorded. Deterministic for a given generator.
+
+The imprint camera looks at the track a distance ``track_offset_m`` behind the imaged wheel, so
+an image taken at t shows the track laid down when the wheel was there: the simulator keeps the
+wheel's distance travelled and slips, and renders (and labels as truth) the slip of that moment.
+Until the wheel has travelled the offset there is no track under the camera and no image.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from sim.actuators import ActuatorConfig, Actuators
-from sim.attitude import body_axes, gravity_in_body, heading_rate, roll_pitch
+from sim.attitude import body_axes, gravity_in_body, roll_pitch
 from sim.faults import FaultSchedule
 from sim.imprint import ImprintCameraSensor, ImprintImage
+from sim.motion import integrate_pose
 from sim.sensors import SensorSuite
 from sim.slip_model import SlipContext, SlipModel, SlipSolution
 from sim.terrain import Terrain
 from sim.truth import TruthSample
 from slipctl._validate import check_range
-from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wrap_angle
+from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wheel_velocities, wrap_angle
 from slipctl.loads import static_wheel_loads_checked
 from slipctl.messages import IMPRINT, Measurement
 from slipctl.params import RoverParams, SoilParams
@@ -70,8 +78,9 @@ class Simulator:
         Generator for the images' noise (required with ``imprint_camera``).
 
     After each :meth:`step`, :attr:`truth` holds the new ground truth, :attr:`measurements` the
-    sensor samples of the step (faults applied) and :attr:`images` the imprint images taken in
-    it (a dropout window of sensor ``"imprint"`` suppresses them).
+    sensor samples of the step (faults applied; after construction, the samples at t = 0) and
+    :attr:`images` the imprint images taken in it (a dropout window of sensor ``"imprint"``
+    suppresses them).
     """
 
     def __init__(self, rover: RoverParams, terrain: Terrain, soil: SoilParams,
@@ -97,6 +106,9 @@ class Simulator:
         self.imprint_camera = imprint_camera
         self._imprint_rng = imprint_rng
         self.images: list[ImprintImage] = []
+        # The imaged wheel's track: (time, distance travelled, slip, slip angle, sinkage).
+        self._track: list[tuple[float, float, float, float, float]] = []
+        self._track_m = 0.0
         init = initial or InitialPose()
         self.t_s = 0.0
         self._x, self._y, self._yaw = init.x_m, init.y_m, init.yaw_rad
@@ -105,8 +117,14 @@ class Simulator:
         self._frame_key: tuple[float, float, float] | None = None
         _, g0 = self._frame()
         loads0, tipped0 = static_wheel_loads_checked(rover, g0)
-        self.truth = self._record(SlipSolution(0.0, 0.0, 0.0), *self._frame(), np.zeros(4),
+        # At rest with the wheels stopped: no wheel forces or torques (sinkage unknown).
+        rest = SlipSolution(0.0, 0.0, 0.0, drawbar_pull_N=np.zeros(4),
+                            lateral_force_N=np.zeros(4), torque_Nm=np.zeros(4))
+        self.truth = self._record(rest, *self._frame(), np.zeros(4),
                                   np.zeros(4), (0.0, 0.0), loads0, tipped0)
+        # The sensors start with the simulation: their samples at t = 0.
+        if self.sensors is not None:
+            self.measurements = self.faults.filter(self.sensors.sample(self.truth))
 
     # --- what a controller or estimator may read (truth) -------------------------------------
 
@@ -156,18 +174,17 @@ class Simulator:
         sol = self.slip_model.solve(ctx)
         self._previous = sol
         vx, vy, w = sol.vx_mps, sol.vy_mps, sol.yaw_rate_radps
-        # Midpoint heading for the position update, the exact surface-to-heading rate for yaw.
-        yaw_rate = heading_rate(w, r)
-        yaw_mid = self._yaw + 0.5 * yaw_rate * dt
-        r_mid = body_axes(yaw_mid, *self._grad)
-        v_world = r_mid[:, 0] * vx + r_mid[:, 1] * vy
-        self._x += v_world[0] * dt
-        self._y += v_world[1] * dt
-        self._yaw = float(wrap_angle(self._yaw + yaw_rate * dt))
+        # Pose at the end of the step's smooth motion from the last twist to this one
+        # (sim.motion): the sensors sample the same motion.
+        t0 = self.truth
+        x1, y1, yaw1 = integrate_pose(self._x, self._y, self._yaw, t0.roll_rad, t0.pitch_rad,
+                                      self._twist, (vx, vy, w), dt)
+        self._advance_track(self._twist, (vx, vy, w), dt)
+        self._x, self._y = x1, y1
+        self._yaw = float(wrap_angle(yaw1))
         self.t_s += dt
-        # Body-frame acceleration a = dv/dt + ω × v from the change of twist.
-        pvx, pvy, _ = self._twist
-        accel = ((vx - pvx) / dt - w * vy, (vy - pvy) / dt + w * vx)
+        # The motion's acceleration a = v̇ + ω × v at the step's end, where v̇ = 0.
+        accel = (-w * vy, w * vx)
         self._twist = (vx, vy, w)
         r_new, g_new = self._frame()
         self.truth = self._record(sol, r_new, g_new, steer, omega, accel, loads, tipped)
@@ -176,18 +193,65 @@ class Simulator:
         self.images = self._capture()
         return self.truth
 
+    def _advance_track(self, twist0: tuple[float, float, float],
+                       twist1: tuple[float, float, float], dt: float) -> None:
+        """Add the imaged wheel's distance over the step (mean of the end speeds)."""
+        cam = self.imprint_camera
+        if cam is None:
+            return
+        i = cam.wheel_index
+        speeds = []
+        for v in (twist0, twist1):
+            bx, by = wheel_velocities(v[0], v[1], v[2], self._offsets)
+            speeds.append(math.hypot(float(bx[i]), float(by[i])))
+        self._track_m += 0.5 * (speeds[0] + speeds[1]) * dt
+
+    def _remember_track(self) -> None:
+        cam, t = self.imprint_camera, self.truth
+        if cam is None:
+            return
+        i = cam.wheel_index
+        sink = float(t.sinkage_m[i])
+        self._track.append((t.t_s, self._track_m, float(t.slip_ratio[i]),
+                            float(t.slip_angle_rad[i]), sink))
+        # Keep what the camera can still see (and one entry before it).
+        reach = self._track_m - cam.track_offset_m
+        k = 0
+        while k + 2 < len(self._track) and self._track[k + 1][1] < reach:
+            k += 1
+        if k:
+            del self._track[:k]
+
+    def _track_at(self, distance_m: float) -> tuple[float, float, float, float] | None:
+        """(time, slip, slip angle, sinkage) when the wheel had travelled ``distance_m``."""
+        tr = self._track
+        if not tr or distance_m < tr[0][1] - 1e-12:
+            return None
+        for a, b in zip(tr, tr[1:], strict=False):
+            if a[1] <= distance_m <= b[1]:
+                f = 0.0 if b[1] <= a[1] else (distance_m - a[1]) / (b[1] - a[1])
+                return tuple(pa + f * (pb - pa) for pa, pb in  # type: ignore[return-value]
+                             zip((a[0], a[2], a[3], a[4]), (b[0], b[2], b[3], b[4]), strict=True))
+        last = tr[-1]
+        return (last[0], last[2], last[3], last[4]) if distance_m <= last[1] + 1e-12 else None
+
     def _capture(self) -> list[ImprintImage]:
         cam, t = self.imprint_camera, self.truth
         if cam is None or self._imprint_rng is None:
             return []
-        i = cam.wheel_index
-        sink = float(t.sinkage_m[i]) if np.isfinite(t.sinkage_m[i]) else None
-        shot = cam.maybe_capture(t.t_s, float(t.slip_ratio[i]), float(t.slip_angle_rad[i]), sink,
+        self._remember_track()
+        if self._track_m < cam.track_offset_m:
+            return []  # no track under the camera yet
+        seen = self._track_at(self._track_m - cam.track_offset_m)
+        if seen is None:
+            return []
+        laid_t, slip, beta, sink = seen
+        shot = cam.maybe_capture(t.t_s, slip, beta, sink if math.isfinite(sink) else None,
                                  self._imprint_rng)
         # The camera keeps its schedule through a dropout; the images taken then are lost.
         if shot is None or self.faults.sensor_dropped(IMPRINT, t.t_s):
             return []
-        return [shot]
+        return [replace(shot, laid_t_s=laid_t)]
 
     def _record(self, sol: SlipSolution, r: np.ndarray, g_body: np.ndarray, steer: np.ndarray,
                 omega: np.ndarray, accel: tuple[float, float], loads: np.ndarray,

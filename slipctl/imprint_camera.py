@@ -37,12 +37,17 @@ class ImprintCamera:
         0 is a nadir view. |tilt| < 60°.
     distance_m
         Distance from the camera centre to the ground point at the image centre [m].
+    track_offset_m
+        Distance along the track from the imaged wheel's contact point back to the ground point
+        at the image centre [m]: an image shows the track laid down when the wheel was that far
+        back, a delay of offset / speed (0: no delay known).
     """
 
     px_per_m: float
     image_size: tuple[int, int] = (480, 640)
     tilt_rad: float = 0.0
     distance_m: float = 0.5
+    track_offset_m: float = 0.0
 
     def __post_init__(self) -> None:
         o = "ImprintCamera"
@@ -60,6 +65,8 @@ class ImprintCamera:
             o, "tilt_rad", self.tilt_rad, -math.pi / 3, math.pi / 3, lo_open=True, hi_open=True))
         object.__setattr__(self, "distance_m", check_range(
             o, "distance_m", self.distance_m, 0.0, None, lo_open=True))
+        object.__setattr__(self, "track_offset_m", check_range(
+            o, "track_offset_m", self.track_offset_m, 0.0, None))
 
     @property
     def m_per_px(self) -> float:

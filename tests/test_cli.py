@@ -68,7 +68,8 @@ def test_bad_config_exits_2_with_the_key_named(tmp_path, capsys):
 
 def test_run_with_sensors_and_imprint_writes_their_tables(tmp_path):
     p = tmp_path / "sensed.toml"
-    p.write_text('duration_s = 2.0\n[sensors]\nenabled = true\n[sensors.imprint]\nenabled = true\n')
+    # The camera looks 13 cm behind the wheel: the first track is under it after about 4 s.
+    p.write_text('duration_s = 5.5\n[sensors]\nenabled = true\n[sensors.imprint]\nenabled = true\n')
     out = tmp_path / "out"
     assert main(["run", str(p), "--out", str(out), "--workers", "1"]) == 0
     (row,) = read_csv(out / "metrics.csv")

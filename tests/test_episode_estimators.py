@@ -94,3 +94,33 @@ def test_unknown_estimator_kind_is_rejected_with_the_valid_ones(tmp_path, capsys
     rc = main(["run", str(cfg), "--out", str(tmp_path / "o"), "--set", "estimator.kind='kalman'"])
     assert rc == 2
     assert "'estimator.kind' = 'kalman' is not one of: 'truth', 'mocap'" in capsys.readouterr().err
+
+
+def test_every_message_reaches_the_estimator_imprint_images_included(monkeypatch):
+    got = []
+
+    class Listener:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def reset(self, initial=None, t_s=0.0):
+            self.inner.reset(initial, t_s)
+
+        def step(self, messages, command, t_s):
+            got.append((t_s, list(messages)))
+            return self.inner.step(messages, command, t_s)
+
+    real = episode.build_estimator
+    monkeypatch.setattr(episode, "build_estimator", lambda sc, sim: Listener(real(sc, sim)))
+    (spec,) = expand({**SHORT, "duration_s": 6.5, "estimator": {"kind": "mocap"},
+                      "sensors": {"enabled": True, "imprint": {"enabled": True}}})
+    res = episode.run_episode(spec.config)
+    frames = [m for _, ms in got for m in ms if isinstance(m, episode.ImageFrame)]
+    assert len(frames) == len(res.tables["imprint"]["t_s"]) > 0
+    assert all(f.camera.track_offset_m > 0.0 and f.wheel_index == 1 for f in frames)
+    # Each call carries the samples taken since the previous one, none from the future.
+    for (t_prev, _), (t_s, ms) in zip(got, got[1:], strict=False):
+        assert all(t_prev < m.t_s <= t_s + 1e-9 for m in ms)
+    sensors = {m.sensor for _, ms in got for m in ms}
+    assert sensors == {"gyro", "accel", "wheel_encoders", "steering_encoders", "motor_torque",
+                       "pose_fix", "imprint"}

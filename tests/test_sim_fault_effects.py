@@ -83,7 +83,9 @@ def test_imprint_camera_captures_at_its_rate_and_drops_out_in_a_window():
                     ForceBalanceSlipModel(), dt_s=0.1,
                     faults=FaultSchedule(dropouts=(DropoutWindow(sensor="imprint", t_start_s=2.0,
                                                                  t_end_s=3.0),)),
-                    imprint_camera=ImprintCameraSensor(ROVER.wheel, rate_hz=2.0, wheel_index=1),
+                    # Looking right at the wheel (no offset): an image shows the slip of its time.
+                    imprint_camera=ImprintCameraSensor(ROVER.wheel, rate_hz=2.0, wheel_index=1,
+                                                       track_offset_m=0.0),
                     imprint_rng=np.random.default_rng(0))
     shots = []
     for _ in range(40):

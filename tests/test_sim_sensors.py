@@ -10,6 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sim.attitude import body_axes, gravity_in_body, roll_pitch
+from sim.motion import _rotation_vector
 from sim.sensors import (
     GyroSensor,
     ImuConfig,
@@ -20,11 +21,10 @@ from sim.sensors import (
     SensorSuiteConfig,
     SteeringEncoderConfig,
     WheelEncoderConfig,
-    _rotation_vector,
-    attitude_matrix,
 )
 from sim.terrain import PlaneTerrain
 from sim.truth import TruthSample
+from slipctl.attitude import attitude_matrix
 from slipctl.errors import ConfigError
 from slipctl.messages import SENSOR_NAMES, Measurement
 
@@ -182,9 +182,31 @@ def test_accelerometer_on_tilted_rover_at_rest(downhill: float, expect_axis: int
     np.testing.assert_allclose(angle, expect_sign * slope, rtol=0, atol=1e-12)
 
 
-def test_accelerometer_adds_body_acceleration() -> None:
-    ms = run(SensorSuiteConfig(imu=QUIET_IMU), 0, 0.0, ax_mps2=0.3, ay_mps2=-0.2)
-    np.testing.assert_allclose(values(ms, "accel")[0], [0.3, -0.2, G], rtol=0, atol=1e-12)
+def test_accelerometer_sees_the_smooth_acceleration_along_the_step() -> None:
+    # The twist goes from (0, 0) to (0.03, −0.02) m/s over 0.1 s without turning: along the
+    # step v(τ) = Δv (3τ² − 2τ³), so a(τ) = Δv 6τ(1 − τ)/dt at τ = k/10, and f = a − g.
+    suite = SensorSuite(SensorSuiteConfig(imu=QUIET_IMU), np.random.default_rng(0))
+    suite.sample(truth(0.0))
+    ms = suite.sample(truth(0.1, vx_mps=0.03, vy_mps=-0.02))
+    f = values(ms, "accel")
+    tau = np.arange(1, 11) / 10.0
+    rate = 6.0 * tau * (1.0 - tau) / 0.1
+    np.testing.assert_allclose(f[:, 0], 0.03 * rate, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(f[:, 1], -0.02 * rate, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(f[:, 2], G, rtol=0, atol=1e-12)
+    # No Δv/dt spike: the reading is 0 at the step's end, and Simpson's rule over the step
+    # (with the 0 at its start) integrates the samples to the velocity change exactly.
+    assert f[-1, 0] == 0.0
+    simpson = 0.01 / 3 * (0.0 + 4 * f[0:9:2, 0].sum() + 2 * f[1:8:2, 0].sum() + f[9, 0])
+    assert simpson == pytest.approx(0.03, abs=1e-14)
+
+
+def test_accelerometer_sees_the_turn_of_the_velocity() -> None:
+    # Constant twist (0.04 m/s ahead, turning at 0.5 rad/s): a = ω × v = (0, 0.02) m/s².
+    kw = dict(vx_mps=0.04, yaw_rate_radps=0.5)
+    ms = run(SensorSuiteConfig(imu=QUIET_IMU), 0, 0.3, **kw)
+    np.testing.assert_allclose(values(ms, "accel"), np.tile([0.0, 0.02, G], (31, 1)), rtol=0,
+                               atol=1e-12)
 
 
 def test_gyro_constant_bias_and_rates_from_attitude_change() -> None:
@@ -192,12 +214,15 @@ def test_gyro_constant_bias_and_rates_from_attitude_change() -> None:
     suite = SensorSuite(SensorSuiteConfig(imu=imu), np.random.default_rng(0))
     m0 = [m for m in suite.sample(truth(0.0)) if m.sensor == "gyro"]
     np.testing.assert_allclose(m0[0].value, [0.01, -0.02, 0.03], rtol=0, atol=1e-15)
-    # Roll +0.01 rad over 0.1 s at yaw rate 0.5 rad/s: ω = (+0.1, 0, 0.5) rad/s + bias.
+    # Roll +0.01 rad over 0.1 s while the yaw rate rises from 0 to 0.5 rad/s: ω_x = +0.1 rad/s
+    # over the step, ω_z(τ) = 0.5 (3τ² − 2τ³) at each sample's τ = k/10, plus the bias.
     m1 = [m for m in suite.sample(truth(0.1, roll_rad=0.01, yaw_rate_radps=0.5))
           if m.sensor == "gyro"]
     assert len(m1) == 10
-    for m in m1:
-        np.testing.assert_allclose(m.value, [0.11, -0.02, 0.53], rtol=0, atol=1e-12)
+    for k, m in enumerate(m1, start=1):
+        tau = k / 10.0
+        np.testing.assert_allclose(m.value, [0.11, -0.02, 0.03 + 0.5 * tau**2 * (3 - 2 * tau)],
+                                   rtol=0, atol=1e-12)
     # Then pitch +0.02 rad (nose up) over 0.1 s at zero roll: a nose-up pitch is a negative
     # rotation about body y, ω_y = −0.2 rad/s.
     suite.sample(truth(0.2))

@@ -32,7 +32,8 @@ def test_flat_ground_straight_drive_has_the_scripted_slip():
     assert_allclose(truth.yaw_rad, 0.0, atol=1e-12)
     assert_allclose(truth.slip_ratio, 0.15, atol=1e-12)
     r_s = ROVER.wheel.shearing_radius_m
-    assert_allclose(truth.x_m, 50 * 0.1 * r_s * 0.9 * 0.85, rtol=1e-12)
+    # From rest the first step's twist rises smoothly (mean half speed), then full speed.
+    assert_allclose(truth.x_m, 49.5 * 0.1 * r_s * 0.9 * 0.85, rtol=1e-12)
 
 
 def test_side_slope_drift_grows_with_slope():
