@@ -7,6 +7,7 @@ import pytest
 
 import experiments.episode as episode
 import experiments.scenario as scenario
+import experiments.scenario as scenario
 from experiments.cli import main
 from experiments.config import expand
 from experiments.scenario import build_scenario, build_sensor_config, build_simulator
@@ -111,8 +112,8 @@ def test_every_message_reaches_the_estimator_imprint_images_included(monkeypatch
             got.append((t_s, list(messages)))
             return self.inner.step(messages, command, t_s)
 
-    real = episode.build_estimator
-    monkeypatch.setattr(episode, "build_estimator", lambda sc, sim: Listener(real(sc, sim)))
+    real = scenario.build_estimator
+    monkeypatch.setattr(scenario, "build_estimator", lambda sc, sim: Listener(real(sc, sim)))
     (spec,) = expand({**SHORT, "duration_s": 6.5, "estimator": {"kind": "mocap"},
                       "sensors": {"enabled": True, "imprint": {"enabled": True}}})
     res = episode.run_episode(spec.config)
