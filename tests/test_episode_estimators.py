@@ -7,7 +7,6 @@ import pytest
 
 import experiments.episode as episode
 import experiments.scenario as scenario
-import experiments.scenario as scenario
 from experiments.cli import main
 from experiments.config import expand
 from experiments.scenario import build_scenario, build_sensor_config, build_simulator
