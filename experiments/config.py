@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from estimation.mocap import MocapConfig
+from experiments.episode_end import EndCriteria
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import EquilibriumConfig
 from sim.sensors import (
@@ -38,6 +39,7 @@ from sim.sensors import (
     WheelEncoderConfig,
 )
 from sim.slip_model import ScriptedSlipConfig
+from slipctl.controllers import SupervisorLimits
 from slipctl.controllers.nmpc import NMPCOptions, NMPCWeights
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
@@ -71,6 +73,8 @@ class ParamTable:
 
 
 FLOAT = (float, int)
+OFF_OR_FLOAT = (float, int, bool)  # false switches a supervisor check off
+EPISODE = ParamTable(EndCriteria)
 WHEEL = ParamTable(WheelParams, presets={
     "ishigami_testbed": WheelParams.ishigami_testbed,
     "ding_wh1": WheelParams.ding_wh1,
@@ -121,7 +125,9 @@ SCHEMA: dict[str, Any] = {
                                    "path is taken from the config file's folder)"),
         "origin_xy_m": Leaf((list,), doc="world position of the file's grid node [0][0]"),
         "cell_m": Leaf(FLOAT, lo=0.0, lo_open=True, doc="height-map grid spacing [m]"),
-        "extent_m": Leaf((list,), doc="[x_min, x_max, y_min, y_max] of a generated height map"),
+        "extent_m": Leaf((list,), doc="[x_min, x_max, y_min, y_max] of a generated height map, "
+                                      "and the test area of a plane (a run ends when the rover "
+                                      "leaves it)"),
         "undulation_m": Leaf(FLOAT, lo=0.0, doc="std of random smooth bumps on the slope [m]"),
         "undulation_wavelength_m": Leaf(FLOAT, lo=0.0, lo_open=True),
         "patches": Leaf((list,), doc="soil patches: [{x_range_m, y_range_m | center_xy_m, "
@@ -141,7 +147,24 @@ SCHEMA: dict[str, Any] = {
         "slip_regulation": Leaf((str,), choices=("paper", "speed")),
         "gains": GAINS,
         "nmpc": NMPC,
+        "supervisor": {
+            "enabled": Leaf((bool,), doc="wrap the controller in the safety supervisor "
+                                         "(docs/design.md §14)"),
+            "slip_limit": Leaf(OFF_OR_FLOAT, lo=0.0, lo_open=True, hi=1.0,
+                               doc="slip above which a stop follows (false: check off)"),
+            "slip_window_s": Leaf(FLOAT, lo=0.0, doc="how long the slip may stay above it [s]"),
+            "slip_measure": Leaf((str,), choices=("mean", "max")),
+            "invalid_slip_window_s": Leaf(OFF_OR_FLOAT, lo=0.0,
+                                          doc="how long slip estimates may stay unusable [s] "
+                                              "(false: check off)"),
+            "max_distance_error_m": Leaf(OFF_OR_FLOAT, lo=0.0, lo_open=True,
+                                         doc="largest |l_e| before a stop [m] (false: check off)"),
+            "tip_margin_deg": Leaf(OFF_OR_FLOAT, lo=0.0, hi=89.0,
+                                   doc="stop this close to the static tipping angle "
+                                       "(false: check off)"),
+        },
     },
+    "episode": EPISODE,
     "estimator": {
         "kind": Leaf((str,), choices=ESTIMATOR_KINDS,
                      doc="what feeds the controller: the simulator's truth (ideal bound), the "
@@ -170,6 +193,13 @@ SCHEMA: dict[str, Any] = {
     },
 }
 
+_SUP = SupervisorLimits()
+_SUPERVISOR_DEFAULTS = {
+    "slip_limit": _SUP.slip_limit, "slip_window_s": _SUP.slip_window_s,
+    "slip_measure": _SUP.slip_measure, "invalid_slip_window_s": _SUP.invalid_slip_window_s,
+    "max_distance_error_m": _SUP.max_distance_error_m,
+    "tip_margin_deg": None if _SUP.tip_margin_rad is None else math.degrees(_SUP.tip_margin_rad)}
+
 DEFAULTS: dict[str, Any] = {
     "name": "run",
     "seed": 0,
@@ -187,7 +217,9 @@ DEFAULTS: dict[str, Any] = {
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
-                   "gains": {"preset": "table1"}, "nmpc": {}},
+                   "gains": {"preset": "table1"}, "nmpc": {},
+                   "supervisor": {"enabled": False, **_SUPERVISOR_DEFAULTS}},
+    "episode": {},
     "estimator": {"kind": "truth", "start_position_std_m": 0.005, "start_yaw_std_deg": 0.5,
                   "mocap": {}},
     "sensors": {"enabled": False, "config": {},
@@ -544,6 +576,27 @@ def build_items(cls: type, items: Any, key: str,
         except TypeError as exc:
             raise ConfigError(f"'{where}': {exc}") from None
     return tuple(out)
+
+
+def build_supervisor_limits(data: Mapping[str, Any]) -> SupervisorLimits:
+    """:class:`SupervisorLimits` from ``controller.supervisor`` (``false`` switches a check
+    off; the tipping margin is given in degrees)."""
+    kwargs: dict[str, Any] = {}
+    for k, v in data.items():
+        if k == "enabled":
+            continue
+        if v is True:
+            raise ConfigError(f"'controller.supervisor.{k}' = true: give a number, or false to "
+                              "switch the check off")
+        v = None if v is False else v
+        if k == "tip_margin_deg":
+            kwargs["tip_margin_rad"] = None if v is None else math.radians(v)
+        else:
+            kwargs[k] = v
+    try:
+        return SupervisorLimits(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"'controller.supervisor': {exc}") from None
 
 
 def build_params(table: ParamTable, data: Mapping[str, Any], key: str, base: Any = None) -> Any:

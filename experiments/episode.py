@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from experiments.config import EPISODE, build_params
+from experiments.episode_end import EpisodeEnd, terrain_extent
 from experiments.metrics import path_metrics
 from experiments.scenario import build_run
 from slipctl.kinematics import wrap_angle
@@ -27,7 +29,7 @@ class EpisodeResult:
     """
 
     timeseries: dict[str, np.ndarray]
-    metrics: dict[str, float]
+    metrics: dict[str, Any]
     config: dict[str, Any]
     tables: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
@@ -109,8 +111,10 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     after every simulator step with the messages of that step and the command being applied;
     the controller runs every ``control_period_s`` on the latest estimate and its command is
     held in between; the simulator steps at ``sim.dt_s``. The run ends when the rover's progress
-    reaches the path's length or at ``duration_s``. The time series holds the truth and, beside
-    it, the estimate (``est_*``) and its NEES.
+    reaches the path's length, at ``duration_s``, or early when the rover tips, loses traction,
+    leaves the terrain, gets stuck or is stopped for good (:mod:`experiments.episode_end`); the
+    metrics say why (``end_reason``) and count the controller's statuses. The time series holds
+    the truth and, beside it, the estimate (``est_*``) and its NEES.
     """
     parts = build_run(config)
     sc, rngs, sim = parts.scenario, parts.rngs, parts.simulator
@@ -128,10 +132,15 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     fallbacks = 0
     solve_times = []
     est_times = []
+    end = EpisodeEnd(build_params(EPISODE, config.get("episode", {}), "episode"),
+                     sc.path.length_m,
+                     terrain_extent(sc.terrain, config["terrain"].get("extent_m")))
+    end.start(sim.truth)
     wall0 = time.perf_counter()
     for k in range(n_steps):
         if k % steps_per_control == 0:
             command, info = controller.step(state, slip, sc.path, sim.t_s)
+            end.control(info, sim.t_s)
             fallbacks += int(info.fallback)
             solve_times.append(info.solve_time_s)
         sim.step(command)
@@ -146,8 +155,9 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         if imprint is not None:
             for shot in sim.images:
                 imprint.add(shot)
-        if rows[-1]["progress_m"] >= sc.path.length_m:
+        if end.step(sim.truth, rows[-1]["progress_m"], command):
             break
+    end.timeout()
     wall = time.perf_counter() - wall0
     ts = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     metrics = path_metrics(ts, sc.path.length_m)
@@ -167,6 +177,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         "fallback_frac": fallbacks / len(solve_times) if solve_times else math.nan,
         "mean_estimator_step_ms": 1e3 * float(np.mean(est_times)) if est_times else math.nan,
         "realtime_factor": float(ts["t_s"][-1] / wall) if wall > 0 else math.nan,
+        **end.metrics(),
     })
     tables: dict[str, dict[str, np.ndarray]] = {}
     if meas_rows:

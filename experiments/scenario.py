@@ -31,6 +31,7 @@ from experiments.config import (
     ParamTable,
     build_items,
     build_params,
+    build_supervisor_limits,
 )
 from experiments.truth import TruthEstimator
 from sim.actuators import ActuatorConfig
@@ -54,7 +55,13 @@ from sim.sensors import (
 from sim.simulator import InitialPose, Simulator
 from sim.slip_model import ScriptedSlipConfig, ScriptedSlipModel, SlipModel
 from sim.terrain import HeightMapTerrain, PatchedTerrain, PlaneTerrain, SoilPatch, Terrain
-from slipctl.controllers import Controller, NMPCController, NoControl, SlipCompensationController
+from slipctl.controllers import (
+    Controller,
+    NMPCController,
+    NoControl,
+    SafetySupervisor,
+    SlipCompensationController,
+)
 from slipctl.controllers.nmpc import NMPCOptions
 from slipctl.errors import ConfigError
 from slipctl.params import RoverParams, SoilParams
@@ -223,15 +230,23 @@ def build_faults(cfg: dict[str, Any], soil: SoilParams) -> FaultSchedule:
 
 
 def build_controller(sc: Scenario) -> Controller:
+    """The run's controller (``controller.kind``), inside the safety supervisor when
+    ``controller.supervisor.enabled`` (docs/design.md §14)."""
     c = sc.config["controller"]
+    inner: Controller
     if c["kind"] == "none":
-        return NoControl(sc.rover, omega_radps=float(c["omega_radps"]))
-    if c["kind"] == "paper":
+        inner = NoControl(sc.rover, omega_radps=float(c["omega_radps"]))
+    elif c["kind"] == "paper":
         gains = build_params(GAINS, c["gains"], "controller.gains")
-        return SlipCompensationController(sc.rover, gains, slip_regulation=c["slip_regulation"])
-    if c["kind"] == "nmpc":
-        return NMPCController(sc.rover, build_nmpc_options(sc.config))
-    raise ConfigError(f"'controller.kind' = {c['kind']!r} is not supported")
+        inner = SlipCompensationController(sc.rover, gains, slip_regulation=c["slip_regulation"])
+    elif c["kind"] == "nmpc":
+        inner = NMPCController(sc.rover, build_nmpc_options(sc.config))
+    else:
+        raise ConfigError(f"'controller.kind' = {c['kind']!r} is not supported")
+    sup = c.get("supervisor", {})
+    if sup.get("enabled", False):
+        return SafetySupervisor(inner, build_supervisor_limits(sup))
+    return inner
 
 
 def build_nmpc_options(cfg: dict[str, Any]) -> NMPCOptions:
