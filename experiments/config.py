@@ -366,6 +366,7 @@ class RunSpec:
 
     config: dict[str, Any]
     varying: dict[str, Any]
+    case: str = ""  # label of the sweep case the run belongs to, if any
 
     @property
     def run_id(self) -> str:

@@ -1,0 +1,182 @@
+"""Sweep specs: axes, samples, cases, and every bad spec refused before a run, by name."""
+
+import numpy as np
+import pytest
+
+from experiments.cli import main
+from experiments.sweep import Sample, load_sweep, parse_sweep
+from slipctl.errors import ConfigError
+
+
+def spec(tmp_path, text, name="sweep.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_axes_cases_and_samples_cross_in_order(tmp_path):
+    s = load_sweep(spec(tmp_path, '''
+name = "probe"
+[base]
+duration_s = 2.0
+[base.terrain]
+slope_deg = 7.0
+[[axes]]
+path = "terrain.slope_deg"
+values = [5.0, 10.0]
+[[axes]]
+path = "controller.gains.k1"
+geomspace = [1.0, 100.0, 3]
+[sample]
+method = "lhs"
+n = 2
+seed = 3
+[sample.bounds]
+seed = [0, 9]
+[[cases]]
+label = "law"
+"controller.kind" = "paper"
+[[cases]]
+controller.kind = "none"
+'''))
+    runs = s.runs()
+    assert len(runs) == 2 * 2 * 3 * 2
+    assert [r.case for r in runs[:12]] == ["law"] * 12 and runs[12].case == ""
+    assert [r.config["controller"]["kind"] for r in runs] == ["paper"] * 12 + ["none"] * 12
+    assert [(r.varying["terrain.slope_deg"], r.varying["controller.gains.k1"])
+            for r in runs[:12:2]] == [(5.0, 1.0), (5.0, 10.0), (5.0, 100.0),
+                                      (10.0, 1.0), (10.0, 10.0), (10.0, 100.0)]
+    seeds = [r.config["seed"] for r in runs[:2]]
+    assert all(isinstance(x, int) and 0 <= x <= 9 for x in seeds)
+    # the same two sampled points under every case and axis combination
+    assert all([r.config["seed"] for r in runs[i:i + 2]] == seeds for i in range(0, 24, 2))
+    assert all(r.config["duration_s"] == 2.0 for r in runs)
+
+
+def test_latin_hypercube_puts_one_point_in_each_stratum():
+    # LHS over n strata per dimension: every interval [k/n, (k+1)/n) of each bound holds one point.
+    n = 10
+    points = Sample("lhs", n, 42, {"controller.gains.k1": (0.0, 10.0),
+                                   "terrain.slope_deg": (0.0, 20.0)}).points()
+    for key, hi in (("controller.gains.k1", 10.0), ("terrain.slope_deg", 20.0)):
+        strata = sorted(int(p[key] / (hi / n)) for p in points)
+        assert strata == list(range(n))
+    again = Sample("lhs", n, 42, {"controller.gains.k1": (0.0, 10.0),
+                                  "terrain.slope_deg": (0.0, 20.0)}).points()
+    assert again == points
+
+
+def test_random_and_log_and_integer_samples():
+    pts = Sample("random", 200, 1, {"soil.cohesion_Pa": (10.0, 1000.0), "seed": (1, 3)},
+                 log=("soil.cohesion_Pa",), integer=("seed",)).points()
+    c = np.array([p["soil.cohesion_Pa"] for p in pts])
+    assert c.min() >= 10.0 and c.max() <= 1000.0
+    # uniform in log: about half the points below the geometric mean 100
+    assert 0.35 < np.mean(c < 100.0) < 0.65
+    assert {p["seed"] for p in pts} == {1, 2, 3}
+
+
+def test_a_plain_run_config_is_a_sweep_of_its_grid(tmp_path):
+    s = load_sweep(spec(tmp_path, 'duration_s = 1.0\n[grid]\nseed = [1, 2, 3]\n'))
+    assert [r.config["seed"] for r in s.runs()] == [1, 2, 3]
+
+
+def test_base_file_is_taken_from_the_spec_folder_and_its_grid_becomes_axes(tmp_path):
+    (tmp_path / "sub").mkdir()
+    spec(tmp_path / "sub", 'duration_s = 1.0\n[grid]\nseed = [1, 2]\n', "base.toml")
+    s = load_sweep(spec(tmp_path, 'base = "sub/base.toml"\n[[axes]]\npath = "terrain.slope_deg"\n'
+                                  'values = [3.0]\n'))
+    assert s.axes == [("seed", [1, 2]), ("terrain.slope_deg", [3.0])]
+    assert len(s.runs()) == 2
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ('bse = "x.toml"\n[[axes]]\npath = "seed"\nvalues = [1]\n',
+     r"unknown key 'bse' \(did you mean 'base'\?\)"),
+    ('[[axes]]\npath = "terrain.slop_deg"\nvalues = [1.0]\n',
+     r"axes\[0\]: unknown key 'terrain.slop_deg' \(did you mean 'slope_deg'\?\)"),
+    ('[[axes]]\npath = "seed"\nvalues = []\n', r"axes\[0\] \('seed'\): 'values' must be a "
+                                               r"non-empty list"),
+    ('[[axes]]\npath = "seed"\n', r"axes\[0\] \('seed'\) needs exactly one of"),
+    ('[[axes]]\npath = "seed"\nvalues = [1]\nstep = 2\n', r"unknown key 'axes\[0\].step'"),
+    ('[[axes]]\npath = "terrain"\nvalues = [1]\n', r"'terrain' is a table, not a value"),
+    ('[[axes]]\npath = "controller.gains.k1"\ngeomspace = [0.0, 10.0, 3]\n',
+     r"'geomspace' needs start and stop > 0"),
+    ('[sample]\nn = 4\n[sample.bounds]\n"controller.gains.k1" = [-5.0, 10.0]\n',
+     r"'sample.bounds' 'controller.gains.k1' = \[-5.0, 10.0\]: its low end is not valid: "
+     r"'controller.gains': PaperGains.k1 = -5 is out of range: must be in \[0, 1e\+06\]"),
+    ('[sample]\nn = 4\n[sample.bounds]\n"terrain.slope_deg" = [10.0, 75.0]\n',
+     r"its high end is not valid: 'terrain.slope_deg' = 75.0 is out of range: must be in \[0, 60\]"),
+    ('[sample]\nn = 4\n[sample.bounds]\n"rover.mass_kg" = [5.0, 1.0]\n', r"low must be below high"),
+    ('[sample]\nn = 0\n[sample.bounds]\nseed = [1, 2]\n', r"'sample.n' = 0 must be"),
+    ('[sample]\nmethod = "sobol"\nn = 2\n[sample.bounds]\nseed = [1, 2]\n',
+     r"'sample.method' = 'sobol' is not one of: 'random', 'lhs'"),
+    ('[sample]\nn = 2\n', r"'sample.bounds' must be a non-empty table"),
+    ('[sample]\nn = 2\nlog = ["seed"]\n[sample.bounds]\n"rover.mass_kg" = [1.0, 2.0]\n',
+     r"'sample.log' names 'seed', which has no bounds"),
+    ('[[cases]]\n"controller.kind" = "pid"\n', r"'controller.kind' = 'pid' is not one of"),
+    ('[[cases]]\n"controller.knd" = "paper"\n', r"cases\[0\]: unknown key 'controller.knd'"),
+    ('[[axes]]\npath = "seed"\nvalues = [1]\n[[cases]]\nseed = 3\n',
+     r"cases\[0\] sets 'seed', which an axis sweeps"),
+    ('[[axes]]\npath = "seed"\nvalues = [1]\n[[axes]]\npath = "seed"\nvalues = [2]\n',
+     r"'seed' is swept by two axes"),
+    ('[report]\nheatmp = 1\n[[axes]]\npath = "seed"\nvalues = [1]\n', r"unknown key 'report.heatmp'"),
+    ('base = "missing.toml"\n[[axes]]\npath = "seed"\nvalues = [1]\n', r"config file not found"),
+])
+def test_bad_specs_name_the_problem(tmp_path, text, match):
+    with pytest.raises(ConfigError, match=match):
+        s = load_sweep(spec(tmp_path, text))
+        from experiments.batch import prepare_batch
+
+        prepare_batch(s.runs())  # value checks of the cases happen when runs are built
+
+
+def test_bad_specs_fail_before_any_run_on_the_command_line(tmp_path, capsys):
+    p = spec(tmp_path, '[[axes]]\npath = "controller.gains.k2"\nvalues = [1.0, -3.0]\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(p), "--out", str(out), "--workers", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "run 2 of 2 (controller.gains.k2 = -3.0)" in err[0]
+    assert "PaperGains.k2 = -3 is out of range" in err[0]
+    assert not (out / "runs").exists() or not any((out / "runs").iterdir())
+
+
+@pytest.mark.parametrize(("address", "match"), [
+    ("localhost:8786", r"is not a Dask scheduler address: expected tcp://host:port"),
+    ("tcp://localhost", r"expected tcp://host:port with a port in 1-65535"),
+    ("tcp://127.0.0.1:1", r"cannot reach the Dask scheduler at tcp://127.0.0.1:1"),
+])
+def test_unknown_or_unreachable_scheduler_fails_before_any_run(tmp_path, capsys, address, match):
+    import re
+
+    p = spec(tmp_path, 'duration_s = 1.0\n[grid]\nseed = [1, 2]\n')
+    out = tmp_path / "out"
+    rc = main(["sweep", str(p), "--out", str(out), "--scheduler", address,
+               "--connect-timeout", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and re.search(match, err[0]), err
+    assert not any((out / "runs").iterdir())
+
+
+def test_spec_and_run_config_overrides(tmp_path):
+    p = spec(tmp_path, '[base]\nduration_s = 1.0\n[[axes]]\npath = "seed"\nvalues = [1, 2]\n')
+    s = load_sweep(p, ["terrain.slope_deg=3.0", "grid.seed=[7]"])
+    assert [(r.config["seed"], r.config["terrain"]["slope_deg"]) for r in s.runs()] == [(7, 3.0)]
+    with pytest.raises(ConfigError, match="unknown key 'terrain.slop'"):
+        parse_sweep({"base": {}, "axes": []}, tmp_path, ["terrain.slop=1"])
+
+
+def test_cases_replace_a_base_grid_axis_they_all_set(tmp_path):
+    spec(tmp_path, 'duration_s = 1.0\n[grid]\n"controller.kind" = ["none", "paper"]\n'
+                   'seed = [1, 2]\n', "base.toml")
+    s = load_sweep(spec(tmp_path, 'base = "base.toml"\n'
+                                  '[[cases]]\n"controller.kind" = "paper"\n"estimator.kind" = "mocap"\n'
+                                  '[[cases]]\n"controller.kind" = "nmpc"\n'))
+    assert s.axes == [("seed", [1, 2])]
+    assert [(r.config["controller"]["kind"], r.config["estimator"]["kind"], r.config["seed"])
+            for r in s.runs()] == [("paper", "mocap", 1), ("paper", "mocap", 2),
+                                   ("nmpc", "truth", 1), ("nmpc", "truth", 2)]
+    # a key only some cases set cannot be swept by the base grid as well
+    with pytest.raises(ConfigError, match=r"cases\[1\] sets 'controller.kind', which an axis"):
+        load_sweep(spec(tmp_path, 'base = "base.toml"\n[[cases]]\n"estimator.kind" = "mocap"\n'
+                                  '[[cases]]\n"controller.kind" = "nmpc"\n', "bad.toml"))
