@@ -11,7 +11,8 @@
    in a worker and sends back its record and tables, which this process writes atomically
    (``runs/<id>.parquet`` and further tables, then ``runs/<id>.json``, the mark of a finished
    run), so a remote worker needs no access to the output folder;
-4. writes the merged metrics table ``metrics.csv`` and ``metrics.parquet``.
+4. writes the merged metrics table ``metrics.csv`` and ``metrics.parquet``, and
+   ``batch.json`` (the batch's run ids, varying keys and case labels, for reports).
 
 The first Ctrl-C (SIGINT) stops the batch within a fraction of a second: pending runs are
 cancelled, running ones abandoned (their worker processes terminated), every finished run
@@ -58,6 +59,12 @@ METRIC_COLUMNS = ("rms_distance_m", "rms_distance_pct", "final_distance_m", "fin
 Progress = Callable[[int, int, int], None]  # (runs done, runs in the batch, runs failed)
 
 
+def is_wall_clock(metric: str) -> bool:
+    """Whether a metric measures computing time (step times, real-time factor): the one part
+    of a run's results that depends on the machine and its load, not on the configuration."""
+    return metric == "realtime_factor" or metric.endswith("_ms") or metric.startswith("wall_")
+
+
 @dataclasses.dataclass(frozen=True)
 class RunTask:
     """What a worker needs for one run (picklable)."""
@@ -67,6 +74,7 @@ class RunTask:
     varying: dict[str, Any]
     files: dict[str, str]
     code: dict[str, Any]
+    case: str = ""
 
 
 @dataclasses.dataclass
@@ -155,6 +163,19 @@ def _files_of(config: Mapping[str, Any], cache: dict[str, str]) -> dict[str, str
     return files
 
 
+@dataclasses.dataclass(frozen=True)
+class Batch:
+    """Validated runs with their identities, ready to run (:func:`prepare_batch`)."""
+
+    tasks: list[RunTask]
+    varying: list[str]
+
+
+def prepare_batch(specs: Sequence[RunSpec]) -> Batch:
+    """Validate every run and give each its identity; raises :class:`ConfigError` first."""
+    return Batch(make_tasks(specs), varying_keys(specs))
+
+
 def make_tasks(specs: Sequence[RunSpec]) -> list[RunTask]:
     """Validate the specs and give each distinct run its identity (first occurrence kept)."""
     validate_specs(specs)
@@ -165,7 +186,8 @@ def make_tasks(specs: Sequence[RunSpec]) -> list[RunTask]:
         files = _files_of(spec.config, cache)
         run_id = run_identity(spec.config, files, code)
         if run_id not in tasks:
-            tasks[run_id] = RunTask(run_id, spec.config, dict(spec.varying), files, code)
+            tasks[run_id] = RunTask(run_id, spec.config, dict(spec.varying), files, code,
+                                    spec.case)
     return list(tasks.values())
 
 
@@ -190,7 +212,7 @@ def execute_run(task: RunTask) -> dict[str, Any]:
     from experiments.episode import run_episode
 
     record: dict[str, Any] = {
-        "run_id": task.run_id, "varying": task.varying, "config": task.config,
+        "run_id": task.run_id, "case": task.case, "varying": task.varying, "config": task.config,
         "seed": task.config.get("seed"), "files": task.files, "code_version": task.code,
         "git_commit": task.code.get("git_commit"), "versions": versions(),
         "host": os.uname().nodename, "pid": os.getpid()}
@@ -233,7 +255,8 @@ def _store(out: Path, output: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _failed_record(task: RunTask, text: str) -> dict[str, Any]:
-    return {"record": {"run_id": task.run_id, "varying": task.varying, "config": task.config,
+    return {"record": {"run_id": task.run_id, "case": task.case, "varying": task.varying,
+                       "config": task.config,
                        "seed": task.config.get("seed"), "files": task.files,
                        "code_version": task.code, "git_commit": task.code.get("git_commit"),
                        "versions": versions(), "status": "error", "metrics": {},
@@ -274,7 +297,7 @@ def _sigint(stop: threading.Event, interrupt_main: bool) -> Iterator[None]:
 # --- the batch -------------------------------------------------------------------------------
 
 
-def run_batch(specs: Sequence[RunSpec], out_dir: str | Path, *, workers: int = 1,
+def run_batch(specs: Sequence[RunSpec] | Batch, out_dir: str | Path, *, workers: int = 1,
               executor: Executor | None = None, resume: bool = True,
               progress: Progress | None = None,
               log: Callable[[str], None] | None = None) -> BatchResult:
@@ -283,7 +306,8 @@ def run_batch(specs: Sequence[RunSpec], out_dir: str | Path, *, workers: int = 1
     Parameters
     ----------
     specs
-        The runs (e.g. from :func:`experiments.config.load_runs`).
+        The runs (e.g. from :func:`experiments.config.load_runs`), or a :class:`Batch`
+        already prepared from them.
     out_dir
         Output folder (created).
     workers
@@ -302,7 +326,8 @@ def run_batch(specs: Sequence[RunSpec], out_dir: str | Path, *, workers: int = 1
     ConfigError
         Before any run, if a run cannot be built or the output folder cannot be used.
     """
-    tasks = make_tasks(specs)
+    batch = specs if isinstance(specs, Batch) else prepare_batch(specs)
+    tasks = batch.tasks
     out = prepare_out_dir(out_dir)
     finished: dict[str, dict[str, Any]] = {}
     todo = []
@@ -348,8 +373,13 @@ def run_batch(specs: Sequence[RunSpec], out_dir: str | Path, *, workers: int = 1
             except KeyboardInterrupt:
                 stop.set()
                 completed = False
-            records = [finished[t.run_id] for t in tasks if t.run_id in finished]
-            write_metrics(out, records, varying_keys(specs))
+            # The table describes this batch: its varying values and case labels.
+            records = [dict(finished[t.run_id], varying=t.varying, case=t.case)
+                       for t in tasks if t.run_id in finished]
+            write_metrics(out, records, batch.varying)
+            atomic_write_bytes(out / "batch.json", json.dumps(
+                {"varying": batch.varying, "run_ids": [t.run_id for t in tasks],
+                 "cases": {t.run_id: t.case for t in tasks if t.case}}, indent=1).encode())
     finally:
         if own:
             ex.close()
@@ -382,6 +412,7 @@ def metrics_rows(records: Sequence[Mapping[str, Any]], varying: Sequence[str]
     metrics (sorted), ``seed, error``, the full configuration as ``config.<key>`` (sorted),
     then the code version and package versions."""
     rows = []
+    has_case = any(r.get("case") for r in records)
     metric_keys: set[str] = set()
     config_keys: set[str] = set()
     version_keys: set[str] = set()
@@ -394,6 +425,8 @@ def metrics_rows(records: Sequence[Mapping[str, Any]], varying: Sequence[str]
         tb = (rec.get("traceback") or "").strip().splitlines()
         code = rec.get("code_version") or {}
         row: dict[str, Any] = {"run_id": rec["run_id"], "status": rec.get("status", "")}
+        if has_case:
+            row["case"] = rec.get("case", "")
         row.update({k: _cell(rec.get("varying", {}).get(k, flat.get(k))) for k in varying})
         row.update({k: _cell(v) for k, v in metrics.items()})
         row["seed"] = rec.get("config", {}).get("seed")
@@ -405,7 +438,8 @@ def metrics_rows(records: Sequence[Mapping[str, Any]], varying: Sequence[str]
         row.update({f"version.{k}": v for k, v in (rec.get("versions") or {}).items()})
         rows.append(row)
     lead = [c for c in METRIC_COLUMNS if c in metric_keys] if records else list(METRIC_COLUMNS)
-    cols = ["run_id", "status", *varying]
+    cols = ["run_id", "status"] + (["case"] if has_case else [])
+    cols += list(varying)
     cols += [c for c in [*lead, *sorted(metric_keys - set(lead)), "seed", "error"]
              if c not in cols]
     cols += sorted(f"config.{k}" for k in config_keys)

@@ -1,4 +1,4 @@
-"""The ``slipctl`` command line: ``demo``, ``run``, ``imprint``.
+"""The ``slipctl`` command line: ``demo``, ``run``, ``sweep``, ``report``, ``imprint``.
 
 Exit status: 0 when every run succeeded, 1 when some run failed (each named with the last
 line of its traceback), 2 for a usage or configuration error (one line, before any run),
@@ -62,16 +62,29 @@ def _positive_int(text: str) -> int:
     return n
 
 
-def _execute(specs: Sequence[Any], args: argparse.Namespace, desc: str) -> Any:
-    """Run a batch as the command line asks (prints how many runs are skipped)."""
-    from experiments.batch import run_batch
+def _execute(specs: Sequence[Any], args: argparse.Namespace, desc: str,
+             before_run: Callable[[Path], None] | None = None) -> Any:
+    """Run a batch as the command line asks (prints how many runs are skipped).
+
+    Every run is validated before the executor is started (so a bad config fails fast even
+    with a cluster named), then ``before_run(out_dir)`` is called.
+    """
+    from experiments.batch import prepare_batch, prepare_out_dir, run_batch
     from experiments.executors import make_executor
 
+    batch = prepare_batch(specs)
+    out = prepare_out_dir(args.out)
     ex = make_executor(args.workers, scheduler=getattr(args, "scheduler", None),
-                       local_cluster=getattr(args, "local_cluster", None))
+                       local_cluster=getattr(args, "local_cluster", None),
+                       timeout_s=getattr(args, "connect_timeout", 10.0))
     bar = _Progress(desc, quiet=getattr(args, "quiet", False))
     try:
-        result = run_batch(specs, args.out, executor=ex, resume=not args.no_resume,
+        if before_run is not None:
+            before_run(out)
+        if getattr(args, "scheduler", None) or getattr(args, "local_cluster", None):
+            print(f"running on Dask at {getattr(ex, 'address', '?')} "
+                  f"({ex.workers} workers)", flush=True)
+        result = run_batch(batch, out, executor=ex, resume=not args.no_resume,
                            progress=bar, log=lambda line: print(line, flush=True))
     finally:
         bar.close()
@@ -137,6 +150,40 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return _report_failures(result.failed)
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import json
+
+    from experiments.storage import atomic_write_text
+    from experiments.sweep import load_sweep
+
+    spec = load_sweep(args.spec, args.set)
+    specs = spec.runs()
+
+    def keep_spec(out: Path) -> None:
+        atomic_write_text(out / "sweep.json", json.dumps(spec.describe(), indent=2, default=str))
+
+    result = _execute(specs, args, spec.name, before_run=keep_spec)
+    if result.interrupted:
+        return _interrupted(result)
+    print(f"{result.done - len(result.failed)} of {result.total} runs ok; metrics in "
+          f"{result.out_dir / 'metrics.csv'} and metrics.parquet")
+    if args.report:
+        from experiments.report import write_report
+
+        print(f"report: {write_report(result.out_dir)}")
+    else:
+        print(f"tables and plots: slipctl report {result.out_dir}")
+    return _report_failures(result.failed)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from experiments.report import write_report
+
+    md = write_report(Path(args.dir))
+    print(f"wrote {md} and its figures in {md.parent}")
+    return 0
+
+
 def _report_failures(failed: list[dict]) -> int:
     """Name each failed run with the last line of its traceback; exit status 1 if any."""
     for rec in failed:
@@ -190,6 +237,35 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="output directory")
     common(r)
     r.set_defaults(func=cmd_run)
+
+    sw = sub.add_parser("sweep", help="run a sweep spec: axes, samples, cases",
+                        description="Run every run of a sweep spec (a base config with [[axes]] "
+                                    "crossed, [sample] points drawn by random or Latin-hypercube "
+                                    "sampling, explicit [[cases]]; or a plain config with a "
+                                    "[grid]) on a local process pool or a Dask cluster, and "
+                                    "write DIR/metrics.csv, DIR/metrics.parquet and one time "
+                                    "series per run in DIR/runs/. Rerunning resumes.")
+    sw.add_argument("spec", help="sweep spec (TOML)")
+    sw.add_argument("--out", required=True, help="output directory")
+    where = sw.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                       help="run on the Dask scheduler at this address")
+    where.add_argument("--local-cluster", type=_positive_int, metavar="N",
+                       help="start a Dask LocalCluster of N single-threaded workers and run on it")
+    sw.add_argument("--connect-timeout", type=float, default=10.0, metavar="SECONDS",
+                    help="how long to try to reach the scheduler (default: %(default)s)")
+    sw.add_argument("--report", action="store_true", help="write the report when done")
+    common(sw)
+    sw.set_defaults(func=cmd_sweep)
+
+    rp = sub.add_parser("report", help="tables and plots of a results folder",
+                        description="Write DIR/report.md with PNG figures: a Table II-style "
+                                    "comparison (controller, estimator, plant × slope, mean ± "
+                                    "std over seeds), motion traces, error and slip time series, "
+                                    "estimate against truth, gain-sweep heatmaps with the "
+                                    "linear stability map of the paper's law beside them.")
+    rp.add_argument("dir", help="a folder written by slipctl run, sweep or demo")
+    rp.set_defaults(func=cmd_report)
 
     from experiments import imprint_inspect
 

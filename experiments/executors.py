@@ -272,7 +272,7 @@ class DaskExecutor:
             if local_workers < 1:
                 raise ConfigError(f"--local-cluster {local_workers} must be at least 1")
             self._cluster = LocalCluster(n_workers=local_workers, threads_per_worker=1,
-                                         processes=True, dashboard_address=None)
+                                         processes=True, dashboard_address=":0")
             self._client = Client(self._cluster)
             self.address = self._cluster.scheduler_address
         else:
@@ -331,13 +331,13 @@ class DaskExecutor:
 
 
 def make_executor(workers: int = 1, *, scheduler: str | None = None,
-                  local_cluster: int | None = None) -> Executor:
+                  local_cluster: int | None = None, timeout_s: float = 10.0) -> Executor:
     """The executor a command line asks for: Dask when a scheduler address or a local-cluster
     size is given, else a process pool of ``workers`` (in this process when ``workers`` is 1)."""
     if scheduler is not None and local_cluster is not None:
         raise ConfigError("give --scheduler or --local-cluster, not both")
     if scheduler is not None or local_cluster is not None:
-        return DaskExecutor(scheduler, local_workers=local_cluster)
+        return DaskExecutor(scheduler, local_workers=local_cluster, timeout_s=timeout_s)
     if workers < 1:
         raise ConfigError(f"--workers {workers} must be at least 1")
     return SerialExecutor() if workers == 1 else ProcessPoolExecutor(workers)

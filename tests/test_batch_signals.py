@@ -1,93 +1,28 @@
 """The batch under real signals, on the command line's default executor (a pool of 2 workers).
 
 Each test starts ``slipctl run`` in its own process group, as a terminal would, and sends
-SIGINT to the whole group (what Ctrl-C does). Runs are made slow or fatal by a
-``sitecustomize`` module on the subprocess's path that wraps ``run_episode`` by seed (it is
-imported by every Python process started from there, so it works whatever start method the
-pool uses):
-
-- seed 3: the worker calls ``os._exit(3)``; seed 4: the worker SIGKILLs itself;
-- seeds >= 100: the run sleeps for two minutes, unless SLIPCTL_PROBE_FAST is set.
-
-Timeouts below only catch a hang; a batch that waited for its running runs would need minutes.
+SIGINT to the whole group (what Ctrl-C does). Runs are made slow or fatal by seed
+(``probe_runs``). Timeouts only catch a hang; a batch that waited for its running runs would
+need minutes.
 """
 
 import csv
 import os
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
-
-PROBE = '''
-import os, signal, time
-import experiments.episode as _episode
-
-_real = _episode.run_episode
-
-
-def _probe(config):
-    seed = config["seed"]
-    if seed == 3:
-        os._exit(3)
-    if seed == 4:
-        os.kill(os.getpid(), signal.SIGKILL)
-    if seed >= 100 and not os.environ.get("SLIPCTL_PROBE_FAST"):
-        time.sleep(120)
-    return _real(config)
-
-
-_episode.run_episode = _probe
-'''
-
-HANG_S = 60
+from probe_runs import HANG_S, finished_runs, group_gone, wait_for_runs, write_probe
+from probe_runs import start as start_cli
 
 
 @pytest.fixture
 def probe(tmp_path):
-    d = tmp_path / "probe"
-    d.mkdir()
-    (d / "sitecustomize.py").write_text(PROBE)
-    return d
+    return write_probe(tmp_path / "probe")
 
 
 def start(probe, config, out, *, fast=False):
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(probe), *filter(None, [os.environ.get("PYTHONPATH")])]))
-    env.pop("SLIPCTL_PROBE_FAST", None)
-    if fast:
-        env["SLIPCTL_PROBE_FAST"] = "1"
-    cmd = [sys.executable, "-m", "experiments.cli", "run", str(config), "--out", str(out),
-           "--workers", "2"]
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-
-
-def finished_runs(out: Path) -> int:
-    runs = out / "runs"
-    return len(list(runs.glob("*.json"))) if runs.exists() else 0
-
-
-def wait_for_runs(proc, out, n):
-    deadline = time.monotonic() + HANG_S
-    while finished_runs(out) < n:
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, "runs did not finish"
-        time.sleep(0.05)
-
-
-def group_gone(pgid):
-    deadline = time.monotonic() + 10.0
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(pgid, 0)
-        except ProcessLookupError:
-            return True
-        time.sleep(0.05)
-    return False
+    return start_cli(probe, "run", str(config), "--out", str(out), "--workers", "2", fast=fast)
 
 
 def metrics(out):
