@@ -1,8 +1,16 @@
-"""Tables and plots of batch results: the Table II comparison and motion traces."""
+"""Tables and plots of batch results: the Table II comparison, traces, sweeps, stability.
+
+``write_report(DIR)`` (``slipctl report DIR``) reads a results folder and writes
+``report.md`` with its figures; the demo's per-run table (:func:`table2_markdown`) is laid out
+like [I Table II] itself.
+"""
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -131,3 +139,493 @@ def plot_motion_traces(traces: Sequence[tuple[Mapping[str, Any], Mapping[str, np
     fig.savefig(buf, format="png", dpi=130)
     plt.close(fig)
     atomic_write_bytes(out_png, buf.getvalue())
+
+
+# --- reports of a results folder (``slipctl report DIR``) ------------------------------------
+
+ESTIMATOR_LABELS = {"truth": "truth (ideal bound)", "mocap": "camera (mocap)", "ekf": "EKF"}
+SLIP_MODEL_LABELS = {"quasi_static": "quasi-static", "tabulated": "quasi-static (tabulated)",
+                     "scripted": "scripted slip"}
+#: Keys that describe the controller, estimator, plant or scenario row of a comparison table,
+#: or that do not change what is compared (a run's name and longest duration).
+ROW_KEYS = ("controller.kind", "estimator.kind", "terrain.slope_deg", "seed", "name",
+            "duration_s")
+ESTIMATOR_ORDER = ("truth", "mocap", "ekf")
+NO_ESTIMATE = "– (uses none)"
+#: Units of the paper's gains: u_p = −k1 v0 l_e − k2|v0|θ_e − k3|v0|θ̇_e [rad/s], u_β likewise.
+GAIN_UNITS = {"k1": "rad/m²", "k2": "1/m", "k3": "s/m", "k4": "1/s", "k5": "1/m", "k6": "s/m",
+              "v_d_mps": "m/s", "s_ref": "–"}
+#: A run counts as diverged when its RMS orientation error exceeds this [deg] ...
+DIVERGED_ORIENTATION_DEG = 5.0
+#: ... or it covered less than this fraction of the path.
+DIVERGED_PATH_COMPLETED = 0.95
+#: Most configurations drawn in one trace figure.
+MAX_DRAWN_GROUPS = 8
+
+
+def key_label(key: str) -> str:
+    """An axis label for a config key, with its unit (``controller.gains.k1 [rad/m²]``)."""
+    last = key.rsplit(".", 1)[-1]
+    if key.startswith("controller.gains.") and last in GAIN_UNITS:
+        return f"{last} [{GAIN_UNITS[last]}]"
+    for suffix, unit in (("_deg", "deg"), ("_rad", "rad"), ("_mps", "m/s"), ("_radps", "rad/s"),
+                         ("_Pa", "Pa"), ("_kg", "kg"), ("_s", "s"), ("_m", "m"), ("_N", "N")):
+        if last.endswith(suffix):
+            return f"{key[: -len(suffix)]} [{unit}]"
+    return key
+
+
+def plant_label(config: Mapping[str, Any]) -> str:
+    """What the plant was: the slip model, and every simulator setting that differs from the
+    defaults (step, initial-pose jitter and solver settings aside)."""
+    from experiments.config import DEFAULTS, flatten_keys
+
+    sim = config.get("sim", {})
+    label = SLIP_MODEL_LABELS.get(sim.get("slip_model", ""), str(sim.get("slip_model", "?")))
+    ours, default = flatten_keys(sim), flatten_keys(DEFAULTS["sim"])
+    skip = ("dt_s", "slip_model", "initial.", "equilibrium.")
+    extra = [f"{k}={v}" for k, v in sorted(ours.items())
+             if not k.startswith(skip) and default.get(k, object()) != v
+             and not (isinstance(v, dict) and not v)]
+    return label + (" + " + ", ".join(extra) if extra else "")
+
+
+def describe_row(config: Mapping[str, Any]) -> tuple[str, str, str]:
+    """(controller, estimator, plant) labels of a run."""
+    c = config["controller"]["kind"]
+    e = config.get("estimator", {}).get("kind", "truth")
+    est = NO_ESTIMATE if c == "none" else ESTIMATOR_LABELS.get(e, e)
+    return CONTROLLER_LABELS.get(c, c), est, plant_label(config)
+
+
+def is_diverged(metrics: Mapping[str, Any]) -> bool:
+    """The divergence criterion of the reports (see the module constants)."""
+    o = metrics.get("rms_orientation_deg")
+    done = metrics.get("path_completed")
+    return bool((o is None or not np.isfinite(o) or o > DIVERGED_ORIENTATION_DEG)
+                or (done is None or done < DIVERGED_PATH_COMPLETED))
+
+
+@dataclass
+class Results:
+    """A results folder: the records of its batch, what varied, and its sweep spec if any."""
+
+    out_dir: Path
+    records: list[dict[str, Any]]
+    varying: list[str]
+    spec: dict[str, Any]
+
+    @property
+    def ok(self) -> list[dict[str, Any]]:
+        return [r for r in self.records if r.get("status") == "ok"]
+
+    def value(self, rec: Mapping[str, Any], key: str) -> Any:
+        from experiments.config import flatten_keys
+
+        return flatten_keys(rec["config"]).get(key)
+
+    def timeseries(self, rec: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        from experiments.storage import read_timeseries
+
+        return read_timeseries(self.out_dir / "runs" / f"{rec['run_id']}.parquet")
+
+
+def load_results(out_dir: str | Path) -> Results:
+    """Read a folder written by ``slipctl run``, ``sweep`` or ``demo``."""
+    from experiments.storage import read_record
+    from slipctl.errors import ConfigError
+
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise ConfigError(f"{out} is not a results folder")
+    runs = out / "runs"
+    batch_file = out / "batch.json"
+    if batch_file.exists():
+        batch = json.loads(batch_file.read_text())
+        ids, varying, cases = batch["run_ids"], list(batch["varying"]), batch.get("cases", {})
+    elif runs.is_dir():
+        ids = sorted(p.stem for p in runs.glob("*.json"))
+        varying, cases = [], {}
+    else:
+        raise ConfigError(f"{out} holds no runs (no runs/ folder)")
+    records = []
+    for run_id in ids:
+        path = runs / f"{run_id}.json"
+        if path.exists():
+            rec = read_record(path)
+            rec["case"] = cases.get(run_id, rec.get("case", ""))
+            records.append(rec)
+    if not records:
+        raise ConfigError(f"{out} holds no finished runs")
+    if not varying:
+        varying = sorted({k for r in records for k in r.get("varying", {})})
+    spec_file = out / "sweep.json"
+    spec = json.loads(spec_file.read_text()) if spec_file.exists() else {}
+    return Results(out, records, varying, spec)
+
+
+def _extra_keys(res: Results) -> list[str]:
+    return [k for k in res.varying if k not in ROW_KEYS and not k.startswith("sim.")]
+
+
+def group_label(res: Results, rec: Mapping[str, Any], extra: Sequence[str]) -> str:
+    """The configuration a run belongs to: controller · estimator · plant, then what else
+    varied (the seed and slope aside)."""
+    c, e, p = describe_row(rec["config"])
+    parts = [c, e, p] + [f"{key_label(k).split(' [')[0].rsplit('.', 1)[-1]}="
+                         f"{_fmt_value(res.value(rec, k))}" for k in extra]
+    return " · ".join(parts)
+
+
+def _fmt_value(v: Any) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+COMPARISON_METRICS = (("rms_distance_pct", "distance RMS [% of path]", 2),
+                      ("final_distance_pct", "final distance [% of path]", 2),
+                      ("rms_orientation_deg", "orientation RMS [deg]", 2),
+                      ("final_orientation_deg", "final orientation [deg]", 2),
+                      ("path_completed", "path done [%]", 0))
+
+
+def comparison_rows(res: Results) -> list[dict[str, Any]]:
+    """Mean and std over seeds per (controller, estimator, plant, other varied values) and
+    slope, plus an all-slopes row per configuration (slope ``None``)."""
+    extra = _extra_keys(res)
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for rec in res.ok:
+        c, e, p = describe_row(rec["config"])
+        ex = tuple(_fmt_value(res.value(rec, k)) for k in extra)
+        for slope in (rec["config"]["terrain"]["slope_deg"], None):
+            groups.setdefault((c, e, p, ex, slope), []).append(rec)
+    rows = []
+    for (c, e, p, ex, slope), recs in groups.items():
+        n_slopes = len({r["config"]["terrain"]["slope_deg"] for r in recs})
+        if slope is None and n_slopes < 2:
+            continue
+        row: dict[str, Any] = {"controller": c, "estimator": e, "plant": p,
+                               **dict(zip(extra, ex, strict=True)),
+                               "slope_deg": slope, "runs": len(recs),
+                               "seeds": len({r["config"]["seed"] for r in recs})}
+        for key, _, _ in COMPARISON_METRICS:
+            vals = np.array([r["metrics"].get(key, np.nan) for r in recs], dtype=float)
+            scale = 100.0 if key == "path_completed" else 1.0
+            row[f"{key}_mean"] = scale * float(np.nanmean(vals)) if np.isfinite(vals).any() \
+                else math.nan
+            row[f"{key}_std"] = scale * float(np.nanstd(vals, ddof=1)) if np.isfinite(
+                vals).sum() > 1 else math.nan
+        rows.append(row)
+    order = {"slip compensation": 0, "NMPC": 1, "no control": 2}
+    est_order = {ESTIMATOR_LABELS[k]: i for i, k in enumerate(ESTIMATOR_ORDER)}
+    rows.sort(key=lambda r: (order.get(r["controller"], 3), est_order.get(r["estimator"], 9),
+                             r["estimator"], r["plant"],
+                             tuple(str(r[k]) for k in extra),
+                             math.inf if r["slope_deg"] is None else r["slope_deg"]))
+    return rows
+
+
+def _pm(mean: float, std: float, digits: int) -> str:
+    if not np.isfinite(mean):
+        return "–"
+    if not np.isfinite(std):
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def comparison_markdown(rows: Sequence[Mapping[str, Any]], extra: Sequence[str] = ()) -> str:
+    """The Table II-style comparison (mean ± std over seeds), with [I Table II]'s averages."""
+    head = ["controller", "estimator", "plant", *[key_label(k) for k in extra], "slope [deg]",
+            "runs (seeds)"] + [lab for _, lab, _ in COMPARISON_METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        slope = "all" if r["slope_deg"] is None else f"{r['slope_deg']:g}"
+        cells = [r["controller"], r["estimator"], r["plant"], *[str(r[k]) for k in extra], slope,
+                 f"{r['runs']} ({r['seeds']})"]
+        cells += [_pm(r[f"{k}_mean"], r[f"{k}_std"], d) for k, _, d in COMPARISON_METRICS]
+        if r["slope_deg"] is None:
+            cells = [f"**{c}**" if i >= len(cells) - len(COMPARISON_METRICS) else c
+                     for i, c in enumerate(cells)]
+        lines.append("| " + " | ".join(cells) + " |")
+    for kind, label in (("paper", "slip compensation"), ("none", "no control")):
+        p = PAPER_TABLE2_AVERAGES[kind]
+        cells = [f"[I] {label}", "camera (motion capture)" if kind == "paper" else "–",
+                 "test bed", *["" for _ in extra], "5, 7.5, 10", "6",
+                 f"{p['rms_distance_pct']:.2f}", f"{p['final_distance_pct']:.2f}",
+                 f"{p['rms_orientation_deg']:.2f}", f"{p['final_orientation_deg']:.2f}", "–"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _heatmap_keys(res: Results) -> tuple[str, str] | None:
+    hint = res.spec.get("report", {}).get("heatmap")
+    if isinstance(hint, list) and len(hint) == 2:
+        return str(hint[0]), str(hint[1])
+    numeric = []
+    for k in res.varying:
+        if k in ("seed", "terrain.slope_deg"):
+            continue
+        vals = {res.value(r, k) for r in res.records}
+        if len(vals) >= 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                  for v in vals):
+            numeric.append(k)
+    return (numeric[0], numeric[1]) if len(numeric) == 2 else None
+
+
+@dataclass
+class Grid:
+    """Runs of a two-key sweep on their grid: means over the seeds (and anything else)."""
+
+    xkey: str
+    ykey: str
+    xs: list[float]
+    ys: list[float]
+    cells: dict[tuple[float, float], list[dict[str, Any]]]
+
+    def mean(self, metric: str) -> np.ndarray:
+        out = np.full((len(self.ys), len(self.xs)), np.nan)
+        for (x, y), recs in self.cells.items():
+            vals = [r["metrics"].get(metric, np.nan) for r in recs if r.get("status") == "ok"]
+            vals = [v for v in vals if v is not None and np.isfinite(v)]
+            if vals:
+                out[self.ys.index(y), self.xs.index(x)] = float(np.mean(vals))
+        return out
+
+    def diverged(self) -> np.ndarray:
+        out = np.zeros((len(self.ys), len(self.xs)), dtype=bool)
+        for (x, y), recs in self.cells.items():
+            out[self.ys.index(y), self.xs.index(x)] = any(
+                r.get("status") != "ok" or is_diverged(r["metrics"]) for r in recs)
+        return out
+
+    def best(self, metric: str) -> tuple[float, float] | None:
+        m = self.mean(metric)
+        m[self.diverged()] = np.nan
+        if not np.isfinite(m).any():
+            return None
+        j, i = np.unravel_index(np.nanargmin(m), m.shape)
+        return self.xs[i], self.ys[j]
+
+
+def make_grid(res: Results, xkey: str, ykey: str) -> Grid:
+    cells: dict[tuple[float, float], list[dict[str, Any]]] = {}
+    for rec in res.records:
+        x, y = res.value(rec, xkey), res.value(rec, ykey)
+        cells.setdefault((float(x), float(y)), []).append(rec)
+    xs = sorted({k[0] for k in cells})
+    ys = sorted({k[1] for k in cells})
+    return Grid(xkey, ykey, xs, ys, cells)
+
+
+def plot_gain_heatmaps(grid: Grid, out_png: Path, title: str = "") -> Path:
+    """Heatmaps of the RMS distance and orientation errors over the two swept keys (means
+    over seeds), the best cell (lowest RMS distance error among runs that did not diverge)
+    starred, diverged cells crossed."""
+    from experiments import plots
+
+    plt = plots._plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12.0, 5.0))
+    best = grid.best("rms_distance_pct")
+    div = grid.diverged()
+    for ax, (metric, label) in zip(axes, (("rms_distance_pct", "distance RMS [% of path]"),
+                                          ("rms_orientation_deg", "orientation RMS [deg]")),
+                                   strict=True):
+        plots.draw_heatmap(ax, grid.xs, grid.ys, grid.mean(metric), label, best=best,
+                           diverged=div)
+        ax.set_xlabel(key_label(grid.xkey))
+        ax.set_ylabel(key_label(grid.ykey))
+        ax.set_title(label, fontsize=9)
+    n = max(len(v) for v in grid.cells.values())
+    fig.suptitle((title + "\n" if title else "") +
+                 f"mean over {n} run(s) per cell; gold ★ best distance error, red × diverged (orientation "
+                 f"RMS > {DIVERGED_ORIENTATION_DEG:g}° or < {100 * DIVERGED_PATH_COMPLETED:.0f} % "
+                 f"of the path)", fontsize=9)
+    fig.tight_layout()
+    return plots.save(fig, out_png)
+
+
+def operating_speed(recs: Sequence[Mapping[str, Any]]) -> float:
+    """Median travel speed [m/s] of the runs that did not diverge (all runs if none):
+    the covered path length over the run time."""
+    def speed(r: Mapping[str, Any]) -> float:
+        m = r["metrics"]
+        return float(m["path_completed"] * r["config"]["path"]["length_m"] / m["duration_s"])
+
+    ok = [r for r in recs if r.get("status") == "ok" and r["metrics"].get("duration_s")]
+    calm = [r for r in ok if not is_diverged(r["metrics"])] or ok
+    return float(np.median([speed(r) for r in calm]))
+
+
+def stability_comparison(grid: Grid, res: Results, out_png: Path,
+                         n_fine: int = 64) -> tuple[Path, dict[str, Any]]:
+    """The linear stability map of the paper's law over (k1, k2) beside the simulated sweep.
+
+    Left: the spectral radius of the linearised sampled loop (:mod:`experiments.stability`) at
+    the runs' operating speed, with its unit contour (the predicted stability boundary).
+    Right: the simulated RMS orientation error with the same contour and the diverged runs
+    crossed. Returns the figure and the counts of agreement.
+    """
+    from experiments import plots
+    from experiments.config import GAINS, ROVER, build_params
+    from experiments.stability import stability_map
+
+    rec0 = res.ok[0] if res.ok else res.records[0]
+    cfg = rec0["config"]
+    gains = build_params(GAINS, cfg["controller"]["gains"], "controller.gains")
+    rover = build_params(ROVER, cfg["rover"], "rover")
+    period = float(cfg["control_period_s"])
+    speed = operating_speed(res.records)
+    keys = [grid.xkey.rsplit(".", 1)[-1], grid.ykey.rsplit(".", 1)[-1]]
+    xe, xlog = plots._edges(grid.xs)
+    ye, ylog = plots._edges(grid.ys)
+    fx = np.geomspace(xe[0], xe[-1], n_fine) if xlog else np.linspace(xe[0], xe[-1], n_fine)
+    fy = np.geomspace(ye[0], ye[-1], n_fine) if ylog else np.linspace(ye[0], ye[-1], n_fine)
+    fx, fy = np.clip(fx, 0.0, None), np.clip(fy, 0.0, None)
+    if keys == ["k1", "k2"]:
+        radius = stability_map(fx, fy, gains, rover, speed, period)
+        at_runs = stability_map(grid.xs, grid.ys, gains, rover, speed, period)
+    else:
+        radius = stability_map(fy, fx, gains, rover, speed, period).T
+        at_runs = stability_map(grid.ys, grid.xs, gains, rover, speed, period).T
+    plt = plots._plt()
+    from matplotlib.colors import TwoSlopeNorm
+
+    fig, axes = plt.subplots(1, 2, figsize=(12.0, 5.0))
+    ax = axes[0]
+    top = 2.0  # colours saturate above: how unstable matters less than where the boundary is
+    norm = TwoSlopeNorm(vmin=min(float(radius.min()), 0.95), vcenter=1.0, vmax=top)
+    mesh = ax.pcolormesh(fx, fy, np.minimum(radius, top), cmap="RdBu_r", norm=norm,
+                         shading="nearest")
+    ax.contour(fx, fy, radius, levels=[1.0], colors="k", linewidths=1.5)
+    cb = fig.colorbar(mesh, ax=ax, fraction=0.046, pad=0.03, extend="max")
+    cb.set_label("spectral radius of the linearised loop [–] (< 1: stable)", fontsize=8)
+    ax.set_title(f"linear model: paper's law at V = {100 * speed:.2f} cm/s, T = {period:g} s\n"
+                 f"black line: predicted stability boundary", fontsize=9)
+    sim_o = grid.mean("rms_orientation_deg")
+    div = grid.diverged()
+    plots.draw_heatmap(axes[1], grid.xs, grid.ys, sim_o, "orientation RMS [deg]", diverged=div,
+                       fmt="{:.1f}")
+    axes[1].contour(fx, fy, radius, levels=[1.0], colors="k", linewidths=1.5, linestyles="--")
+    axes[1].set_title("simulated sweep: orientation RMS error, red × diverged,\n"
+                      "dashed: boundary predicted by the linear model", fontsize=9)
+    for a in axes:
+        if xlog:
+            a.set_xscale("log")
+        if ylog:
+            a.set_yscale("log")
+        a.set_xlim(xe[0], xe[-1])
+        a.set_ylim(ye[0], ye[-1])
+        a.set_xlabel(key_label(grid.xkey))
+        a.set_ylabel(key_label(grid.ykey))
+    fig.tight_layout()
+    plots.save(fig, out_png)
+    stable = at_runs < 1.0
+    counts = {"speed_mps": speed, "period_s": period,
+              "stable_ok": int(np.sum(stable & ~div)), "stable_diverged": int(np.sum(stable & div)),
+              "unstable_diverged": int(np.sum(~stable & div)),
+              "unstable_ok": int(np.sum(~stable & ~div))}
+    return out_png, counts
+
+
+def _select_traces(res: Results, recs: Sequence[Mapping[str, Any]]) -> list[Any]:
+    from experiments.plots import Trace
+
+    extra = _extra_keys(res)
+    out = []
+    for rec in recs:
+        out.append(Trace(group_label(res, rec, extra), int(rec["config"]["seed"]),
+                         float(rec["config"]["terrain"]["slope_deg"]), res.timeseries(rec)))
+    return out
+
+
+def write_report(out_dir: str | Path) -> Path:
+    """Write ``report.md`` (and its PNG figures, ``comparison.csv``) into a results folder.
+
+    Sections, each where the runs allow it: the Table II-style comparison (controller,
+    estimator, plant × slope, mean ± std over seeds, [I Table II]'s averages below), motion
+    traces as [I Fig. 8], error and slip time series, estimate against truth (runs whose time
+    series has ``est_*`` columns and whose estimator is not the truth), heatmaps of a two-key
+    sweep with the best cell marked and, when the keys are the paper's k1 and k2, the linear
+    stability map beside the simulated sweep.
+    """
+    from experiments import plots
+    from experiments.scenario import build_path
+    from experiments.storage import atomic_write_text, write_csv
+
+    res = load_results(out_dir)
+    out = res.out_dir
+    name = res.spec.get("name") or out.name
+    ok, failed = res.ok, [r for r in res.records if r.get("status") != "ok"]
+    md = [f"# Results: {name}", ""]
+    if res.spec.get("description"):
+        md += [res.spec["description"], ""]
+    md += [f"{len(res.records)} runs in `{out}`: {len(ok)} ok, {len(failed)} failed. Varied: "
+           + (", ".join(f"`{k}`" for k in res.varying) or "nothing") + ".", ""]
+    for rec in failed[:10]:
+        last = (rec.get("traceback") or "").strip().splitlines()[-1:] or ["?"]
+        md.append(f"- run `{rec['run_id']}` failed: {last[0]}")
+    if failed:
+        md.append("")
+    extra = _extra_keys(res)
+    n_groups = len({group_label(res, r, extra) for r in ok})
+    grid_keys = _heatmap_keys(res)
+    if ok and n_groups <= 12 and grid_keys is None:
+        rows = comparison_rows(res)
+        md += ["## Comparison (as [I Table II])", "",
+               "Mean ± standard deviation over the seeds of each configuration; per slope and "
+               "over all slopes (bold). Rows fed by the simulator's truth are ideal bounds, "
+               "not what a rover would achieve. The last rows are [I Table II]'s averages "
+               "(test bed, motion-capture camera, six runs over 5, 7.5 and 10°).", "",
+               comparison_markdown(rows, extra)]
+        write_csv(out / "comparison.csv", rows)
+        md += ["(also as `comparison.csv`)", ""]
+    if ok and n_groups <= MAX_DRAWN_GROUPS and grid_keys is None:
+        traces = _select_traces(res, ok)
+        path = build_path(ok[0]["config"])
+        s = np.linspace(0.0, path.length_m, 200)
+        path_xy = np.array([[p.x_m, p.y_m] for p in map(path.point_at, s)])
+        plots.plot_traces(traces, path_xy, out / "motion_traces.png", title=f"{name}: motion "
+                          f"of the CG (as [I Fig. 8])")
+        plots.plot_time_series(traces, out / "time_series.png",
+                               title=f"{name}: errors and slip against time")
+        md += ["## Motion traces (as [I Fig. 8])", "", "![motion traces](motion_traces.png)", "",
+               "## Errors and slip against time", "", "![time series](time_series.png)", ""]
+        est = [t for t, r in zip(traces, ok, strict=True)
+               if r["config"].get("estimator", {}).get("kind", "truth") != "truth"]
+        top = max(t.slope_deg for t in est) if est else None
+        est = [t for t in est if t.slope_deg == top]
+        if est and plots.plot_estimates(est, out / "estimates.png",
+                                        title=f"{name}: estimate against truth at {top:g}°"):
+            md += ["## Estimate against truth", "", f"Runs at the steepest slope ({top:g}°) "
+                   "whose controller was fed by an estimator.", "",
+                   "![estimates](estimates.png)", ""]
+    if grid_keys is not None:
+        grid = make_grid(res, *grid_keys)
+        plot_gain_heatmaps(grid, out / "heatmaps.png", title=name)
+        best = grid.best("rms_distance_pct")
+        md += [f"## Sweep over {key_label(grid.xkey)} × {key_label(grid.ykey)}", "",
+               "![heatmaps](heatmaps.png)", ""]
+        if best is not None:
+            m = grid.mean("rms_distance_pct")[grid.ys.index(best[1]), grid.xs.index(best[0])]
+            o = grid.mean("rms_orientation_deg")[grid.ys.index(best[1]), grid.xs.index(best[0])]
+            md += [f"Best (lowest mean RMS distance error among cells with no diverged run): "
+                   f"{key_label(grid.xkey)} = {best[0]:.4g}, {key_label(grid.ykey)} = "
+                   f"{best[1]:.4g}: distance RMS {m:.3f} % of the path, orientation RMS "
+                   f"{o:.2f}°.", ""]
+        keys = {grid.xkey, grid.ykey}
+        kinds = {r["config"]["controller"]["kind"] for r in res.records}
+        if keys == {"controller.gains.k1", "controller.gains.k2"} and kinds == {"paper"}:
+            _, c = stability_comparison(grid, res, out / "stability.png")
+            md += ["## Linear stability of the paper's law against the simulated sweep", "",
+                   "![stability](stability.png)", "",
+                   f"The paper's law linearised about the path (docs/design.md §11) at the "
+                   f"runs' median speed V = {100 * c['speed_mps']:.2f} cm/s and control period "
+                   f"T = {c['period_s']:g} s, the other gains as in the runs. At the swept "
+                   f"cells the model predicts {c['stable_ok'] + c['stable_diverged']} stable and "
+                   f"{c['unstable_ok'] + c['unstable_diverged']} unstable; in the simulation, "
+                   f"{c['stable_diverged']} of the predicted-stable cells diverged and "
+                   f"{c['unstable_ok']} of the predicted-unstable cells did not.", ""]
+    if not ok:
+        md += ["No run finished: nothing to tabulate or draw.", ""]
+    path_md = out / "report.md"
+    atomic_write_text(path_md, "\n".join(md))
+    return path_md

@@ -1,0 +1,273 @@
+"""Figures of batch results (matplotlib, Agg backend, written atomically as PNG).
+
+Conventions in every figure: axes carry their units; each configuration (controller,
+estimator, plant, and whatever else was varied) has its own colour, listed in the legend; the
+seeds of a configuration are told apart by line style (solid, dashed, dotted, dash-dot, then
+again with markers), also listed in the legend.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.storage import atomic_write_bytes
+
+LINESTYLES = ("-", "--", ":", "-.")
+MARKERS = ("", "o", "s", "^", "v")
+REFERENCE = {"color": "0.55", "lw": 5.0, "alpha": 0.35, "solid_capstyle": "butt"}
+COLORS = ("tab:blue", "tab:red", "tab:green", "tab:orange", "tab:purple", "tab:brown",
+          "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
+
+
+@dataclass(frozen=True)
+class Trace:
+    """One run to draw: its group label, seed, slope and time series."""
+
+    group: str
+    seed: int
+    slope_deg: float
+    ts: Mapping[str, np.ndarray]
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save(fig: Any, out_png: Path, dpi: int = 120) -> Path:
+    """Write a figure as PNG atomically and close it."""
+    plt = _plt()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    atomic_write_bytes(out_png, buf.getvalue())
+    return out_png
+
+
+def seed_style(index: int) -> dict[str, Any]:
+    """Line style of the ``index``-th seed of a group (0-based)."""
+    ls = LINESTYLES[index % len(LINESTYLES)]
+    marker = MARKERS[(index // len(LINESTYLES)) % len(MARKERS)]
+    return {"ls": ls, "marker": marker, "markevery": 0.1 if marker else None, "ms": 3}
+
+
+def _styles(traces: Sequence[Trace]) -> tuple[dict[str, str], dict[int, dict[str, Any]]]:
+    groups = list(dict.fromkeys(t.group for t in traces))
+    seeds = sorted({t.seed for t in traces})
+    return ({g: COLORS[i % len(COLORS)] for i, g in enumerate(groups)},
+            {s: seed_style(i) for i, s in enumerate(seeds)})
+
+
+def _legend(fig: Any, colors: Mapping[str, str], seeds: Mapping[int, Mapping[str, Any]],
+            extra: Sequence[tuple[str, Mapping[str, Any]]] = (), ncol: int = 1) -> None:
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=c, lw=2, label=g) for g, c in colors.items()]
+    if len(seeds) > 1:
+        handles += [Line2D([], [], color="k", lw=1.2, label=f"seed {s}", **{
+            k: v for k, v in st.items() if k in ("ls", "marker", "ms")}) for s, st in seeds.items()]
+    handles += [Line2D([], [], label=lab, **kw) for lab, kw in extra]
+    fig.legend(handles=handles, loc="lower center", ncol=ncol, fontsize=8, frameon=False)
+
+
+def _legend_rows(n_items: int, ncol: int) -> float:
+    """Height [in] the figure legend needs below the axes."""
+    return 0.19 * math.ceil(n_items / ncol)
+
+
+def plot_traces(traces: Sequence[Trace], path_xy: np.ndarray, out_png: Path,
+                title: str = "") -> Path:
+    """CG motion traces per slope (one panel each) with the reference path, as [I Fig. 8]."""
+    plt = _plt()
+    colors, seeds = _styles(traces)
+    slopes = sorted({t.slope_deg for t in traces})
+    ncol = 2
+    n_legend = len(colors) + (len(seeds) if len(seeds) > 1 else 0) + 1
+    bottom = _legend_rows(n_legend, ncol) + 0.2
+    fig, axes = plt.subplots(len(slopes), 1, figsize=(8.0, 2.2 * len(slopes) + bottom + 0.4),
+                             sharex=True, squeeze=False)
+    for ax, slope in zip(axes[:, 0], slopes, strict=True):
+        ax.plot(path_xy[:, 0], path_xy[:, 1], **REFERENCE)
+        for t in traces:
+            if t.slope_deg == slope:
+                ax.plot(t.ts["x_m"], t.ts["y_m"], color=colors[t.group], lw=1.3, **seeds[t.seed])
+        ax.set_title(f"slope {slope:g}°, falling to the right of travel (−y)", fontsize=9)
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("x [m]")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, bottom / fig.get_figheight(), 1, 1))
+    _legend(fig, colors, seeds, [("reference path", REFERENCE)], ncol=ncol)
+    return save(fig, out_png)
+
+
+def _orientation_deg(ts: Mapping[str, np.ndarray]) -> np.ndarray:
+    a = np.asarray(ts["yaw_rad"]) + np.asarray(ts["beta0_rad"]) - np.asarray(ts["theta_d_rad"])
+    return np.degrees(np.arctan2(np.sin(a), np.cos(a)))
+
+
+def _pick_slopes(slopes: Sequence[float], most: int = 3) -> list[float]:
+    slopes = sorted(slopes)
+    if len(slopes) <= most:
+        return list(slopes)
+    idx = np.unique(np.round(np.linspace(0, len(slopes) - 1, most)).astype(int))
+    return [slopes[i] for i in idx]
+
+
+def plot_time_series(traces: Sequence[Trace], out_png: Path, title: str = "") -> Path:
+    """Distance and orientation errors, mean wheel slip ratio and vehicle slip angle against
+    time; one column per slope (at most three: the lowest, a middle and the highest)."""
+    plt = _plt()
+    colors, seeds = _styles(traces)
+    slopes = _pick_slopes(sorted({t.slope_deg for t in traces}))
+    rows = [("distance error l_e [mm]", lambda ts: 1e3 * np.asarray(ts["l_e_m"])),
+            ("orientation error θ0+β0−θd [deg]", _orientation_deg),
+            ("mean wheel slip ratio s [–]",
+             lambda ts: np.mean([ts[f"slip{w}"] for w in (1, 2, 3, 4)], axis=0)),
+            ("vehicle slip angle β0 [deg]", lambda ts: np.degrees(ts["beta0_rad"]))]
+    ncol = 3
+    n_legend = len(colors) + (len(seeds) if len(seeds) > 1 else 0)
+    bottom = _legend_rows(n_legend, ncol) + 0.2
+    fig, axes = plt.subplots(len(rows), len(slopes), sharex="col", squeeze=False,
+                             figsize=(3.6 * len(slopes) + 0.8, 1.8 * len(rows) + bottom + 0.5))
+    for j, slope in enumerate(slopes):
+        axes[0, j].set_title(f"slope {slope:g}°", fontsize=9)
+        for i, (label, fn) in enumerate(rows):
+            ax = axes[i, j]
+            for t in traces:
+                if t.slope_deg == slope:
+                    ax.plot(t.ts["t_s"], fn(t.ts), color=colors[t.group], lw=1.1,
+                            **seeds[t.seed])
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_ylabel(label, fontsize=8)
+        axes[-1, j].set_xlabel("time t [s]")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, bottom / fig.get_figheight(), 1, 1))
+    _legend(fig, colors, seeds, ncol=ncol)
+    return save(fig, out_png)
+
+
+def plot_estimates(traces: Sequence[Trace], out_png: Path, title: str = "") -> Path | None:
+    """Estimate against truth for runs whose time series has ``est_*`` columns: position
+    error of the estimate, vehicle slip angle β0, wheel 1 slip ratio and slip angle (truth in
+    black, estimates in the group's colour; seeds by line style). None if nothing to draw."""
+    traces = [t for t in traces if "est_x_m" in t.ts]
+    if not traces:
+        return None
+    plt = _plt()
+    colors, seeds = _styles(traces)
+    panels = [
+        ("position error |p̂ − p| [mm]", None,
+         lambda ts: 1e3 * np.hypot(np.asarray(ts["est_x_m"]) - ts["x_m"],
+                                   np.asarray(ts["est_y_m"]) - ts["y_m"])),
+        ("vehicle slip angle β0 [deg]", lambda ts: np.degrees(ts["beta0_rad"]),
+         lambda ts: np.degrees(ts["est_beta0_rad"])),
+        ("wheel 1 slip ratio s1 [–]", lambda ts: ts["slip1"], lambda ts: ts["est_slip1"]),
+        ("wheel 1 slip angle β1 [deg]", lambda ts: np.degrees(ts["beta1_rad"]),
+         lambda ts: np.degrees(ts["est_beta1_rad"])),
+    ]
+    ncol = 2
+    n_legend = len(colors) + (len(seeds) if len(seeds) > 1 else 0) + 1
+    bottom = _legend_rows(n_legend, ncol) + 0.2
+    fig, axes = plt.subplots(2, 2, figsize=(10.0, 5.6 + bottom), sharex=True)
+    for ax, (label, truth, est) in zip(axes.ravel(), panels, strict=True):
+        for t in traces:
+            ax.plot(t.ts["t_s"], est(t.ts), color=colors[t.group], lw=1.1, **seeds[t.seed])
+            if truth is not None:  # on top: the estimate is usually the noisier line
+                ax.plot(t.ts["t_s"], truth(t.ts), color="k", lw=0.9, zorder=3, **seeds[t.seed])
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time t [s]")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, bottom / fig.get_figheight(), 1, 1))
+    _legend(fig, colors, seeds, [("truth", {"color": "k", "lw": 0.9})], ncol=ncol)
+    return save(fig, out_png)
+
+
+def _edges(values: Sequence[float]) -> tuple[np.ndarray, bool]:
+    """Cell edges for sorted axis values; geometric spacing gives log-spaced edges."""
+    v = np.asarray(values, dtype=float)
+    if len(v) == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5]), False
+    log = bool(np.all(v > 0) and len(v) > 2 and np.allclose(np.diff(np.log(v)),
+                                                            np.diff(np.log(v))[0], rtol=1e-6))
+    w = np.log(v) if log else v
+    mid = 0.5 * (w[1:] + w[:-1])
+    e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
+    return (np.exp(e) if log else e), log
+
+
+def _mid(a: float, b: float, log: bool, f: float) -> float:
+    """The point a fraction ``f`` of the way from ``a`` to ``b`` (geometrically if ``log``)."""
+    return float(a * (b / a) ** f) if log else a + f * (b - a)
+
+
+def draw_heatmap(ax: Any, xs: Sequence[float], ys: Sequence[float], values: np.ndarray,
+                 label: str, *, best: tuple[float, float] | None = None,
+                 diverged: np.ndarray | None = None, fmt: str = "{:.2g}",
+                 cmap: str = "viridis", log_color: bool = True) -> Any:
+    """A heatmap of ``values`` (rows ys, columns xs) with each cell's value written in it; the
+    best cell outlined in gold with a star in its corner, diverged cells marked with a red ×
+    in their corner."""
+    from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.patches import Rectangle
+    from matplotlib.ticker import FuncFormatter
+
+    xe, xlog = _edges(xs)
+    ye, ylog = _edges(ys)
+    finite = values[np.isfinite(values)]
+    positive = finite[finite > 0]
+    if log_color and positive.size and positive.max() / max(positive.min(), 1e-300) > 30:
+        norm: Any = LogNorm(positive.min(), positive.max())
+    else:
+        norm = Normalize(finite.min() if finite.size else 0, finite.max() if finite.size else 1)
+    mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(values), cmap=cmap, norm=norm,
+                         shading="flat")
+    if xlog:
+        ax.set_xscale("log")
+    if ylog:
+        ax.set_yscale("log")
+    for j, y in enumerate(ys):
+        for i, x in enumerate(xs):
+            v = values[j, i]
+            if np.isfinite(v):
+                rgba = mesh.cmap(norm(v))
+                dark = 0.299 * rgba[0] + 0.587 * rgba[1] + 0.114 * rgba[2] < 0.5
+                ax.text(x, y, fmt.format(v), ha="center", va="center", fontsize=6,
+                        color="w" if dark else "k")
+            if diverged is not None and diverged[j, i]:
+                ax.plot([_mid(xe[i], xe[i + 1], xlog, 0.82)], [_mid(ye[j], ye[j + 1], ylog, 0.78)],
+                        marker="x", ms=4.5, mew=1.3, color="red")
+    if best is not None:
+        i, j = list(xs).index(best[0]), list(ys).index(best[1])
+        ax.add_patch(Rectangle((xe[i], ye[j]), xe[i + 1] - xe[i], ye[j + 1] - ye[j], fill=False,
+                               ec="gold", lw=2.2))
+        ax.plot([_mid(xe[i], xe[i + 1], xlog, 0.18)], [_mid(ye[j], ye[j + 1], ylog, 0.78)],
+                marker="*", ms=7, color="gold", mec="k", mew=0.4)
+    cb = ax.figure.colorbar(mesh, ax=ax, fraction=0.046, pad=0.03)
+    cb.set_label(label, fontsize=8)
+    plain = FuncFormatter(lambda v, _: f"{v:g}")
+    if isinstance(norm, LogNorm):
+        from matplotlib.ticker import LogLocator
+
+        cb.ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    cb.ax.yaxis.set_major_formatter(plain)
+    cb.ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+    return mesh

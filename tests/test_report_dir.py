@@ -1,0 +1,181 @@
+"""``slipctl report DIR`` on hand-made results: the comparison table, heatmaps, best gains."""
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from experiments.batch import write_metrics
+from experiments.cli import main
+from experiments.config import expand
+from experiments.report import (
+    comparison_markdown,
+    comparison_rows,
+    describe_row,
+    is_diverged,
+    load_results,
+    make_grid,
+    plant_label,
+    write_report,
+)
+from experiments.storage import write_record, write_timeseries
+
+
+def fake_series(slope, seed, estimate=False):
+    t = np.linspace(0.0, 10.0, 21)
+    drift = -0.001 * slope * t * (1 + 0.1 * seed)
+    ts = {"t_s": t, "x_m": 0.1 * t, "y_m": drift, "yaw_rad": 0.01 * np.sin(t),
+          "beta0_rad": np.full_like(t, -0.02), "theta_d_rad": np.zeros_like(t), "l_e_m": drift,
+          **{f"slip{w}": np.full_like(t, 0.1 * w) for w in (1, 2, 3, 4)},
+          **{f"beta{w}_rad": np.full_like(t, -0.05) for w in (1, 2, 3, 4)}}
+    if estimate:
+        ts.update(est_x_m=ts["x_m"] + 0.003, est_y_m=ts["y_m"] - 0.004,
+                  est_beta0_rad=ts["beta0_rad"] + 0.01, est_slip1=ts["slip1"] + 0.02,
+                  est_beta1_rad=ts["beta1_rad"])
+    return ts
+
+
+def make_dir(out, runs):
+    """runs: (overrides, metrics) pairs; writes records, series, batch.json and the table."""
+    records, ids = [], []
+    for i, (over, metrics) in enumerate(runs):
+        (spec,) = expand(over)
+        run_id = f"run{i:03d}"
+        cfg = spec.config
+        rec = {"run_id": run_id, "status": "ok", "config": cfg, "metrics": metrics,
+               "varying": {}, "case": ""}
+        write_record(out / "runs" / f"{run_id}.json", rec)
+        write_timeseries(out / "runs" / f"{run_id}.parquet", fake_series(
+            cfg["terrain"]["slope_deg"], cfg["seed"], cfg["estimator"]["kind"] != "truth"))
+        records.append(rec)
+        ids.append(run_id)
+    varying = sorted({k for over, _ in runs for k in _flat(over)})
+    (out / "batch.json").write_text(json.dumps({"varying": varying, "run_ids": ids}))
+    write_metrics(out, records, varying)
+    return out
+
+
+def _flat(d, prefix=""):
+    out = []
+    for k, v in d.items():
+        out += _flat(v, f"{prefix}{k}.") if isinstance(v, dict) else [prefix + k]
+    return out
+
+
+def m(dist, orient, done=1.0, final=0.5):
+    return {"rms_distance_pct": dist, "final_distance_pct": final, "rms_orientation_deg": orient,
+            "final_orientation_deg": orient / 2, "path_completed": done, "duration_s": 30.0,
+            "rms_distance_m": dist * 0.0107}
+
+
+def table2_like(out):
+    runs = []
+    for kind, est, base in (("paper", "truth", 1.0), ("paper", "mocap", 5.0), ("none", "truth", 8.0)):
+        for slope in (5.0, 10.0):
+            for seed, dv in ((1, -1.0), (2, 1.0)):
+                over = {"controller": {"kind": kind}, "estimator": {"kind": est},
+                        "terrain": {"slope_deg": slope}, "seed": seed}
+                runs.append((over, m(base + slope / 5 + dv, 2 * base + dv)))
+    return make_dir(out, runs)
+
+
+def test_rows_say_what_fed_them():
+    (spec,) = expand({"controller": {"kind": "paper"}, "estimator": {"kind": "mocap"}})
+    assert describe_row(spec.config) == ("slip compensation", "camera (mocap)", "quasi-static")
+    (spec,) = expand({"controller": {"kind": "none"}, "sim": {"slip_model": "tabulated",
+                                                              "actuators": {"steer_lag_s": 0.5}}})
+    c, e, p = describe_row(spec.config)
+    assert (c, e) == ("no control", "– (uses none)")
+    assert p == "quasi-static (tabulated) + actuators.steer_lag_s=0.5"
+    (spec,) = expand({})
+    assert plant_label(spec.config) == "quasi-static"
+
+
+def test_comparison_table_by_hand(tmp_path):
+    res = load_results(table2_like(tmp_path))
+    rows = comparison_rows(res)
+    key = {(r["controller"], r["estimator"], r["slope_deg"]): r for r in rows}
+    # paper + truth at 5°: seeds give 1 + 1 − 1 = 1 and 1 + 1 + 1 = 3 → 2 ± √2
+    r = key[("slip compensation", "truth (ideal bound)", 5.0)]
+    assert r["runs"] == 2 and r["seeds"] == 2
+    assert r["rms_distance_pct_mean"] == pytest.approx(2.0)
+    assert r["rms_distance_pct_std"] == pytest.approx(math.sqrt(2.0))
+    assert r["path_completed_mean"] == pytest.approx(100.0)
+    # over both slopes: 1, 3, 2, 4 → mean 2.5, sample std √(5/3)
+    r = key[("slip compensation", "truth (ideal bound)", None)]
+    assert r["runs"] == 4
+    assert r["rms_distance_pct_mean"] == pytest.approx(2.5)
+    assert r["rms_distance_pct_std"] == pytest.approx(math.sqrt(5.0 / 3.0))
+    # orientation of mocap rows: 2·5 ∓ 1 → 10 ± √2 at each slope
+    r = key[("slip compensation", "camera (mocap)", 10.0)]
+    assert r["rms_orientation_deg_mean"] == pytest.approx(10.0)
+    md = comparison_markdown(rows).splitlines()
+    assert md[0].startswith("| controller | estimator | plant | slope [deg] | runs (seeds) |")
+    # rows in order: the law on truth, then on the camera, then no control; slopes ascending
+    assert [line.split(" | ")[1] for line in md[2:11]] == (
+        ["truth (ideal bound)"] * 3 + ["camera (mocap)"] * 3 + ["– (uses none)"] * 3)
+    assert md[2] == ("| slip compensation | truth (ideal bound) | quasi-static | 5 | 2 (2) | "
+                     "2.00 ± 1.41 | 0.50 ± 0.00 | 2.00 ± 1.41 | 1.00 ± 0.71 | 100 ± 0 |")
+    assert md[4].split(" | ")[3:6] == ["all", "4 (2)", "**2.50 ± 1.29**"]
+    assert md[-2] == ("| [I] slip compensation | camera (motion capture) | test bed | 5, 7.5, 10 "
+                      "| 6 | 1.34 | 1.09 | 5.82 | 2.41 | – |")
+
+
+def test_report_writes_the_table_and_figures(tmp_path, capsys):
+    table2_like(tmp_path)
+    assert main(["report", str(tmp_path)]) == 0
+    md = (tmp_path / "report.md").read_text()
+    assert "## Comparison (as [I Table II])" in md and "ideal bounds" in md
+    for name in ("motion_traces.png", "time_series.png", "estimates.png"):
+        assert f"]({name})" in md
+        img = cv2.imread(str(tmp_path / name))
+        assert img is not None and img.shape[0] > 300 and np.std(img) > 10, name
+    assert (tmp_path / "comparison.csv").exists()
+    assert "Estimate against truth" in md and "steepest slope (10°)" in md
+
+
+def grid_dir(out):
+    # k1 × k2 on a 3 × 3 grid, two seeds; distance error (k1 − 10)² + (k2 − 2)² + 1 by cell,
+    # the (100, 20) cell diverged (orientation 30°), which would otherwise not be the best.
+    runs = []
+    for k1 in (1.0, 10.0, 100.0):
+        for k2 in (0.2, 2.0, 20.0):
+            for seed in (1, 2):
+                dist = (math.log10(k1) - 1) ** 2 + (math.log10(k2) - math.log10(2)) ** 2 + 1 + seed
+                orient = 30.0 if (k1, k2) == (100.0, 20.0) else 2.0
+                if (k1, k2) == (100.0, 20.0):
+                    dist = 0.1
+                over = {"controller": {"kind": "paper", "gains": {"k1": k1, "k2": k2}}, "seed": seed,
+                        "terrain": {"slope_deg": 10.0}}
+                runs.append((over, m(dist, orient)))
+    return make_dir(out, runs)
+
+
+def test_best_gains_skip_diverged_cells(tmp_path):
+    res = load_results(grid_dir(tmp_path))
+    grid = make_grid(res, "controller.gains.k1", "controller.gains.k2")
+    assert grid.xs == [1.0, 10.0, 100.0] and grid.ys == [0.2, 2.0, 20.0]
+    assert grid.mean("rms_distance_pct")[1, 1] == pytest.approx(1 + 1.5)   # seeds 1, 2
+    assert grid.diverged()[2, 2] and grid.diverged().sum() == 1
+    assert grid.best("rms_distance_pct") == (10.0, 2.0)
+    assert is_diverged({"rms_orientation_deg": 2.0, "path_completed": 0.5})
+    assert not is_diverged({"rms_orientation_deg": 2.0, "path_completed": 1.0})
+
+
+def test_report_of_a_gain_sweep_has_heatmaps_and_the_stability_map(tmp_path):
+    grid_dir(tmp_path)
+    md = write_report(tmp_path).read_text()
+    assert "k1 [rad/m²] = 10, k2 [1/m] = 2" in md
+    assert "![stability](stability.png)" in md and "predicts 9 stable and 0 unstable" in md
+    assert "1 of the predicted-stable cells diverged" in md
+    assert "Comparison" not in md  # a gain sweep is not tabulated as Table II
+    for name in ("heatmaps.png", "stability.png"):
+        img = cv2.imread(str(tmp_path / name))
+        assert img is not None and img.shape[1] > 800 and np.std(img) > 10, name
+
+
+def test_report_of_a_folder_without_runs(tmp_path, capsys):
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "is not a results folder" in capsys.readouterr().err
