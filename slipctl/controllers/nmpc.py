@@ -449,6 +449,11 @@ class _Problem:
         self.lam_g0 = np.zeros(self.n_g)
         self._lin = self._linearisation(offsets, st.r_s_m, dt)
         self.lock = threading.Lock()
+        # One throw-away solve: CasADi builds the derivative functions on the first call
+        # (about a second), which belongs to the build, not to the first control step.
+        guess = np.zeros(self.n_w)
+        guess[NX + 4:NX + 8] = 1.0
+        self.solver(x0=guess, p=np.zeros(self.n_p), lbg=0.0, ubg=0.0)
 
     def gn_hessian(self) -> ca.Function:
         """Gauss-Newton Hessian of the Lagrangian: 2 J_r' J_r for the stage costs' sum of squares
