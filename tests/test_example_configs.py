@@ -72,17 +72,28 @@ def test_heightmap():
 
 
 def test_sensors():
-    (cfg, res), = runs("sensors.toml", "duration_s=4.0")
+    (cfg, res), = runs("sensors.toml", "duration_s=8.0")
     m = res.tables["measurements"]
     names, counts = np.unique(m["sensor"], return_counts=True)
     counts = dict(zip(names.tolist(), counts.tolist(), strict=True))
-    # Samples over the 3.9 s after the first step: 100 Hz (1 % lost), 50 Hz, 1 Hz.
-    assert 370 <= counts["gyro"] <= 391 and 370 <= counts["accel"] <= 391
+    # Samples due in (0, 8] s: 100 Hz with 1 % lost (800 due, about 8 lost, a 5σ band),
+    # 50 Hz and 1 Hz without loss.
+    assert 785 <= counts["gyro"] <= 800 and 785 <= counts["accel"] <= 800
     for s in ("wheel_encoders", "steering_encoders", "motor_torque"):
-        assert 194 <= counts[s] <= 196
-    assert 3 <= counts["pose_fix"] <= 4
+        assert counts[s] == 400
+    assert counts["pose_fix"] == 8
     imp = res.tables["imprint"]
-    assert len(imp["t_s"]) == 8 and np.all(imp["wheel"] == 2)  # 2 Hz behind the rear left
+    assert np.all(imp["wheel"] == 2)  # behind the rear left
+    # The camera looks a distance behind the wheel: no image until the wheel has laid a track
+    # there, then one every 0.5 s (2 Hz).
+    from sim.imprint import ImprintCameraSensor
+    from slipctl.params import WheelParams
+
+    offset = ImprintCameraSensor(WheelParams.ishigami_testbed()).track_offset_m
+    t, ts = imp["t_s"], res.timeseries
+    moved = np.interp(t[0], ts["t_s"], ts["progress_m"]) - ts["progress_m"][0]
+    assert moved >= offset
+    assert np.allclose(np.diff(t), 0.5) and len(t) == int((8.0 - t[0]) / 0.5 + 1e-9) + 1
     assert np.all(imp["ok"] == 1.0)
     assert np.max(np.abs(imp["slip_est"] - imp["slip_true"])) < 0.03
 
