@@ -119,7 +119,7 @@ def spectral_radius(gains: PaperGains, rover: RoverParams, speed_mps: float,
     return float(np.max(np.abs(ct.poles(error_dynamics(gains, rover, speed_mps, period_s)))))
 
 
-def stability_map(k1: Sequence[float], k2: Sequence[float], gains: PaperGains,
+def stability_map(k1: Sequence[float] | np.ndarray, k2: Sequence[float] | np.ndarray, gains: PaperGains,
                   rover: RoverParams, speed_mps: float, period_s: float) -> np.ndarray:
     """Spectral radius over a (k1, k2) grid, the other gains from ``gains``;
     shape (len(k2), len(k1)) (rows k2, columns k1, as an image)."""
@@ -136,7 +136,7 @@ def _slip_for_ratio(rho: float, s_ref: float) -> float:
     return (1.0 - rho * (1.0 - s_ref)) / (1.0 + rho)
 
 
-def closed_loop_step(z: Sequence[float], gains: PaperGains, rover: RoverParams,
+def closed_loop_step(z: Sequence[float] | np.ndarray, gains: PaperGains, rover: RoverParams,
                      speed_mps: float, period_s: float) -> np.ndarray:
     """One control period of the loop, not linearised: the controller itself on an ideal plant.
 
@@ -152,7 +152,8 @@ def closed_loop_step(z: Sequence[float], gains: PaperGains, rover: RoverParams,
     s = _slip_for_ratio(v / gains.v_d_mps, gains.s_ref)
     path = StraightPath((-1.0, 0.0), 0.0, 100.0)
     law = SlipCompensationController(rover, gains)
-    slip = SlipState(slip_ratio=[s] * 4, slip_angle_rad=[0.0] * 4, vehicle_slip_angle_rad=beta0)
+    slip = SlipState(slip_ratio=np.full(4, s), slip_angle_rad=np.zeros(4),
+                     vehicle_slip_angle_rad=beta0)
     vx, vy = v * math.cos(beta0), v * math.sin(beta0)
     law.step(VehicleState(0.0, l_e, theta_prev, vx, vy, 0.0), slip, path, 0.0)  # θ_e memory
     cmd, _ = law.step(VehicleState(0.0, l_e, theta, vx, vy, 0.0), slip, path, t)
