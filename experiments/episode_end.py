@@ -11,6 +11,8 @@ after each simulator step the truth. It says when the run is over and why:
 ``left_terrain``       the rover's CG left the terrain (a height map's grid, a plane's test
                        area ``terrain.extent_m``)
 ``traction_lost``      no force equilibrium existed for ``traction_lost_window_s`` on end
+``dug_in``             the true mean slip of the four wheels stayed above ``dig_in_slip`` for
+                       ``dig_in_window_s``
 ``stuck``              commanded to drive for ``stuck_window_s``, the rover moved less than
                        ``stuck_distance_m``
 ``path_end``           the controller stopped at the end of the path as it estimated it (and
@@ -43,12 +45,12 @@ from slipctl.types import (
 )
 
 #: Every ``end_reason`` an episode can have.
-END_REASONS = ("completed", "tipped", "left_terrain", "traction_lost", "stuck", "path_end",
-               "slip_check", "controller_fault", "timeout")
+END_REASONS = ("completed", "tipped", "left_terrain", "traction_lost", "dug_in", "stuck",
+               "path_end", "slip_check", "controller_fault", "timeout")
 
 #: Reasons that mean the run failed physically (the rest are a finished path, a deliberate stop
 #: or the time running out).
-PHYSICAL_FAILURES = frozenset({"tipped", "left_terrain", "traction_lost", "stuck"})
+PHYSICAL_FAILURES = frozenset({"tipped", "left_terrain", "traction_lost", "dug_in", "stuck"})
 
 #: Controller statuses whose stop ends the run once it has held for ``stop_settle_s``.
 _FINAL_STOPS = (STATUS_PATH_END, STATUS_SLIP_CHECK, STATUS_CONTROLLER_FAULT)
@@ -62,6 +64,9 @@ class EndCriteria:
     ----------
     traction_lost_window_s
         How long traction may be lost without a break before the run ends [s], ≥ 0.
+    dig_in_slip, dig_in_window_s
+        The run ends ``dug_in`` when the true mean slip ratio of the four wheels stays above
+        ``dig_in_slip`` (in (0, 1]) for ``dig_in_window_s`` [s]: the wheels are digging in.
     stuck_window_s, stuck_distance_m
         The run ends ``stuck`` when, over the last ``stuck_window_s`` [s] of commanded driving,
         the CG moved less than ``stuck_distance_m`` [m].
@@ -70,15 +75,20 @@ class EndCriteria:
         so that the rover is seen to come to rest [s], ≥ 0.
     """
 
-    traction_lost_window_s: float = 2.0
+    traction_lost_window_s: float = 5.0
+    dig_in_slip: float = 0.6
+    dig_in_window_s: float = 5.0
     stuck_window_s: float = 5.0
     stuck_distance_m: float = 0.01
     stop_settle_s: float = 1.0
 
     def __post_init__(self) -> None:
         o = "EndCriteria"
-        for name in ("traction_lost_window_s", "stuck_window_s", "stop_settle_s"):
+        for name in ("traction_lost_window_s", "dig_in_window_s", "stuck_window_s",
+                     "stop_settle_s"):
             object.__setattr__(self, name, check_range(o, name, getattr(self, name), 0.0, None))
+        object.__setattr__(self, "dig_in_slip",
+                           check_range(o, "dig_in_slip", self.dig_in_slip, 0.0, 1.0, lo_open=True))
         object.__setattr__(self, "stuck_distance_m",
                            check_range(o, "stuck_distance_m", self.stuck_distance_m, 0.0, None,
                                        lo_open=True))
@@ -121,6 +131,8 @@ class EpisodeEnd:
         self.trigger = ""
         self._lost_s = 0.0
         self._lost_longest = 0.0
+        self._dig_s = 0.0
+        self._dig_longest = 0.0
         self._stop_since: float | None = None
         self._stop_status = ""
         self._driving: deque[tuple[float, float, float]] = deque()
@@ -163,6 +175,12 @@ class EpisodeEnd:
         self._lost_longest = max(self._lost_longest, self._lost_s)
         if truth.traction_lost and self._lost_s >= c.traction_lost_window_s - 1e-9:
             return self._end("traction_lost")
+        slip = float(np.mean(truth.slip_ratio))
+        digging = bool(slip > c.dig_in_slip)  # NaN slip (no model) is not digging in
+        self._dig_s = self._dig_s + dt if digging else 0.0
+        self._dig_longest = max(self._dig_longest, self._dig_s)
+        if digging and self._dig_s >= c.dig_in_window_s - 1e-9:
+            return self._end("dug_in")
         if np.any(np.asarray(command.omega_radps) != 0.0):
             if not self._driving:
                 self._driving.append(prev)
@@ -190,11 +208,13 @@ class EpisodeEnd:
         return reason
 
     def metrics(self) -> dict[str, Any]:
-        """``end_reason``, ``supervisor_trigger``, the longest stretch of lost traction and one
-        count per status (``status_<name>``: control steps that returned it)."""
+        """``end_reason``, ``supervisor_trigger``, the longest stretches of lost traction and of
+        slip above ``dig_in_slip``, and one count per status (``status_<name>``: control steps
+        that returned it)."""
         out: dict[str, Any] = {"end_reason": self.reason or "timeout",
                                "supervisor_trigger": self.trigger,
                                "traction_lost_longest_s": self._lost_longest,
+                               "dig_in_longest_s": self._dig_longest,
                                "control_steps": float(sum(self.counts.values())
                                                       + self.unknown_statuses)}
         out.update({f"status_{k}": float(v) for k, v in self.counts.items()})

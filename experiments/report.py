@@ -364,7 +364,10 @@ def _heatmap_keys(res: Results) -> tuple[str, str] | None:
     for k in res.varying:
         if k in ("seed", "terrain.slope_deg"):
             continue
-        vals = {res.value(r, k) for r in res.records}
+        raw = [res.value(r, k) for r in res.records]
+        if any(isinstance(v, (list, dict)) for v in raw):
+            continue  # a list of faults and the like: not a heatmap axis
+        vals = set(raw)
         if len(vals) >= 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                   for v in vals):
             numeric.append(k)
@@ -548,6 +551,7 @@ def write_report(out_dir: str | Path) -> Path:
     stability map beside the simulated sweep.
     """
     from experiments import plots
+    from experiments.outcomes import report_sections
     from experiments.scenario import build_path
     from experiments.storage import atomic_write_text, write_csv
 
@@ -624,6 +628,7 @@ def write_report(out_dir: str | Path) -> Path:
                    f"{c['unstable_ok'] + c['unstable_diverged']} unstable; in the simulation, "
                    f"{c['stable_diverged']} of the predicted-stable cells diverged and "
                    f"{c['unstable_ok']} of the predicted-unstable cells did not.", ""]
+    md += report_sections(res)  # how the runs ended; outcomes when the spec asks for them
     if not ok:
         md += ["No run finished: nothing to tabulate or draw.", ""]
     path_md = out / "report.md"

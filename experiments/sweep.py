@@ -22,6 +22,7 @@ A sweep spec is a TOML file::
     "estimator.kind" = "mocap"
     [report]                             # optional hints for `slipctl report`
     heatmap = ["controller.gains.k1", "controller.gains.k2"]
+    outcomes = { max_distance_m = 0.3 }  # classify runs (experiments.outcomes)
 
 A plain run config (no ``base``, ``axes``, ``sample`` or ``cases``) is a sweep too: its ``[grid]``
 gives the axes. A base config's own ``[grid]`` becomes the first axes, except over a key that
@@ -71,7 +72,7 @@ from slipctl.errors import ConfigError
 SPEC_KEYS = ("name", "description", "base", "axes", "sample", "cases", "report")
 AXIS_KEYS = ("path", "values", "linspace", "geomspace")
 SAMPLE_KEYS = ("method", "n", "seed", "bounds", "log")
-REPORT_KEYS = ("heatmap", "metric", "stability_map", "title")
+REPORT_KEYS = ("heatmap", "metric", "stability_map", "title", "outcomes")
 METHODS = ("random", "lhs")
 
 
@@ -361,6 +362,10 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
     if not isinstance(report, Mapping):
         raise ConfigError("'report' must be a table")
     _unknown("report.", report, REPORT_KEYS)
+    if "outcomes" in report:
+        from experiments.outcomes import OutcomeBounds
+
+        OutcomeBounds.from_table(report["outcomes"])  # bad bounds fail before any run
     return SweepSpec(str(name), base, axes, cases, labels, sample, dict(report), str(description))
 
 

@@ -240,10 +240,11 @@ class SupervisorReport:
     inner_status
         Status returned by the wrapped controller in this step; empty if it was not called.
     slip
-        The monitored slip ratio (mean or largest of the four wheels) [-]; NaN when the
-        estimate is unusable.
-    slip_high_s
-        For how long the usable slip estimates have been above the limit [s].
+        The monitored slip ratio of this step's estimate (mean or largest of the four wheels)
+        [-]; NaN when the estimate is unusable.
+    slip_window_mean
+        Mean of the monitored slip over the usable estimates of the last ``slip_window_s``
+        [-]; NaN until the supervisor has seen a whole window.
     slip_invalid_s
         For how long the slip estimates have been unusable [s].
     distance_error_m
@@ -262,7 +263,7 @@ class SupervisorReport:
     reason: str
     inner_status: str
     slip: float
-    slip_high_s: float
+    slip_window_mean: float
     slip_invalid_s: float
     distance_error_m: float
     tip_margin_rad: float

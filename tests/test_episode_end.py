@@ -18,11 +18,13 @@ DRIVE = WheelCommand(np.zeros(4), np.full(4, 0.9))
 STOP = WheelCommand.stop()
 
 
-def truth(t, x=0.0, y=0.0, lost=False, tipped=False):
-    return SimpleNamespace(t_s=t, x_m=x, y_m=y, traction_lost=lost, tipped=tipped)
+def truth(t, x=0.0, y=0.0, lost=False, tipped=False, slip=0.1):
+    return SimpleNamespace(t_s=t, x_m=x, y_m=y, traction_lost=lost, tipped=tipped,
+                           slip_ratio=np.full(4, slip))
 
 
 def watcher(**criteria):
+    criteria = {"traction_lost_window_s": 2.0, "dig_in_window_s": 2.0, **criteria}
     end = EpisodeEnd(EndCriteria(**criteria), path_length_m=1.0, extent_m=(-1.0, 2.0, -1.0, 1.0))
     end.start(truth(0.0))
     return end
@@ -54,6 +56,20 @@ def test_a_step_with_traction_restarts_the_window():
     k, reason = first_end(end, samples)
     assert (k, reason) == (35, "traction_lost")  # 16 + 20 steps
     assert end.metrics()["traction_lost_longest_s"] == pytest.approx(2.0)
+
+
+def test_slip_above_the_dig_in_limit_for_the_window_ends_the_run():
+    # Mean slip 0.65 > 0.6 from the first step: 20 steps make 2 s. Exactly 0.6 is not above.
+    k, reason = first_end(watcher(), [(t, {"x": t * 0.01, "slip": 0.65}, 0.0) for t in times(40)])
+    assert (k, reason) == (19, "dug_in")
+    assert first_end(watcher(), [(t, {"x": t * 0.01, "slip": 0.6}, 0.0)
+                                 for t in times(40)]) == (None, "")
+
+
+def test_the_defaults():
+    c = EndCriteria()
+    assert (c.traction_lost_window_s, c.dig_in_slip, c.dig_in_window_s) == (5.0, 0.6, 5.0)
+    assert (c.stuck_window_s, c.stuck_distance_m, c.stop_settle_s) == (5.0, 0.01, 1.0)
 
 
 def test_tipping_ends_at_once_and_before_anything_else():
@@ -101,7 +117,7 @@ def test_a_path_end_that_the_controller_takes_back_does_not_end_the_run():
 def test_a_supervisor_stop_ends_with_its_trigger_and_the_statuses_are_counted():
     end = watcher(stop_settle_s=0.5)
     report = SupervisorReport(action="stop", latched=True, trigger="slip_high", reason="",
-                              inner_status="", slip=0.5, slip_high_s=2.0, slip_invalid_s=0.0,
+                              inner_status="", slip=0.5, slip_window_mean=0.5, slip_invalid_s=0.0,
                               distance_error_m=0.0, tip_margin_rad=1.0)
     for _ in range(3):
         end.control(StepInfo("ok", False, 0.0), 0.0)
@@ -150,7 +166,7 @@ def test_a_45_degree_slope_is_no_longer_a_completed_run():
     # No control on 45°: the rover slides from the first step and never finds an equilibrium.
     m = _run()
     assert m["end_reason"] == "traction_lost"
-    assert m["duration_s"] == pytest.approx(2.0)
+    assert m["duration_s"] == pytest.approx(5.0)
     assert m["path_completed"] < 0.5 and m["traction_lost_fraction"] == 1.0
 
 

@@ -60,8 +60,9 @@ def test_is_a_controller_with_the_mer_defaults():
 
 
 def test_opportunity_slip_stops_after_the_window_and_stays_stopped():
-    # The MER case: 0.445 against 0.40. Above from t = 0; the window of 2 s is full at t = 2.0,
-    # the fifth step (index 4). Afterwards the slip drops, but the stop is latched.
+    # The MER case: 0.445 against 0.40. Above from t = 0; the window of 2 s has passed at
+    # t = 2.0, the fifth step (index 4), with a mean of 0.445. Afterwards the slip drops, but
+    # the stop is latched.
     sup = paper_sup(slip_window_s=2.0)
     res = run(sup, [slip(0.445)] * 5 + [slip(0.1)] * 3)
     assert [info.status for _, info in res[:4]] == ["ok"] * 4
@@ -71,7 +72,7 @@ def test_opportunity_slip_stops_after_the_window_and_stays_stopped():
         assert_allclose(cmd.omega_radps, 0.0)
         assert info.supervisor.latched and info.supervisor.trigger == "slip_high"
         assert info.supervisor.action == "stop" and info.supervisor.inner_status == ""
-        assert "0.4" in info.message and "2.00 s" in info.message
+        assert "0.445" in info.message and "last 2 s" in info.message
     assert sup.latched and sup.trigger == "slip_high"
 
 
@@ -94,11 +95,18 @@ def test_slip_at_the_limit_is_not_above_it():
     assert_allclose(res[-1][1].supervisor.slip, 0.40)
 
 
-def test_a_dip_below_the_limit_restarts_the_window():
-    # Above at 0, 0.5, 1.0; below at 1.5; above again from 2.0: the window is full at 4.0.
-    slips = [slip(0.5)] * 3 + [slip(0.3)] + [slip(0.5)] * 6
-    res = run(paper_sup(slip_window_s=2.0), slips)
-    assert first_stop(res) == 8
+def test_the_mean_over_the_window_decides():
+    # Noisy estimates that dip below the limit every other step: at t = 2.0 the window holds
+    # 0.7, 0.05, 0.7, 0.05, 0.7, mean 0.44 > 0.4.
+    res = run(paper_sup(slip_window_s=2.0), [slip(0.7), slip(0.05)] * 4)
+    assert first_stop(res) == 4
+    assert_allclose(res[4][1].supervisor.slip_window_mean, 0.44, rtol=1e-12)
+    # One spike does not stop the rover: 0.1, 0.1, 0.9, 0.1, ... never averages above 0.26.
+    res = run(paper_sup(slip_window_s=2.0), [slip(0.1)] * 2 + [slip(0.9)] + [slip(0.1)] * 7)
+    assert first_stop(res) is None
+    assert_allclose(res[4][1].supervisor.slip_window_mean, 0.26, rtol=1e-12)
+    # Before a whole window has passed there is no mean.
+    assert math.isnan(res[3][1].supervisor.slip_window_mean)
 
 
 def test_unusable_estimates_do_not_end_the_time_above_the_limit():
@@ -195,11 +203,16 @@ def test_stop_holds_the_last_steering():
 
 
 def test_time_going_back_adds_nothing():
-    sup = paper_sup(slip_window_s=1.0)
+    # 5.0, 5.5, then back: the supervisor's clock stays at 5.5, half of the 1 s window.
+    sup = paper_sup(slip_window_s=1.0, invalid_slip_window_s=1.0)
     for t in (5.0, 5.5, 4.0, 4.2, 4.4):
         _, info = sup.step(state(), slip(0.5), PATH, t)
-    assert_allclose(info.supervisor.slip_high_s, 0.5)
-    assert info.status == "ok"
+    assert info.status == "ok" and math.isnan(info.supervisor.slip_window_mean)
+    sup.reset()
+    for t in (5.0, 5.5, 4.0, 4.2, 4.4):
+        _, info = sup.step(state(), INVALID, PATH, t)
+    assert info.status == "degraded"
+    assert_allclose(info.supervisor.slip_invalid_s, 0.5)
 
 
 def test_bad_state_is_invalid_input_and_not_latched():

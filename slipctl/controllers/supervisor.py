@@ -6,7 +6,8 @@ Opportunity after Purgatory Dune): a rover that keeps driving at high slip digs 
 and adds three checks of the same kind. It latches a stop (all wheel rates 0, steering held)
 with status ``slip_check`` when
 
-- the monitored slip ratio of usable estimates stays above ``slip_limit`` for ``slip_window_s``;
+- the monitored slip ratio of usable estimates, averaged over the last ``slip_window_s``, is
+  above ``slip_limit`` (as the Mars rovers measure slip over a drive segment);
 - the slip estimates stay unusable for ``invalid_slip_window_s``;
 - the estimated distance to the path |l_e| exceeds ``max_distance_error_m``;
 - the estimated attitude comes within ``tip_margin_rad`` of the static tipping angle
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -57,8 +59,8 @@ class SupervisorLimits:
         Slip ratio above which a usable estimate counts as excessive (the MER slip check's
         0.40) [-], in (0, 1].
     slip_window_s
-        How long the slip must stay above the limit before the stop [s], ≥ 0 (0: at the first
-        step above it).
+        The window over which the slip is averaged [s], ≥ 0 (0: each step's estimate alone).
+        The check acts once the supervisor has seen a whole window.
     slip_measure
         ``"mean"``: the mean of the four wheels' slip ratios (the rover's slip, as the MER
         check measures it from visual odometry); ``"max"``: the largest of them.
@@ -122,11 +124,11 @@ class SafetySupervisor:
        docs/design.md §14) gives a stop with status ``invalid_input``; nothing is latched and
        the wrapped controller is not called.
     2. The monitors are updated: the slip ratio of a usable estimate (mean or largest of the
-       wheels) against ``slip_limit``, the time the estimates have been above it, the time they
-       have been unusable, |l_e| and the tipping margin of the estimated attitude. Time is
-       measured by ``t_s`` between steps; a step back in time adds nothing. An unusable
-       estimate neither starts nor ends the time above the limit, and only a usable estimate
-       ends the time unusable.
+       wheels) and its mean over the usable estimates of the last ``slip_window_s``, the time
+       the estimates have been unusable, |l_e| and the tipping margin of the estimated
+       attitude. Time is measured by ``t_s``; a step back in time adds nothing. An unusable
+       estimate does not enter the slip's mean, and only a usable estimate ends the time
+       unusable.
     3. If a stop is latched, or a check trips now (tipping, distance, slip, unusable slip, in
        that order), the command is a stop (wheel rates 0, steering held at the last command
        sent), status ``slip_check``, ``fallback=True``, the reason in ``message``.
@@ -204,8 +206,9 @@ class SafetySupervisor:
 
     def _clear_monitors(self) -> None:
         self._t_prev: float | None = None
-        self._high = False          # the last usable estimate was above the limit
-        self._slip_high_s = 0.0     # time since the first step of this stretch above it
+        self._t_first: float | None = None  # first step since reset/resume
+        self._recent: deque[tuple[float, float]] = deque()  # (t, slip) of usable estimates
+        self._window_mean = math.nan
         self._invalid = False       # the estimates have been unusable since ...
         self._slip_invalid_s = 0.0  # ... this long
         self._slip = math.nan
@@ -219,7 +222,8 @@ class SafetySupervisor:
     def _report(self, action: str, inner_status: str, clamped: bool = False) -> SupervisorReport:
         return SupervisorReport(action=action, latched=self.latched, trigger=self._trigger,
                                 reason=self._reason, inner_status=inner_status, slip=self._slip,
-                                slip_high_s=self._slip_high_s, slip_invalid_s=self._slip_invalid_s,
+                                slip_window_mean=self._window_mean,
+                                slip_invalid_s=self._slip_invalid_s,
                                 distance_error_m=self._distance, tip_margin_rad=self._tip_margin,
                                 clamped=clamped)
 
@@ -232,23 +236,27 @@ class SafetySupervisor:
     def _monitor(self, state: VehicleState, slip: Any, path: Path, t_s: float) -> None:
         lim = self.limits
         dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
-        self._t_prev = t_s if self._t_prev is None else max(self._t_prev, t_s)
+        t = t_s if self._t_prev is None else max(self._t_prev, t_s)
+        self._t_prev = t
+        if self._t_first is None:
+            self._t_first = t
         if _inputs.slip_problem(slip):
             self._slip = math.nan
             self._slip_invalid_s = self._slip_invalid_s + dt if self._invalid else 0.0
             self._invalid = True
-            if self._high:  # an unusable estimate neither starts nor ends the time above
-                self._slip_high_s += dt
         else:
             s = np.asarray(slip.slip_ratio, dtype=float)
             self._slip = float(np.mean(s) if lim.slip_measure == "mean" else np.max(s))
             self._invalid, self._slip_invalid_s = False, 0.0
-            if lim.slip_limit is not None and self._slip > lim.slip_limit:
-                # The first step above the limit starts the clock at 0.
-                self._slip_high_s = self._slip_high_s + dt if self._high else 0.0
-                self._high = True
-            else:
-                self._high, self._slip_high_s = False, 0.0
+            self._recent.append((t, self._slip))
+        # The usable estimates of the last window [t − W, t]; their mean once a whole window
+        # has passed since the supervisor started watching.
+        w = lim.slip_window_s
+        while self._recent and self._recent[0][0] < t - w - 1e-9:
+            self._recent.popleft()
+        covered = t - self._t_first >= w - 1e-9
+        self._window_mean = (float(np.mean([v for _, v in self._recent]))
+                             if covered and self._recent else math.nan)
         pp, _ = _inputs.project(path, state)
         self._distance = abs(float(pp.l_e_m)) if pp is not None else math.nan
         self._tip_margin = attitude_tip_margin_rad(self.rover, state.roll_rad, state.pitch_rad)
@@ -262,10 +270,9 @@ class SafetySupervisor:
         if lim.max_distance_error_m is not None and self._distance > lim.max_distance_error_m:
             return "distance_error", (f"distance error {self._distance:.3f} m above "
                                       f"{lim.max_distance_error_m:g} m")
-        if lim.slip_limit is not None and self._high and self._slip_high_s >= lim.slip_window_s:
-            last = f"{self._slip:.3f}" if math.isfinite(self._slip) else "unknown"
-            return "slip_high", (f"slip ({lim.slip_measure}) above {lim.slip_limit:g} for "
-                                 f"{self._slip_high_s:.2f} s (now {last})")
+        if lim.slip_limit is not None and self._window_mean > lim.slip_limit:
+            return "slip_high", (f"slip ({lim.slip_measure} of the wheels) {self._window_mean:.3f} "
+                                 f"over the last {lim.slip_window_s:g} s, above {lim.slip_limit:g}")
         if (lim.invalid_slip_window_s is not None and self._invalid
                 and self._slip_invalid_s >= lim.invalid_slip_window_s):
             return "slip_invalid", (f"slip estimate unusable for {self._slip_invalid_s:.2f} s "

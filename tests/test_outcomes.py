@@ -1,0 +1,90 @@
+"""Runs are classified by stated bounds; the fault campaign's spec runs, a two-run slice of it."""
+
+import math
+from pathlib import Path
+
+import pytest
+
+from experiments.batch import run_batch
+from experiments.executors import SerialExecutor
+from experiments.outcomes import OutcomeBounds, classify
+from experiments.report import load_results, write_report
+from experiments.sweep import load_sweep
+from slipctl.errors import ConfigError
+
+CAMPAIGN = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "fault_campaign.toml"
+
+
+def m(end, dist=0.05, done=1.0, trigger=""):
+    return {"end_reason": end, "max_distance_m": dist, "path_completed": done,
+            "supervisor_trigger": trigger}
+
+
+@pytest.mark.parametrize(("metrics", "expected"), [
+    (m("completed"), ("within bounds", "")),
+    (m("path_end", done=0.97), ("within bounds", "")),
+    (m("path_end", done=0.5), ("stopped safely", "path_end early")),
+    (m("slip_check", done=0.2, trigger="slip_high"), ("stopped safely", "slip_high")),
+    (m("controller_fault", done=0.2), ("stopped safely", "controller_fault")),
+    (m("completed", dist=0.31), ("failed", "distance > 0.3 m")),
+    (m("slip_check", dist=0.31, trigger="distance_error"), ("failed", "distance > 0.3 m")),
+    (m("traction_lost"), ("failed", "traction_lost")),
+    (m("dug_in"), ("failed", "dug_in")),
+    (m("stuck"), ("failed", "stuck")),
+    (m("tipped"), ("failed", "tipped")),
+    (m("left_terrain"), ("failed", "left_terrain")),
+    (m("timeout", done=0.6), ("failed", "timeout")),
+    ({}, ("failed", "no known end reason (none)")),
+    (m("completed", dist=math.nan), ("failed", "distance > 0.3 m")),
+])
+def test_classification(metrics, expected):
+    assert classify(metrics, OutcomeBounds(max_distance_m=0.3)) == expected
+
+
+def test_bounds_from_a_spec_table():
+    assert OutcomeBounds.from_table(True) == OutcomeBounds()
+    assert OutcomeBounds.from_table({"max_distance_m": 0.5}).max_distance_m == 0.5
+    with pytest.raises(ConfigError, match="unknown key 'report.outcomes.max_dist'"):
+        OutcomeBounds.from_table({"max_dist": 0.5})
+    with pytest.raises(ConfigError, match="max_distance_m"):
+        OutcomeBounds.from_table({"max_distance_m": -1.0})
+
+
+def test_the_campaign_covers_every_fault_controller_supervisor_and_estimator():
+    spec = load_sweep(CAMPAIGN, [])
+    runs = spec.runs()
+    axes = dict(spec.axes)
+    assert set(axes["controller.kind"]) == {"none", "paper", "nmpc"}
+    assert set(axes["controller.supervisor.enabled"]) == {False, True}
+    assert len(axes["seed"]) >= 10
+    faults = {r.case for r in runs}
+    for needed in ("gyro dropout", "accelerometer dropout", "wheel encoder dropout",
+                   "steering encoder dropout", "motor torque dropout", "pose fix dropout",
+                   "imprint camera dropout", "blind imprint camera", "gyro bias step",
+                   "stuck wheel", "weaker soil"):
+        assert needed in faults
+    assert spec.report["outcomes"]["max_distance_m"] > 0
+
+
+def test_a_two_run_slice_is_stopped_safely_with_and_fails_without_the_supervisor(tmp_path):
+    # The seized wheel under the paper's law, truth fed: without the supervisor the rover stalls
+    # and the run ends stuck; with it, the slip check stops the rover first.
+    spec = load_sweep(CAMPAIGN, [])
+    pick = [r for r in spec.runs() if r.case == "stuck wheel" and r.config["seed"] == 1
+            and r.config["controller"]["kind"] == "paper"
+            and r.config["estimator"]["kind"] == "truth"]
+    assert len(pick) == 2
+    result = run_batch(pick, tmp_path, executor=SerialExecutor(), progress=None)
+    assert not result.failed
+    import json
+
+    (tmp_path / "sweep.json").write_text(json.dumps(spec.describe(), default=str))
+    by_sup = {r["config"]["controller"]["supervisor"]["enabled"]: r["metrics"]
+              for r in result.records}
+    assert classify(by_sup[False]) == ("failed", "stuck")
+    assert classify(by_sup[True]) == ("stopped safely", "slip_high")
+    report = write_report(tmp_path).read_text()
+    assert "## Outcomes: within bounds, stopped safely, failed" in report
+    assert "| stuck wheel | slip compensation | on |" in report
+    assert (tmp_path / "outcomes.csv").exists()
+    assert len(load_results(tmp_path).records) == 2
