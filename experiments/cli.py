@@ -1,4 +1,4 @@
-"""The ``slipctl`` command line: ``demo``, ``run``, ``imprint``."""
+"""The ``slipctl`` command line: ``demo``, ``run``, ``imprint``, and the ROS 2 commands."""
 
 from __future__ import annotations
 
@@ -96,6 +96,33 @@ def _report_failures(failed: list[dict]) -> int:
     return 1 if failed else 0
 
 
+# ROS 2 sub-commands: they live in the optional package slipctl_ros (extra "ros") and parse
+# their own arguments; loaded only when run, so that everything else works without ROS.
+ROS_COMMANDS = {
+    "ros-node": ("node", "run the estimator and controller as a ROS 2 node on a rover's topics"),
+    "ros-sim": ("sim_bridge", "run the simulator on the node's ROS 2 topics (lockstep or real "
+                              "time, optionally recorded)"),
+    "ros-play": ("bag", "play a recorded rosbag2 into a node"),
+}
+
+
+def run_ros_command(name: str, argv: Sequence[str]) -> int:
+    import importlib
+
+    try:
+        module = importlib.import_module(f"slipctl_ros.{ROS_COMMANDS[name][0]}")
+    except ImportError as exc:
+        from slipctl_ros import ROS_MISSING
+
+        print(f"slipctl: error: {ROS_MISSING} ({exc})", file=sys.stderr)
+        return 2
+    try:
+        return int(module.run(list(argv)))
+    except SlipctlError as exc:
+        print(f"slipctl: error: {exc}", file=sys.stderr)
+        return 2
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="slipctl",
@@ -137,12 +164,17 @@ def build_parser() -> argparse.ArgumentParser:
                                    "estimate and save every stage as PNG (like [T Fig. 15]).")
     imprint_inspect.add_arguments(i)
     i.set_defaults(func=imprint_inspect.run)
+    for name, (_, summary) in ROS_COMMANDS.items():
+        sub.add_parser(name, help=summary + f" (see slipctl {name} --help)", add_help=False)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    args_in = list(sys.argv[1:] if argv is None else argv)
+    if args_in and args_in[0] in ROS_COMMANDS:
+        return run_ros_command(args_in[0], args_in[1:])
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(args_in)
     try:
         return int(args.func(args))
     except SlipctlError as exc:

@@ -1,0 +1,141 @@
+"""Recording ROS 2 traffic to a rosbag2 and playing it back (``slipctl ros-play``).
+
+Messages are stored as the CDR bytes ROS sends (``rclpy.serialization``), with their type
+definitions from the ``rosbags`` type store of ROS 2 kilted, in a rosbag2 directory (version 9,
+SQLite storage) that ``ros2 bag play`` and ``ros2 bag info`` read as well as
+:func:`play` here. Timestamps are the ROS time of each message (sim time under
+``slipctl ros-sim``), and ``/clock`` is recorded, so a replay can drive a node on sim time.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import Reader, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from slipctl.errors import ConfigError
+
+
+def ros_type_name(msg_or_cls: Any) -> str:
+    """``sensor_msgs.msg.Imu`` → ``"sensor_msgs/msg/Imu"``."""
+    cls = msg_or_cls if isinstance(msg_or_cls, type) else type(msg_or_cls)
+    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
+
+
+def ros_type(name: str) -> Any:
+    """``"sensor_msgs/msg/Imu"`` → the rclpy message class."""
+    pkg, kind, cls = name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), cls)
+
+
+class BagRecorder:
+    """Writes messages into a new rosbag2 directory ``path`` (which must not exist)."""
+
+    def __init__(self, path: str | Path) -> None:
+        path = Path(path)
+        if path.exists():
+            raise ConfigError(f"record directory {path} exists already: give a new one")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._store = get_typestore(Stores.ROS2_KILTED)
+        self._writer = Writer(path, version=9)
+        self._writer.open()
+        self._conns: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+
+    def write(self, topic: str, msg: Any, t_ns: int) -> None:
+        """Record ``msg`` (an rclpy message) on ``topic`` (a full name) at ROS time ``t_ns``."""
+        conn = self._conns.get(topic)
+        if conn is None:
+            conn = self._writer.add_connection(topic, ros_type_name(msg), typestore=self._store)
+            self._conns[topic] = conn
+        self._writer.write(conn, int(t_ns), serialize_message(msg))
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def close(self) -> None:
+        self._writer.close()
+
+
+def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
+    """Topic → (message type, count) of a rosbag2 directory."""
+    with Reader(path) as reader:
+        return {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+
+
+def play(path: str | Path, publish: Callable[[str, str, bytes], None], *, rate: float = 1.0,
+         topics: Iterable[str] | None = None, spin: Callable[[float], None] | None = None) -> int:
+    """Play a bag: ``publish(topic, type, cdr_bytes)`` for each message in time order, paced
+    by its timestamps at ``rate`` × real time (``rate <= 0``: as fast as possible). ``spin(s)``
+    is called to wait (default: sleep). Returns the number of messages played."""
+    keep = set(topics) if topics is not None else None
+    wait = spin or time.sleep
+    n = 0
+    with Reader(path) as reader:
+        conns = [c for c in reader.connections if keep is None or c.topic in keep]
+        t_bag0: int | None = None
+        wall0 = time.monotonic()
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            if t_bag0 is None:
+                t_bag0 = t_ns
+            if rate > 0:
+                due = wall0 + (t_ns - t_bag0) * 1e-9 / rate
+                while (left := due - time.monotonic()) > 0:
+                    wait(min(left, 0.05))
+            publish(conn.topic, conn.msgtype, bytes(raw))
+            n += 1
+    return n
+
+
+def run(argv: list[str]) -> int:
+    """``slipctl ros-play DIR``: publish a recorded bag's messages on their topics."""
+    import argparse
+
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from slipctl_ros.node import split_ros_args
+
+    ours, ros_args = split_ros_args(argv)
+    ap = argparse.ArgumentParser(
+        prog="slipctl ros-play",
+        description="Publish the messages of a rosbag2 directory (as written by slipctl ros-sim "
+                    "--record) on their topics, paced by their time stamps; /clock is played "
+                    "too, so a node with use_sim_time follows the bag's time. Does what "
+                    "'ros2 bag play DIR' does where the ROS 2 command-line tools are installed.")
+    ap.add_argument("bag", help="rosbag2 directory")
+    ap.add_argument("--rate", type=float, default=1.0,
+                    help="speed against real time (default: %(default)s; 0: as fast as possible)")
+    ap.add_argument("--topics", nargs="*", help="only these topics (full names)")
+    ap.add_argument("--wait", type=float, default=5.0, metavar="S",
+                    help="wait up to S seconds for every topic to have a subscriber before "
+                         "playing (default: %(default)s)")
+    args = ap.parse_args(ours)
+    topics = bag_topics(args.bag)
+    keep = [t for t in topics if args.topics is None or t in args.topics]
+    context = rclpy.context.Context()
+    rclpy.init(args=ros_args, context=context)
+    node = rclpy.create_node("slipctl_play", context=context)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    pubs = {t: node.create_publisher(ros_type(topics[t][0]), t, qos) for t in keep}
+    try:
+        deadline = time.monotonic() + args.wait
+        while time.monotonic() < deadline and not all(
+                p.get_subscription_count() > 0 for p in pubs.values()):
+            time.sleep(0.05)
+        n = play(args.bag, lambda topic, _type, raw: pubs[topic].publish(raw), rate=args.rate,
+                 topics=keep)
+        print(f"played {n} messages from {args.bag}")
+    finally:
+        node.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+    return 0
+
+
+__all__ = ["BagRecorder", "bag_topics", "play", "ros_type", "ros_type_name", "run"]
