@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from estimation.mocap import MocapConfig
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import EquilibriumConfig
 from sim.sensors import (
@@ -37,6 +38,7 @@ from sim.sensors import (
     WheelEncoderConfig,
 )
 from sim.slip_model import ScriptedSlipConfig
+from slipctl.controllers.nmpc import NMPCOptions, NMPCWeights
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 
@@ -81,10 +83,14 @@ SOIL = ParamTable(SoilParams, presets={
     "ding_simulant_testbed": SoilParams.ding_simulant_testbed,
 })
 GAINS = ParamTable(PaperGains, presets={"table1": PaperGains.table1})
+NMPC = ParamTable(NMPCOptions, nested={"weights": ParamTable(NMPCWeights), "fallback_gains": GAINS})
 SENSORS = ParamTable(SensorSuiteConfig, nested={
     "imu": ParamTable(ImuConfig), "wheel_encoders": ParamTable(WheelEncoderConfig),
     "steering_encoders": ParamTable(SteeringEncoderConfig),
     "motor_torque": ParamTable(MotorTorqueConfig), "pose_fix": ParamTable(PoseFixConfig)})
+
+#: Valid values of ``estimator.kind``.
+ESTIMATOR_KINDS = ("truth", "mocap")
 
 SCHEMA: dict[str, Any] = {
     "name": Leaf((str,), doc="a label for the run"),
@@ -126,13 +132,24 @@ SCHEMA: dict[str, Any] = {
         "corner_radius_m": Leaf(FLOAT, lo=0.0, lo_open=True),
     },
     "controller": {
-        "kind": Leaf((str,), choices=("none", "paper")),
+        "kind": Leaf((str,), choices=("none", "paper", "nmpc")),
         "omega_radps": Leaf(FLOAT, doc="wheel rate of the 'none' controller"),
         "slip_regulation": Leaf((str,), choices=("paper", "speed")),
         "gains": GAINS,
+        "nmpc": NMPC,
     },
-    "estimator": {"kind": Leaf((str,), choices=("truth",))},
-    "sensors": {"enabled": Leaf((bool,), doc="sample the sensors and store the measurements"),
+    "estimator": {
+        "kind": Leaf((str,), choices=ESTIMATOR_KINDS,
+                     doc="what feeds the controller: the simulator's truth (ideal bound), the "
+                         "paper's overhead camera (mocap) or the EKF"),
+        "start_position_std_m": Leaf(FLOAT, lo=0.0, doc="how well the start position is known "
+                                                         "(std per axis; not used by truth)"),
+        "start_yaw_std_deg": Leaf(FLOAT, lo=0.0, doc="how well the start heading is known"),
+        "mocap": ParamTable(MocapConfig),
+    },
+    "sensors": {"enabled": Leaf((bool,), doc="store the sensor samples in the run's measurements "
+                                             "table (they are sampled anyway for an estimator "
+                                             "other than truth)"),
                 "config": SENSORS,
                 "imprint": {
                     "enabled": Leaf((bool,), doc="image one wheel's track and read slip from it"),
@@ -166,8 +183,9 @@ DEFAULTS: dict[str, Any] = {
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
-                   "gains": {"preset": "table1"}},
-    "estimator": {"kind": "truth"},
+                   "gains": {"preset": "table1"}, "nmpc": {}},
+    "estimator": {"kind": "truth", "start_position_std_m": 0.005, "start_yaw_std_deg": 0.5,
+                  "mocap": {}},
     "sensors": {"enabled": False, "config": {},
                 "imprint": {"enabled": False, "rate_hz": 2.0, "wheel": 2, "camera_tilt_deg": 0.0,
                             "noise_std": 3.0}},
