@@ -29,7 +29,7 @@ bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
 
 lint: $(STAMP)
-	$(BIN)/ruff check slipctl estimation sim experiments tests benchmarks
+	$(BIN)/ruff check slipctl estimation sim experiments slipctl_ros tests benchmarks examples
 
 clean:
 	rm -rf $(VENV) results build *.egg-info .pytest_cache .hypothesis .mypy_cache

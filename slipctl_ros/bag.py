@@ -112,6 +112,12 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--rate", type=float, default=1.0,
                     help="speed against real time (default: %(default)s; 0: as fast as possible)")
     ap.add_argument("--topics", nargs="*", help="only these topics (full names)")
+    ap.add_argument("--lockstep", action="store_true",
+                    help="after each /clock message on a whole tick, wait until the node has "
+                         "published its odom for that time (deterministic, as fast as the node "
+                         "computes; --rate is then ignored)")
+    ap.add_argument("--tick", type=float, default=0.1, metavar="S",
+                    help="the node's tick period, for --lockstep (default: %(default)s)")
     ap.add_argument("--wait", type=float, default=5.0, metavar="S",
                     help="wait up to S seconds for every topic to have a subscriber before "
                          "playing (default: %(default)s)")
@@ -123,15 +129,55 @@ def run(argv: list[str]) -> int:
     node = rclpy.create_node("slipctl_play", context=context)
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     pubs = {t: node.create_publisher(ros_type(topics[t][0]), t, qos) for t in keep}
+    odom_ns = [-1]
+    odom_sub: Any = None
+    if args.lockstep:
+        from nav_msgs.msg import Odometry
+
+        from slipctl_ros.convert import stamp_ns
+
+        def on_odom(msg: Any) -> None:
+            odom_ns[0] = max(odom_ns[0], stamp_ns(msg.header.stamp))
+
+        odom_sub = node.create_subscription(Odometry, "odom", on_odom, qos)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    tick_ns = round(args.tick * 1e9)
+
+    def publish(topic: str, msgtype: str, raw: bytes) -> None:
+        pubs[topic].publish(raw)
+        if args.lockstep and msgtype == "rosgraph_msgs/msg/Clock":
+            from rclpy.serialization import deserialize_message
+            from rosgraph_msgs.msg import Clock
+
+            from slipctl_ros.convert import stamp_ns
+
+            t_ns = stamp_ns(deserialize_message(raw, Clock).clock)
+            if t_ns % tick_ns == 0:
+                limit = time.monotonic() + args.wait
+                while odom_ns[0] < t_ns:
+                    if time.monotonic() > limit:
+                        raise ConfigError(f"--lockstep: no odom for t = {t_ns * 1e-9:.3f} s "
+                                          f"within {args.wait:g} s")
+                    executor.spin_once(timeout_sec=0.01)
+
     try:
         deadline = time.monotonic() + args.wait
-        while time.monotonic() < deadline and not all(
-                p.get_subscription_count() > 0 for p in pubs.values()):
-            time.sleep(0.05)
-        n = play(args.bag, lambda topic, _type, raw: pubs[topic].publish(raw), rate=args.rate,
-                 topics=keep)
+
+        def matched() -> bool:
+            return all(p.get_subscription_count() > 0 for p in pubs.values()) and (
+                not args.lockstep or odom_sub.get_publisher_count() > 0)
+
+        while time.monotonic() < deadline and not matched():
+            executor.spin_once(timeout_sec=0.05)
+        if args.lockstep and not matched():
+            raise ConfigError(f"--lockstep: no node subscribed to the bag's topics and publishing "
+                              f"odom within {args.wait:g} s")
+        n = play(args.bag, publish, rate=0.0 if args.lockstep else args.rate, topics=keep,
+                 spin=lambda s: executor.spin_once(timeout_sec=s))
         print(f"played {n} messages from {args.bag}")
     finally:
+        executor.remove_node(node)
         node.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)

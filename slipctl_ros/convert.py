@@ -96,19 +96,18 @@ def _std_from_cov(cov: Any, idx: Sequence[int], default: float, what: str) -> np
     """Standard deviations from the diagonal entries ``idx`` of a row-major covariance.
 
     Returns None when the covariance says "not provided" (element 0 = −1), a reason string
-    when it is unusable, else the stds (defaults where it is all zeros).
+    when it is unusable (not finite, a negative variance), else the stds, with ``default``
+    where a variance is 0 ("unknown", as sensor_msgs/Imu defines an all-zero covariance).
     """
     c = np.asarray(cov, dtype=float)
     if c.size and c[0] == -1.0:
         return None
     if not np.all(np.isfinite(c)):
         return f"{what} covariance is not finite"
-    if not np.any(c):
-        return np.full(len(idx), default)
     d = c[list(idx)]
-    if np.any(d <= 0):
-        return f"{what} covariance has a diagonal entry <= 0"
-    return np.sqrt(d)
+    if np.any(d < 0):
+        return f"{what} covariance has a negative variance"
+    return np.where(d > 0, np.sqrt(np.maximum(d, 0.0)), default)
 
 
 def _vec3(v: Any) -> np.ndarray:
@@ -182,7 +181,7 @@ def joint_states_in(msg: JointState, steer_joints: Sequence[str], wheel_joints: 
         if not np.all(np.isfinite(v)):
             problems.append(f"joint_states: {field} of {', '.join(joints)} is not finite")
             continue
-        out.append(Measurement(sensor, t, v, sd))
+        out.append(Measurement(sensor, t, v, np.full(4, sd)))
     return out, problems
 
 
@@ -211,13 +210,13 @@ def pose_fix_in(msg: Odometry, world_frame: str, std: SensorStd) -> Parts:
     norm = float(np.linalg.norm(quat))
     if abs(norm - 1.0) > 0.1:
         return [], [f"pose_fix: quaternion norm {norm:.3g} is not 1"]
-    cov = np.asarray(msg.pose.covariance, dtype=float)
-    s = _std_from_cov(cov, (0, 7, 35), 0.0, "pose")
+    default = np.array([std.position_m, std.position_m, std.yaw_rad])
+    s = _std_from_cov(msg.pose.covariance, (0, 7, 35), 0.0, "pose")
     if isinstance(s, str):
         return [], [f"pose_fix: {s}"]
-    default = np.array([std.position_m, std.position_m, std.yaw_rad])
-    sd = default if s is None or not np.any(cov) else s
-    return [Measurement(POSE_FIX, _t_s(msg.header.stamp), [xy[0], xy[1], yaw_of(q)], sd)], []
+    sd = default if s is None else np.where(s > 0, s, default)
+    return [Measurement(POSE_FIX, _t_s(msg.header.stamp), np.array([xy[0], xy[1], yaw_of(q)]),
+                        sd)], []
 
 
 def image_in(msg: Image, camera: ImprintCamera, wheel_index: int) -> Parts:

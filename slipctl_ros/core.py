@@ -11,7 +11,8 @@ Per tick:
 
 1. the buffered messages stamped at or before now go to ``estimator.step`` with the command
    being applied (messages stamped later wait for a later tick);
-2. every ``control_every``-th tick (the first tick is one) is a control tick: the controller runs
+2. a tick at or past the next control instant (the first tick, then every ``control_every``
+   ticks' worth of time, on a fixed grid) is a control tick: the controller runs
    on the estimate, unless the node must stop — no path, a required topic silent or stale, a
    non-finite estimate — in which case the command is a stop with the steering held and the
    status ``invalid_input``; past the path's end the command is a stop with status
@@ -77,7 +78,12 @@ class Diagnostic:
 
 @dataclass
 class TopicWatch:
-    """Counts and freshness of one input topic (receipt times in node-clock nanoseconds)."""
+    """Counts and freshness of one input topic.
+
+    Freshness is the age of the newest accepted data: node clock minus the newest accepted
+    time stamp (nanoseconds), so it does not depend on when the executor happened to take a
+    message.
+    """
 
     topic: str
     timeout_ns: int
@@ -91,8 +97,8 @@ class TopicWatch:
     reset_ns: int | None = None
 
     def state(self, now_ns: int) -> str:
-        """``"ok"``, ``"stale"`` (nothing accepted for longer than the timeout) or ``"silent"``
-        (nothing accepted yet).
+        """``"ok"``, ``"stale"`` (the newest accepted data is older than the timeout) or
+        ``"silent"`` (nothing accepted yet).
 
         For a required topic a start pose (``initialpose``) at ``reset_ns`` counts as fresh
         information: for one timeout after it the topic is ``"ok"`` even before its first
@@ -201,7 +207,7 @@ class NodeCore:
         self.path_received = self.path_rejected = 0
         self.path_reason = ""
         self._buffer: list[tuple[int, Message]] = []
-        self._ticks = 0
+        self._next_control_ns: int | None = None
         self._last_tick_ns: int | None = None
         self._started = False
         self.command = WheelCommand.stop()
@@ -247,7 +253,9 @@ class NodeCore:
             w.last_reason = bad[0]
         if good:
             w.accepted += 1
-            w.last_accepted_ns = now_ns
+            newest = max(st for st, _ in good)
+            w.last_accepted_ns = newest if w.last_accepted_ns is None else max(
+                w.last_accepted_ns, newest)
             if self._last_tick_ns is not None and min(s for s, _ in good) <= self._last_tick_ns:
                 w.late += 1
             self._buffer.extend(good)
@@ -295,8 +303,7 @@ class NodeCore:
         period_ns = to_ns(self.settings.estimator_period_s)
         if self._last_tick_ns is not None and now_ns - self._last_tick_ns > 1.5 * period_ns:
             self.late_ticks += 1
-        control = self._ticks % self.control_every == 0
-        self._ticks += 1
+        control = self._control_due(now_ns, period_ns)
         self._estimate(now_ns, t_s)
         self._last_tick_ns = now_ns
         out = TickResult(now_ns, self.state, self.slip)
@@ -309,6 +316,20 @@ class NodeCore:
             out.command, out.info = self.command, self.info
             out.diagnostics = self.diagnostics(now_ns)
         return out
+
+    def _control_due(self, now_ns: int, period_ns: int) -> bool:
+        """Is this tick a control tick? The first tick is; after it, control instants lie on
+        the grid first + j · control period, and a tick runs the controller when it is at or
+        past the next instant (within half a tick, for a real-time timer's jitter). A late or
+        missed tick therefore does not shift the later control instants."""
+        control_ns = self.control_every * period_ns
+        nxt = self._next_control_ns
+        if nxt is not None and now_ns < nxt - period_ns // 2:
+            return False
+        base = now_ns if nxt is None else nxt
+        j = max(1, (now_ns - base + period_ns // 2) // control_ns + 1)
+        self._next_control_ns = base + j * control_ns
+        return True
 
     def _estimate(self, now_ns: int, t_s: float) -> None:
         ready = [(s, m) for s, m in self._buffer if s <= now_ns]

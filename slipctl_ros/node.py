@@ -207,7 +207,8 @@ class SlipctlNode(Node):
                     taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is None:
                     break
-                sub.callback(taken[0])
+                callback: Any = sub.callback
+                callback(taken[0])
                 n += 1
         return n
 
@@ -232,6 +233,14 @@ class SlipctlNode(Node):
         self.pub_odom.publish(convert.odom_out(res.state, res.t_ns, ros.world_frame,
                                                ros.base_frame))
         self.pub_slip.publish(convert.slip_out(res.slip))
+
+    def shutdown_stop(self) -> None:
+        """On the way out: a stop command (steering held) and a last diagnostics report."""
+        self.drain_inputs()
+        self.publish_command(WheelCommand.stop(self.core.command.steer_rad))
+        now = self.now_ns()
+        self.pub_diag.publish(convert.diagnostics_out(self.core.diagnostics(now), now,
+                                                      self.get_fully_qualified_name()))
 
     def publish_command(self, cmd: WheelCommand) -> None:
         steer, wheel = convert.commands_out(cmd, self.cfg.ros.steer_signs,
@@ -301,12 +310,12 @@ def run(argv: Sequence[str]) -> int:
                signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     try:
         node = SlipctlNode(cfg, context=context)
+        required = [w.topic for w in node.core.watch.values() if w.required]
         node.get_logger().info(
             f"estimator {cfg.estimator_kind}, controller {cfg.run['controller']['kind']}, tick "
             f"{cfg.ros.estimator_period_s:g} s, control every {cfg.control_every} ticks; "
-            f"required topics: {', '.join(node.core.watch[t].topic for t in node.core.watch if node.core.watch[t].required) or 'none'}")
-        spin_until_signal(node, on_exit=lambda: node.publish_command(
-            WheelCommand.stop(node.core.command.steer_rad)))
+            f"required topics: {', '.join(required) or 'none'}")
+        spin_until_signal(node, on_exit=node.shutdown_stop)
         node.destroy_node()
     finally:
         if context.ok():

@@ -6,7 +6,8 @@ its sensors, the surveyed start pose), publishes
 - the sensors of every simulator step on ``imu``, ``joint_states``, ``pose_fix`` and
   ``imprint/image``, stamped with their sample times,
 - the path on ``path`` (every second) and the surveyed start pose on ``initialpose``,
-- the true pose on ``sim/truth`` (for comparison only; a node does not read it),
+- the true pose on ``sim/truth`` and the command applied over each step on
+  ``sim/applied_command`` (for comparison only; a node does not read them),
 - the simulated time on ``/clock`` (ROS time = ``t0_s`` + simulator time),
 
 and applies the commands it receives on ``steering_controller/commands`` and
@@ -48,7 +49,15 @@ from sensor_msgs.msg import Image, Imu, JointState
 from std_msgs.msg import Float64MultiArray
 
 from slipctl.errors import ConfigError
-from slipctl.messages import ACCEL, GYRO, MOTOR_TORQUE, POSE_FIX, STEERING_ENCODERS, WHEEL_ENCODERS
+from slipctl.messages import (
+    ACCEL,
+    GYRO,
+    MOTOR_TORQUE,
+    POSE_FIX,
+    STEERING_ENCODERS,
+    WHEEL_ENCODERS,
+    ImageFrame,
+)
 from slipctl.types import VehicleState, WheelCommand
 from slipctl_ros import convert
 from slipctl_ros.node import INITIAL_POSE
@@ -65,6 +74,8 @@ from slipctl_ros.settings import (
 from slipctl_ros.settings import POSE_FIX as POSE_FIX_TOPIC
 
 TRUTH = "sim/truth"
+#: The command applied over each simulator step (δ1..δ4, ω1..ω4), stamped at the step's start.
+APPLIED, APPLIED_LABEL = "sim/applied_command", "steer1..4_rad,omega1..4_radps"
 QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
@@ -145,6 +156,7 @@ class SimBridge(Node):
             INITIAL_POSE: self.create_publisher(type(convert.initial_pose_out(
                 self.initial, 0, "x")), INITIAL_POSE, QOS),
             TRUTH: self.create_publisher(Odometry, TRUTH, QOS),
+            APPLIED: self.create_publisher(Float64MultiArray, APPLIED, QOS),
             "/clock": self.create_publisher(Clock, "/clock", QOS),
         }
         self._steer: Any = None
@@ -211,10 +223,9 @@ class SimBridge(Node):
                 self._publish(POSE_FIX_TOPIC, convert.pose_fix_out(
                     group[POSE_FIX], t_ns, ros.world_frame, ros.base_frame), t_ns)
         for shot in self.sim.images:
-            from slipctl.messages import ImageFrame
-
-            t_ns = t0 + round(shot.t_s * 1e9)
-            frame = ImageFrame(shot.t_s, shot.wheel_index, shot.image, shot.camera)
+            t_shot = float(shot.t_s if shot.t_s is not None else self.sim.truth.t_s)
+            t_ns = t0 + round(t_shot * 1e9)
+            frame = ImageFrame(t_shot, int(shot.wheel_index or 0), shot.image, shot.camera)
             self._publish(IMPRINT_IMAGE, convert.image_out(frame, t_ns), t_ns)
         t = self.sim.truth
         t_ns = t0 + round(t.t_s * 1e9)
@@ -242,6 +253,12 @@ class SimBridge(Node):
             if every is not None and time.monotonic() - last_every > 1.0:
                 every()
                 last_every = time.monotonic()
+
+    def _odom_after(self, t_ns: int) -> Callable[[], bool]:
+        return lambda: self._odom_ns >= t_ns
+
+    def _commands_after(self, n_steer: int, n_wheel: int) -> Callable[[], bool]:
+        return lambda: self.n_steer > n_steer and self.n_wheel > n_wheel
 
     def node_ready(self) -> bool:
         """The node's subscriptions to the start pose and the clock and its command and odom
@@ -280,10 +297,9 @@ class SimBridge(Node):
                 last_path_pub = t_ns
             if self.lockstep:
                 if k % self.steps_per_tick == 0:
-                    self._wait(spin, lambda t=t_ns: self._odom_ns >= t,
-                               f"no odom for t = {t_ns * 1e-9:.3f} s")
+                    self._wait(spin, self._odom_after(t_ns), f"no odom for t = {t_ns * 1e-9:.3f} s")
                 if k % self.steps_per_control == 0:
-                    self._wait(spin, lambda a=n_s, b=n_w: self.n_steer > a and self.n_wheel > b,
+                    self._wait(spin, self._commands_after(n_s, n_w),
                                f"no commands for t = {t_ns * 1e-9:.3f} s")
             else:
                 due = wall0 + k * sim.dt_s / self.rate
@@ -293,6 +309,8 @@ class SimBridge(Node):
                 if self._cmd_t_ns < 0 or t_ns - self._cmd_t_ns > self.command_timeout_s * 1e9:
                     self.command = WheelCommand.stop(self.command.steer_rad)
             sim.step(self.command)
+            self._publish(APPLIED, convert.float_array(
+                [*self.command.steer_rad, *self.command.omega_radps], APPLIED_LABEL), t_ns)
             rows.append(_row(sim, path))
             self._publish_step()
             if rows[-1]["progress_m"] >= path.length_m:
@@ -349,6 +367,8 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--rate", type=float, default=1.0,
                     help="real-time mode: speed against wall time (default: %(default)s)")
     ap.add_argument("--record", metavar="DIR", help="write a rosbag2 of all published topics")
+    ap.add_argument("--metrics", metavar="FILE",
+                    help="write the run's path metrics (and step and command counts) as JSON")
     ap.add_argument("--timeout", type=float, default=30.0, metavar="S",
                     help="seconds to wait for the node (default: %(default)s)")
     args = ap.parse_args(ours)
@@ -378,6 +398,12 @@ def run(argv: list[str]) -> int:
               f"{m['rms_distance_m']:.4f} m ({m['rms_distance_pct']:.2f} %), final "
               f"{m['final_distance_m']:.4f} m; orientation rms {m['rms_orientation_deg']:.2f} deg; "
               f"path done {100 * m['path_completed']:.0f} %", flush=True)
+        if args.metrics:
+            import json
+
+            Path(args.metrics).write_text(json.dumps(
+                {"metrics": m, "steps": res.steps, "commands_received": res.commands_received,
+                 "wall_s": res.wall_s, "recorded": res.recorded}, indent=1))
         if res.recorded:
             print(f"recorded {sum(res.recorded.values())} messages on {len(res.recorded)} topics "
                   f"into {args.record}", flush=True)
@@ -388,4 +414,4 @@ def run(argv: list[str]) -> int:
     return 0
 
 
-__all__ = ["SimBridge", "BridgeResult", "LockstepTimeout", "TRUTH", "run"]
+__all__ = ["SimBridge", "BridgeResult", "LockstepTimeout", "TRUTH", "APPLIED", "run"]

@@ -6,10 +6,13 @@ import sys
 
 import pytest
 
+# The ROS 2 glue (slipctl_ros) is imported by nothing else, and nothing else loads ROS.
+ROS = {"slipctl_ros", "rclpy", "rosbags"}
 FORBIDDEN = {
-    "slipctl": {"sim", "estimation", "experiments", "matplotlib", "pandas", "dask", "cv2"},
-    "sim": {"estimation", "experiments"},
-    "estimation": {"sim", "experiments"},
+    "slipctl": {"sim", "estimation", "experiments", "matplotlib", "pandas", "dask", "cv2"} | ROS,
+    "sim": {"estimation", "experiments"} | ROS,
+    "estimation": {"sim", "experiments"} | ROS,
+    "experiments": ROS,
 }
 
 

@@ -70,7 +70,9 @@ def test_imu_with_nan_or_a_bad_covariance_is_rejected_part_by_part():
     m.angular_velocity.z = 0.0
     m.angular_velocity_covariance[4] = -2.0
     parts, problems = convert.imu_in(m, STD)
-    assert [p.sensor for p in parts] == [ACCEL] and "diagonal entry <= 0" in problems[0]
+    assert [p.sensor for p in parts] == [ACCEL] and "negative variance" in problems[0]
+    m.angular_velocity_covariance[4] = math.nan
+    assert convert.imu_in(m, STD)[1] == ["imu: angular_velocity covariance is not finite"]
 
 
 def test_joint_states_round_trip_with_signs():
@@ -163,6 +165,10 @@ def test_pose_fix_without_covariance_takes_the_defaults():
     m.pose.pose.orientation.w = 1.0
     parts, _ = convert.pose_fix_in(m, "odom", STD)
     np.testing.assert_allclose(parts[0].std, [STD.position_m, STD.position_m, STD.yaw_rad])
+    # A noise-free fix (variances 0 beside the unmeasured z, roll, pitch) is not rejected.
+    m = convert.pose_fix_out(Measurement(POSE_FIX, 0.0, [0, 0, 0], 0.0), 0, "odom", "base_link")
+    parts, problems = convert.pose_fix_in(m, "odom", STD)
+    assert problems == [] and parts[0].std[0] == STD.position_m
 
 
 def test_image_round_trip_with_row_padding_and_rejections():

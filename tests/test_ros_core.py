@@ -12,7 +12,8 @@ from slipctl.params import RoverParams
 from slipctl.path import PolylinePath, StraightPath
 from slipctl.types import SlipState, VehicleState
 from slipctl_ros.core import ERROR, OK, WARN, NodeCore, initial_state, same_path, to_ns
-from slipctl_ros.settings import IMPRINT_IMAGE, IMU, POSE_FIX as POSE_TOPIC, NodeSettings
+from slipctl_ros.settings import IMPRINT_IMAGE, IMU, NodeSettings
+from slipctl_ros.settings import POSE_FIX as POSE_TOPIC
 
 S = 1_000_000_000  # ns per s
 ROVER = RoverParams.ishigami_testbed()
@@ -240,6 +241,15 @@ def test_a_start_pose_resets_estimator_and_controller_and_counts_as_fresh():
     assert core.watch[POSE_TOPIC].state(S + to_ns(0.35)) == "ok"
     assert core.watch[POSE_TOPIC].state(S + to_ns(0.35) + 1) == "stale"
     assert core.watch[IMPRINT_IMAGE].state(S) == "silent"  # optional topics are not affected
+
+
+def test_control_instants_stay_on_their_grid_when_ticks_are_late_or_missed():
+    core, _ = make(required=())
+    times = [0.0, 0.1, 0.2, 0.3, 0.4, 0.52, 0.6, 0.7, 0.8, 1.2, 1.3, 1.45, 1.5, 1.6, 2.1, 2.5]
+    control = [round(t, 2) for t in times if core.tick(to_ns(t)).command is not None]
+    # Due at 0, 0.5, 1.0, 1.5, 2.0, 2.5: 0.52 is late for 0.5, 1.2 for 1.0 (0.8 too early),
+    # 1.45 is within half a tick of 1.5, 2.1 late for 2.0; 2.5 stays on the grid.
+    assert control == [0.0, 0.52, 1.2, 1.45, 2.1, 2.5]
 
 
 def test_late_ticks_are_counted():

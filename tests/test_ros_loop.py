@@ -1,0 +1,216 @@
+"""The whole loop over ROS 2 on localhost: `slipctl ros-node` and `slipctl ros-sim --lockstep`
+drive the paper's scenario to the end of the path, and the path error is the in-process run's.
+
+Why the two may differ at all: the node sees time as integer nanoseconds of ROS time, offset by
+the bridge's start time (1 s), where the run in process uses the simulator's float seconds, so
+time differences round differently in the last bit (~1e-16 s); the yaw goes through a
+quaternion and each standard deviation through its variance (~1e-16 relative). Every other
+value is a float64 sent as it is. In a stable closed loop these differences stay at the level
+of rounding (here ~1e-13 m), hence the tolerance of 1e-6 m on the distance errors and 1e-4°
+on the orientation error. A message arriving after the node's tick for its time stamp would be
+used one tick later and show up as a difference of millimetres; the node counts such messages
+(``late``) and the test checks there were none. The camera noise is 1 mm (not the default
+5 mm): with 5 mm the law on noisy motion-capture velocities steers so hard that the loop
+amplifies rounding differences until the two runs part, which would test the loop's
+sensitivity, not the ROS layer.
+"""
+
+import json
+import math
+import signal
+import subprocess
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("rosbags")
+
+from _ros_util import SLIPCTL, private_domain, ros_args, ros_env, wait_until  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from experiments.episode import run_episode  # noqa: E402
+from slipctl_ros.bag import bag_topics  # noqa: E402
+from slipctl_ros.settings import load_node_config  # noqa: E402
+
+PAPER = """
+name = "paper scenario over ROS"
+seed = 1
+control_period_s = 0.5
+[terrain]
+slope_deg = 10.0
+downhill_deg = -90.0
+[path]
+kind = "straight"
+length_m = 1.07
+[controller]
+kind = "paper"
+[controller.gains]
+preset = "table1"
+[estimator]
+kind = "mocap"
+[estimator.mocap]
+position_noise_std_m = 0.001
+yaw_noise_std_deg = 0.1
+[ros]
+use_sim_time = true
+path_from_config = true
+"""
+
+QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Listener:
+    """A third participant that watches the node's diagnostics and wheel commands."""
+
+    def __init__(self, domain, ns):
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("listener", namespace=ns, context=self.ctx)
+        self.diag, self.wheel = [], []
+        self.node.create_subscription(DiagnosticArray, "diagnostics", self.diag.append, QOS)
+        self.node.create_subscription(Float64MultiArray, "wheel_controller/commands",
+                                      lambda m: self.wheel.append(list(m.data)), QOS)
+        self.ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def matched(self):
+        """Both subscriptions see the node's publishers."""
+        return all(sub.get_publisher_count() > 0 for sub in self.node.subscriptions)
+
+    def spin(self):
+        self.ex.spin_once(timeout_sec=0.05)
+
+    def last(self, name):
+        for arr in reversed(self.diag):
+            for st in arr.status:
+                if st.name == name:
+                    return st.level[0], st.message, {kv.key: kv.value for kv in st.values}
+        return None
+
+    def close(self):
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+@pytest.fixture(scope="module")
+def driven(tmp_path_factory):
+    """One run of the loop over ROS, recorded: (config file, results, listener, output, dir)."""
+    tmp = tmp_path_factory.mktemp("ros_loop")
+    cfg = tmp / "paper.toml"
+    cfg.write_text(PAPER)
+    ros, listener, out = _drive(cfg, tmp, "--record", str(tmp / "bag"))
+    return cfg, ros, listener, out, tmp
+
+
+def _drive(cfg_file, tmp_path, *extra_sim):
+    domain, ns = private_domain()
+    env = ros_env(domain, tmp_path / "log")
+    listener = Listener(domain, ns)
+    node = subprocess.Popen([SLIPCTL, "ros-node", "--params", str(cfg_file), *ros_args(ns)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wait_until(listener.matched, listener.spin, 60.0, "the node's publishers")
+    sim = subprocess.Popen([SLIPCTL, "ros-sim", str(cfg_file), "--lockstep", "--timeout", "60",
+                            "--metrics", str(tmp_path / "ros.json"), *extra_sim, *ros_args(ns)],
+                           env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_until(lambda: sim.poll() is not None, listener.spin, 180.0, "ros-sim to finish")
+        sim_out = sim.stdout.read()
+        assert sim.returncode == 0, sim_out
+        # The bridge is done and its clock stands still, so the node's ticks stop with it.
+        # Interrupted, the node's last command is a stop.
+        n_before = len(listener.wheel)
+        node.send_signal(signal.SIGINT)
+        wait_until(lambda: node.poll() is not None, listener.spin, 30.0, "the node to exit")
+        for _ in range(10):
+            listener.spin()
+        node_out = node.stdout.read()
+        assert node.returncode == 0, node_out
+        assert len(listener.wheel) == n_before + 1 and listener.wheel[-1] == [0.0] * 4
+    finally:
+        for p in (node, sim):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        listener.close()
+    return json.loads((tmp_path / "ros.json").read_text()), listener, sim_out
+
+
+def test_node_and_ros_sim_drive_the_paper_scenario_like_the_run_in_process(driven):
+    paper_config, ros, diag, sim_out, tmp_path = driven
+    local = run_episode(load_node_config(paper_config).run).metrics
+    m = ros["metrics"]
+    assert local["path_completed"] == 1.0 and m["path_completed"] == 1.0, sim_out
+    assert m["duration_s"] == pytest.approx(local["duration_s"], abs=1e-6)
+    for key in ("rms_distance_m", "final_distance_m", "max_distance_m"):
+        assert abs(m[key] - local[key]) < 1e-6, (key, m[key], local[key])
+    assert abs(m["rms_orientation_deg"] - local["rms_orientation_deg"]) < 1e-4
+    # Commands came every control period: one per 0.5 s of the run, from t = 0.
+    assert ros["commands_received"] == math.ceil(ros["steps"] / 5)
+    # The node's own account: every pose fix accepted, none late, none rejected.
+    level, _, fix = diag.last("slipctl: input pose_fix")
+    assert int(fix["accepted"]) == ros["steps"] and fix["rejected"] == "0" and fix["late"] == "0"
+    # The recorded bag holds what the bridge published, with its types.
+    topics = bag_topics(tmp_path / "bag")
+    ns = next(t for t in topics if t.endswith("/pose_fix"))[: -len("/pose_fix")]
+    assert topics[f"{ns}/pose_fix"] == ("nav_msgs/msg/Odometry", ros["steps"])
+    assert topics[f"{ns}/clock"][0] == "rosgraph_msgs/msg/Clock"
+    assert topics[f"{ns}/initialpose"][0] == "geometry_msgs/msg/PoseWithCovarianceStamped"
+    assert topics[f"{ns}/sim/applied_command"][1] == ros["steps"]
+
+
+def test_a_recorded_bag_replays_into_a_node(driven):
+    """Play the recorded bag into a fresh node on sim time, in lockstep: the node accepts
+    every message and gives the commands the recorded run applied, control tick by control
+    tick."""
+    paper_config, ros, _, _, tmp_path = driven
+    from rclpy.serialization import deserialize_message
+    from rosbags.rosbag2 import Reader
+
+    applied = []
+    with Reader(tmp_path / "bag") as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("sim/applied_command")]
+        for _, _, raw in reader.messages(connections=conns):
+            applied.append(list(deserialize_message(raw, Float64MultiArray).data))
+    domain, ns = private_domain()
+    env = ros_env(domain, tmp_path / "log2")
+    listener = Listener(domain, ns)
+    # The bag's topics carry the recording's namespace; remap them into this test's.
+    old_ns = next(t for t in bag_topics(tmp_path / "bag") if t.endswith("/pose_fix"))[:-9]
+    remap = ["-r", f"__ns:={ns}", "-r", f"{old_ns}/pose_fix:={ns}/pose_fix",
+             "-r", f"{old_ns}/clock:={ns}/clock", "-r", f"{old_ns}/initialpose:={ns}/initialpose",
+             "-r", f"{old_ns}/path:={ns}/path"]
+    node = subprocess.Popen([SLIPCTL, "ros-node", "--params", str(paper_config),
+                             *ros_args(ns)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_until(listener.matched, listener.spin, 60.0, "the node's publishers")
+        play = subprocess.Popen([SLIPCTL, "ros-play", str(tmp_path / "bag"), "--lockstep",
+                                 "--topics", f"{old_ns}/pose_fix", f"{old_ns}/clock",
+                                 f"{old_ns}/initialpose", f"{old_ns}/path", "--wait", "20",
+                                 "--ros-args", *remap], env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        wait_until(lambda: play.poll() is not None, listener.spin, 120.0, "ros-play to finish")
+        assert play.returncode == 0, play.stdout.read()
+        node.send_signal(signal.SIGINT)
+        wait_until(lambda: node.poll() is not None, listener.spin, 30.0, "the node to exit")
+        for _ in range(10):
+            listener.spin()
+    finally:
+        for p in (node, play):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        listener.close()
+    _, _, fix = listener.last("slipctl: input pose_fix")
+    assert int(fix["accepted"]) == ros["steps"] and fix["rejected"] == "0"
+    # The commands of the control ticks (every 5th step), then the stop on exit. The node
+    # drains its queues at each tick and the bag keeps each message before the clock tick it
+    # belongs to, so the replay reproduces the run's commands to the last bit.
+    wheel = np.array(listener.wheel)
+    rec = np.array(applied)[::5, 4:]
+    assert wheel.shape == (len(rec) + 1, 4)
+    np.testing.assert_allclose(wheel[:-1], rec, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(wheel[-1], 0.0)

@@ -1,0 +1,217 @@
+"""The node fed malformed and silent topics over ROS 2: what it commands and what its
+diagnostics say. The test owns the clock (the node runs on sim time), so each tick is an
+exact instant and nothing waits on wall-clock sleeps."""
+
+import math
+import threading
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from _ros_util import private_domain, wait_until  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from nav_msgs.msg import Path as PathMsg  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import Imu, JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from slipctl.messages import POSE_FIX, Measurement  # noqa: E402
+from slipctl.path import StraightPath  # noqa: E402
+from slipctl_ros import convert  # noqa: E402
+from slipctl_ros.node import SlipctlNode  # noqa: E402
+from slipctl_ros.settings import load_node_config  # noqa: E402
+
+QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+S = 1_000_000_000
+T0 = S  # the test's clock starts at 1 s
+
+
+class Driver:
+    """The rover's side: publishes sensors, path and clock; reads commands and diagnostics."""
+
+    def __init__(self, domain, ns, monkeypatch):
+        monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.ctx_node, self.ctx = rclpy.context.Context(), rclpy.context.Context()
+        rclpy.init(context=self.ctx_node, domain_id=domain,
+                   args=["test", "--ros-args", "-r", f"/clock:={ns}/clock"])
+        rclpy.init(context=self.ctx, domain_id=domain)
+        cfg = load_node_config(None, [
+            "estimator.kind=mocap", "controller.kind=paper", "ros.use_sim_time=true",
+            "ros.pose_fix_timeout_s=0.5"])
+        self.node = SlipctlNode(cfg, context=self.ctx_node, namespace=ns)
+        self._stop = False
+        ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx_node)
+        ex.add_node(self.node)
+
+        def spin():
+            while not self._stop:
+                ex.spin_once(timeout_sec=0.02)
+            ex.remove_node(self.node)
+
+        self.thread = threading.Thread(target=spin, daemon=True)
+        self.thread.start()
+        n = self.me = rclpy.create_node("driver", namespace=ns, context=self.ctx)
+        self.pub = {name: n.create_publisher(t, name, QOS) for name, t in (
+            ("clock", Clock), ("pose_fix", Odometry), ("joint_states", JointState),
+            ("imu", Imu), ("path", PathMsg))}
+        self.pub["clock"] = n.create_publisher(Clock, f"{ns}/clock", QOS)
+        self.odom_ns, self.diag, self.wheel, self.steer = -1, [], [], []
+        n.create_subscription(Odometry, "odom", self._odom, QOS)
+        n.create_subscription(DiagnosticArray, "diagnostics", self.diag.append, QOS)
+        n.create_subscription(Float64MultiArray, "wheel_controller/commands",
+                              lambda m: self.wheel.append(np.array(m.data)), QOS)
+        n.create_subscription(Float64MultiArray, "steering_controller/commands",
+                              lambda m: self.steer.append(np.array(m.data)), QOS)
+        self.ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(n)
+        wait_until(self._matched, self.spin, 60.0, "discovery between driver and node")
+
+    def _odom(self, m):
+        self.odom_ns = max(self.odom_ns, convert.stamp_ns(m.header.stamp))
+
+    def _matched(self):
+        return (all(p.get_subscription_count() > 0 for p in self.pub.values())
+                and all(s.get_publisher_count() > 0 for s in self.me.subscriptions))
+
+    def spin(self):
+        self.ex.spin_once(timeout_sec=0.02)
+
+    def fix(self, t_ns, x, frame="odom", qw=1.0):
+        m = convert.pose_fix_out(Measurement(POSE_FIX, t_ns * 1e-9, [x, 0.0, 0.0], 0.002),
+                                 t_ns, frame, "base_link")
+        m.pose.pose.orientation.w = qw
+        self.pub["pose_fix"].publish(m)
+
+    def tick(self, t_ns):
+        """Advance the clock to t_ns; wait for the node's estimate and, on a control tick,
+        its commands and diagnostics for that instant."""
+        n_wheel, n_steer, n_diag = len(self.wheel), len(self.steer), len(self.diag)
+        self.pub["clock"].publish(Clock(clock=convert.time_msg(t_ns)))
+        wait_until(lambda: self.odom_ns >= t_ns, self.spin, 30.0, f"odom at {t_ns}")
+        if (t_ns - T0) % (S // 2) == 0:
+            wait_until(lambda: len(self.wheel) > n_wheel and len(self.steer) > n_steer
+                       and len(self.diag) > n_diag
+                       and convert.stamp_ns(self.diag[-1].header.stamp) == t_ns,
+                       self.spin, 30.0, f"commands and diagnostics at {t_ns}")
+
+    def status(self, name):
+        for st in self.diag[-1].status:
+            if st.name == name:
+                return st.level[0], st.message, {kv.key: kv.value for kv in st.values}
+        raise KeyError(name)
+
+    def close(self):
+        self._stop = True
+        self.thread.join(timeout=10)
+        self.node.destroy_node()
+        self.me.destroy_node()
+        rclpy.shutdown(context=self.ctx_node)
+        rclpy.shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def driver(monkeypatch):
+    domain, ns = private_domain()
+    d = Driver(domain, ns, monkeypatch)
+    yield d
+    d.close()
+
+
+def ticks(k0, k1):
+    return [T0 + k * S // 10 for k in range(k0, k1 + 1)]
+
+
+def test_malformed_and_silent_topics(driver):
+    d = driver
+    # t = 1.0: no path and no pose fix yet -> a stop command, both inputs in error.
+    d.tick(T0)
+    level, msg, v = d.status("slipctl: control")
+    assert v["status"] == "invalid_input" and "no path" in msg and "pose_fix silent" in msg
+    assert level == 2 and list(d.wheel[-1]) == [0.0] * 4
+    assert d.status("slipctl: input path")[0] == 2
+    assert d.status("slipctl: input pose_fix")[0] == 2
+
+    # A path and a fix every tick: the rover is driven (wheel rates > 0), inputs ok.
+    d.pub["path"].publish(convert.path_out(StraightPath((0.0, 0.0), 0.0, 1.0), T0, "odom"))
+    x = 0.0
+    for t in ticks(1, 10):
+        x += 0.0045
+        d.fix(t, x)
+        d.tick(t)
+    assert d.status("slipctl: control")[2]["status"] in ("ok", "degraded")
+    assert np.all(d.wheel[-1] > 0.3)
+    assert d.status("slipctl: input pose_fix")[0] == 0
+    assert d.status("slipctl: input path")[2]["length_m"] == "1.000"
+
+    # Malformed messages beside the good fixes: each is rejected and counted with its reason.
+    bad_js = JointState(name=[f"steer_{i}" for i in range(1, 5)] + [f"wheel_{i}" for i in
+                                                                    range(1, 5)],
+                        position=[0.0] * 8, velocity=[0.5, 0.5])
+    bad_imu = convert.imu_out(Measurement("gyro", 2.05, [0.0, 0.0, math.nan], 0.01), None,
+                              T0 + 105 * S // 100, "base_link")
+    one_point = convert.path_out(StraightPath((0.0, 0.0), 0.0, 1.0), T0, "odom")
+    one_point.poses = one_point.poses[:1]
+    for i, t in enumerate(ticks(11, 15)):
+        x += 0.0045
+        d.fix(t, x)
+        if i == 0:
+            d.fix(t - S // 20, math.nan)
+            d.fix(t - S // 20, x, frame="map")
+            d.fix(t - S // 20, x, qw=0.5)
+            d.pub["joint_states"].publish(bad_js)
+            d.pub["imu"].publish(bad_imu)
+            d.pub["path"].publish(one_point)
+        d.tick(t)
+    fix = d.status("slipctl: input pose_fix")
+    assert fix[0] == 1 and fix[2]["rejected"] == "3" and "quaternion norm 0.5" in fix[1]
+    assert fix[2]["accepted"] == "15"
+    js = d.status("slipctl: input joint_states")
+    assert js[2]["rejected"] == "1" and "velocity has 2 entries for 8 names" in js[1]
+    imu = d.status("slipctl: input imu")
+    assert imu[2]["rejected"] == "1" and "angular_velocity is not finite" in imu[1]
+    path = d.status("slipctl: input path")
+    assert path[2]["rejected"] == "1" and "fewer than two" in path[2]["last_rejection"]
+    assert path[2]["length_m"] == "1.000"  # the good path is kept
+    assert np.all(d.wheel[-1] > 0.3)  # and the rover still driven
+    # No new rejections in the next report: the warning clears.
+    for t in ticks(16, 20):
+        x += 0.0045
+        d.fix(t, x)
+        d.tick(t)
+    assert d.status("slipctl: input pose_fix")[0] == 0
+
+    # The pose fix falls silent after the one stamped 3.0. Timeout 0.5 s: at 3.5 the newest
+    # fix is 0.5 s old, still fresh; at 4.0 it is 1.0 s old -> stop, still published at the
+    # control period.
+    n_before = len(d.wheel)
+    for t in ticks(21, 30):
+        d.tick(t)
+    level, msg, v = d.status("slipctl: control")
+    assert v["status"] == "invalid_input" and level == 2
+    assert "required topic pose_fix stale for 1.00 s" in msg
+    assert len(d.wheel) == n_before + 2
+    assert np.all(d.wheel[-2] > 0.3) and list(d.wheel[-1]) == [0.0] * 4
+    np.testing.assert_array_equal(d.steer[-1], d.steer[-2])  # steering held
+    assert d.status("slipctl: input pose_fix")[2]["state"] == "stale"
+
+    # Fixes again: driving again. Then an empty path: stop, "no path".
+    for t in ticks(31, 35):
+        x += 0.0045
+        d.fix(t, x)
+        d.tick(t)
+    assert np.all(d.wheel[-1] > 0.3)
+    empty = convert.path_out(StraightPath((0.0, 0.0), 0.0, 1.0), T0, "odom")
+    empty.poses = []
+    d.pub["path"].publish(empty)
+    for t in ticks(36, 40):
+        x += 0.0045
+        d.fix(t, x)
+        d.tick(t)
+    level, msg, v = d.status("slipctl: control")
+    assert v["status"] == "invalid_input" and msg.endswith("no path")
+    assert list(d.wheel[-1]) == [0.0] * 4
+    assert int(v["fallback_count"]) == 3  # t = 1.0 (nothing), 4.0 (silent), 5.0 (no path)
