@@ -145,7 +145,7 @@ def same_path(a: Path | None, b: Path | None, tol_m: float = 1e-9) -> bool:
 class _Timing:
     """Recent wall-clock durations of a step [s]."""
 
-    def __init__(self, n: int = 2000) -> None:
+    def __init__(self, n: int = 600) -> None:
         self.samples: deque[float] = deque(maxlen=n)
 
     def add(self, dt_s: float) -> None:
@@ -414,6 +414,9 @@ class NodeCore:
         est_values = {"estimator": self.names[0], "errors": str(self.estimator_errors),
                       "resets": str(self.resets),
                       "slip_valid": str(self.slip.valid).lower(), "reason": self.slip.reason}
+        own = getattr(self.estimator, "rejected", None)
+        if isinstance(own, int):
+            est_values["estimator_rejected"] = str(own)  # the estimator's own count
         est_values.update(self.t_est.values("estimator_step"))
         out.append(Diagnostic("slipctl: estimator", est_level,
                               self._estimator_error or self.slip.reason or "ok", est_values))
