@@ -1,9 +1,19 @@
-"""Turn a resolved run configuration into the objects of a run."""
+"""Turn a resolved run configuration into the objects of a run.
+
+:func:`build_run` builds every object of a run (scenario, random streams, simulator,
+controller) without stepping anything; :func:`experiments.episode.run_episode` runs what it
+builds, and :func:`check_config` calls it to validate a configuration before any run of a batch
+starts. So every key the builders read is checked up front, including keys added later, as
+long as the builders stay cheap: build parameter objects, defer anything slow (force-map tables,
+solvers) to first use or cache it per process.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -88,12 +98,27 @@ def _soil_table(key: str, default_soil: SoilParams) -> Any:
 
 
 def _load_grid(path: str) -> np.ndarray:
+    """The height grid of a file, read once per process while the file is unchanged."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise ConfigError(f"'terrain.heightmap_file' = {path!r} cannot be read: "
+                          f"{exc.strerror or exc}") from None
+    return _read_grid(path, st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _read_grid(path: str, mtime_ns: int, size: int) -> np.ndarray:
     try:
         if path.endswith(".npy"):
-            return np.load(path)
-        return np.loadtxt(path, delimiter=",")
+            z = np.load(path, allow_pickle=False)
+        else:
+            z = np.loadtxt(path, delimiter=",", ndmin=2)
     except (OSError, ValueError) as exc:
         raise ConfigError(f"'terrain.heightmap_file' = {path!r} cannot be read: {exc}") from None
+    z = np.asarray(z, dtype=float)
+    z.setflags(write=False)
+    return z
 
 
 def build_terrain(cfg: dict[str, Any], rng: np.random.Generator | None = None,
@@ -154,6 +179,31 @@ def build_path(cfg: dict[str, Any]) -> Path:
     raise ConfigError(f"'path.kind' = {p['kind']!r} is not supported")
 
 
+@dataclass(frozen=True)
+class RunParts:
+    """Everything a run needs, built and not yet stepped."""
+
+    scenario: Scenario
+    rngs: dict[str, np.random.Generator]
+    simulator: Simulator
+    controller: Controller
+    estimator: Estimator
+
+
+def build_run(cfg: dict[str, Any]) -> RunParts:
+    """Build the objects of one run from its resolved configuration (nothing is stepped)."""
+    sc = build_scenario(cfg)
+    rngs = sc.rngs()
+    sim = build_simulator(sc, rngs)
+    return RunParts(sc, rngs, sim, build_controller(sc), build_estimator(sc, sim))
+
+
+def check_config(cfg: dict[str, Any]) -> None:
+    """Raise :class:`ConfigError` (naming the key and its valid range) if the run described by
+    ``cfg`` cannot be built; builds the run's objects with :func:`build_run` and drops them."""
+    build_run(cfg)
+
+
 def build_scenario(cfg: dict[str, Any]) -> Scenario:
     rover = build_params(ROVER, cfg["rover"], "rover")
     soil = build_params(SOIL, cfg["soil"], "soil")
@@ -185,11 +235,17 @@ def build_controller(sc: Scenario) -> Controller:
 
 
 def build_nmpc_options(cfg: dict[str, Any]) -> NMPCOptions:
-    """The NMPC's options from ``controller.nmpc``: its stage length defaults to the control
-    period and its fallback law to the paper's law with ``controller.gains``."""
+    """The NMPC's options from ``controller.nmpc``.
+
+    Its stage length defaults to the control period, its fallback law to the paper's law with
+    ``controller.gains``, and the slope it assumes when the state has no attitude to the
+    terrain's (standing for the rover's inclinometers); its soil and wheel are its own.
+    """
     c = cfg["controller"]
     gains = build_params(GAINS, c["gains"], "controller.gains")
-    base = NMPCOptions(dt_s=float(cfg["control_period_s"]), fallback_gains=gains)
+    t = cfg["terrain"]
+    base = NMPCOptions(dt_s=float(cfg["control_period_s"]), fallback_gains=gains,
+                       slope_deg=float(t["slope_deg"]), downhill_deg=float(t["downhill_deg"]))
     return build_params(NMPC, c.get("nmpc", {}), "controller.nmpc", base=base)
 
 
