@@ -241,7 +241,9 @@ class NodeCore:
         future_ns = to_ns(self.settings.max_future_stamp_s)
         for m in messages:
             stamp = to_ns(m.t_s)
-            if stamp > now_ns + future_ns:
+            # A clock at 0 has not started (sim time before the first /clock message): it
+            # cannot tell a stamp from the future.
+            if now_ns > 0 and stamp > now_ns + future_ns:
                 bad.append(f"stamped {(stamp - now_ns) * 1e-9:.3f} s ahead of the node's clock")
             elif now_ns - stamp > w.timeout_ns:
                 bad.append(f"stamped {(now_ns - stamp) * 1e-9:.3f} s ago, older than the "

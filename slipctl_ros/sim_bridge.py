@@ -286,6 +286,7 @@ class SimBridge(Node):
         path, sim = self.sc.path, self.sim
         n_steps = math.ceil(self.cfg.run["duration_s"] / sim.dt_s - 1e-9)
         rows = [_row(sim, path)]
+        self._publish_step()  # the sensors' samples at t = 0, as the run in process has them
         last_path_pub = self.t0_ns
         k = 0
         for k in range(n_steps):  # noqa: B007 - k is reported after the loop

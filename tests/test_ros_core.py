@@ -169,6 +169,12 @@ def test_rejections_are_counted_with_their_reason():
     assert later["slipctl: input pose_fix"].level == OK  # no new rejections since
 
 
+def test_before_the_clock_starts_no_stamp_is_too_new():
+    core, _ = make()
+    assert core.accept(POSE_TOPIC, 0, [fix(5.0)]) == 1     # sim time not started yet
+    assert core.accept(POSE_TOPIC, S, [fix(5.0)]) == 0     # 4 s ahead of a running clock
+
+
 def test_late_messages_are_used_and_counted():
     core, _ = make(required=())
     core.tick(S)
