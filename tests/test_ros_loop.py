@@ -149,13 +149,15 @@ def test_node_and_ros_sim_drive_the_paper_scenario_like_the_run_in_process(drive
     assert abs(m["rms_orientation_deg"] - local["rms_orientation_deg"]) < 1e-4
     # Commands came every control period: one per 0.5 s of the run, from t = 0.
     assert ros["commands_received"] == math.ceil(ros["steps"] / 5)
-    # The node's own account: every pose fix accepted, none late, none rejected.
+    # The node's own account: every pose fix (one at t = 0 and one per step) accepted, none
+    # late, none rejected.
     level, _, fix = diag.last("slipctl: input pose_fix")
-    assert int(fix["accepted"]) == ros["steps"] and fix["rejected"] == "0" and fix["late"] == "0"
+    assert int(fix["accepted"]) == ros["steps"] + 1
+    assert fix["rejected"] == "0" and fix["late"] == "0"
     # The recorded bag holds what the bridge published, with its types.
     topics = bag_topics(tmp_path / "bag")
     ns = next(t for t in topics if t.endswith("/pose_fix"))[: -len("/pose_fix")]
-    assert topics[f"{ns}/pose_fix"] == ("nav_msgs/msg/Odometry", ros["steps"])
+    assert topics[f"{ns}/pose_fix"] == ("nav_msgs/msg/Odometry", ros["steps"] + 1)
     assert topics[f"{ns}/clock"][0] == "rosgraph_msgs/msg/Clock"
     assert topics[f"{ns}/initialpose"][0] == "geometry_msgs/msg/PoseWithCovarianceStamped"
     assert topics[f"{ns}/sim/applied_command"][1] == ros["steps"]
@@ -205,7 +207,7 @@ def test_a_recorded_bag_replays_into_a_node(driven):
                 p.wait()
         listener.close()
     _, _, fix = listener.last("slipctl: input pose_fix")
-    assert int(fix["accepted"]) == ros["steps"] and fix["rejected"] == "0"
+    assert int(fix["accepted"]) == ros["steps"] + 1 and fix["rejected"] == "0"
     # The commands of the control ticks (every 5th step), then the stop on exit. The node
     # drains its queues at each tick and the bag keeps each message before the clock tick it
     # belongs to, so the replay reproduces the run's commands to the last bit.
