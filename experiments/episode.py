@@ -124,6 +124,14 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     state, slip = estimator.step(_messages(sim), command, sim.t_s)
     rows = [_row(sim, sc.path, np.zeros(4), np.zeros(4), state, slip)]
     meas_rows: list[dict[str, Any]] = []
+
+    def store(measurements: list[Any]) -> None:
+        if store_measurements:
+            meas_rows.extend({"t_s": m.t_s, "sensor": m.sensor,
+                              **{f"v{j}": float(v) for j, v in enumerate(m.value)}}
+                             for m in measurements)
+
+    store(sim.measurements)  # the samples at t = 0
     imprint = _ImprintLog(sc) if sim.imprint_camera is not None else None
     fallbacks = 0
     solve_times = []
@@ -139,10 +147,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         state, slip = estimator.step(_messages(sim), command, sim.t_s)
         est_times.append(time.perf_counter() - t_est)
         rows.append(_row(sim, sc.path, command.steer_rad, command.omega_radps, state, slip))
-        if store_measurements:
-            for m in sim.measurements:
-                meas_rows.append({"t_s": m.t_s, "sensor": m.sensor,
-                                  **{f"v{j}": float(v) for j, v in enumerate(m.value)}})
+        store(sim.measurements)
         if imprint is not None:
             for shot in sim.images:
                 imprint.add(shot)

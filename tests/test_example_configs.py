@@ -72,17 +72,20 @@ def test_heightmap():
 
 
 def test_sensors():
-    (cfg, res), = runs("sensors.toml", "duration_s=4.0")
+    (cfg, res), = runs("sensors.toml", "duration_s=8.0")
     m = res.tables["measurements"]
     names, counts = np.unique(m["sensor"], return_counts=True)
     counts = dict(zip(names.tolist(), counts.tolist(), strict=True))
-    # Samples over the 3.9 s after the first step: 100 Hz (1 % lost), 50 Hz, 1 Hz.
-    assert 370 <= counts["gyro"] <= 391 and 370 <= counts["accel"] <= 391
+    # Samples at 0, 1/rate, ..., 8 s: 100 Hz (1 % lost), 50 Hz, 1 Hz.
+    assert 770 <= counts["gyro"] <= 801 and 770 <= counts["accel"] <= 801
     for s in ("wheel_encoders", "steering_encoders", "motor_torque"):
-        assert 194 <= counts[s] <= 196
-    assert 3 <= counts["pose_fix"] <= 4
+        assert counts[s] == 401
+    assert counts["pose_fix"] == 9
     imp = res.tables["imprint"]
-    assert len(imp["t_s"]) == 8 and np.all(imp["wheel"] == 2)  # 2 Hz behind the rear left
+    # 2 Hz behind the rear left, once the wheel has left a track under the camera (13 cm back,
+    # about 4 s at this speed).
+    assert 7 <= len(imp["t_s"]) <= 10 and np.all(imp["wheel"] == 2)
+    assert np.min(imp["t_s"]) > 2.5
     assert np.all(imp["ok"] == 1.0)
     assert np.max(np.abs(imp["slip_est"] - imp["slip_true"])) < 0.03
 
