@@ -42,6 +42,7 @@ import casadi as ca
 import numpy as np
 
 from slipctl._validate import check_int, check_range
+from slipctl.controllers import _inputs
 from slipctl.controllers.paper import SlipCompensationController
 from slipctl.errors import ConfigError
 from slipctl.force_balance import balance_residual, plane_gravity_body
@@ -54,13 +55,15 @@ from slipctl.kinematics import (
     wheel_velocities_from_slips,
     wrap_angle,
 )
-from slipctl.loads import static_wheel_loads_checked
+from slipctl.loads import gravity_direction_from_attitude, static_wheel_loads_checked
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 from slipctl.path import Path
 from slipctl.smooth_forces import smooth_force_model
 from slipctl.types import (
+    STATUS_FALLBACK,
     STATUS_INVALID_INPUT,
     STATUS_OK,
+    STATUS_PATH_END,
     STATUS_SOLVER_FAILED,
     STATUS_TIME_BUDGET,
     SlipState,
@@ -570,8 +573,11 @@ class NMPCController:
     stage and the first stage's wheel rates. On a solver failure, a non-finite result or a solve
     longer than ``time_budget_s`` it returns the paper's law's command with
     ``StepInfo.fallback = True`` and the status (``solver_failed``, ``time_budget_exceeded``);
-    a non-finite state or slip gives the law's command with ``invalid_input``. It never raises
-    or prints.
+    an unusable slip estimate (invalid, non-finite, outside its domain), or an exception inside
+    the step, gives the law's command (on zero slip) with ``fallback``. A state, time or path
+    that cannot be used gives a stop with ``invalid_input``, the end of the path a stop with
+    ``path_end`` (the checks every controller shares, docs/design.md §14). It never raises or
+    prints.
     """
 
     def __init__(self, rover: RoverParams, options: NMPCOptions | None = None) -> None:
@@ -618,12 +624,28 @@ class NMPCController:
     def step(self, state: VehicleState, slip: SlipState, path: Path,
              t_s: float) -> tuple[WheelCommand, StepInfo]:
         t0 = time.perf_counter()
+        # The checks every controller shares (docs/design.md §14): an unusable state, time or
+        # path is a stop with invalid_input, the end of the path a stop with path_end.
+        why = _inputs.state_problem(state, t_s) or _inputs.path_problem(path)
+        pp = None
+        if not why:
+            pp, why = _inputs.project(path, state)
+        if why or pp is None:
+            self._fallback.reset()
+            return (WheelCommand.stop(_inputs.held_steering(self._last_steer)),
+                    StepInfo(STATUS_INVALID_INPUT, True, time.perf_counter() - t0, why))
+        if _inputs.at_path_end(pp, path):
+            return (WheelCommand.stop(_inputs.held_steering(self._last_steer)),
+                    StepInfo(STATUS_PATH_END, False, time.perf_counter() - t0,
+                             "end of the path reached"))
+        t_s = float(t_s)
         try:
-            return self._step(state, slip, path, t_s, t0)
+            with np.errstate(all="ignore"):
+                return self._step(state, slip, path, t_s, t0)
         except Exception as exc:  # noqa: BLE001 - the loop must never raise
             cmd, _ = self._safe_fallback(state, slip, path, t_s)
-            return cmd, StepInfo(STATUS_SOLVER_FAILED, True, time.perf_counter() - t0,
-                                 f"NMPC step failed: {type(exc).__name__}: {exc}")
+            return cmd, StepInfo(STATUS_FALLBACK, True, time.perf_counter() - t0,
+                                 f"NMPC step failed ({type(exc).__name__}: {exc}): the paper's law")
 
     # -- internals ------------------------------------------------------------------------------
 
@@ -655,11 +677,11 @@ class NMPCController:
         o = self.options
         pb = self._pb
         n = o.horizon
-        if not (state.is_finite() and math.isfinite(t_s)) or not slip.is_finite() \
-                or not slip.valid:
-            return self._fallback_result(STATUS_INVALID_INPUT,
-                                         "non-finite or invalid state or slip: fallback law",
-                                         state, slip, path, t_s, t0)
+        why_slip = _inputs.slip_problem(slip)
+        if why_slip:
+            # The optimisation needs a slip to predict with; the paper's law runs on zero slip.
+            return self._fallback_result(STATUS_FALLBACK, f"{why_slip}: the paper's law on zero "
+                                         "slip", state, slip, path, t_s, t0)
         # The fallback law runs every step so its derivative memory stays current.
         fb_cmd, _ = self._safe_fallback(state, slip, path, t_s)
         pp = path.project(state.x_m, state.y_m)
@@ -880,8 +902,7 @@ class NMPCController:
         o = self.options
         if state.roll_rad is not None and state.pitch_rad is not None \
                 and math.isfinite(state.roll_rad) and math.isfinite(state.pitch_rad):
-            gx = -math.sin(state.pitch_rad)
-            gy = -math.cos(state.pitch_rad) * math.sin(state.roll_rad)
+            gx, gy, _ = gravity_direction_from_attitude(state.roll_rad, state.pitch_rad)
             return math.asin(min(math.hypot(gx, gy), 1.0)), math.atan2(gy, gx)
         return math.radians(o.slope_deg), math.radians(o.downhill_deg) - state.yaw_rad
 
