@@ -185,6 +185,9 @@ SCHEMA: dict[str, Any] = {
                     "camera_tilt_deg": Leaf(FLOAT, lo=0.0, hi=30.0),
                     "noise_std": Leaf(FLOAT, lo=0.0, hi=50.0, doc="image noise [gray levels]"),
                 }},
+    # The ROS 2 node's own settings (slipctl_ros.settings.NodeSettings, checked there); a run
+    # ignores them, so one file serves `slipctl run`, `slipctl ros-sim` and `slipctl ros-node`.
+    "ros": Leaf((dict,), doc="settings of the ROS 2 node (docs/integration.md); ignored by runs"),
     "faults": {
         "dropouts": Leaf((list,), doc="[{sensor, t_start_s, t_end_s}]"),
         "bias_steps": Leaf((list,), doc="[{sensor, t_s, bias = [..]}]"),

@@ -15,14 +15,14 @@ Per tick:
    ticks' worth of time, on a fixed grid) is a control tick: the controller runs
    on the estimate, unless the node must stop — no path, a required topic silent or stale, a
    non-finite estimate — in which case the command is a stop with the steering held and the
-   status ``invalid_input``; past the path's end the command is a stop with status
-   ``path_end``;
+   status ``invalid_input``; the controller itself stops at the path's end (``path_end``)
+   and, inside the safety supervisor, on a slip check (docs/design.md §14);
 3. a control tick also returns the diagnostics.
 
 Nothing here raises for bad data or a failing estimator or controller: a message part that
 does not convert is rejected and counted per topic with its reason, a stamp too far in the
 future or older than the topic's timeout is rejected, and an exception from the estimator or the
-controller becomes a stop command (status ``invalid_input`` or ``fallback``) that the
+controller becomes a stop command (status ``invalid_input`` or ``controller_fault``) that the
 diagnostics report. The command is fresh on every control tick, so nothing downstream holds a
 stale command for longer than one control period while the node runs.
 """
@@ -42,11 +42,12 @@ from slipctl.controllers.base import Controller
 from slipctl.messages import Message
 from slipctl.path import Path
 from slipctl.types import (
+    STATUS_CONTROLLER_FAULT,
     STATUS_DEGRADED,
-    STATUS_FALLBACK,
     STATUS_INVALID_INPUT,
     STATUS_OK,
     STATUS_PATH_END,
+    STATUS_SLIP_CHECK,
     SlipState,
     StepInfo,
     VehicleState,
@@ -58,7 +59,8 @@ from slipctl_ros.settings import PATH, SENSOR_TOPICS, NodeSettings
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 #: Status of the command → level of the node's control diagnostic.
-STATUS_LEVEL = {STATUS_OK: OK, STATUS_PATH_END: OK, STATUS_INVALID_INPUT: ERROR}
+STATUS_LEVEL = {STATUS_OK: OK, STATUS_PATH_END: OK, STATUS_INVALID_INPUT: ERROR,
+                STATUS_CONTROLLER_FAULT: ERROR, STATUS_SLIP_CHECK: ERROR}
 
 
 def to_ns(t_s: float) -> int:
@@ -220,6 +222,7 @@ class NodeCore:
         self.estimator_errors = 0
         self.late_ticks = 0
         self.resets = 0
+        self.resumes = 0
         self._estimator_error = ""
         self.t_est, self.t_ctl = _Timing(), _Timing()
         self._rejected_seen: dict[str, int] = {t: 0 for t in SENSOR_TOPICS}
@@ -274,7 +277,24 @@ class NodeCore:
             return
         if not same_path(path, self.path):
             self.path = path
-            self.controller.reset()
+            self._reset_controller()
+
+    def _reset_controller(self) -> None:
+        """Forget the controller's memories (they refer to an old path or estimate) — unless a
+        supervisor holds a latched stop, which only :meth:`resume` lifts (docs/design.md §14)."""
+        if getattr(self.controller, "latched", False):
+            return
+        self.controller.reset()
+
+    def resume(self) -> bool:
+        """The operator's go-ahead after a latched supervisor stop (a ``resume`` message).
+        Returns whether the controller has a latch to lift."""
+        resume = getattr(self.controller, "resume", None)
+        if resume is None:
+            return False
+        resume()
+        self.resumes += 1
+        return True
 
     def reset_estimate(self, initial: VehicleState, t_ns: int) -> TickResult:
         """Restart the estimator from a known pose at ``t_ns`` (an ``initialpose`` message):
@@ -293,7 +313,7 @@ class NodeCore:
         except Exception as exc:  # as in a tick: report, do not crash
             self.estimator_errors += 1
             self._estimator_error = f"{type(exc).__name__}: {exc}"
-        self.controller.reset()
+        self._reset_controller()
         self.resets += 1
         return TickResult(t_ns, self.state, self.slip)
 
@@ -374,27 +394,21 @@ class NodeCore:
             return WheelCommand.stop(hold), StepInfo(STATUS_INVALID_INPUT, True, 0.0,
                                                      "stopped: " + "; ".join(why))
         assert self.path is not None
-        pp = self.path.project(self.state.x_m, self.state.y_m)
-        if pp.progress_m >= self.path.length_m:
-            return WheelCommand.stop(hold), StepInfo(STATUS_PATH_END, False, 0.0,
-                                                     "end of the path reached")
         try:
             command, info = self.controller.step(self.state, self.slip, self.path, t_s)
+            if not (isinstance(command, WheelCommand) and command.is_finite()):
+                raise ValueError(f"not a finite WheelCommand: {command!r}")
         except Exception as exc:  # a controller must not raise; if it does, stop and say so
-            return WheelCommand.stop(hold), StepInfo(STATUS_FALLBACK, True, 0.0,
-                                                     f"controller raised {type(exc).__name__}: "
-                                                     f"{exc}")
-        if not command.is_finite():
-            return WheelCommand.stop(hold), StepInfo(STATUS_FALLBACK, True, info.solve_time_s,
-                                                     "controller returned a non-finite command")
-        degraded = [w.topic for w in self.watch.values()
-                    if not w.required and w.state(now_ns) == "stale"]
+            return WheelCommand.stop(hold), StepInfo(
+                STATUS_CONTROLLER_FAULT, True, 0.0,
+                f"controller failed: {type(exc).__name__}: {exc}")
+        limits = [f"{w.topic} stale" for w in self.watch.values()
+                  if not w.required and w.state(now_ns) == "stale"]
         if not self.slip.valid:
-            degraded.append(f"slip estimate invalid ({self.slip.reason})")
-        if degraded and info.status == STATUS_OK:
+            limits.append(f"slip estimate invalid ({self.slip.reason})")
+        if limits and info.status == STATUS_OK:
             info = StepInfo(STATUS_DEGRADED, info.fallback, info.solve_time_s,
-                            "; ".join(filter(None, [info.message, "degraded: stale "
-                                                    + ", ".join(degraded)])))
+                            "; ".join(filter(None, [info.message, *limits])))
         return command, info
 
     # --- diagnostics ---------------------------------------------------------------------
@@ -406,7 +420,8 @@ class NodeCore:
         values = {"status": status, "fallback": str(bool(info and info.fallback)).lower(),
                   "fallback_count": str(self.fallbacks), "control_ticks": str(
                       sum(self.status_counts.values())), "late_ticks": str(self.late_ticks),
-                  "controller": self.names[1]}
+                  "controller": self.names[1], "resumes": str(self.resumes),
+                  "latched": str(bool(getattr(self.controller, "latched", False))).lower()}
         values.update({f"count_{k}": str(v) for k, v in sorted(self.status_counts.items())})
         values.update(self.t_ctl.values("control_step"))
         out = [Diagnostic("slipctl: control", STATUS_LEVEL.get(status, WARN),

@@ -6,7 +6,8 @@ ticks the core and publishes what it returns. Topic names are relative, so a nam
 (``--ros-args -r __ns:=/rover``) or remapping (``-r imu:=/imu/data``) moves them.
 
 Subscribed: ``imu``, ``joint_states``, ``pose_fix``, ``imprint/image`` (best effort, so that
-reliable and best-effort publishers both connect), ``path`` and ``initialpose`` (reliable).
+reliable and best-effort publishers both connect), ``path``, ``initialpose`` and ``resume``
+(reliable).
 Published (reliable): ``steering_controller/commands``, ``wheel_controller/commands`` and
 ``diagnostics`` every control period, ``odom`` and ``slip_state`` every tick.
 """
@@ -30,7 +31,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, Imu, JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Empty, Float64MultiArray
 
 from slipctl.errors import ConfigError
 from slipctl.imprint_camera import ImprintCamera
@@ -54,6 +55,8 @@ from slipctl_ros.settings import (
 
 #: Topic of the start pose (as Nav2 and RViz's "2D Pose Estimate" use it).
 INITIAL_POSE = "initialpose"
+#: Topic of the operator's go-ahead after a latched supervisor stop (std_msgs/Empty).
+RESUME = "resume"
 
 SENSOR_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT,
                         history=HistoryPolicy.KEEP_LAST)
@@ -156,6 +159,8 @@ class SlipctlNode(Node):
         self._inputs.append(self.create_subscription(PathMsg, PATH, self._on_path, RELIABLE_QOS))
         self._inputs.append(self.create_subscription(
             PoseWithCovarianceStamped, INITIAL_POSE, self._on_initial_pose, RELIABLE_QOS))
+        self._inputs.append(self.create_subscription(Empty, RESUME, self._on_resume,
+                                                     RELIABLE_QOS))
 
     # --- callbacks ---------------------------------------------------------------------
 
@@ -211,6 +216,10 @@ class SlipctlNode(Node):
                 callback(taken[0])
                 n += 1
         return n
+
+    def _on_resume(self, msg: Empty) -> None:
+        if not self.core.resume():
+            self.get_logger().warning("resume: the controller has no supervisor to resume")
 
     def _on_tick(self) -> None:
         try:
@@ -324,4 +333,4 @@ def run(argv: Sequence[str]) -> int:
 
 
 __all__ = ["SlipctlNode", "NodeParts", "build_parts", "run", "split_ros_args",
-           "spin_until_signal", "INITIAL_POSE"]
+           "spin_until_signal", "INITIAL_POSE", "RESUME"]

@@ -6,7 +6,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 DESIGN = ROOT / "docs" / "design.md"
 README = ROOT / "README.md"
-SOURCES = sorted(p for d in ("slipctl", "estimation", "sim", "experiments", "tests", "benchmarks")
+SOURCES = sorted(p for d in ("slipctl", "estimation", "sim", "experiments", "slipctl_ros", "tests",
+                             "benchmarks", "examples")
                  for p in (ROOT / d).rglob("*.py")) + [README]
 
 

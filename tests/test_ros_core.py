@@ -207,8 +207,31 @@ def test_a_raising_controller_gives_a_fallback_stop():
 
     ctl.step = boom
     res = core.tick(0)
-    assert res.info.status == "fallback" and res.info.fallback and "ValueError" in res.info.message
+    assert res.info.status == "controller_fault" and res.info.fallback
+    assert "ValueError" in res.info.message
     np.testing.assert_array_equal(res.command.omega_radps, 0.0)
+    assert {d.name: d for d in res.diagnostics}["slipctl: control"].level == ERROR
+
+
+def test_a_latched_supervisor_stop_survives_a_new_path_until_resume():
+    from slipctl.controllers.supervisor import SafetySupervisor, SupervisorLimits
+
+    core, _ = make(required=())
+    sup = SafetySupervisor(NoControl(ROVER), SupervisorLimits(max_distance_error_m=0.05))
+    core.controller = sup
+    core.accept(POSE_TOPIC, 0, [fix(0.0, x=0.2, y=0.1)])   # 10 cm off the path
+    res = run(core, 0, 0)
+    assert res.info.status == "slip_check" and sup.latched
+    core.set_path(StraightPath((0.0, 0.1), 0.0, 1.0))      # a new path: the latch stays
+    core.reset_estimate(initial_state(0.2, 0.1, 0.0), S // 20)
+    assert sup.latched
+    res = run(core, 1, 5)
+    assert res.info.status == "slip_check"
+    assert core.resume() and not sup.latched
+    res = run(core, 6, 10)
+    assert res.info.status == "degraded" and "pose_fix stale" in res.info.message
+    np.testing.assert_array_equal(res.command.omega_radps, 0.9)   # driving again
+    assert res.diagnostics[0].values["resumes"] == "1"
 
 
 def test_stop_at_the_end_of_the_path():

@@ -9,9 +9,9 @@ value is a float64 sent as it is. In a stable closed loop these differences stay
 of rounding (here ~1e-13 m), hence the tolerance of 1e-6 m on the distance errors and 1e-4°
 on the orientation error. A message arriving after the node's tick for its time stamp would be
 used one tick later and show up as a difference of millimetres; the node counts such messages
-(``late``) and the test checks there were none. The camera noise is 1 mm (not the default
-5 mm): with 5 mm the law on noisy motion-capture velocities steers so hard that the loop
-amplifies rounding differences until the two runs part, which would test the loop's
+(``late``) and the test checks there were none. The camera noise is 1 mm and 0.1° (not the default
+5 mm, 0.9°): with those the law on noisy motion-capture velocities steers so hard that the
+loop amplifies rounding differences until the two runs part, which would test the loop's
 sensitivity, not the ROS layer.
 """
 
@@ -31,33 +31,14 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
+from experiments.cli import packaged_config  # noqa: E402
 from experiments.episode import run_episode  # noqa: E402
 from slipctl_ros.bag import bag_topics  # noqa: E402
 from slipctl_ros.settings import load_node_config  # noqa: E402
 
-PAPER = """
-name = "paper scenario over ROS"
-seed = 1
-control_period_s = 0.5
-[terrain]
-slope_deg = 10.0
-downhill_deg = -90.0
-[path]
-kind = "straight"
-length_m = 1.07
-[controller]
-kind = "paper"
-[controller.gains]
-preset = "table1"
-[estimator]
-kind = "mocap"
-[estimator.mocap]
-position_noise_std_m = 0.001
-yaw_noise_std_deg = 0.1
-[ros]
-use_sim_time = true
-path_from_config = true
-"""
+# The shipped configuration of docs/integration.md: the paper's 10° traverse, mocap, the
+# paper's law, the node on sim time starting on the configured path.
+CONFIG = packaged_config("ros.toml")
 
 QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -99,10 +80,8 @@ class Listener:
 def driven(tmp_path_factory):
     """One run of the loop over ROS, recorded: (config file, results, listener, output, dir)."""
     tmp = tmp_path_factory.mktemp("ros_loop")
-    cfg = tmp / "paper.toml"
-    cfg.write_text(PAPER)
-    ros, listener, out = _drive(cfg, tmp, "--record", str(tmp / "bag"))
-    return cfg, ros, listener, out, tmp
+    ros, listener, out = _drive(CONFIG, tmp, "--record", str(tmp / "bag"))
+    return CONFIG, ros, listener, out, tmp
 
 
 def _drive(cfg_file, tmp_path, *extra_sim):
