@@ -27,6 +27,22 @@ def test_rover_loop_prints_what_the_guide_shows():
     assert abs(float(last[1].split()[1])) < 0.003
 
 
+def test_the_guides_parameter_files_load(tmp_path):
+    """The TOML and YAML parameter files of the guide are valid, every key known."""
+    from slipctl_ros.settings import load_node_config
+
+    text = GUIDE.read_text()
+    toml = text.split("```toml\n")[1].split("```")[0]
+    (tmp_path / "rover.toml").write_text(toml)
+    cfg = load_node_config(tmp_path / "rover.toml")
+    assert cfg.run["estimator"]["kind"] == "mocap" and cfg.control_every == 5
+    pytest.importorskip("yaml")
+    yaml = text.split("```yaml\n")[1].split("```")[0]
+    (tmp_path / "rover.yaml").write_text(yaml)
+    cfg = load_node_config(tmp_path / "rover.yaml", node_name="slipctl")
+    assert cfg.ros.wheel_signs == (1.0, 1.0, -1.0, -1.0)
+
+
 @pytest.mark.skipif(CC is None, reason="needs a C compiler")
 def test_the_c_driver_runs_the_exported_nmpc_and_gives_the_python_command(tmp_path):
     from slipctl.controllers import NMPCController, NMPCOptions
