@@ -76,12 +76,12 @@ def test_sensors():
     m = res.tables["measurements"]
     names, counts = np.unique(m["sensor"], return_counts=True)
     counts = dict(zip(names.tolist(), counts.tolist(), strict=True))
-    # Samples due in (0, 8] s: 100 Hz with 1 % lost (800 due, about 8 lost, a 5σ band),
-    # 50 Hz and 1 Hz without loss.
-    assert 785 <= counts["gyro"] <= 800 and 785 <= counts["accel"] <= 800
+    # Samples due in [0, 8] s (the first at t = 0): 100 Hz with 1 % lost (801 due, about 8
+    # lost, a 5σ band), 50 Hz and 1 Hz without loss.
+    assert 786 <= counts["gyro"] <= 801 and 786 <= counts["accel"] <= 801
     for s in ("wheel_encoders", "steering_encoders", "motor_torque"):
-        assert counts[s] == 400
-    assert counts["pose_fix"] == 8
+        assert counts[s] == 401
+    assert counts["pose_fix"] == 9
     imp = res.tables["imprint"]
     assert np.all(imp["wheel"] == 2)  # behind the rear left
     # The camera looks a distance behind the wheel: no image until the wheel has laid a track
