@@ -132,6 +132,11 @@ class SoilParams:
         Maximum-stress angle θm = (c1 + c2 s) θ1 [D eq 19].
     c3
         Exit angle θ2 = c3 θ1 [D eq 18]; 0 as in docs/design.md §5.
+    unit_weight_N_m3
+        Unit weight γ = ρ g of the soil where it lies [N/m³], used only by the side-wall
+        bulldozing term (:class:`slipctl.terramechanics.ContactModel`). Default 1500 kg/m³ × 9.81:
+        dry loose sand (Toyoura sand, the sand of [I], lies between about 1340 and 1650 kg/m³
+        from its loosest to its densest packing).
     """
 
     k_c: float
@@ -146,6 +151,7 @@ class SoilParams:
     c1: float = 0.5
     c2: float = -0.3
     c3: float = 0.0
+    unit_weight_N_m3: float = 1500.0 * 9.81
 
     def __post_init__(self) -> None:
         o = "SoilParams"
@@ -168,6 +174,8 @@ class SoilParams:
         _set(self, "c1", check_range(o, "c1", self.c1, 0.0, 1.0, lo_open=True))
         _set(self, "c2", check_range(o, "c2", self.c2, -1.0, 1.0))
         _set(self, "c3", check_range(o, "c3", self.c3, -1.0, 1.0, hi_open=True))
+        _set(self, "unit_weight_N_m3",
+             check_range(o, "unit_weight_N_m3", self.unit_weight_N_m3, 0.0, 1e5))
         # θm must stay inside (θ2, θ1] over the whole slip range −1 ≤ s ≤ 1.
         for s in (-1.0, 1.0):
             ratio = self.c1 + self.c2 * s

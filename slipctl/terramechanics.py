@@ -30,8 +30,13 @@ Model choices where [D] is open (docs/design.md §5):
   travel of a soil element while it is under the wheel), τ_y = (c + σ tan φ)
   (1 − exp(−|j_y|/K_y)) sign j_y and F_y = −b ∫ r_s τ_y dθ. The shear acts on the same shearing
   surface (radius r_s) as the longitudinal shear in [D eq 22]; for a smooth wheel r_s = r, which
-  is the formula of docs/design.md §5. **No side-wall bulldozing term is used.** The slip angle
-  does not change W, DP or T (no combined-slip reduction).
+  is the formula of docs/design.md §5.
+- Options (:class:`ContactModel`, off by default): *combined slip* — one shear stress from the
+  resultant of the two shear displacements, so that the slip angle reduces W, DP and T and the
+  longitudinal slip reduces F_y (the friction circle is shared); *side-wall bulldozing* on the
+  lateral force (Ishigami et al. 2007). Per-element modifiers: a shear-strength factor k on
+  τ_max (patchy soil) and a separate slip s_z in the sinkage exponent (the slip–sinkage
+  transient, docs/design.md §8).
 
 Solvers built on the forward model :func:`wheel_forces`:
 
@@ -154,8 +159,92 @@ def _velocity_ratio(slip: Any) -> Any:
     return travel_velocity(1.0, slip, 1.0)
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ContactModel:
+    """Options of the wheel–soil contact beyond [D] (docs/design.md §5).
+
+    Attributes
+    ----------
+    combined_slip
+        ``False`` (the default, the model as it was): longitudinal and lateral shear from their own
+        displacements j_x, j_y, each through its own Janosi law, so the slip angle changes only
+        F_y. ``True``: one shear stress from the combined (resultant) shear displacement, directed
+        along it (Wong, *Theory of Ground Vehicles*, the resultant-displacement treatment of
+        combined slip; Jia, Smith and Peng, ICRA 2011 for rigid wheels):
+        ĵ = √((j_x/K_x)² + (j_y/K_y)²), τ = τ_max (1 − e^(−ĵ)),
+        (τ_x, τ_y) = τ (j_x/K_x, j_y/K_y)/ĵ. The friction circle |τ| ≤ τ_max is then shared: the
+        lateral force falls as the longitudinal slip grows and the drawbar pull, torque and
+        sinkage fall as the slip angle grows. At β = 0 it is the model of [D] exactly.
+    bulldozing
+        Add the side-wall bulldozing resistance of Ishigami et al. (J. Field Robotics 24(3), 2007,
+        after Hegedus) to the lateral force: per unit angle R_b(h)(r − h cos θ) with
+        h = r(cos θ − cos θ1), R_b = D1 (c h + D2 γ h²/2), D1 = cot X_c + tan(X_c + φ),
+        D2 = cot X_c + cot² X_c / cot φ, X_c = π/4 − φ/2, γ the soil's unit weight. It opposes the
+        lateral slide and is mobilised with the lateral displacement like the shear,
+        (1 − e^(−|j_y|/K_y)) sign j_y, so it vanishes continuously at β = 0 (the printed form
+        switches sign with β, a step the force balance cannot solve through).
+    """
+
+    combined_slip: bool = False
+    bulldozing: bool = False
+
+
+#: The contact of [D] with independent lateral shear (the model before combined slip).
+INDEPENDENT = ContactModel()
+
+
+class _Mods(NamedTuple):
+    """Per-element modifiers of the stresses (flat or broadcastable arrays, or None)."""
+
+    contact: ContactModel
+    strength: np.ndarray | None   # shear-strength factor k on τ_max
+    sinkage_slip: np.ndarray | None  # slip s_z of the sinkage exponent N = n0 + n1 max(s_z, 0)
+
+
+_NO_MODS = _Mods(INDEPENDENT, None, None)
+
+
+def _bulldozing_coefficients(soil: SoilParams) -> tuple[float, float]:
+    """(D1, D2) of the side-wall bulldozing resistance (Ishigami et al. 2007, after Hegedus)."""
+    phi = soil.friction_angle_rad
+    xc = 0.25 * math.pi - 0.5 * phi
+    cot = 1.0 / math.tan(xc)
+    d1 = cot + math.tan(xc + phi)
+    d2 = cot + cot * cot * math.tan(phi)
+    return d1, d2
+
+
+def _shear_pair(tau_max: Any, jx_over_rs: Any, jy_over_rs: Any, rs: float, soil: SoilParams,
+                combined: bool) -> tuple[Any, Any]:
+    """(τ_x, τ_y): independent Janosi laws, or one law on the combined displacement."""
+    if not combined:
+        return (_janosi(tau_max, jx_over_rs, rs, soil.shear_modulus_m),
+                _janosi(tau_max, jy_over_rs, rs, soil.lateral_shear_modulus))
+    u = jx_over_rs * (rs / soil.shear_modulus_m)
+    v = jy_over_rs * (rs / soil.lateral_shear_modulus)
+    jn = np.hypot(u, v)
+    # (1 − e^(−ĵ)) / ĵ → 1 as ĵ → 0.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(jn > 1e-12, -np.expm1(-jn) / jn, 1.0)
+    t = tau_max * ratio
+    return t * u, t * v
+
+
+def _sidewall(sig_geom_h: Any, cos_th: Any, jy_over_rs: Any, rs: float, wheel: WheelParams,
+              soil: SoilParams) -> Any:
+    """Side-wall bulldozing per unit angle, mobilised and signed like the lateral shear [N]."""
+    d1, d2 = _bulldozing_coefficients(soil)
+    h = sig_geom_h
+    rb = d1 * (soil.cohesion_Pa * h + 0.5 * d2 * soil.unit_weight_N_m3 * h * h)
+    mob = np.copysign(-np.expm1(np.abs(jy_over_rs) * (-rs / soil.lateral_shear_modulus)),
+                      jy_over_rs)
+    return rb * (wheel.radius_m - h * cos_th) * mob
+
+
 def stresses(theta_rad: Any, theta1_rad: Any, slip: Any, wheel: WheelParams, soil: SoilParams,
-             slip_angle_rad: Any = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             slip_angle_rad: Any = 0.0, *, contact: ContactModel = INDEPENDENT,
+             strength: Any = None, sinkage_slip: Any = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Normal, shear and lateral shear stress at angle θ of the contact patch [D eqs 16–21].
 
     Parameters
@@ -166,6 +255,12 @@ def stresses(theta_rad: Any, theta1_rad: Any, slip: Any, wheel: WheelParams, soi
         Entry angle θ1 [rad], slip ratio s, slip angle β [rad]. All inputs broadcast.
     wheel, soil
         Wheel and soil parameters.
+    contact
+        Contact options (:class:`ContactModel`; bulldozing is not a stress and is left out).
+    strength
+        Shear-strength factor k: τ_max = k (c + σ tan φ) (default 1).
+    sinkage_slip
+        Slip s_z in the sinkage exponent N = n0 + n1 max(s_z, 0) (default: ``slip``).
 
     Returns
     -------
@@ -174,9 +269,10 @@ def stresses(theta_rad: Any, theta1_rad: Any, slip: Any, wheel: WheelParams, soi
         shear τ_y(θ) (positive along the wheel's +y axis for β > 0; it acts on the wheel as
         −τ_y), in Pa.
     """
-    th, t1, s, beta = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in
-                                            (theta_rad, theta1_rad, slip, slip_angle_rad)))
-    n_exp = _exponent(s, soil)
+    th, t1, s, beta, k, sz = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (
+        theta_rad, theta1_rad, slip, slip_angle_rad, 1.0 if strength is None else strength,
+        slip if sinkage_slip is None else sinkage_slip)))
+    n_exp = _exponent(sz, soil)
     t2 = soil.c3 * t1
     tm = (soil.c1 + soil.c2 * s) * t1
     cos_t1 = np.cos(t1)
@@ -190,11 +286,10 @@ def stresses(theta_rad: Any, theta1_rad: Any, slip: Any, wheel: WheelParams, soi
     rho = _velocity_ratio(s)
     rs = wheel.shearing_radius_m
     j = _shear_displacement(th, np.sin(th), _entry_angle_lug_tip(cos_t1, wheel), rho)
-    tau_max = soil.cohesion_Pa + math.tan(soil.friction_angle_rad) * sig
-    tau = np.where(inside, _janosi(tau_max, j, rs, soil.shear_modulus_m), 0.0)
+    tau_max = k * (soil.cohesion_Pa + math.tan(soil.friction_angle_rad) * sig)
     jy = (t1 - th) * rho * np.tan(beta)
-    tau_y = np.where(inside, _janosi(tau_max, jy, rs, soil.lateral_shear_modulus), 0.0)
-    return sig, tau, tau_y
+    tau, tau_y = _shear_pair(tau_max, j, jy, rs, soil, contact.combined_slip)
+    return sig, np.where(inside, tau, 0.0), np.where(inside, tau_y, 0.0)
 
 
 class _SlipTerms(NamedTuple):
@@ -208,23 +303,27 @@ class _SlipTerms(NamedTuple):
 
 
 def _slip_terms(slip: np.ndarray, wheel: WheelParams, soil: SoilParams,
-                n_nodes: int) -> _SlipTerms:
-    """Nodes and weights (as fractions of θ1), exponent, stress coefficient and ρ for a slip."""
+                n_nodes: int, sinkage_slip: np.ndarray | None = None) -> _SlipTerms:
+    """Nodes and weights (as fractions of θ1), exponent, stress coefficient and ρ for a slip.
+
+    ``sinkage_slip`` (default: ``slip``) is the slip in the exponent N [D eq 16].
+    """
     _, p, q, pw, qw = _gauss(n_nodes, soil.c3)
     s = slip[..., None]
     a = soil.c1 + soil.c2 * s
-    n_exp = _exponent(s, soil)
+    n_exp = _exponent(s if sinkage_slip is None else sinkage_slip[..., None], soil)
     return _SlipTerms(n_exp=n_exp, coef=_stress_coefficient(n_exp, wheel, soil),
                       rho=_velocity_ratio(s), node=p + a * q, weight=pw + a * qw)
 
 
 def _integrate(theta1: np.ndarray, terms: _SlipTerms, tan_beta: np.ndarray | None,
-               wheel: WheelParams, soil: SoilParams, n_nodes: int, load_only: bool
-               ) -> tuple[np.ndarray, ...]:
+               wheel: WheelParams, soil: SoilParams, n_nodes: int, load_only: bool,
+               mods: _Mods = _NO_MODS) -> tuple[np.ndarray, ...]:
     """Quadrature of [D eq 22] (and the lateral force) on broadcast arrays.
 
     Returns (W,) if ``load_only`` else (W, DP, T, F_y). Written for few NumPy calls: at the
-    sizes of a rover (4–32 wheels) the cost is per call, not per element.
+    sizes of a rover (4–32 wheels) the cost is per call, not per element. With combined slip the
+    slip angle enters W, so ``tan_beta`` is used even when ``load_only``.
     """
     n = n_nodes
     r = wheel.radius_m
@@ -246,28 +345,40 @@ def _integrate(theta1: np.ndarray, terms: _SlipTerms, tan_beta: np.ndarray | Non
     j = _shear_displacement(th, sin_th, t1p, rho)
     # Quadrature weights folded into the stresses once.
     tau_max = (soil.cohesion_Pa + math.tan(soil.friction_angle_rad) * sig) * wq
-    tau = _janosi(tau_max, j, rs, soil.shear_modulus_m)
+    if mods.strength is not None:
+        tau_max = tau_max * mods.strength[..., None]
+    combined = mods.contact.combined_slip and tan_beta is not None
+    jy = None if tan_beta is None else (t1 - th) * (rho * tan_beta[..., None])  # j_y / r_s
+    if combined:
+        tau, tau_y = _shear_pair(tau_max, j, jy, rs, soil, True)
+    else:
+        tau = _janosi(tau_max, j, rs, soil.shear_modulus_m)
     sig = sig * wq
     load = b * (r * np.vecdot(sig, cos_th) + rs * np.vecdot(tau, sin_th))
     if load_only:
         return (load,)
     dp = b * (rs * np.vecdot(tau, cos_th) - r * np.vecdot(sig, sin_th))
     torque = (rs * rs * b) * np.sum(tau, axis=-1)
-    if tan_beta is None:
+    if jy is None:
         lat = np.zeros_like(load)
     else:
-        jy = (t1 - th) * (rho * tan_beta[..., None])  # j_y / r_s
-        lat = (-b * rs) * np.sum(_janosi(tau_max, jy, rs, soil.lateral_shear_modulus), axis=-1)
+        if not combined:
+            tau_y = _janosi(tau_max, jy, rs, soil.lateral_shear_modulus)
+        lat = (-b * rs) * np.sum(tau_y, axis=-1)
+        if mods.contact.bulldozing:
+            h = r * (cos_th - cos_t1)
+            lat = lat - np.vecdot(_sidewall(h, cos_th, jy, rs, wheel, soil), wq)
     return load, dp, torque, lat
 
 
 def wheel_forces_quad(theta1_rad: float, slip: float, wheel: WheelParams, soil: SoilParams,
-                      slip_angle_rad: float = 0.0, *, epsrel: float = 1e-10
-                      ) -> tuple[float, float, float, float]:
+                      slip_angle_rad: float = 0.0, *, epsrel: float = 1e-10,
+                      contact: ContactModel = INDEPENDENT, strength: float = 1.0,
+                      sinkage_slip: float | None = None) -> tuple[float, float, float, float]:
     """Reference (W, DP, T, F_y) of one wheel by adaptive ``scipy.integrate.quad`` [D eq 22].
 
     Slow (milliseconds); for validation and as the benchmark baseline, never in a loop. Uses
-    :func:`stresses` and breaks the integral at θm.
+    :func:`stresses` and breaks the integral at θm; the options as in :func:`wheel_forces`.
     """
     from scipy.integrate import quad  # only this reference needs scipy.integrate
 
@@ -277,7 +388,9 @@ def wheel_forces_quad(theta1_rad: float, slip: float, wheel: WheelParams, soil: 
 
     def integral(fn: Any) -> float:
         def g(th: float) -> float:
-            sig, tau, tau_y = stresses(th, theta1_rad, slip, wheel, soil, slip_angle_rad)
+            sig, tau, tau_y = stresses(th, theta1_rad, slip, wheel, soil, slip_angle_rad,
+                                       contact=contact, strength=strength,
+                                       sinkage_slip=sinkage_slip)
             return float(fn(th, sig, tau, tau_y))
         return quad(g, t2, theta1_rad, points=[tm], epsabs=0.0, epsrel=epsrel, limit=200)[0]
 
@@ -285,11 +398,36 @@ def wheel_forces_quad(theta1_rad: float, slip: float, wheel: WheelParams, soil: 
     dp = b * integral(lambda th, sg, ta, ty: rs * ta * math.cos(th) - r * sg * math.sin(th))
     torque = rs * rs * b * integral(lambda th, sg, ta, ty: ta)
     fy = -b * rs * integral(lambda th, sg, ta, ty: ty)
+    if contact.bulldozing and slip_angle_rad != 0.0:
+        rho = _velocity_ratio(slip)
+        tb = math.tan(slip_angle_rad)
+        ct1 = math.cos(theta1_rad)
+        fy -= integral(lambda th, sg, ta, ty: float(_sidewall(
+            r * (math.cos(th) - ct1), math.cos(th), (theta1_rad - th) * rho * tb, rs, wheel, soil)))
     return w, dp, torque, fy
 
 
+def _broadcast(arrays: tuple[Any, ...], strength: Any,
+               sinkage_slip: Any) -> tuple[np.ndarray, ...]:
+    """The inputs as float arrays broadcast against each other and the modifiers."""
+    arrs = [np.asarray(a, dtype=float) for a in arrays]
+    extra = [np.shape(x) for x in (strength, sinkage_slip) if x is not None]
+    shape = np.broadcast_shapes(*(a.shape for a in arrs), *extra)
+    return tuple(np.broadcast_to(a, shape) for a in arrs)
+
+
+def _modifiers(shape: tuple[int, ...], contact: ContactModel, strength: Any,
+               sinkage_slip: Any) -> _Mods:
+    """Modifier arrays broadcast to ``shape`` (None where not given)."""
+    k = None if strength is None else np.broadcast_to(np.asarray(strength, float), shape)
+    sz = None if sinkage_slip is None else np.broadcast_to(np.asarray(sinkage_slip, float), shape)
+    return _Mods(contact, k, sz)
+
+
 def wheel_forces(theta1_rad: Any, slip: Any, wheel: WheelParams, soil: SoilParams,
-                 slip_angle_rad: Any = 0.0, *, n_nodes: int = N_NODES) -> WheelForces:
+                 slip_angle_rad: Any = 0.0, *, n_nodes: int = N_NODES,
+                 contact: ContactModel = INDEPENDENT, strength: Any = None,
+                 sinkage_slip: Any = None) -> WheelForces:
     """Load, drawbar pull, torque, lateral force and sinkage at a given entry angle [D eqs 16–22].
 
     Parameters
@@ -305,19 +443,27 @@ def wheel_forces(theta1_rad: Any, slip: Any, wheel: WheelParams, soil: SoilParam
         Wheel slip angle β = atan(v_lat / v_long) [rad], |β| < π/2. Array-like.
     n_nodes
         Gauss–Legendre nodes per panel (two panels split at θm).
+    contact
+        Contact options: combined slip, side-wall bulldozing (:class:`ContactModel`; the
+        default is the model of [D] with independent lateral shear).
+    strength
+        Shear-strength factor k ≥ 0 of the soil under the wheel, τ_max = k (c + σ tan φ)
+        (default 1). Array-like.
+    sinkage_slip
+        Slip s_z in the sinkage exponent N = n0 + n1 max(s_z, 0) [D eq 16] (default: ``slip``,
+        the steady slip-sinkage of [D]; a lagging s_z models the sinkage transient,
+        docs/design.md §8). Array-like.
 
     Returns
     -------
     WheelForces
-        Arrays of the broadcast shape of the three inputs. Sign conventions in the module
-        docstring; lateral shear without a bulldozing term.
+        Arrays of the broadcast shape of the inputs. Sign conventions in the module docstring.
     """
-    t1, s, beta = np.broadcast_arrays(np.asarray(theta1_rad, dtype=float),
-                                      np.asarray(slip, dtype=float),
-                                      np.asarray(slip_angle_rad, dtype=float))
+    t1, s, beta = _broadcast((theta1_rad, slip, slip_angle_rad), strength, sinkage_slip)
+    mods = _modifiers(t1.shape, contact, strength, sinkage_slip)
     tan_b = np.tan(beta) if np.any(beta != 0.0) else None
-    load, dp, torque, lat = _integrate(t1, _slip_terms(s, wheel, soil, n_nodes), tan_b, wheel, soil,
-                                       n_nodes, load_only=False)
+    load, dp, torque, lat = _integrate(t1, _slip_terms(s, wheel, soil, n_nodes, mods.sinkage_slip),
+                                       tan_b, wheel, soil, n_nodes, False, mods)
     z = wheel.radius_m * (1.0 - np.cos(t1))
     return WheelForces(load_N=load, drawbar_pull_N=dp, torque_Nm=torque, lateral_N=lat,
                        sinkage_m=z, theta1_rad=t1.copy())
@@ -344,7 +490,7 @@ def _initial_theta1(load: np.ndarray, terms: _SlipTerms, wheel: WheelParams, n_n
 
 def _solve(load: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None, wheel: WheelParams,
            soil: SoilParams, guess: np.ndarray | None, n_nodes: int, full: bool,
-           close_rtol: float = 1e-4, max_iter: int = 30
+           close_rtol: float = 1e-4, max_iter: int = 30, mods: _Mods = _NO_MODS
            ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
     """θ1 with W(θ1, s) = load for load > 0 (1-D arrays), and the outputs there.
 
@@ -355,11 +501,19 @@ def _solve(load: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None, whee
     slopes, which leaves an error of second order in the step (≲ 1e-8 relative for the default
     1e-4). If W(θ1_max) < load the wheel is buried: θ1_max is returned with the outputs there.
 
-    Returns ``(theta1, outputs)`` with outputs (W, DP, T, F_y) if ``full`` else (W,).
+    Returns ``(theta1, outputs)`` with outputs (W, DP, T, F_y) if ``full`` else (W,). ``mods``
+    holds 1-D modifier arrays of the length of ``load`` (or None).
     """
     m = load.shape[0]
     s2 = np.concatenate([slip, slip])
-    terms2 = _slip_terms(s2, wheel, soil, n_nodes)
+
+    def twice(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.concatenate([a, a])
+
+    mods2 = _Mods(mods.contact, twice(mods.strength), twice(mods.sinkage_slip))
+    terms2 = _slip_terms(s2, wheel, soil, n_nodes, mods2.sinkage_slip)
+    # With combined slip the slip angle enters W: the load solve needs it.
+    beta_in_w = mods.contact.combined_slip and tan_beta is not None
     if guess is None:
         terms = _SlipTerms(*(a[:m] for a in terms2))
         theta = _initial_theta1(load, terms, wheel, n_nodes)
@@ -377,7 +531,8 @@ def _solve(load: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None, whee
         h = eps * theta
         with_all = full and err_max < 1e-2
         res = _integrate(np.concatenate([theta, theta + h]), terms2,
-                         tb2 if with_all else None, wheel, soil, n_nodes, not with_all)
+                         tb2 if (with_all or beta_in_w) else None, wheel, soil, n_nodes,
+                         not with_all, mods2)
         w2 = res[0]
         w_now = w2[:m]
         dw = (w2[m:] - w_now) / h
@@ -403,16 +558,17 @@ def _solve(load: np.ndarray, slip: np.ndarray, tan_beta: np.ndarray | None, whee
     if full:
         # Not converged within max_iter (not seen in tests): report the outputs at the last θ1.
         res = _integrate(theta, _SlipTerms(*(a[:m] for a in terms2)), tan_beta, wheel, soil,
-                         n_nodes, False)
+                         n_nodes, False, mods)
         return theta, res
     return theta, tuple(q[:m] for q in res)
 def entry_angle_for_load(load_N: Any, slip: Any, wheel: WheelParams, soil: SoilParams,
                          slip_angle_rad: Any = 0.0, *, theta1_guess_rad: Any = None,
-                         n_nodes: int = N_NODES) -> np.ndarray:
+                         n_nodes: int = N_NODES, contact: ContactModel = INDEPENDENT,
+                         strength: Any = None, sinkage_slip: Any = None) -> np.ndarray:
     """Entry angle θ1 [rad] at which the wheel carries ``load_N`` at slip ``slip`` [D eq 22].
 
-    Solves W(θ1, s) = W_m element-wise (W is monotone in θ1). The slip angle does not enter W in
-    this model and is accepted for interface symmetry.
+    Solves W(θ1, s) = W_m element-wise (W is monotone in θ1). The slip angle enters W only with
+    combined slip (``contact``); the options as in :func:`wheel_forces`.
 
     Parameters
     ----------
@@ -424,7 +580,7 @@ def entry_angle_for_load(load_N: Any, slip: Any, wheel: WheelParams, soil: SoilP
     wheel, soil
         Wheel and soil parameters.
     slip_angle_rad
-        Unused by W (broadcast only).
+        Slip angle β [rad] (enters W only with combined slip).
     theta1_guess_rad
         Optional warm start (e.g. the previous step's θ1).
 
@@ -433,26 +589,38 @@ def entry_angle_for_load(load_N: Any, slip: Any, wheel: WheelParams, soil: SoilP
     numpy.ndarray
         θ1 [rad], broadcast shape of the inputs.
     """
-    load, s, _ = np.broadcast_arrays(np.asarray(load_N, dtype=float),
-                                     np.asarray(slip, dtype=float),
-                                     np.asarray(slip_angle_rad, dtype=float))
+    load, s, beta = _broadcast((load_N, slip, slip_angle_rad), strength, sinkage_slip)
     shape = load.shape
     load = load.ravel()
     s = s.ravel()
+    mods = _modifiers(shape, contact, strength, sinkage_slip)
     out = np.zeros_like(load)
     pos = load > 0.0
     if np.any(pos):
         guess = None
         if theta1_guess_rad is not None:
             guess = np.broadcast_to(np.asarray(theta1_guess_rad, dtype=float), shape).ravel()[pos]
-        out[pos] = _solve(load[pos], s[pos], None, wheel, soil, guess, n_nodes, False,
-                          close_rtol=1e-8)[0]
+        b = beta.ravel()[pos]
+        tan_b = np.tan(b) if contact.combined_slip and np.any(b) else None
+        out[pos] = _solve(load[pos], s[pos], tan_b, wheel, soil, guess, n_nodes, False,
+                          close_rtol=1e-8, mods=_flat_mods(mods, pos))[0]
     return out.reshape(shape)
+
+
+def _flat_mods(mods: _Mods, pos: np.ndarray | None) -> _Mods:
+    """The modifiers raveled (and restricted to ``pos`` if given)."""
+    def f(a: np.ndarray | None) -> np.ndarray | None:
+        if a is None:
+            return None
+        a = a.ravel()
+        return a if pos is None else a[pos]
+    return _Mods(mods.contact, f(mods.strength), f(mods.sinkage_slip))
 
 
 def forces_at_load(load_N: Any, slip: Any, slip_angle_rad: Any, wheel: WheelParams,
                    soil: SoilParams, *, theta1_guess_rad: Any = None,
-                   n_nodes: int = N_NODES) -> WheelForces:
+                   n_nodes: int = N_NODES, contact: ContactModel = INDEPENDENT,
+                   strength: Any = None, sinkage_slip: Any = None) -> WheelForces:
     """Forces of wheels carrying given loads: θ1 solved for the load, then [D eq 22].
 
     Parameters
@@ -465,6 +633,8 @@ def forces_at_load(load_N: Any, slip: Any, slip_angle_rad: Any, wheel: WheelPara
         Wheel and soil parameters.
     theta1_guess_rad
         Optional warm start for θ1 (e.g. ``previous.theta1_rad``).
+    contact, strength, sinkage_slip
+        Contact options, shear-strength factor and sinkage slip, as in :func:`wheel_forces`.
 
     Returns
     -------
@@ -473,11 +643,10 @@ def forces_at_load(load_N: Any, slip: Any, slip_angle_rad: Any, wheel: WheelPara
         ≲ 1e-8 relative. ``load_N`` is the model load at the solved θ1 (the input, unless the
         wheel is buried at θ1_max = π/2, where it is smaller).
     """
-    load, s, beta = np.broadcast_arrays(np.asarray(load_N, dtype=float),
-                                        np.asarray(slip, dtype=float),
-                                        np.asarray(slip_angle_rad, dtype=float))
+    load, s, beta = _broadcast((load_N, slip, slip_angle_rad), strength, sinkage_slip)
     shape = load.shape
     load, s, beta = load.ravel(), s.ravel(), beta.ravel()
+    mods = _flat_mods(_modifiers(shape, contact, strength, sinkage_slip), None)
     pos = load > 0.0
     all_pos = bool(np.all(pos))
     if all_pos or np.any(pos):
@@ -487,8 +656,9 @@ def forces_at_load(load_N: Any, slip: Any, slip_angle_rad: Any, wheel: WheelPara
         if not all_pos:
             load, s, beta = load[pos], s[pos], beta[pos]
             guess = None if guess is None else guess[pos]
+            mods = _flat_mods(mods, pos)
         tan_b = np.tan(beta) if np.any(beta) else None
-        t1, outs = _solve(load, s, tan_b, wheel, soil, guess, n_nodes, True)
+        t1, outs = _solve(load, s, tan_b, wheel, soil, guess, n_nodes, True, mods=mods)
         res = (*outs, t1)  # W, DP, T, F_y, θ1
         if not all_pos:
             full_res = [np.zeros(pos.shape) for _ in range(5)]
@@ -769,6 +939,6 @@ def slip_for_forces(load_N: Any, drawbar_pull_N: Any, wheel: WheelParams, soil: 
     return slip.reshape(shape), beta.reshape(shape), ok.reshape(shape)
 
 
-__all__ = ["WheelForces", "wheel_forces", "stresses", "wheel_forces_quad",
+__all__ = ["WheelForces", "ContactModel", "INDEPENDENT", "wheel_forces", "stresses", "wheel_forces_quad",
            "entry_angle_for_load", "forces_at_load", "SlipSolution", "solve_slip_and_entry_angle",
            "slip_for_forces", "N_NODES", "THETA1_MAX_RAD", "SLIP_BOUNDS", "SLIP_ANGLE_MAX_RAD"]
