@@ -35,6 +35,7 @@ locked wheel's static friction is not modelled.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -48,7 +49,7 @@ from slipctl.force_map import ForceMap
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips
 from slipctl.loads import static_wheel_loads_checked
 from slipctl.params import RoverParams, SoilParams, WheelParams
-from slipctl.terramechanics import WheelForces, forces_at_load
+from slipctl.terramechanics import INDEPENDENT, ContactModel, WheelForces, forces_at_load
 
 # Largest wheel slip angle passed to the force model [rad] (tan β grows without bound at 90°).
 MAX_SLIP_ANGLE_RAD = math.radians(85.0)
@@ -56,12 +57,23 @@ MAX_SLIP_ANGLE_RAD = math.radians(85.0)
 # --- the equations (NumPy and CasADi) ---------------------------------------------------------
 
 
-def _sum_wheels(o: Any, x: Any) -> Any:
-    if o.name == "casadi":
-        import casadi as ca
+@functools.lru_cache(maxsize=16)
+def _wrench_maps(offsets_key: tuple[float, ...], half_wheelbase_m: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B), each 4×3: (F_x, F_y, M_z/l) = f_x·A + f_y·B for body-frame wheel forces f_x, f_y.
 
-        return ca.sum1(x)
-    return np.sum(x, axis=-1)
+    Row i of A is (1, 0, −p_yi/l), of B (0, 1, p_xi/l): M_z = Σ p_xi f_yi − p_yi f_xi.
+    """
+    off = np.array(offsets_key).reshape(4, 2)
+    a = np.zeros((4, 3))
+    b = np.zeros((4, 3))
+    a[:, 0] = 1.0
+    a[:, 2] = -off[:, 1] / half_wheelbase_m
+    b[:, 1] = 1.0
+    b[:, 2] = off[:, 0] / half_wheelbase_m
+    a.setflags(write=False)
+    b.setflags(write=False)
+    return a, b
 
 
 def wheel_wrench(drawbar_pull_N: Any, lateral_N: Any, steer_rad: Any, offsets: np.ndarray,
@@ -89,10 +101,15 @@ def wheel_wrench(drawbar_pull_N: Any, lateral_N: Any, steer_rad: Any, offsets: n
     c, s = o.cos(steer_rad), o.sin(steer_rad)
     fx = c * drawbar_pull_N - s * lateral_N
     fy = s * drawbar_pull_N + c * lateral_N
-    off = np.asarray(offsets, dtype=float)
-    px, py = o.const(off[:, 0]), o.const(off[:, 1])
-    return (_sum_wheels(o, fx), _sum_wheels(o, fy),
-            _sum_wheels(o, px * fy - py * fx) / half_wheelbase_m)
+    a, b = _wrench_maps(tuple(np.asarray(offsets, dtype=float).ravel().tolist()),
+                        float(half_wheelbase_m))
+    if o.name == "casadi":
+        import casadi as ca
+
+        w = ca.DM(a.T) @ fx + ca.DM(b.T) @ fy
+        return w[0], w[1], w[2]
+    w = fx @ a + fy @ b
+    return w[..., 0], w[..., 1], w[..., 2]
 
 
 def balance_residual(vx_mps: Any, vy_mps: Any, yaw_rate_radps: Any, steer_rad: Any,
@@ -153,32 +170,83 @@ def balance_residual(vx_mps: Any, vy_mps: Any, yaw_rate_radps: Any, steer_rad: A
 # --- wheel-force functions for the numerical solver -----------------------------------------
 
 
-# Forces of the four wheels for a batch: ``fn(load_N, slip, slip_angle_rad, theta1_guess_rad)``
-# with arrays of shape (B, 4) (the guess may be ``None``) returns :class:`WheelForces` of (B, 4).
-WheelForceFunction = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None],
-                              WheelForces]
+# Forces of the four wheels for a batch: ``fn(load_N, slip, slip_angle_rad, theta1_guess_rad,
+# **modifiers)`` with arrays of shape (B, 4) (the guess may be ``None``; modifiers such as
+# ``strength`` and ``sinkage_slip`` are (B, 4) arrays, see slipctl.terramechanics.wheel_forces)
+# returns :class:`WheelForces` of shape (B, 4).
+WheelForceFunction = Callable[..., WheelForces]
 
-SoilForceFunction = Callable[[np.ndarray, np.ndarray, np.ndarray, WheelParams, SoilParams,
-                              np.ndarray | None], WheelForces]
+# The same for one soil: ``fn(load_N, slip, slip_angle_rad, wheel, soil, theta1_guess_rad,
+# **modifiers)``.
+SoilForceFunction = Callable[..., WheelForces]
 
 
 def exact_forces(load_N: np.ndarray, slip: np.ndarray, slip_angle_rad: np.ndarray,
-                 wheel: WheelParams, soil: SoilParams,
-                 theta1_guess_rad: np.ndarray | None) -> WheelForces:
-    """The terramechanics model itself (θ1 solved for each load) as a per-soil force function."""
+                 wheel: WheelParams, soil: SoilParams, theta1_guess_rad: np.ndarray | None,
+                 **modifiers: Any) -> WheelForces:
+    """The terramechanics model itself (θ1 solved for each load) as a per-soil force function.
+
+    ``modifiers`` (``strength``, ``sinkage_slip``) go to
+    :func:`slipctl.terramechanics.forces_at_load`; the contact is that of [D] with independent
+    lateral shear (:class:`ExactForces` takes other contact options).
+    """
     return forces_at_load(load_N, slip, slip_angle_rad, wheel, soil,
-                          theta1_guess_rad=theta1_guess_rad)
+                          theta1_guess_rad=theta1_guess_rad, **modifiers)
+
+
+class ExactForces:
+    """The exact per-soil force function with given contact options (combined slip,
+    bulldozing; :class:`slipctl.terramechanics.ContactModel`)."""
+
+    def __init__(self, contact: ContactModel = INDEPENDENT) -> None:
+        self.contact = contact
+
+    def __call__(self, load_N: np.ndarray, slip: np.ndarray, slip_angle_rad: np.ndarray,
+                 wheel: WheelParams, soil: SoilParams, theta1_guess_rad: np.ndarray | None,
+                 **modifiers: Any) -> WheelForces:
+        return forces_at_load(load_N, slip, slip_angle_rad, wheel, soil,
+                              theta1_guess_rad=theta1_guess_rad, contact=self.contact,
+                              **modifiers)
+
+
+@functools.lru_cache(maxsize=32)
+def shared_force_map(wheel: WheelParams, soil: SoilParams, contact: ContactModel,
+                     sensitivities: bool, load_scale_N: float | None = None) -> ForceMap:
+    """A :class:`~slipctl.force_map.ForceMap`, built once per process for these arguments.
+
+    ``load_scale_N`` (a typical wheel load) sets a load grid of 16 geometric steps from 0.1 to 3
+    times it instead of the default 5–250 N; ``None`` keeps the default grid.
+    """
+    loads = None if load_scale_N is None else np.geomspace(0.1, 3.0, 16) * load_scale_N
+    return ForceMap(wheel, soil, loads_N=loads, contact=contact, sensitivities=sensitivities)
 
 
 class TabulatedForces:
     """The fast per-soil force function: :class:`slipctl.force_map.ForceMap` tables, one per
     (wheel, soil).
 
-    Each table is built on first use (≈ 0.2 s) and kept. Accuracy against the exact model:
-    ``slipctl.force_map.ERROR_BOUND`` (≤ 0.5 % of the load for DP and F_y on the default grids).
+    Each table is built on first use and kept (:func:`shared_force_map`, once per process).
+    Accuracy against the exact model: ``slipctl.force_map.ERROR_BOUND`` (≤ 0.5 % of the load for
+    DP and F_y on the default grids), plus ``SENSITIVITY_ERROR_BOUND`` where the strength or
+    sinkage-slip modifiers are used.
+
+    Parameters
+    ----------
+    contact
+        Contact options of the tabulated model.
+    sensitivities
+        Build the tables that let the map follow the ``strength`` and ``sinkage_slip``
+        modifiers (needed when they are passed).
+    load_scale_N
+        Typical wheel load for the table's load grid (see :func:`shared_force_map`); ``None``
+        for the default grid.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, contact: ContactModel = INDEPENDENT, sensitivities: bool = False,
+                 load_scale_N: float | None = None) -> None:
+        self.contact = contact
+        self.sensitivities = sensitivities
+        self.load_scale_N = None if load_scale_N is None else float(load_scale_N)
         self._maps: dict[tuple[WheelParams, SoilParams], ForceMap] = {}
 
     def force_map(self, wheel: WheelParams, soil: SoilParams) -> ForceMap:
@@ -186,37 +254,46 @@ class TabulatedForces:
         key = (wheel, soil)
         fm = self._maps.get(key)
         if fm is None:
-            fm = self._maps[key] = ForceMap(wheel, soil)
+            if self.contact == INDEPENDENT and not self.sensitivities \
+                    and self.load_scale_N is None:
+                fm = ForceMap(wheel, soil)  # the plant before realism: as it always was
+            else:
+                fm = shared_force_map(wheel, soil, self.contact, self.sensitivities,
+                                      self.load_scale_N)
+            self._maps[key] = fm
         return fm
 
     def __call__(self, load_N: np.ndarray, slip: np.ndarray, slip_angle_rad: np.ndarray,
-                 wheel: WheelParams, soil: SoilParams,
-                 theta1_guess_rad: np.ndarray | None) -> WheelForces:
-        return self.force_map(wheel, soil).evaluate(load_N, slip, slip_angle_rad)
+                 wheel: WheelParams, soil: SoilParams, theta1_guess_rad: np.ndarray | None,
+                 **modifiers: Any) -> WheelForces:
+        return self.force_map(wheel, soil).evaluate(load_N, slip, slip_angle_rad, **modifiers)
 
 
 def forces_per_soil(fn: SoilForceFunction, wheel: WheelParams,
                     soils: Sequence[SoilParams]) -> WheelForceFunction:
     """A :class:`WheelForceFunction` for four wheels, each column on its own soil.
 
-    ``fn(load, slip, slip_angle, wheel, soil, theta1_guess)`` is called once per distinct soil
-    (once in all when the four wheels share one).
+    ``fn(load, slip, slip_angle, wheel, soil, theta1_guess, **modifiers)`` is called once per
+    distinct soil (once in all when the four wheels share one); modifier arrays are split by
+    column like the rest.
     """
     first = soils[0]
     if all(sl is first or sl == first for sl in soils):
         def same(load: np.ndarray, s: np.ndarray, beta: np.ndarray,
-                 guess: np.ndarray | None) -> WheelForces:
-            return fn(load, s, beta, wheel, first, guess)
+                 guess: np.ndarray | None, **modifiers: Any) -> WheelForces:
+            return fn(load, s, beta, wheel, first, guess, **modifiers)
         return same
     groups = [(sl, np.array([x is sl or x == sl for x in soils]))
               for sl in {id(x): x for x in soils}.values()]
 
     def mixed(load: np.ndarray, s: np.ndarray, beta: np.ndarray,
-              guess: np.ndarray | None) -> WheelForces:
+              guess: np.ndarray | None, **modifiers: Any) -> WheelForces:
         out = {k: np.zeros(s.shape) for k in WheelForces.__slots__}
+        mods = {k: np.broadcast_to(v, s.shape) for k, v in modifiers.items() if v is not None}
         for sl, cols in groups:
             f = fn(load[:, cols], s[:, cols], beta[:, cols], wheel, sl,
-                   None if guess is None else guess[:, cols])
+                   None if guess is None else guess[:, cols],
+                   **{k: v[:, cols] for k, v in mods.items()})
             for k in out:
                 out[k][:, cols] = getattr(f, k)
         return WheelForces(**out)
@@ -316,7 +393,9 @@ class BalanceSolution:
     iterations: int
 
 
-SlipFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+# Twists (B, 3) → force-generating slips (s, β), each (B, 4), optionally with a dict of modifier
+# arrays for the force function as a third element.
+SlipFunction = Callable[[np.ndarray], tuple[Any, ...]]
 
 
 def _zero_forces() -> WheelForces:
@@ -367,17 +446,21 @@ class ForceBalanceSolver:
                   twists: np.ndarray) -> tuple[np.ndarray, WheelForces, np.ndarray, np.ndarray]:
         """Residuals (B, 3), forces and slips of each twist of ``twists`` (B, 3)."""
         off = self._offsets(p.rover)
+        mods: dict[str, np.ndarray] = {}
         if slip_fn is None:
             s, beta, _ = wheel_slips(twists[:, 0], twists[:, 1], twists[:, 2], p.steer_rad,
                                      p.omega_radps, off, p.rover.wheel.shearing_radius_m)
         else:
-            s, beta = slip_fn(twists)
+            out = slip_fn(twists)
+            s, beta = out[0], out[1]
+            if len(out) > 2:
+                mods = out[2]
         load = np.broadcast_to(p.load_N, s.shape)
         guess = None if self._theta1 is None else np.broadcast_to(self._theta1, s.shape)
         got: list[WheelForces] = []
 
         def fw(s_: np.ndarray, b_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            f = forces(load, s_, b_, guess)
+            f = forces(load, s_, b_, guess, **mods)
             got.append(f)
             return f.drawbar_pull_N, f.lateral_N
 
@@ -600,6 +683,7 @@ def steady_slip(rover: RoverParams, soil: SoilParams, slope_rad: float,
 
 
 __all__ = ["MAX_SLIP_ANGLE_RAD", "wheel_wrench", "balance_residual", "WheelForceFunction",
-           "SoilForceFunction", "exact_forces", "TabulatedForces", "forces_per_soil",
+           "SoilForceFunction", "exact_forces", "ExactForces", "shared_force_map",
+           "TabulatedForces", "forces_per_soil",
            "BalanceSolverConfig", "BalanceProblem", "BalanceSolution", "ForceBalanceSolver",
            "plane_gravity_body", "steady_slip"]

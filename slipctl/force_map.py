@@ -10,8 +10,25 @@ grid. The same spline (knots and coefficients) serves the numerical evaluation
 (:meth:`ForceMap.casadi_function`), so a simulator and a controller using the map see the same
 forces (to rounding).
 
-In this model only F_y depends on the slip angle, so DP, T, z and θ1 are tabulated on the 2-D
-grid (load, slip) and F_y on the 3-D grid (load, slip, β).
+With the contact of [D] and independent lateral shear only F_y depends on the slip angle, so DP,
+T, z and θ1 are tabulated on the 2-D grid (load, slip) and F_y on the 3-D grid (load, slip, β).
+With combined slip (:class:`~slipctl.terramechanics.ContactModel`) every output depends on β and
+all are tabulated on the 3-D grid.
+
+Optional *sensitivity tables* (``sensitivities=True``) make the map follow two per-wheel
+modifiers of the exact model without further grid axes: the shear-strength factor k of patchy
+soil and the sinkage slip s_z of the slip–sinkage transient (docs/design.md §8). For each output
+F the map tabulates, at k = 1 and the steady exponent N = n0 + n1 max(s, 0), the central
+differences F_k, F_kk (step 0.2 in k) and F_N, F_NN (step 0.1 in N), and evaluates
+
+    F(k, s_z) ≈ F + Δk F_k + ½ Δk² F_kk + ΔN F_N + ½ ΔN² F_NN + Δk ΔN F_kN,
+    Δk = k − 1,  ΔN = n1 (max(s_z, 0) − max(s, 0))
+
+(F_kN from the one corner k = 1.2, ΔN = 0.1 of the difference stencil: what the two quadratics
+do not explain there). ``SENSITIVITY_ERROR_BOUND`` states the error of such an evaluation
+against the exact model with the same k and s_z, for 0.7 ≤ k ≤ 1.3 and 0 ≤ s_z ≤ s, measured on
+the test-bed wheel of [I] on the default soil with combined slip (tests/test_force_map_combined.py;
+largest seen: DP 0.44 %, F_y 0.68 %, T 0.57 % of load (× r), z 0.2 mm, θ1 0.15°).
 
 Outside the grid inputs are clamped to it, except that loads below the smallest grid load scale
 every output linearly down to zero at zero load (a lifted wheel gives zero forces), and loads
@@ -27,7 +44,9 @@ the Wh1 simulant, loads 5–250 N, slips −0.5…0.9, slip angles ±60°). ``ER
   rounds off): DP, T and F_y within 0.4 %, |Δz| ≤ 0.1 mm, |Δθ1| ≤ 0.1°.
 
 (Largest errors seen on 4 000 points per wheel: DP 0.35 %, T 0.46 %, F_y 0.44 %, z 0.19 mm,
-θ1 0.24°, all next to s = 0; elsewhere DP 0.26 %, T 0.31 %, F_y 0.10 %, z 0.05 mm, θ1 0.06°.)
+θ1 0.24°, all next to s = 0; elsewhere DP 0.26 %, T 0.31 %, F_y 0.10 %, z 0.05 mm, θ1 0.06°.
+With combined slip on the 3-D grid, for the test-bed wheel on its 16-step load grid around
+its static load: DP 0.10 %, F_y 0.09 %, T 0.08 %, z 0.06 mm, θ1 0.11°.)
 Finer grids shrink these; rebuild with ``loads_N``, ``slips``, ``slip_angles_rad``.
 
 Inverse map (:meth:`ForceMap.slip_for_drawbar_pull`): the slip it returns makes the exact
@@ -39,6 +58,7 @@ the exact :func:`~slipctl.terramechanics.slip_for_forces` within 0.02.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import asdict
@@ -50,7 +70,14 @@ from scipy.interpolate import NdBSpline, RegularGridInterpolator, make_interp_sp
 
 from slipctl.errors import ConfigError
 from slipctl.params import SoilParams, WheelParams
-from slipctl.terramechanics import N_NODES, WheelForces, forces_at_load, wheel_forces
+from slipctl.terramechanics import (
+    INDEPENDENT,
+    N_NODES,
+    ContactModel,
+    WheelForces,
+    forces_at_load,
+    wheel_forces,
+)
 
 # Accuracy of the default grids (module docstring). Fractions of the load (DP, F_y) or of
 # load × r (T); sinkage in m; θ1 in rad. "far" holds for |s| >= 0.05.
@@ -62,6 +89,18 @@ ERROR_BOUND = {
     "inverse_drawbar_pull": 0.006,
 }
 
+# Extra error of the sensitivity correction (module docstring), same units as ERROR_BOUND.
+SENSITIVITY_ERROR_BOUND = {"drawbar_pull": 0.008, "lateral": 0.01, "torque": 0.008,
+                           "sinkage_m": 3e-4, "theta1_rad": math.radians(0.3)}
+
+# Steps of the central differences of the sensitivity tables.
+_DK = 0.2
+_DN = 0.1
+# Points per call of the exact model when a 3-D table is built.
+_BUILD_CHUNK = 400
+# Output order of the 3-D layout.
+_OUTS = ("drawbar_pull_N", "torque_Nm", "sinkage_m", "theta1_rad", "lateral_N")
+
 _DEFAULT_LOADS_N = np.geomspace(5.0, 250.0, 18)
 _DEFAULT_SLIPS = np.round(np.linspace(-0.5, 0.9, 29), 12)  # holds s = 0 exactly
 # Denser near β = 0, where F_y rises steeply for a skidding wheel (ρ = 1/(1+s) > 1).
@@ -69,7 +108,7 @@ _BETA_DEG = np.array([0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.5, 7.0, 9.0, 11.5, 14
                       26.0, 32.0, 39.0, 47.0, 60.0])
 _DEFAULT_SLIP_ANGLES_RAD = np.radians(np.concatenate([-_BETA_DEG[:0:-1], _BETA_DEG]))
 
-_FORMAT_VERSION = 1
+_FORMAT_VERSION = 2
 
 
 def _grid(name: str, value: Any, default: np.ndarray, n_min: int = 4) -> np.ndarray:
@@ -80,18 +119,22 @@ def _grid(name: str, value: Any, default: np.ndarray, n_min: int = 4) -> np.ndar
     return g
 
 
-def _fingerprint(wheel: WheelParams, soil: SoilParams) -> str:
-    return repr(sorted(asdict(wheel).items())) + repr(sorted(asdict(soil).items()))
+def _fingerprint(wheel: WheelParams, soil: SoilParams,
+                 contact: ContactModel = INDEPENDENT, sensitivities: bool = False) -> str:
+    return (repr(sorted(asdict(wheel).items())) + repr(sorted(asdict(soil).items()))
+            + repr(sorted(asdict(contact).items())) + repr(bool(sensitivities)))
 
 
-def _bspline(grid: list[np.ndarray], values: np.ndarray) -> tuple[ca.Function, NdBSpline]:
+def _bspline(grid: list[np.ndarray], values: np.ndarray,
+             casadi_outputs: int | None = None) -> tuple[ca.Function, NdBSpline]:
     """Tensor-product cubic interpolating spline of ``values`` (grid shape + (m,)).
 
     The coefficients are fitted axis by axis with scipy's not-a-knot interpolation (the tensor
     product of 1-D interpolants interpolates the grid), which takes milliseconds where
     ``casadi.interpolant``'s own global fit takes seconds on a 3-D grid. Returns the spline as
     a CasADi function (``casadi.bspline``: symbolic, differentiable) and as a scipy
-    ``NdBSpline`` with the same knots and coefficients (fast vectorised numerics).
+    ``NdBSpline`` with the same knots and coefficients (fast vectorised numerics). The CasADi
+    function carries the first ``casadi_outputs`` outputs (default all).
     """
     c = values
     knots = []
@@ -99,9 +142,9 @@ def _bspline(grid: list[np.ndarray], values: np.ndarray) -> tuple[ca.Function, N
         sp = make_interp_spline(g, np.moveaxis(c, ax, 0), k=3, axis=0)
         c = np.moveaxis(sp.c, 0, ax)
         knots.append(np.asarray(sp.t, dtype=float))
-    m = values.shape[-1]
+    m = values.shape[-1] if casadi_outputs is None else casadi_outputs
     # CasADi wants the output index fastest, then the grid axes in Fortran order.
-    coeffs = ca.DM(np.moveaxis(c, -1, 0).ravel(order="F"))
+    coeffs = ca.DM(np.moveaxis(c[..., :m], -1, 0).ravel(order="F"))
     x = ca.MX.sym("x", len(grid))
     f = ca.Function("bspline", [x], [ca.bspline(x, coeffs, [k.tolist() for k in knots],
                                                  [3] * len(grid), m, {})])
@@ -122,6 +165,11 @@ class ForceMap:
     slip_angles_rad
         Slip-angle grid [rad] (default 37 angles over −60° … 60°, 0.5° apart near 0 and 13°
         apart at the ends).
+    contact
+        Contact options of the tabulated model (default: [D] with independent lateral shear).
+    sensitivities
+        Also tabulate the strength and sinkage-exponent sensitivities (module docstring), so
+        :meth:`evaluate` accepts ``strength`` and ``sinkage_slip``.
 
     Notes
     -----
@@ -132,9 +180,14 @@ class ForceMap:
 
     def __init__(self, wheel: WheelParams, soil: SoilParams, *, loads_N: Any = None,
                  slips: Any = None, slip_angles_rad: Any = None,
+                 contact: ContactModel = INDEPENDENT, sensitivities: bool = False,
                  _tables: dict[str, np.ndarray] | None = None) -> None:
         self.wheel = wheel
         self.soil = soil
+        self.contact = contact
+        self.sensitivities = bool(sensitivities)
+        # Every output on the 3-D grid when any of them depends on β or carries sensitivities.
+        self._three_d = contact.combined_slip or self.sensitivities
         self.loads_N = _grid("loads_N", loads_N, _DEFAULT_LOADS_N)
         self.slips = _grid("slips", slips, _DEFAULT_SLIPS)
         self.slip_angles_rad = _grid("slip_angles_rad", slip_angles_rad,
@@ -152,6 +205,8 @@ class ForceMap:
     # -- construction -------------------------------------------------------------------------
 
     def _build(self) -> dict[str, np.ndarray]:
+        if self._three_d:
+            return self._build_3d()
         ll, ss = np.meshgrid(self.loads_N, self.slips, indexing="ij")
         f2 = forces_at_load(ll, ss, 0.0, self.wheel, self.soil, n_nodes=N_NODES)
         nb = self.slip_angles_rad.size
@@ -162,7 +217,45 @@ class ForceMap:
                 "sinkage_m": f2.sinkage_m, "theta1_rad": f2.theta1_rad,
                 "lateral_N": f3.lateral_N}
 
+    def _build_3d(self) -> dict[str, np.ndarray]:
+        ll, ss, bb = np.meshgrid(self.loads_N, self.slips, self.slip_angles_rad, indexing="ij")
+
+        flat = [a.ravel() for a in (ll, ss, bb)]
+        warm: list[np.ndarray] = []
+
+        def outs(soil: SoilParams, strength: float | None = None) -> np.ndarray:
+            # In chunks: the load solve iterates its whole batch until every element has
+            # converged, and large batches are memory-bound.
+            res = np.empty((flat[0].size, len(_OUTS)))
+            for n, i in enumerate(range(0, flat[0].size, _BUILD_CHUNK)):
+                sl = slice(i, i + _BUILD_CHUNK)
+                f = forces_at_load(flat[0][sl], flat[1][sl], flat[2][sl], self.wheel, soil,
+                                   n_nodes=N_NODES, contact=self.contact, strength=strength,
+                                   theta1_guess_rad=warm[n] if len(warm) > n else None)
+                if len(warm) <= n:
+                    warm.append(f.theta1_rad)
+                res[sl] = np.stack([getattr(f, k) for k in _OUTS], axis=-1)
+            return res.reshape(*ll.shape, len(_OUTS))
+
+        base = outs(self.soil)
+        tables = {k: base[..., i] for i, k in enumerate(_OUTS)}
+        if self.sensitivities:
+            kp, km = outs(self.soil, 1.0 + _DK), outs(self.soil, 1.0 - _DK)
+            sp = dataclasses.replace(self.soil, n0=self.soil.n0 + _DN)
+            sm = dataclasses.replace(self.soil, n0=self.soil.n0 - _DN)
+            npl, nmi = outs(sp), outs(sm)
+            fk, fkk = (kp - km) / (2 * _DK), (kp - 2 * base + km) / _DK**2
+            fn, fnn = (npl - nmi) / (2 * _DN), (npl - 2 * base + nmi) / _DN**2
+            # The cross term from one corner: what the separate quadratics do not explain.
+            corner = outs(sp, 1.0 + _DK)
+            fkn = (corner - base - _DK * fk - 0.5 * _DK**2 * fkk - _DN * fn
+                   - 0.5 * _DN**2 * fnn) / (_DK * _DN)
+            tables["sensitivity"] = np.stack([fk, fkk, fn, fnn, fkn], axis=-2)
+        return tables
+
     def _make_function(self) -> ca.Function:
+        if self._three_d:
+            return self._make_function_3d()
         t = self._tables
         v2 = np.stack([t["drawbar_pull_N"], t["torque_Nm"], t["sinkage_m"], t["theta1_rad"]],
                       axis=-1)
@@ -183,12 +276,45 @@ class ForceMap:
             ["load_N", "slip", "slip_angle_rad"],
             ["drawbar_pull_N", "lateral_N", "torque_Nm", "sinkage_m", "theta1_rad"])
 
+    def _make_function_3d(self) -> ca.Function:
+        t = self._tables
+        grid = [self.loads_N, self.slips, self.slip_angles_rad]
+        values = np.stack([t[k] for k in _OUTS], axis=-1)
+        self._nd_sens = None
+        if self.sensitivities:
+            sens = t["sensitivity"].reshape(*t["sensitivity"].shape[:3], -1)
+            f3, self._nd_sens = _bspline(grid, np.concatenate([values, sens], axis=-1),
+                                         casadi_outputs=len(_OUTS))
+            nd = self._nd_sens
+            self._nd3 = NdBSpline(nd.t, np.ascontiguousarray(nd.c[..., :len(_OUTS)]), 3)
+        else:
+            f3, self._nd3 = _bspline(grid, values)
+        lm, sm, bm = ca.MX.sym("load_N"), ca.MX.sym("slip"), ca.MX.sym("slip_angle_rad")
+        lc = ca.fmin(ca.fmax(lm, self.loads_N[0]), self.loads_N[-1])
+        sc = ca.fmin(ca.fmax(sm, self.slips[0]), self.slips[-1])
+        bc = ca.fmin(ca.fmax(bm, self.slip_angles_rad[0]), self.slip_angles_rad[-1])
+        k = ca.fmin(ca.fmax(lm, 0.0) / self.loads_N[0], 1.0)
+        out = f3(ca.vertcat(lc, sc, bc))
+        return ca.Function(
+            "force_map", [lm, sm, bm],
+            [k * out[0], k * out[4], k * out[1], k * out[2], k * out[3]],
+            ["load_N", "slip", "slip_angle_rad"],
+            ["drawbar_pull_N", "lateral_N", "torque_Nm", "sinkage_m", "theta1_rad"])
+
+    def _dp_at_zero_slip_angle(self, pts2: np.ndarray) -> np.ndarray:
+        """Tabulated DP at β = 0 for (load, slip) points (n, 2)."""
+        if not self._three_d:
+            return self._nd2(pts2)[:, 0]
+        pts = np.column_stack([pts2, np.zeros(pts2.shape[0])])
+        return self._nd3(pts)[:, 0]
+
     def _make_inverse(self) -> tuple[np.ndarray, np.ndarray, RegularGridInterpolator]:
         """Table of slip over (load, q) on the rising branch of DP(s), q ∈ [0, 1] the position
         between DP at the lowest grid slip and the peak of DP along the row."""
         s_dense = np.linspace(self.slips[0], self.slips[-1], 20 * (self.slips.size - 1) + 1)
         ll, ss = np.meshgrid(self.loads_N, s_dense, indexing="ij")
-        dp = self._nd2(np.stack([ll.ravel(), ss.ravel()], axis=-1))[:, 0].reshape(ll.shape)
+        dp = self._dp_at_zero_slip_angle(np.stack([ll.ravel(), ss.ravel()], axis=-1)).reshape(
+            ll.shape)
         # Denser towards the peak (q → 1), where the slip changes fast with DP.
         q = 1.0 - np.linspace(1.0, 0.0, 101) ** 2
         dp_lo = dp[:, 0]
@@ -244,13 +370,18 @@ class ForceMap:
         """
         return self._function
 
-    def evaluate(self, load_N: Any, slip: Any, slip_angle_rad: Any = 0.0) -> WheelForces:
+    def evaluate(self, load_N: Any, slip: Any, slip_angle_rad: Any = 0.0, *,
+                 strength: Any = None, sinkage_slip: Any = None) -> WheelForces:
         """Tabulated forces at (load, slip, slip angle); arrays broadcast.
 
-        Returns a :class:`~slipctl.terramechanics.WheelForces` like
+        ``strength`` and ``sinkage_slip`` (as in :func:`~slipctl.terramechanics.wheel_forces`)
+        need a map built with ``sensitivities=True``. Returns a
+        :class:`~slipctl.terramechanics.WheelForces` like
         :func:`~slipctl.terramechanics.forces_at_load` (``load_N`` is the input load clipped at
         zero).
         """
+        if strength is not None or sinkage_slip is not None:
+            return self._evaluate_modified(load_N, slip, slip_angle_rad, strength, sinkage_slip)
         load, s, b = np.broadcast_arrays(np.asarray(load_N, dtype=float),
                                          np.asarray(slip, dtype=float),
                                          np.asarray(slip_angle_rad, dtype=float))
@@ -264,6 +395,14 @@ class ForceMap:
         np.minimum(np.maximum(b.ravel(), self.slip_angles_rad[0]), self.slip_angles_rad[-1],
                    out=pts[:, 2])
         k = np.minimum(np.maximum(load * (1.0 / self.loads_N[0]), 0.0), 1.0)
+        if self._three_d:
+            out = self._nd3(pts) * k[:, None]
+            return WheelForces(load_N=np.maximum(load, 0.0).reshape(shape),
+                               drawbar_pull_N=out[:, 0].reshape(shape),
+                               torque_Nm=out[:, 1].reshape(shape),
+                               lateral_N=out[:, 4].reshape(shape),
+                               sinkage_m=out[:, 2].reshape(shape),
+                               theta1_rad=out[:, 3].reshape(shape))
         out2 = self._nd2(pts[:, :2]) * k[:, None]
         lat = self._nd3(pts)[:, 0] * k
         return WheelForces(load_N=np.maximum(load, 0.0).reshape(shape),
@@ -272,49 +411,86 @@ class ForceMap:
                            sinkage_m=out2[:, 2].reshape(shape),
                            theta1_rad=out2[:, 3].reshape(shape))
 
+    def _evaluate_modified(self, load_N: Any, slip: Any, slip_angle_rad: Any, strength: Any,
+                           sinkage_slip: Any) -> WheelForces:
+        if self._nd_sens is None:
+            raise ConfigError("ForceMap.evaluate: strength and sinkage_slip need a map built "
+                              "with sensitivities=True")
+        arrs = [np.asarray(a, dtype=float) for a in (
+            load_N, slip, slip_angle_rad, 1.0 if strength is None else strength,
+            slip if sinkage_slip is None else sinkage_slip)]
+        shape = arrs[0].shape
+        if any(a.shape != shape for a in arrs):
+            arrs = list(np.broadcast_arrays(*arrs))
+            shape = arrs[0].shape
+        load, s, b, kk, sz = (a.reshape(-1) for a in arrs)
+        pts = np.empty((load.size, 3))
+        np.minimum(np.maximum(load, self.loads_N[0]), self.loads_N[-1], out=pts[:, 0])
+        np.minimum(np.maximum(s, self.slips[0]), self.slips[-1], out=pts[:, 1])
+        np.minimum(np.maximum(b, self.slip_angles_rad[0]), self.slip_angles_rad[-1],
+                   out=pts[:, 2])
+        kl = np.minimum(np.maximum(load * (1.0 / self.loads_N[0]), 0.0), 1.0)
+        v = self._nd_sens(pts).reshape(load.size, 6, 5)  # (point, term, output)
+        dk = kk - 1.0
+        dn = self.soil.n1 * (np.maximum(sz, 0.0) - np.maximum(pts[:, 1], 0.0))
+        # Coefficients of the six terms per point, contracted in one call.
+        coef = np.stack([np.ones_like(dk), dk, 0.5 * dk * dk, dn, 0.5 * dn * dn, dk * dn], -1)
+        out = np.einsum("pt,pto->op", coef * kl[:, None], v)
+        return WheelForces(load_N=np.maximum(load, 0.0).reshape(shape),
+                           drawbar_pull_N=out[0].reshape(shape),
+                           torque_Nm=out[1].reshape(shape),
+                           lateral_N=out[4].reshape(shape),
+                           sinkage_m=out[2].reshape(shape),
+                           theta1_rad=out[3].reshape(shape))
+
     # -- storage ------------------------------------------------------------------------------
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the grids, tables and the parameter fingerprint to an ``.npz`` file."""
         np.savez_compressed(path, allow_pickle=False, version=_FORMAT_VERSION,
-                            fingerprint=_fingerprint(self.wheel, self.soil),
+                            fingerprint=_fingerprint(self.wheel, self.soil, self.contact,
+                                                     self.sensitivities),
                             loads_N=self.loads_N, slips=self.slips,
                             slip_angles_rad=self.slip_angles_rad, **self._tables)
 
     @classmethod
     def from_file(cls, path: str | os.PathLike[str], wheel: WheelParams,
-                  soil: SoilParams) -> ForceMap:
+                  soil: SoilParams, *, contact: ContactModel = INDEPENDENT,
+                  sensitivities: bool = False) -> ForceMap:
         """Load a map saved by :meth:`save`; raises ConfigError if it was built for other
-        parameters or by another format version."""
+        parameters, contact options or sensitivities, or by another format version."""
         with np.load(path, allow_pickle=False) as d:
             if int(d["version"]) != _FORMAT_VERSION:
                 raise ConfigError(f"ForceMap file {os.fspath(path)!r} has format version "
                                   f"{int(d['version'])}, expected {_FORMAT_VERSION}")
-            if str(d["fingerprint"]) != _fingerprint(wheel, soil):
+            if str(d["fingerprint"]) != _fingerprint(wheel, soil, contact, sensitivities):
                 raise ConfigError(f"ForceMap file {os.fspath(path)!r} was built for other wheel "
-                                  f"or soil parameters")
-            tables = {k: np.array(d[k]) for k in ("drawbar_pull_N", "torque_Nm", "sinkage_m",
-                                                  "theta1_rad", "lateral_N")}
+                                  f"or soil parameters or contact options")
+            keys = list(_OUTS) + (["sensitivity"] if sensitivities else [])
+            tables = {k: np.array(d[k]) for k in keys}
             return cls(wheel, soil, loads_N=d["loads_N"], slips=d["slips"],
-                       slip_angles_rad=d["slip_angles_rad"], _tables=tables)
+                       slip_angles_rad=d["slip_angles_rad"], contact=contact,
+                       sensitivities=sensitivities, _tables=tables)
 
     @classmethod
-    def cached(cls, path: str | os.PathLike[str], wheel: WheelParams, soil: SoilParams,
+    def cached(cls, path: str | os.PathLike[str], wheel: WheelParams, soil: SoilParams, *,
+               contact: ContactModel = INDEPENDENT, sensitivities: bool = False,
                **grids: Any) -> ForceMap:
         """Load the map from ``path`` if it holds one for these parameters and grids, else
         build it and write it there."""
         if os.path.exists(path):
             try:
-                fm = cls.from_file(path, wheel, soil)
+                fm = cls.from_file(path, wheel, soil, contact=contact,
+                                   sensitivities=sensitivities)
             except (ConfigError, OSError, KeyError, ValueError):
                 fm = None
             if fm is not None and all(
                     np.array_equal(getattr(fm, k), _grid(k, v, getattr(fm, k)))
                     for k, v in grids.items()):
                 return fm
-        fm = cls(wheel, soil, **grids)
+        fm = cls(wheel, soil, contact=contact, sensitivities=sensitivities, **grids)
         fm.save(path)
         return fm
 
 
-__all__ = ["ForceMap", "ERROR_BOUND"]
+__all__ = ["ForceMap", "ERROR_BOUND", "SENSITIVITY_ERROR_BOUND"]

@@ -55,9 +55,9 @@ def slip_ratio(v_mps: Any, omega_radps: Any, r_s_m: Any) -> Any:
     sgn = sign_nonneg(o, omega_radps)
     v = sgn * v_mps
     rw = sgn * (r_s_m * omega_radps)  # ≥ 0
-    drive = clip(o, (rw - v) / o.fmax(rw, _TINY_SPEED), 0.0, 1.0)
-    skid = clip(o, (rw - v) / o.fmax(v, _TINY_SPEED), -1.0, 0.0)
-    return o.where(rw >= v, drive, skid)
+    # Both branches divide by the larger of r_s ω and v: (rw − v)/rw ∈ [0, 1] when driving (1 when
+    # the wheel moves against its rotation), (rw − v)/v ∈ [−1, 0) when skidding.
+    return clip(o, (rw - v) / o.fmax(o.fmax(rw, v), _TINY_SPEED), -1.0, 1.0)
 
 
 def travel_velocity(omega_radps: Any, slip: Any, r_s_m: Any) -> Any:
