@@ -1,7 +1,30 @@
-"""Steering and drive actuators: rate limits, range limits and an optional first-order lag."""
+"""Steering servos and wheel motors (docs/design.md §8).
+
+Steering, per wheel: the servo's position p moves toward the command through a first-order lag
+(time constant ``steer_lag_s``) and no faster than the rover's steering rate limit, within the
+steering range; the wheel's steering angle δ follows p through a backlash of width b
+(``steer_backlash_rad``), the play operator of a gear train with a dead zone:
+
+    δ_k = min(max(δ_{k−1}, p_k − b/2), p_k + b/2)
+
+so δ stays put until the servo has taken up the play, then moves with it, b/2 behind.
+
+Wheel motors, per wheel: the velocity loop makes the rate approach the command through a
+first-order lag (``wheel_lag_s``), within ±``rover.omega_limit_radps`` and the motor's no-load
+speed ω0. The motor delivers at most T_avail(ω) = T_stall (1 − |ω|/ω0) when driving (the speed–
+torque line of a DC motor at full voltage) and T_stall when braking. Whether the wheel actually
+turns at that rate depends on the soil's resisting torque, so the torque limit acts inside the
+slip model's force balance (:mod:`sim.slip_dynamics`): :meth:`Actuators.torque_limits` gives the
+limits for the current rate and :meth:`Actuators.set_actual_rates` takes back the rates the wheels
+reached.
+
+With the defaults (:meth:`ActuatorConfig.ideal`) there is no lag, no backlash and no torque limit:
+only the rover's rate and range limits (the plant before these effects).
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,23 +36,64 @@ from slipctl.types import WheelCommand
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ActuatorConfig:
-    """Actuator dynamics beyond the rover's limits.
+    """Actuator dynamics beyond the rover's rate and range limits.
 
     Attributes
     ----------
     wheel_lag_s
-        Time constant of a first-order lag on the wheel rate [s]; 0 for none.
+        Time constant of the wheel-rate velocity loop [s]; 0 for none.
     steer_lag_s
-        Time constant of a first-order lag on the steering angle (before the rate limit) [s];
-        0 for none.
+        Time constant of the steering servo's position loop (before the rate limit) [s]; 0 for
+        none.
+    steer_backlash_rad
+        Total play b between servo and wheel in the steering [rad] (configs may give
+        ``steer_backlash_deg``); 0 for none.
+    motor_stall_torque_Nm
+        Stall torque T_stall of each wheel motor at the wheel [N·m]; 0 means no torque limit.
+    motor_no_load_radps
+        No-load wheel speed ω0 of the motor [rad/s]; 0 means none (T_avail = T_stall at any
+        rate).
+
+    The realistic defaults (:meth:`testbed`) are sized for the test bed of [I] in
+    docs/design.md §8.
     """
 
     wheel_lag_s: float = 0.0
     steer_lag_s: float = 0.0
+    steer_backlash_rad: float = 0.0
+    motor_stall_torque_Nm: float = 0.0
+    motor_no_load_radps: float = 0.0
 
     def __post_init__(self) -> None:
-        check_range("ActuatorConfig", "wheel_lag_s", self.wheel_lag_s, 0.0, 100.0)
-        check_range("ActuatorConfig", "steer_lag_s", self.steer_lag_s, 0.0, 100.0)
+        o = "ActuatorConfig"
+        check_range(o, "wheel_lag_s", self.wheel_lag_s, 0.0, 100.0)
+        check_range(o, "steer_lag_s", self.steer_lag_s, 0.0, 100.0)
+        check_range(o, "steer_backlash_rad", self.steer_backlash_rad, 0.0, math.radians(30.0))
+        check_range(o, "motor_stall_torque_Nm", self.motor_stall_torque_Nm, 0.0, 1e4)
+        check_range(o, "motor_no_load_radps", self.motor_no_load_radps, 0.0, 1e4)
+
+    @classmethod
+    def ideal(cls) -> ActuatorConfig:
+        """No lag, no backlash, no torque limit (only the rover's rate and range limits)."""
+        return cls()
+
+    @classmethod
+    def testbed(cls) -> ActuatorConfig:
+        """Servos and motors sized for the test bed of [I] (13.5 kg, ⌀ 10 cm wheels).
+
+        - Wheel motors: no-load speed ω0 = 3 rad/s, the rover's wheel-rate limit (15 cm/s at the
+          rim, 3.3× the paper's 4.5 cm/s); stall torque 1.5 N·m, the smallest that still turns a
+          wheel at the paper's 0.9 rad/s when it slips completely under the heaviest static
+          load on a 10° side slope (soil torque ≈ 1.04 N·m at 37 N and s → 1 on the default soil:
+          T_stall (1 − 0.9/3) ≥ 1.04 N·m). Faster commands — the law's slip regulation asks
+          for more rate as the slip grows — meet a falling torque line and are not always
+          reached.
+        - Velocity loop 0.1 s: a small geared DC motor with an encoder loop.
+        - Steering servo: position loop 0.1 s, the rover's 1.5 rad/s rate limit, 1° of play in
+          the gear train and linkage.
+        """
+        return cls(wheel_lag_s=0.1, steer_lag_s=0.1, steer_backlash_rad=math.radians(1.0),
+                   motor_stall_torque_Nm=1.5, motor_no_load_radps=3.0)
 
 
 def _zero_nan(x: np.ndarray) -> np.ndarray:
@@ -43,12 +107,29 @@ def _lag(current: np.ndarray, target: np.ndarray, tau_s: float, dt_s: float) -> 
     return current + (target - current) * (1.0 - np.exp(-dt_s / tau_s))
 
 
+def backlash(previous: np.ndarray, drive: np.ndarray, width: float) -> np.ndarray:
+    """Play operator: the output stays within ±width/2 of ``drive``, moving only when pushed."""
+    if width <= 0.0:
+        return np.array(drive, dtype=float)
+    half = 0.5 * width
+    return np.minimum(np.maximum(previous, drive - half), drive + half)
+
+
 class Actuators:
     """Steering servos and wheel motors of the four wheels.
 
     Steering moves toward the command at no more than ``rover.steer_rate_limit_radps`` and stays
-    within ±``rover.steer_limit_rad``; wheel rates are limited to ±``rover.omega_limit_radps``. A
-    stuck wheel turns at 0 whatever it is told.
+    within ±``rover.steer_limit_rad``; wheel rates are limited to ±``rover.omega_limit_radps``
+    (and the motor's no-load speed). A stuck wheel turns at 0 whatever it is told.
+
+    Attributes
+    ----------
+    servo_rad
+        Servo positions p (before the backlash), shape (4,).
+    steer_rad
+        Wheel steering angles δ (after the backlash), shape (4,).
+    omega_radps
+        Wheel rates the velocity loops aim at (before the torque limit), shape (4,).
     """
 
     def __init__(self, rover: RoverParams, config: ActuatorConfig | None = None,
@@ -56,6 +137,7 @@ class Actuators:
         self.rover = rover
         self.config = config or ActuatorConfig()
         self.steer_rad = np.zeros(4) if steer_rad is None else np.array(steer_rad, float)
+        self.servo_rad = self.steer_rad.copy()
         self.omega_radps = np.zeros(4)
 
     def update(self, command: WheelCommand, dt_s: float,
@@ -63,12 +145,39 @@ class Actuators:
         """Advance the actuators by ``dt_s`` toward ``command``; returns (steer, omega)."""
         r, c = self.rover, self.config
         target = np.clip(_zero_nan(command.steer_rad), -r.steer_limit_rad, r.steer_limit_rad)
-        target = _lag(self.steer_rad, target, c.steer_lag_s, dt_s)
+        target = _lag(self.servo_rad, target, c.steer_lag_s, dt_s)
         max_step = r.steer_rate_limit_radps * dt_s
-        self.steer_rad = self.steer_rad + np.clip(target - self.steer_rad, -max_step, max_step)
-        w_target = np.clip(_zero_nan(command.omega_radps), -r.omega_limit_radps,
-                           r.omega_limit_radps)
+        self.servo_rad = self.servo_rad + np.clip(target - self.servo_rad, -max_step, max_step)
+        self.steer_rad = backlash(self.steer_rad, self.servo_rad, c.steer_backlash_rad)
+        lim = r.omega_limit_radps
+        if c.motor_no_load_radps > 0.0:
+            lim = min(lim, c.motor_no_load_radps)
+        w_target = np.clip(_zero_nan(command.omega_radps), -lim, lim)
         self.omega_radps = _lag(self.omega_radps, w_target, c.wheel_lag_s, dt_s)
         if stuck is not None:
             self.omega_radps = np.where(stuck, 0.0, self.omega_radps)
         return self.steer_rad.copy(), self.omega_radps.copy()
+
+    @property
+    def torque_limited(self) -> bool:
+        """True if the motors have a torque limit."""
+        return self.config.motor_stall_torque_Nm > 0.0
+
+    def torque_limits(self, omega_radps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(drive, brake) torque limits [N·m] at the wheel rates ``omega_radps``.
+
+        Drive: the largest torque in the direction of rotation, T_stall (1 − |ω|/ω0) (≥ 0);
+        brake: the largest torque against it, T_stall. Infinite without a torque limit.
+        """
+        c = self.config
+        if c.motor_stall_torque_Nm <= 0.0:
+            return np.full(4, np.inf), np.full(4, np.inf)
+        t = c.motor_stall_torque_Nm
+        w = np.abs(np.asarray(omega_radps, dtype=float))
+        drive = t * np.clip(1.0 - w / c.motor_no_load_radps, 0.0, 1.0) \
+            if c.motor_no_load_radps > 0.0 else np.full(4, t)
+        return drive, np.full(4, t)
+
+    def set_actual_rates(self, omega_radps: np.ndarray) -> None:
+        """The rates the wheels turned at (a torque-limited wheel is slower than its loop aims)."""
+        self.omega_radps = np.array(omega_radps, dtype=float)
