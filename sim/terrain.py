@@ -8,6 +8,8 @@ scenario).
 - :class:`HeightMapTerrain`: heights on a regular grid, bilinear height and its exact gradient,
   clamped to the edge outside the grid.
 - :class:`PatchedTerrain`: any terrain's geometry with :class:`SoilPatch` regions of other soil.
+- :class:`SoilStrengthField`: a seeded, spatially correlated field of soil shear strength
+  (:class:`SoilFieldConfig`) on top of whatever soil lies there.
 """
 
 from __future__ import annotations
@@ -396,3 +398,114 @@ class PatchedTerrain:
             if p.contains(x_m, y_m):
                 return p.soil
         return self.base.soil_at(x_m, y_m)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SoilFieldConfig:
+    """A spatially correlated soil-strength field (docs/design.md §8).
+
+    The shear strength of the soil (c and tan φ together, τ_max of [D eq 21]) is multiplied by
+    k(x, y) = exp(ε(x, y)), ε a zero-mean Gaussian random field with standard deviation ``std``
+    and the Gaussian correlation ρ(r) = exp(−r²/ℓ²), ℓ = ``correlation_length_m`` (the lag at
+    which the correlation has fallen to 1/e). It lies on top of the soil patches (it scales
+    whichever soil is there) and of the along-path ground variability of the force balance.
+
+    Attributes
+    ----------
+    std
+        Standard deviation of ε (≈ the relative spread of the strength) [-]; 0: no field.
+    correlation_length_m
+        ℓ [m], > 0.
+    extent_m
+        (x_min, x_max, y_min, y_max) the field covers [m]; outside it the nearest edge value
+        holds.
+    """
+
+    std: float = 0.0
+    correlation_length_m: float = 0.15
+    extent_m: tuple[float, float, float, float] = (-1.0, 4.0, -2.5, 2.5)
+
+    def __post_init__(self) -> None:
+        o = "SoilFieldConfig"
+        check_range(o, "std", self.std, 0.0, 1.0)
+        check_range(o, "correlation_length_m", self.correlation_length_m, 0.0, 100.0,
+                    lo_open=True)
+        try:
+            ext = tuple(float(v) for v in self.extent_m)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{o}.extent_m = {self.extent_m!r} must be four numbers "
+                              "(x_min, x_max, y_min, y_max)") from None
+        if len(ext) != 4 or not all(math.isfinite(v) for v in ext) or not (
+                ext[0] < ext[1] and ext[2] < ext[3]):
+            raise ConfigError(f"{o}.extent_m = {self.extent_m!r} must be (x_min, x_max, y_min, "
+                              "y_max) with x_min < x_max and y_min < y_max")
+        object.__setattr__(self, "extent_m", ext)
+
+    @classmethod
+    def testbed(cls) -> SoilFieldConfig:
+        """The patchy sand of the test bed of [I] (docs/design.md §8 for the choice)."""
+        return cls(std=0.1, correlation_length_m=0.15)
+
+
+class SoilStrengthField:
+    """A sampled realisation of :class:`SoilFieldConfig`, bilinearly interpolated.
+
+    The field is white noise on a grid of spacing h = ℓ/4 convolved (by FFT, on a grid padded by
+    3ℓ on each side so that its periodicity does not show) with the Gaussian kernel
+    exp(−r²/(2a²)). Smoothing white noise with a kernel of standard deviation a gives a field
+    whose correlation is a Gaussian of standard deviation a√2, exp(−r²/(4a²)); a = ℓ/2 makes
+    it exp(−r²/ℓ²). The field is then shifted and scaled to zero mean and the standard
+    deviation ``std`` over the covered extent.
+
+    Parameters
+    ----------
+    config
+        Field settings.
+    rng
+        Generator (the run's ``terrain`` stream): the same seed gives the same field.
+    """
+
+    def __init__(self, config: SoilFieldConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        ell = config.correlation_length_m
+        x0, x1, y0, y1 = config.extent_m
+        self.cell_m = ell / 4.0
+        pad = 3.0 * ell
+        nx = int(math.ceil((x1 - x0 + 2 * pad) / self.cell_m)) + 1
+        ny = int(math.ceil((y1 - y0 + 2 * pad) / self.cell_m)) + 1
+        white = rng.standard_normal((ny, nx))
+        a = 0.5 * ell / self.cell_m  # kernel std in cells
+        ky = np.fft.fftfreq(ny)[:, None]
+        kx = np.fft.rfftfreq(nx)[None, :]
+        # Fourier transform of the (unnormalised) Gaussian kernel of std a cells.
+        g = np.exp(-2.0 * (math.pi * a) ** 2 * (kx * kx + ky * ky))
+        eps = np.fft.irfft2(np.fft.rfft2(white) * g, s=(ny, nx))
+        i0 = int(round(pad / self.cell_m))
+        eps = eps[i0:ny - i0, i0:nx - i0]
+        sd = float(eps.std())
+        eps = (eps - float(eps.mean())) * (config.std / sd if sd > 0 else 0.0)
+        self.origin_xy_m = (x0, y0)
+        self._eps = eps
+        self._k = np.exp(eps)
+
+    @property
+    def log_strength(self) -> np.ndarray:
+        """ε on the grid (rows along y), read-only view."""
+        v = self._eps.view()
+        v.setflags(write=False)
+        return v
+
+    def strength_at(self, x_m: float, y_m: float) -> float:
+        """k(x, y) = exp(ε), bilinear in the grid, clamped to the edge outside it."""
+        ny, nx = self._k.shape
+        u = (x_m - self.origin_xy_m[0]) / self.cell_m
+        v = (y_m - self.origin_xy_m[1]) / self.cell_m
+        if not (math.isfinite(u) and math.isfinite(v)):
+            return 1.0
+        u = min(max(u, 0.0), nx - 1.0)
+        v = min(max(v, 0.0), ny - 1.0)
+        ix, iy = min(int(u), nx - 2), min(int(v), ny - 2)
+        fu, fv = u - ix, v - iy
+        k = self._k
+        return float((1 - fu) * (1 - fv) * k[iy, ix] + fu * (1 - fv) * k[iy, ix + 1]
+                     + (1 - fu) * fv * k[iy + 1, ix] + fu * fv * k[iy + 1, ix + 1])
