@@ -36,7 +36,9 @@ from sim.sensors import (
     SteeringEncoderConfig,
     WheelEncoderConfig,
 )
+from sim.slip_dynamics import WheelSoilConfig
 from sim.slip_model import ScriptedSlipConfig
+from sim.terrain import SoilFieldConfig
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 
@@ -93,7 +95,16 @@ SCHEMA: dict[str, Any] = {
     "control_period_s": Leaf(FLOAT, lo=0.0, lo_open=True, doc="controller period [s]"),
     "sim": {
         "dt_s": Leaf(FLOAT, lo=0.0, lo_open=True, hi=1.0, doc="simulator step [s]"),
-        "slip_model": Leaf((str,), choices=("quasi_static", "tabulated", "scripted")),
+        "plant": Leaf((str,), choices=("realistic", "quasi_static"),
+                      doc="'realistic': slip dynamics, combined slip, real actuators, patchy soil "
+                          "(defaults for the test bed of [I]); 'quasi_static': the plant "
+                          "without them. The keys of sim.wheel_soil, sim.actuators and "
+                          "terrain.soil_field override either"),
+        "slip_model": Leaf((str,), choices=("tabulated", "exact", "quasi_static", "scripted"),
+                           doc="wheel forces of the force balance: 'tabulated' (fast splines) "
+                               "or 'exact' (the terramechanics model; 'quasi_static' is an old "
+                               "name of it); 'scripted' replaces the force balance"),
+        "wheel_soil": ParamTable(WheelSoilConfig),
         "scripted": ParamTable(ScriptedSlipConfig),
         "equilibrium": ParamTable(EquilibriumConfig),
         "actuators": ParamTable(ActuatorConfig),
@@ -116,6 +127,7 @@ SCHEMA: dict[str, Any] = {
         "undulation_wavelength_m": Leaf(FLOAT, lo=0.0, lo_open=True),
         "patches": Leaf((list,), doc="soil patches: [{x_range_m, y_range_m | center_xy_m, "
                                      "radius_m, soil = {preset, fields}}]"),
+        "soil_field": ParamTable(SoilFieldConfig),
     },
     "path": {
         "kind": Leaf((str,), choices=("straight", "arc", "polyline")),
@@ -154,7 +166,8 @@ DEFAULTS: dict[str, Any] = {
     "seed": 0,
     "duration_s": 90.0,
     "control_period_s": 0.5,
-    "sim": {"dt_s": 0.1, "slip_model": "quasi_static", "scripted": {},
+    "sim": {"dt_s": 0.1, "plant": "realistic", "slip_model": "tabulated", "wheel_soil": {},
+            "scripted": {},
             "equilibrium": {"variability_std": 0.05},
             "actuators": {},
             "initial": {"lateral_std_m": 0.003, "yaw_std_deg": 1.0}},
@@ -162,7 +175,7 @@ DEFAULTS: dict[str, Any] = {
     "soil": {"preset": "ding_simulant_testbed"},
     "terrain": {"kind": "plane", "slope_deg": 10.0, "downhill_deg": -90.0, "cell_m": 0.05,
                 "extent_m": [-1.0, 4.0, -2.5, 2.5], "undulation_m": 0.0,
-                "undulation_wavelength_m": 0.6, "patches": []},
+                "undulation_wavelength_m": 0.6, "patches": [], "soil_field": {}},
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",

@@ -10,20 +10,25 @@ import numpy as np
 
 from experiments.config import GAINS, ROVER, SENSORS, SOIL, ParamTable, build_items, build_params
 from sim.actuators import ActuatorConfig
-from sim.equilibrium import (
-    EquilibriumConfig,
-    ForceBalanceSlipModel,
-    TabulatedForces,
-    exact_forces,
-)
+from sim.equilibrium import EquilibriumConfig, ForceBalanceSlipModel
 from sim.faults import BiasStep, DropoutWindow, FaultSchedule, SoilChange, StuckWheel
 from sim.imprint import ImprintCameraSensor
 from sim.sensors import SensorSuite
 from sim.simulator import InitialPose, Simulator
+from sim.slip_dynamics import DynamicSlipModel, WheelSoilConfig
 from sim.slip_model import ScriptedSlipConfig, ScriptedSlipModel, SlipModel
-from sim.terrain import HeightMapTerrain, PatchedTerrain, PlaneTerrain, SoilPatch, Terrain
+from sim.terrain import (
+    HeightMapTerrain,
+    PatchedTerrain,
+    PlaneTerrain,
+    SoilFieldConfig,
+    SoilPatch,
+    SoilStrengthField,
+    Terrain,
+)
 from slipctl.controllers import Controller, NoControl, SlipCompensationController
 from slipctl.errors import ConfigError
+from slipctl.force_balance import ExactForces, TabulatedForces, exact_forces
 from slipctl.params import RoverParams, SoilParams
 from slipctl.path import ArcPath, Path, PolylinePath, StraightPath
 
@@ -44,7 +49,7 @@ class Scenario:
         return random_streams(self.seed)
 
 
-STREAMS = ("initial", "slip", "sensors", "estimator", "terrain", "imprint")
+STREAMS = ("initial", "slip", "sensors", "estimator", "terrain", "imprint", "soil_field")
 
 
 def random_streams(seed: int) -> dict[str, np.random.Generator]:
@@ -159,16 +164,75 @@ def build_controller(sc: Scenario) -> Controller:
     raise ConfigError(f"'controller.kind' = {c['kind']!r} is not supported")
 
 
-def build_slip_model(sc: Scenario, rng: np.random.Generator) -> SlipModel:
+@dataclass(frozen=True)
+class Realism:
+    """The realism settings of a run's plant (docs/design.md §8), validated."""
+
+    wheel_soil: WheelSoilConfig
+    actuators: ActuatorConfig
+    soil_field: SoilFieldConfig
+
+
+# sim.plant → the base of each realism table (its keys override).
+PLANTS: dict[str, tuple[Any, Any, Any]] = {
+    "realistic": (WheelSoilConfig.testbed, ActuatorConfig.testbed, SoilFieldConfig.testbed),
+    "quasi_static": (WheelSoilConfig.quasi_static, ActuatorConfig.ideal, SoilFieldConfig),
+}
+
+
+def build_realism(cfg: dict[str, Any]) -> Realism:
+    """The realism settings of a configuration: the ``sim.plant`` preset with the keys of
+    ``sim.wheel_soil``, ``sim.actuators`` and ``terrain.soil_field`` over it.
+
+    Raises :class:`ConfigError` naming the key and its valid range for a bad value (negative
+    lengths, lags, limits, …).
+    """
+    s, t = cfg["sim"], cfg["terrain"]
+    plant = s.get("plant", "realistic")
+    if plant not in PLANTS:
+        raise ConfigError(f"'sim.plant' = {plant!r} is not one of: {', '.join(map(repr, PLANTS))}")
+    ws0, act0, field0 = (f() for f in PLANTS[plant])
+    field_tbl = dict(t.get("soil_field", {}))
+    if "extent_m" not in field_tbl and isinstance(t.get("extent_m"), list):
+        field0 = _replace_extent(field0, t["extent_m"])
+    return Realism(
+        wheel_soil=build_params(ParamTable(WheelSoilConfig), s.get("wheel_soil", {}),
+                                "sim.wheel_soil", base=ws0),
+        actuators=build_params(ParamTable(ActuatorConfig), s.get("actuators", {}),
+                               "sim.actuators", base=act0),
+        soil_field=build_params(ParamTable(SoilFieldConfig), field_tbl, "terrain.soil_field",
+                                base=field0))
+
+
+def _replace_extent(field: SoilFieldConfig, extent: list[Any]) -> SoilFieldConfig:
+    import dataclasses
+
+    try:
+        return dataclasses.replace(field, extent_m=tuple(extent))
+    except ConfigError as exc:
+        raise ConfigError(f"'terrain.extent_m': {exc}") from None
+
+
+def build_slip_model(sc: Scenario, rng: np.random.Generator,
+                     realism: Realism | None = None) -> SlipModel:
     s = sc.config["sim"]
     if s["slip_model"] == "scripted":
         conf = build_params(ParamTable(ScriptedSlipConfig), s["scripted"], "sim.scripted")
         return ScriptedSlipModel(conf, rng)
-    if s["slip_model"] in ("quasi_static", "tabulated"):
-        eq = build_params(ParamTable(EquilibriumConfig), s["equilibrium"], "sim.equilibrium")
-        forces = exact_forces if s["slip_model"] == "quasi_static" else TabulatedForces()
-        return ForceBalanceSlipModel(forces, eq, rng)
-    raise ConfigError(f"'sim.slip_model' = {s['slip_model']!r} is not supported")
+    if s["slip_model"] not in ("quasi_static", "exact", "tabulated"):
+        raise ConfigError(f"'sim.slip_model' = {s['slip_model']!r} is not supported")
+    realism = realism or build_realism(sc.config)
+    eq = build_params(ParamTable(EquilibriumConfig), s["equilibrium"], "sim.equilibrium")
+    exact = s["slip_model"] in ("quasi_static", "exact")
+    ws = realism.wheel_soil
+    if ws == WheelSoilConfig.quasi_static() and realism.soil_field.std == 0.0:
+        # The quasi-static plant, exactly as before the slip dynamics.
+        return ForceBalanceSlipModel(exact_forces if exact else TabulatedForces(), eq, rng)
+    needs_modifiers = ws.sinkage_relaxation_m > 0 or realism.soil_field.std > 0
+    forces = (ExactForces(ws.contact) if exact else
+              TabulatedForces(ws.contact, sensitivities=needs_modifiers,
+                              load_scale_N=sc.rover.weight_N / 4.0))
+    return DynamicSlipModel(forces, eq, ws, rng)
 
 
 def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simulator:
@@ -181,7 +245,9 @@ def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simul
     pose = InitialPose(x_m=start.x_m - lateral * math.sin(start.theta_d_rad),
                        y_m=start.y_m + lateral * math.cos(start.theta_d_rad),
                        yaw_rad=start.theta_d_rad + yaw_err)
-    actuators = build_params(ParamTable(ActuatorConfig), s["actuators"], "sim.actuators")
+    realism = build_realism(sc.config)
+    field = (SoilStrengthField(realism.soil_field, rngs["soil_field"])
+             if realism.soil_field.std > 0 else None)
     sensors = None
     if sc.config["sensors"]["enabled"]:
         conf = build_params(SENSORS, sc.config["sensors"]["config"], "sensors.config")
@@ -193,7 +259,7 @@ def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simul
                                      wheel_index=imp["wheel"] - 1,
                                      camera_tilt_rad=math.radians(imp["camera_tilt_deg"]),
                                      noise_std=imp["noise_std"])
-    return Simulator(sc.rover, sc.terrain, sc.soil, build_slip_model(sc, rngs["slip"]),
-                     dt_s=s["dt_s"], initial=pose, actuators=actuators, sensors=sensors,
+    return Simulator(sc.rover, sc.terrain, sc.soil, build_slip_model(sc, rngs["slip"], realism),
+                     dt_s=s["dt_s"], initial=pose, actuators=realism.actuators, sensors=sensors,
                      faults=build_faults(sc.config, sc.soil), imprint_camera=camera,
-                     imprint_rng=rngs["imprint"])
+                     imprint_rng=rngs["imprint"], soil_field=field)

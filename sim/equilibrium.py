@@ -9,6 +9,7 @@ the simulated world has: ground inhomogeneity that scales each wheel's soil forc
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -71,11 +72,59 @@ class EquilibriumConfig:
 def _scaled(fn: WheelForceFunction, k: np.ndarray) -> WheelForceFunction:
     """``fn`` with each wheel's drawbar pull and lateral force multiplied by ``k`` (4,)."""
     def scaled(load: np.ndarray, s: np.ndarray, beta: np.ndarray,
-               guess: np.ndarray | None) -> WheelForces:
-        f = fn(load, s, beta, guess)
+               guess: np.ndarray | None, **modifiers: Any) -> WheelForces:
+        f = fn(load, s, beta, guess, **modifiers)
         return WheelForces(f.load_N, f.drawbar_pull_N * k, f.torque_Nm, f.lateral_N * k,
                            f.sinkage_m, f.theta1_rad)
     return scaled
+
+
+class GroundVariability:
+    """The along-path ground inhomogeneity of :class:`EquilibriumConfig` (``variability_std``).
+
+    Each wheel's drawbar pull and lateral force are scaled by 1 + ε_i, ε_i a Gauss–Markov process
+    in the distance the body travelled, advanced once per step by :meth:`advance`.
+    """
+
+    def __init__(self, config: EquilibriumConfig, rng: np.random.Generator | None) -> None:
+        if config.variability_std > 0 and rng is None:
+            raise ValueError("ground variability needs an rng when variability_std > 0")
+        self.config = config
+        self._rng = rng
+        self.strength = np.zeros(4)
+        self.previous = np.zeros(4)
+
+    @property
+    def active(self) -> bool:
+        return self.config.variability_std > 0
+
+    def advance(self, ctx: SlipContext) -> None:
+        """Move ε along by the distance of the last step (a stopped rover keeps it)."""
+        cfg, prev = self.config, ctx.previous
+        self.previous = self.strength
+        if cfg.variability_std > 0 and self._rng is not None \
+                and not np.all(np.abs(ctx.omega_radps) < 1e-9):
+            moved = 0.0 if prev is None else float(np.hypot(prev.vx_mps, prev.vy_mps)) * ctx.dt_s
+            a = np.exp(-moved / cfg.variability_length_m)
+            if prev is None:
+                self.strength = cfg.variability_std * self._rng.standard_normal(4)
+            else:
+                self.strength = a * self.strength + cfg.variability_std * np.sqrt(1 - a * a) \
+                    * self._rng.standard_normal(4)
+
+    def apply(self, forces: WheelForceFunction) -> WheelForceFunction:
+        """``forces`` with the current factors applied (unchanged when inactive)."""
+        return _scaled(forces, 1.0 + self.strength) if self.active else forces
+
+    def residual_change(self, solver: ForceBalanceSolver,
+                        problem: BalanceProblem) -> np.ndarray | None:
+        """The change of the force residual at the last solution caused by the last advance."""
+        last = solver.last
+        if not self.active or last is None:
+            return None
+        gain = (self.strength - self.previous) / (1.0 + self.previous)
+        return solver.wrench(problem, last.forces.drawbar_pull_N * gain,
+                             last.forces.lateral_N * gain)
 
 
 class ForceBalanceSlipModel:
@@ -100,36 +149,17 @@ class ForceBalanceSlipModel:
         self.config = config or EquilibriumConfig()
         if self.config.variability_std > 0 and rng is None:
             raise ValueError("ForceBalanceSlipModel needs an rng when variability_std > 0")
-        self._rng = rng
-        self._strength = np.zeros(4)
+        self.variability = GroundVariability(self.config, rng)
         self.solver = ForceBalanceSolver(self.config.solver_config())
 
     def solve(self, ctx: SlipContext) -> SlipSolution:
-        cfg = self.config
-        prev = ctx.previous
-        if prev is None:
+        if ctx.previous is None:
             self.solver.reset()
-        old_strength = self._strength
-        if cfg.variability_std > 0 and self._rng is not None \
-                and not np.all(np.abs(ctx.omega_radps) < 1e-9):
-            moved = 0.0 if prev is None else float(np.hypot(prev.vx_mps, prev.vy_mps)) * ctx.dt_s
-            a = np.exp(-moved / cfg.variability_length_m)
-            if prev is None:
-                self._strength = cfg.variability_std * self._rng.standard_normal(4)
-            else:
-                self._strength = a * self._strength + cfg.variability_std * np.sqrt(1 - a * a) \
-                    * self._rng.standard_normal(4)
+        self.variability.advance(ctx)
         problem = BalanceProblem(ctx.rover, ctx.steer_rad, ctx.omega_radps, ctx.load_N,
                                  ctx.gravity_body_mps2)
-        forces = forces_per_soil(self.forces, ctx.rover.wheel, ctx.soils)
-        change = None
-        if cfg.variability_std > 0:
-            forces = _scaled(forces, 1.0 + self._strength)
-            last = self.solver.last
-            if last is not None:
-                gain = (self._strength - old_strength) / (1.0 + old_strength)
-                change = self.solver.wrench(problem, last.forces.drawbar_pull_N * gain,
-                                            last.forces.lateral_N * gain)
+        forces = self.variability.apply(forces_per_soil(self.forces, ctx.rover.wheel, ctx.soils))
+        change = self.variability.residual_change(self.solver, problem)
         sol = self.solver.solve(problem, forces, residual_change_N=change)
         f = sol.forces
         return SlipSolution(sol.vx_mps, sol.vy_mps, sol.yaw_rate_radps,
@@ -139,5 +169,5 @@ class ForceBalanceSlipModel:
                             iterations=sol.iterations)
 
 
-__all__ = ["EquilibriumConfig", "ForceBalanceSlipModel", "ForceFunction", "TabulatedForces",
-           "exact_forces"]
+__all__ = ["EquilibriumConfig", "GroundVariability", "ForceBalanceSlipModel", "ForceFunction",
+           "TabulatedForces", "exact_forces"]

@@ -18,7 +18,7 @@ from sim.faults import FaultSchedule
 from sim.imprint import ImprintCameraSensor, ImprintImage
 from sim.sensors import SensorSuite
 from sim.slip_model import SlipContext, SlipModel, SlipSolution
-from sim.terrain import Terrain
+from sim.terrain import SoilStrengthField, Terrain
 from sim.truth import TruthSample
 from slipctl._validate import check_range
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wrap_angle
@@ -68,6 +68,9 @@ class Simulator:
         A camera imaging one wheel's track (``None``: no images).
     imprint_rng
         Generator for the images' noise (required with ``imprint_camera``).
+    soil_field
+        A soil-strength field over the terrain (``None``: uniform strength); the slip model
+        receives the strength under each wheel.
 
     After each :meth:`step`, :attr:`truth` holds the new ground truth, :attr:`measurements` the
     sensor samples of the step (faults applied) and :attr:`images` the imprint images taken in
@@ -81,7 +84,8 @@ class Simulator:
                  sensors: SensorSuite | None = None,
                  faults: FaultSchedule | None = None,
                  imprint_camera: ImprintCameraSensor | None = None,
-                 imprint_rng: np.random.Generator | None = None) -> None:
+                 imprint_rng: np.random.Generator | None = None,
+                 soil_field: SoilStrengthField | None = None) -> None:
         self.rover = rover
         self.terrain = terrain
         self.soil = soil
@@ -89,6 +93,7 @@ class Simulator:
         self.dt_s = check_range("Simulator", "dt_s", dt_s, 0.0, 1.0, lo_open=True)
         self._offsets = rover_wheel_offsets(rover)
         self._actuators = Actuators(rover, actuators)
+        self.soil_field = soil_field
         self.sensors = sensors
         self.faults = faults or FaultSchedule()
         self.measurements: list[Measurement] = []
@@ -135,12 +140,21 @@ class Simulator:
             self._frame_key = key
         return self._frame_val
 
+    def _wheel_world_xy(self, r: np.ndarray) -> np.ndarray:
+        return np.array([self._x, self._y]) + self._offsets @ r[:2, :2].T
+
     def _soils(self, r: np.ndarray) -> tuple[SoilParams, ...]:
         override = self.faults.soil_override(self.t_s)
         if override is not None:
             return (override,) * 4
-        world = np.array([self._x, self._y]) + self._offsets @ r[:2, :2].T
-        return tuple(self.terrain.soil_at(float(px), float(py)) or self.soil for px, py in world)
+        return tuple(self.terrain.soil_at(float(px), float(py)) or self.soil
+                     for px, py in self._wheel_world_xy(r))
+
+    def _strength(self, r: np.ndarray) -> np.ndarray | None:
+        if self.soil_field is None:
+            return None
+        f = self.soil_field
+        return np.array([f.strength_at(float(px), float(py)) for px, py in self._wheel_world_xy(r)])
 
     def step(self, command: WheelCommand, stuck: np.ndarray | None = None) -> TruthSample:
         """Advance by one step ``dt_s`` under ``command``; returns the new truth sample."""
@@ -152,9 +166,15 @@ class Simulator:
         r, g_body = self._frame()
         loads, tipped = static_wheel_loads_checked(self.rover, g_body)
         ctx = SlipContext(self.rover, steer, omega, g_body, loads, self._soils(r), dt,
-                          self._previous)
+                          self._previous, strength=self._strength(r),
+                          torque_limits=(self._actuators.torque_limits
+                                         if self._actuators.torque_limited else None))
         sol = self.slip_model.solve(ctx)
         self._previous = sol
+        if sol.omega_radps is not None:
+            # A torque-limited wheel turned slower than its velocity loop aimed.
+            omega = np.asarray(sol.omega_radps, float).copy()
+            self._actuators.set_actual_rates(omega)
         vx, vy, w = sol.vx_mps, sol.vy_mps, sol.yaw_rate_radps
         # Midpoint heading for the position update, the exact surface-to-heading rate for yaw.
         yaw_rate = heading_rate(w, r)

@@ -14,6 +14,7 @@ same :class:`SlipModel` protocol.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -48,6 +49,13 @@ class SlipContext:
         Step length [s].
     previous
         The previous step's solution (for warm starts), or ``None``.
+    strength
+        Soil shear-strength factor under each wheel (the soil-strength field), shape (4,), or
+        ``None`` (1 everywhere).
+    torque_limits
+        ``torque_limits(omega_radps) -> (drive, brake)``: the torque limits of the wheel motors
+        [N·m] (each shape (4,)) at given wheel rates, or ``None`` for ideal motors
+        (:meth:`sim.actuators.Actuators.torque_limits`).
     """
 
     rover: RoverParams
@@ -58,11 +66,20 @@ class SlipContext:
     soils: tuple[SoilParams, ...]
     dt_s: float
     previous: SlipSolution | None = None
+    strength: np.ndarray | None = None
+    torque_limits: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class SlipSolution:
-    """Body twist in the surface plane and wheel–soil quantities (NaN where not modelled)."""
+    """Body twist in the surface plane and wheel–soil quantities (NaN where not modelled).
+
+    ``omega_radps`` holds the wheel rates actually reached when a motor's torque limit held a
+    wheel back (``None``: the rates of the context). ``force_slip_ratio`` and
+    ``force_slip_angle_rad`` are the slips the forces were evaluated at — the relaxed slips of a
+    plant with slip dynamics, which lag the kinematic slips of the twist (NaN where not
+    modelled).
+    """
 
     vx_mps: float
     vy_mps: float
@@ -74,6 +91,9 @@ class SlipSolution:
     traction_lost: bool = False
     residual: float = 0.0
     iterations: int = 0
+    omega_radps: np.ndarray | None = None
+    force_slip_ratio: np.ndarray = field(default_factory=lambda: _NAN4.copy())
+    force_slip_angle_rad: np.ndarray = field(default_factory=lambda: _NAN4.copy())
 
 
 class SlipModel(Protocol):

@@ -68,7 +68,10 @@ def test_bad_config_exits_2_with_the_key_named(tmp_path, capsys):
 
 def test_run_with_sensors_and_imprint_writes_their_tables(tmp_path):
     p = tmp_path / "sensed.toml"
-    p.write_text('duration_s = 2.0\n[sensors]\nenabled = true\n[sensors.imprint]\nenabled = true\n')
+    # The quasi-static plant: on the realistic one the first image falls into the start-up
+    # transient, where the slip exceeds the 0.6 at which the imprint method gives up.
+    p.write_text('duration_s = 2.0\n[sim]\nplant = "quasi_static"\n[sensors]\nenabled = true\n'
+                 '[sensors.imprint]\nenabled = true\n')
     out = tmp_path / "out"
     assert main(["run", str(p), "--out", str(out), "--workers", "1"]) == 0
     (row,) = read_csv(out / "metrics.csv")

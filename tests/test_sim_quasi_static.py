@@ -100,7 +100,8 @@ def test_too_steep_a_climb_loses_traction_without_inventing_motion():
 
 
 def test_a_height_map_with_constant_gradient_gives_the_plane_result():
-    base = {"terrain": {"slope_deg": 8.0, "downhill_deg": -70.0}, "duration_s": 12.0}
+    base = {"terrain": {"slope_deg": 8.0, "downhill_deg": -70.0}, "duration_s": 12.0,
+            "sim": {"plant": "quasi_static"}}
     (plane,) = expand(base)
     (hmap,) = expand({**base, "terrain": {**base["terrain"], "kind": "heightmap"}})
     a, b = run_episode(plane.config), run_episode(hmap.config)
@@ -109,7 +110,7 @@ def test_a_height_map_with_constant_gradient_gives_the_plane_result():
 
 
 def test_same_seed_same_run():
-    cfg = {"duration_s": 6.0, "sensors": {"enabled": True}}
+    cfg = {"duration_s": 6.0, "sensors": {"enabled": True}, "sim": {"plant": "quasi_static"}}
     runs = []
     for seed in (5, 5, 6):
         (spec,) = expand({**cfg, "seed": seed})
@@ -129,7 +130,7 @@ def test_same_seed_same_run():
 def test_soil_patch_changes_the_slip_under_the_wheels():
     patch = {"x_range_m": [0.3, 0.9], "y_range_m": [-1.0, 1.0], "soil": {"n1": 1.16}}
     (spec,) = expand({"terrain": {"slope_deg": 0.0, "patches": [patch]},
-                      "controller": {"kind": "none"}})
+                      "controller": {"kind": "none"}, "sim": {"plant": "quasi_static"}})
     ts = run_episode(spec.config).timeseries
     on = (ts["x_m"] > 0.3 + 0.23) & (ts["x_m"] < 0.9 - 0.23)  # all four wheels on the patch
     off = ts["x_m"] < 0.3 - 0.23  # no wheel on it yet
@@ -139,7 +140,8 @@ def test_soil_patch_changes_the_slip_under_the_wheels():
 
 def test_tabulated_model_follows_the_exact_model():
     base = {"terrain": {"slope_deg": 10.0}, "controller": {"kind": "none"}, "duration_s": 15.0,
-            "sim": {"equilibrium": {"variability_std": 0.0}}}
+            "sim": {"equilibrium": {"variability_std": 0.0}, "plant": "quasi_static",
+                    "slip_model": "exact"}}
     (exact,) = expand(base)
     (table,) = expand({**base, "sim": {**base["sim"], "slip_model": "tabulated"}})
     a, b = run_episode(exact.config).timeseries, run_episode(table.config).timeseries
@@ -161,7 +163,8 @@ def test_a_height_map_file_gives_the_plane_result(tmp_path, suffix):
         np.save(path, z)
     else:
         np.savetxt(path, z, delimiter=",")
-    base = {"terrain": {"slope_deg": 8.0, "downhill_deg": -70.0}, "duration_s": 8.0}
+    base = {"terrain": {"slope_deg": 8.0, "downhill_deg": -70.0}, "duration_s": 8.0,
+            "sim": {"plant": "quasi_static"}}
     (plane,) = expand(base)
     (hmap,) = expand({**base, "terrain": {"kind": "heightmap", "heightmap_file": str(path),
                                           "origin_xy_m": [-1.0, -2.0], "cell_m": 0.1}})

@@ -1,0 +1,267 @@
+"""The realistic plant: slip dynamics, motor and servo limits, the soil field, its configs."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from experiments.config import expand
+from experiments.scenario import build_realism
+from sim.actuators import ActuatorConfig, Actuators, backlash
+from sim.equilibrium import EquilibriumConfig, ForceBalanceSlipModel
+from sim.simulator import Simulator
+from sim.slip_dynamics import DynamicSlipModel, WheelSoilConfig
+from sim.terrain import PatchedTerrain, PlaneTerrain, SoilFieldConfig, SoilPatch, SoilStrengthField
+from slipctl.errors import ConfigError
+from slipctl.force_balance import ExactForces, exact_forces, steady_slip
+from slipctl.kinematics import rover_wheel_offsets, wheel_slips
+from slipctl.params import RoverParams, SoilParams
+from slipctl.terramechanics import ContactModel, forces_at_load
+from slipctl.types import WheelCommand
+
+ROVER = RoverParams.ishigami_testbed()
+SOIL = SoilParams.ding_simulant_testbed()
+R_S = ROVER.wheel.shearing_radius_m
+STRAIGHT = WheelCommand(np.zeros(4), np.full(4, 0.9))
+
+
+def sim_with(model, slope_deg=0.0, terrain=None, actuators=None, field=None):
+    terrain = terrain or PlaneTerrain(slope_rad=math.radians(slope_deg))
+    return Simulator(ROVER, terrain, SOIL, model, dt_s=0.1, actuators=actuators, soil_field=field)
+
+
+def drive(sim, n, cmd=STRAIGHT):
+    return [sim.step(cmd) for _ in range(n)]
+
+
+# --- slip dynamics ------------------------------------------------------------------------
+
+
+def test_zero_relaxation_is_the_quasi_static_plant_exactly():
+    eq = EquilibriumConfig(variability_std=0.05)
+    a = sim_with(ForceBalanceSlipModel(exact_forces, eq, np.random.default_rng(3)), 8.0)
+    b = sim_with(DynamicSlipModel(ExactForces(), eq, WheelSoilConfig(),
+                                  np.random.default_rng(3)), 8.0)
+    steer = WheelCommand(np.array([0.2, 0.1, 0.1, 0.2]), np.full(4, 0.9))
+    for cmd in [STRAIGHT] * 15 + [steer] * 15:
+        ta, tb = a.step(cmd), b.step(cmd)
+        assert_allclose([tb.x_m, tb.y_m, tb.yaw_rad], [ta.x_m, ta.y_m, ta.yaw_rad], rtol=0,
+                        atol=1e-12)
+        assert_allclose(tb.slip_ratio, ta.slip_ratio, rtol=0, atol=1e-12)
+
+
+def test_relaxed_slips_start_from_rest_as_the_lag_law_says():
+    # Flat ground, wheels at 0.9 rad/s from the first step (no motor lag): the massless balance
+    # puts the relaxed slip at the steady slip s_eq at once, so the kinematic slip of the first
+    # step must be s_eq (1 + a)/a, a = r_s ω Δt / σ (the rim travels farther than the ground).
+    sigma = 0.014
+    ws = WheelSoilConfig(relaxation_long_m=sigma, relaxation_lat_m=sigma)
+    tight = EquilibriumConfig(tol_rel=1e-9, traction_lost_rel=1e-3)
+    sim = sim_with(DynamicSlipModel(ExactForces(), tight, ws))
+    first, second, *_, last = drive(sim, 30)
+    s_eq = float(steady_slip(ROVER, SOIL, 0.0, 0.0, 0.0, 0.9,
+                             config=tight.solver_config()).slip_ratio[0])
+    a = R_S * 0.9 * 0.1 / sigma
+    assert_allclose(first.slip_ratio, s_eq * (1 + a) / a, rtol=1e-6)
+    assert_allclose(second.slip_ratio, s_eq, rtol=1e-6)  # the relaxed slip has arrived
+    assert_allclose(last.slip_ratio, s_eq, rtol=1e-6)
+
+
+def test_relaxation_reaches_the_steady_force_balance_on_a_slope():
+    ws = WheelSoilConfig.testbed()
+    sim = sim_with(DynamicSlipModel(ExactForces(ws.contact), EquilibriumConfig(), ws), 10.0)
+    truths = drive(sim, 120)
+    t = truths[-1]
+    # The steady slips of the same contact model, solved cold on the rover's current heading.
+    sol = steady_slip(ROVER, SOIL, math.radians(10.0), -math.pi / 2 - t.yaw_rad, 0.0, 0.9,
+                      forces=ExactForces(ws.contact))
+    assert_allclose(t.slip_ratio, sol.slip_ratio, atol=2e-3)
+    assert_allclose(t.slip_angle_rad, sol.slip_angle_rad, atol=math.radians(0.3))
+    # Early on the kinematic slip angles overshoot what the forces need: the body slides
+    # downhill to build the lateral shear.
+    early = min(float(np.min(x.slip_angle_rad)) for x in truths[:3])
+    assert early < 2.0 * float(np.min(sol.slip_angle_rad))
+
+
+def test_a_steering_step_costs_a_lateral_slide_that_grows_with_the_relaxation_length():
+    def slide(sigma):
+        ws = WheelSoilConfig(relaxation_long_m=sigma, relaxation_lat_m=sigma)
+        sim = sim_with(DynamicSlipModel(ExactForces(), EquilibriumConfig(), ws), 10.0)
+        drive(sim, 60)
+        y0 = sim.truth.y_m
+        drive(sim, 40, WheelCommand(np.full(4, 0.3), np.full(4, 0.9)))
+        return sim.truth.y_m - y0
+
+    y = [slide(s) for s in (0.0, 0.01, 0.03)]
+    assert y[0] > y[1] > y[2]  # steering uphill gains less the longer the forces take
+
+
+def test_a_wheel_entering_new_soil_starts_at_its_static_sinkage():
+    soft = dataclasses.replace(SOIL, n1=1.16)
+    terrain = PatchedTerrain(base=PlaneTerrain(slope_rad=0.0),
+                             patches=(SoilPatch(soil=soft, x_range_m=(0.6, 5.0),
+                                                y_range_m=(-1.0, 1.0)),))
+    sz = 0.014
+    ws = WheelSoilConfig(sinkage_relaxation_m=sz)
+    sim = sim_with(DynamicSlipModel(ExactForces(), EquilibriumConfig(), ws), terrain=terrain)
+    truths = drive(sim, 200)
+    front_x = np.array([t.x_m for t in truths]) + ROVER.half_wheelbase_m
+    # A step's soil is the one under the wheels where the step starts (the previous sample).
+    on = np.flatnonzero(front_x > 0.6) + 1
+    z = np.array([t.sinkage_m[0] for t in truths])
+    steady = float(forces_at_load(truths[-1].load_N[0], truths[-1].slip_ratio[0], 0.0,
+                                  ROVER.wheel, soft).sinkage_m)
+    assert z[on[0]] < z[on[0] + 15] < steady + 1e-5  # digs in after entering
+    assert_allclose(z[-1], steady, rtol=2e-3)
+    # The first step on the patch: the sinkage slip has relaxed from 0 by one step of the lag,
+    # s_z = a s / (1 + a) with a = r_s ω Δt / σ_z (the rim outruns the ground while driving).
+    k = on[0]
+    a = R_S * 0.9 * 0.1 / sz
+    s_k = truths[k].slip_ratio[0]
+    fresh = forces_at_load(truths[k].load_N[0], s_k, 0.0, ROVER.wheel, soft,
+                           sinkage_slip=a * s_k / (1 + a))
+    assert_allclose(z[k], float(fresh.sinkage_m), rtol=1e-3)
+    assert float(fresh.sinkage_m) < 0.9 * steady  # far from where it would be without the reset
+    # Before the patch the sinkage had reached the old soil's steady value.
+    assert_allclose(z[k - 1], float(forces_at_load(truths[k - 1].load_N[0],
+                                                   truths[k - 1].slip_ratio[0], 0.0,
+                                                   ROVER.wheel, SOIL).sinkage_m), rtol=2e-3)
+
+
+# --- motors and servos ----------------------------------------------------------------------
+
+
+def test_a_torque_limited_motor_does_not_reach_its_rate_and_sits_on_its_torque_line():
+    # Flat ground: every wheel needs the torque of the zero-drawbar-pull slip, T_eq, whatever its
+    # rate. A motor with T_stall = 1.2 N·m and ω0 = 2 rad/s delivers 1.2 (1 − ω/2): enough at
+    # 0.9 rad/s, not at 1.8, where the wheels must settle at 1.2 (1 − ω/2) = T_eq.
+    act = ActuatorConfig(motor_stall_torque_Nm=1.2, motor_no_load_radps=2.0)
+    sim = sim_with(DynamicSlipModel(ExactForces(), EquilibriumConfig(), WheelSoilConfig()),
+                   slope_deg=0.0, actuators=act)
+    t_eq = float(steady_slip(ROVER, SOIL, 0.0, 0.0, 0.0, 0.9).forces.torque_Nm[0])
+    t = drive(sim, 30, WheelCommand(np.zeros(4), np.full(4, 1.8)))[-1]
+    assert_allclose(t.omega_radps, 2.0 * (1 - t_eq / 1.2), rtol=2e-3)  # not the 1.8 asked for
+    assert_allclose(t.torque_Nm, 1.2 * (1 - t.omega_radps / 2.0), rtol=2e-3)  # on the line
+    t2 = drive(sim, 30, STRAIGHT)[-1]
+    assert_allclose(t2.omega_radps, 0.9, rtol=1e-12)  # a rate the motor can hold is reached
+    assert_allclose(t2.torque_Nm, t_eq, rtol=1e-3)
+
+
+def test_motor_no_load_speed_caps_the_rate():
+    act = Actuators(ROVER, ActuatorConfig(motor_stall_torque_Nm=1.0, motor_no_load_radps=2.0))
+    _, w = act.update(WheelCommand(np.zeros(4), np.full(4, 2.5)), 0.1)
+    assert_allclose(w, 2.0)
+    d, b = act.torque_limits(np.array([0.0, 1.0, 2.0, 3.0]))
+    assert_allclose(d, [1.0, 0.5, 0.0, 0.0]) and assert_allclose(b, 1.0)
+
+
+def test_backlash_by_hand():
+    # Width 0.1 rad: the output follows the drive 0.05 behind, and sits still while the drive
+    # reverses through the play.
+    out = np.zeros(1)
+    seq = []
+    for p in (0.0, 0.2, 0.3, 0.26, 0.22, 0.18, 0.1, 0.2):
+        out = backlash(out, np.array([p]), 0.1)
+        seq.append(float(out[0]))
+    assert_allclose(seq, [0.0, 0.15, 0.25, 0.25, 0.25, 0.23, 0.15, 0.15], atol=1e-12)
+
+
+def test_steering_servo_lag_rate_limit_and_backlash_together():
+    cfg = ActuatorConfig(steer_lag_s=0.2, steer_backlash_rad=math.radians(2.0))
+    act = Actuators(ROVER, cfg)
+    cmd = WheelCommand(np.full(4, 0.5), np.zeros(4))
+    p = 0.0
+    for _ in range(3):
+        steer, _ = act.update(cmd, 0.1)
+        lagged = p + (0.5 - p) * (1 - math.exp(-0.1 / 0.2))
+        p = p + min(lagged - p, ROVER.steer_rate_limit_radps * 0.1)  # the rate limit binds
+        assert_allclose(act.servo_rad, p, rtol=1e-12)
+        assert_allclose(steer, p - math.radians(1.0), rtol=1e-12)  # half the play behind
+
+
+# --- the soil field --------------------------------------------------------------------------
+
+
+def _field(seed, **kw):
+    cfg = SoilFieldConfig(std=0.2, correlation_length_m=0.2, extent_m=(0.0, 12.0, 0.0, 12.0),
+                          **kw)
+    return SoilStrengthField(cfg, np.random.default_rng(seed))
+
+
+def test_soil_field_is_reproducible_from_its_seed():
+    a, b, c = _field(5), _field(5), _field(6)
+    pts = [(0.3, 0.7), (3.3, 1.1), (7.9, 6.05)]
+    assert [a.strength_at(*p) for p in pts] == [b.strength_at(*p) for p in pts]
+    assert [a.strength_at(*p) for p in pts] != [c.strength_at(*p) for p in pts]
+
+
+def test_soil_field_has_the_stated_std_and_correlation_length():
+    f = _field(11)
+    eps = f.log_strength
+    h = f.cell_m
+    assert_allclose(eps.std(), 0.2, rtol=1e-9)
+    for lag_m, expect in ((0.1, math.exp(-0.25)), (0.2, math.exp(-1.0)), (0.4, math.exp(-4.0))):
+        k = round(lag_m / h)
+        rx = np.mean(eps[:, :-k] * eps[:, k:]) / eps.var()
+        ry = np.mean(eps[:-k, :] * eps[k:, :]) / eps.var()
+        # 60 × 60 correlation areas: a sampling error of ~0.02.
+        assert abs(rx - expect) < 0.05 and abs(ry - expect) < 0.05, (lag_m, rx, ry)
+
+
+def test_the_soil_field_scales_the_shear_strength_under_each_wheel():
+    f = _field(2)
+    ws = WheelSoilConfig(combined_slip=True)
+    sim = sim_with(DynamicSlipModel(ExactForces(ws.contact), EquilibriumConfig(), ws), 10.0,
+                   field=f)
+    t = drive(sim, 20)[-1]
+    r = np.array([[math.cos(t.yaw_rad), -math.sin(t.yaw_rad)],
+                  [math.sin(t.yaw_rad), math.cos(t.yaw_rad)]])
+    k = [f.strength_at(*(np.array([t.x_m, t.y_m]) + r @ p)) for p in rover_wheel_offsets(ROVER)]
+    assert np.ptp(k) > 0.01
+    # The truth's torque is the model's at the strength under the wheel (the strength of the
+    # step's start position; the rover moves 4 mm in a step, far less than the field's 0.2 m).
+    s, beta, _ = wheel_slips(t.vx_mps, t.vy_mps, t.yaw_rate_radps, t.steer_rad, t.omega_radps,
+                             rover_wheel_offsets(ROVER), R_S)
+    exact = forces_at_load(t.load_N, s, beta, ROVER.wheel, SOIL, strength=k,
+                           contact=ContactModel(combined_slip=True))
+    assert_allclose(t.torque_Nm, exact.torque_Nm, rtol=0.02)
+
+
+# --- configs ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("key", "value", "named"), [
+    ("sim.wheel_soil.relaxation_lat_m", -0.01, "relaxation_lat_m"),
+    ("sim.wheel_soil.sinkage_relaxation_m", -1.0, "sinkage_relaxation_m"),
+    ("sim.actuators.steer_lag_s", -0.1, "steer_lag_s"),
+    ("sim.actuators.steer_backlash_deg", -1.0, "steer_backlash_rad"),
+    ("sim.actuators.motor_stall_torque_Nm", -2.0, "motor_stall_torque_Nm"),
+    ("terrain.soil_field.correlation_length_m", 0.0, "correlation_length_m"),
+    ("terrain.soil_field.std", -0.1, "std"),
+])
+def test_bad_realism_parameters_are_rejected_naming_key_and_range(key, value, named):
+    (spec,) = expand({}, [f"{key}={value}"])
+    with pytest.raises(ConfigError, match=rf"'{key.rsplit('.', 1)[0]}'.*{named}.*must be in"):
+        build_realism(spec.config)
+
+
+def test_combined_slip_must_be_a_bool():
+    (spec,) = expand({}, ["sim.wheel_soil.combined_slip=1"])
+    with pytest.raises(ConfigError, match="combined_slip"):
+        build_realism(spec.config)
+
+
+def test_the_plant_switch_sets_the_realism_and_keys_override_it():
+    (real,) = expand({})
+    (quasi,) = expand({"sim": {"plant": "quasi_static"}})
+    (mixed,) = expand({"sim": {"plant": "quasi_static", "wheel_soil": {"relaxation_lat_m": 0.02}}})
+    r, q, m = (build_realism(s.config) for s in (real, quasi, mixed))
+    assert r.wheel_soil == WheelSoilConfig.testbed() and r.actuators == ActuatorConfig.testbed()
+    assert r.soil_field.std > 0
+    assert q.wheel_soil == WheelSoilConfig() and q.actuators == ActuatorConfig()
+    assert q.soil_field.std == 0
+    assert m.wheel_soil == WheelSoilConfig(relaxation_lat_m=0.02) and m.actuators == q.actuators
