@@ -37,7 +37,8 @@ class EquilibriumConfig:
 
     Attributes
     ----------
-    tol_rel, traction_lost_rel, max_iter, fd_step_mps, stuck_regularisation
+    tol_rel, traction_lost_rel, max_iter, fd_step_mps, stuck_regularisation, max_step_rel,
+    max_speed_rel
         Solver settings, as :class:`slipctl.force_balance.BalanceSolverConfig`.
     variability_std
         Ground inhomogeneity: each wheel's drawbar pull and lateral force are scaled by 1 + ε_i,
@@ -52,6 +53,8 @@ class EquilibriumConfig:
     max_iter: int = 30
     fd_step_mps: float = 1e-7
     stuck_regularisation: float = 1e-3
+    max_step_rel: float = 2.0
+    max_speed_rel: float = 6.0
     variability_std: float = 0.0
     variability_length_m: float = 0.2
 
@@ -66,7 +69,9 @@ class EquilibriumConfig:
         """The solver part of these settings."""
         return BalanceSolverConfig(tol_rel=self.tol_rel, traction_lost_rel=self.traction_lost_rel,
                                    max_iter=self.max_iter, fd_step_mps=self.fd_step_mps,
-                                   stuck_regularisation=self.stuck_regularisation)
+                                   stuck_regularisation=self.stuck_regularisation,
+                                   max_step_rel=self.max_step_rel,
+                                   max_speed_rel=self.max_speed_rel)
 
 
 def _scaled(fn: WheelForceFunction, k: np.ndarray) -> WheelForceFunction:

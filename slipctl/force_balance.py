@@ -321,6 +321,14 @@ class BalanceSolverConfig:
     stuck_regularisation
         Weight of the pull toward rest when no equilibrium exists: the twist minimises
         |R|² + (w · m g · |v| / v_ref)² with w this value and v_ref = r_s · max|ω|.
+    max_step_rel
+        Trust region: one iteration moves the twist (v_x, v_y, l·ω) by at most this many v_ref.
+    max_speed_rel
+        Admissible twists: |v| and l·|ω| at most this many v_ref (a wheel skidding at s = −0.8
+        travels at 5 times its rim speed). Far from the wheels' speeds the forces saturate and
+        the residual flattens, and without these bounds a near-singular step can land on a
+        spurious "balance" of saturated forces at an absurd speed; a balance that needs more
+        counts as no balance (``traction_lost``).
     """
 
     tol_rel: float = 1e-4
@@ -328,9 +336,13 @@ class BalanceSolverConfig:
     max_iter: int = 30
     fd_step_mps: float = 1e-7
     stuck_regularisation: float = 1e-3
+    max_step_rel: float = 2.0
+    max_speed_rel: float = 6.0
 
     def __post_init__(self) -> None:
         o = "BalanceSolverConfig"
+        check_range(o, "max_step_rel", self.max_step_rel, 0.0, 1e3, lo_open=True)
+        check_range(o, "max_speed_rel", self.max_speed_rel, 1.0, 1e3)
         check_range(o, "tol_rel", self.tol_rel, 0.0, 1e-2, lo_open=True)
         check_range(o, "traction_lost_rel", self.traction_lost_rel, self.tol_rel, 1.0)
         check_int(o, "max_iter", self.max_iter, 1, 1000)
@@ -574,6 +586,10 @@ class ForceBalanceSolver:
         h = cfg.fd_step_mps * np.array([1.0, 1.0, 1.0 / rover.half_wheelbase_m])
         v_ref = rover.wheel.shearing_radius_m * max(float(np.max(np.abs(p.omega_radps))), 1e-3)
         scale = reg * weight / v_ref * np.array([1.0, 1.0, rover.half_wheelbase_m])
+        metric = np.array([1.0, 1.0, rover.half_wheelbase_m])
+        max_step = cfg.max_step_rel * v_ref
+        max_speed = cfg.max_speed_rel * v_ref
+        max_rate = max_speed / rover.half_wheelbase_m
 
         def aug(res: np.ndarray, x_: np.ndarray) -> np.ndarray:
             return np.concatenate([res, scale * x_]) if reg > 0 else res
@@ -597,7 +613,16 @@ class ForceBalanceSolver:
             ja = aug_j(jac)
             jtj = ja.T @ ja
             step = -np.linalg.solve(jtj + mu * np.diag(np.diag(jtj) + 1e-12), ja.T @ r_x)
+            size = float(np.linalg.norm(step * metric))
+            if size > max_step:
+                step = step * (max_step / size)
             trial = x + step
+            speed = math.hypot(trial[0], trial[1])
+            if speed > max_speed:
+                trial[:2] *= max_speed / speed
+            if abs(trial[2]) > max_rate:
+                trial[2] = math.copysign(max_rate, trial[2])
+            step = trial - x
             res_t, f_t, sb_t = self._single(p, forces, slip_fn, trial)
             r_t = aug(res_t, trial)
             norm_t = float(np.linalg.norm(r_t))
