@@ -460,8 +460,9 @@ class ForceMap:
                                    dir=folder)
         try:
             arrays: dict[str, Any] = dict(self._tables)
-            arrays.update(version=_FORMAT_VERSION, fingerprint=_fingerprint(self.wheel, self.soil, self.contact,
-                                                             self.sensitivities),
+            arrays.update(version=_FORMAT_VERSION,
+                          fingerprint=_fingerprint(self.wheel, self.soil, self.contact,
+                                                   self.sensitivities),
                           loads_N=self.loads_N, slips=self.slips,
                           slip_angles_rad=self.slip_angles_rad)
             with os.fdopen(fd, "wb") as fh:
