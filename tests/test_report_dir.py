@@ -83,14 +83,16 @@ def table2_like(out):
 
 def test_rows_say_what_fed_them():
     (spec,) = expand({"controller": {"kind": "paper"}, "estimator": {"kind": "mocap"}})
-    assert describe_row(spec.config) == ("slip compensation", "camera (mocap)", "quasi-static")
-    (spec,) = expand({"controller": {"kind": "none"}, "sim": {"slip_model": "tabulated",
+    assert describe_row(spec.config) == ("slip compensation", "camera (mocap)", "realistic")
+    (spec,) = expand({"controller": {"kind": "none"}, "sim": {"plant": "quasi_static",
                                                               "actuators": {"steer_lag_s": 0.5}}})
     c, e, p = describe_row(spec.config)
     assert (c, e) == ("no control", "– (uses none)")
-    assert p == "quasi-static (tabulated) + actuators.steer_lag_s=0.5"
+    assert p == "quasi-static + actuators.steer_lag_s=0.5"
     (spec,) = expand({})
-    assert plant_label(spec.config) == "quasi-static"
+    assert plant_label(spec.config) == "realistic"
+    (spec,) = expand({"sim": {"slip_model": "exact"}, "terrain": {"soil_field": {"std": 0.2}}})
+    assert plant_label(spec.config) == "realistic (exact forces) + soil_field.std=0.2"
 
 
 def test_comparison_table_by_hand(tmp_path):
@@ -116,7 +118,7 @@ def test_comparison_table_by_hand(tmp_path):
     # rows in order: the law on truth, then on the camera, then no control; slopes ascending
     assert [line.split(" | ")[1] for line in md[2:11]] == (
         ["truth (ideal bound)"] * 3 + ["camera (mocap)"] * 3 + ["– (uses none)"] * 3)
-    assert md[2] == ("| slip compensation | truth (ideal bound) | quasi-static | 5 | 2 (2) | "
+    assert md[2] == ("| slip compensation | truth (ideal bound) | realistic | 5 | 2 (2) | "
                      "2.00 ± 1.41 | 0.50 ± 0.00 | 2.00 ± 1.41 | 1.00 ± 0.71 | 100 ± 0 |")
     assert md[4].split(" | ")[3:6] == ["all", "4 (2)", "**2.50 ± 1.29**"]
     assert md[-2] == ("| [I] slip compensation | camera (motion capture) | test bed | 5, 7.5, 10 "
