@@ -283,6 +283,7 @@ class SimBridge(Node):
         """Run the episode to the path's end or ``duration_s``; ``spin(s)`` lets ROS work."""
         wall0 = time.monotonic()
         self.start(spin)
+        pace0 = time.monotonic()  # real time counts from the end of the start-up
         path, sim = self.sc.path, self.sim
         n_steps = math.ceil(self.cfg.run["duration_s"] / sim.dt_s - 1e-9)
         rows = [_row(sim, path)]
@@ -303,7 +304,7 @@ class SimBridge(Node):
                     self._wait(spin, self._commands_after(n_s, n_w),
                                f"no commands for t = {t_ns * 1e-9:.3f} s")
             else:
-                due = wall0 + k * sim.dt_s / self.rate
+                due = pace0 + k * sim.dt_s / self.rate
                 while (left := due - time.monotonic()) > 0:
                     spin(min(left, 0.02))
                 spin(0.0)
