@@ -51,7 +51,8 @@ def test_the_c_driver_runs_the_exported_nmpc_and_gives_the_python_command(tmp_pa
     from slipctl.types import SlipState, VehicleState
 
     rover = RoverParams.ishigami_testbed()
-    nmpc = NMPCController(rover, NMPCOptions(solver="sqp-rti", qp_solver="qrqp", horizon=10))
+    # A short horizon keeps the generated C small enough to compile in seconds.
+    nmpc = NMPCController(rover, NMPCOptions(solver="sqp-rti", qp_solver="qrqp", horizon=5))
     path = StraightPath((0.0, 0.0), 0.0, 3.0)
     cmd, info = nmpc.step(VehicleState(0.3, -0.02, 0.02, 0.045, -0.004),
                           SlipState(np.full(4, 0.18), np.full(4, -0.12), -0.15), path, 1.0)
