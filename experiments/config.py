@@ -174,6 +174,10 @@ SCHEMA: dict[str, Any] = {
             "tip_margin_deg": Leaf(OFF_OR_FLOAT, lo=0.0, hi=89.0,
                                    doc="stop this close to the static tipping angle "
                                        "(false: check off)"),
+            "stall_window_s": Leaf(OFF_OR_FLOAT, lo=0.0, lo_open=True,
+                                   doc="stop when driving this long moves the rover less than "
+                                       "stall_distance_m [s] (false: check off)"),
+            "stall_distance_m": Leaf(FLOAT, lo=0.0, lo_open=True),
         },
     },
     "episode": EPISODE,
@@ -213,7 +217,8 @@ _SUPERVISOR_DEFAULTS = {
     "slip_limit": _SUP.slip_limit, "slip_window_s": _SUP.slip_window_s,
     "slip_measure": _SUP.slip_measure, "invalid_slip_window_s": _SUP.invalid_slip_window_s,
     "max_distance_error_m": _SUP.max_distance_error_m,
-    "tip_margin_deg": None if _SUP.tip_margin_rad is None else math.degrees(_SUP.tip_margin_rad)}
+    "tip_margin_deg": None if _SUP.tip_margin_rad is None else math.degrees(_SUP.tip_margin_rad),
+    "stall_window_s": _SUP.stall_window_s, "stall_distance_m": _SUP.stall_distance_m}
 
 DEFAULTS: dict[str, Any] = {
     "name": "run",

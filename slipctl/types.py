@@ -234,7 +234,8 @@ class SupervisorReport:
         True while a stop is latched (until ``resume()`` or ``reset()``).
     trigger
         Empty, or which check latched the stop: ``"slip_high"``, ``"slip_invalid"``,
-        ``"distance_error"``, ``"tipping"`` or ``"controller_fault"``; it stays set while latched.
+        ``"distance_error"``, ``"tipping"``, ``"stalled"`` or ``"controller_fault"``; it stays
+        set while latched.
     reason
         Human-readable explanation of the latch, with the values that tripped it.
     inner_status
@@ -252,6 +253,9 @@ class SupervisorReport:
     tip_margin_rad
         Smallest angle by which the estimated attitude may still tilt before the rover tips
         statically [rad]; NaN when the attitude is not estimated.
+    moved_m
+        How far the estimated position moved over the last ``stall_window_s`` of driving [m];
+        NaN until the wheels have been driven for a whole window.
     clamped
         True if the wrapped controller's command exceeded the rover's steering or wheel-rate
         limits and was clamped to them.
@@ -267,6 +271,7 @@ class SupervisorReport:
     slip_invalid_s: float
     distance_error_m: float
     tip_margin_rad: float
+    moved_m: float = math.nan
     clamped: bool = False
 
 

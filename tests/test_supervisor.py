@@ -34,13 +34,10 @@ def slip(s):
 INVALID = SlipState(np.zeros(4), np.zeros(4), 0.0, valid=False, reason="no data")
 
 
-def run(sup, slips, **kw):
-    """Step at t = 0, 0.5, 1.0, ... with the given slip estimates; return the StepInfos."""
-    out = []
-    for k, sl in enumerate(slips):
-        cmd, info = sup.step(kw.get("state", state()), sl, PATH, k * DT)
-        out.append((cmd, info))
-    return out
+def run(sup, slips):
+    """Step at t = 0, 0.5, 1.0, ... with the given slip estimates, the rover moving along the
+    path at 2 cm per step; return the (command, StepInfo) pairs."""
+    return [sup.step(state(x=1.0 + 0.02 * k), sl, PATH, k * DT) for k, sl in enumerate(slips)]
 
 
 def first_stop(results):
@@ -186,10 +183,31 @@ def test_without_attitude_the_tipping_check_cannot_act():
 
 def test_switched_off_checks_never_trip():
     sup = paper_sup(slip_limit=None, invalid_slip_window_s=None, max_distance_error_m=None,
-                    tip_margin_rad=None)
+                    tip_margin_rad=None, stall_window_s=None)
     for k, sl in enumerate([slip(0.9), INVALID] * 5):
         _, info = sup.step(state(y=3.0, roll=1.2, pitch=0.0), sl, PATH, k * DT)
         assert info.status != "slip_check"
+
+
+def test_driving_without_moving_stops_after_the_window():
+    # Moving 1.9 cm in each 3 s (< 2 cm) while the wheels turn: at t = 3.0 (index 6) the window
+    # has passed. 2.1 cm per 3 s goes on.
+    sup = paper_sup(stall_window_s=3.0, stall_distance_m=0.02)
+    infos = [sup.step(state(x=1.0 + 0.019 * k / 6), slip(0.1), PATH, k * DT)[1] for k in range(9)]
+    assert [i.status for i in infos[:6]] == ["ok"] * 6
+    assert infos[6].status == "slip_check" and infos[6].supervisor.trigger == "stalled"
+    assert_allclose(infos[6].supervisor.moved_m, 0.019, rtol=1e-9)
+    sup = paper_sup(stall_window_s=3.0, stall_distance_m=0.02)
+    infos = [sup.step(state(x=1.0 + 0.021 * k / 6), slip(0.1), PATH, k * DT)[1] for k in range(9)]
+    assert all(i.status == "ok" for i in infos)
+
+
+def test_standing_still_on_command_is_not_a_stall():
+    # The wrapped controller stops at the end of the path: no driving, no stall.
+    sup = SafetySupervisor(NoControl(ROVER), SupervisorLimits(stall_window_s=1.0))
+    for k in range(8):
+        _, info = sup.step(state(x=5.5), slip(0.1), PATH, k * DT)
+        assert info.status == "path_end"
 
 
 def test_stop_holds_the_last_steering():

@@ -10,6 +10,8 @@ with status ``slip_check`` when
   above ``slip_limit`` (as the Mars rovers measure slip over a drive segment);
 - the slip estimates stay unusable for ``invalid_slip_window_s``;
 - the estimated distance to the path |l_e| exceeds ``max_distance_error_m``;
+- the wheels have been driven for ``stall_window_s`` while the estimated position moved less
+  than ``stall_distance_m`` (a stalled or stuck rover, which need not be slipping);
 - the estimated attitude comes within ``tip_margin_rad`` of the static tipping angle
   (:func:`slipctl.loads.tip_margin_rad`, from the rover's geometry and CG height);
 
@@ -46,7 +48,8 @@ from slipctl.types import (
 )
 
 #: The checks that can latch a stop, in the order they are evaluated.
-TRIGGERS = ("tipping", "distance_error", "slip_high", "slip_invalid", "controller_fault")
+TRIGGERS = ("tipping", "distance_error", "slip_high", "slip_invalid", "stalled",
+            "controller_fault")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -72,6 +75,9 @@ class SupervisorLimits:
         Stop when the estimated attitude comes within this angle of the static tipping angle
         [rad], in [0, π/2). The check needs ``VehicleState.roll_rad`` and ``pitch_rad``; while
         they are not estimated it cannot act (``SupervisorReport.tip_margin_rad`` is NaN).
+    stall_window_s, stall_distance_m
+        Stop when, over the last ``stall_window_s`` [s] of driving (a command that turns a
+        wheel), the estimated position moved less than ``stall_distance_m`` [m], > 0.
     """
 
     slip_limit: float | None = 0.40
@@ -80,6 +86,8 @@ class SupervisorLimits:
     invalid_slip_window_s: float | None = 2.0
     max_distance_error_m: float | None = 0.20
     tip_margin_rad: float | None = math.radians(10.0)
+    stall_window_s: float | None = 3.0
+    stall_distance_m: float = 0.02
 
     def __post_init__(self) -> None:
         o = "SupervisorLimits"
@@ -102,6 +110,13 @@ class SupervisorLimits:
             object.__setattr__(self, "tip_margin_rad",
                                check_range(o, "tip_margin_rad", self.tip_margin_rad, 0.0,
                                            math.pi / 2, hi_open=True))
+        if self.stall_window_s is not None:
+            object.__setattr__(self, "stall_window_s",
+                               check_range(o, "stall_window_s", self.stall_window_s, 0.0, None,
+                                           lo_open=True))
+        object.__setattr__(self, "stall_distance_m",
+                           check_range(o, "stall_distance_m", self.stall_distance_m, 0.0, None,
+                                       lo_open=True))
 
 
 class SafetySupervisor:
@@ -125,13 +140,13 @@ class SafetySupervisor:
        the wrapped controller is not called.
     2. The monitors are updated: the slip ratio of a usable estimate (mean or largest of the
        wheels) and its mean over the usable estimates of the last ``slip_window_s``, the time
-       the estimates have been unusable, |l_e| and the tipping margin of the estimated
-       attitude. Time is measured by ``t_s``; a step back in time adds nothing. An unusable
-       estimate does not enter the slip's mean, and only a usable estimate ends the time
-       unusable.
-    3. If a stop is latched, or a check trips now (tipping, distance, slip, unusable slip, in
-       that order), the command is a stop (wheel rates 0, steering held at the last command
-       sent), status ``slip_check``, ``fallback=True``, the reason in ``message``.
+       the estimates have been unusable, |l_e|, the tipping margin of the estimated attitude
+       and how far the estimated position moved over the last ``stall_window_s`` of driving.
+       Time is measured by ``t_s``; a step back in time adds nothing. An unusable estimate
+       does not enter the slip's mean, and only a usable estimate ends the time unusable.
+    3. If a stop is latched, or a check trips now (tipping, distance, slip, unusable slip,
+       stall, in that order), the command is a stop (wheel rates 0, steering held at the last
+       command sent), status ``slip_check``, ``fallback=True``, the reason in ``message``.
     4. Otherwise the wrapped controller runs. If it raises or returns something other than a
        finite :class:`~slipctl.types.WheelCommand` with a :class:`~slipctl.types.StepInfo`,
        a stop is latched with status ``controller_fault``. A command beyond the rover's
@@ -186,6 +201,7 @@ class SafetySupervisor:
     def reset(self) -> None:
         """Start afresh (a new run): no latch, no timers, the wrapped controller reset."""
         self._last_steer = np.zeros(4)
+        self._last_omega = np.zeros(4)
         self._trigger = ""
         self._reason = ""
         self._status = ""
@@ -214,6 +230,8 @@ class SafetySupervisor:
         self._slip = math.nan
         self._distance = math.nan
         self._tip_margin = math.nan
+        self._driven: deque[tuple[float, float, float]] = deque()  # (t, x, y) while driving
+        self._moved = math.nan
 
     def _latch(self, trigger: str, status: str, reason: str) -> None:
         if not self._trigger:
@@ -225,11 +243,12 @@ class SafetySupervisor:
                                 slip_window_mean=self._window_mean,
                                 slip_invalid_s=self._slip_invalid_s,
                                 distance_error_m=self._distance, tip_margin_rad=self._tip_margin,
-                                clamped=clamped)
+                                moved_m=self._moved, clamped=clamped)
 
     def _stop(self, t0: float, report: SupervisorReport, status: str | None = None,
               message: str | None = None) -> tuple[WheelCommand, StepInfo]:
         cmd = WheelCommand.stop(_inputs.held_steering(self._last_steer))
+        self._last_omega = np.zeros(4)
         return cmd, StepInfo(status or self._status, True, time.perf_counter() - t0,
                              message if message is not None else self._reason, report)
 
@@ -260,6 +279,18 @@ class SafetySupervisor:
         pp, _ = _inputs.project(path, state)
         self._distance = abs(float(pp.l_e_m)) if pp is not None else math.nan
         self._tip_margin = attitude_tip_margin_rad(self.rover, state.roll_rad, state.pitch_rad)
+        # Where the rover was while the last commands drove its wheels: the latest sample at or
+        # before t − window is kept as the oldest.
+        self._moved = math.nan
+        if lim.stall_window_s is not None and np.any(self._last_omega != 0.0):
+            self._driven.append((t, state.x_m, state.y_m))
+            while len(self._driven) > 1 and self._driven[1][0] <= t - lim.stall_window_s + 1e-9:
+                self._driven.popleft()
+            t0, x0, y0 = self._driven[0]
+            if t0 <= t - lim.stall_window_s + 1e-9:
+                self._moved = math.hypot(state.x_m - x0, state.y_m - y0)
+        else:
+            self._driven.clear()
 
     def _check(self) -> tuple[str, str]:
         """(trigger, reason) of the first check that trips, or ("", "")."""
@@ -277,6 +308,9 @@ class SafetySupervisor:
                 and self._slip_invalid_s >= lim.invalid_slip_window_s):
             return "slip_invalid", (f"slip estimate unusable for {self._slip_invalid_s:.2f} s "
                                     f"(limit {lim.invalid_slip_window_s:g} s)")
+        if lim.stall_window_s is not None and self._moved < lim.stall_distance_m:
+            return "stalled", (f"moved {self._moved:.3f} m in {lim.stall_window_s:g} s of "
+                               f"driving (less than {lim.stall_distance_m:g} m)")
         return "", ""
 
     def _step(self, state: VehicleState, slip: Any, path: Path, t_s: float,
@@ -312,5 +346,8 @@ class SafetySupervisor:
             cmd = WheelCommand(steer, omega)
             message = "; ".join(m for m in (message, "command clamped to the rover's limits") if m)
         self._last_steer = np.array(cmd.steer_rad, dtype=float)
+        self._last_omega = np.array(cmd.omega_radps, dtype=float)
+        if not self._driven and np.any(self._last_omega != 0.0):
+            self._driven.append((t_s, state.x_m, state.y_m))  # driving starts here
         return cmd, StepInfo(info.status, info.fallback, time.perf_counter() - t0, message,
                              self._report("pass", info.status, clamped))
