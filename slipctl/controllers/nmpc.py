@@ -477,8 +477,10 @@ class _Problem:
         return {"ipopt": "ipopt", "fatrop": "fatrop", "sqp-rti": "sqpmethod"}[st.solver]
 
     def _options(self, st: _Structure) -> dict[str, Any]:
+        # lam_p is not used; computing it after a failed solve printed "Failed to calculate
+        # multipliers" to stderr from inside the loop (seen in the fault campaign).
         base: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False,
-                                "show_eval_warnings": False}
+                                "show_eval_warnings": False, "calc_lam_p": False}
         if st.solver == "ipopt":
             base["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": st.max_iter,
                              "tol": st.tol, "warm_start_init_point": "yes",
