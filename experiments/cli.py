@@ -110,43 +110,48 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    import numpy as np
+    import json
 
-    from experiments.batch import validate_specs
-    from experiments.config import load_runs
-    from experiments.report import plot_motion_traces, table2_markdown, table2_rows
-    from experiments.scenario import build_path
-    from experiments.storage import atomic_write_text, read_timeseries, write_csv
+    from experiments.report import (
+        RUN_TABLE_COLUMNS,
+        comparison_markdown,
+        comparison_rows,
+        load_results,
+        run_table_rows,
+        write_report,
+    )
+    from experiments.storage import atomic_write_text, write_csv
+    from experiments.sweep import load_sweep
 
     out = Path(args.out)
-    specs = load_runs(packaged_config("table2.toml"), args.set)
-    validate_specs(specs)
-    print(f"Reproducing [I Table II]: {len(specs)} runs (no control vs the paper's law, "
-          f"slopes 5/7.5/10 deg, two seeds) into {out}/", flush=True)
-    result = _execute(specs, args, "demo")
+    spec = load_sweep(packaged_config("demo.toml"), args.set)
+    specs = spec.runs()
+    slopes = sorted({s.config["terrain"]["slope_deg"] for s in specs})
+    seeds = sorted({s.config["seed"] for s in specs})
+
+    def keep_spec(folder: Path) -> None:
+        atomic_write_text(folder / "sweep.json", json.dumps(spec.describe(), indent=2,
+                                                            default=str))
+        print(f"Reproducing [I Table II]: {len(specs)} runs ({'; '.join(spec.labels)}; slopes "
+              f"{', '.join(f'{x:g}' for x in slopes)} deg; seeds "
+              f"{', '.join(map(str, seeds))}) into {folder}/", flush=True)
+
+    result = _execute(specs, args, "demo", before_run=keep_spec)
     if result.interrupted:
         return _interrupted(result)
-    records = result.records
-    rows = table2_rows(records)
-    if not rows:
+    if not any(r["status"] == "ok" for r in result.records):
         print("no run finished: nothing to tabulate", file=sys.stderr)
         return _report_failures(result.failed) or 1
-    write_csv(out / "table2.csv", rows, first=[
-        "controller", "slope_deg", "seed", "rms_distance_m", "rms_distance_pct",
-        "final_distance_m", "rms_orientation_deg", "final_orientation_deg"])
-    length = specs[0].config["path"]["length_m"]
-    md = table2_markdown(rows, length)
+    report = write_report(out)
+    rows = comparison_rows(load_results(out))
+    md = comparison_markdown(rows)
     atomic_write_text(out / "table2.md", md)
-    path = build_path(specs[0].config)
-    s = np.linspace(0.0, path.length_m, 200)
-    path_xy = np.array([[p.x_m, p.y_m] for p in map(path.point_at, s)])
-    traces = [(rec, read_timeseries(out / "runs" / f"{rec['run_id']}.parquet"))
-              for rec in records if rec["status"] == "ok"]
-    plot_motion_traces(traces, path_xy, out / "motion_traces.png")
+    write_csv(out / "table2.csv", run_table_rows(result.records), first=RUN_TABLE_COLUMNS)
     print()
     print(md)
-    print(f"Wrote {out / 'table2.csv'}, {out / 'table2.md'}, {out / 'motion_traces.png'}, "
-          f"{out / 'metrics.csv'} and one time series per run in {out / 'runs'}/")
+    print(f"Wrote {report} (with its figures), {out / 'table2.md'}, {out / 'table2.csv'} "
+          f"(one row per run), {out / 'metrics.csv'} and one time series per run in "
+          f"{out / 'runs'}/")
     return _report_failures(result.failed)
 
 
@@ -220,11 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="rerun runs whose results already exist in the output directory")
         sp.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    d = sub.add_parser("demo", help="reproduce [I Table II]: no control vs the paper's law",
+    d = sub.add_parser("demo", help="reproduce [I Table II] for every controller and estimator",
                        description="The main job: the paper's side-slope scenario (straight "
-                                   "1.07 m path, slopes 5, 7.5, 10 deg, two seeds), no control "
-                                   "vs the paper's law. Prints a Table II-style table and writes "
-                                   "table2.csv, table2.md and motion_traces.png.")
+                                   "1.07 m path, slopes 5, 7.5, 10 deg, two seeds) with no "
+                                   "control, the paper's law fed by true slip and by the "
+                                   "paper's camera, and the NMPC (experiments/configs/demo.toml)."
+                                   " Prints a Table II-style table keyed by controller, "
+                                   "estimator and plant and writes report.md with its figures, "
+                                   "table2.md and table2.csv.")
     d.add_argument("--out", default="results/demo", help="output directory (default: %(default)s)")
     common(d)
     d.set_defaults(func=cmd_demo)

@@ -271,3 +271,74 @@ def draw_heatmap(ax: Any, xs: Sequence[float], ys: Sequence[float], values: np.n
     cb.ax.yaxis.set_major_formatter(plain)
     cb.ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
     return mesh
+
+
+def plot_metric_lines(series: Mapping[tuple[str, str], Mapping[float, Sequence[float]]],
+                      panels: Sequence[tuple[str, str]], xlabel: str, out_png: Path,
+                      title: str = "") -> Path:
+    """Metrics against one swept value (e.g. the slope), mean ± std over seeds per group.
+
+    ``series[(group, metric)]`` maps each x to the metric's values over the seeds; ``panels``
+    lists (metric, axis label), one panel each.
+    """
+    plt = _plt()
+    groups = list(dict.fromkeys(g for g, _ in series))
+    colors = {g: COLORS[i % len(COLORS)] for i, g in enumerate(groups)}
+    ncol = 2
+    bottom = _legend_rows(len(groups), ncol) + 0.2
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.8 + bottom),
+                             squeeze=False)
+    for ax, (metric, label) in zip(axes[0], panels, strict=True):
+        for g in groups:
+            data = series.get((g, metric), {})
+            xs = sorted(data)
+            if not xs:
+                continue
+            mean = np.array([np.mean(data[x]) for x in xs])
+            std = np.array([np.std(data[x], ddof=1) if len(data[x]) > 1 else 0.0 for x in xs])
+            ax.errorbar(xs, mean, yerr=std, color=colors[g], marker="o", ms=3.5, lw=1.3,
+                        capsize=3)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, bottom / fig.get_figheight(), 1, 1))
+    _legend(fig, colors, {}, ncol=ncol)
+    return save(fig, out_png)
+
+
+def plot_sensitivity(points: Mapping[str, Sequence[tuple[int, float, float]]],
+                     keys: Sequence[tuple[str, str]], ylabel: str, out_png: Path,
+                     title: str = "", log_keys: Sequence[str] = ()) -> Path:
+    """One metric against each sampled parameter: ``points[group]`` holds (key index, x, y)
+    per run (x the parameter value, y the metric); one panel per key, a colour per group."""
+    plt = _plt()
+    groups = list(points)
+    colors = {g: COLORS[i % len(COLORS)] for i, g in enumerate(groups)}
+    n = len(keys)
+    cols = min(n, 3)
+    rows = math.ceil(n / cols)
+    ncol = 2
+    bottom = _legend_rows(len(groups), ncol) + 0.2
+    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.3 * rows + bottom),
+                             squeeze=False)
+    for k, (key, label) in enumerate(keys):
+        ax = axes[k // cols, k % cols]
+        for g in groups:
+            sel = [(x, y) for i, x, y in points[g] if i == k]
+            if sel:
+                ax.scatter([x for x, _ in sel], [y for _, y in sel], s=14, color=colors[g],
+                           alpha=0.8)
+        if key in log_keys:
+            ax.set_xscale("log")
+        ax.set_xlabel(label)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    for k in range(n, rows * cols):
+        axes[k // cols, k % cols].set_visible(False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, bottom / fig.get_figheight(), 1, 1))
+    _legend(fig, colors, {}, ncol=ncol)
+    return save(fig, out_png)

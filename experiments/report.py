@@ -50,6 +50,27 @@ def table2_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+RUN_TABLE_COLUMNS = ("controller", "estimator", "plant", "slope_deg", "seed", "rms_distance_m",
+                     "rms_distance_pct", "final_distance_m", "final_distance_pct",
+                     "rms_orientation_deg", "final_orientation_deg", "path_completed")
+
+
+def run_table_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One row per finished run: what fed it (controller, estimator, plant), slope, seed and
+    the Table II metrics."""
+    rows = []
+    for rec in records:
+        if rec.get("status") != "ok":
+            continue
+        cfg, m = rec["config"], rec["metrics"]
+        c, e, p = describe_row(cfg)
+        row = {"controller": c, "estimator": e, "plant": p,
+               "slope_deg": cfg["terrain"]["slope_deg"], "seed": cfg["seed"]}
+        row.update({k: m.get(k) for k in RUN_TABLE_COLUMNS[5:]})
+        rows.append(row)
+    return rows
+
+
 def _cell_dist(m: Mapping[str, Any], key: str, length_m: float) -> str:
     return f"{m[key]:.3f} ({100 * m[key] / length_m:.2f} %)"
 
@@ -264,8 +285,17 @@ def load_results(out_dir: str | Path) -> Results:
     return Results(out, records, varying, spec)
 
 
+def _sampled_keys(res: Results) -> list[str]:
+    sample = res.spec.get("sample") or {}
+    return list(sample.get("bounds", {}))
+
+
 def _extra_keys(res: Results) -> list[str]:
-    return [k for k in res.varying if k not in ROW_KEYS and not k.startswith("sim.")]
+    """Varied keys that tell configurations apart beyond controller, estimator and plant
+    (sampled keys are not among them: their spread is what mean ± std summarise)."""
+    sampled = set(_sampled_keys(res))
+    return [k for k in res.varying
+            if k not in ROW_KEYS and not k.startswith("sim.") and k not in sampled]
 
 
 def group_label(res: Results, rec: Mapping[str, Any], extra: Sequence[str]) -> str:
@@ -570,16 +600,57 @@ def write_report(out_dir: str | Path) -> Path:
     grid_keys = _heatmap_keys(res)
     if ok and n_groups <= 12 and grid_keys is None:
         rows = comparison_rows(res)
+        over = "the seeds and sampled values" if _sampled_keys(res) else "the seeds"
         md += ["## Comparison (as [I Table II])", "",
-               "Mean ± standard deviation over the seeds of each configuration; per slope and "
+               f"Mean ± standard deviation over {over} of each configuration; per slope and "
                "over all slopes (bold). Rows fed by the simulator's truth are ideal bounds, "
                "not what a rover would achieve. The last rows are [I Table II]'s averages "
                "(test bed, motion-capture camera, six runs over 5, 7.5 and 10°).", "",
                comparison_markdown(rows, extra)]
         write_csv(out / "comparison.csv", rows)
         md += ["(also as `comparison.csv`)", ""]
+    slopes = sorted({float(r["config"]["terrain"]["slope_deg"]) for r in ok})
+    if ok and n_groups <= 12 and grid_keys is None and len(slopes) >= 3:
+        series: dict[tuple[str, str], dict[float, list[float]]] = {}
+        for rec in ok:
+            g = group_label(res, rec, extra)
+            x = float(rec["config"]["terrain"]["slope_deg"])
+            for metric, scale in (("rms_distance_pct", 1.0), ("rms_orientation_deg", 1.0),
+                                  ("path_completed", 100.0)):
+                v = rec["metrics"].get(metric)
+                if v is not None and np.isfinite(v):
+                    series.setdefault((g, metric), {}).setdefault(x, []).append(scale * v)
+        plots.plot_metric_lines(series, [("rms_distance_pct", "distance RMS [% of path]"),
+                                         ("rms_orientation_deg", "orientation RMS [deg]"),
+                                         ("path_completed", "path done [%]")],
+                                "slope [deg]", out / "by_slope.png",
+                                title=f"{name}: mean ± std over the runs of each slope")
+        md += ["## Against the slope", "", "![by slope](by_slope.png)", ""]
+    sampled = _sampled_keys(res)
+    if ok and sampled:
+        from experiments.config import flatten_keys
+
+        log = list((res.spec.get("sample") or {}).get("log", []))
+        for metric, label, png in (("rms_distance_pct", "distance RMS [% of path]",
+                                    "sensitivity_distance.png"),
+                                   ("rms_orientation_deg", "orientation RMS [deg]",
+                                    "sensitivity_orientation.png")):
+            pts: dict[str, list[tuple[int, float, float]]] = {}
+            for rec in ok:
+                flat = flatten_keys(rec["config"])
+                y = rec["metrics"].get(metric)
+                if y is None or not np.isfinite(y):
+                    continue
+                for i, k in enumerate(sampled):
+                    xv: Any = flat.get(k, math.nan)
+                    pts.setdefault(group_label(res, rec, extra), []).append((i, float(xv), y))
+            plots.plot_sensitivity(pts, [(k, key_label(k)) for k in sampled], label,
+                                   out / png, title=f"{name}: {label} against each sampled "
+                                   f"parameter (one dot per run)", log_keys=log)
+            md += [f"## {label} against the sampled parameters", "", f"![{metric}]({png})", ""]
     if ok and n_groups <= MAX_DRAWN_GROUPS and grid_keys is None:
-        traces = _select_traces(res, ok)
+        traces = _select_traces(res, [r for r in ok if float(
+            r["config"]["terrain"]["slope_deg"]) in plots._pick_slopes(slopes, 4)])
         path = build_path(ok[0]["config"])
         s = np.linspace(0.0, path.length_m, 200)
         path_xy = np.array([[p.x_m, p.y_m] for p in map(path.point_at, s)])

@@ -6,6 +6,8 @@ A sweep spec is a TOML file::
     description = "..."                  # optional
     base = "table2.toml"                 # a run config, relative to this file ...
     # [base]                             # ... or inline: a run config table
+    [set]                                # optional: values laid over the base (as --set)
+    duration_s = 60.0
     [[axes]]                             # cartesian product of all axes
     path = "controller.gains.k1"
     values = [5.0, 20.0]                 # or geomspace = [1, 1000, 7] / linspace = [0, 20, 5]
@@ -25,7 +27,8 @@ A sweep spec is a TOML file::
 
 A plain run config (no ``base``, ``axes``, ``sample`` or ``cases``) is a sweep too: its ``[grid]``
 gives the axes. A base config's own ``[grid]`` becomes the first axes, except over a key that
-every case sets: there the cases say which values to run (so a spec can take ``table2.toml``,
+the spec sweeps itself (its ``[[axes]]`` or ``[set]`` win) or that every case sets: there the
+cases say which values to run (so a spec can take ``table2.toml``,
 whose grid crosses both controllers, and list its own controller and estimator pairs).
 
 Runs are, in this order, every case × every combination of the axes (the last varies fastest) ×
@@ -68,7 +71,7 @@ from experiments.config import (
 )
 from slipctl.errors import ConfigError
 
-SPEC_KEYS = ("name", "description", "base", "axes", "sample", "cases", "report")
+SPEC_KEYS = ("name", "description", "base", "set", "axes", "sample", "cases", "report")
 AXIS_KEYS = ("path", "values", "linspace", "geomspace")
 SAMPLE_KEYS = ("method", "n", "seed", "bounds", "log")
 REPORT_KEYS = ("heatmap", "metric", "stability_map", "title")
@@ -316,7 +319,19 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
     if not isinstance(raw_axes, list):
         raise ConfigError("'axes' must be a list of tables ([[axes]])")
     for item in raw_axes:
-        axes.append(_axis(len(axes), item))
+        path, values = _axis(len(axes), item)
+        if path in base_axes:  # the spec's own axis replaces the base config's grid over it
+            base_axes.discard(path)
+            axes = [(p, v) for p, v in axes if p != path]
+        axes.append((path, values))
+    raw_set = data.get("set", {}) if is_spec else {}
+    if not isinstance(raw_set, Mapping):
+        raise ConfigError("'set' must be a table of key = value")
+    for key, value in flatten_keys(raw_set).items():
+        _check_path(key, "set")
+        base_axes.discard(key)
+        axes = [(p, v) for p, v in axes if p != key]
+        set_dotted(base, key, value)
     for item in overrides:
         key, value = parse_override(item)
         base_axes.discard(key[5:] if key.startswith("grid.") else key)

@@ -10,9 +10,11 @@ from numpy.testing import assert_allclose
 from experiments.cli import main
 from experiments.storage import read_timeseries
 
-TABLE2_CSV_COLUMNS = ["controller", "slope_deg", "seed", "rms_distance_m", "rms_distance_pct",
-                      "final_distance_m", "rms_orientation_deg", "final_orientation_deg",
-                      "path_completed"]
+TABLE2_CSV_COLUMNS = ["controller", "estimator", "plant", "slope_deg", "seed", "rms_distance_m",
+                      "rms_distance_pct", "final_distance_m", "final_distance_pct",
+                      "rms_orientation_deg", "final_orientation_deg", "path_completed"]
+CASES = [("no control", "– (uses none)"), ("slip compensation", "truth (ideal bound)"),
+         ("slip compensation", "camera (mocap)"), ("NMPC", "truth (ideal bound)")]
 
 
 def read_csv(path):
@@ -23,7 +25,8 @@ def read_csv(path):
 
 def test_demo_at_a_small_size(tmp_path, capsys):
     out = tmp_path / "demo"
-    # One slope, one seed, 4 s: two runs (no control and the paper's law) that stop short.
+    # One slope, one seed, 4 s: one run per case of the demo (no control, the paper's law on
+    # truth and on the camera, the NMPC on truth), all stopping short.
     rc = main(["demo", "--out", str(out), "--workers", "1", "--set", "duration_s=4.0",
                "--set", "grid.seed=[1]", "--set", "terrain.slope_deg=7.5"])
     assert rc == 0
@@ -31,18 +34,21 @@ def test_demo_at_a_small_size(tmp_path, capsys):
 
     cols, rows = read_csv(out / "table2.csv")
     assert cols == TABLE2_CSV_COLUMNS
-    assert sorted(r["controller"] for r in rows) == ["none", "paper"]
-    assert all(float(r["slope_deg"]) == 7.5 and r["seed"] == "1" for r in rows)
+    assert sorted((r["controller"], r["estimator"]) for r in rows) == sorted(CASES)
+    assert all(float(r["slope_deg"]) == 7.5 and r["seed"] == "1" and r["plant"] for r in rows)
 
     mcols, mrows = read_csv(out / "metrics.csv")
-    assert len(mrows) == 2 and all(r["status"] == "ok" for r in mrows)
-    assert mcols[:2] == ["run_id", "status"]
+    assert len(mrows) == 4 and all(r["status"] == "ok" for r in mrows)
+    assert mcols[:3] == ["run_id", "status", "case"]
     runs = sorted((out / "runs").iterdir())
-    assert sorted(p.suffix for p in runs) == [".json", ".json", ".parquet", ".parquet"]
+    assert sorted(p.suffix for p in runs) == [".json"] * 4 + [".parquet"] * 4
 
-    by_kind = {r["controller.kind"]: r for r in mrows}
+    by_case = {(r["controller.kind"], r["estimator.kind"]): r for r in mrows}
+    kinds = {"no control": "none", "slip compensation": "paper", "NMPC": "nmpc"}
+    estimators = {"truth (ideal bound)": "truth", "camera (mocap)": "mocap",
+                  "– (uses none)": "truth"}
     for row in rows:
-        m = by_kind[row["controller"]]
+        m = by_case[(kinds[row["controller"]], estimators[row["estimator"]])]
         ts = read_timeseries(out / "runs" / f"{m['run_id']}.parquet")
         # 4 s at 0.1 s steps: the start and 40 steps; the rover is far from the path's end.
         assert len(ts["t_s"]) == 41
@@ -51,20 +57,27 @@ def test_demo_at_a_small_size(tmp_path, capsys):
         # last sample, progress over the 1.07 m path (CSV keeps 6 significant digits).
         assert_allclose(float(row["final_distance_m"]), abs(ts["l_e_m"][-1]), rtol=1e-5)
         assert_allclose(float(row["path_completed"]), ts["progress_m"][-1] / 1.07, rtol=1e-5)
-        assert 0.05 < float(row["path_completed"]) < 0.5
-        for key in TABLE2_CSV_COLUMNS[3:]:
+        assert 0.01 < float(row["path_completed"]) < 0.5
+        for key in TABLE2_CSV_COLUMNS[5:]:
             assert row[key] == m[key]
         rec = json.loads((out / "runs" / f"{m['run_id']}.json").read_text())
         assert rec["config"]["duration_s"] == 4.0 and rec["status"] == "ok"
 
     md = (out / "table2.md").read_text().splitlines()
-    assert len(md) == 5  # header, rule, one run, our average, the paper's average
-    assert md[2].startswith("| 7.5 | #1 (seed 1) |")
-    assert md[3].split("|")[3:] == md[2].split("|")[3:]  # the average of one run is that run
-    assert md[4] == ("| [I] average |  | 5.82 | 2.41 | 0.014 (1.34 %) | 0.011 (1.09 %) | – "
-                     "| 9.61 | 6.66 | 0.088 (8.13 %) | 0.146 (13.45 %) | – |")
-    assert md[4] in printed and md[2] in printed
+    assert len(md) == 8  # header, rule, one row per case (one slope, so no all-slopes row), [I] x2
+    assert [tuple(line.split(" | ")[:2]) for line in md[2:6]] == [
+        ("| slip compensation", "truth (ideal bound)"), ("| slip compensation", "camera (mocap)"),
+        ("| NMPC", "truth (ideal bound)"), ("| no control", "– (uses none)")]
+    law = next(r for r in rows if r["estimator"] == "truth (ideal bound)"
+               and r["controller"] == "slip compensation")
+    assert md[2].split(" | ")[5] == f"{float(law['rms_distance_pct']):.2f}"  # one run: its value
+    assert md[-2] == ("| [I] slip compensation | camera (motion capture) | test bed | 5, 7.5, 10 "
+                      "| 6 | 1.34 | 1.09 | 5.82 | 2.41 | – |")
+    assert md[-2] in printed and md[2] in printed
 
-    img = cv2.imread(str(out / "motion_traces.png"))
-    assert img is not None and img.shape[0] > 200 and img.shape[1] > 400
-    assert np.std(img) > 10  # a drawn figure, not an empty canvas
+    report = (out / "report.md").read_text()
+    for name in ("motion_traces.png", "time_series.png", "estimates.png"):
+        assert f"({name})" in report
+        img = cv2.imread(str(out / name))
+        assert img is not None and img.shape[0] > 200 and img.shape[1] > 400
+        assert np.std(img) > 10  # a drawn figure, not an empty canvas

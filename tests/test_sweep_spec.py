@@ -180,3 +180,22 @@ def test_cases_replace_a_base_grid_axis_they_all_set(tmp_path):
     with pytest.raises(ConfigError, match=r"cases\[1\] sets 'controller.kind', which an axis"):
         load_sweep(spec(tmp_path, 'base = "base.toml"\n[[cases]]\n"estimator.kind" = "mocap"\n'
                                   '[[cases]]\n"controller.kind" = "nmpc"\n', "bad.toml"))
+
+
+def test_set_lays_values_over_the_base(tmp_path):
+    spec(tmp_path, 'duration_s = 9.0\n[grid]\nseed = [1, 2]\n"terrain.slope_deg" = [1.0, 2.0]\n',
+         "base.toml")
+    s = load_sweep(spec(tmp_path, 'base = "base.toml"\n[set]\nduration_s = 3.0\n'
+                                  '"terrain.slope_deg" = 4.0\n'))
+    assert s.axes == [("seed", [1, 2])]
+    assert {(r.config["duration_s"], r.config["terrain"]["slope_deg"]) for r in s.runs()} == {
+        (3.0, 4.0)}
+    with pytest.raises(ConfigError, match=r"set: unknown key 'duration'"):
+        load_sweep(spec(tmp_path, 'base = "base.toml"\n[set]\nduration = 3.0\n', "bad.toml"))
+
+
+def test_spec_axes_replace_the_base_grid_over_the_same_key(tmp_path):
+    spec(tmp_path, 'duration_s = 1.0\n[grid]\nseed = [1, 2]\n"terrain.slope_deg" = [5.0]\n',
+         "base.toml")
+    s = load_sweep(spec(tmp_path, 'base = "base.toml"\n[[axes]]\npath = "seed"\nvalues = [7]\n'))
+    assert s.axes == [("terrain.slope_deg", [5.0]), ("seed", [7])]
