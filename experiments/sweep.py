@@ -319,11 +319,11 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
     if not isinstance(raw_axes, list):
         raise ConfigError("'axes' must be a list of tables ([[axes]])")
     for item in raw_axes:
-        path, values = _axis(len(axes), item)
-        if path in base_axes:  # the spec's own axis replaces the base config's grid over it
-            base_axes.discard(path)
-            axes = [(p, v) for p, v in axes if p != path]
-        axes.append((path, values))
+        key, values = _axis(len(axes), item)
+        if key in base_axes:  # the spec's own axis replaces the base config's grid over it
+            base_axes.discard(key)
+            axes = [(p, v) for p, v in axes if p != key]
+        axes.append((key, values))
     raw_set = data.get("set", {}) if is_spec else {}
     if not isinstance(raw_set, Mapping):
         raise ConfigError("'set' must be a table of key = value")
