@@ -38,7 +38,7 @@ from experiments.batch import is_wall_clock, prepare_batch, read_metrics, run_ba
 from experiments.config import expand  # noqa: E402
 from experiments.executors import (  # noqa: E402
     DaskExecutor,
-    ProcessPoolExecutor,
+    LocalPoolExecutor,
     SerialExecutor,
 )
 
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         for workers in (1, 2):
             times = []
             for k in range(args.repeats):
-                t, table = timed_batch(batch, ProcessPoolExecutor(workers), root, f"pool{workers}{k}")
+                t, table = timed_batch(batch, LocalPoolExecutor(workers), root, f"pool{workers}{k}")
                 assert same_metrics(table, ref), "pool results differ"
                 times.append(t)
             rows.append(("process pool", workers, statistics.median(times), "per batch"))

@@ -9,7 +9,7 @@ executor runs them: a run's randomness comes from its own configuration only.
 
 - :class:`SerialExecutor`: in this process, one after the other (easy to debug; a Ctrl-C
   interrupts the running item).
-- :class:`ProcessPoolExecutor`: ``concurrent.futures.ProcessPoolExecutor`` with workers that
+- :class:`LocalPoolExecutor`: ``concurrent.futures.ProcessPoolExecutor`` with workers that
   ignore SIGINT (the batch decides what a Ctrl-C does). A worker process that dies (killed, or
   ``os._exit``) breaks the pool; the items that had started are then rerun one at a time, each
   alone in a fresh pool, so that the one that kills its process is reported as failed (with its
@@ -22,6 +22,7 @@ executor runs them: a run's randomness comes from its own configuration only.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import logging
 import os
 import shutil
 import signal
@@ -103,7 +104,7 @@ def _exit_text(code: int | None) -> str:
     return f"exit code {code}"
 
 
-class ProcessPoolExecutor:
+class LocalPoolExecutor:
     """A local pool of ``workers`` processes (see the module docstring)."""
 
     name = "process pool"
@@ -271,8 +272,19 @@ class DaskExecutor:
         if local_workers is not None:
             if local_workers < 1:
                 raise ConfigError(f"--local-cluster {local_workers} must be at least 1")
-            self._cluster = LocalCluster(n_workers=local_workers, threads_per_worker=1,
-                                         processes=True, dashboard_address=":0")
+            # Worker processes started now inherit an ignored SIGINT: a Ctrl-C in the terminal
+            # reaches the whole process group, and the batch decides what it means.
+            if threading.current_thread() is threading.main_thread():
+                old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            else:
+                old = None
+            try:
+                self._cluster = LocalCluster(n_workers=local_workers, threads_per_worker=1,
+                                             processes=True, dashboard_address=":0",
+                                             silence_logs=logging.ERROR)
+            finally:
+                if old is not None:
+                    signal.signal(signal.SIGINT, old)
             self._client = Client(self._cluster)
             self.address = self._cluster.scheduler_address
         else:
@@ -323,11 +335,18 @@ class DaskExecutor:
                 self._client.cancel(left)
 
     def close(self) -> None:
+        """Disconnect; a cluster started here is shut down (its busy workers are killed by
+        their nannies after a few seconds)."""
         try:
             self._client.close()
+        except (OSError, TimeoutError):
+            pass
         finally:
             if self._cluster is not None:
-                self._cluster.close()
+                try:
+                    self._cluster.close()
+                except (OSError, TimeoutError):
+                    pass
 
 
 def make_executor(workers: int = 1, *, scheduler: str | None = None,
@@ -340,4 +359,4 @@ def make_executor(workers: int = 1, *, scheduler: str | None = None,
         return DaskExecutor(scheduler, local_workers=local_cluster, timeout_s=timeout_s)
     if workers < 1:
         raise ConfigError(f"--workers {workers} must be at least 1")
-    return SerialExecutor() if workers == 1 else ProcessPoolExecutor(workers)
+    return SerialExecutor() if workers == 1 else LocalPoolExecutor(workers)

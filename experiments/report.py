@@ -688,7 +688,7 @@ def write_report(out_dir: str | Path) -> Path:
             _, c = stability_comparison(grid, res, out / "stability.png")
             md += ["## Linear stability of the paper's law against the simulated sweep", "",
                    "![stability](stability.png)", "",
-                   f"The paper's law linearised about the path (docs/design.md §11) at the "
+                   f"The paper's law linearised about the path (docs/design.md §11.6) at the "
                    f"runs' median speed V = {100 * c['speed_mps']:.2f} cm/s and control period "
                    f"T = {c['period_s']:g} s, the other gains as in the runs. At the swept "
                    f"cells the model predicts {c['stable_ok'] + c['stable_diverged']} stable and "
