@@ -321,7 +321,7 @@ def plot_sensitivity(points: Mapping[str, Sequence[tuple[int, float, float]]],
     rows = math.ceil(n / cols)
     ncol = 2
     bottom = _legend_rows(len(groups), ncol) + 0.2
-    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.3 * rows + bottom),
+    fig, axes = plt.subplots(rows, cols, figsize=(max(4.4 * cols, 8.5), 3.3 * rows + bottom),
                              squeeze=False)
     for k, (key, label) in enumerate(keys):
         ax = axes[k // cols, k % cols]

@@ -179,3 +179,31 @@ def test_report_of_a_gain_sweep_has_heatmaps_and_the_stability_map(tmp_path):
 def test_report_of_a_folder_without_runs(tmp_path, capsys):
     assert main(["report", str(tmp_path / "nothing")]) == 2
     assert "is not a results folder" in capsys.readouterr().err
+
+
+def test_report_of_sampled_soils_over_three_slopes(tmp_path):
+    # Two cases, three slopes, four sampled cohesions: metrics against the slope and against
+    # the sampled parameter; the table summarises over the samples (they are not rows).
+    runs = []
+    for kind in ("paper", "none"):
+        for slope in (0.0, 5.0, 10.0):
+            for c in (100.0, 300.0, 500.0, 700.0):
+                over = {"controller": {"kind": kind}, "terrain": {"slope_deg": slope},
+                        "soil": {"cohesion_Pa": c}}
+                runs.append((over, m((2.0 if kind == "none" else 0.5) * (1 + slope) + c / 1e3,
+                                     3.0)))
+    make_dir(tmp_path, runs)
+    (tmp_path / "sweep.json").write_text(json.dumps(
+        {"name": "soils", "sample": {"method": "lhs", "n": 4, "seed": 0, "log": [],
+                                     "bounds": {"soil.cohesion_Pa": [0.0, 1000.0]}}}))
+    md = write_report(tmp_path).read_text()
+    assert "over the seeds and sampled values" in md
+    rows = comparison_rows(load_results(tmp_path))
+    assert len(rows) == 2 * (3 + 1)  # per case: three slopes and all slopes
+    r = next(r for r in rows if r["controller"] == "no control" and r["slope_deg"] == 5.0)
+    # 2 · (1 + 5) + c / 1000 over c = 100, 300, 500, 700 → 12.4
+    assert r["runs"] == 4 and r["rms_distance_pct_mean"] == pytest.approx(12.4)
+    for name in ("by_slope.png", "sensitivity_distance.png", "sensitivity_orientation.png"):
+        assert f"({name})" in md
+        img = cv2.imread(str(tmp_path / name))
+        assert img is not None and np.std(img) > 10, name
