@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "slipctl needs Python >= 3.11, found " + sys.version.split()[0])'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[experiments,dev]"
+	$(BIN)/python -m pip install --quiet -e ".[experiments,dev,ros]"
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -29,7 +29,7 @@ bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
 
 lint: $(STAMP)
-	$(BIN)/ruff check slipctl estimation sim experiments tests benchmarks
+	$(BIN)/ruff check slipctl estimation sim experiments slipctl_ros tests benchmarks examples
 
 clean:
 	rm -rf $(VENV) results build *.egg-info .pytest_cache .hypothesis .mypy_cache
