@@ -220,10 +220,15 @@ def describe_row(config: Mapping[str, Any]) -> tuple[str, str, str]:
 
 
 def is_diverged(metrics: Mapping[str, Any]) -> bool:
-    """The divergence criterion of the reports (see the module constants)."""
+    """The divergence criterion of the reports: the run ended in a physical failure (tipped,
+    stuck, …), or its RMS orientation error exceeds :data:`DIVERGED_ORIENTATION_DEG`, or it
+    covered less than :data:`DIVERGED_PATH_COMPLETED` of the path."""
+    from experiments.episode_end import PHYSICAL_FAILURES
+
     o = metrics.get("rms_orientation_deg")
     done = metrics.get("path_completed")
-    return bool((o is None or not np.isfinite(o) or o > DIVERGED_ORIENTATION_DEG)
+    return bool(metrics.get("end_reason") in PHYSICAL_FAILURES
+                or (o is None or not np.isfinite(o) or o > DIVERGED_ORIENTATION_DEG)
                 or (done is None or done < DIVERGED_PATH_COMPLETED))
 
 
@@ -344,6 +349,11 @@ def comparison_rows(res: Results) -> list[dict[str, Any]]:
                 else math.nan
             row[f"{key}_std"] = scale * float(np.nanstd(vals, ddof=1)) if np.isfinite(
                 vals).sum() > 1 else math.nan
+        reasons: dict[str, int] = {}
+        for rec in recs:
+            reason = str(rec["metrics"].get("end_reason") or "?")
+            reasons[reason] = reasons.get(reason, 0) + 1
+        row["ended"] = ", ".join(f"{k} {n}" for k, n in sorted(reasons.items()))
         rows.append(row)
     order = {"slip compensation": 0, "NMPC": 1, "no control": 2}
     est_order = {ESTIMATOR_LABELS[k]: i for i, k in enumerate(ESTIMATOR_ORDER)}
@@ -365,23 +375,24 @@ def _pm(mean: float, std: float, digits: int) -> str:
 def comparison_markdown(rows: Sequence[Mapping[str, Any]], extra: Sequence[str] = ()) -> str:
     """The Table II-style comparison (mean ± std over seeds), with [I Table II]'s averages."""
     head = ["controller", "estimator", "plant", *[key_label(k) for k in extra], "slope [deg]",
-            "runs (seeds)"] + [lab for _, lab, _ in COMPARISON_METRICS]
+            "runs (seeds)"] + [lab for _, lab, _ in COMPARISON_METRICS] + ["ended"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         slope = "all" if r["slope_deg"] is None else f"{r['slope_deg']:g}"
         cells = [r["controller"], r["estimator"], r["plant"], *[str(r[k]) for k in extra], slope,
                  f"{r['runs']} ({r['seeds']})"]
+        n_lead = len(cells)
         cells += [_pm(r[f"{k}_mean"], r[f"{k}_std"], d) for k, _, d in COMPARISON_METRICS]
         if r["slope_deg"] is None:
-            cells = [f"**{c}**" if i >= len(cells) - len(COMPARISON_METRICS) else c
-                     for i, c in enumerate(cells)]
+            cells = [f"**{c}**" if i >= n_lead else c for i, c in enumerate(cells)]
+        cells.append(str(r.get("ended", "")))
         lines.append("| " + " | ".join(cells) + " |")
     for kind, label in (("paper", "slip compensation"), ("none", "no control")):
         p = PAPER_TABLE2_AVERAGES[kind]
         cells = [f"[I] {label}", "camera (motion capture)" if kind == "paper" else "–",
                  "test bed", *["" for _ in extra], "5, 7.5, 10", "6",
                  f"{p['rms_distance_pct']:.2f}", f"{p['final_distance_pct']:.2f}",
-                 f"{p['rms_orientation_deg']:.2f}", f"{p['final_orientation_deg']:.2f}", "–"]
+                 f"{p['rms_orientation_deg']:.2f}", f"{p['final_orientation_deg']:.2f}", "–", "–"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -72,7 +72,7 @@ def test_demo_at_a_small_size(tmp_path, capsys):
                and r["controller"] == "slip compensation")
     assert md[2].split(" | ")[5] == f"{float(law['rms_distance_pct']):.2f}"  # one run: its value
     assert md[-2] == ("| [I] slip compensation | camera (motion capture) | test bed | 5, 7.5, 10 "
-                      "| 6 | 1.34 | 1.09 | 5.82 | 2.41 | – |")
+                      "| 6 | 1.34 | 1.09 | 5.82 | 2.41 | – | – |")
     assert md[-2] in printed and md[2] in printed
 
     report = (out / "report.md").read_text()

@@ -67,7 +67,7 @@ def _flat(d, prefix=""):
 def m(dist, orient, done=1.0, final=0.5):
     return {"rms_distance_pct": dist, "final_distance_pct": final, "rms_orientation_deg": orient,
             "final_orientation_deg": orient / 2, "path_completed": done, "duration_s": 30.0,
-            "rms_distance_m": dist * 0.0107}
+            "rms_distance_m": dist * 0.0107, "end_reason": "completed" if done == 1.0 else "timeout"}
 
 
 def table2_like(out):
@@ -117,10 +117,10 @@ def test_comparison_table_by_hand(tmp_path):
     assert [line.split(" | ")[1] for line in md[2:11]] == (
         ["truth (ideal bound)"] * 3 + ["camera (mocap)"] * 3 + ["– (uses none)"] * 3)
     assert md[2] == ("| slip compensation | truth (ideal bound) | quasi-static | 5 | 2 (2) | "
-                     "2.00 ± 1.41 | 0.50 ± 0.00 | 2.00 ± 1.41 | 1.00 ± 0.71 | 100 ± 0 |")
+                     "2.00 ± 1.41 | 0.50 ± 0.00 | 2.00 ± 1.41 | 1.00 ± 0.71 | 100 ± 0 | completed 2 |")
     assert md[4].split(" | ")[3:6] == ["all", "4 (2)", "**2.50 ± 1.29**"]
     assert md[-2] == ("| [I] slip compensation | camera (motion capture) | test bed | 5, 7.5, 10 "
-                      "| 6 | 1.34 | 1.09 | 5.82 | 2.41 | – |")
+                      "| 6 | 1.34 | 1.09 | 5.82 | 2.41 | – | – |")
 
 
 def test_report_writes_the_table_and_figures(tmp_path, capsys):
@@ -162,6 +162,7 @@ def test_best_gains_skip_diverged_cells(tmp_path):
     assert grid.best("rms_distance_pct") == (10.0, 2.0)
     assert is_diverged({"rms_orientation_deg": 2.0, "path_completed": 0.5})
     assert not is_diverged({"rms_orientation_deg": 2.0, "path_completed": 1.0})
+    assert is_diverged({"rms_orientation_deg": 2.0, "path_completed": 1.0, "end_reason": "tipped"})
 
 
 def test_report_of_a_gain_sweep_has_heatmaps_and_the_stability_map(tmp_path):
