@@ -19,6 +19,8 @@ from typing import Any
 from slipctl.errors import SlipctlError
 
 EXIT_INTERRUPTED = 130
+#: Modules of the ``experiments`` extra: a missing one means the extra is not installed.
+EXTRAS = ("pandas", "pyarrow", "dask", "distributed", "tqdm")
 
 
 class _Progress:
@@ -332,8 +334,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"slipctl: error: {exc}", file=sys.stderr)
         return 2
     except ImportError as exc:
-        print(f"slipctl: error: {exc}. Install the experiment tools with "
-              f"pip install 'slipctl[experiments]'.", file=sys.stderr)
+        missing = (exc.name or "").split(".")[0]
+        hint = (" Install the experiment tools with pip install 'slipctl[experiments]'."
+                if missing in EXTRAS else "")
+        print(f"slipctl: error: {exc}.{hint}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("\nslipctl: interrupted", file=sys.stderr)

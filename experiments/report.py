@@ -165,7 +165,9 @@ def plot_motion_traces(traces: Sequence[tuple[Mapping[str, Any], Mapping[str, np
 # --- reports of a results folder (``slipctl report DIR``) ------------------------------------
 
 ESTIMATOR_LABELS = {"truth": "truth (ideal bound)", "mocap": "camera (mocap)", "ekf": "EKF"}
-SLIP_MODEL_LABELS = {"quasi_static": "quasi-static", "tabulated": "quasi-static (tabulated)",
+PLANT_LABELS = {"realistic": "realistic", "quasi_static": "quasi-static"}
+#: Force models that differ from the default (tabulated) one, as they appear in a plant label.
+SLIP_MODEL_LABELS = {"exact": "exact forces", "quasi_static": "exact forces",
                      "scripted": "scripted slip"}
 #: Keys that describe the controller, estimator, plant or scenario row of a comparison table,
 #: or that do not change what is compared (a run's name and longest duration).
@@ -197,17 +199,27 @@ def key_label(key: str) -> str:
 
 
 def plant_label(config: Mapping[str, Any]) -> str:
-    """What the plant was: the slip model, and every simulator setting that differs from the
-    defaults (step, initial-pose jitter and solver settings aside)."""
+    """What the plant was: realistic or quasi-static (docs/design.md §8), the force model when it
+    is not the tabulated one, and every simulator setting that differs from the defaults (step,
+    initial-pose jitter and solver settings aside)."""
     from experiments.config import DEFAULTS, flatten_keys
 
     sim = config.get("sim", {})
-    label = SLIP_MODEL_LABELS.get(sim.get("slip_model", ""), str(sim.get("slip_model", "?")))
+    model = sim.get("slip_model", "tabulated")
+    plant = sim.get("plant", "realistic")
+    if model == "scripted":
+        label = SLIP_MODEL_LABELS["scripted"]
+    else:
+        label = PLANT_LABELS.get(plant, str(plant))
+        if model in SLIP_MODEL_LABELS:
+            label += f" ({SLIP_MODEL_LABELS[model]})"
     ours, default = flatten_keys(sim), flatten_keys(DEFAULTS["sim"])
-    skip = ("dt_s", "slip_model", "initial.", "equilibrium.")
+    skip = ("dt_s", "slip_model", "plant", "initial.", "equilibrium.")
     extra = [f"{k}={v}" for k, v in sorted(ours.items())
              if not k.startswith(skip) and default.get(k, object()) != v
              and not (isinstance(v, dict) and not v)]
+    field = flatten_keys(config.get("terrain", {}).get("soil_field", {}))
+    extra += [f"soil_field.{k}={v}" for k, v in sorted(field.items())]
     return label + (" + " + ", ".join(extra) if extra else "")
 
 
@@ -405,7 +417,10 @@ def _heatmap_keys(res: Results) -> tuple[str, str] | None:
     for k in res.varying:
         if k in ("seed", "terrain.slope_deg"):
             continue
-        vals = {res.value(r, k) for r in res.records}
+        raw = [res.value(r, k) for r in res.records]
+        if any(isinstance(v, (list, dict)) for v in raw):
+            continue  # a list of faults and the like: not a heatmap axis
+        vals = set(raw)
         if len(vals) >= 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                   for v in vals):
             numeric.append(k)
@@ -589,6 +604,7 @@ def write_report(out_dir: str | Path) -> Path:
     stability map beside the simulated sweep.
     """
     from experiments import plots
+    from experiments.outcomes import report_sections
     from experiments.scenario import build_path
     from experiments.storage import atomic_write_text, write_csv
 
@@ -706,6 +722,7 @@ def write_report(out_dir: str | Path) -> Path:
                    f"{c['unstable_ok'] + c['unstable_diverged']} unstable; in the simulation, "
                    f"{c['stable_diverged']} of the predicted-stable cells diverged and "
                    f"{c['unstable_ok']} of the predicted-unstable cells did not.", ""]
+    md += report_sections(res)  # how the runs ended; outcomes when the spec asks for them
     if not ok:
         md += ["No run finished: nothing to tabulate or draw.", ""]
     path_md = out / "report.md"
