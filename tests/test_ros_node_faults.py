@@ -4,6 +4,7 @@ exact instant and nothing waits on wall-clock sleeps."""
 
 import math
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -90,8 +91,20 @@ class Driver:
         """Advance the clock to t_ns; wait for the node's estimate and, on a control tick,
         its commands and diagnostics for that instant."""
         n_wheel, n_steer, n_diag = len(self.wheel), len(self.steer), len(self.diag)
-        self.pub["clock"].publish(Clock(clock=convert.time_msg(t_ns)))
-        wait_until(lambda: self.odom_ns >= t_ns, self.spin, 30.0, f"odom at {t_ns}")
+        clock = Clock(clock=convert.time_msg(t_ns))
+        self.pub["clock"].publish(clock)
+        # Matching is not symmetric: the driver can see the node's clock subscription before
+        # the node has matched the driver's writer, and a sample written in between is lost.
+        # Publishing the same instant again changes nothing for the node, so repeat it.
+        last = [time.monotonic()]
+
+        def spin_and_repeat():
+            self.spin()
+            if time.monotonic() - last[0] > 0.25:
+                self.pub["clock"].publish(clock)
+                last[0] = time.monotonic()
+
+        wait_until(lambda: self.odom_ns >= t_ns, spin_and_repeat, 30.0, f"odom at {t_ns}")
         if (t_ns - T0) % (S // 2) == 0:
             wait_until(lambda: len(self.wheel) > n_wheel and len(self.steer) > n_steer
                        and len(self.diag) > n_diag
