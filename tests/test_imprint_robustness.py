@@ -201,3 +201,28 @@ def test_a_trace_in_other_memory_layouts_reads_the_same():
                   np.ma.masked_array(img, mask=False)):
         est = ESTIMATORS["nadir"].estimate(other)
         assert est.ok and math.isclose(est.slip, ref.slip, abs_tol=1e-9)
+
+
+@pytest.mark.parametrize("period_px", [110.0, 150.0, 200.0])
+def test_a_pattern_coarser_than_any_trace_is_not_read_by_its_harmonic(period_px):
+    # Square-wave stripes across a band as wide as a track, with a period longer than the
+    # longest unit spacing searched (2π r_s / n · (1 − min_slip) = 56.5 px · 1.4 = 79 px here).
+    # Their third harmonic, p / 3, lies inside the searched band; read as the fundamental it
+    # would give s = 1 − (p / 3) / 56.5 px, a plausible number (0.35 to −0.18) from a pattern
+    # no wheel of this size makes.
+    u, v = _grid()
+    x = u * math.cos(0.1) + v * math.sin(0.1)
+    img = (127.5 + 127.5 * np.sign(np.sin(2 * math.pi * x / period_px))).astype(np.uint8)
+    img[:90] = 128
+    img[390:] = 128  # 300 px = 1.14 wheel widths: a track's width
+    est = ESTIMATORS["nadir"].estimate(img)
+    assert not est.ok and est.reason == "trace merged or broken"
+
+
+def test_side_slip_beyond_the_limit_is_out_of_range():
+    shot = render_imprint(0.2, math.radians(55.0), WHEEL, rng=np.random.default_rng(4))
+    est = ImprintEstimator(WHEEL, shot.camera, max_side_slip_rad=math.radians(45.0))
+    refused = est.estimate(shot.image)
+    assert not refused.ok and refused.reason == "features out of range"
+    read = ImprintEstimator(WHEEL, shot.camera).estimate(shot.image)  # default limit 60°
+    assert read.ok and abs(math.degrees(read.side_slip_rad) - 55.0) < 5.0
