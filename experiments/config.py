@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from estimation.mocap import MocapConfig
+from experiments.episode_end import EndCriteria
 from sim.actuators import ActuatorConfig
 from sim.equilibrium import EquilibriumConfig
 from sim.sensors import (
@@ -37,7 +38,10 @@ from sim.sensors import (
     SteeringEncoderConfig,
     WheelEncoderConfig,
 )
+from sim.slip_dynamics import WheelSoilConfig
 from sim.slip_model import ScriptedSlipConfig
+from sim.terrain import SoilFieldConfig
+from slipctl.controllers import SupervisorLimits
 from slipctl.controllers.nmpc import NMPCOptions, NMPCWeights
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
@@ -71,6 +75,8 @@ class ParamTable:
 
 
 FLOAT = (float, int)
+OFF_OR_FLOAT = (float, int, bool)  # false switches a supervisor check off
+EPISODE = ParamTable(EndCriteria)
 WHEEL = ParamTable(WheelParams, presets={
     "ishigami_testbed": WheelParams.ishigami_testbed,
     "ding_wh1": WheelParams.ding_wh1,
@@ -101,7 +107,16 @@ SCHEMA: dict[str, Any] = {
     "control_period_s": Leaf(FLOAT, lo=0.0, lo_open=True, doc="controller period [s]"),
     "sim": {
         "dt_s": Leaf(FLOAT, lo=0.0, lo_open=True, hi=1.0, doc="simulator step [s]"),
-        "slip_model": Leaf((str,), choices=("quasi_static", "tabulated", "scripted")),
+        "plant": Leaf((str,), choices=("realistic", "quasi_static"),
+                      doc="'realistic': slip dynamics, combined slip, real actuators, patchy soil "
+                          "(defaults for the test bed of [I]); 'quasi_static': the plant "
+                          "without them. The keys of sim.wheel_soil, sim.actuators and "
+                          "terrain.soil_field override either"),
+        "slip_model": Leaf((str,), choices=("tabulated", "exact", "quasi_static", "scripted"),
+                           doc="wheel forces of the force balance: 'tabulated' (fast splines) "
+                               "or 'exact' (the terramechanics model; 'quasi_static' is an old "
+                               "name of it); 'scripted' replaces the force balance"),
+        "wheel_soil": ParamTable(WheelSoilConfig),
         "scripted": ParamTable(ScriptedSlipConfig),
         "equilibrium": ParamTable(EquilibriumConfig),
         "actuators": ParamTable(ActuatorConfig),
@@ -121,11 +136,14 @@ SCHEMA: dict[str, Any] = {
                                    "path is taken from the config file's folder)"),
         "origin_xy_m": Leaf((list,), doc="world position of the file's grid node [0][0]"),
         "cell_m": Leaf(FLOAT, lo=0.0, lo_open=True, doc="height-map grid spacing [m]"),
-        "extent_m": Leaf((list,), doc="[x_min, x_max, y_min, y_max] of a generated height map"),
+        "extent_m": Leaf((list,), doc="[x_min, x_max, y_min, y_max] of a generated height map, "
+                                      "and the test area of a plane (a run ends when the rover "
+                                      "leaves it)"),
         "undulation_m": Leaf(FLOAT, lo=0.0, doc="std of random smooth bumps on the slope [m]"),
         "undulation_wavelength_m": Leaf(FLOAT, lo=0.0, lo_open=True),
         "patches": Leaf((list,), doc="soil patches: [{x_range_m, y_range_m | center_xy_m, "
                                      "radius_m, soil = {preset, fields}}]"),
+        "soil_field": ParamTable(SoilFieldConfig),
     },
     "path": {
         "kind": Leaf((str,), choices=("straight", "arc", "polyline")),
@@ -141,7 +159,24 @@ SCHEMA: dict[str, Any] = {
         "slip_regulation": Leaf((str,), choices=("paper", "speed")),
         "gains": GAINS,
         "nmpc": NMPC,
+        "supervisor": {
+            "enabled": Leaf((bool,), doc="wrap the controller in the safety supervisor "
+                                         "(docs/design.md §14)"),
+            "slip_limit": Leaf(OFF_OR_FLOAT, lo=0.0, lo_open=True, hi=1.0,
+                               doc="slip above which a stop follows (false: check off)"),
+            "slip_window_s": Leaf(FLOAT, lo=0.0, doc="how long the slip may stay above it [s]"),
+            "slip_measure": Leaf((str,), choices=("mean", "max")),
+            "invalid_slip_window_s": Leaf(OFF_OR_FLOAT, lo=0.0,
+                                          doc="how long slip estimates may stay unusable [s] "
+                                              "(false: check off)"),
+            "max_distance_error_m": Leaf(OFF_OR_FLOAT, lo=0.0, lo_open=True,
+                                         doc="largest |l_e| before a stop [m] (false: check off)"),
+            "tip_margin_deg": Leaf(OFF_OR_FLOAT, lo=0.0, hi=89.0,
+                                   doc="stop this close to the static tipping angle "
+                                       "(false: check off)"),
+        },
     },
+    "episode": EPISODE,
     "estimator": {
         "kind": Leaf((str,), choices=ESTIMATOR_KINDS,
                      doc="what feeds the controller: the simulator's truth (ideal bound), the "
@@ -162,6 +197,9 @@ SCHEMA: dict[str, Any] = {
                     "camera_tilt_deg": Leaf(FLOAT, lo=0.0, hi=30.0),
                     "noise_std": Leaf(FLOAT, lo=0.0, hi=50.0, doc="image noise [gray levels]"),
                 }},
+    # The ROS 2 node's own settings (slipctl_ros.settings.NodeSettings, checked there); a run
+    # ignores them, so one file serves `slipctl run`, `slipctl ros-sim` and `slipctl ros-node`.
+    "ros": Leaf((dict,), doc="settings of the ROS 2 node (docs/integration.md); ignored by runs"),
     "faults": {
         "dropouts": Leaf((list,), doc="[{sensor, t_start_s, t_end_s}]"),
         "bias_steps": Leaf((list,), doc="[{sensor, t_s, bias = [..]}]"),
@@ -170,12 +208,20 @@ SCHEMA: dict[str, Any] = {
     },
 }
 
+_SUP = SupervisorLimits()
+_SUPERVISOR_DEFAULTS = {
+    "slip_limit": _SUP.slip_limit, "slip_window_s": _SUP.slip_window_s,
+    "slip_measure": _SUP.slip_measure, "invalid_slip_window_s": _SUP.invalid_slip_window_s,
+    "max_distance_error_m": _SUP.max_distance_error_m,
+    "tip_margin_deg": None if _SUP.tip_margin_rad is None else math.degrees(_SUP.tip_margin_rad)}
+
 DEFAULTS: dict[str, Any] = {
     "name": "run",
     "seed": 0,
     "duration_s": 90.0,
     "control_period_s": 0.5,
-    "sim": {"dt_s": 0.1, "slip_model": "quasi_static", "scripted": {},
+    "sim": {"dt_s": 0.1, "plant": "realistic", "slip_model": "tabulated", "wheel_soil": {},
+            "scripted": {},
             "equilibrium": {"variability_std": 0.05},
             "actuators": {},
             "initial": {"lateral_std_m": 0.003, "yaw_std_deg": 1.0}},
@@ -183,11 +229,13 @@ DEFAULTS: dict[str, Any] = {
     "soil": {"preset": "ding_simulant_testbed"},
     "terrain": {"kind": "plane", "slope_deg": 10.0, "downhill_deg": -90.0, "cell_m": 0.05,
                 "extent_m": [-1.0, 4.0, -2.5, 2.5], "undulation_m": 0.0,
-                "undulation_wavelength_m": 0.6, "patches": []},
+                "undulation_wavelength_m": 0.6, "patches": [], "soil_field": {}},
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
-                   "gains": {"preset": "table1"}, "nmpc": {}},
+                   "gains": {"preset": "table1"}, "nmpc": {},
+                   "supervisor": {"enabled": False, **_SUPERVISOR_DEFAULTS}},
+    "episode": {},
     "estimator": {"kind": "truth", "start_position_std_m": 0.005, "start_yaw_std_deg": 0.5,
                   "mocap": {}},
     "sensors": {"enabled": False, "config": {},
@@ -367,6 +415,7 @@ class RunSpec:
 
     config: dict[str, Any]
     varying: dict[str, Any]
+    case: str = ""  # label of the sweep case the run belongs to, if any
 
     @property
     def run_id(self) -> str:
@@ -544,6 +593,27 @@ def build_items(cls: type, items: Any, key: str,
         except TypeError as exc:
             raise ConfigError(f"'{where}': {exc}") from None
     return tuple(out)
+
+
+def build_supervisor_limits(data: Mapping[str, Any]) -> SupervisorLimits:
+    """:class:`SupervisorLimits` from ``controller.supervisor`` (``false`` switches a check
+    off; the tipping margin is given in degrees)."""
+    kwargs: dict[str, Any] = {}
+    for k, v in data.items():
+        if k == "enabled":
+            continue
+        if v is True:
+            raise ConfigError(f"'controller.supervisor.{k}' = true: give a number, or false to "
+                              "switch the check off")
+        v = None if v is False else v
+        if k == "tip_margin_deg":
+            kwargs["tip_margin_rad"] = None if v is None else math.radians(v)
+        else:
+            kwargs[k] = v
+    try:
+        return SupervisorLimits(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"'controller.supervisor': {exc}") from None
 
 
 def build_params(table: ParamTable, data: Mapping[str, Any], key: str, base: Any = None) -> Any:

@@ -225,8 +225,12 @@ def test_nan_input_gives_a_fallback_command(fatrop: NMPCController, capfd: pytes
     else:
         t = math.nan
     cmd, info = fatrop.step(state, slip, PATH, t)
-    assert info.fallback and info.status == "invalid_input"
+    # A state or time it cannot use stops the rover; without a usable slip the paper's law
+    # drives on zero slip (docs/design.md §14).
+    assert info.fallback and info.status == ("fallback" if where == "slip" else "invalid_input")
     assert cmd.is_finite()
+    if where != "slip":
+        assert_allclose(cmd.omega_radps, 0.0)
     out, err = capfd.readouterr()
     assert out == "" and err == ""
 
