@@ -56,14 +56,23 @@ class Path(Protocol):
 
 
 def _finite(owner: str, name: str, value: float) -> float:
-    v = float(value)
+    if isinstance(value, (bool, np.bool_, str, bytes)) or value is None:
+        raise ConfigError(f"{owner}.{name} = {value!r} must be a finite number")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{owner}.{name} = {value!r} must be a finite number") from None
     if not math.isfinite(v):
         raise ConfigError(f"{owner}.{name} = {value!r} must be finite")
     return v
 
 
 def _xy(owner: str, name: str, value: object) -> tuple[float, float]:
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{owner}.{name} = {value!r} must be two finite numbers (x, y) in m") \
+            from None
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise ConfigError(f"{owner}.{name} = {value!r} must be two finite numbers (x, y) in m")
     return float(arr[0]), float(arr[1])
@@ -166,7 +175,10 @@ class ArcPath:
 
         It turns left for ``signed_radius_m > 0`` and right for ``< 0``, over ``length_m`` of arc.
         """
-        if not math.isfinite(signed_radius_m) or signed_radius_m == 0:
+        signed_radius_m = _finite("ArcPath", "radius_m", signed_radius_m)
+        length_m = _finite("ArcPath", "length_m", length_m)
+        heading_rad = _finite("ArcPath", "heading_rad", heading_rad)
+        if signed_radius_m == 0:
             raise ConfigError(f"ArcPath radius_m = {signed_radius_m!r} must be finite and not 0 "
                               "(> 0 turns left, < 0 turns right)")
         if not (math.isfinite(length_m) and length_m > 0):
@@ -244,7 +256,11 @@ class PolylinePath:
     _starts: tuple = ()
 
     def __post_init__(self) -> None:
-        pts = np.asarray(self.points_xy_m, dtype=float)
+        try:
+            pts = np.asarray(self.points_xy_m, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(f"PolylinePath.points_xy_m = {self.points_xy_m!r} must be >= 2 "
+                              "finite (x, y) points in m") from None
         if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2 or not np.all(np.isfinite(pts)):
             raise ConfigError(f"PolylinePath.points_xy_m must be >= 2 finite (x, y) points in m, "
                               f"got shape {pts.shape}")
@@ -252,7 +268,7 @@ class PolylinePath:
         lens = np.hypot(legs[:, 0], legs[:, 1])
         if np.any(lens <= 1e-9):
             raise ConfigError("PolylinePath.points_xy_m has two consecutive equal points")
-        rc = float(self.corner_radius_m)
+        rc = _finite("PolylinePath", "corner_radius_m", self.corner_radius_m)
         if not (math.isfinite(rc) and rc > 0):
             raise ConfigError(f"PolylinePath.corner_radius_m = {self.corner_radius_m!r} is out of "
                               "range: must be > 0")

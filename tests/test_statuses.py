@@ -16,7 +16,7 @@ from slipctl.controllers import (
 )
 from slipctl.errors import ConfigError, ShapeError
 from slipctl.params import PaperGains, RoverParams
-from slipctl.path import StraightPath
+from slipctl.path import ArcPath, PolylinePath, StraightPath
 from slipctl.types import STATUSES, STOP_STATUSES, SlipState, VehicleState, WheelCommand
 
 ROVER = RoverParams.ishigami_testbed()
@@ -153,3 +153,16 @@ def test_controllers_reject_caller_errors_at_construction():
         SlipCompensationController(ROVER, {"k1": 1.0})
     with pytest.raises(ConfigError, match=r"NoControl.omega_radps = 4 is out of range"):
         NoControl(ROVER, 4.0)
+
+
+@pytest.mark.parametrize("make_path", [
+    lambda: StraightPath("ab", 0.0, 1.0),
+    lambda: StraightPath((0.0, 0.0), None, 1.0),
+    lambda: StraightPath((0.0, 0.0), 0.0, "1 m"),
+    lambda: ArcPath.from_start((0.0, 0.0), 0.0, "r", 1.0),
+    lambda: PolylinePath([("a", "b"), (1.0, 1.0)]),
+    lambda: PolylinePath([(0.0, 0.0), (1.0, 1.0)], corner_radius_m=True),
+])
+def test_paths_reject_what_is_not_a_number(make_path):
+    with pytest.raises(ConfigError, match="Path"):
+        make_path()
