@@ -267,20 +267,40 @@ def _failed_record(task: RunTask, text: str) -> dict[str, Any]:
 # --- Ctrl-C ----------------------------------------------------------------------------------
 
 
+def _leave_now(signum: int, frame: Any) -> None:
+    os.write(2, b"\nslipctl: interrupted again, leaving now\n")
+    for child in multiprocessing.active_children():
+        child.kill()
+    os._exit(130)
+
+
+@contextmanager
+def leave_on_sigint() -> Iterator[None]:
+    """While inside: a SIGINT kills this process's children and leaves at once (status 130).
+
+    For clean-up after a first Ctrl-C (closing a cluster, say), so a second one never hangs.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, _leave_now)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 @contextmanager
 def _sigint(stop: threading.Event, interrupt_main: bool) -> Iterator[None]:
     """First SIGINT: set ``stop`` (and raise KeyboardInterrupt in this thread when the runs
-    execute here); second SIGINT: leave at once with status 130."""
+    execute here); a second SIGINT while inside: leave at once (:func:`leave_on_sigint`)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum: int, frame: Any) -> None:
         if stop.is_set():
-            os.write(2, b"\nslipctl: interrupted again, leaving now\n")
-            for child in multiprocessing.active_children():
-                child.kill()
-            os._exit(130)
+            _leave_now(signum, frame)
         stop.set()
         if interrupt_main:
             raise KeyboardInterrupt
@@ -289,9 +309,7 @@ def _sigint(stop: threading.Event, interrupt_main: bool) -> Iterator[None]:
     try:
         yield
     finally:
-        # Keep the "leave at once" behaviour while the caller cleans up after a stop.
-        if not stop.is_set():
-            signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGINT, old)
 
 
 # --- the batch -------------------------------------------------------------------------------

@@ -72,7 +72,7 @@ def _execute(specs: Sequence[Any], args: argparse.Namespace, desc: str,
     Every run is validated before the executor is started (so a bad config fails fast even
     with a cluster named), then ``before_run(out_dir)`` is called.
     """
-    from experiments.batch import prepare_batch, prepare_out_dir, run_batch
+    from experiments.batch import leave_on_sigint, prepare_batch, prepare_out_dir, run_batch
     from experiments.executors import make_executor
 
     batch = prepare_batch(specs)
@@ -91,7 +91,8 @@ def _execute(specs: Sequence[Any], args: argparse.Namespace, desc: str,
                            progress=bar, log=lambda line: print(line, flush=True))
     finally:
         bar.close()
-        ex.close()
+        with leave_on_sigint():  # a Ctrl-C while a cluster shuts down leaves at once
+            ex.close()
     return result
 
 
