@@ -279,8 +279,10 @@ def leave_on_sigint() -> Iterator[None]:
     """While inside: a SIGINT kills this process's children and leaves at once (status 130).
 
     For clean-up after a first Ctrl-C (closing a cluster, say), so a second one never hangs.
+    Nothing changes where SIGINT is ignored (a job started in the background, ``nohup``).
     """
-    if threading.current_thread() is not threading.main_thread():
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) == signal.SIG_IGN):
         yield
         return
     old = signal.signal(signal.SIGINT, _leave_now)
@@ -293,8 +295,10 @@ def leave_on_sigint() -> Iterator[None]:
 @contextmanager
 def _sigint(stop: threading.Event, interrupt_main: bool) -> Iterator[None]:
     """First SIGINT: set ``stop`` (and raise KeyboardInterrupt in this thread when the runs
-    execute here); a second SIGINT while inside: leave at once (:func:`leave_on_sigint`)."""
-    if threading.current_thread() is not threading.main_thread():
+    execute here); a second SIGINT while inside: leave at once (:func:`leave_on_sigint`).
+    Where SIGINT is ignored (a background job), it stays ignored."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) == signal.SIG_IGN):
         yield
         return
 

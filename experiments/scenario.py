@@ -339,9 +339,9 @@ def build_slip_model(sc: Scenario, rng: np.random.Generator,
         return DynamicSlipModel(ExactForces(ws.contact), eq, ws, rng)
     tab = TabulatedForces(ws.contact, sensitivities=needs_modifiers,
                           load_scale_N=sc.rover.weight_N / 4.0)
-    # Build the default soil's table now (once per process): a batch validates its runs in the
-    # parent process, so workers forked from it start with the table.
-    tab.force_map(sc.rover.wheel, sc.soil)
+    # The table is built on first use, once per process (shared_force_map), not here: a batch
+    # validates every run by building it (check_config), and a sweep over soils would build
+    # every soil's table one after the other before the first run.
     return DynamicSlipModel(tab, eq, ws, rng)
 
 

@@ -199,3 +199,20 @@ def test_spec_axes_replace_the_base_grid_over_the_same_key(tmp_path):
          "base.toml")
     s = load_sweep(spec(tmp_path, 'base = "base.toml"\n[[axes]]\npath = "seed"\nvalues = [7]\n'))
     assert s.axes == [("terrain.slope_deg", [5.0]), ("seed", [7])]
+
+
+def test_validating_a_sweep_builds_no_force_table(monkeypatch):
+    # Every run of a batch is built before the first starts; a table per soil (seconds each)
+    # would make a soil sweep wait minutes. Tables are built on first use, in the workers.
+    import slipctl.force_balance
+    import slipctl.force_map
+    from experiments.batch import prepare_batch
+    from experiments.cli import packaged_config
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a force table was built while validating")
+
+    monkeypatch.setattr(slipctl.force_balance.TabulatedForces, "force_map", refuse)
+    monkeypatch.setattr(slipctl.force_map.ForceMap, "__init__", refuse)
+    batch = prepare_batch(load_sweep(packaged_config("soil_sweep.toml")).runs())
+    assert len(batch.tasks) == 48
