@@ -123,7 +123,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     specs = load_runs(packaged_config("table2.toml"), args.set)
     validate_specs(specs)
     print(f"Reproducing [I Table II]: {len(specs)} runs (no control vs the paper's law, "
-          f"slopes 5/7.5/10 deg, two seeds) into {out}/", flush=True)
+          f"slopes 5/7.5/10 deg, ten seeds, the paper's camera) into {out}/", flush=True)
     result = _execute(specs, args, "demo")
     if result.interrupted:
         return _interrupted(result)
@@ -253,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="reproduce [I Table II]: no control vs the paper's law",
                        description="The main job: the paper's side-slope scenario (straight "
-                                   "1.07 m path, slopes 5, 7.5, 10 deg, two seeds), no control "
+                                   "1.07 m path, slopes 5, 7.5, 10 deg, ten seeds), no control "
                                    "vs the paper's law. Prints a Table II-style table and writes "
                                    "table2.csv, table2.md and motion_traces.png.")
     d.add_argument("--out", default="results/demo", help="output directory (default: %(default)s)")

@@ -89,7 +89,8 @@ class Scenario:
         return random_streams(self.seed)
 
 
-STREAMS = ("initial", "slip", "sensors", "estimator", "terrain", "imprint", "soil_field")
+STREAMS = ("initial", "slip", "sensors", "estimator", "terrain", "imprint", "soil_field",
+           "actuators")
 
 
 def random_streams(seed: int) -> dict[str, np.random.Generator]:
@@ -422,4 +423,5 @@ def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simul
     return Simulator(sc.rover, sc.terrain, sc.soil, build_slip_model(sc, rngs["slip"], realism),
                      dt_s=s["dt_s"], initial=pose, actuators=realism.actuators, sensors=sensors,
                      faults=build_faults(sc.config, sc.soil), imprint_camera=camera,
-                     imprint_rng=rngs["imprint"], soil_field=field)
+                     imprint_rng=rngs["imprint"], soil_field=field,
+                     actuator_rng=rngs["actuators"])

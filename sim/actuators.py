@@ -53,6 +53,10 @@ class ActuatorConfig:
     motor_no_load_radps
         No-load wheel speed ω0 of the motor [rad/s]; 0 means none (T_avail = T_stall at any
         rate).
+    steer_offset_std_rad
+        Standard deviation of each wheel's steering zero error [rad] (configs may give
+        ``steer_offset_std_deg``): a fixed angle, drawn once per run, between where the servo
+        believes the wheel points and where it points (trim, alignment); 0 for none.
 
     The realistic defaults (:meth:`testbed`) are sized for the test bed of [I] in
     docs/design.md §8.
@@ -63,6 +67,7 @@ class ActuatorConfig:
     steer_backlash_rad: float = 0.0
     motor_stall_torque_Nm: float = 0.0
     motor_no_load_radps: float = 0.0
+    steer_offset_std_rad: float = 0.0
 
     def __post_init__(self) -> None:
         o = "ActuatorConfig"
@@ -71,6 +76,8 @@ class ActuatorConfig:
         check_range(o, "steer_backlash_rad", self.steer_backlash_rad, 0.0, math.radians(30.0))
         check_range(o, "motor_stall_torque_Nm", self.motor_stall_torque_Nm, 0.0, 1e4)
         check_range(o, "motor_no_load_radps", self.motor_no_load_radps, 0.0, 1e4)
+        check_range(o, "steer_offset_std_rad", self.steer_offset_std_rad, 0.0,
+                    math.radians(10.0))
 
     @classmethod
     def ideal(cls) -> ActuatorConfig:
@@ -90,10 +97,12 @@ class ActuatorConfig:
           reached.
         - Velocity loop 0.1 s: a small geared DC motor with an encoder loop.
         - Steering servo: position loop 0.1 s, the rover's 1.5 rad/s rate limit, 1° of play in
-          the gear train and linkage.
+          the gear train and linkage, and a zero error of 1° (standard deviation per wheel, drawn
+          per run): the trim of a hobby-class servo and the alignment of a hand-mounted wheel.
         """
         return cls(wheel_lag_s=0.1, steer_lag_s=0.1, steer_backlash_rad=math.radians(1.0),
-                   motor_stall_torque_Nm=1.5, motor_no_load_radps=3.0)
+                   motor_stall_torque_Nm=1.5, motor_no_load_radps=3.0,
+                   steer_offset_std_rad=math.radians(1.0))
 
 
 def _zero_nan(x: np.ndarray) -> np.ndarray:
@@ -126,6 +135,8 @@ class Actuators:
     ----------
     servo_rad
         Servo positions p (before the backlash), shape (4,).
+    offset_rad
+        Steering zero errors (drawn once from ``rng``), shape (4,).
     steer_rad
         Wheel steering angles δ (after the backlash), shape (4,).
     omega_radps
@@ -133,11 +144,17 @@ class Actuators:
     """
 
     def __init__(self, rover: RoverParams, config: ActuatorConfig | None = None,
-                 steer_rad: np.ndarray | None = None) -> None:
+                 steer_rad: np.ndarray | None = None,
+                 rng: np.random.Generator | None = None) -> None:
         self.rover = rover
         self.config = config or ActuatorConfig()
-        self.steer_rad = np.zeros(4) if steer_rad is None else np.array(steer_rad, float)
-        self.servo_rad = self.steer_rad.copy()
+        self.offset_rad = np.zeros(4)
+        if self.config.steer_offset_std_rad > 0:
+            if rng is None:
+                raise ValueError("Actuators: steering offsets need an rng")
+            self.offset_rad = self.config.steer_offset_std_rad * rng.standard_normal(4)
+        self.servo_rad = np.zeros(4) if steer_rad is None else np.array(steer_rad, float)
+        self.steer_rad = self.servo_rad + self.offset_rad
         self.omega_radps = np.zeros(4)
 
     def update(self, command: WheelCommand, dt_s: float,
@@ -148,7 +165,8 @@ class Actuators:
         target = _lag(self.servo_rad, target, c.steer_lag_s, dt_s)
         max_step = r.steer_rate_limit_radps * dt_s
         self.servo_rad = self.servo_rad + np.clip(target - self.servo_rad, -max_step, max_step)
-        self.steer_rad = backlash(self.steer_rad, self.servo_rad, c.steer_backlash_rad)
+        self.steer_rad = backlash(self.steer_rad, self.servo_rad + self.offset_rad,
+                                  c.steer_backlash_rad)
         lim = r.omega_limit_radps
         if c.motor_no_load_radps > 0.0:
             lim = min(lim, c.motor_no_load_radps)

@@ -79,6 +79,8 @@ class Simulator:
     soil_field
         A soil-strength field over the terrain (``None``: uniform strength); the slip model
         receives the strength under each wheel.
+    actuator_rng
+        Generator of the actuators' fixed errors (steering zero offsets), if any.
 
     After each :meth:`step`, :attr:`truth` holds the new ground truth, :attr:`measurements` the
     sensor samples of the step (faults applied; after construction, the samples at t = 0) and
@@ -94,14 +96,15 @@ class Simulator:
                  faults: FaultSchedule | None = None,
                  imprint_camera: ImprintCameraSensor | None = None,
                  imprint_rng: np.random.Generator | None = None,
-                 soil_field: SoilStrengthField | None = None) -> None:
+                 soil_field: SoilStrengthField | None = None,
+                 actuator_rng: np.random.Generator | None = None) -> None:
         self.rover = rover
         self.terrain = terrain
         self.soil = soil
         self.slip_model = slip_model
         self.dt_s = check_range("Simulator", "dt_s", dt_s, 0.0, 1.0, lo_open=True)
         self._offsets = rover_wheel_offsets(rover)
-        self._actuators = Actuators(rover, actuators)
+        self._actuators = Actuators(rover, actuators, rng=actuator_rng)
         self.soil_field = soil_field
         self.sensors = sensors
         self.faults = faults or FaultSchedule()

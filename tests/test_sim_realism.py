@@ -183,6 +183,18 @@ def test_steering_servo_lag_rate_limit_and_backlash_together():
         assert_allclose(steer, p - math.radians(1.0), rtol=1e-12)  # half the play behind
 
 
+def test_steering_zero_errors_are_drawn_once_from_the_seed_and_added_to_the_angle():
+    cfg = ActuatorConfig(steer_offset_std_rad=math.radians(1.0))
+    a = Actuators(ROVER, cfg, rng=np.random.default_rng(4))
+    b = Actuators(ROVER, cfg, rng=np.random.default_rng(4))
+    assert_allclose(a.offset_rad, math.radians(1.0) * np.random.default_rng(4).standard_normal(4))
+    assert_allclose(a.offset_rad, b.offset_rad, rtol=0)
+    steer, _ = a.update(WheelCommand(np.full(4, 0.2), np.zeros(4)), 1.0)  # long enough to settle
+    assert_allclose(steer, 0.2 + a.offset_rad, rtol=1e-12)
+    with pytest.raises(ValueError, match="rng"):
+        Actuators(ROVER, cfg)
+
+
 # --- the soil field --------------------------------------------------------------------------
 
 
@@ -240,6 +252,8 @@ def test_the_soil_field_scales_the_shear_strength_under_each_wheel():
     ("sim.actuators.steer_lag_s", -0.1, "steer_lag_s"),
     ("sim.actuators.steer_backlash_deg", -1.0, "steer_backlash_rad"),
     ("sim.actuators.motor_stall_torque_Nm", -2.0, "motor_stall_torque_Nm"),
+    ("sim.actuators.steer_offset_std_deg", -0.5, "steer_offset_std_rad"),
+    ("sim.actuators.wheel_lag_s", -1.0, "wheel_lag_s"),
     ("terrain.soil_field.correlation_length_m", 0.0, "correlation_length_m"),
     ("terrain.soil_field.std", -0.1, "std"),
 ])
@@ -265,3 +279,46 @@ def test_the_plant_switch_sets_the_realism_and_keys_override_it():
     assert q.wheel_soil == WheelSoilConfig() and q.actuators == ActuatorConfig()
     assert q.soil_field.std == 0
     assert m.wheel_soil == WheelSoilConfig(relaxation_lat_m=0.02) and m.actuators == q.actuators
+
+
+# --- the paper's gains on this plant -----------------------------------------------------------
+
+
+def _offset_run(gains, seconds=15.0, y0=0.03):
+    """The law with true slip on the realistic plant (10° side slope), started 3 cm uphill of the
+    path; returns the lateral errors [m] of each step."""
+    from slipctl.controllers import SlipCompensationController
+    from slipctl.force_balance import TabulatedForces
+    from slipctl.path import StraightPath
+    from sim.simulator import InitialPose
+
+    ws = WheelSoilConfig.testbed()
+    forces = TabulatedForces(ws.contact, sensitivities=True, load_scale_N=ROVER.weight_N / 4)
+    act = dataclasses.replace(ActuatorConfig.testbed(), steer_offset_std_rad=0.0)
+    sim = Simulator(ROVER, PlaneTerrain(slope_rad=math.radians(10.0)), SOIL,
+                    DynamicSlipModel(forces, EquilibriumConfig(), ws), dt_s=0.1,
+                    initial=InitialPose(y_m=y0), actuators=act)
+    ctrl = SlipCompensationController(ROVER, gains)
+    path = StraightPath((0.0, 0.0), 0.0, 1.07)
+    le = []
+    for k in range(round(seconds / 0.1)):
+        if k % 5 == 0:
+            cmd, _ = ctrl.step(sim.vehicle_state, sim.slip_state, path, sim.t_s)
+        t = sim.step(cmd)
+        le.append(path.project(t.x_m, t.y_m).l_e_m)
+    return np.array(le)
+
+
+def test_the_gains_pull_an_offset_back_and_without_them_it_stays():
+    from slipctl.params import PaperGains
+
+    table1 = PaperGains.table1()
+    with_gains = _offset_run(table1)
+    zero = _offset_run(dataclasses.replace(table1, k1=0.0, k2=0.0, k3=0.0, k4=0.0, k5=0.0,
+                                           k6=0.0))
+    # Feedforward alone keeps the rover on a line parallel to the path: the offset stays.
+    assert abs(zero[-1]) > 0.6 * 0.03
+    # The Table I gains take it down to about half within 15 s (k1 acts on l_e).
+    assert abs(with_gains[-1]) < 0.6 * abs(zero[-1])
+    no_k1 = _offset_run(dataclasses.replace(table1, k1=0.0))
+    assert abs(no_k1[-1]) > 1.5 * abs(with_gains[-1])
