@@ -287,10 +287,10 @@ def test_the_plant_switch_sets_the_realism_and_keys_override_it():
 def _offset_run(gains, seconds=15.0, y0=0.03):
     """The law with true slip on the realistic plant (10° side slope), started 3 cm uphill of the
     path; returns the lateral errors [m] of each step."""
+    from sim.simulator import InitialPose
     from slipctl.controllers import SlipCompensationController
     from slipctl.force_balance import TabulatedForces
     from slipctl.path import StraightPath
-    from sim.simulator import InitialPose
 
     ws = WheelSoilConfig.testbed()
     forces = TabulatedForces(ws.contact, sensitivities=True, load_scale_N=ROVER.weight_N / 4)
