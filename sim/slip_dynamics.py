@@ -4,7 +4,7 @@ The quasi-static plant (:mod:`sim.equilibrium`) puts each wheel's forces at the 
 of the body twist: a steering change moves the forces within the step. A real wheel in soil
 carries a shear deformation that must be rebuilt as it rolls: soil elements under the contact
 keep the displacement they acquired since they entered it, and only the elements that enter
-after a change see the new slip. Here (docs/design.md §8):
+after a change see the new slip. Here (docs/design.md §8.11):
 
 **Relaxed slips.** Each wheel carries a force-generating slip ratio s̃ and lateral slip t̃ = tan β̃
 that approach the kinematic slip s and tan β (:func:`slipctl.kinematics.wheel_slips`, [I eqs 4,

@@ -203,6 +203,8 @@ class ForceMap:
         self._inverse = self._make_inverse()
         for g in (self.loads_N, self.slips, self.slip_angles_rad):
             g.setflags(write=False)
+        self._box_lo = np.array([self.loads_N[0], self.slips[0], self.slip_angles_rad[0]])
+        self._box_hi = np.array([self.loads_N[-1], self.slips[-1], self.slip_angles_rad[-1]])
 
     # -- construction -------------------------------------------------------------------------
 
@@ -398,7 +400,7 @@ class ForceMap:
                    out=pts[:, 2])
         k = np.minimum(np.maximum(load * (1.0 / self.loads_N[0]), 0.0), 1.0)
         if self._three_d:
-            out = self._nd3(pts) * k[:, None]
+            out = self._nd3(pts) * k[:, None]  # the 2-D path's clamping serves here too
             return WheelForces(load_N=np.maximum(load, 0.0).reshape(shape),
                                drawbar_pull_N=out[:, 0].reshape(shape),
                                torque_Nm=out[:, 1].reshape(shape),
@@ -413,6 +415,15 @@ class ForceMap:
                            sinkage_m=out2[:, 2].reshape(shape),
                            theta1_rad=out2[:, 3].reshape(shape))
 
+    def _box(self, load: np.ndarray, s: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Query points (n, 3) clamped to the grid box (few NumPy calls: small batches)."""
+        pts = np.empty((load.size, 3))
+        pts[:, 0] = load
+        pts[:, 1] = s
+        pts[:, 2] = b
+        np.maximum(pts, self._box_lo, out=pts)
+        return np.minimum(pts, self._box_hi, out=pts)
+
     def _evaluate_modified(self, load_N: Any, slip: Any, slip_angle_rad: Any, strength: Any,
                            sinkage_slip: Any) -> WheelForces:
         if self._nd_sens is None:
@@ -426,24 +437,21 @@ class ForceMap:
             arrs = list(np.broadcast_arrays(*arrs))
             shape = arrs[0].shape
         load, s, b, kk, sz = (a.reshape(-1) for a in arrs)
-        pts = np.empty((load.size, 3))
-        np.minimum(np.maximum(load, self.loads_N[0]), self.loads_N[-1], out=pts[:, 0])
-        np.minimum(np.maximum(s, self.slips[0]), self.slips[-1], out=pts[:, 1])
-        np.minimum(np.maximum(b, self.slip_angles_rad[0]), self.slip_angles_rad[-1],
-                   out=pts[:, 2])
-        kl = np.minimum(np.maximum(load * (1.0 / self.loads_N[0]), 0.0), 1.0)
-        v = self._nd_sens(pts).reshape(load.size, 6, 5)  # (point, term, output)
-        dk = kk - 1.0
-        dn = self.soil.n1 * (np.maximum(sz, 0.0) - np.maximum(pts[:, 1], 0.0))
-        # Coefficients of the six terms per point, contracted in one call.
-        coef = np.stack([np.ones_like(dk), dk, 0.5 * dk * dk, dn, 0.5 * dn * dn, dk * dn], -1)
-        out = np.einsum("pt,pto->op", coef * kl[:, None], v)
+        pts = self._box(load, s, b)
+        v = self._nd_sens(pts)  # (point, 6 terms × 5 outputs)
+        n = load.size
+        dk = (kk - 1.0).reshape(n, 1)
+        dn = (self.soil.n1 * (np.maximum(sz, 0.0) - np.maximum(pts[:, 1], 0.0))).reshape(n, 1)
+        # F + Δk (F_k + ½Δk F_kk + ΔN F_kN) + ΔN (F_N + ½ΔN F_NN)
+        out = (v[:, 0:5] + dk * (v[:, 5:10] + 0.5 * dk * v[:, 10:15] + dn * v[:, 25:30])
+               + dn * (v[:, 15:20] + 0.5 * dn * v[:, 20:25]))
+        out *= np.clip(load * (1.0 / self.loads_N[0]), 0.0, 1.0).reshape(n, 1)
         return WheelForces(load_N=np.maximum(load, 0.0).reshape(shape),
-                           drawbar_pull_N=out[0].reshape(shape),
-                           torque_Nm=out[1].reshape(shape),
-                           lateral_N=out[4].reshape(shape),
-                           sinkage_m=out[2].reshape(shape),
-                           theta1_rad=out[3].reshape(shape))
+                           drawbar_pull_N=out[:, 0].reshape(shape),
+                           torque_Nm=out[:, 1].reshape(shape),
+                           lateral_N=out[:, 4].reshape(shape),
+                           sinkage_m=out[:, 2].reshape(shape),
+                           theta1_rad=out[:, 3].reshape(shape))
 
     # -- storage ------------------------------------------------------------------------------
 

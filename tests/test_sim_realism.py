@@ -263,6 +263,15 @@ def test_bad_realism_parameters_are_rejected_naming_key_and_range(key, value, na
         build_realism(spec.config)
 
 
+def test_a_batch_rejects_a_bad_realism_key_before_running_anything():
+    from experiments.batch import validate_specs
+
+    specs = expand({"grid": {"seed": [1, 2]}}, ["sim.wheel_soil.relaxation_long_m=-0.5"])
+    with pytest.raises(ConfigError, match=r"sim.wheel_soil.*relaxation_long_m = -0.5 is out of "
+                                          r"range: must be in \[0, 1\]"):
+        validate_specs(specs)
+
+
 def test_combined_slip_must_be_a_bool():
     (spec,) = expand({}, ["sim.wheel_soil.combined_slip=1"])
     with pytest.raises(ConfigError, match="combined_slip"):
