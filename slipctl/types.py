@@ -234,16 +234,18 @@ class SupervisorReport:
         True while a stop is latched (until ``resume()`` or ``reset()``).
     trigger
         Empty, or which check latched the stop: ``"slip_high"``, ``"slip_invalid"``,
-        ``"distance_error"``, ``"tipping"`` or ``"controller_fault"``; it stays set while latched.
+        ``"distance_error"``, ``"tipping"``, ``"stalled"`` or ``"controller_fault"``; it stays
+        set while latched.
     reason
         Human-readable explanation of the latch, with the values that tripped it.
     inner_status
         Status returned by the wrapped controller in this step; empty if it was not called.
     slip
-        The monitored slip ratio (mean or largest of the four wheels) [-]; NaN when the
-        estimate is unusable.
-    slip_high_s
-        For how long the usable slip estimates have been above the limit [s].
+        The monitored slip ratio of this step's estimate (mean or largest of the four wheels)
+        [-]; NaN when the estimate is unusable.
+    slip_window_mean
+        Mean of the monitored slip over the usable estimates of the last ``slip_window_s``
+        [-]; NaN until the supervisor has seen a whole window.
     slip_invalid_s
         For how long the slip estimates have been unusable [s].
     distance_error_m
@@ -251,6 +253,9 @@ class SupervisorReport:
     tip_margin_rad
         Smallest angle by which the estimated attitude may still tilt before the rover tips
         statically [rad]; NaN when the attitude is not estimated.
+    moved_m
+        How far the estimated position moved over the last ``stall_window_s`` of driving [m];
+        NaN until the wheels have been driven for a whole window.
     clamped
         True if the wrapped controller's command exceeded the rover's steering or wheel-rate
         limits and was clamped to them.
@@ -262,10 +267,11 @@ class SupervisorReport:
     reason: str
     inner_status: str
     slip: float
-    slip_high_s: float
+    slip_window_mean: float
     slip_invalid_s: float
     distance_error_m: float
     tip_margin_rad: float
+    moved_m: float = math.nan
     clamped: bool = False
 
 

@@ -34,13 +34,10 @@ def slip(s):
 INVALID = SlipState(np.zeros(4), np.zeros(4), 0.0, valid=False, reason="no data")
 
 
-def run(sup, slips, **kw):
-    """Step at t = 0, 0.5, 1.0, ... with the given slip estimates; return the StepInfos."""
-    out = []
-    for k, sl in enumerate(slips):
-        cmd, info = sup.step(kw.get("state", state()), sl, PATH, k * DT)
-        out.append((cmd, info))
-    return out
+def run(sup, slips):
+    """Step at t = 0, 0.5, 1.0, ... with the given slip estimates, the rover moving along the
+    path at 2 cm per step; return the (command, StepInfo) pairs."""
+    return [sup.step(state(x=1.0 + 0.02 * k), sl, PATH, k * DT) for k, sl in enumerate(slips)]
 
 
 def first_stop(results):
@@ -60,8 +57,9 @@ def test_is_a_controller_with_the_mer_defaults():
 
 
 def test_opportunity_slip_stops_after_the_window_and_stays_stopped():
-    # The MER case: 0.445 against 0.40. Above from t = 0; the window of 2 s is full at t = 2.0,
-    # the fifth step (index 4). Afterwards the slip drops, but the stop is latched.
+    # The MER case: 0.445 against 0.40. Above from t = 0; the window of 2 s has passed at
+    # t = 2.0, the fifth step (index 4), with a mean of 0.445. Afterwards the slip drops, but
+    # the stop is latched.
     sup = paper_sup(slip_window_s=2.0)
     res = run(sup, [slip(0.445)] * 5 + [slip(0.1)] * 3)
     assert [info.status for _, info in res[:4]] == ["ok"] * 4
@@ -71,7 +69,7 @@ def test_opportunity_slip_stops_after_the_window_and_stays_stopped():
         assert_allclose(cmd.omega_radps, 0.0)
         assert info.supervisor.latched and info.supervisor.trigger == "slip_high"
         assert info.supervisor.action == "stop" and info.supervisor.inner_status == ""
-        assert "0.4" in info.message and "2.00 s" in info.message
+        assert "0.445" in info.message and "last 2 s" in info.message
     assert sup.latched and sup.trigger == "slip_high"
 
 
@@ -94,11 +92,18 @@ def test_slip_at_the_limit_is_not_above_it():
     assert_allclose(res[-1][1].supervisor.slip, 0.40)
 
 
-def test_a_dip_below_the_limit_restarts_the_window():
-    # Above at 0, 0.5, 1.0; below at 1.5; above again from 2.0: the window is full at 4.0.
-    slips = [slip(0.5)] * 3 + [slip(0.3)] + [slip(0.5)] * 6
-    res = run(paper_sup(slip_window_s=2.0), slips)
-    assert first_stop(res) == 8
+def test_the_mean_over_the_window_decides():
+    # Noisy estimates that dip below the limit every other step: at t = 2.0 the window holds
+    # 0.7, 0.05, 0.7, 0.05, 0.7, mean 0.44 > 0.4.
+    res = run(paper_sup(slip_window_s=2.0), [slip(0.7), slip(0.05)] * 4)
+    assert first_stop(res) == 4
+    assert_allclose(res[4][1].supervisor.slip_window_mean, 0.44, rtol=1e-12)
+    # One spike does not stop the rover: 0.1, 0.1, 0.9, 0.1, ... never averages above 0.26.
+    res = run(paper_sup(slip_window_s=2.0), [slip(0.1)] * 2 + [slip(0.9)] + [slip(0.1)] * 7)
+    assert first_stop(res) is None
+    assert_allclose(res[4][1].supervisor.slip_window_mean, 0.26, rtol=1e-12)
+    # Before a whole window has passed there is no mean.
+    assert math.isnan(res[3][1].supervisor.slip_window_mean)
 
 
 def test_unusable_estimates_do_not_end_the_time_above_the_limit():
@@ -178,10 +183,31 @@ def test_without_attitude_the_tipping_check_cannot_act():
 
 def test_switched_off_checks_never_trip():
     sup = paper_sup(slip_limit=None, invalid_slip_window_s=None, max_distance_error_m=None,
-                    tip_margin_rad=None)
+                    tip_margin_rad=None, stall_window_s=None)
     for k, sl in enumerate([slip(0.9), INVALID] * 5):
         _, info = sup.step(state(y=3.0, roll=1.2, pitch=0.0), sl, PATH, k * DT)
         assert info.status != "slip_check"
+
+
+def test_driving_without_moving_stops_after_the_window():
+    # Moving 1.9 cm in each 3 s (< 2 cm) while the wheels turn: at t = 3.0 (index 6) the window
+    # has passed. 2.1 cm per 3 s goes on.
+    sup = paper_sup(stall_window_s=3.0, stall_distance_m=0.02)
+    infos = [sup.step(state(x=1.0 + 0.019 * k / 6), slip(0.1), PATH, k * DT)[1] for k in range(9)]
+    assert [i.status for i in infos[:6]] == ["ok"] * 6
+    assert infos[6].status == "slip_check" and infos[6].supervisor.trigger == "stalled"
+    assert_allclose(infos[6].supervisor.moved_m, 0.019, rtol=1e-9)
+    sup = paper_sup(stall_window_s=3.0, stall_distance_m=0.02)
+    infos = [sup.step(state(x=1.0 + 0.021 * k / 6), slip(0.1), PATH, k * DT)[1] for k in range(9)]
+    assert all(i.status == "ok" for i in infos)
+
+
+def test_standing_still_on_command_is_not_a_stall():
+    # The wrapped controller stops at the end of the path: no driving, no stall.
+    sup = SafetySupervisor(NoControl(ROVER), SupervisorLimits(stall_window_s=1.0))
+    for k in range(8):
+        _, info = sup.step(state(x=5.5), slip(0.1), PATH, k * DT)
+        assert info.status == "path_end"
 
 
 def test_stop_holds_the_last_steering():
@@ -195,11 +221,16 @@ def test_stop_holds_the_last_steering():
 
 
 def test_time_going_back_adds_nothing():
-    sup = paper_sup(slip_window_s=1.0)
+    # 5.0, 5.5, then back: the supervisor's clock stays at 5.5, half of the 1 s window.
+    sup = paper_sup(slip_window_s=1.0, invalid_slip_window_s=1.0)
     for t in (5.0, 5.5, 4.0, 4.2, 4.4):
         _, info = sup.step(state(), slip(0.5), PATH, t)
-    assert_allclose(info.supervisor.slip_high_s, 0.5)
-    assert info.status == "ok"
+    assert info.status == "ok" and math.isnan(info.supervisor.slip_window_mean)
+    sup.reset()
+    for t in (5.0, 5.5, 4.0, 4.2, 4.4):
+        _, info = sup.step(state(), INVALID, PATH, t)
+    assert info.status == "degraded"
+    assert_allclose(info.supervisor.slip_invalid_s, 0.5)
 
 
 def test_bad_state_is_invalid_input_and_not_latched():
