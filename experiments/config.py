@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from estimation.ekf import EkfConfig, ModelPerturbation
 from estimation.mocap import MocapConfig
 from experiments.episode_end import EndCriteria
 from sim.actuators import ActuatorConfig
@@ -96,7 +97,8 @@ SENSORS = ParamTable(SensorSuiteConfig, nested={
     "motor_torque": ParamTable(MotorTorqueConfig), "pose_fix": ParamTable(PoseFixConfig)})
 
 #: Valid values of ``estimator.kind``.
-ESTIMATOR_KINDS = ("truth", "mocap")
+ESTIMATOR_KINDS = ("truth", "mocap", "ekf")
+EKF = ParamTable(EkfConfig, nested={"perturbation": ParamTable(ModelPerturbation)})
 
 SCHEMA: dict[str, Any] = {
     "name": Leaf((str,), doc="a label for the run"),
@@ -173,6 +175,7 @@ SCHEMA: dict[str, Any] = {
                                                          "(std per axis; not used by truth)"),
         "start_yaw_std_deg": Leaf(FLOAT, lo=0.0, doc="how well the start heading is known"),
         "mocap": ParamTable(MocapConfig),
+        "ekf": EKF,
     },
     "sensors": {"enabled": Leaf((bool,), doc="store the sensor samples in the run's measurements "
                                              "table (they are sampled anyway for an estimator "
@@ -221,7 +224,7 @@ DEFAULTS: dict[str, Any] = {
                    "supervisor": {"enabled": False, **_SUPERVISOR_DEFAULTS}},
     "episode": {},
     "estimator": {"kind": "truth", "start_position_std_m": 0.005, "start_yaw_std_deg": 0.5,
-                  "mocap": {}},
+                  "mocap": {}, "ekf": {}},
     "sensors": {"enabled": False, "config": {},
                 "imprint": {"enabled": False, "rate_hz": 2.0, "wheel": 2, "camera_tilt_deg": 0.0,
                             "noise_std": 3.0}},

@@ -11,7 +11,7 @@ import numpy as np
 
 from experiments.config import EPISODE, build_params
 from experiments.episode_end import EpisodeEnd, terrain_extent
-from experiments.metrics import path_metrics
+from experiments.metrics import estimate_metrics, path_metrics, rejection_metrics
 from experiments.scenario import build_run
 from slipctl.kinematics import wrap_angle
 from slipctl.messages import ImageFrame, Message
@@ -158,14 +158,20 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         rows.append(_row(sim, sc.path, command.steer_rad, command.omega_radps, state, slip))
         store(sim.measurements)
         if imprint is not None:
+            # An estimator that read the images itself (the EKF) logs its readings: reuse them.
+            log = getattr(estimator, "imprint_log", None)
+            read = {t: e for t, _, e in log[-len(sim.images):]} if log and sim.images else {}
             for shot in sim.images:
-                imprint.add(shot)
+                imprint.add(shot, read.get(shot.t_s))
         if end.step(sim.truth, rows[-1]["progress_m"], command):
             break
     end.timeout()
     wall = time.perf_counter() - wall0
     ts = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     metrics = path_metrics(ts, sc.path.length_m)
+    if config["estimator"]["kind"] != "truth":
+        metrics.update(estimate_metrics(ts))
+        metrics.update(rejection_metrics(getattr(estimator, "rejections", None)))
     slips = np.stack([ts[f"slip{w}"] for w in WHEELS], axis=-1)
     betas = np.degrees(np.stack([ts[f"beta{w}_rad"] for w in WHEELS], axis=-1))
     metrics.update({
@@ -215,10 +221,12 @@ class _ImprintLog:
         self._estimator: Any = None
         self.rows: list[dict[str, Any]] = []
 
-    def add(self, shot: Any) -> None:
-        if self._estimator is None:
-            self._estimator = self._make(shot.camera)
-        est = self._estimator.estimate(shot.image)
+    def add(self, shot: Any, est: Any = None) -> None:
+        """Log ``shot``; ``est`` is the estimator's reading of it when it made one already."""
+        if est is None:
+            if self._estimator is None:
+                self._estimator = self._make(shot.camera)
+            est = self._estimator.estimate(shot.image)
         self.rows.append({"t_s": shot.t_s, "wheel": shot.wheel_index + 1,
                           "slip_true": shot.truth.slip, "side_slip_true_rad": shot.truth.side_slip_rad,
                           "slip_est": est.slip, "side_slip_est_rad": est.side_slip_rad,

@@ -49,3 +49,72 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
     out["rms_distance_pct"] = 100.0 * out["rms_distance_m"] / path_length_m
     out["final_distance_pct"] = 100.0 * out["final_distance_m"] / path_length_m
     return out
+
+
+#: Below this wheel rate a wheel counts as stopped: its slip is not scored [rad/s].
+MIN_WHEEL_RATE_RADPS = 0.01
+#: Below this speed the rover counts as standing: its β0 is not scored [m/s].
+MIN_SPEED_MPS = 1e-3
+
+#: The 95 % two-sided χ² band of the NEES of a 6-dimensional estimate (x, y, yaw, v_x, v_y, ω).
+NEES_BAND_6 = (1.2373442457, 14.4493753638)
+
+
+def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """How well the estimate fed to the controller matched the truth (docs/design.md §11.3).
+
+    Over every row after the start (the first row is the estimator's reset):
+
+    - ``slip_ratio_rmse``: RMS of est − true s_i over all wheels, on the rows where the wheel
+      turns (|ω_i| ≥ ``MIN_WHEEL_RATE_RADPS``: a stopped wheel has no slip ratio);
+    - ``slip_angle_rmse_deg``: RMS of est − true β_i (wrapped) on the same rows [deg];
+    - ``beta0_rmse_deg``: RMS of est − true β0 on the rows where the rover moves (speed ≥
+      ``MIN_SPEED_MPS``) [deg];
+    - ``heading_rmse_deg``: RMS of est − true heading (wrapped) [deg];
+    - ``position_drift_pct``: final position error over the distance the rover travelled [%];
+    - ``nees_in_band_frac``: share of rows whose NEES lies in the 95 % χ²(6) band
+      (:data:`NEES_BAND_6`; rows without a finite NEES count as outside), and
+      ``nees_mean``, the mean of the finite ones (6 for a consistent estimator).
+    """
+    w = (1, 2, 3, 4)
+    k = slice(1, None)
+    turning = np.stack([np.abs(np.asarray(ts[f"omega{i}_radps"])) >= MIN_WHEEL_RATE_RADPS
+                        for i in w])[:, k]
+    ds = np.stack([np.asarray(ts[f"est_slip{i}"]) - np.asarray(ts[f"slip{i}"]) for i in w])[:, k]
+    db = np.stack([wrap_angle(np.asarray(ts[f"est_beta{i}_rad"]) - np.asarray(ts[f"beta{i}_rad"]))
+                   for i in w])[:, k]
+    ds, db = ds[turning], db[turning]
+    moving = (np.hypot(np.asarray(ts["vx_mps"]), np.asarray(ts["vy_mps"])) >= MIN_SPEED_MPS)[k]
+    db0 = wrap_angle(np.asarray(ts["est_beta0_rad"]) - np.asarray(ts["beta0_rad"]))[k][moving]
+    dyaw = wrap_angle(np.asarray(ts["est_yaw_rad"]) - np.asarray(ts["yaw_rad"]))[k]
+    x, y = np.asarray(ts["x_m"]), np.asarray(ts["y_m"])
+    travelled = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+    err = math.hypot(float(ts["est_x_m"][-1]) - x[-1], float(ts["est_y_m"][-1]) - y[-1])
+    nees = np.asarray(ts["nees"], float)[k]
+    finite = np.isfinite(nees)
+    lo, hi = NEES_BAND_6
+    return {
+        "slip_ratio_rmse": rms(ds),
+        "slip_angle_rmse_deg": float(np.degrees(rms(db))),
+        "beta0_rmse_deg": float(np.degrees(rms(db0))),
+        "heading_rmse_deg": float(np.degrees(rms(dyaw))),
+        "position_drift_pct": 100.0 * err / travelled if travelled > 0 else math.nan,
+        "nees_in_band_frac": float(np.mean(finite & (nees >= lo) & (nees <= hi)))
+        if nees.size else math.nan,
+        "nees_mean": float(np.mean(nees[finite])) if finite.any() else math.nan,
+    }
+
+
+def rejection_metrics(rejections: Mapping[str, Mapping[str, int]] | None) -> dict[str, float]:
+    """Rejected measurements by sensor (``rejected_<sensor>``) and by reason
+    (``rejected_by_<reason>``), from an estimator's ``rejections[sensor][reason]`` counts."""
+    if not rejections:
+        return {}
+    out: dict[str, float] = {}
+    reasons: dict[str, float] = {}
+    for sensor, counts in rejections.items():
+        out[f"rejected_{sensor}"] = float(sum(counts.values()))
+        for reason, n in counts.items():
+            reasons[f"rejected_by_{reason}"] = reasons.get(f"rejected_by_{reason}", 0.0) + n
+    out.update(reasons)
+    return out

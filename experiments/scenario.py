@@ -20,8 +20,10 @@ from typing import Any
 import numpy as np
 
 from estimation.base import Estimator
+from estimation.ekf import EkfConfig, SlipEKF
 from estimation.mocap import MocapConfig, MocapEstimator
 from experiments.config import (
+    EKF,
     ESTIMATOR_KINDS,
     GAINS,
     NMPC,
@@ -324,6 +326,13 @@ def build_estimator(sc: Scenario, sim: Any = None) -> Estimator:
         return TruthEstimator(sim)
     if kind == "mocap":
         return MocapEstimator(sc.rover, build_mocap_config(sc))
+    if kind == "ekf":
+        conf: EkfConfig = build_params(EKF, sc.config["estimator"]["ekf"], "estimator.ekf")
+        # The estimator's own rover and soil: the simulator's, perturbed by one draw per run
+        # (a child of the estimator stream, so the start-pose survey error stays independent).
+        rng = random_streams(sc.seed)["estimator"].spawn(1)[0]
+        rover, soil = conf.perturbation.apply(sc.rover, sc.soil, rng)
+        return SlipEKF(rover, soil, conf)
     raise ConfigError(f"'estimator.kind' = {kind!r} is not one of: "
                       f"{', '.join(map(repr, ESTIMATOR_KINDS))}")
 

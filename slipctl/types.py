@@ -131,6 +131,10 @@ class SlipState:
         False when the source could not produce an estimate; ``reason`` says why.
     reason
         Empty when valid; otherwise a short explanation.
+    wheel_valid
+        Optional per-wheel validity, shape (4,) of bool: False for a wheel whose slip the
+        source cannot tell (stopped, or too uncertain); ``None`` when the source does not say
+        (then ``valid`` covers all wheels).
     """
 
     slip_ratio: np.ndarray
@@ -139,6 +143,7 @@ class SlipState:
     cov: np.ndarray | None = None
     valid: bool = True
     reason: str = ""
+    wheel_valid: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "slip_ratio", wheel_array("SlipState.slip_ratio", self.slip_ratio))
@@ -157,6 +162,12 @@ class SlipState:
         object.__setattr__(self, "valid", bool(self.valid))
         if not isinstance(self.reason, str):
             raise ShapeError(f"SlipState.reason must be a string, got {self.reason!r}")
+        if self.wheel_valid is not None:
+            wv = np.array(self.wheel_valid, dtype=bool)
+            if wv.shape != (N_WHEELS,):
+                raise ShapeError(f"SlipState.wheel_valid must have shape (4,), got {wv.shape}")
+            wv.setflags(write=False)
+            object.__setattr__(self, "wheel_valid", wv)
 
     @classmethod
     def zero(cls) -> SlipState:

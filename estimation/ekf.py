@@ -1,0 +1,872 @@
+"""A slip-state EKF on :class:`filterpy.kalman.ExtendedKalmanFilter` (docs/design.md §9.4).
+
+The filter carries pose, body twist, gyro bias, attitude, the bias of the terramechanics
+inversion, and the steering angles and wheel rates (the 18 states of
+:mod:`estimation.ekf_model`). Slips are not states: s_i, β_i and β0 are functions of the twist,
+the steering and the wheel rates [I eqs 1, 4, 15], reported with their covariance by Jacobian
+propagation.
+
+**Process** (predicted at every IMU sample, and at least every ``max_predict_dt_s``): the
+servos move toward the commanded angles at the steering rate limit, the wheel motors follow
+their command with a short lag, and the wheels keep their slip ratio and slip angle while they
+do — the twist follows the actuators through the shared kinematics ("held slip": a
+quasi-static rover's slip is set by slope and soil, not by the steering). Pose and attitude
+integrate the twist and the gyro's x/y rates with the slope kinematics of
+:mod:`slipctl.attitude`. Random walks on every state cover what the model leaves out.
+
+**Updates**, with whatever arrived, grouped by time stamp into one stacked update:
+
+- gyro: ω_z + b_g; accelerometer: ω × v − g(φ, θ) (attitude, hence the wheel loads);
+- wheel and steering encoders: the wheel-rate and steering states;
+- terramechanics inversion [D eqs 23–24]: every 1/``inversion_rate_hz`` the averaged motor
+  torques and the static loads of the estimated attitude (:mod:`slipctl.loads`) are inverted by
+  :func:`estimation.terramechanics.invert_load_torque` with the estimator's own soil; its slip
+  s_i + b_s is an update with the inversion's covariance plus a model-error term (b_s takes up
+  the common soil-model error);
+- trace imprint [T]: the (s, β) of the imaged wheel when the image estimator says ok. The image
+  shows the track laid down when the wheel was ``camera.track_offset_m`` back along its track;
+  the filter dates it by the distance the wheel travelled (its own estimate) and compares it
+  with the current slip less the drift since, Δ (ṡ, β̇) — the common drift rates are states, so
+  successive images reveal a trend (slip rising through a turn up the slope) and the delay
+  does not hide it;
+- pose fix (x, y, ψ), when a sensor sends one.
+
+Every block is gated by its NIS against the χ² quantile at ``gate_probability`` (99 %);
+rejections are counted per sensor and reason in :attr:`SlipEKF.rejections`. Updates use
+filterpy's Joseph form; P is symmetrised after every step and an update that leaves it
+non-finite or not positive definite is undone and counted. A message with NaN/inf, the wrong
+size, an unknown sensor or a time before the filter's is rejected and counted, never used.
+Nothing raises inside :meth:`SlipEKF.step`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
+
+from estimation import ekf_model as em
+from estimation.terramechanics import Inversion, invert_load_torque
+from slipctl._validate import check_int, check_range
+from slipctl.attitude import gravity_in_body
+from slipctl.errors import ConfigError
+from slipctl.force_balance import BalanceProblem, ForceBalanceSolver, exact_forces, forces_per_soil
+from slipctl.kinematics import rover_wheel_offsets, wheel_velocities
+from slipctl.loads import static_wheel_loads
+from slipctl.messages import (
+    ACCEL,
+    GYRO,
+    IMPRINT,
+    MOTOR_TORQUE,
+    POSE_FIX,
+    SENSOR_DIMS,
+    STEERING_ENCODERS,
+    WHEEL_ENCODERS,
+    ImageFrame,
+    Measurement,
+    Message,
+)
+from slipctl.params import RoverParams, SoilParams
+from slipctl.types import SlipState, VehicleState, WheelCommand
+
+N = em.N_STATE
+INVERSION = "inversion"
+#: Sensors the filter counts rejections for.
+SENSORS = (GYRO, ACCEL, WHEEL_ENCODERS, STEERING_ENCODERS, MOTOR_TORQUE, POSE_FIX, IMPRINT,
+           INVERSION)
+#: Reasons a measurement is not used.
+REJECT_REASONS = ("invalid", "late", "gate", "no_estimate", "numerical")
+
+_T_EPS_S = 1e-9
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ModelPerturbation:
+    """How far the estimator's rover, wheel and soil model is from the simulator's (1σ).
+
+    Each run draws one multiplicative factor exp(σ z) per parameter (z standard normal; the
+    friction angle is shifted by σ z instead), scaled by ``scale`` (0: the estimator knows the
+    plant exactly). Why these sizes:
+
+    - soil moduli and strength (k_c, k_φ, c, K, K_y): 20 % — planetary regolith parameters are
+      known to tens of percent at best, and the lateral modulus of this project's test-bed soil
+      was itself fitted (docs/design.md §8.9);
+    - friction angle: 2° — a well-tested simulant's φ is known to a degree or two;
+    - slip-sinkage exponents n0: 5 %, n1: 20 % — fitted per wheel in [D], not measured;
+    - rover mass: 2 %, CG height: 10 % — weighed, but the CG height is a design estimate;
+    - rim radius: 0.3 %, lug height: 5 % — measured geometry, worn lugs.
+
+    The shear coefficient λ_s is not perturbed: it fixes the slip *definition* (r_s) that the
+    controller, the truth and the estimator share.
+    """
+
+    scale: float = 1.0
+    soil_modulus_rel: float = 0.2
+    friction_angle_rad: float = math.radians(2.0)
+    n0_rel: float = 0.05
+    n1_rel: float = 0.2
+    mass_rel: float = 0.02
+    cg_height_rel: float = 0.1
+    radius_rel: float = 0.003
+    lug_height_rel: float = 0.05
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            check_range("ModelPerturbation", f.name, getattr(self, f.name), 0.0, 10.0)
+
+    def apply(self, rover: RoverParams, soil: SoilParams,
+              rng: np.random.Generator) -> tuple[RoverParams, SoilParams]:
+        """The estimator's (rover, soil): the given ones perturbed by one draw from ``rng``."""
+        z = rng.standard_normal(12)
+        k = self.scale
+
+        def f(rel: float, i: int) -> float:
+            return math.exp(k * rel * float(z[i]))
+
+        w = rover.wheel
+        # The rim radius moves, the shearing radius (slip definition) is kept: λ_s compensates.
+        radius = w.radius_m * f(self.radius_rel, 0)
+        lug = w.lug_height_m * f(self.lug_height_rel, 1)
+        lam = w.shear_coefficient
+        if lug > 0.0:
+            lam = min(max((w.shearing_radius_m - radius) / lug, 0.0), 1.0)
+        wheel = dataclasses.replace(w, radius_m=radius, lug_height_m=min(lug, radius),
+                                    shear_coefficient=lam)
+        rov = dataclasses.replace(rover, wheel=wheel, mass_kg=rover.mass_kg * f(self.mass_rel, 2),
+                                  cg_height_m=rover.cg_height_m * f(self.cg_height_rel, 3))
+        ky = soil.lateral_shear_modulus_m
+        phi = soil.friction_angle_rad + k * self.friction_angle_rad * float(z[9])
+        sl = dataclasses.replace(
+            soil, k_c=soil.k_c * f(self.soil_modulus_rel, 4),
+            k_phi=soil.k_phi * f(self.soil_modulus_rel, 5),
+            cohesion_Pa=soil.cohesion_Pa * f(self.soil_modulus_rel, 6),
+            shear_modulus_m=soil.shear_modulus_m * f(self.soil_modulus_rel, 7),
+            lateral_shear_modulus_m=None if ky is None else ky * f(self.soil_modulus_rel, 8),
+            friction_angle_rad=min(max(phi, math.radians(5.0)), math.radians(60.0)),
+            n0=soil.n0 * f(self.n0_rel, 10), n1=soil.n1 * f(self.n1_rel, 11))
+        return rov, sl
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EkfConfig:
+    """Noise models, rates and switches of :class:`SlipEKF`.
+
+    Process noise is given as random-walk intensities σ (the state changes by N(0, σ² dt) per
+    step dt); measurement noise comes with the messages (``Measurement.std``) plus the model
+    terms below.
+
+    Parameters
+    ----------
+    twist_walk_mps_per_sqrt_s, yaw_rate_walk_radps_per_sqrt_s
+        Change of v_x, v_y and of ω that the held-slip model does not predict.
+    pose_walk_m_per_sqrt_s, heading_walk_rad_per_sqrt_s
+        Integration error of position and heading.
+    attitude_walk_rad_per_sqrt_s
+        Roll/pitch error of integrating the (biased) gyro x/y rates.
+    gyro_bias_walk_radps_per_sqrt_s, inversion_bias_walk_per_sqrt_s
+        Drift of the gyro z bias and of the inversion's slip bias.
+    steer_walk_rad_per_sqrt_s, wheel_rate_walk_radps_per_sqrt_s
+        How far the servos and motors may stray from the estimator's actuator model.
+    gyro_bias_std_radps, attitude_std_rad, inversion_bias_std, wheel_rate_std_radps
+        Prior standard deviations at reset (the pose/twist prior comes with the initial state).
+    wheel_tau_s
+        Time constant of the estimator's wheel-motor model [s].
+    start_slip_std, start_angle_std_rad
+        How well the estimator's own quasi-static model predicts the slips of wheels that start
+        from rest (the force balance of :mod:`slipctl.force_balance` with its own soil, solved
+        then): the perturbed models of :class:`ModelPerturbation` put it within about 0.06 in
+        slip and 2–3° in slip angle on a 10° slope.
+    start_slip
+        Slip assumed for a starting wheel when that force balance has no solution [-].
+    max_predict_dt_s
+        Longest single prediction step [s] (longer gaps are subdivided).
+    accel_model_std_mps2
+        Accelerometer error beyond its white noise: turn-on bias and the v̇ the quasi-static
+        model leaves out [m/s²].
+    inversion_rate_hz
+        Rate of the terramechanics inversion on the averaged torques [Hz].
+    inversion_load_std_N
+        Uncertainty of the static wheel loads fed to the inversion [N].
+    inversion_model_std
+        Slip error of the inversion beyond its measurement noise and the common bias b_s:
+        per-wheel soil-model error [-].
+    imprint_slip_std, imprint_angle_std_rad
+        Floors of the imprint estimate's uncertainty.
+    slip_drift_per_sqrt_s, slip_angle_drift_rad_per_sqrt_s
+        How much slip and slip angle change over the imprint's delay beyond the held-slip model
+        and its drift rates (added to its variance as σ² × delay).
+    slip_rate_tau_s, slip_rate_std_per_s, slip_angle_rate_std_radps,
+    slip_rate_walk_per_s_sqrt_s, slip_angle_rate_walk_radps_per_sqrt_s
+        The common drift rates ṡ, β̇ of the wheels' slips (states 18–19): correlation time
+        [s], prior std and random-walk intensity. They carry a trend — slip rising as a turn
+        climbs the slope — across the imprint's delay.
+    gate_probability
+        χ² quantile of the NIS gate.
+    imu_samples_per_update
+        IMU samples gathered into one stacked update when nothing else arrives with them
+        (the filter still predicts at every sample; a sample waits at most this many IMU
+        periods, and its residual is taken against the prediction at its own time).
+    use_imprint, use_inversion
+        Switches for ablations.
+    min_wheel_speed_mps
+        Below this circumferential speed a wheel's slip is undefined (reported invalid).
+    valid_slip_std, valid_angle_std_rad
+        A wheel's slip is reported valid while its standard deviations stay below these.
+    perturbation
+        How whoever builds the filter's rover and soil model from the simulator's should
+        perturb it (experiments do; the filter itself takes the models it is given).
+    """
+
+    twist_walk_mps_per_sqrt_s: float = 0.004
+    yaw_rate_walk_radps_per_sqrt_s: float = 0.01
+    pose_walk_m_per_sqrt_s: float = 2e-4
+    heading_walk_rad_per_sqrt_s: float = 2e-4
+    attitude_walk_rad_per_sqrt_s: float = math.radians(0.1)
+    gyro_bias_walk_radps_per_sqrt_s: float = 2e-5
+    inversion_bias_walk_per_sqrt_s: float = 0.005
+    steer_walk_rad_per_sqrt_s: float = 0.2
+    wheel_rate_walk_radps_per_sqrt_s: float = 0.5
+    gyro_bias_std_radps: float = math.radians(0.05)
+    attitude_std_rad: float = math.radians(10.0)
+    inversion_bias_std: float = 0.1
+    wheel_rate_std_radps: float = 0.02
+    wheel_tau_s: float = 0.02
+    start_slip_std: float = 0.06
+    start_angle_std_rad: float = math.radians(2.5)
+    start_slip: float = 0.15
+    max_predict_dt_s: float = 0.02
+    accel_model_std_mps2: float = 0.05
+    inversion_rate_hz: float = 2.0
+    inversion_load_std_N: float = 1.5
+    inversion_model_std: float = 0.03
+    imprint_slip_std: float = 0.005
+    imprint_angle_std_rad: float = math.radians(0.3)
+    slip_drift_per_sqrt_s: float = 0.005
+    slip_angle_drift_rad_per_sqrt_s: float = math.radians(0.2)
+    slip_rate_tau_s: float = 10.0
+    slip_rate_std_per_s: float = 0.01
+    slip_angle_rate_std_radps: float = math.radians(0.3)
+    slip_rate_walk_per_s_sqrt_s: float = 0.005
+    slip_angle_rate_walk_radps_per_sqrt_s: float = math.radians(0.15)
+    gate_probability: float = 0.99
+    imu_samples_per_update: int = 2
+    use_imprint: bool = True
+    use_inversion: bool = True
+    min_wheel_speed_mps: float = 1e-3
+    valid_slip_std: float = 0.1
+    valid_angle_std_rad: float = math.radians(10.0)
+    perturbation: ModelPerturbation = field(default_factory=ModelPerturbation)
+
+    def __post_init__(self) -> None:
+        o = "EkfConfig"
+        if not isinstance(self.perturbation, ModelPerturbation):
+            raise ConfigError(f"{o}.perturbation = {self.perturbation!r} must be a "
+                              "ModelPerturbation")
+        for f in dataclasses.fields(self):
+            if f.name == "perturbation":
+                continue
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or f.name in ("use_imprint", "use_inversion"):
+                if not isinstance(v, bool):
+                    raise ConfigError(f"{o}.{f.name} = {v!r} must be true or false")
+                continue
+            if f.name == "imu_samples_per_update":
+                check_int(o, f.name, v, 1, 100)
+            elif f.name == "gate_probability":
+                check_range(o, f.name, v, 0.5, 1.0, hi_open=True)
+            elif f.name == "start_slip":
+                check_range(o, f.name, v, -0.9, 0.9)
+            elif f.name in ("wheel_tau_s", "max_predict_dt_s", "inversion_rate_hz",
+                            "slip_rate_tau_s",
+                            "min_wheel_speed_mps", "valid_slip_std", "valid_angle_std_rad"):
+                check_range(o, f.name, v, 0.0, 1e6, lo_open=True)
+            else:
+                check_range(o, f.name, v, 0.0, 1e6)
+
+
+# --- filterpy ------------------------------------------------------------------------------
+
+
+class _Filter(ExtendedKalmanFilter):  # type: ignore[misc]
+    """filterpy's EKF with the nonlinear state prediction computed outside (with F)."""
+
+    def __init__(self) -> None:
+        super().__init__(dim_x=N, dim_z=1)
+        self.x = np.zeros(N)
+        self.x_next = np.zeros(N)
+
+    def predict_x(self, u: Any = 0) -> None:
+        self.x = self.x_next.copy()
+
+
+class _Fast:
+    """A CasADi function of dense outputs evaluated through its buffer interface.
+
+    The buffer points CasADi at NumPy arrays, so a call costs no DM conversions; the outputs
+    are returned as fresh arrays (vectors flat, matrices (rows, cols)).
+    """
+
+    def __init__(self, fn: Any, in_sizes: Sequence[int]) -> None:
+        self.args = [np.zeros(n) for n in in_sizes]
+        self._buf, self._eval = fn.buffer()
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a))
+        self._outs = []
+        for j in range(fn.n_out()):
+            sp = fn.sparsity_out(j)
+            if sp.nnz() != sp.numel():
+                raise ValueError(f"{fn.name()}: output {j} must be dense")
+            vals = np.zeros(sp.numel())
+            self._buf.set_res(j, memoryview(vals))
+            self._outs.append((vals, (sp.size2(), sp.size1()) if sp.size2() > 1 else None))
+
+    def __call__(self, *args: Any) -> list[np.ndarray]:
+        for a, v in zip(self.args, args, strict=True):
+            a[:] = v
+        self._eval()
+        # CasADi stores column-major: a (rows, cols) matrix is the transpose of (cols, rows).
+        return [vals.copy() if shape is None else vals.reshape(shape).T.copy()
+                for vals, shape in self._outs]
+
+
+def _chi2_gates(p: float, n: int = 16) -> np.ndarray:
+    return np.array([math.inf] + [float(chi2.ppf(p, k)) for k in range(1, n + 1)])
+
+
+def _finite_message(m: Message) -> bool:
+    if isinstance(m, ImageFrame):
+        img = m.image
+        return (math.isfinite(m.t_s) and isinstance(img, np.ndarray) and img.ndim == 2
+                and img.dtype == np.uint8 and 0 <= m.wheel_index < 4)
+    n = SENSOR_DIMS.get(m.sensor)
+    if n is None or not isinstance(m, Measurement) or m.value.shape != (n,) \
+            or m.std.shape != (n,) or not math.isfinite(m.t_s):
+        return False
+    # One reduction for all: a NaN or inf anywhere makes the sum non-finite; std ≥ 0.
+    total = float(m.value.sum()) + float(m.std.sum())
+    return math.isfinite(total) and float(m.std.min()) >= 0.0
+
+
+class SlipEKF:
+    """The slip-state EKF (module docstring). An :class:`estimation.base.Estimator`.
+
+    Parameters
+    ----------
+    rover, soil
+        The estimator's own rover (geometry, mass, CG height, wheel) and soil model — in
+        experiments a perturbed copy of the simulator's (:class:`ModelPerturbation`).
+    config
+        Noise models and switches.
+    imprint_estimator
+        ``factory(wheel, camera) -> object with estimate(image)`` for imprint images; default
+        :class:`estimation.trace_imprint.ImprintEstimator`.
+
+    Attributes
+    ----------
+    rejections
+        ``rejections[sensor][reason]``: messages (or inversion wheels) not used, by
+        :data:`REJECT_REASONS`.
+    imprint_log
+        ``(t_s, wheel_index, estimate)`` of every image processed (the image estimator's result).
+    """
+
+    def __init__(self, rover: RoverParams, soil: SoilParams, config: EkfConfig | None = None,
+                 imprint_estimator: Any = None) -> None:
+        self.rover, self.soil = rover, soil
+        self.config = c = config or EkfConfig()
+        self._offsets = rover_wheel_offsets(rover)
+        self._r_s = rover.wheel.shearing_radius_m
+        fns = em.model_functions(tuple(self._offsets.ravel().tolist()), self._r_s,
+                                 rover.steer_rate_limit_radps, c.wheel_tau_s,
+                                 c.min_wheel_speed_mps, rover.gravity_mps2, c.slip_rate_tau_s)
+        self._process = _Fast(fns.process, [N, 8, 2, 1, 8])
+        self._start_var = np.r_[np.full(4, c.start_slip_std ** 2),
+                                np.full(4, c.start_angle_std_rad ** 2)]
+        self._slips = _Fast(fns.slips, [N])
+        self._imu = _Fast(fns.imu, [N])
+        self._gates = _chi2_gates(c.gate_probability)
+        self._make_imprint = imprint_estimator
+        self._imprint_estimators: dict[Any, Any] = {}
+        q = np.zeros(N)
+        q[[em.IX, em.IY]] = c.pose_walk_m_per_sqrt_s ** 2
+        q[em.IPSI] = c.heading_walk_rad_per_sqrt_s ** 2
+        q[[em.IVX, em.IVY]] = c.twist_walk_mps_per_sqrt_s ** 2
+        q[em.IW] = c.yaw_rate_walk_radps_per_sqrt_s ** 2
+        q[em.IBG] = c.gyro_bias_walk_radps_per_sqrt_s ** 2
+        q[[em.IROLL, em.IPITCH]] = c.attitude_walk_rad_per_sqrt_s ** 2
+        q[em.IBS] = c.inversion_bias_walk_per_sqrt_s ** 2
+        q[em.ISDOT] = c.slip_rate_walk_per_s_sqrt_s ** 2
+        q[em.IBDOT] = c.slip_angle_rate_walk_radps_per_sqrt_s ** 2
+        self._q = q
+        # Actuator model error: enters the steering and wheel-rate states through the
+        # held-slip map (process Jacobian with respect to it), not as independent walks.
+        self._q_act = np.r_[np.full(4, c.steer_walk_rad_per_sqrt_s ** 2),
+                            np.full(4, c.wheel_rate_walk_radps_per_sqrt_s ** 2)]
+        self._qm = np.zeros((N, N))
+        self._diag = np.diag_indices(N)
+        self._h_enc = np.zeros((4, N))
+        self._h_enc[:, em.IOMEGA] = np.eye(4)
+        self._h_steer = np.zeros((4, N))
+        self._h_steer[:, em.ISTEER] = np.eye(4)
+        self._h_pose = np.zeros((3, N))
+        self._h_pose[:, :3] = np.eye(3)
+        self.reset()
+
+    # --- protocol ----------------------------------------------------------------------------
+
+    def reset(self, initial: VehicleState | None = None, t_s: float = 0.0) -> None:
+        """Start at ``initial`` (pose, twist and its covariance; at rest if no twist is given)."""
+        c = self.config
+        kf = self.kf = _Filter()
+        x = np.zeros(N)
+        p = np.zeros(N)
+        p[:6] = [0.01**2, 0.01**2, math.radians(1.0)**2, 1e-8, 1e-8, 1e-8]
+        steer_std = math.radians(1.0)
+        if initial is not None:
+            x[:6] = [initial.x_m, initial.y_m, initial.yaw_rad, initial.vx_mps, initial.vy_mps,
+                     initial.yaw_rate_radps]
+            if initial.steer_rad is not None and np.all(np.isfinite(initial.steer_rad)):
+                x[em.ISTEER] = initial.steer_rad
+                steer_std = math.radians(0.2)
+            if initial.roll_rad is not None:
+                x[em.IROLL] = initial.roll_rad
+            if initial.pitch_rad is not None:
+                x[em.IPITCH] = initial.pitch_rad
+        kf.x = x
+        kf.P = np.diag(p)
+        if initial is not None and initial.cov is not None and np.all(np.isfinite(initial.cov)):
+            kf.P[:6, :6] = initial.cov
+        d = np.zeros(N)
+        d[em.IBG] = c.gyro_bias_std_radps ** 2
+        d[[em.IROLL, em.IPITCH]] = c.attitude_std_rad ** 2
+        d[em.IBS] = c.inversion_bias_std ** 2
+        d[em.ISTEER] = steer_std ** 2
+        d[em.IOMEGA] = c.wheel_rate_std_radps ** 2
+        d[em.ISDOT] = c.slip_rate_std_per_s ** 2
+        d[em.IBDOT] = c.slip_angle_rate_std_radps ** 2
+        kf.P[np.arange(6, N), np.arange(6, N)] = d[6:]
+        kf.P = 0.5 * (kf.P + kf.P.T) + np.diag(np.full(N, 1e-14))
+        self.t_s = float(t_s)
+        self._cmd = np.zeros(8)
+        self._gyro_xy = np.zeros(2)
+        self._torque_sum = np.zeros(4)
+        self._torque_var = np.zeros(4)
+        self._torque_n = 0
+        self._next_inversion_t = self.t_s + 1.0 / c.inversion_rate_hz
+        self._last_inversion: Inversion | None = None
+        self._start = np.r_[np.full(4, c.start_slip), np.zeros(4)]
+        self._start_for: np.ndarray | None = None  # the command the start slips were solved for
+        self._history: list[tuple[float, np.ndarray]] = []
+        self._distance = np.zeros(4)
+        self.rejections = {s: dict.fromkeys(REJECT_REASONS, 0) for s in SENSORS}
+        self.imprint_log: list[tuple[float, int, Any]] = []
+        self.healthy = True
+        self._last_good = (kf.x.copy(), kf.P.copy())
+
+    def step(self, messages: Sequence[Message], command: WheelCommand,
+             t_s: float) -> tuple[VehicleState, SlipState]:
+        try:
+            self._step(messages, command, t_s)
+        except Exception:  # noqa: BLE001 - nothing raises inside the loop (docs/design.md §3.6)
+            self._restore("internal error")
+        return self._output()
+
+    # --- internals -----------------------------------------------------------------------------
+
+    def _count(self, sensor: str, reason: str) -> None:
+        self.rejections.setdefault(sensor, dict.fromkeys(REJECT_REASONS, 0))[reason] += 1
+
+    def _restore(self, why: str) -> None:
+        x, p = self._last_good
+        self.kf.x, self.kf.P = x.copy(), p.copy()
+        self.healthy = False
+        self._why = why
+
+    def _step(self, messages: Sequence[Message], command: WheelCommand, t_s: float) -> None:
+        cmd = np.concatenate([command.steer_rad, command.omega_radps])
+        if np.all(np.isfinite(cmd)):
+            self._cmd = cmd
+        good: list[Message] = []
+        for m in messages:
+            if not _finite_message(m):
+                self._count(m.sensor if m.sensor in self.rejections else "unknown", "invalid")
+            elif m.t_s < self.t_s - _T_EPS_S:
+                self._count(m.sensor, "late")
+            else:
+                good.append(m)
+        good.sort(key=lambda m: m.t_s)
+        c = self.config
+        pending: list[tuple[Any, ...]] = []
+        imu_groups = 0
+        i = 0
+        while i < len(good):
+            t = good[i].t_s
+            group = []
+            while i < len(good) and good[i].t_s <= t + _T_EPS_S:
+                group.append(good[i])
+                i += 1
+            self._predict_to(t)
+            blocks, frames, imu_only = self._collect(group)
+            pending += blocks
+            imu_groups += imu_only
+            inversion_due = c.use_inversion and t >= self._next_inversion_t - _T_EPS_S
+            if pending and (frames or inversion_due or not imu_only
+                            or imu_groups >= c.imu_samples_per_update):
+                self._update(pending)
+                pending, imu_groups = [], 0
+            for f in frames:
+                if c.use_imprint:
+                    self._imprint_update(f)
+            if inversion_due:
+                self._inversion_update()
+                self._next_inversion_t += 1.0 / c.inversion_rate_hz
+                if self._next_inversion_t <= t:
+                    self._next_inversion_t = t + 1.0 / c.inversion_rate_hz
+        if pending:
+            self._update(pending)
+        if math.isfinite(t_s):
+            self._predict_to(t_s)
+
+    def _predict_to(self, t: float) -> None:
+        dt = t - self.t_s
+        while dt > _T_EPS_S:
+            h = min(dt, self.config.max_predict_dt_s)
+            self._predict(h)
+            dt -= h
+        self.t_s = max(self.t_s, t)
+
+    def _start_slips(self) -> None:
+        """Slips for wheels starting from rest: the estimator's own force balance, solved for
+        the commanded steering and wheel rates on the estimated attitude (docs/design.md §9.4)."""
+        c = self.config
+        x = self.kf.x
+        steer, omega = self._cmd[:4], self._cmd[4:]
+        self._start_for = self._cmd.copy()
+        try:
+            g = np.array(gravity_in_body(x[em.IROLL], x[em.IPITCH], self.rover.gravity_mps2))
+            loads = static_wheel_loads(self.rover, g)
+            sol = ForceBalanceSolver().solve(
+                BalanceProblem(self.rover, steer.copy(), omega.copy(), loads, g),
+                forces_per_soil(exact_forces, self.rover.wheel, (self.soil,) * 4))
+            ok = (not sol.traction_lost and np.isfinite(sol.slip_ratio).all()
+                  and np.isfinite(sol.slip_angle_rad).all())
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+            ok = False
+        if ok:
+            self._start = np.r_[sol.slip_ratio, sol.slip_angle_rad]
+        else:
+            self._start = np.r_[np.full(4, c.start_slip), np.zeros(4)]
+
+    def _predict(self, dt: float) -> None:
+        kf = self.kf
+        x = kf.x
+        starting = np.abs(x[em.IOMEGA]) * self._r_s <= self.config.min_wheel_speed_mps
+        if starting.any() and (np.abs(self._cmd[4:]) * self._r_s
+                               > self.config.min_wheel_speed_mps).any() and (
+                self._start_for is None or not np.array_equal(self._start_for, self._cmd)):
+            self._start_slips()
+        x_next, f, g, g_act = self._process(x, self._cmd, self._gyro_xy, dt, self._start)
+        if not (np.isfinite(x_next).all() and np.isfinite(f).all()):
+            self._restore("non-finite prediction")
+            return
+        x_next[em.IPSI] = _wrap(x_next[em.IPSI])
+        kf.x_next = x_next
+        kf.F = f
+        q = self._qm
+        q[:] = 0.0
+        q[self._diag] = self._q * dt
+        q += (g_act * (self._q_act * dt)) @ g_act.T
+        if starting.any():
+            q += (g * self._start_var) @ g.T
+        kf.Q = q
+        kf.predict()
+        p = kf.P
+        kf.P = 0.5 * (p + p.T)
+
+    # -- measurement blocks: (sensor, z, h, H, R, angle indices within the block)
+
+    def _collect(self, group: list[Message]) -> tuple[list[tuple[Any, ...]], list[ImageFrame],
+                                                      bool]:
+        """Measurement blocks of one time stamp (residuals against the current prediction),
+        the images among them, and whether the group held IMU samples only."""
+        blocks: list[tuple[Any, ...]] = []
+        frames: list[ImageFrame] = []
+        x = self.kf.x
+        imu = None
+        imu_only = True
+        for m in group:
+            if isinstance(m, ImageFrame):
+                frames.append(m)
+                imu_only = False
+                continue
+            v, std = m.value, m.std
+            if m.sensor not in (GYRO, ACCEL):
+                imu_only = False
+            if m.sensor == GYRO:
+                self._gyro_xy = v[:2].copy()
+                if imu is None:
+                    imu = self._imu(x)
+                h_imu, j_imu = imu
+                blocks.append((GYRO, v[2:3], h_imu[0:1], j_imu[0:1],
+                               np.maximum(std[2:3], 1e-6) ** 2, ()))
+            elif m.sensor == ACCEL:
+                if imu is None:
+                    imu = self._imu(x)
+                h_imu, j_imu = imu
+                blocks.append((ACCEL, v, h_imu[1:4], j_imu[1:4],
+                               std ** 2 + self.config.accel_model_std_mps2 ** 2, ()))
+            elif m.sensor == WHEEL_ENCODERS:
+                blocks.append((WHEEL_ENCODERS, v, x[em.IOMEGA].copy(), self._h_enc,
+                               np.maximum(std, 1e-4) ** 2, ()))
+            elif m.sensor == STEERING_ENCODERS:
+                blocks.append((STEERING_ENCODERS, v, x[em.ISTEER].copy(), self._h_steer,
+                               np.maximum(std, 1e-5) ** 2, (0, 1, 2, 3)))
+            elif m.sensor == MOTOR_TORQUE:
+                self._torque_sum += v
+                self._torque_var += np.maximum(std, 1e-3) ** 2
+                self._torque_n += 1
+            elif m.sensor == POSE_FIX:
+                blocks.append((POSE_FIX, v, x[:3].copy(), self._h_pose,
+                               np.maximum(std, 1e-4) ** 2, (2,)))
+        return blocks, frames, imu_only
+
+    def _update(self, blocks: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                         tuple[int, ...]]]) -> None:
+        """One stacked update of measurement blocks (sensor, z, h(x), H, R diagonal, angles).
+
+        filterpy's Joseph-form update runs on all blocks at once; the NIS of the whole stack is
+        then checked against its gate. Only when that fails (rare) is the update undone and
+        each block gated on its own NIS, so that the outlier, and only it, is rejected.
+        """
+        kf = self.kf
+        ys = []
+        for _name, z, h, _, _, ang in blocks:
+            y = z - h
+            for a in ang:
+                y[a] = _wrap(y[a])
+            ys.append(y)
+        x0, p0 = kf.x.copy(), kf.P.copy()
+        if self._apply(blocks, ys):
+            return
+        kf.x, kf.P = x0, p0
+        keep, keep_y = [], []
+        for b, y in zip(blocks, ys, strict=True):
+            hm, r = b[3], b[4]
+            s_bb = hm @ p0 @ hm.T
+            s_bb[np.diag_indices(len(y))] += r
+            try:
+                nis = float(y @ np.linalg.solve(s_bb, y))
+            except np.linalg.LinAlgError:
+                self._count(b[0], "numerical")
+                continue
+            if math.isfinite(nis) and nis <= self._gates[min(len(y), len(self._gates) - 1)]:
+                keep.append(b)
+                keep_y.append(y)
+            else:
+                self._count(b[0], "gate")
+        if keep and not self._apply(keep, keep_y, gate=False):
+            kf.x, kf.P = x0, p0
+            for b in keep:
+                self._count(b[0], "numerical")
+
+    def _apply(self, blocks: Sequence[tuple[Any, ...]], ys: Sequence[np.ndarray],
+               gate: bool = True) -> bool:
+        """filterpy's update with the stacked blocks; False if gated out or numerically bad."""
+        kf = self.kf
+        if len(blocks) == 1:
+            hm, y, rd = blocks[0][3], ys[0], blocks[0][4]
+        else:
+            hm = np.vstack([b[3] for b in blocks])
+            y = np.concatenate(ys)
+            rd = np.concatenate([b[4] for b in blocks])
+        r = np.diag(rd)
+        # The residual is formed outside (angles wrapped): z = y with h(x) = 0.
+        kf.update(y, HJacobian=lambda _x: hm, Hx=lambda _x: _ZEROS[:len(y)], R=r)
+        if gate:
+            nis = float(y @ kf.SI @ y)
+            if not (math.isfinite(nis) and nis <= self._gates[min(len(y), len(self._gates) - 1)]):
+                return False
+        x, p = kf.x, kf.P
+        x[em.IPSI] = _wrap(x[em.IPSI])
+        p = 0.5 * (p + p.T)
+        kf.P = p
+        if not (np.isfinite(x).all() and np.isfinite(p).all() and (np.diagonal(p) > 0.0).all()):
+            return False
+        self.healthy = True
+        return True
+
+    def _slip_rows(self, rows: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        sl, j = self._slips(self.kf.x)
+        idx = list(rows)
+        return sl[idx], j[idx]
+
+    def _inversion_update(self) -> None:
+        n = self._torque_n
+        if n == 0:
+            return
+        torque = self._torque_sum / n
+        torque_std = np.sqrt(self._torque_var) / n  # std of the mean
+        self._torque_sum[:] = 0.0
+        self._torque_var[:] = 0.0
+        self._torque_n = 0
+        c = self.config
+        x = self.kf.x
+        g = np.array(gravity_in_body(x[em.IROLL], x[em.IPITCH], self.rover.gravity_mps2))
+        loads = static_wheel_loads(self.rover, g)
+        moving = np.abs(x[em.IOMEGA]) * self._r_s > c.min_wheel_speed_mps
+        inv = invert_load_torque(loads, torque, self.rover.wheel, self.soil,
+                                 load_std_N=c.inversion_load_std_N,
+                                 torque_std_Nm=float(max(np.max(torque_std), 1e-4)),
+                                 initial=self._last_inversion)
+        self._last_inversion = inv
+        ok = np.asarray(inv.ok) & moving & (torque > 0.0)
+        for i in np.flatnonzero(~ok):
+            if moving[i]:
+                self._count(INVERSION, "no_estimate")
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            return
+        h, hm = self._slip_rows(idx)
+        hm = hm.copy()
+        hm[:, em.IBS] += 1.0
+        r = np.asarray(inv.cov)[idx, 0, 0] + c.inversion_model_std ** 2
+        z = np.asarray(inv.slip)[idx]
+        self._update([(INVERSION, z, h + x[em.IBS], hm, r, ())])
+
+    def _imprint_update(self, frame: ImageFrame) -> None:
+        c = self.config
+        est = self._imprint_estimate(frame)
+        self.imprint_log.append((frame.t_s, frame.wheel_index, est))
+        if est is None or not getattr(est, "ok", False) or not (
+                math.isfinite(est.slip) and math.isfinite(est.side_slip_rad)):
+            self._count(IMPRINT, "no_estimate")
+            return
+        j = frame.wheel_index
+        h, hm = self._slip_rows([j, 4 + j])
+        delay = self._delay(j, frame.camera.track_offset_m, frame.t_s)
+        # The image shows the slip of ``delay`` ago: the current slip less the drift since.
+        h = h - delay * self.kf.x[[em.ISDOT, em.IBDOT]]
+        hm = hm.copy()
+        hm[0, em.ISDOT] -= delay
+        hm[1, em.IBDOT] -= delay
+        s_std = max(float(getattr(est, "slip_std", 0.0) or 0.0), c.imprint_slip_std)
+        b_std = max(float(getattr(est, "side_slip_std_rad", 0.0) or 0.0), c.imprint_angle_std_rad)
+        if not (math.isfinite(s_std) and math.isfinite(b_std)):
+            s_std, b_std = c.imprint_slip_std, c.imprint_angle_std_rad
+        r = np.array([s_std ** 2 + c.slip_drift_per_sqrt_s ** 2 * delay,
+                      b_std ** 2 + c.slip_angle_drift_rad_per_sqrt_s ** 2 * delay])
+        self._update([(IMPRINT, np.array([est.slip, est.side_slip_rad]), h, hm, r, (1,))])
+
+    def _wheel_speeds(self) -> np.ndarray:
+        x = self.kf.x
+        bx, by = wheel_velocities(x[em.IVX], x[em.IVY], x[em.IW], self._offsets)
+        return np.hypot(bx, by)
+
+    def _remember(self) -> None:
+        """Keep (time, distance each wheel travelled) to date the imprint's track."""
+        t = self.t_s
+        if self._history:
+            t0 = self._history[-1][0]
+            self._distance = self._distance + self._wheel_speeds() * max(t - t0, 0.0)
+        self._history.append((t, self._distance.copy()))
+        if len(self._history) > _HISTORY:
+            del self._history[: len(self._history) - _HISTORY]
+
+    def _delay(self, j: int, offset_m: float, t_s: float) -> float:
+        """How long ago wheel j was ``offset_m`` back along its track [s]: from the distance
+        it travelled by the filter's estimate, or offset / current speed before that."""
+        speeds = self._wheel_speeds()
+        hist = self._history
+        fallback = min(offset_m / max(float(speeds[j]), 1e-3), 60.0)
+        if not hist:
+            return fallback
+        now = hist[-1][1][j] + float(speeds[j]) * max(t_s - hist[-1][0], 0.0)
+        target = now - offset_m
+        if target <= hist[0][1][j]:
+            return fallback
+        k = len(hist) - 1
+        while k > 0 and hist[k - 1][1][j] >= target:
+            k -= 1
+        a, b = hist[k - 1], hist[k]
+        span = b[1][j] - a[1][j]
+        f = 1.0 if span <= 0.0 else (target - a[1][j]) / span
+        return min(max(t_s - (a[0] + f * (b[0] - a[0])), 0.0), 60.0)
+
+    def _imprint_estimate(self, frame: ImageFrame) -> Any:
+        key = frame.camera
+        est = self._imprint_estimators.get(key)
+        if est is None:
+            make = self._make_imprint
+            if make is None:
+                from estimation.trace_imprint import ImprintEstimator
+
+                make = ImprintEstimator
+            est = self._imprint_estimators[key] = make(self.rover.wheel, frame.camera)
+        return est.estimate(frame.image)
+
+    def _output(self) -> tuple[VehicleState, SlipState]:
+        kf = self.kf
+        x, p = kf.x, kf.P
+        c = self.config
+        state = VehicleState(x[0], x[1], _wrap(x[2]), x[3], x[4], x[5],
+                             steer_rad=x[em.ISTEER], roll_rad=x[em.IROLL],
+                             pitch_rad=x[em.IPITCH], cov=p[:6, :6])
+        if not _is_spd(p):
+            self._restore("covariance not positive definite")
+            x, p = kf.x, kf.P
+        else:
+            self._last_good = (x.copy(), p.copy())
+        sl, j = self._slips(x)
+        self._remember()
+        cov = j @ p @ j.T
+        var = np.diag(cov)
+        moving = np.abs(x[em.IOMEGA]) * self._r_s > c.min_wheel_speed_mps
+        wheel_ok = (moving & np.isfinite(sl[:4]) & np.isfinite(sl[4:8])
+                    & (var[:4] < c.valid_slip_std ** 2) & (var[4:8] < c.valid_angle_std_rad ** 2))
+        reasons = []
+        if not self.healthy:
+            reasons.append(f"filter restored ({getattr(self, '_why', '')})")
+        if not wheel_ok.all():
+            bad = ", ".join(str(i + 1) for i in np.flatnonzero(~wheel_ok))
+            reasons.append(f"wheel slip unknown: {bad}")
+        valid = bool(wheel_ok.all()) and self.healthy and bool(np.all(np.isfinite(sl)))
+        slip = SlipState(np.nan_to_num(sl[:4]), np.nan_to_num(sl[4:8]), float(np.nan_to_num(sl[8])),
+                         cov=cov if np.all(np.isfinite(cov)) else None, valid=valid,
+                         reason="; ".join(reasons), wheel_valid=wheel_ok)
+        return state, slip
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the filter's states (docs of :mod:`estimation.ekf_model`)."""
+        return em.STATE_NAMES
+
+
+_ZEROS = np.zeros(64)
+# Estimator steps of slip history kept for the imprint's delay (60 s at 10 Hz).
+_HISTORY = 600
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a: float) -> float:
+    """A scalar angle wrapped to [−π, π]."""
+    return math.remainder(float(a), _TWO_PI)
+
+
+def _is_spd(p: np.ndarray) -> bool:
+    if not np.all(np.isfinite(p)):
+        return False
+    try:
+        np.linalg.cholesky(p)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+__all__ = ["EkfConfig", "ModelPerturbation", "SlipEKF", "SENSORS", "REJECT_REASONS",
+           "INVERSION"]

@@ -1,0 +1,141 @@
+"""The slip EKF's process and measurement models, built once as CasADi functions.
+
+Every equation comes from the shared core: the wheel kinematics and slip definitions of
+:mod:`slipctl.kinematics` ([I eqs 1, 4, 7–8, 15], [D eq 7]) and the slope attitude kinematics
+of :mod:`slipctl.attitude`; this module only strings them together on CasADi symbols and asks
+CasADi for the Jacobians (docs/design.md §9.4). The state is
+
+====  ==========  =========================================================
+ i    name        meaning
+====  ==========  =========================================================
+ 0-2  x, y, ψ     CG position (horizontal) [m], heading [rad]
+ 3-5  v_x, v_y, ω body twist in the surface plane [m/s, m/s, rad/s]
+ 6    b_g         gyro z bias [rad/s]
+ 7-8  φ, θ        roll, pitch [rad]
+ 9    b_s         bias of the terramechanics inversion's slip [-]
+10-13 δ_i         steering angles [rad]
+14-17 ω_i         wheel rates [rad/s]
+18-19 ṡ, β̇        common drift rate of the wheels' slip ratios and slip angles [1/s, rad/s]
+====  ==========  =========================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from slipctl.attitude import euler_rates, gravity_in_body, horizontal_velocity
+from slipctl.kinematics import (
+    twist_from_wheel_velocities,
+    wheel_slips,
+    wheel_velocities_from_slips,
+)
+
+N_STATE = 20
+IX, IY, IPSI, IVX, IVY, IW, IBG, IROLL, IPITCH, IBS = range(10)
+ISTEER = slice(10, 14)
+IOMEGA = slice(14, 18)
+ISDOT, IBDOT = 18, 19
+STATE_NAMES = ("x", "y", "yaw", "vx", "vy", "yaw_rate", "gyro_bias", "roll", "pitch",
+               "inversion_bias", "steer1", "steer2", "steer3", "steer4", "omega1", "omega2",
+               "omega3", "omega4", "slip_rate", "slip_angle_rate")
+
+
+@dataclass(frozen=True)
+class ModelFunctions:
+    """The compiled CasADi functions of one rover geometry (see :func:`model_functions`)."""
+
+    process: ca.Function       # (x, u_cmd[8], gyro_xy[2], dt, start[8])
+    #                            -> (x⁺, ∂x⁺/∂x, ∂x⁺/∂start, ∂x⁺/∂w_actuators)
+    slips: ca.Function         # x -> (s[4] β[4] β0 as 9-vector, ∂/∂x dense)
+    imu: ca.Function           # x -> ((ω + b_g, f_x, f_y, f_z), ∂/∂x dense)
+
+
+def _unpack(x: Any) -> dict[str, Any]:
+    return {"x": x[IX], "y": x[IY], "psi": x[IPSI], "vx": x[IVX], "vy": x[IVY], "w": x[IW],
+            "bg": x[IBG], "roll": x[IROLL], "pitch": x[IPITCH], "bs": x[IBS],
+            "steer": x[ISTEER], "omega": x[IOMEGA], "sdot": x[ISDOT], "bdot": x[IBDOT]}
+
+
+@lru_cache(maxsize=8)
+def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_radps: float,
+                    wheel_tau_s: float, min_wheel_speed_mps: float, gravity_mps2: float,
+                    slip_rate_tau_s: float) -> ModelFunctions:
+    """Build the process, slip and IMU functions with their Jacobians (memoised per rover).
+
+    Parameters
+    ----------
+    offsets_key
+        Wheel offsets (4×2, flattened) [m].
+    r_s_m
+        Shearing radius of the slip definition [m].
+    steer_rate_radps
+        Steering rate limit of the estimator's servo model [rad/s].
+    wheel_tau_s
+        Time constant of the estimator's wheel-motor model [s].
+    min_wheel_speed_mps
+        Below this circumferential speed a wheel's slip is undefined; the held-slip map uses
+        the process input ``start`` = (s_1..4, β_1..4) for it (the slips a wheel starting from
+        rest is expected to take), and the process also returns the Jacobian with respect to
+        ``start`` so that its uncertainty enters the prediction.
+    gravity_mps2
+        Gravitational acceleration [m/s²].
+    slip_rate_tau_s
+        Correlation time of the slip drift rates ṡ, β̇ (they decay as exp(−t/τ)) [s].
+    """
+    offsets = np.array(offsets_key).reshape(4, 2)
+    x = ca.SX.sym("x", N_STATE)
+    u = ca.SX.sym("u", 8)
+    gxy = ca.SX.sym("gxy", 2)
+    dt = ca.SX.sym("dt")
+    start = ca.SX.sym("start", 8)
+    w_act = ca.SX.sym("w_act", 8)  # actuator model error, evaluated at 0 for its Jacobian
+    p = _unpack(x)
+    steer, omega = p["steer"], p["omega"]
+    # Actuators: a rate-limited servo toward the commanded angle, a first-order wheel motor.
+    step = steer_rate_radps * dt
+    steer_new = steer + ca.fmin(ca.fmax(u[:4] - steer, -step), step) + w_act[:4]
+    omega_new = omega + (u[4:] - omega) * (1.0 - ca.exp(-dt / wheel_tau_s)) + w_act[4:]
+    # Held slip: the wheels keep their slip ratio and slip angle while steering and wheel rates
+    # change, so the twist follows the actuators through the shared kinematics.
+    s, beta, _ = wheel_slips(p["vx"], p["vy"], p["w"], steer, omega, offsets, r_s_m)
+    moving = ca.fabs(omega) * r_s_m > min_wheel_speed_mps
+    # ... up to their common drift: a wheel's slip changes at ṡ, its slip angle at β̇.
+    s = ca.if_else(moving, s + p["sdot"] * dt, start[:4])
+    beta = ca.if_else(moving, beta + p["bdot"] * dt, start[4:])
+    vbx, vby = wheel_velocities_from_slips(omega_new, s, beta, steer_new, r_s_m)
+    vx2, vy2, w2, _ = twist_from_wheel_velocities(vbx, vby, offsets)
+    # Pose and attitude over dt at the mean twist (the simulator's motion is smooth in a step).
+    vxm, vym, wm = 0.5 * (p["vx"] + vx2), 0.5 * (p["vy"] + vy2), 0.5 * (p["w"] + w2)
+    droll, dpitch, dpsi = euler_rates(gxy[0], gxy[1], wm, p["roll"], p["pitch"])
+    psi_mid = p["psi"] + 0.5 * dt * dpsi
+    ux, uy = horizontal_velocity(vxm, vym, psi_mid, p["roll"], p["pitch"])
+    decay = ca.exp(-dt / slip_rate_tau_s)
+    x_new = ca.vertcat(p["x"] + dt * ux, p["y"] + dt * uy, p["psi"] + dt * dpsi, vx2, vy2, w2,
+                       p["bg"], p["roll"] + dt * droll, p["pitch"] + dt * dpitch, p["bs"],
+                       steer_new, omega_new, p["sdot"] * decay, p["bdot"] * decay)
+    # The actuator error enters before the held-slip map, so the twist moves with it: an
+    # encoder that corrects a steering angle corrects the velocity direction too.
+    jac_w = ca.substitute(ca.jacobian(x_new, w_act), w_act, ca.DM.zeros(8))
+    x_new, jac_x, jac_s = (ca.substitute(e, w_act, ca.DM.zeros(8)) for e in
+                           (x_new, ca.jacobian(x_new, x), ca.jacobian(x_new, start)))
+    process = ca.Function("ekf_process", [x, u, gxy, dt, start],
+                          [x_new, ca.densify(jac_x), ca.densify(jac_s), ca.densify(jac_w)])
+    # Slips of the state [I eqs 1, 4, 15].
+    s_x, b_x, b0_x = wheel_slips(p["vx"], p["vy"], p["w"], steer, omega, offsets, r_s_m)
+    sl = ca.vertcat(s_x, b_x, b0_x)
+    slips = ca.Function("ekf_slips", [x], [sl, ca.densify(ca.jacobian(sl, x))])
+    # Gyro z and accelerometer: f = a − g with a = ω × v (quasi-static: v̇ ≈ 0).
+    gx, gy, gz = gravity_in_body(p["roll"], p["pitch"], gravity_mps2)
+    h_imu = ca.vertcat(p["w"] + p["bg"], -p["w"] * p["vy"] - gx, p["w"] * p["vx"] - gy, -gz)
+    imu = ca.Function("ekf_imu", [x], [h_imu, ca.densify(ca.jacobian(h_imu, x))])
+    return ModelFunctions(process=process, slips=slips, imu=imu)
+
+
+__all__ = ["N_STATE", "STATE_NAMES", "ModelFunctions", "model_functions", "IX", "IY", "IPSI",
+           "IVX", "IVY", "IW", "IBG", "IROLL", "IPITCH", "IBS", "ISTEER", "IOMEGA", "ISDOT",
+           "IBDOT"]

@@ -1,0 +1,141 @@
+"""How well the slip EKF estimates what the paper's law needs, over many seeds.
+
+The scenario of the estimator's acceptance: the paper's side-slope traverse at 5, 7.5 and 10°
+(straight 1.07 m path across the slope) and a curved path across the 10° slope (an arc of 1 m
+radius turning uphill, 1.07 m long), the paper's law fed by the EKF, the pose fix off, the
+imprint camera behind the rear-left wheel, the estimator's own model perturbed from the
+simulator's (`estimation.ekf.ModelPerturbation`), the plant as configured by default. The
+ablation repeats it without the imprint, without the terramechanics inversion, without both,
+and with a 1 Hz pose fix.
+
+    python -m experiments.ekf_evaluation --seeds 20 --out results/ekf_eval [--workers 2]
+
+writes ``DIR/metrics.csv`` (one row per run) and ``DIR/ekf_evaluation.md``: per scenario and
+variant the mean over seeds, and the worst seed, of ``slip_ratio_rmse``,
+``slip_angle_rmse_deg``, ``beta0_rmse_deg``, ``heading_rmse_deg``, ``position_drift_pct``,
+``nees_in_band_frac``, with the law's RMS distance error beside them. Runs already done in DIR
+are not run again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "slope 5°": {"terrain": {"slope_deg": 5.0}},
+    "slope 7.5°": {"terrain": {"slope_deg": 7.5}},
+    "slope 10°": {"terrain": {"slope_deg": 10.0}},
+    # The paper's law cannot hold a 1 m arc in this simulator even fed by truth (it gets
+    # stuck); the NMPC can, so it drives the curve.
+    "curve 10° (NMPC)": {"terrain": {"slope_deg": 10.0}, "controller": {"kind": "nmpc"},
+                         "path": {"kind": "arc", "radius_m": 1.0, "length_m": 1.07}},
+}
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "full": {},
+    "no imprint": {"estimator": {"ekf": {"use_imprint": False}},
+                   "sensors": {"imprint": {"enabled": False}}},
+    "no inversion": {"estimator": {"ekf": {"use_inversion": False}}},
+    "neither": {"estimator": {"ekf": {"use_imprint": False, "use_inversion": False}},
+                "sensors": {"imprint": {"enabled": False}}},
+    "with pose fix": {"sensors": {"config": {"pose_fix": {"enabled": True}}}},
+}
+
+BASE: dict[str, Any] = {
+    "name": "ekf_evaluation",
+    "controller": {"kind": "paper"},
+    "estimator": {"kind": "ekf"},
+    "sensors": {"imprint": {"enabled": True, "wheel": 2}},
+}
+
+#: Metric, target (≤ unless noted), column label.
+TARGETS: tuple[tuple[str, float, str], ...] = (
+    ("slip_ratio_rmse", 0.02, "slip RMS"),
+    ("slip_angle_rmse_deg", 1.0, "β_i RMS [°]"),
+    ("beta0_rmse_deg", 1.0, "β0 RMS [°]"),
+    ("heading_rmse_deg", 1.0, "heading RMS [°]"),
+    ("position_drift_pct", 2.0, "drift [%]"),
+    ("nees_in_band_frac", 0.9, "NEES in band"),
+)
+
+
+def specs(seeds: Sequence[int], scenarios: Sequence[str], variants: Sequence[str]) -> list[Any]:
+    """One run per (scenario, variant, seed), labelled ``scenario | variant``."""
+    from experiments.config import deep_merge, expand
+
+    out = []
+    for sc in scenarios:
+        for var in variants:
+            base = deep_merge(deep_merge(BASE, SCENARIOS[sc]), VARIANTS[var])
+            for seed in seeds:
+                (spec,) = expand({**copy.deepcopy(base), "seed": int(seed)})
+                out.append(type(spec)(spec.config, {"seed": seed}, f"{sc} | {var}"))
+    return out
+
+
+def table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
+          variants: Sequence[str]) -> str:
+    """The Markdown table: mean over seeds (worst seed in brackets) per scenario and variant."""
+    head = ["scenario", "estimator variant", "runs"] + [lab for _, _, lab in TARGETS] + [
+        "law: dist. RMS [%]", "path done"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for sc in scenarios:
+        for var in variants:
+            sel = [r for r in records if r.get("case") == f"{sc} | {var}" and r.get("status") == "ok"]
+            if not sel:
+                continue
+            cells = [sc, var, str(len(sel))]
+            for key, target, _ in TARGETS:
+                v = np.array([r["metrics"].get(key, np.nan) for r in sel], float)
+                worst = np.nanmin(v) if key == "nees_in_band_frac" else np.nanmax(v)
+                mean = float(np.nanmean(v))
+                ok = mean >= target if key == "nees_in_band_frac" else mean <= target
+                fmt = "{:.3f}" if key in ("slip_ratio_rmse", "nees_in_band_frac") else "{:.2f}"
+                cells.append(("**" if not ok else "") + fmt.format(mean) + ("**" if not ok else "")
+                             + f" ({fmt.format(worst)})")
+            d = np.array([r["metrics"]["rms_distance_pct"] for r in sel])
+            done = np.array([r["metrics"]["path_completed"] for r in sel])
+            cells += [f"{d.mean():.2f} ({d.max():.2f})", f"{100 * done.mean():.0f} %"]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.ekf_evaluation",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, default=20, help="seeds per scenario and variant")
+    p.add_argument("--first-seed", type=int, default=1)
+    p.add_argument("--out", default="results/ekf_evaluation")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--scenario", action="append", choices=list(SCENARIOS),
+                   help="only these scenarios (repeatable; default all)")
+    p.add_argument("--variant", action="append", choices=list(VARIANTS),
+                   help="only these variants (repeatable; default all)")
+    args = p.parse_args(argv)
+    from experiments.batch import run_batch
+
+    scenarios = args.scenario or list(SCENARIOS)
+    variants = args.variant or list(VARIANTS)
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    todo = specs(seeds, scenarios, variants)
+    print(f"{len(todo)} runs into {args.out}/", file=sys.stderr, flush=True)
+    res = run_batch(todo, args.out, workers=args.workers,
+                    log=lambda line: print(line, file=sys.stderr, flush=True))
+    md = table(res.records, scenarios, variants)
+    Path(args.out, "ekf_evaluation.md").write_text(
+        "Paper's law fed by the EKF; mean over seeds (worst seed); bold: target missed.\n\n" + md)
+    print(md)
+    for rec in res.failed:
+        print(f"run {rec.get('run_id')} failed", file=sys.stderr)
+    return 1 if res.failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
