@@ -29,7 +29,9 @@ integrate the twist and the gyro's x/y rates with the slope kinematics of
   with the current slip less the drift since, Δ (ṡ, β̇) — the common drift rates are states, so
   successive images reveal a trend (slip rising through a turn up the slope) and the delay
   does not hide it;
-- pose fix (x, y, ψ), when a sensor sends one.
+- pose fix (x, y, ψ), when a sensor sends one;
+- standing still (all wheels commanded and estimated at rest): zero twist, which calibrates
+  the gyro bias before a traverse.
 
 Every block is gated by its NIS against the χ² quantile at ``gate_probability`` (99 %);
 rejections are counted per sensor and reason in :attr:`SlipEKF.rejections`. Updates use
@@ -77,9 +79,11 @@ from slipctl.types import SlipState, VehicleState, WheelCommand
 
 N = em.N_STATE
 INVERSION = "inversion"
+#: The zero-velocity pseudo-measurement while the rover stands still.
+STANDSTILL = "standstill"
 #: Sensors the filter counts rejections for.
 SENSORS = (GYRO, ACCEL, WHEEL_ENCODERS, STEERING_ENCODERS, MOTOR_TORQUE, POSE_FIX, IMPRINT,
-           INVERSION)
+           INVERSION, STANDSTILL)
 #: Reasons a measurement is not used.
 REJECT_REASONS = ("invalid", "late", "gate", "no_estimate", "numerical")
 
@@ -216,6 +220,10 @@ class EkfConfig:
         Switches for ablations.
     min_wheel_speed_mps
         Below this circumferential speed a wheel's slip is undefined (reported invalid).
+    standstill_std_mps
+        While every wheel is commanded and estimated at rest, a zero-twist pseudo-measurement
+        with this std (yaw rate: divided by the half wheelbase) holds the rover still and
+        calibrates the gyro bias.
     valid_slip_std, valid_angle_std_rad
         A wheel's slip is reported valid while its standard deviations stay below these.
     perturbation
@@ -259,6 +267,7 @@ class EkfConfig:
     use_imprint: bool = True
     use_inversion: bool = True
     min_wheel_speed_mps: float = 1e-3
+    standstill_std_mps: float = 1e-4
     valid_slip_std: float = 0.1
     valid_angle_std_rad: float = math.radians(10.0)
     perturbation: ModelPerturbation = field(default_factory=ModelPerturbation)
@@ -283,7 +292,7 @@ class EkfConfig:
             elif f.name == "start_slip":
                 check_range(o, f.name, v, -0.9, 0.9)
             elif f.name in ("wheel_tau_s", "max_predict_dt_s", "inversion_rate_hz",
-                            "slip_rate_tau_s",
+                            "slip_rate_tau_s", "standstill_std_mps",
                             "min_wheel_speed_mps", "valid_slip_std", "valid_angle_std_rad"):
                 check_range(o, f.name, v, 0.0, 1e6, lo_open=True)
             else:
@@ -416,6 +425,8 @@ class SlipEKF:
         self._h_steer[:, em.ISTEER] = np.eye(4)
         self._h_pose = np.zeros((3, N))
         self._h_pose[:, :3] = np.eye(3)
+        self._h_twist = np.zeros((3, N))
+        self._h_twist[:, em.IVX:em.IW + 1] = np.eye(3)
         self.reset()
 
     # --- protocol ----------------------------------------------------------------------------
@@ -467,6 +478,7 @@ class SlipEKF:
         self.rejections = {s: dict.fromkeys(REJECT_REASONS, 0) for s in SENSORS}
         self.imprint_log: list[tuple[float, int, Any]] = []
         self.healthy = True
+        self._stationary = False
         self._last_good = (kf.x.copy(), kf.P.copy())
 
     def step(self, messages: Sequence[Message], command: WheelCommand,
@@ -492,6 +504,9 @@ class SlipEKF:
         cmd = np.concatenate([command.steer_rad, command.omega_radps])
         if np.all(np.isfinite(cmd)):
             self._cmd = cmd
+        c = self.config
+        self._stationary = bool(np.all(self._cmd[4:] == 0.0)) and bool(
+            np.all(np.abs(self.kf.x[em.IOMEGA]) * self._r_s < c.min_wheel_speed_mps))
         good: list[Message] = []
         for m in messages:
             if not _finite_message(m):
@@ -501,7 +516,6 @@ class SlipEKF:
             else:
                 good.append(m)
         good.sort(key=lambda m: m.t_s)
-        c = self.config
         pending: list[tuple[Any, ...]] = []
         imu_groups = 0
         i = 0
@@ -634,6 +648,14 @@ class SlipEKF:
             elif m.sensor == POSE_FIX:
                 blocks.append((POSE_FIX, v, x[:3].copy(), self._h_pose,
                                np.maximum(std, 1e-4) ** 2, (2,)))
+        if self._stationary and any(m.sensor == GYRO for m in group
+                                    if isinstance(m, Measurement)):
+            # Standing still (every wheel commanded and measured at rest): the twist is zero,
+            # a pseudo-measurement that lets the gyro calibrate its bias.
+            zs = self.config.standstill_std_mps
+            blocks.append((STANDSTILL, np.zeros(3), x[em.IVX:em.IW + 1].copy(), self._h_twist,
+                           np.array([zs ** 2, zs ** 2, (zs / self.rover.half_wheelbase_m) ** 2]),
+                           ()))
         return blocks, frames, imu_only
 
     def _update(self, blocks: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray,

@@ -174,6 +174,9 @@ SCHEMA: dict[str, Any] = {
         "start_position_std_m": Leaf(FLOAT, lo=0.0, doc="how well the start position is known "
                                                          "(std per axis; not used by truth)"),
         "start_yaw_std_deg": Leaf(FLOAT, lo=0.0, doc="how well the start heading is known"),
+        "calibration_s": Leaf(FLOAT, lo=0.0, doc="seconds the rover stands still before the "
+                                                 "traverse, sensors running (the time series "
+                                                 "starts after it)"),
         "mocap": ParamTable(MocapConfig),
         "ekf": EKF,
     },
@@ -224,6 +227,7 @@ DEFAULTS: dict[str, Any] = {
                    "supervisor": {"enabled": False, **_SUPERVISOR_DEFAULTS}},
     "episode": {},
     "estimator": {"kind": "truth", "start_position_std_m": 0.005, "start_yaw_std_deg": 0.5,
+                  "calibration_s": 0.0,
                   "mocap": {}, "ekf": {}},
     "sensors": {"enabled": False, "config": {},
                 "imprint": {"enabled": False, "rate_hz": 2.0, "wheel": 2, "camera_tilt_deg": 0.0,

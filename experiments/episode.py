@@ -126,6 +126,11 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     command = WheelCommand.stop()
     estimator.reset(_initial_estimate(sim, sc, rngs["estimator"]), sim.t_s)
     state, slip = estimator.step(_messages(sim), command, sim.t_s)
+    # Standing still before the traverse (estimator.calibration_s), sensors running: the
+    # estimator may calibrate (the EKF's gyro bias). The time series starts after it.
+    for _ in range(round(config["estimator"]["calibration_s"] / dt)):
+        sim.step(command)
+        state, slip = estimator.step(_messages(sim), command, sim.t_s)
     rows = [_row(sim, sc.path, np.zeros(4), np.zeros(4), state, slip)]
     meas_rows: list[dict[str, Any]] = []
 
@@ -175,7 +180,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     slips = np.stack([ts[f"slip{w}"] for w in WHEELS], axis=-1)
     betas = np.degrees(np.stack([ts[f"beta{w}_rad"] for w in WHEELS], axis=-1))
     metrics.update({
-        "duration_s": float(ts["t_s"][-1]),
+        "duration_s": float(ts["t_s"][-1] - ts["t_s"][0]),
         "mean_slip": float(np.mean(slips[1:])) if len(slips) > 1 else math.nan,
         "max_abs_slip_angle_deg": float(np.max(np.abs(betas))),
         "max_abs_vehicle_slip_deg": float(np.max(np.abs(np.degrees(ts["beta0_rad"])))),
