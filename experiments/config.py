@@ -39,7 +39,9 @@ from sim.sensors import (
     SteeringEncoderConfig,
     WheelEncoderConfig,
 )
+from sim.slip_dynamics import WheelSoilConfig
 from sim.slip_model import ScriptedSlipConfig
+from sim.terrain import SoilFieldConfig
 from slipctl.controllers import SupervisorLimits
 from slipctl.controllers.nmpc import NMPCOptions, NMPCWeights
 from slipctl.errors import ConfigError
@@ -107,7 +109,16 @@ SCHEMA: dict[str, Any] = {
     "control_period_s": Leaf(FLOAT, lo=0.0, lo_open=True, doc="controller period [s]"),
     "sim": {
         "dt_s": Leaf(FLOAT, lo=0.0, lo_open=True, hi=1.0, doc="simulator step [s]"),
-        "slip_model": Leaf((str,), choices=("quasi_static", "tabulated", "scripted")),
+        "plant": Leaf((str,), choices=("realistic", "quasi_static"),
+                      doc="'realistic': slip dynamics, combined slip, real actuators, patchy soil "
+                          "(defaults for the test bed of [I]); 'quasi_static': the plant "
+                          "without them. The keys of sim.wheel_soil, sim.actuators and "
+                          "terrain.soil_field override either"),
+        "slip_model": Leaf((str,), choices=("tabulated", "exact", "quasi_static", "scripted"),
+                           doc="wheel forces of the force balance: 'tabulated' (fast splines) "
+                               "or 'exact' (the terramechanics model; 'quasi_static' is an old "
+                               "name of it); 'scripted' replaces the force balance"),
+        "wheel_soil": ParamTable(WheelSoilConfig),
         "scripted": ParamTable(ScriptedSlipConfig),
         "equilibrium": ParamTable(EquilibriumConfig),
         "actuators": ParamTable(ActuatorConfig),
@@ -134,6 +145,7 @@ SCHEMA: dict[str, Any] = {
         "undulation_wavelength_m": Leaf(FLOAT, lo=0.0, lo_open=True),
         "patches": Leaf((list,), doc="soil patches: [{x_range_m, y_range_m | center_xy_m, "
                                      "radius_m, soil = {preset, fields}}]"),
+        "soil_field": ParamTable(SoilFieldConfig),
     },
     "path": {
         "kind": Leaf((str,), choices=("straight", "arc", "polyline")),
@@ -191,6 +203,9 @@ SCHEMA: dict[str, Any] = {
                     "camera_tilt_deg": Leaf(FLOAT, lo=0.0, hi=30.0),
                     "noise_std": Leaf(FLOAT, lo=0.0, hi=50.0, doc="image noise [gray levels]"),
                 }},
+    # The ROS 2 node's own settings (slipctl_ros.settings.NodeSettings, checked there); a run
+    # ignores them, so one file serves `slipctl run`, `slipctl ros-sim` and `slipctl ros-node`.
+    "ros": Leaf((dict,), doc="settings of the ROS 2 node (docs/integration.md); ignored by runs"),
     "faults": {
         "dropouts": Leaf((list,), doc="[{sensor, t_start_s, t_end_s}]"),
         "bias_steps": Leaf((list,), doc="[{sensor, t_s, bias = [..]}]"),
@@ -211,7 +226,8 @@ DEFAULTS: dict[str, Any] = {
     "seed": 0,
     "duration_s": 90.0,
     "control_period_s": 0.5,
-    "sim": {"dt_s": 0.1, "slip_model": "quasi_static", "scripted": {},
+    "sim": {"dt_s": 0.1, "plant": "realistic", "slip_model": "tabulated", "wheel_soil": {},
+            "scripted": {},
             "equilibrium": {"variability_std": 0.05},
             "actuators": {},
             "initial": {"lateral_std_m": 0.003, "yaw_std_deg": 1.0}},
@@ -219,7 +235,7 @@ DEFAULTS: dict[str, Any] = {
     "soil": {"preset": "ding_simulant_testbed"},
     "terrain": {"kind": "plane", "slope_deg": 10.0, "downhill_deg": -90.0, "cell_m": 0.05,
                 "extent_m": [-1.0, 4.0, -2.5, 2.5], "undulation_m": 0.0,
-                "undulation_wavelength_m": 0.6, "patches": []},
+                "undulation_wavelength_m": 0.6, "patches": [], "soil_field": {}},
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
