@@ -85,7 +85,7 @@ STANDSTILL = "standstill"
 SENSORS = (GYRO, ACCEL, WHEEL_ENCODERS, STEERING_ENCODERS, MOTOR_TORQUE, POSE_FIX, IMPRINT,
            INVERSION, STANDSTILL)
 #: Reasons a measurement is not used.
-REJECT_REASONS = ("invalid", "late", "gate", "no_estimate", "numerical")
+REJECT_REASONS = ("invalid", "late", "gate", "no_estimate", "transient", "numerical")
 
 _T_EPS_S = 1e-9
 
@@ -129,6 +129,8 @@ class ModelPerturbation:
         """The estimator's (rover, soil): the given ones perturbed by one draw from ``rng``."""
         z = rng.standard_normal(12)
         k = self.scale
+        if k == 0.0:
+            return rover, soil
 
         def f(rel: float, i: int) -> float:
             return math.exp(k * rel * float(z[i]))
@@ -212,6 +214,14 @@ class EkfConfig:
         climbs the slope — across the imprint's delay.
     gate_probability
         χ² quantile of the NIS gate.
+    gate_lockout_count
+        After this many consecutive gate rejections of one sensor, its next measurement is taken
+        with its noise inflated to put its NIS on the gate (re-acquisition; counted in
+        :attr:`SlipEKF.reacquired`).
+    imprint_start_skip_m
+        Images of track laid within this distance after a wheel started from rest are not used:
+        the start's slip transient (a few relaxation lengths, ≈ 14 mm each for the test bed's
+        wheel) is long over when the image comes.
     imu_samples_per_update
         IMU samples gathered into one stacked update when nothing else arrives with them
         (the filter still predicts at every sample; a sample waits at most this many IMU
@@ -263,7 +273,9 @@ class EkfConfig:
     slip_rate_walk_per_s_sqrt_s: float = 0.005
     slip_angle_rate_walk_radps_per_sqrt_s: float = math.radians(0.15)
     gate_probability: float = 0.99
+    gate_lockout_count: int = 4
     imu_samples_per_update: int = 2
+    imprint_start_skip_m: float = 0.05
     use_imprint: bool = True
     use_inversion: bool = True
     min_wheel_speed_mps: float = 1e-3
@@ -285,8 +297,8 @@ class EkfConfig:
                 if not isinstance(v, bool):
                     raise ConfigError(f"{o}.{f.name} = {v!r} must be true or false")
                 continue
-            if f.name == "imu_samples_per_update":
-                check_int(o, f.name, v, 1, 100)
+            if f.name in ("imu_samples_per_update", "gate_lockout_count"):
+                check_int(o, f.name, v, 1, 1000)
             elif f.name == "gate_probability":
                 check_range(o, f.name, v, 0.5, 1.0, hi_open=True)
             elif f.name == "start_slip":
@@ -476,6 +488,9 @@ class SlipEKF:
         self._history: list[tuple[float, np.ndarray]] = []
         self._distance = np.zeros(4)
         self.rejections = {s: dict.fromkeys(REJECT_REASONS, 0) for s in SENSORS}
+        self.reacquired: dict[str, int] = {}
+        self._streak: dict[str, int] = {}
+        self._start_distance = np.zeros(4)
         self.imprint_log: list[tuple[float, int, Any]] = []
         self.healthy = True
         self._stationary = False
@@ -562,6 +577,7 @@ class SlipEKF:
         x = self.kf.x
         steer, omega = self._cmd[:4], self._cmd[4:]
         self._start_for = self._cmd.copy()
+        self._start_distance = self._distance.copy()
         try:
             g = np.array(gravity_in_body(x[em.IROLL], x[em.IPITCH], self.rover.gravity_mps2))
             loads = static_wheel_loads(self.rover, g)
@@ -687,11 +703,24 @@ class SlipEKF:
             except np.linalg.LinAlgError:
                 self._count(b[0], "numerical")
                 continue
-            if math.isfinite(nis) and nis <= self._gates[min(len(y), len(self._gates) - 1)]:
+            gate = self._gates[min(len(y), len(self._gates) - 1)]
+            name = b[0]
+            if math.isfinite(nis) and nis <= gate:
                 keep.append(b)
                 keep_y.append(y)
+                self._streak[name] = 0
+            elif math.isfinite(nis) and self._streak.get(name, 0) + 1 >= \
+                    self.config.gate_lockout_count:
+                # A sensor gated out again and again more likely shows that the filter has
+                # drifted than that the sensor is wrong: take it, with its noise inflated so
+                # that its NIS sits on the gate (the filter re-acquires instead of locking out).
+                keep.append((*b[:4], b[4] * (nis / gate), b[5]))
+                keep_y.append(y)
+                self._streak[name] = 0
+                self.reacquired[name] = self.reacquired.get(name, 0) + 1
             else:
-                self._count(b[0], "gate")
+                self._count(name, "gate")
+                self._streak[name] = self._streak.get(name, 0) + 1
         if keep and not self._apply(keep, keep_y, gate=False):
             kf.x, kf.P = x0, p0
             for b in keep:
@@ -770,8 +799,13 @@ class SlipEKF:
             self._count(IMPRINT, "no_estimate")
             return
         j = frame.wheel_index
+        delay, laid_m = self._delay(j, frame.camera.track_offset_m, frame.t_s)
+        if laid_m - self._start_distance[j] < c.imprint_start_skip_m:
+            # Track laid while the wheel started from rest: a slip transient that says nothing
+            # about the slip now.
+            self._count(IMPRINT, "transient")
+            return
         h, hm = self._slip_rows([j, 4 + j])
-        delay = self._delay(j, frame.camera.track_offset_m, frame.t_s)
         # The image shows the slip of ``delay`` ago: the current slip less the drift since.
         h = h - delay * self.kf.x[[em.ISDOT, em.IBDOT]]
         hm = hm.copy()
@@ -800,25 +834,26 @@ class SlipEKF:
         if len(self._history) > _HISTORY:
             del self._history[: len(self._history) - _HISTORY]
 
-    def _delay(self, j: int, offset_m: float, t_s: float) -> float:
-        """How long ago wheel j was ``offset_m`` back along its track [s]: from the distance
-        it travelled by the filter's estimate, or offset / current speed before that."""
+    def _delay(self, j: int, offset_m: float, t_s: float) -> tuple[float, float]:
+        """How long ago wheel j was ``offset_m`` back along its track [s] — from the distance
+        it travelled by the filter's estimate, or offset / current speed before that — and
+        the distance it had travelled then [m]."""
         speeds = self._wheel_speeds()
         hist = self._history
         fallback = min(offset_m / max(float(speeds[j]), 1e-3), 60.0)
         if not hist:
-            return fallback
+            return fallback, -offset_m
         now = hist[-1][1][j] + float(speeds[j]) * max(t_s - hist[-1][0], 0.0)
         target = now - offset_m
         if target <= hist[0][1][j]:
-            return fallback
+            return fallback, target
         k = len(hist) - 1
         while k > 0 and hist[k - 1][1][j] >= target:
             k -= 1
         a, b = hist[k - 1], hist[k]
         span = b[1][j] - a[1][j]
         f = 1.0 if span <= 0.0 else (target - a[1][j]) / span
-        return min(max(t_s - (a[0] + f * (b[0] - a[0])), 0.0), 60.0)
+        return min(max(t_s - (a[0] + f * (b[0] - a[0])), 0.0), 60.0), target
 
     def _imprint_estimate(self, frame: ImageFrame) -> Any:
         key = frame.camera

@@ -2,7 +2,8 @@
 
 The scenario of the estimator's acceptance: the paper's side-slope traverse at 5, 7.5 and 10°
 (straight 1.07 m path across the slope) and a curved path across the 10° slope (an arc of 1 m
-radius turning uphill, 1.07 m long), the paper's law fed by the EKF, the pose fix off, the
+radius turning uphill, 1.07 m long, driven by the NMPC), the paper's law fed by the EKF after
+5 s standing still (gyro calibration), the pose fix off, the
 imprint camera behind the rear-left wheel, the estimator's own model perturbed from the
 simulator's (`estimation.ekf.ModelPerturbation`), the plant as configured by default. The
 ablation repeats it without the imprint, without the terramechanics inversion, without both,
@@ -36,6 +37,9 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     # stuck); the NMPC can, so it drives the curve.
     "curve 10° (NMPC)": {"terrain": {"slope_deg": 10.0}, "controller": {"kind": "nmpc"},
                          "path": {"kind": "arc", "radius_m": 1.0, "length_m": 1.07}},
+    # For reference: the quasi-static plant (no slip dynamics, no patchy soil, ideal actuators).
+    "slope 10°, quasi-static plant": {"terrain": {"slope_deg": 10.0},
+                                      "sim": {"plant": "quasi_static"}},
 }
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -51,7 +55,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
 BASE: dict[str, Any] = {
     "name": "ekf_evaluation",
     "controller": {"kind": "paper"},
-    "estimator": {"kind": "ekf"},
+    # The rover stands still 5 s before it starts, as rovers do to calibrate their gyros.
+    "estimator": {"kind": "ekf", "calibration_s": 5.0},
     "sensors": {"imprint": {"enabled": True, "wheel": 2}},
 }
 

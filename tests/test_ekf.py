@@ -1,0 +1,240 @@
+"""The slip EKF on hand-built messages: Jacobians, updates, rejections, outputs (no simulator)."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from estimation import ekf_model as em
+from estimation.base import Estimator
+from estimation.ekf import EkfConfig, ModelPerturbation, SlipEKF
+from slipctl.errors import ConfigError
+from slipctl.kinematics import rover_wheel_offsets
+from slipctl.messages import (
+    ACCEL,
+    GYRO,
+    POSE_FIX,
+    STEERING_ENCODERS,
+    WHEEL_ENCODERS,
+    ImageFrame,
+    Measurement,
+)
+from slipctl.params import RoverParams, SoilParams
+from slipctl.types import VehicleState, WheelCommand
+
+ROVER = RoverParams.ishigami_testbed()
+SOIL = SoilParams.ding_simulant_testbed()
+R_S = ROVER.wheel.shearing_radius_m
+G = ROVER.gravity_mps2
+GYRO_STD, ACCEL_STD, ENC_STD, STEER_STD = math.radians(0.1), 0.02, 0.005, math.radians(0.1)
+
+
+def functions():
+    c = EkfConfig()
+    return em.model_functions(tuple(rover_wheel_offsets(ROVER).ravel().tolist()), R_S,
+                              ROVER.steer_rate_limit_radps, c.wheel_tau_s, c.min_wheel_speed_mps,
+                              G, c.slip_rate_tau_s)
+
+
+def random_state(rng):
+    x = np.zeros(em.N_STATE)
+    x[:3] = rng.uniform(-1, 1, 3)
+    x[em.IVX] = rng.uniform(0.02, 0.05)
+    x[em.IVY] = rng.uniform(-0.01, 0.01)
+    x[em.IW] = rng.uniform(-0.05, 0.05)
+    x[em.IBG] = rng.normal(0, 1e-3)
+    x[em.IROLL], x[em.IPITCH] = rng.uniform(-0.2, 0.2, 2)
+    x[em.IBS] = rng.normal(0, 0.05)
+    x[em.ISTEER] = rng.uniform(-0.4, 0.4, 4)
+    x[em.IOMEGA] = rng.uniform(0.6, 1.2, 4)
+    x[em.ISDOT] = rng.normal(0, 0.01)
+    x[em.IBDOT] = rng.normal(0, 0.005)
+    return x
+
+
+def numeric(fn, *args):
+    return [np.asarray(o.full()) for o in fn(*args)]
+
+
+def fd_jacobian(f, x, eps=1e-6):
+    cols = []
+    for i in range(x.size):
+        d = np.zeros_like(x)
+        d[i] = eps
+        cols.append((f(x + d) - f(x - d)) / (2 * eps))
+    return np.stack(cols, axis=-1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_casadi_jacobians_match_finite_differences(seed):
+    rng = np.random.default_rng(seed)
+    fns = functions()
+    x = random_state(rng)
+    u = np.r_[x[em.ISTEER] + rng.uniform(-0.05, 0.05, 4), x[em.IOMEGA] * 1.1]
+    gxy, dt = rng.normal(0, 1e-3, 2), 0.01
+    start = np.r_[np.full(4, 0.2), np.full(4, -0.1)]
+    _, f, g_start, g_act = numeric(fns.process, x, u, gxy, dt, start)
+    def proc(xx):
+        return numeric(fns.process, xx, u, gxy, dt, start)[0].ravel()
+    np.testing.assert_allclose(f, fd_jacobian(proc, x), rtol=1e-5, atol=1e-8)
+    # Wheels at rest take the start slips: the Jacobian with respect to them.
+    x0 = x.copy()
+    x0[em.IOMEGA] = 0.0
+    _, _, g0, _ = numeric(fns.process, x0, u, gxy, dt, start)
+    def proc_s(ss):
+        return numeric(fns.process, x0, u, gxy, dt, ss)[0].ravel()
+    np.testing.assert_allclose(g0, fd_jacobian(proc_s, start), rtol=1e-5, atol=1e-8)
+    assert np.abs(g_start).max() == 0.0  # moving wheels do not use the start slips
+    for fn in (fns.slips, fns.imu):
+        _, jac = numeric(fn, x)
+        np.testing.assert_allclose(jac, fd_jacobian(lambda xx, fn=fn: numeric(fn, xx)[0].ravel(), x),
+                                   rtol=1e-5, atol=1e-8)
+    assert g_act.shape == (em.N_STATE, 8)
+
+
+def test_held_slip_process_keeps_the_slips_when_the_steering_changes():
+    # [I eqs 4, 15]: the process moves the twist so that each wheel keeps its slip ratio and
+    # slip angle while the servos turn (as long as the steering stays rigid-body consistent:
+    # all four wheels turned alike, a crab motion).
+    fns = functions()
+    x = np.zeros(em.N_STATE)
+    x[em.IVX], x[em.IVY] = 0.04, -0.006
+    x[em.IOMEGA] = 0.9
+    u = np.r_[np.full(4, 0.1), np.full(4, 0.9)]
+    s0, _ = numeric(fns.slips, x)
+    xn, *_ = numeric(fns.process, x, u, np.zeros(2), 0.05, np.zeros(8))
+    xn = xn.ravel()
+    assert xn[em.ISTEER][0] == pytest.approx(0.05 * ROVER.steer_rate_limit_radps)
+    s1, _ = numeric(fns.slips, xn)
+    np.testing.assert_allclose(s1[:8], s0[:8], atol=1e-12)
+    assert not np.allclose(xn[em.IVX:em.IW + 1], x[em.IVX:em.IW + 1])
+
+
+def msgs_at(t, *, bias=0.0, omega=0.0, steer=0.0, accel=(0.0, 0.0, G), pose=None, rng=None):
+    rng = rng or np.random.default_rng(int(t * 1000))
+    out = [Measurement(GYRO, t, [0.0, 0.0, bias] + rng.normal(0, GYRO_STD, 3), GYRO_STD),
+           Measurement(ACCEL, t, np.array(accel) + rng.normal(0, ACCEL_STD, 3), ACCEL_STD)]
+    if round(t * 100) % 2 == 0:
+        out += [Measurement(WHEEL_ENCODERS, t, np.full(4, omega) + rng.normal(0, ENC_STD, 4),
+                            ENC_STD),
+                Measurement(STEERING_ENCODERS, t, np.full(4, steer) + rng.normal(0, STEER_STD, 4),
+                            STEER_STD)]
+    if pose is not None and round(t * 100) % 100 == 0:
+        out.append(Measurement(POSE_FIX, t, pose(t), [0.001, 0.001, 0.002]))
+    return out
+
+
+def run(ekf, seconds, command, **kw):
+    out = None
+    for k in range(1, round(seconds / 0.1) + 1):
+        t_end = k * 0.1
+        msgs = [m for j in range(10) for m in msgs_at(round(t_end - 0.1 + (j + 1) * 0.01, 10), **kw)]
+        out = ekf.step(msgs, command, t_end)
+    return out
+
+
+def test_is_an_estimator_and_standing_still_calibrates_the_gyro():
+    ekf = SlipEKF(ROVER, SOIL)
+    assert isinstance(ekf, Estimator)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    bias = math.radians(0.05)
+    state, slip = run(ekf, 5.0, WheelCommand.stop(), bias=bias)
+    b, sb = ekf.kf.x[em.IBG], math.sqrt(ekf.kf.P[em.IBG, em.IBG])
+    # 500 gyro samples of σ = 0.1 °/s against a zero twist: σ_b ≈ 0.1/√500 °/s.
+    assert sb == pytest.approx(GYRO_STD / math.sqrt(500), rel=0.3)
+    assert abs(b - bias) < 4 * sb
+    # Level and at rest: no roll or pitch, no motion; slips of stopped wheels are unknown.
+    assert abs(state.roll_rad) < 3e-3 and abs(state.pitch_rad) < 3e-3
+    assert abs(state.vx_mps) < 1e-3 and state.cov.shape == (6, 6)
+    assert not slip.valid and not slip.wheel_valid.any() and "wheel slip unknown" in slip.reason
+
+
+def test_pose_fixes_recover_a_known_slip_without_any_simulator():
+    # Straight ahead on level ground at ω = 0.9 rad/s with slip 0.2: v = r_s ω (1 − s). Pose
+    # fixes at 1 Hz (1 mm) make the slip observable; the estimate must find it within 3σ.
+    omega, s_true = 0.9, 0.2
+    v = R_S * omega * (1.0 - s_true)
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False))
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    state, slip = run(ekf, 20.0, cmd, omega=omega, pose=lambda t: [v * t, 0.0, 0.0])
+    sd = np.sqrt(np.diag(slip.cov))
+    assert slip.valid and slip.wheel_valid.all()
+    np.testing.assert_array_less(np.abs(slip.slip_ratio - s_true), 3 * sd[:4] + 1e-3)
+    assert state.vx_mps == pytest.approx(v, abs=3 * math.sqrt(state.cov[3, 3]) + 2e-4)
+    np.testing.assert_allclose(state.steer_rad, 0.0, atol=3e-3)
+    assert np.all(np.linalg.eigvalsh(ekf.kf.P) > 0)
+
+
+def test_bad_messages_are_rejected_and_counted_never_used_or_raised():
+    ekf, twin = SlipEKF(ROVER, SOIL), SlipEKF(ROVER, SOIL)
+    for f in (ekf, twin):  # the same (seeded) messages
+        f.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+        run(f, 1.0, WheelCommand.stop())
+    bad = [Measurement(GYRO, 1.01, [0.0, math.nan, 0.0], GYRO_STD),
+           Measurement(ACCEL, 1.01, [0.0, 0.0, math.inf], ACCEL_STD),
+           Measurement(WHEEL_ENCODERS, 1.02, [0.9, 0.9, 0.9], ENC_STD),      # wrong size
+           Measurement(STEERING_ENCODERS, 1.02, [0.0] * 4, math.nan),         # NaN std
+           Measurement(POSE_FIX, math.nan, [0.0, 0.0, 0.0], 0.01),            # NaN time
+           Measurement(GYRO, 0.5, [0.0, 0.0, 0.0], GYRO_STD),                 # before the filter
+           Measurement("sonar", 1.03, [1.0], 0.1),                            # unknown sensor
+           ImageFrame(1.04, 1, np.zeros((4, 4), float), None)]                # not an image
+    state, slip = ekf.step(bad, WheelCommand.stop(), 1.1)
+    r = ekf.rejections
+    assert (r[GYRO]["invalid"], r[ACCEL]["invalid"], r[WHEEL_ENCODERS]["invalid"],
+            r[STEERING_ENCODERS]["invalid"], r[POSE_FIX]["invalid"]) == (1, 1, 1, 1, 1)
+    assert r[GYRO]["late"] == 1 and r["unknown"]["invalid"] == 1 and r["imprint"]["invalid"] == 1
+    assert state.is_finite() and np.all(np.isfinite(ekf.kf.P))
+    assert np.all(np.linalg.eigvalsh(ekf.kf.P) > 0)
+    # Nothing was used: the filter is where a filter that got no messages at all is.
+    twin.step([], WheelCommand.stop(), 1.1)
+    np.testing.assert_array_equal(ekf.kf.x, twin.kf.x)
+    np.testing.assert_array_equal(ekf.kf.P, twin.kf.P)
+
+
+def test_an_outlier_is_gated_and_a_persistent_disagreement_reacquired():
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    run(ekf, 1.0, WheelCommand.stop())
+    far = Measurement(POSE_FIX, 1.05, [5.0, 0.0, 0.0], 0.001)
+    ekf.step([far], WheelCommand.stop(), 1.1)
+    assert ekf.rejections[POSE_FIX]["gate"] == 1 and abs(ekf.kf.x[0]) < 1e-3
+    for k in (2, 3):  # the same disagreement again: still gated out ...
+        ekf.step([dataclasses.replace(far, t_s=1.0 + 0.1 * k)], WheelCommand.stop(),
+                 1.0 + 0.1 * k + 0.05)
+    assert ekf.rejections[POSE_FIX]["gate"] == 3 and abs(ekf.kf.x[0]) < 1e-3
+    # ... until the fourth in a row (EkfConfig.gate_lockout_count) is taken, noise inflated.
+    ekf.step([dataclasses.replace(far, t_s=1.4)], WheelCommand.stop(), 1.45)
+    assert ekf.rejections[POSE_FIX]["gate"] == 3 and ekf.reacquired[POSE_FIX] == 1
+    assert ekf.kf.x[0] > 0.01  # moved toward the fix, by far more than its prior σ
+
+
+def test_step_never_raises_even_on_garbage():
+    ekf = SlipEKF(ROVER, SOIL)
+    state, slip = ekf.step([object()], WheelCommand.stop(), 0.1)  # not a message at all
+    assert state.is_finite() and not ekf.healthy and not slip.valid
+    state, slip = ekf.step([], WheelCommand(np.full(4, math.nan), np.full(4, math.inf)), 0.2)
+    assert state.is_finite()
+
+
+def test_model_perturbation_sizes_and_the_slip_definition():
+    rng = np.random.default_rng(0)
+    r0, s0 = ModelPerturbation(scale=0.0).apply(ROVER, SOIL, rng)
+    assert r0 == ROVER and s0 == SOIL
+    ratios = []
+    for seed in range(400):
+        r, s = ModelPerturbation().apply(ROVER, SOIL, np.random.default_rng(seed))
+        assert r.wheel.shearing_radius_m == pytest.approx(R_S, rel=1e-12)
+        ratios.append([math.log(s.k_phi / SOIL.k_phi), math.log(r.mass_kg / ROVER.mass_kg),
+                       math.log(r.cg_height_m / ROVER.cg_height_m)])
+    np.testing.assert_allclose(np.std(ratios, axis=0), [0.2, 0.02, 0.1], rtol=0.15)
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ConfigError, match=r"EkfConfig.gate_probability = 1 is out of range"):
+        EkfConfig(gate_probability=1.0)
+    with pytest.raises(ConfigError, match=r"EkfConfig.twist_walk_mps_per_sqrt_s = -1"):
+        EkfConfig(twist_walk_mps_per_sqrt_s=-1.0)
+    with pytest.raises(ConfigError, match=r"EkfConfig.use_imprint = 1 must be true or false"):
+        EkfConfig(use_imprint=1)
