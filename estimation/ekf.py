@@ -218,6 +218,10 @@ class EkfConfig:
         After this many consecutive gate rejections of one sensor, its next measurement is taken
         with its noise inflated to put its NIS on the gate (re-acquisition; counted in
         :attr:`SlipEKF.reacquired`).
+    bias_watch_tau_s, bias_watch_threshold
+        Gyro-bias change detection: a moving mean (time constant [s], at 100 Hz) of the
+        normalised gyro residual that leaves ± threshold × its std re-opens the bias's
+        covariance by the size of the shift.
     imprint_start_skip_m
         Images of track laid within this distance after a wheel started from rest are not used:
         the start's slip transient (a few relaxation lengths, ≈ 14 mm each for the test bed's
@@ -274,6 +278,8 @@ class EkfConfig:
     slip_angle_rate_walk_radps_per_sqrt_s: float = math.radians(0.15)
     gate_probability: float = 0.99
     gate_lockout_count: int = 4
+    bias_watch_tau_s: float = 1.0
+    bias_watch_threshold: float = 5.0
     imu_samples_per_update: int = 2
     imprint_start_skip_m: float = 0.05
     use_imprint: bool = True
@@ -304,7 +310,8 @@ class EkfConfig:
             elif f.name == "start_slip":
                 check_range(o, f.name, v, -0.9, 0.9)
             elif f.name in ("wheel_tau_s", "max_predict_dt_s", "inversion_rate_hz",
-                            "slip_rate_tau_s", "standstill_std_mps",
+                            "slip_rate_tau_s", "standstill_std_mps", "bias_watch_tau_s",
+                            "bias_watch_threshold",
                             "min_wheel_speed_mps", "valid_slip_std", "valid_angle_std_rad"):
                 check_range(o, f.name, v, 0.0, 1e6, lo_open=True)
             else:
@@ -489,6 +496,9 @@ class SlipEKF:
         self._distance = np.zeros(4)
         self.rejections = {s: dict.fromkeys(REJECT_REASONS, 0) for s in SENSORS}
         self.reacquired: dict[str, int] = {}
+        self._gyro_mean = 0.0
+        # The IMU rate is not known in advance: the watch assumes 100 Hz samples.
+        self._watch_a = math.exp(-0.01 / c.bias_watch_tau_s)
         self._streak: dict[str, int] = {}
         self._start_distance = np.zeros(4)
         self.imprint_log: list[tuple[float, int, Any]] = []
@@ -684,11 +694,13 @@ class SlipEKF:
         """
         kf = self.kf
         ys = []
-        for _name, z, h, _, _, ang in blocks:
+        for name, z, h, hm, r, ang in blocks:
             y = z - h
             for a in ang:
                 y[a] = _wrap(y[a])
             ys.append(y)
+            if name == GYRO:
+                self._watch_gyro(float(y[0]), hm[0], float(r[0]))
         x0, p0 = kf.x.copy(), kf.P.copy()
         if self._apply(blocks, ys):
             return
@@ -725,6 +737,22 @@ class SlipEKF:
             kf.x, kf.P = x0, p0
             for b in keep:
                 self._count(b[0], "numerical")
+
+    def _watch_gyro(self, y: float, h: np.ndarray, r: float) -> None:
+        """Detect a change of the gyro bias: a moving mean of the normalised gyro residual
+        (time constant ``bias_watch_tau_s``) beyond ``bias_watch_threshold`` times its own
+        std makes the bias uncertain again by the size of the shift (docs/design.md §9.4)."""
+        c = self.config
+        s = float(h @ self.kf.P @ h) + r
+        nu = y / math.sqrt(s)
+        a = self._watch_a
+        self._gyro_mean = a * self._gyro_mean + (1.0 - a) * nu
+        limit = c.bias_watch_threshold * math.sqrt((1.0 - a) / (1.0 + a))
+        if abs(self._gyro_mean) > limit:
+            shift = self._gyro_mean * math.sqrt(s)
+            self.kf.P[em.IBG, em.IBG] += 4.0 * shift * shift
+            self._gyro_mean = 0.0
+            self.reacquired["gyro_bias"] = self.reacquired.get("gyro_bias", 0) + 1
 
     def _apply(self, blocks: Sequence[tuple[Any, ...]], ys: Sequence[np.ndarray],
                gate: bool = True) -> bool:

@@ -238,3 +238,20 @@ def test_config_errors_name_the_field():
         EkfConfig(twist_walk_mps_per_sqrt_s=-1.0)
     with pytest.raises(ConfigError, match=r"EkfConfig.use_imprint = 1 must be true or false"):
         EkfConfig(use_imprint=1)
+
+
+def test_a_gyro_bias_step_at_standstill_is_caught_and_relearned():
+    # At rest the zero-twist update pins the yaw rate, so a step of the gyro bias shows as a
+    # persistent residual: the bias watch re-opens the bias's covariance and the filter learns
+    # the new bias within a few seconds instead of the minutes its random walk would take.
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    run(ekf, 3.0, WheelCommand.stop(), bias=0.0)
+    step = math.radians(0.3)
+    for k in range(31, 61):
+        t_end = k * 0.1
+        msgs = [m for j in range(10)
+                for m in msgs_at(round(t_end - 0.1 + (j + 1) * 0.01, 10), bias=step)]
+        ekf.step(msgs, WheelCommand.stop(), t_end)
+    assert ekf.reacquired.get("gyro_bias", 0) >= 1
+    assert abs(ekf.kf.x[em.IBG] - step) < 0.1 * step
