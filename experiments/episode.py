@@ -11,7 +11,7 @@ import numpy as np
 
 from experiments.config import EPISODE, build_params
 from experiments.episode_end import EpisodeEnd, terrain_extent
-from experiments.metrics import path_metrics
+from experiments.metrics import estimate_metrics, path_metrics, rejection_metrics
 from experiments.scenario import build_run
 from slipctl.kinematics import wrap_angle
 from slipctl.messages import ImageFrame, Message
@@ -126,6 +126,11 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     command = WheelCommand.stop()
     estimator.reset(_initial_estimate(sim, sc, rngs["estimator"]), sim.t_s)
     state, slip = estimator.step(_messages(sim), command, sim.t_s)
+    # Standing still before the traverse (estimator.calibration_s), sensors running: the
+    # estimator may calibrate (the EKF's gyro bias). The time series starts after it.
+    for _ in range(round(config["estimator"]["calibration_s"] / dt)):
+        sim.step(command)
+        state, slip = estimator.step(_messages(sim), command, sim.t_s)
     rows = [_row(sim, sc.path, np.zeros(4), np.zeros(4), state, slip)]
     meas_rows: list[dict[str, Any]] = []
 
@@ -158,18 +163,24 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         rows.append(_row(sim, sc.path, command.steer_rad, command.omega_radps, state, slip))
         store(sim.measurements)
         if imprint is not None:
+            # An estimator that read the images itself (the EKF) logs its readings: reuse them.
+            log = getattr(estimator, "imprint_log", None)
+            read = {t: e for t, _, e in log[-len(sim.images):]} if log and sim.images else {}
             for shot in sim.images:
-                imprint.add(shot)
+                imprint.add(shot, read.get(shot.t_s))
         if end.step(sim.truth, rows[-1]["progress_m"], command):
             break
     end.timeout()
     wall = time.perf_counter() - wall0
     ts = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     metrics = path_metrics(ts, sc.path.length_m)
+    if config["estimator"]["kind"] != "truth":
+        metrics.update(estimate_metrics(ts))
+        metrics.update(rejection_metrics(getattr(estimator, "rejections", None)))
     slips = np.stack([ts[f"slip{w}"] for w in WHEELS], axis=-1)
     betas = np.degrees(np.stack([ts[f"beta{w}_rad"] for w in WHEELS], axis=-1))
     metrics.update({
-        "duration_s": float(ts["t_s"][-1]),
+        "duration_s": float(ts["t_s"][-1] - ts["t_s"][0]),
         "mean_slip": float(np.mean(slips[1:])) if len(slips) > 1 else math.nan,
         "max_abs_slip_angle_deg": float(np.max(np.abs(betas))),
         "max_abs_vehicle_slip_deg": float(np.max(np.abs(np.degrees(ts["beta0_rad"])))),
@@ -215,10 +226,12 @@ class _ImprintLog:
         self._estimator: Any = None
         self.rows: list[dict[str, Any]] = []
 
-    def add(self, shot: Any) -> None:
-        if self._estimator is None:
-            self._estimator = self._make(shot.camera)
-        est = self._estimator.estimate(shot.image)
+    def add(self, shot: Any, est: Any = None) -> None:
+        """Log ``shot``; ``est`` is the estimator's reading of it when it made one already."""
+        if est is None:
+            if self._estimator is None:
+                self._estimator = self._make(shot.camera)
+            est = self._estimator.estimate(shot.image)
         self.rows.append({"t_s": shot.t_s, "wheel": shot.wheel_index + 1,
                           "slip_true": shot.truth.slip, "side_slip_true_rad": shot.truth.side_slip_rad,
                           "slip_est": est.slip, "side_slip_est_rad": est.side_slip_rad,
