@@ -11,7 +11,7 @@ is then replayed on that stream and each ``step`` timed:
   sample) — the unit the baseline measures;
 - the imprint image pipeline separately (steps with an image, minus the mean without).
 
-Baseline, same run: ``filterpy.kalman.ExtendedKalmanFilter`` with the same state size (18) doing
+Baseline, same run: ``filterpy.kalman.ExtendedKalmanFilter`` with the same state size (20) doing
 one predict and one update of a 4-row measurement (gyro z + accelerometer) per cycle with
 constant matrices — the cost of the library itself. Figures are mean and 99th percentile.
 
@@ -20,14 +20,15 @@ constant matrices — the cost of the library itself. Figures are mean and 99th 
 
 from __future__ import annotations
 
-import _common  # noqa: I001  (first: one core, import path)
 import argparse
 import time
 
+import _common  # noqa: I001  (first: one core, import path)
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from estimation.ekf import SlipEKF
+from estimation.ekf_model import N_STATE
 from experiments.config import expand
 from experiments.episode import _initial_estimate, _messages
 from experiments.scenario import build_run
@@ -73,13 +74,14 @@ def replay(steps: list, cmds: list, sc: object, init: object) -> tuple[np.ndarra
 
 
 def baseline(cycles: int) -> np.ndarray:
-    """filterpy predict + update (18 states, 4 measurements), per cycle [s]."""
-    kf = ExtendedKalmanFilter(dim_x=18, dim_z=4)
-    kf.x = np.zeros(18)
-    kf.P = np.eye(18) * 1e-3
-    kf.F = np.eye(18) + 1e-3
-    kf.Q = np.eye(18) * 1e-8
-    h = np.zeros((4, 18))
+    """filterpy predict + update (the EKF's state size, 4 measurements), per cycle [s]."""
+    n = N_STATE
+    kf = ExtendedKalmanFilter(dim_x=n, dim_z=4)
+    kf.x = np.zeros(n)
+    kf.P = np.eye(n) * 1e-3
+    kf.F = np.eye(n) + 1e-3
+    kf.Q = np.eye(n) * 1e-8
+    h = np.zeros((4, n))
     h[0, 5] = h[0, 6] = 1.0
     h[1:, 7:10] = np.eye(3)
     r = np.eye(4) * 1e-3
@@ -108,9 +110,9 @@ def main() -> None:
         return f"{1e3 * np.mean(x):.3f} ms mean, {1e3 * np.percentile(x, 99):.3f} ms p99"
 
     print(f"slip EKF, {args.seconds:g} s of the paper's scenario replayed, one core")
-    print(f"| what | cost | ratio to baseline (mean) |")
+    print("| what | cost | ratio to baseline (mean) |")
     print("|---|---|---|")
-    print(f"| baseline: filterpy predict + update, 18 states, 4 rows | {ms(base)} | 1.0 |")
+    print(f"| baseline: filterpy predict + update, {N_STATE} states, 4 rows | {ms(base)} | 1.0 |")
     print(f"| EKF per filter cycle (step / IMU samples) | {ms(per_cycle)} | "
           f"{np.mean(per_cycle) / np.mean(base):.1f} |")
     print(f"| EKF per 0.1 s simulator step, no image | {ms(plain)} | "

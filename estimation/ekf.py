@@ -321,7 +321,7 @@ class EkfConfig:
 # --- filterpy ------------------------------------------------------------------------------
 
 
-class _Filter(ExtendedKalmanFilter):  # type: ignore[misc]
+class _Filter(ExtendedKalmanFilter):
     """filterpy's EKF with the nonlinear state prediction computed outside (with F)."""
 
     def __init__(self) -> None:
@@ -344,14 +344,14 @@ class _Fast:
         self.args = [np.zeros(n) for n in in_sizes]
         self._buf, self._eval = fn.buffer()
         for i, a in enumerate(self.args):
-            self._buf.set_arg(i, memoryview(a))
+            self._buf.set_arg(i, memoryview(a))  # type: ignore[arg-type]
         self._outs = []
         for j in range(fn.n_out()):
             sp = fn.sparsity_out(j)
             if sp.nnz() != sp.numel():
                 raise ValueError(f"{fn.name()}: output {j} must be dense")
             vals = np.zeros(sp.numel())
-            self._buf.set_res(j, memoryview(vals))
+            self._buf.set_res(j, memoryview(vals))  # type: ignore[arg-type]
             self._outs.append((vals, (sp.size2(), sp.size1()) if sp.size2() > 1 else None))
 
     def __call__(self, *args: Any) -> list[np.ndarray]:
@@ -811,7 +811,7 @@ class SlipEKF:
         idx = np.flatnonzero(ok)
         if idx.size == 0:
             return
-        h, hm = self._slip_rows(idx)
+        h, hm = self._slip_rows(idx.tolist())
         hm = hm.copy()
         hm[:, em.IBS] += 1.0
         r = np.asarray(inv.cov)[idx, 0, 0] + c.inversion_model_std ** 2
