@@ -43,7 +43,9 @@ def test_demo_at_a_small_size(tmp_path, capsys):
     runs = sorted((out / "runs").iterdir())
     assert sorted(p.suffix for p in runs) == [".json"] * 4 + [".parquet"] * 4
 
-    by_case = {(r["controller.kind"], r["estimator.kind"]): r for r in mrows}
+    # No control reads no estimate, whatever estimator its config names.
+    by_case = {(r["controller.kind"], "truth" if r["controller.kind"] == "none"
+                else r["estimator.kind"]): r for r in mrows}
     kinds = {"no control": "none", "slip compensation": "paper", "NMPC": "nmpc"}
     estimators = {"truth (ideal bound)": "truth", "camera (mocap)": "mocap",
                   "– (uses none)": "truth"}

@@ -33,8 +33,10 @@ def test_a_gyro_bias_step_for_good_while_driving_is_not_undone(rows):
     # The wheels alone cannot tell a gyro bias from a slow turn: while driving without an
     # absolute heading the filter does not learn a lasting bias step (at rest it does, see
     # test_ekf.py), and the heading drifts at nearly the step. Stated, not hidden.
+    # (The errors may drift back inside the run's loose heading bound late in the run; they
+    # are not back within the stated recovery time.)
     r = rows["gyro bias step +0.3 °/s for good"]
-    assert r["recovery_s"] == math.inf
+    assert r["recovery_s"] > 2 * RECOVERY_S
     assert 0.5 * 0.3 < r["heading_drift_degps"] < 1.2 * 0.3
 
 

@@ -65,10 +65,13 @@ def test_heightmap():
     before = ts["x_m"][:n] < 0.45 - 0.22 - 0.02   # front wheels not yet in the patch
     assert np.all(np.abs(extra[before]) < 1e-9)
     assert np.max(extra) > 0.03
-    # The bumps move the load between wheels, which a plane does not.
+    # The bumps move the load between wheels from step to step, which a plane does not (there
+    # the load drifts only slowly, as the heading wanders with the servos' zero errors).
     (_, plane_res), = runs("heightmap.toml", "duration_s=20.0", "terrain.kind='plane'",
                            "terrain.patches=[]")
-    assert np.std(ts["load1_N"][20:]) > 20 * np.std(plane_res.timeseries["load1_N"][20:])
+    bumpy = np.std(np.diff(ts["load1_N"][20:]))
+    flat = np.std(np.diff(plane_res.timeseries["load1_N"][20:]))
+    assert bumpy > 10 * flat
 
 
 def test_sensors():
