@@ -324,6 +324,13 @@ def group_label(res: Results, rec: Mapping[str, Any], extra: Sequence[str]) -> s
     return " · ".join(parts)
 
 
+def setting_label(res: Results) -> str:
+    """The controller · estimator · plant of a results folder's runs, for a figure's title
+    (each different triple once, joined by ``;``)."""
+    triples = dict.fromkeys(" · ".join(describe_row(r["config"])) for r in res.ok or res.records)
+    return "; ".join(triples)
+
+
 def _fmt_value(v: Any) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
@@ -512,7 +519,7 @@ def operating_speed(recs: Sequence[Mapping[str, Any]]) -> float:
 
 
 def stability_comparison(grid: Grid, res: Results, out_png: Path,
-                         n_fine: int = 64) -> tuple[Path, dict[str, Any]]:
+                         n_fine: int = 64, title: str = "") -> tuple[Path, dict[str, Any]]:
     """The linear stability map of the paper's law over (k1, k2) beside the simulated sweep.
 
     Left: the spectral radius of the linearised sampled loop (:mod:`experiments.stability`) at
@@ -545,7 +552,8 @@ def stability_comparison(grid: Grid, res: Results, out_png: Path,
     plt = plots._plt()
     from matplotlib.colors import TwoSlopeNorm
 
-    fig, axes = plt.subplots(1, 2, figsize=(12.0, 5.0))
+    fig, axes = plt.subplots(1, 2, figsize=(12.0, 5.4))
+    fig.suptitle(f"{title}: {setting_label(res)}" if title else setting_label(res), fontsize=10)
     ax = axes[0]
     top = 2.0  # colours saturate above: how unstable matters less than where the boundary is
     norm = TwoSlopeNorm(vmin=min(float(radius.min()), 0.95), vcenter=1.0, vmax=top)
@@ -698,7 +706,7 @@ def write_report(out_dir: str | Path) -> Path:
                    "![estimates](estimates.png)", ""]
     if grid_keys is not None:
         grid = make_grid(res, *grid_keys)
-        plot_gain_heatmaps(grid, out / "heatmaps.png", title=name)
+        plot_gain_heatmaps(grid, out / "heatmaps.png", title=f"{name}: {setting_label(res)}")
         best = grid.best("rms_distance_pct")
         md += [f"## Sweep over {key_label(grid.xkey)} × {key_label(grid.ykey)}", "",
                "![heatmaps](heatmaps.png)", ""]
@@ -712,7 +720,7 @@ def write_report(out_dir: str | Path) -> Path:
         keys = {grid.xkey, grid.ykey}
         kinds = {r["config"]["controller"]["kind"] for r in res.records}
         if keys == {"controller.gains.k1", "controller.gains.k2"} and kinds == {"paper"}:
-            _, c = stability_comparison(grid, res, out / "stability.png")
+            _, c = stability_comparison(grid, res, out / "stability.png", title=name)
             md += ["## Linear stability of the paper's law against the simulated sweep", "",
                    "![stability](stability.png)", "",
                    f"The paper's law linearised about the path (docs/design.md §11.6) at the "

@@ -370,6 +370,9 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
     sample = None
     if is_spec and "sample" in data:
         sample = _sample(data["sample"], base)
+        # A sampled key replaces a base-config grid axis over it, as a spec axis does.
+        axes = [(p, v) for p, v in axes if not (p in base_axes and p in sample.bounds)]
+        seen = {p for p, _ in axes}
         clash = sorted(set(sample.bounds) & (seen | {k for c in cases for k in c}))
         if clash:
             raise ConfigError(f"'sample.bounds' samples '{clash[0]}', which an axis or case sets")

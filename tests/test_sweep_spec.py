@@ -201,6 +201,21 @@ def test_spec_axes_replace_the_base_grid_over_the_same_key(tmp_path):
     assert s.axes == [("terrain.slope_deg", [5.0]), ("seed", [7])]
 
 
+def test_a_sampled_key_replaces_the_base_grid_over_it(tmp_path):
+    spec(tmp_path, 'duration_s = 1.0\n[grid]\nseed = [1, 2]\n"terrain.slope_deg" = [5.0]\n',
+         "base.toml")
+    s = load_sweep(spec(tmp_path, 'base = "base.toml"\n[sample]\nn = 3\n[sample.bounds]\n'
+                                  'seed = [10, 1000]\n'))
+    assert s.axes == [("terrain.slope_deg", [5.0])]
+    seeds = [r.config["seed"] for r in s.runs()]
+    assert len(seeds) == 3 and all(10 <= x <= 1000 for x in seeds)
+    # a spec's own axis over a sampled key is still a clash
+    with pytest.raises(ConfigError, match="'sample.bounds' samples 'seed', which an axis"):
+        load_sweep(spec(tmp_path, 'base = "base.toml"\n[[axes]]\npath = "seed"\n'
+                                  'values = [7]\n[sample]\nn = 3\n[sample.bounds]\n'
+                                  'seed = [10, 1000]\n', "clash.toml"))
+
+
 def test_validating_a_sweep_builds_no_force_table(monkeypatch):
     # Every run of a batch is built before the first starts; a table per soil (seconds each)
     # would make a soil sweep wait minutes. Tables are built on first use, in the workers.
@@ -216,3 +231,19 @@ def test_validating_a_sweep_builds_no_force_table(monkeypatch):
     monkeypatch.setattr(slipctl.force_map.ForceMap, "__init__", refuse)
     batch = prepare_batch(load_sweep(packaged_config("soil_sweep.toml")).runs())
     assert len(batch.tasks) == 48
+
+
+@pytest.mark.parametrize("name", ["gain_sweep.toml", "slope_sweep.toml", "soil_sweep.toml"])
+def test_shipped_sweeps_have_the_run_count_their_header_states(name):
+    # The header of each shipped spec ends its description with "... = N runs": a change of
+    # the base config (its grid of seeds, say) must not silently multiply a sweep.
+    import re
+
+    from experiments.cli import packaged_config
+
+    path = packaged_config(name)
+    header = " ".join(line.lstrip("# ") for line in path.read_text().splitlines()
+                      if line.startswith("#"))
+    stated = re.search(r"= (\d+) runs", header)
+    assert stated, name
+    assert len(load_sweep(path).runs()) == int(stated.group(1))
