@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import io
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -62,11 +62,15 @@ def seed_style(index: int) -> dict[str, Any]:
     return {"ls": ls, "marker": marker, "markevery": 0.1 if marker else None, "ms": 3}
 
 
+def group_colors(groups: Iterable[str]) -> dict[str, str]:
+    """A colour per group label, given in the labels' sorted order, so that the figures of
+    one report draw a configuration in the same colour."""
+    return {g: COLORS[i % len(COLORS)] for i, g in enumerate(sorted(set(groups)))}
+
+
 def _styles(traces: Sequence[Trace]) -> tuple[dict[str, str], dict[int, dict[str, Any]]]:
-    groups = list(dict.fromkeys(t.group for t in traces))
     seeds = sorted({t.seed for t in traces})
-    return ({g: COLORS[i % len(COLORS)] for i, g in enumerate(groups)},
-            {s: seed_style(i) for i, s in enumerate(seeds)})
+    return group_colors(t.group for t in traces), {s: seed_style(i) for i, s in enumerate(seeds)}
 
 
 def _legend(fig: Any, colors: Mapping[str, str], seeds: Mapping[int, Mapping[str, Any]],
@@ -95,7 +99,8 @@ def plot_traces(traces: Sequence[Trace], path_xy: np.ndarray, out_png: Path,
     ncol = 2
     n_legend = len(colors) + (len(seeds) if len(seeds) > 1 else 0) + 1
     bottom = _legend_rows(n_legend, ncol) + 0.2
-    fig, axes = plt.subplots(len(slopes), 1, figsize=(8.0, 2.2 * len(slopes) + bottom + 0.4),
+    panel_h = 2.2 if len(slopes) > 1 else 3.4  # one panel alone gets room for its spread
+    fig, axes = plt.subplots(len(slopes), 1, figsize=(8.0, panel_h * len(slopes) + bottom + 0.4),
                              sharex=True, squeeze=False)
     for ax, slope in zip(axes[:, 0], slopes, strict=True):
         ax.plot(path_xy[:, 0], path_xy[:, 1], **REFERENCE)
@@ -103,8 +108,7 @@ def plot_traces(traces: Sequence[Trace], path_xy: np.ndarray, out_png: Path,
             if t.slope_deg == slope:
                 ax.plot(t.ts["x_m"], t.ts["y_m"], color=colors[t.group], lw=1.3, **seeds[t.seed])
         ax.set_title(f"slope {slope:g}°, falling to the right of travel (−y)", fontsize=9)
-        ax.set_ylabel("y [m]")
-        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_ylabel("y [m]")  # not to the scale of x: a drift of centimetres must show
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("x [m]")
     if title:
@@ -282,8 +286,8 @@ def plot_metric_lines(series: Mapping[tuple[str, str], Mapping[float, Sequence[f
     lists (metric, axis label), one panel each.
     """
     plt = _plt()
-    groups = list(dict.fromkeys(g for g, _ in series))
-    colors = {g: COLORS[i % len(COLORS)] for i, g in enumerate(groups)}
+    colors = group_colors(g for g, _ in series)
+    groups = list(colors)
     ncol = 2
     bottom = _legend_rows(len(groups), ncol) + 0.2
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.8 + bottom),
@@ -314,8 +318,8 @@ def plot_sensitivity(points: Mapping[str, Sequence[tuple[int, float, float]]],
     """One metric against each sampled parameter: ``points[group]`` holds (key index, x, y)
     per run (x the parameter value, y the metric); one panel per key, a colour per group."""
     plt = _plt()
-    groups = list(points)
-    colors = {g: COLORS[i % len(COLORS)] for i, g in enumerate(groups)}
+    colors = group_colors(points)
+    groups = list(colors)
     n = len(keys)
     cols = min(n, 3)
     rows = math.ceil(n / cols)

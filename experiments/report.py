@@ -684,8 +684,9 @@ def write_report(out_dir: str | Path) -> Path:
                                    f"parameter (one dot per run)", log_keys=log)
             md += [f"## {label} against the sampled parameters", "", f"![{metric}]({png})", ""]
     if ok and n_groups <= MAX_DRAWN_GROUPS and grid_keys is None:
-        traces = _select_traces(res, [r for r in ok if float(
-            r["config"]["terrain"]["slope_deg"]) in plots._pick_slopes(slopes, 4)])
+        drawn = [r for r in ok
+                 if float(r["config"]["terrain"]["slope_deg"]) in plots._pick_slopes(slopes, 4)]
+        traces = _select_traces(res, drawn)
         path = build_path(ok[0]["config"])
         s = np.linspace(0.0, path.length_m, 200)
         path_xy = np.array([[p.x_m, p.y_m] for p in map(path.point_at, s)])
@@ -695,8 +696,9 @@ def write_report(out_dir: str | Path) -> Path:
                                title=f"{name}: errors and slip against time")
         md += ["## Motion traces (as [I Fig. 8])", "", "![motion traces](motion_traces.png)", "",
                "## Errors and slip against time", "", "![time series](time_series.png)", ""]
-        est = [t for t, r in zip(traces, ok, strict=True)
-               if r["config"].get("estimator", {}).get("kind", "truth") != "truth"]
+        est = [t for t, r in zip(traces, drawn, strict=True)  # runs fed by an estimate
+               if r["config"]["controller"]["kind"] != "none"
+               and r["config"].get("estimator", {}).get("kind", "truth") != "truth"]
         top = max(t.slope_deg for t in est) if est else None
         est = [t for t in est if t.slope_deg == top]
         if est and plots.plot_estimates(est, out / "estimates.png",

@@ -138,6 +138,35 @@ def test_report_writes_the_table_and_figures(tmp_path, capsys):
     assert "Estimate against truth" in md and "steepest slope (10°)" in md
 
 
+def test_report_over_more_slopes_than_it_draws(tmp_path, monkeypatch):
+    # Nine slopes; the traces are drawn for four of them. The runs fed by an estimator must be
+    # picked among the drawn runs, not among all runs in their order; a run without control
+    # has an estimator running but feeds nothing, so it is not drawn as an estimate.
+    from experiments import plots
+
+    drawn = []
+    real = plots.plot_estimates
+
+    def record(traces, *args, **kwargs):
+        drawn.extend(traces)
+        return real(traces, *args, **kwargs)
+
+    monkeypatch.setattr(plots, "plot_estimates", record)
+    runs = []
+    for kind, est in (("paper", "mocap"), ("none", "mocap")):
+        for slope in np.linspace(0.0, 20.0, 9):
+            over = {"controller": {"kind": kind}, "estimator": {"kind": est},
+                    "terrain": {"slope_deg": float(slope)}, "seed": 1}
+            runs.append((over, m(1.0 + slope / 5, 2.0)))
+    make_dir(tmp_path, runs)
+    md = write_report(tmp_path).read_text()
+    assert "## Against the slope" in md and "steepest slope (20°)" in md
+    assert [(t.group.split(" · ")[0], t.slope_deg) for t in drawn] == [("slip compensation",
+                                                                        20.0)]
+    img = cv2.imread(str(tmp_path / "estimates.png"))
+    assert img is not None and np.std(img) > 10
+
+
 def grid_dir(out):
     # k1 × k2 on a 3 × 3 grid, two seeds; distance error (k1 − 10)² + (k2 − 2)² + 1 by cell,
     # the (100, 20) cell diverged (orientation 30°), which would otherwise not be the best.
