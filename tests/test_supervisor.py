@@ -137,6 +137,21 @@ def test_a_usable_estimate_ends_the_time_unusable():
     assert_allclose(res[-1][1].supervisor.slip_invalid_s, 1.5)
 
 
+def test_standing_still_does_not_count_as_time_unusable():
+    # A controller that commands no wheel rate: slip is undefined and the estimator says so
+    # for 3 s; nothing counts. The same with the wheels driven stops at t = 2.0 (index 4).
+    still = SafetySupervisor(NoControl(ROVER, omega_radps=0.0),
+                             SupervisorLimits(invalid_slip_window_s=2.0, stall_window_s=None))
+    res = run(still, [INVALID] * 7)
+    assert first_stop(res) is None
+    assert_allclose(res[-1][1].supervisor.slip_invalid_s, 0.0)
+    driven = SafetySupervisor(NoControl(ROVER, omega_radps=0.9),
+                              SupervisorLimits(invalid_slip_window_s=2.0, stall_window_s=None))
+    res = run(driven, [INVALID] * 7)
+    assert first_stop(res) == 4
+    assert res[4][1].supervisor.trigger == "slip_invalid"
+
+
 @pytest.mark.parametrize("bad", [
     SlipState(np.full(4, math.nan), np.zeros(4), 0.0),
     SlipState(np.zeros(4), np.full(4, 3.0), 0.0),   # outside the slip-angle domain

@@ -8,7 +8,8 @@ with status ``slip_check`` when
 
 - the monitored slip ratio of usable estimates, averaged over the last ``slip_window_s``, is
   above ``slip_limit`` (as the Mars rovers measure slip over a drive segment);
-- the slip estimates stay unusable for ``invalid_slip_window_s``;
+- the slip estimates stay unusable for ``invalid_slip_window_s`` of driving (standing still,
+  when slip is undefined, does not count);
 - the estimated distance to the path |l_e| exceeds ``max_distance_error_m``;
 - the wheels have been driven for ``stall_window_s`` while the estimated position moved less
   than ``stall_distance_m`` (a stalled or stuck rover, which need not be slipping);
@@ -68,7 +69,9 @@ class SupervisorLimits:
         ``"mean"``: the mean of the four wheels' slip ratios (the rover's slip, as the MER
         check measures it from visual odometry); ``"max"``: the largest of them.
     invalid_slip_window_s
-        How long the slip estimates may stay unusable before the stop [s], ≥ 0.
+        How long the slip estimates may stay unusable while the wheels are driven before the
+        stop [s], ≥ 0. Time standing still (the last command turned no wheel) does not count:
+        slip is undefined then, and an estimator cannot be asked for it.
     max_distance_error_m
         Largest tolerated |l_e| of the estimated position from the path [m], > 0.
     tip_margin_rad
@@ -140,8 +143,9 @@ class SafetySupervisor:
        the wrapped controller is not called.
     2. The monitors are updated: the slip ratio of a usable estimate (mean or largest of the
        wheels) and its mean over the usable estimates of the last ``slip_window_s``, the time
-       the estimates have been unusable, |l_e|, the tipping margin of the estimated attitude
-       and how far the estimated position moved over the last ``stall_window_s`` of driving.
+       the estimates have been unusable while the wheels were driven, |l_e|, the tipping
+       margin of the estimated attitude and how far the estimated position moved over the
+       last ``stall_window_s`` of driving.
        Time is measured by ``t_s``; a step back in time adds nothing. An unusable estimate
        does not enter the slip's mean, and only a usable estimate ends the time unusable.
     3. If a stop is latched, or a check trips now (tipping, distance, slip, unusable slip,
@@ -261,7 +265,11 @@ class SafetySupervisor:
             self._t_first = t
         if _inputs.slip_problem(slip):
             self._slip = math.nan
-            self._slip_invalid_s = self._slip_invalid_s + dt if self._invalid else 0.0
+            # Slip is undefined while the wheels stand still (no command turned them over the
+            # last dt): only time spent driving counts as time without a usable estimate.
+            driving = bool(np.any(self._last_omega != 0.0))
+            self._slip_invalid_s = (self._slip_invalid_s + (dt if driving else 0.0)
+                                    if self._invalid else 0.0)
             self._invalid = True
         else:
             s = np.asarray(slip.slip_ratio, dtype=float)
