@@ -1,5 +1,8 @@
 """Property tests of everything that runs inside the rover's loop (docs/design.md §14).
 
+Every controller and the supervisor, the slip EKF, the load/torque inversion and the imprint
+estimator.
+
 Any finite input gives a finite output within the documented limits; any non-finite input gives
 the documented outcome; nothing raises. The budget (examples per test) comes from the hypothesis
 profile loaded in conftest.py; the slow targets use a fraction of it.
@@ -12,6 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from estimation.ekf import SlipEKF
 from estimation.terramechanics import invert_load_torque
 from estimation.trace_imprint import REASONS, ImprintEstimator
 from sim.imprint import render_imprint
@@ -24,10 +28,18 @@ from slipctl.controllers import (
     SupervisorLimits,
 )
 from slipctl.controllers._inputs import state_problem
+from slipctl.messages import (
+    ACCEL,
+    GYRO,
+    SENSOR_DIMS,
+    STEERING_ENCODERS,
+    WHEEL_ENCODERS,
+    Measurement,
+)
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 from slipctl.path import ArcPath, PolylinePath, StraightPath
 from slipctl.terramechanics import SLIP_BOUNDS
-from slipctl.types import STATUSES, STOP_STATUSES, SlipState, VehicleState
+from slipctl.types import STATUSES, STOP_STATUSES, SlipState, VehicleState, WheelCommand
 
 BUDGET = settings.default.max_examples
 # Inside the loop nothing prints, so no warning either (NumPy's overflow warnings included).
@@ -270,3 +282,82 @@ def test_imprint_estimator_on_what_is_not_an_image():
             est = estimator.estimate(image)
             assert not est.ok and est.reason == reason
             check_trace(est, estimator)
+
+
+# --- the slip EKF (estimation/ekf.py; docs/design.md §9) --------------------------------------
+
+
+def ekf_after_a_start(seed: int = 0):
+    """An EKF 1 s into a plausible start (standing still, then driving straight), so that the
+    messages drawn below meet a filter with a history."""
+    ekf = SlipEKF(ROVER, SoilParams.ding_simulant_testbed())
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    cmd = WheelCommand(np.zeros(4), np.full(4, 0.9))
+    for k in range(1, 11):
+        t = 0.1 * k
+        ekf.step([Measurement(GYRO, t, [0.0, 0.0, 0.0], math.radians(0.1)),
+                  Measurement(ACCEL, t, [0.0, 0.0, ROVER.gravity_mps2], 0.02),
+                  Measurement(WHEEL_ENCODERS, t, [0.9] * 4, 0.005),
+                  Measurement(STEERING_ENCODERS, t, [0.0] * 4, math.radians(0.1))], cmd, t)
+    return ekf
+
+
+@st.composite
+def ekf_messages(draw, value=finite):
+    """One step's messages: sensors drawn with values of the right size, finite stds > 0."""
+    out = []
+    for sensor in draw(st.lists(st.sampled_from(sorted(SENSOR_DIMS)), max_size=4)):
+        vals = draw(st.lists(value, min_size=SENSOR_DIMS[sensor], max_size=SENSOR_DIMS[sensor]))
+        std = draw(st.floats(1e-6, 10.0))
+        out.append((sensor, vals, std))
+    return out
+
+
+def check_ekf_output(ekf, state, slip):
+    # Finite output, a positive definite covariance, slips inside their domains; an estimate
+    # marked usable has every wheel's slip known.
+    assert state.is_finite()
+    assert state.cov is not None and np.all(np.isfinite(state.cov))
+    assert np.all(np.linalg.eigvalsh(ekf.kf.P) > 0.0)
+    assert np.all(np.isfinite(slip.slip_ratio)) and np.all(np.isfinite(slip.slip_angle_rad))
+    assert math.isfinite(slip.vehicle_slip_angle_rad)
+    if slip.valid:
+        assert slip.wheel_valid.all() and ekf.healthy
+
+
+@settings(max_examples=max(5, BUDGET // 4))
+@given(st.lists(st.tuples(ekf_messages(), st.lists(finite, min_size=8, max_size=8)),
+                min_size=1, max_size=4))
+def test_ekf_any_finite_messages_give_a_finite_estimate(steps):
+    ekf = ekf_after_a_start()
+    t = 1.0
+    for msgs, cmd in steps:
+        t += 0.1
+        messages = [Measurement(s, t - 0.05, v, std) for s, v, std in msgs]
+        state, slip = ekf.step(messages, WheelCommand(cmd[:4], cmd[4:]), t)
+        check_ekf_output(ekf, state, slip)
+
+
+@settings(max_examples=max(5, BUDGET // 4))
+@given(ekf_messages(), st.integers(0, 3), non_finite)
+def test_ekf_non_finite_messages_are_rejected_and_counted(msgs, field, bad):
+    # Each message broken in one place (a value, its std or its time) is counted as invalid and
+    # changes nothing: the filter ends where a filter that got no messages ends.
+    ekf, twin = ekf_after_a_start(), ekf_after_a_start()
+    messages = []
+    for s, v, std in msgs:
+        v = list(v)
+        if field == 0:
+            v[0] = bad
+        elif field == 1:
+            std = bad
+        m = Measurement(s, 1.05 if field != 2 else bad, v, std)
+        messages.append(m if field != 3 else Measurement(s, 1.05, v + [bad], std))
+    before = {s: r["invalid"] for s, r in ekf.rejections.items()}
+    state, slip = ekf.step(messages, WheelCommand(np.zeros(4), np.full(4, 0.9)), 1.1)
+    check_ekf_output(ekf, state, slip)
+    for s in {s for s, _, _ in msgs}:
+        assert ekf.rejections[s]["invalid"] - before.get(s, 0) == sum(1 for m in msgs if m[0] == s)
+    twin.step([], WheelCommand(np.zeros(4), np.full(4, 0.9)), 1.1)
+    np.testing.assert_array_equal(ekf.kf.x, twin.kf.x)
+    np.testing.assert_array_equal(ekf.kf.P, twin.kf.P)
