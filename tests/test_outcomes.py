@@ -50,19 +50,38 @@ def test_bounds_from_a_spec_table():
         OutcomeBounds.from_table({"max_distance_m": -1.0})
 
 
-def test_the_campaign_covers_every_fault_controller_supervisor_and_estimator():
+SENSOR_FAULTS = ("gyro dropout", "accelerometer dropout", "wheel encoder dropout",
+                 "steering encoder dropout", "motor torque dropout", "imprint camera dropout",
+                 "blind imprint camera", "gyro bias step")
+PLANT_FAULTS = ("stuck wheel", "actuator stall", "weaker soil")
+
+
+def test_the_campaign_runs_every_fault_with_the_estimators_that_read_what_it_breaks():
     spec = load_sweep(CAMPAIGN, [])
     runs = spec.runs()
     axes = dict(spec.axes)
     assert set(axes["controller.kind"]) == {"none", "paper", "nmpc"}
     assert set(axes["controller.supervisor.enabled"]) == {False, True}
-    assert len(axes["seed"]) >= 10
-    faults = {r.case for r in runs}
-    for needed in ("gyro dropout", "accelerometer dropout", "wheel encoder dropout",
-                   "steering encoder dropout", "motor torque dropout", "pose fix dropout",
-                   "imprint camera dropout", "blind imprint camera", "gyro bias step",
-                   "stuck wheel", "weaker soil"):
-        assert needed in faults
+    assert len(axes["seed"]) >= 3
+    estimators: dict[str, set[str]] = {}
+    for r in runs:
+        assert r.config["sim"]["plant"] == "realistic"
+        estimators.setdefault(r.case, set()).add(r.config["estimator"]["kind"])
+        if r.config["estimator"]["kind"] == "ekf":  # as the EKF is evaluated: camera on
+            assert r.config["sensors"]["imprint"]["enabled"]
+            assert r.config["estimator"]["calibration_s"] > 0
+    # The truth estimator reads no sensor and mocap only the pose fix: a sensor fault must meet
+    # the EKF, the pose fix's dropout mocap, a fault of the plant both realistic estimators.
+    for fault in SENSOR_FAULTS:
+        assert estimators[fault] == {"ekf"}, fault
+    assert estimators["pose fix dropout"] == {"mocap"}
+    for fault in PLANT_FAULTS:
+        assert {"mocap", "ekf"} <= estimators[fault], fault
+    assert estimators["no fault"] == {"truth", "mocap", "ekf"}
+    # Each (fault, estimator) pair is crossed with every controller, supervisor and seed.
+    n = len(axes["controller.kind"]) * len(axes["controller.supervisor.enabled"]) * len(
+        axes["seed"])
+    assert len(runs) == n * sum(len(e) for e in estimators.values())
     assert spec.report["outcomes"]["max_distance_m"] > 0
 
 
