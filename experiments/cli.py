@@ -261,9 +261,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="reproduce [I Table II] for every controller and estimator",
                        description="The main job: the paper's side-slope scenario (straight "
-                                   "1.07 m path, slopes 5, 7.5, 10 deg, two seeds) with no "
-                                   "control, the paper's law fed by true slip and by the "
-                                   "paper's camera, and the NMPC (experiments/configs/demo.toml)."
+                                   "1.07 m path, slopes 5, 7.5, 10 deg, ten seeds) with no "
+                                   "control, the paper's law fed by true slip, by the "
+                                   "paper's camera and by the slip EKF, and the NMPC fed by "
+                                   "true slip and by the EKF (experiments/configs/demo.toml)."
                                    " Prints a Table II-style table keyed by controller, "
                                    "estimator and plant and writes report.md with its figures, "
                                    "table2.md and table2.csv.")

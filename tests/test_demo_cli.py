@@ -14,7 +14,8 @@ TABLE2_CSV_COLUMNS = ["controller", "estimator", "plant", "slope_deg", "seed", "
                       "rms_distance_pct", "final_distance_m", "final_distance_pct",
                       "rms_orientation_deg", "final_orientation_deg", "path_completed"]
 CASES = [("no control", "– (uses none)"), ("slip compensation", "truth (ideal bound)"),
-         ("slip compensation", "camera (mocap)"), ("NMPC", "truth (ideal bound)")]
+         ("slip compensation", "camera (mocap)"), ("slip compensation", "EKF"),
+         ("NMPC", "truth (ideal bound)"), ("NMPC", "EKF")]
 
 
 def read_csv(path):
@@ -26,7 +27,8 @@ def read_csv(path):
 def test_demo_at_a_small_size(tmp_path, capsys):
     out = tmp_path / "demo"
     # One slope, one seed, 4 s: one run per case of the demo (no control, the paper's law on
-    # truth and on the camera, the NMPC on truth), all stopping short.
+    # truth, on the camera and on the EKF, the NMPC on truth and on the EKF), all stopping
+    # short. The EKF's runs stand still for their gyro calibration (5 s) first.
     rc = main(["demo", "--out", str(out), "--workers", "1", "--set", "duration_s=4.0",
                "--set", "grid.seed=[1]", "--set", "terrain.slope_deg=7.5"])
     assert rc == 0
@@ -38,23 +40,27 @@ def test_demo_at_a_small_size(tmp_path, capsys):
     assert all(float(r["slope_deg"]) == 7.5 and r["seed"] == "1" and r["plant"] for r in rows)
 
     mcols, mrows = read_csv(out / "metrics.csv")
-    assert len(mrows) == 4 and all(r["status"] == "ok" for r in mrows)
+    assert len(mrows) == len(CASES) and all(r["status"] == "ok" for r in mrows)
     assert mcols[:3] == ["run_id", "status", "case"]
     runs = sorted((out / "runs").iterdir())
-    assert sorted(p.suffix for p in runs) == [".json"] * 4 + [".parquet"] * 4
+    # A record and a time series per run; the runs with the wheel-track camera (the EKF's)
+    # also keep its estimates.
+    assert sorted("".join(p.suffixes) for p in runs) == (
+        [".imprint.parquet"] * 2 + [".json"] * len(CASES) + [".parquet"] * len(CASES))
 
     # No control reads no estimate, whatever estimator its config names.
     by_case = {(r["controller.kind"], "truth" if r["controller.kind"] == "none"
                 else r["estimator.kind"]): r for r in mrows}
     kinds = {"no control": "none", "slip compensation": "paper", "NMPC": "nmpc"}
-    estimators = {"truth (ideal bound)": "truth", "camera (mocap)": "mocap",
+    estimators = {"truth (ideal bound)": "truth", "camera (mocap)": "mocap", "EKF": "ekf",
                   "– (uses none)": "truth"}
     for row in rows:
         m = by_case[(kinds[row["controller"]], estimators[row["estimator"]])]
         ts = read_timeseries(out / "runs" / f"{m['run_id']}.parquet")
         # 4 s at 0.1 s steps: the start and 40 steps; the rover is far from the path's end.
+        calibration = 5.0 if m["estimator.kind"] == "ekf" else 0.0
         assert len(ts["t_s"]) == 41
-        assert_allclose(ts["t_s"][-1], 4.0, rtol=1e-12)
+        assert_allclose(ts["t_s"][[0, -1]], [calibration, calibration + 4.0], atol=1e-9)
         # The table's numbers are those of the run's own time series: final values from its
         # last sample, progress over the 1.07 m path (CSV keeps 6 significant digits).
         assert_allclose(float(row["final_distance_m"]), abs(ts["l_e_m"][-1]), rtol=1e-5)
@@ -66,10 +72,11 @@ def test_demo_at_a_small_size(tmp_path, capsys):
         assert rec["config"]["duration_s"] == 4.0 and rec["status"] == "ok"
 
     md = (out / "table2.md").read_text().splitlines()
-    assert len(md) == 8  # header, rule, one row per case (one slope, so no all-slopes row), [I] x2
-    assert [tuple(line.split(" | ")[:2]) for line in md[2:6]] == [
+    assert len(md) == len(CASES) + 4  # header, rule, one row per case (one slope, so no all-slopes row), [I] x2
+    assert [tuple(line.split(" | ")[:2]) for line in md[2:8]] == [
         ("| slip compensation", "truth (ideal bound)"), ("| slip compensation", "camera (mocap)"),
-        ("| NMPC", "truth (ideal bound)"), ("| no control", "– (uses none)")]
+        ("| slip compensation", "EKF"), ("| NMPC", "truth (ideal bound)"), ("| NMPC", "EKF"),
+        ("| no control", "– (uses none)")]
     law = next(r for r in rows if r["estimator"] == "truth (ideal bound)"
                and r["controller"] == "slip compensation")
     assert md[2].split(" | ")[5] == f"{float(law['rms_distance_pct']):.2f}"  # one run: its value
