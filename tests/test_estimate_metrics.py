@@ -1,0 +1,127 @@
+"""The estimate metrics behind the estimator's acceptance table, on hand-made time series.
+
+Each case is built so that the expected value is a closed form; the first row of every series
+is the estimator's reset and is not scored."""
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from experiments.config import expand
+from experiments.episode import run_episode, vehicle_nees
+from experiments.metrics import NEES_BAND_6, estimate_metrics
+from slipctl.types import VehicleState
+
+N = 5  # rows, the first one the reset
+
+
+def series(**over):
+    """Truth and estimate identical, the rover moving along +x from 0 to 1 m, wheels turning."""
+    ts = {"x_m": np.linspace(0.0, 1.0, N), "y_m": np.zeros(N), "yaw_rad": np.zeros(N),
+          "vx_mps": np.full(N, 0.05), "vy_mps": np.zeros(N), "beta0_rad": np.zeros(N),
+          "nees": np.full(N, 6.0)}
+    for i in (1, 2, 3, 4):
+        ts[f"slip{i}"] = np.full(N, 0.2)
+        ts[f"beta{i}_rad"] = np.full(N, -0.1)
+        ts[f"omega{i}_radps"] = np.full(N, 0.9)
+    for key in ("x_m", "y_m", "yaw_rad", "beta0_rad"):
+        ts[f"est_{key}"] = ts[key].copy()
+    for i in (1, 2, 3, 4):
+        ts[f"est_slip{i}"] = ts[f"slip{i}"].copy()
+        ts[f"est_beta{i}_rad"] = ts[f"beta{i}_rad"].copy()
+    ts.update(over)
+    return ts
+
+
+def test_a_perfect_estimate_scores_zero():
+    m = estimate_metrics(series())
+    for key in ("slip_ratio_rmse", "slip_angle_rmse_deg", "beta0_rmse_deg", "heading_rmse_deg",
+                "position_drift_pct"):
+        assert m[key] == 0.0, key
+    assert m["nees_in_band_frac"] == 1.0 and m["nees_mean"] == 6.0
+
+
+def test_slip_error_of_one_wheel_is_averaged_over_all_four():
+    ts = series()
+    ts["est_slip1"] = ts["slip1"] + 0.1
+    # RMS over 4 wheels × 4 rows with one wheel off by 0.1: sqrt(0.1² / 4) = 0.05.
+    assert_allclose(estimate_metrics(ts)["slip_ratio_rmse"], 0.05, rtol=1e-12)
+
+
+def test_a_stopped_wheel_is_not_scored():
+    ts = series()
+    ts["omega2_radps"] = np.zeros(N)
+    ts["est_slip2"] = ts["slip2"] + 1.0            # a stopped wheel has no slip ratio
+    ts["est_beta2_rad"] = ts["beta2_rad"] + 2.0    # nor a slip angle
+    ts["est_slip1"] = ts["slip1"] + 0.1
+    # Three turning wheels, one off by 0.1: sqrt(0.1² / 3).
+    m = estimate_metrics(ts)
+    assert_allclose(m["slip_ratio_rmse"], 0.1 / math.sqrt(3.0), rtol=1e-12)
+    assert m["slip_angle_rmse_deg"] == 0.0
+
+
+def test_slip_angle_and_heading_errors_are_wrapped():
+    ts = series()
+    ts["beta3_rad"] = np.full(N, math.pi - 0.01)
+    ts["est_beta3_rad"] = np.full(N, -math.pi + 0.01)   # 0.02 rad away across ±π
+    ts["yaw_rad"] = np.full(N, math.pi - 0.005)
+    ts["est_yaw_rad"] = np.full(N, -math.pi + 0.005)    # 0.01 rad away
+    m = estimate_metrics(ts)
+    assert_allclose(m["slip_angle_rmse_deg"], math.degrees(0.02 / 2.0), rtol=1e-9)
+    assert_allclose(m["heading_rmse_deg"], math.degrees(0.01), rtol=1e-9)
+
+
+def test_vehicle_slip_angle_is_scored_only_while_moving():
+    ts = series()
+    ts["vx_mps"] = np.array([0.05, 0.0, 0.0, 0.05, 0.05])
+    ts["est_beta0_rad"] = np.array([0.0, 1.0, 1.0, 0.03, -0.03])  # standing: β0 undefined
+    assert_allclose(estimate_metrics(ts)["beta0_rmse_deg"], math.degrees(0.03), rtol=1e-12)
+
+
+def test_position_drift_is_the_final_error_over_the_distance_travelled():
+    ts = series()
+    ts["y_m"] = np.array([0.0, 0.0, 0.0, 0.0, 0.0])
+    ts["est_x_m"] = ts["x_m"] + np.array([0.0, 0.2, -0.1, 0.0, 0.03])
+    ts["est_y_m"] = np.array([0.0, 0.0, 0.0, 0.0, 0.04])
+    # Travelled 1 m along x; the final estimate is (0.03, 0.04) off: 5 cm, 5 %.
+    assert_allclose(estimate_metrics(ts)["position_drift_pct"], 5.0, rtol=1e-12)
+
+
+def test_nees_band_counts_both_edges_and_missing_values():
+    lo, hi = NEES_BAND_6
+    ts = series(nees=np.array([100.0, 0.5 * lo, 0.5 * (lo + hi), 2.0 * hi, math.nan]))
+    m = estimate_metrics(ts)
+    # Scored rows: below the band, inside, above, missing: one in four.
+    assert m["nees_in_band_frac"] == 0.25
+    assert_allclose(m["nees_mean"], (0.5 * lo + 0.5 * (lo + hi) + 2.0 * hi) / 3.0, rtol=1e-12)
+
+
+class _Truth:
+    x_m, y_m, yaw_rad, vx_mps, vy_mps, yaw_rate_radps = 1.0, 2.0, math.pi - 0.01, 0.04, 0.0, 0.0
+
+
+def test_vehicle_nees_by_hand():
+    std = np.array([0.01, 0.02, 0.01, 0.005, 0.005, 0.001])
+    est = VehicleState(x_m=1.01, y_m=1.98, yaw_rad=-math.pi + 0.01, vx_mps=0.045, vy_mps=0.0,
+                       yaw_rate_radps=0.002, cov=np.diag(std ** 2))
+    e = np.array([0.01, -0.02, 0.02, 0.005, 0.0, 0.002])  # the yaw error wrapped: 0.02 rad
+    assert_allclose(vehicle_nees(est, _Truth()), float(np.sum((e / std) ** 2)), rtol=1e-9)
+    assert math.isnan(vehicle_nees(VehicleState(x_m=1.0, y_m=2.0, yaw_rad=0.0, vx_mps=0.0,
+                                                vy_mps=0.0, yaw_rate_radps=0.0), _Truth()))
+    not_pd = np.diag([1.0, 1.0, 1.0, 1.0, 1.0, -1.0])
+    assert math.isnan(vehicle_nees(VehicleState(x_m=1.0, y_m=2.0, yaw_rad=0.0, vx_mps=0.0,
+                                                vy_mps=0.0, yaw_rate_radps=0.0, cov=not_pd),
+                                   _Truth()))
+
+
+@pytest.mark.parametrize("budget_s, expected", [(1e-9, 1.0), (5.0, 0.0)])
+def test_fallback_fraction_of_an_episode(budget_s, expected):
+    # A time budget no solver can keep makes every control step the fallback; a generous one
+    # none. 2 s at a 0.5 s control period: control steps at 0, 0.5, 1 and 1.5 s.
+    cfg = expand({"controller": {"kind": "nmpc", "nmpc": {"time_budget_s": budget_s}},
+                  "terrain": {"slope_deg": 7.5}, "duration_s": 2.0, "seed": 2})[0].config
+    m = run_episode(cfg).metrics
+    assert m["fallback_frac"] == expected
+    assert m["fallback_steps"] == expected * 4
