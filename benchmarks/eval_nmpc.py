@@ -3,29 +3,44 @@
 Scenarios (each over ``--seeds`` seeds): the paper's straight side-slope traverse at 5, 7.5 and
 10°; an arc (radius 1.5 m, turning up the slope) and an S-curve (a polyline with rounded
 corners) across the slope at 10°; the straight traverse at 15 and 20°. Controllers: no control,
-the paper's law, the NMPC with held slip and with predicted slip. The estimator and the plant
-are whatever the configuration gives (``--set estimator.kind=ekf`` etc.); every table names them.
+the paper's law, the NMPC with held slip and with predicted slip. The plant is whatever the
+configuration gives (the realistic plant by default). ``--estimator ekf`` (the default) feeds
+every controller the slip EKF set up as in ``experiments/ekf_evaluation.py`` (5 s standing still
+for the gyro calibration, the imprint camera behind the rear-left wheel); ``--estimator truth``
+feeds the simulator's true slip (an ideal bound). Every table names estimator and plant.
 
-Prints one Markdown table per scenario group with, per controller: mean RMS distance error,
-mean RMS orientation error, worst path completion, fallback fraction, NMPC step time, and the
-checks of the acceptance criteria (RMS distance ≤ half the law's, orientation lower, completes
-every path the law completes, never worse than no control, limits kept).
+Prints one Markdown table per scenario with, per controller: mean and worst RMS distance
+error, mean RMS orientation error, worst path completion, fallback fraction, NMPC step time,
+whether the commanded and the actual steering and wheel rates stayed within the rover's
+limits, and the acceptance checks of the NMPC run by run against the law and no control on the
+same seed (RMS distance ≤ half the law's, orientation lower, completes what the law completes,
+never worse than no control), as the number of runs that pass.
 
-Run: ``python benchmarks/eval_nmpc.py --seeds 10 [--set key=value ...]``.
+Run: ``python benchmarks/eval_nmpc.py --seeds 10 [--first-seed 1] [--out DIR] [--set key=value]``.
+With ``--out`` each run's metrics are kept in ``DIR/runs.jsonl`` and runs already there are not
+run again.
 """
 
 from __future__ import annotations
 
 import argparse  # noqa: E402
+import copy  # noqa: E402
+import json  # noqa: E402
 import math  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import _common  # noqa: F401  (one thread per pool, repository on sys.path)
 import numpy as np  # noqa: E402
 
-from experiments.config import expand  # noqa: E402
+from experiments.config import deep_merge, expand  # noqa: E402
+from experiments.ekf_evaluation import BASE as EKF_BASE  # noqa: E402
 from experiments.episode import run_episode  # noqa: E402
+from experiments.scenario import build_scenario  # noqa: E402
 
-SCENARIOS = {
+SCENARIOS: dict[str, dict[str, Any]] = {
     "straight 5°": {"terrain": {"slope_deg": 5.0}},
     "straight 7.5°": {"terrain": {"slope_deg": 7.5}},
     "straight 10°": {"terrain": {"slope_deg": 10.0}},
@@ -39,7 +54,7 @@ SCENARIOS = {
     "straight 15°": {"terrain": {"slope_deg": 15.0}},
     "straight 20°": {"terrain": {"slope_deg": 20.0}},
 }
-CONTROLLERS = {
+CONTROLLERS: dict[str, dict[str, Any]] = {
     "none": {"controller": {"kind": "none"}},
     "paper": {"controller": {"kind": "paper"}},
     "nmpc hold": {"controller": {"kind": "nmpc", "nmpc": {"slip_mode": "hold"}}},
@@ -47,72 +62,142 @@ CONTROLLERS = {
                                     "nmpc": {"slip_mode": "predict", "solver": "ipopt",
                                              "time_budget_s": 2.0}}},
 }
+ESTIMATORS: dict[str, dict[str, Any]] = {
+    "ekf": {k: v for k, v in EKF_BASE.items() if k in ("estimator", "sensors")},
+    "truth": {"estimator": {"kind": "truth"}},
+}
+#: Slack on the limit checks: the actuators' own integration rounding [rad, rad/s].
+_SLACK = 1e-6
 
 
-def _limits_kept(ts: dict[str, np.ndarray], lim_steer: float, lim_omega: float) -> bool:
-    steer = np.stack([ts[f"cmd_steer{w}_rad"] for w in (1, 2, 3, 4)])
-    omega = np.stack([ts[f"cmd_omega{w}_radps"] for w in (1, 2, 3, 4)])
-    return bool(np.all(np.abs(steer) <= lim_steer + 1e-9) and np.all(omega >= -1e-9)
-                and np.all(omega <= lim_omega + 1e-9))
+def limits_kept(ts: dict[str, np.ndarray], lim_steer: float, lim_omega: float,
+                prefix: str) -> bool:
+    """Whether |δ_i| ≤ lim_steer and 0 ≤ ω_i ≤ lim_omega at every sample.
+
+    ``prefix`` ``"cmd_"`` checks the commands, ``""`` the actual (simulated) joint states.
+    """
+    steer = np.stack([ts[f"{prefix}steer{w}_rad"] for w in (1, 2, 3, 4)])
+    omega = np.stack([ts[f"{prefix}omega{w}_radps"] for w in (1, 2, 3, 4)])
+    return bool(np.all(np.abs(steer) <= lim_steer + _SLACK) and np.all(omega >= -_SLACK)
+                and np.all(omega <= lim_omega + _SLACK))
+
+
+def run_one(scenario: str, ctrl: str, seed: int, estimator: str,
+            sets: list[str]) -> dict[str, Any]:
+    """One episode; its metrics plus the limit checks, estimator and plant names."""
+    base = deep_merge(copy.deepcopy(ESTIMATORS[estimator]), SCENARIOS[scenario])
+    base = deep_merge(base, CONTROLLERS[ctrl])
+    cfg = expand({**base, "seed": seed}, sets)[0].config
+    t0 = time.perf_counter()
+    res = run_episode(cfg)
+    rover = build_scenario(cfg).rover
+    m: dict[str, Any] = {k: (v if isinstance(v, str) else float(v))
+                         for k, v in res.metrics.items() if isinstance(v, (int, float, str))}
+    m["cmd_limits_kept"] = limits_kept(res.timeseries, rover.steer_limit_rad,
+                                       rover.omega_limit_radps, "cmd_")
+    m["actual_limits_kept"] = limits_kept(res.timeseries, rover.steer_limit_rad,
+                                          rover.omega_limit_radps, "")
+    m["max_abs_steer_deg"] = float(np.degrees(max(
+        np.max(np.abs(res.timeseries[f"{p}steer{w}_rad"])) for w in (1, 2, 3, 4)
+        for p in ("cmd_", ""))))
+    m["max_omega_radps"] = float(max(np.max(res.timeseries[f"{p}omega{w}_radps"])
+                                     for w in (1, 2, 3, 4) for p in ("cmd_", "")))
+    m["wall_s"] = time.perf_counter() - t0
+    return {"scenario": scenario, "controller": ctrl, "seed": seed,
+            "estimator": cfg["estimator"]["kind"], "plant": cfg["sim"]["plant"],
+            "sets": sets, "metrics": m}
+
+
+def checks(ms: list[dict[str, Any]], law: list[dict[str, Any]] | None,
+           none: list[dict[str, Any]] | None) -> str:
+    """The acceptance checks of one controller, run by run on the same seeds."""
+    n = len(ms)
+    out = []
+    if law is not None:
+        half = sum(a["rms_distance_m"] <= 0.5 * b["rms_distance_m"] for a, b in zip(ms, law, strict=True))
+        orient = sum(a["rms_orientation_deg"] < b["rms_orientation_deg"]
+                     for a, b in zip(ms, law, strict=True))
+        done = sum(a["path_completed"] >= b["path_completed"] - 1e-9
+                   or a["path_completed"] >= 0.999 for a, b in zip(ms, law, strict=True))
+        ratio = np.mean([a["rms_distance_m"] for a in ms]) / np.mean(
+            [b["rms_distance_m"] for b in law])
+        out += [f"RMS ≤ ½ law: {half}/{n} (mean ratio {ratio:.2f})",
+                f"orientation lower: {orient}/{n}", f"completes what the law completes: {done}/{n}"]
+    if none is not None:
+        ok = sum(a["rms_distance_m"] <= b["rms_distance_m"] for a, b in zip(ms, none, strict=True))
+        out.append(f"RMS ≤ no control: {ok}/{n}")
+    return "; ".join(out)
+
+
+def table(records: list[dict[str, Any]], scenario: str, controllers: list[str],
+          seeds: list[int]) -> str:
+    """The Markdown table and the checks of one scenario."""
+    by: dict[str, list[dict[str, Any]]] = {}
+    est = plant = ""
+    for ctrl in controllers:
+        sel = {r["seed"]: r for r in records
+               if r["scenario"] == scenario and r["controller"] == ctrl}
+        if all(s in sel for s in seeds):
+            by[ctrl] = [sel[s]["metrics"] for s in seeds]
+            est, plant = sel[seeds[0]]["estimator"], sel[seeds[0]]["plant"]
+    if not by:
+        return ""
+    lines = [f"\n### {scenario} — estimator {est}, plant {plant}, seeds "
+             f"{seeds[0]}–{seeds[-1]}\n",
+             "| controller | RMS dist. mean (worst) [mm] | RMS orient. [deg] | path done (min) | "
+             "fallback | step median / p99 [ms] | limits kept (cmd / actual) |",
+             "|---|---|---|---|---|---|---|"]
+    for ctrl, ms in by.items():
+        d = 1e3 * np.array([m["rms_distance_m"] for m in ms])
+        step = (f"{np.mean([m['solve_time_median_ms'] for m in ms]):.2f} / "
+                f"{np.mean([m['solve_time_p99_ms'] for m in ms]):.2f}"
+                if ctrl.startswith("nmpc") else "")
+        fb = np.mean([m.get("fallback_frac", math.nan) for m in ms])
+        lines.append(
+            f"| {ctrl} | {d.mean():.1f} ({d.max():.1f}) | "
+            f"{np.mean([m['rms_orientation_deg'] for m in ms]):.2f} | "
+            f"{min(m['path_completed'] for m in ms):.2f} | {fb:.3f} | {step} | "
+            f"{sum(bool(m['cmd_limits_kept']) for m in ms)}/{len(ms)} / "
+            f"{sum(bool(m['actual_limits_kept']) for m in ms)}/{len(ms)} |")
+    for ctrl in [c for c in by if c.startswith("nmpc")]:
+        lines.append(f"\n{ctrl}: " + checks(by[ctrl], by.get("paper"), by.get("none")))
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--estimator", choices=list(ESTIMATORS), default="ekf")
     ap.add_argument("--set", action="append", default=[], help="config override key=value")
     ap.add_argument("--scenarios", nargs="*", default=list(SCENARIOS))
     ap.add_argument("--controllers", nargs="*", default=list(CONTROLLERS))
+    ap.add_argument("--out", default=None, help="folder keeping each run's metrics (resume)")
     args = ap.parse_args()
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    store = Path(args.out, "runs.jsonl") if args.out else None
+    records: list[dict[str, Any]] = []
+    if store is not None:
+        store.parent.mkdir(parents=True, exist_ok=True)
+        if store.exists():
+            records = [json.loads(line) for line in store.read_text().splitlines() if line]
     for name in args.scenarios:
-        results: dict[str, list[dict[str, float]]] = {}
-        est = plant = ""
         for ctrl in args.controllers:
-            results[ctrl] = []
-            for seed in range(1, args.seeds + 1):
-                base = {**SCENARIOS[name], "seed": seed}
-                base = {**base, "controller": CONTROLLERS[ctrl]["controller"]}
-                spec = expand(base, args.set)[0]
-                cfg = spec.config
-                est = cfg["estimator"]["kind"]
-                plant = cfg["sim"]["slip_model"]
-                res = run_episode(cfg)
-                m = dict(res.metrics)
-                from experiments.scenario import build_scenario
-
-                rover = build_scenario(cfg).rover
-                m["limits_kept"] = float(_limits_kept(res.timeseries, rover.steer_limit_rad,
-                                                      rover.omega_limit_radps))
-                results[ctrl].append(m)
-        print(f"\n### {name} — estimator {est}, plant {plant}, {args.seeds} seeds\n")
-        print("| controller | RMS dist. [mm] | RMS orient. [deg] | path done (min) | "
-              "fallback | step median / p99 [ms] | limits kept |")
-        print("|---|---|---|---|---|---|---|")
-        for ctrl, ms in results.items():
-            def mean(k: str, ms: list[dict[str, float]] = ms) -> float:
-                return float(np.mean([m[k] for m in ms]))
-            step = (f"{mean('solve_time_median_ms'):.2f} / {mean('solve_time_p99_ms'):.2f}"
-                    if "solve_time_median_ms" in ms[0] else "")
-            print(f"| {ctrl} | {1e3 * mean('rms_distance_m'):.2f} | "
-                  f"{mean('rms_orientation_deg'):.2f} | "
-                  f"{min(m['path_completed'] for m in ms):.2f} | "
-                  f"{mean('fallback_frac') if 'fallback_frac' in ms[0] else math.nan:.3f} | "
-                  f"{step} | {all(m['limits_kept'] for m in ms)} |")
-        if "paper" in results:
-            law = results["paper"]
-            for ctrl in [c for c in results if c.startswith("nmpc")]:
-                ms = results[ctrl]
-                half = all(a["rms_distance_m"] <= 0.5 * b["rms_distance_m"]
-                           for a, b in zip(ms, law, strict=True))
-                orient = all(a["rms_orientation_deg"] < b["rms_orientation_deg"]
-                             for a, b in zip(ms, law, strict=True))
-                done = all(a["path_completed"] >= b["path_completed"] - 1e-9
-                           for a, b in zip(ms, law, strict=True))
-                none_ok = "none" not in results or all(
-                    a["rms_distance_m"] <= b["rms_distance_m"]
-                    for a, b in zip(ms, results["none"], strict=True))
-                print(f"\n{ctrl}: RMS ≤ ½ law on every run: {half}; orientation lower: {orient}; "
-                      f"completes what the law completes: {done}; never worse than none: "
-                      f"{none_ok}")
+            for seed in seeds:
+                if any(r["scenario"] == name and r["controller"] == ctrl and r["seed"] == seed
+                       and r["sets"] == args.set and r["estimator"] == args.estimator
+                       for r in records):
+                    continue
+                rec = run_one(name, ctrl, seed, args.estimator, args.set)
+                records.append(rec)
+                print(f"{name} | {ctrl} | seed {seed}: "
+                      f"{1e3 * rec['metrics']['rms_distance_m']:.1f} mm, "
+                      f"{rec['metrics']['wall_s']:.1f} s", file=sys.stderr, flush=True)
+                if store is not None:
+                    with store.open("a") as f:
+                        f.write(json.dumps(rec) + "\n")
+        mine = [r for r in records if r["sets"] == args.set and r["estimator"] == args.estimator]
+        print(table(mine, name, args.controllers, seeds), flush=True)
 
 
 if __name__ == "__main__":

@@ -235,6 +235,41 @@ def test_nan_input_gives_a_fallback_command(fatrop: NMPCController, capfd: pytes
     assert out == "" and err == ""
 
 
+def test_slip_doubted_on_some_wheels_holds_zero_there(fatrop: NMPCController) -> None:
+    """An estimate invalid only because two wheels are in doubt: the NMPC still solves (no
+    fallback, status degraded), holding zero slip on those wheels and the estimate on the
+    others — the same command as for that substituted estimate given as valid."""
+    doubted = dataclasses.replace(SLIP, valid=False, reason="wheel slip unknown: 2, 3",
+                                  wheel_valid=[True, False, False, True])
+    fatrop.reset()
+    cmd, info = fatrop.step(STATE, doubted, PATH, 1.0)
+    assert not info.fallback and info.status == "degraded", info.message
+    assert "2, 3" in info.message
+    keep = np.array([1.0, 0.0, 0.0, 1.0])
+    substituted = SlipState(np.asarray(SLIP.slip_ratio) * keep,
+                            np.asarray(SLIP.slip_angle_rad) * keep,
+                            SLIP.vehicle_slip_angle_rad)
+    fatrop.reset()
+    ref, ref_info = fatrop.step(STATE, substituted, PATH, 1.0)
+    assert ref_info.status == "ok"
+    assert_allclose(cmd.steer_rad, ref.steer_rad, atol=1e-9)
+    assert_allclose(cmd.omega_radps, ref.omega_radps, atol=1e-9)
+    # The doubted wheels' own values are not used: the command differs from the full estimate.
+    fatrop.reset()
+    full, _ = fatrop.step(STATE, SLIP, PATH, 1.0)
+    assert not np.allclose(full.steer_rad, cmd.steer_rad, atol=1e-4)
+
+
+def test_slip_invalid_as_a_whole_gives_the_paper_law(fatrop: NMPCController) -> None:
+    fatrop.reset()
+    for wheel_valid in (None, [True] * 4):
+        bad = dataclasses.replace(SLIP, valid=False, reason="filter restored",
+                                  wheel_valid=wheel_valid)
+        cmd, info = fatrop.step(STATE, bad, PATH, 1.0)
+        assert info.fallback and info.status == "fallback"
+        assert_allclose(cmd.steer_rad, _law_command(STATE, SlipState.zero()).steer_rad)
+
+
 def test_steps_never_print(fatrop: NMPCController, rti: NMPCController,
                            capfd: pytest.CaptureFixture) -> None:
     for c in (fatrop, rti):

@@ -60,6 +60,7 @@ from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 from slipctl.path import Path
 from slipctl.smooth_forces import smooth_force_model
 from slipctl.types import (
+    STATUS_DEGRADED,
     STATUS_FALLBACK,
     STATUS_INVALID_INPUT,
     STATUS_OK,
@@ -563,6 +564,20 @@ def build_count() -> int:
     return len(_CACHE)
 
 
+def _only_some_wheels_uncertain(slip: SlipState) -> bool:
+    """Whether an invalid slip estimate is invalid only because some wheels are in doubt.
+
+    True when the source flags single wheels (``wheel_valid`` with at least one False) and the
+    values are finite and inside their domain; an estimate invalid as a whole (no per-wheel
+    flags, or all wheels flagged valid) is not used.
+    """
+    if not isinstance(slip, SlipState) or slip.valid or slip.wheel_valid is None:
+        return False
+    if bool(np.all(slip.wheel_valid)):
+        return False
+    return not _inputs.slip_problem(dataclasses.replace(slip, valid=True, reason=""))
+
+
 class NMPCController:
     """Nonlinear MPC over the four-wheel slip model, behind the :class:`Controller` protocol.
 
@@ -685,6 +700,17 @@ class NMPCController:
         pb = self._pb
         n = o.horizon
         why_slip = _inputs.slip_problem(slip)
+        slip_note = ""
+        if why_slip and _only_some_wheels_uncertain(slip):
+            # The estimator doubts some wheels (stopped, or above its uncertainty threshold):
+            # the NMPC goes on with zero slip on those wheels and the estimate on the others,
+            # instead of handing every step to the law on zero slip, which cannot hold a curve
+            # (docs/design.md §10.5).
+            slip_note = f"{why_slip}: zero slip held for those wheels"
+            why_slip = ""
+            wv = np.asarray(slip.wheel_valid, dtype=bool)
+            slip = dataclasses.replace(slip, slip_ratio=np.where(wv, slip.slip_ratio, 0.0),
+                                       slip_angle_rad=np.where(wv, slip.slip_angle_rad, 0.0))
         if why_slip:
             # The optimisation needs a slip to predict with; the paper's law runs on zero slip.
             return self._fallback_result(STATUS_FALLBACK, f"{why_slip}: the paper's law on zero "
@@ -783,6 +809,9 @@ class NMPCController:
         self._last_steer = steer
         self._u_prev = u0.copy()
         self.last_solution = {"w": w, "x": self._states(w), "u": self._inputs(w), "p": p}
+        if slip_note:
+            return WheelCommand(steer, omega), StepInfo(STATUS_DEGRADED, False,
+                                                        time.perf_counter() - t0, slip_note)
         return WheelCommand(steer, omega), StepInfo(STATUS_OK, False, time.perf_counter() - t0,
                                                     status_txt)
 
