@@ -18,7 +18,8 @@ never worse than no control), as the number of runs that pass.
 
 Run: ``python benchmarks/eval_nmpc.py --seeds 10 [--first-seed 1] [--out DIR] [--set key=value]``.
 With ``--out`` each run's metrics are kept in ``DIR/runs.jsonl`` and runs already there are not
-run again.
+run again; ``--also DIR ...`` reads the runs of other such folders (runs split over several
+processes) and ``--table-only`` prints the tables of what is there without running anything.
 """
 
 from __future__ import annotations
@@ -57,10 +58,13 @@ SCENARIOS: dict[str, dict[str, Any]] = {
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "none": {"controller": {"kind": "none"}},
     "paper": {"controller": {"kind": "paper"}},
-    "nmpc hold": {"controller": {"kind": "nmpc", "nmpc": {"slip_mode": "hold"}}},
+    # Time budgets far above the solve times: the runs do not depend on the machine's load
+    # (a blown budget is a fallback); the step times are reported beside them.
+    "nmpc hold": {"controller": {"kind": "nmpc", "nmpc": {"slip_mode": "hold",
+                                                          "time_budget_s": 5.0}}},
     "nmpc predict": {"controller": {"kind": "nmpc",
                                     "nmpc": {"slip_mode": "predict", "solver": "ipopt",
-                                             "time_budget_s": 2.0}}},
+                                             "time_budget_s": 5.0}}},
 }
 ESTIMATORS: dict[str, dict[str, Any]] = {
     "ekf": {k: v for k, v in EKF_BASE.items() if k in ("estimator", "sensors")},
@@ -131,19 +135,19 @@ def checks(ms: list[dict[str, Any]], law: list[dict[str, Any]] | None,
 
 def table(records: list[dict[str, Any]], scenario: str, controllers: list[str],
           seeds: list[int]) -> str:
-    """The Markdown table and the checks of one scenario."""
-    by: dict[str, list[dict[str, Any]]] = {}
-    est = plant = ""
-    for ctrl in controllers:
-        sel = {r["seed"]: r for r in records
-               if r["scenario"] == scenario and r["controller"] == ctrl}
-        if all(s in sel for s in seeds):
-            by[ctrl] = [sel[s]["metrics"] for s in seeds]
-            est, plant = sel[seeds[0]]["estimator"], sel[seeds[0]]["plant"]
-    if not by:
+    """The Markdown table and the checks of one scenario, over the seeds every controller ran."""
+    sel = {ctrl: {r["seed"]: r for r in records
+                  if r["scenario"] == scenario and r["controller"] == ctrl}
+           for ctrl in controllers}
+    sel = {ctrl: runs for ctrl, runs in sel.items() if runs}
+    common = [s for s in seeds if all(s in runs for runs in sel.values())]
+    if not common:
         return ""
-    lines = [f"\n### {scenario} — estimator {est}, plant {plant}, seeds "
-             f"{seeds[0]}–{seeds[-1]}\n",
+    by = {ctrl: [runs[s]["metrics"] for s in common] for ctrl, runs in sel.items()}
+    first = next(iter(sel.values()))[common[0]]
+    est, plant = first["estimator"], first["plant"]
+    lines = [f"\n### {scenario} — estimator {est}, plant {plant}, {len(common)} seeds "
+             f"({', '.join(map(str, common))})\n",
              "| controller | RMS dist. mean (worst) [mm] | RMS orient. [deg] | path done (min) | "
              "fallback | step median / p99 [ms] | limits kept (cmd / actual) |",
              "|---|---|---|---|---|---|---|"]
@@ -173,6 +177,9 @@ def main() -> None:
     ap.add_argument("--scenarios", nargs="*", default=list(SCENARIOS))
     ap.add_argument("--controllers", nargs="*", default=list(CONTROLLERS))
     ap.add_argument("--out", default=None, help="folder keeping each run's metrics (resume)")
+    ap.add_argument("--also", nargs="*", default=[],
+                    help="further folders whose runs are read (not written)")
+    ap.add_argument("--table-only", action="store_true", help="print the tables, run nothing")
     args = ap.parse_args()
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     store = Path(args.out, "runs.jsonl") if args.out else None
@@ -181,9 +188,13 @@ def main() -> None:
         store.parent.mkdir(parents=True, exist_ok=True)
         if store.exists():
             records = [json.loads(line) for line in store.read_text().splitlines() if line]
-    for name in args.scenarios:
-        for ctrl in args.controllers:
-            for seed in seeds:
+    for extra in args.also:
+        records += [json.loads(line) for line in Path(extra, "runs.jsonl").read_text().splitlines()
+                    if line]
+    # Seed by seed, so that a run cut short leaves complete pairs of runs on the same seeds.
+    for seed in seeds if not args.table_only else []:
+        for name in args.scenarios:
+            for ctrl in args.controllers:
                 if any(r["scenario"] == name and r["controller"] == ctrl and r["seed"] == seed
                        and r["sets"] == args.set and r["estimator"] == args.estimator
                        for r in records):
@@ -196,6 +207,7 @@ def main() -> None:
                 if store is not None:
                     with store.open("a") as f:
                         f.write(json.dumps(rec) + "\n")
+    for name in args.scenarios:
         mine = [r for r in records if r["sets"] == args.set and r["estimator"] == args.estimator]
         print(table(mine, name, args.controllers, seeds), flush=True)
 
