@@ -10,8 +10,9 @@ each, ``--runs`` seeds) into fresh folders with
 ``--repeats`` times each, and prints the median runs per second and the speed-up over the
 baseline measured in the same run of this script. Pool and cluster start-up are timed apart
 (a cluster is started once per size and reused for the repeats, as a user would keep one;
-the pool is created per batch, as ``slipctl sweep`` does; a new cluster's workers first run
-a warm-up batch, counted in its start-up). Every batch must give the same
+the pool is created per batch, as ``slipctl sweep`` does, so its figures include starting its
+processes; this process and a new cluster's workers first run a warm-up batch, counted in the
+cluster's start-up). Every batch must give the same
 metrics as the baseline (the wall-clock metrics aside); the script fails otherwise.
 
 The machine should be quiet: the figures are throughputs of the whole machine.
@@ -77,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         times = []
         ref = None
+        # Warm up this process too (imports, force table), as the cluster's workers are.
+        timed_batch(warm, SerialExecutor(), root, "warm0")
         for k in range(args.repeats):
             t, table = timed_batch(batch, SerialExecutor(), root, f"serial{k}")
             times.append(t)
