@@ -72,7 +72,8 @@ def test_demo_at_a_small_size(tmp_path, capsys):
         assert rec["config"]["duration_s"] == 4.0 and rec["status"] == "ok"
 
     md = (out / "table2.md").read_text().splitlines()
-    assert len(md) == len(CASES) + 4  # header, rule, one row per case (one slope, so no all-slopes row), [I] x2
+    # header, rule, one row per case (one slope, so no all-slopes row), [I] x2
+    assert len(md) == len(CASES) + 4
     assert [tuple(line.split(" | ")[:2]) for line in md[2:8]] == [
         ("| slip compensation", "truth (ideal bound)"), ("| slip compensation", "camera (mocap)"),
         ("| slip compensation", "EKF"), ("| NMPC", "truth (ideal bound)"), ("| NMPC", "EKF"),
