@@ -178,8 +178,10 @@ NO_ESTIMATE = "– (uses none)"
 #: Units of the paper's gains: u_p = −k1 v0 l_e − k2|v0|θ_e − k3|v0|θ̇_e [rad/s], u_β likewise.
 GAIN_UNITS = {"k1": "rad/m²", "k2": "1/m", "k3": "s/m", "k4": "1/s", "k5": "1/m", "k6": "s/m",
               "v_d_mps": "m/s", "s_ref": "–"}
-#: A run counts as diverged when its RMS orientation error exceeds this [deg] ...
-DIVERGED_ORIENTATION_DEG = 5.0
+#: A run counts as diverged when its RMS orientation error exceeds this [deg] ... (on the
+#: realistic plant the law's runs that hold the path show 5-9 deg through the camera, those
+#: that lose it 15 deg and more)
+DIVERGED_ORIENTATION_DEG = 12.0
 #: ... or it covered less than this fraction of the path.
 DIVERGED_PATH_COMPLETED = 0.95
 #: Most configurations drawn in one trace figure.
