@@ -36,6 +36,8 @@ from slipctl.types import SlipState, VehicleState  # noqa: E402
 ROVER = RoverParams.ishigami_testbed()
 PATH = ArcPath.from_start((0.0, 0.0), 0.0, 1.5, 3.0)
 S_TRUE, B_TRUE = np.full(4, 0.15), np.full(4, -0.05)
+#: No time budget: every step's solve is timed, none is replaced by the fallback on a slow machine.
+NO_BUDGET = 60.0
 
 
 def _advance(pose: list[float], steer: np.ndarray, omega: np.ndarray) -> None:
@@ -204,17 +206,18 @@ def main() -> None:
     rows = {}
     for solver, qp in (("ipopt", "osqp"), ("fatrop", "osqp"), ("sqp-rti", "hpipm"),
                        ("sqp-rti", "osqp")):
-        c = NMPCController(ROVER, NMPCOptions(solver=solver, qp_solver=qp))
+        c = NMPCController(ROVER, NMPCOptions(solver=solver, qp_solver=qp,
+                                              time_budget_s=NO_BUDGET))
         closed_loop(controller_step(c), 3)  # first calls build derivatives
         c.reset()
         name = solver if solver != "sqp-rti" else f"sqp-rti ({qp})"
         rows[name] = closed_loop(controller_step(c), args.steps)
-    ref = NMPCController(ROVER, NMPCOptions(solver="ipopt"))
+    ref = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET))
     rows["IPOPT via ca.Opti (baseline)"] = closed_loop(opti_step(ref), args.steps)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            ref2 = NMPCController(ROVER, NMPCOptions(solver="ipopt"))
+            ref2 = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET))
             rows["do-mpc, IPOPT (baseline)"] = closed_loop(dompc_step(ref2), args.steps)
     except ImportError:
         print("do-mpc is not installed (pip install .[benchmarks]): its row is skipped")

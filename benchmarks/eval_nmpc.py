@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 from experiments.config import deep_merge, expand  # noqa: E402
 from experiments.ekf_evaluation import BASE as EKF_BASE  # noqa: E402
 from experiments.episode import run_episode  # noqa: E402
+from experiments.outcomes import OutcomeBounds  # noqa: E402
 from experiments.scenario import build_scenario  # noqa: E402
 
 SCENARIOS: dict[str, dict[str, Any]] = {
@@ -112,6 +113,14 @@ def run_one(scenario: str, ctrl: str, seed: int, estimator: str,
             "sets": sets, "metrics": m}
 
 
+def completed(m: dict[str, Any]) -> bool:
+    """Whether a run completed its path: it ended ``completed``, or stopped at the controller's
+    ``path_end`` having covered the share of the path that the outcome classes ask for."""
+    end = m.get("end_reason")
+    return end == "completed" or (end == "path_end" and m["path_completed"]
+                                  >= OutcomeBounds().min_path_completed)
+
+
 def checks(ms: list[dict[str, Any]], law: list[dict[str, Any]] | None,
            none: list[dict[str, Any]] | None) -> str:
     """The acceptance checks of one controller, run by run on the same seeds."""
@@ -121,8 +130,7 @@ def checks(ms: list[dict[str, Any]], law: list[dict[str, Any]] | None,
         half = sum(a["rms_distance_m"] <= 0.5 * b["rms_distance_m"] for a, b in zip(ms, law, strict=True))
         orient = sum(a["rms_orientation_deg"] < b["rms_orientation_deg"]
                      for a, b in zip(ms, law, strict=True))
-        done = sum(a["path_completed"] >= b["path_completed"] - 1e-9
-                   or a["path_completed"] >= 0.999 for a, b in zip(ms, law, strict=True))
+        done = sum(completed(a) or not completed(b) for a, b in zip(ms, law, strict=True))
         ratio = np.mean([a["rms_distance_m"] for a in ms]) / np.mean(
             [b["rms_distance_m"] for b in law])
         out += [f"RMS ≤ ½ law: {half}/{n} (mean ratio {ratio:.2f})",
@@ -133,39 +141,46 @@ def checks(ms: list[dict[str, Any]], law: list[dict[str, Any]] | None,
     return "; ".join(out)
 
 
+HEADER = ("| scenario | controller | estimator | plant | seeds | RMS dist. mean (worst) [mm] | "
+          "RMS orient. [deg] | completed, path done (min) | ended | fallback | step median / p99 [ms] | "
+          "limits kept (cmd / actual) |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+
+
 def table(records: list[dict[str, Any]], scenario: str, controllers: list[str],
-          seeds: list[int]) -> str:
-    """The Markdown table and the checks of one scenario, over the seeds every controller ran."""
+          seeds: list[int]) -> tuple[list[str], list[str]]:
+    """Table rows and acceptance checks of one scenario, over the seeds every controller ran."""
     sel = {ctrl: {r["seed"]: r for r in records
                   if r["scenario"] == scenario and r["controller"] == ctrl}
            for ctrl in controllers}
     sel = {ctrl: runs for ctrl, runs in sel.items() if runs}
     common = [s for s in seeds if all(s in runs for runs in sel.values())]
     if not common:
-        return ""
+        return [], []
     by = {ctrl: [runs[s]["metrics"] for s in common] for ctrl, runs in sel.items()}
     first = next(iter(sel.values()))[common[0]]
     est, plant = first["estimator"], first["plant"]
-    lines = [f"\n### {scenario} — estimator {est}, plant {plant}, {len(common)} seeds "
-             f"({', '.join(map(str, common))})\n",
-             "| controller | RMS dist. mean (worst) [mm] | RMS orient. [deg] | path done (min) | "
-             "fallback | step median / p99 [ms] | limits kept (cmd / actual) |",
-             "|---|---|---|---|---|---|---|"]
+    seed_txt = (f"{len(common)} ({common[0]}–{common[-1]})" if common == list(
+        range(common[0], common[-1] + 1)) else f"{len(common)} ({', '.join(map(str, common))})")
+    rows = []
     for ctrl, ms in by.items():
         d = 1e3 * np.array([m["rms_distance_m"] for m in ms])
-        step = (f"{np.mean([m['solve_time_median_ms'] for m in ms]):.2f} / "
-                f"{np.mean([m['solve_time_p99_ms'] for m in ms]):.2f}"
-                if ctrl.startswith("nmpc") else "")
+        step = (f"{np.mean([m['solve_time_median_ms'] for m in ms]):.1f} / "
+                f"{np.mean([m['solve_time_p99_ms'] for m in ms]):.1f}"
+                if ctrl.startswith("nmpc") else "–")
         fb = np.mean([m.get("fallback_frac", math.nan) for m in ms])
-        lines.append(
-            f"| {ctrl} | {d.mean():.1f} ({d.max():.1f}) | "
-            f"{np.mean([m['rms_orientation_deg'] for m in ms]):.2f} | "
-            f"{min(m['path_completed'] for m in ms):.2f} | {fb:.3f} | {step} | "
+        ends: dict[str, int] = {}
+        for m in ms:
+            ends[str(m.get("end_reason", "?"))] = ends.get(str(m.get("end_reason", "?")), 0) + 1
+        rows.append(
+            f"| {scenario} | {ctrl} | {est} | {plant} | {seed_txt} | {d.mean():.1f} "
+            f"({d.max():.1f}) | {np.mean([m['rms_orientation_deg'] for m in ms]):.2f} | "
+            f"{sum(completed(m) for m in ms)}/{len(ms)}, {min(m['path_completed'] for m in ms):.2f} | "
+            f"{', '.join(f'{k} {v}' for k, v in sorted(ends.items()))} | {fb:.3f} | {step} | "
             f"{sum(bool(m['cmd_limits_kept']) for m in ms)}/{len(ms)} / "
             f"{sum(bool(m['actual_limits_kept']) for m in ms)}/{len(ms)} |")
-    for ctrl in [c for c in by if c.startswith("nmpc")]:
-        lines.append(f"\n{ctrl}: " + checks(by[ctrl], by.get("paper"), by.get("none")))
-    return "\n".join(lines) + "\n"
+    notes = [f"{scenario}, {ctrl}: " + checks(by[ctrl], by.get("paper"), by.get("none"))
+             for ctrl in by if ctrl.startswith("nmpc")]
+    return rows, notes
 
 
 def main() -> None:
@@ -207,9 +222,13 @@ def main() -> None:
                 if store is not None:
                     with store.open("a") as f:
                         f.write(json.dumps(rec) + "\n")
+    mine = [r for r in records if r["sets"] == args.set and r["estimator"] == args.estimator]
+    rows, notes = [], []
     for name in args.scenarios:
-        mine = [r for r in records if r["sets"] == args.set and r["estimator"] == args.estimator]
-        print(table(mine, name, args.controllers, seeds), flush=True)
+        r, n = table(mine, name, args.controllers, seeds)
+        rows += r
+        notes += n
+    print(HEADER + "\n" + "\n".join(rows) + "\n\n" + "\n".join(f"- {n}" for n in notes))
 
 
 if __name__ == "__main__":

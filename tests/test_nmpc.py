@@ -26,21 +26,24 @@ PATH = StraightPath((0.0, 0.0), 0.0, 3.0)
 SLIP = SlipState(slip_ratio=[0.18, 0.17, 0.19, 0.18], slip_angle_rad=[-0.12, -0.11, -0.12, -0.13],
                  vehicle_slip_angle_rad=-0.2)
 STATE = VehicleState(x_m=0.3, y_m=-0.02, yaw_rad=0.02, vx_mps=0.045, vy_mps=-0.005)
+#: A time budget no solve reaches on a loaded machine: the tests do not depend on timing.
+NO_BUDGET = 60.0
 
 
 @pytest.fixture(scope="module")
 def ipopt() -> NMPCController:
-    return NMPCController(ROVER, NMPCOptions(solver="ipopt"))
+    return NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET))
 
 
 @pytest.fixture(scope="module")
 def fatrop() -> NMPCController:
-    return NMPCController(ROVER, NMPCOptions(solver="fatrop"))
+    return NMPCController(ROVER, NMPCOptions(solver="fatrop", time_budget_s=NO_BUDGET))
 
 
 @pytest.fixture(scope="module")
 def rti() -> NMPCController:
-    return NMPCController(ROVER, NMPCOptions(solver="sqp-rti", qp_solver="hpipm"))
+    return NMPCController(ROVER, NMPCOptions(solver="sqp-rti", qp_solver="hpipm",
+                                             time_budget_s=NO_BUDGET))
 
 
 # --- the model ------------------------------------------------------------------------------

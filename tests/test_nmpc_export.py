@@ -21,7 +21,8 @@ CC = shutil.which("gcc") or shutil.which("cc")
 @pytest.mark.skipif(CC is None or sys.platform == "win32", reason="needs a C compiler")
 def test_exported_c_compiles_and_gives_the_same_first_command(tmp_path) -> None:  # noqa: ANN001
     rover = RoverParams.ishigami_testbed()
-    c = NMPCController(rover, NMPCOptions(solver="sqp-rti", qp_solver="qrqp", horizon=10))
+    c = NMPCController(rover, NMPCOptions(solver="sqp-rti", qp_solver="qrqp", horizon=10,
+                                          time_budget_s=60.0))  # no timing in the test
     path = StraightPath((0.0, 0.0), 0.0, 3.0)
     slip = SlipState(np.full(4, 0.18), np.full(4, -0.12), -0.15)
     cmd, info = c.step(VehicleState(0.3, -0.02, 0.02, 0.045, -0.004), slip, path, 1.0)
