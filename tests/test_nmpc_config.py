@@ -42,8 +42,9 @@ def test_unknown_nmpc_key_is_rejected() -> None:
 
 
 def test_nmpc_episode_reports_solve_times() -> None:
-    cfg = expand({"controller": {"kind": "nmpc"}, "terrain": {"slope_deg": 7.5},
-                  "duration_s": 6.0, "seed": 2})[0].config
+    # No time budget: a loaded machine must not turn solves into fallbacks here.
+    cfg = expand({"controller": {"kind": "nmpc", "nmpc": {"time_budget_s": 60.0}},
+                  "terrain": {"slope_deg": 7.5}, "duration_s": 6.0, "seed": 2})[0].config
     m = run_episode(cfg).metrics
     assert m["fallback_frac"] == 0.0
     assert 0.0 < m["solve_time_median_ms"] <= m["solve_time_p99_ms"]
