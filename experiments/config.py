@@ -180,6 +180,9 @@ SCHEMA: dict[str, Any] = {
                                    doc="stop when driving this long moves the rover less than "
                                        "stall_distance_m [s] (false: check off)"),
             "stall_distance_m": Leaf(FLOAT, lo=0.0, lo_open=True),
+            "stall_fraction": Leaf(FLOAT, lo=0.0, hi=1.0,
+                                   doc="stop when driving this long moves the rover less than "
+                                       "this fraction of the commanded travel [-]"),
         },
     },
     "episode": EPISODE,
@@ -224,7 +227,8 @@ _SUPERVISOR_DEFAULTS = {
     "slip_measure": _SUP.slip_measure, "invalid_slip_window_s": _SUP.invalid_slip_window_s,
     "max_distance_error_m": _SUP.max_distance_error_m,
     "tip_margin_deg": None if _SUP.tip_margin_rad is None else math.degrees(_SUP.tip_margin_rad),
-    "stall_window_s": _SUP.stall_window_s, "stall_distance_m": _SUP.stall_distance_m}
+    "stall_window_s": _SUP.stall_window_s, "stall_distance_m": _SUP.stall_distance_m,
+    "stall_fraction": _SUP.stall_fraction}
 
 DEFAULTS: dict[str, Any] = {
     "name": "run",

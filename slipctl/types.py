@@ -267,6 +267,9 @@ class SupervisorReport:
     moved_m
         How far the estimated position moved over the last ``stall_window_s`` of driving [m];
         NaN until the wheels have been driven for a whole window.
+    commanded_m
+        How far the commands of that window would have moved the rover without slip [m]
+        (shearing radius times the mean commanded wheel rate, integrated); NaN like ``moved_m``.
     clamped
         True if the wrapped controller's command exceeded the rover's steering or wheel-rate
         limits and was clamped to them.
@@ -283,6 +286,7 @@ class SupervisorReport:
     distance_error_m: float
     tip_margin_rad: float
     moved_m: float = math.nan
+    commanded_m: float = math.nan
     clamped: bool = False
 
 

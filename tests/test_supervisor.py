@@ -206,13 +206,13 @@ def test_switched_off_checks_never_trip():
 
 def test_driving_without_moving_stops_after_the_window():
     # Moving 1.9 cm in each 3 s (< 2 cm) while the wheels turn: at t = 3.0 (index 6) the window
-    # has passed. 2.1 cm per 3 s goes on.
-    sup = paper_sup(stall_window_s=3.0, stall_distance_m=0.02)
+    # has passed. 2.1 cm per 3 s goes on (the check against the commanded travel switched off).
+    sup = paper_sup(stall_window_s=3.0, stall_distance_m=0.02, stall_fraction=0.0)
     infos = [sup.step(state(x=1.0 + 0.019 * k / 6), slip(0.1), PATH, k * DT)[1] for k in range(9)]
     assert [i.status for i in infos[:6]] == ["ok"] * 6
     assert infos[6].status == "slip_check" and infos[6].supervisor.trigger == "stalled"
     assert_allclose(infos[6].supervisor.moved_m, 0.019, rtol=1e-9)
-    sup = paper_sup(stall_window_s=3.0, stall_distance_m=0.02)
+    sup = paper_sup(stall_window_s=3.0, stall_distance_m=0.02, stall_fraction=0.0)
     infos = [sup.step(state(x=1.0 + 0.021 * k / 6), slip(0.1), PATH, k * DT)[1] for k in range(9)]
     assert all(i.status == "ok" for i in infos)
 
@@ -223,6 +223,29 @@ def test_standing_still_on_command_is_not_a_stall():
     for k in range(8):
         _, info = sup.step(state(x=5.5), slip(0.1), PATH, k * DT)
         assert info.status == "path_end"
+
+
+@pytest.mark.parametrize(("per_step_m", "stops"), [(0.009, True), (0.010, False)])
+def test_moving_less_than_a_fraction_of_the_commanded_travel_stops(per_step_m, stops):
+    # Wheels commanded at 0.9 rad/s: each 0.5 s step commands r_s · 0.9 · 0.5 of travel, 3 s
+    # (six steps) six times that. With stall_fraction = 0.4 the bound over the window is
+    # 0.4 · 6 · 0.45 r_s = 1.08 r_s = 5.67 cm for r_s = 5.25 cm, against 5.4 cm moved (0.9 cm a
+    # step: stop at t = 3.0, index 6) or 6.0 cm (1.0 cm a step: goes on).
+    r_s = ROVER.wheel.shearing_radius_m
+    assert_allclose(r_s, 0.0525)
+    sup = SafetySupervisor(NoControl(ROVER, omega_radps=0.9),
+                           SupervisorLimits(stall_window_s=3.0, stall_fraction=0.4,
+                                            slip_limit=None, invalid_slip_window_s=None))
+    infos = [sup.step(state(x=1.0 + per_step_m * k), slip(0.1), PATH, k * DT)[1]
+             for k in range(9)]
+    assert [i.status for i in infos[:6]] == ["ok"] * 6
+    assert_allclose(infos[6].supervisor.commanded_m, 6 * 0.45 * r_s, rtol=1e-9)
+    assert_allclose(infos[6].supervisor.moved_m, 6 * per_step_m, rtol=1e-9)
+    if stops:
+        assert infos[6].status == "slip_check" and infos[6].supervisor.trigger == "stalled"
+        assert "commanded" in infos[6].message
+    else:
+        assert all(i.status == "ok" for i in infos)
 
 
 def test_stop_holds_the_last_steering():

@@ -12,7 +12,9 @@ with status ``slip_check`` when
   when slip is undefined, does not count);
 - the estimated distance to the path |l_e| exceeds ``max_distance_error_m``;
 - the wheels have been driven for ``stall_window_s`` while the estimated position moved less
-  than ``stall_distance_m`` (a stalled or stuck rover, which need not be slipping);
+  than ``stall_distance_m``, or less than ``stall_fraction`` of the distance the commanded wheel
+  rates would have covered without slip (a stalled or stuck rover, or motors that cannot turn
+  the wheels as commanded, which need not show as slip);
 - the estimated attitude comes within ``tip_margin_rad`` of the static tipping angle
   (:func:`slipctl.loads.tip_margin_rad`, from the rover's geometry and CG height);
 
@@ -78,9 +80,14 @@ class SupervisorLimits:
         Stop when the estimated attitude comes within this angle of the static tipping angle
         [rad], in [0, π/2). The check needs ``VehicleState.roll_rad`` and ``pitch_rad``; while
         they are not estimated it cannot act (``SupervisorReport.tip_margin_rad`` is NaN).
-    stall_window_s, stall_distance_m
+    stall_window_s, stall_distance_m, stall_fraction
         Stop when, over the last ``stall_window_s`` [s] of driving (a command that turns a
-        wheel), the estimated position moved less than ``stall_distance_m`` [m], > 0.
+        wheel), the estimated position moved less than ``stall_distance_m`` [m], > 0, or less
+        than ``stall_fraction`` [-], in [0, 1), of the commanded travel: the shearing radius r_s
+        times the mean commanded |ω_i|, integrated over the window (the distance the commands
+        would cover at zero slip). Moving a fraction f of it is an apparent slip 1 − f of the
+        commands; the default 0.4 (apparent slip 0.6, the episode's dig-in slip) lies above the
+        slip limit, so where the wheels follow their commands the slip check acts first.
     """
 
     slip_limit: float | None = 0.40
@@ -91,6 +98,7 @@ class SupervisorLimits:
     tip_margin_rad: float | None = math.radians(10.0)
     stall_window_s: float | None = 3.0
     stall_distance_m: float = 0.02
+    stall_fraction: float = 0.4
 
     def __post_init__(self) -> None:
         o = "SupervisorLimits"
@@ -120,6 +128,9 @@ class SupervisorLimits:
         object.__setattr__(self, "stall_distance_m",
                            check_range(o, "stall_distance_m", self.stall_distance_m, 0.0, None,
                                        lo_open=True))
+        object.__setattr__(self, "stall_fraction",
+                           check_range(o, "stall_fraction", self.stall_fraction, 0.0, 1.0,
+                                       hi_open=True))
 
 
 class SafetySupervisor:
@@ -144,8 +155,8 @@ class SafetySupervisor:
     2. The monitors are updated: the slip ratio of a usable estimate (mean or largest of the
        wheels) and its mean over the usable estimates of the last ``slip_window_s``, the time
        the estimates have been unusable while the wheels were driven, |l_e|, the tipping
-       margin of the estimated attitude and how far the estimated position moved over the
-       last ``stall_window_s`` of driving.
+       margin of the estimated attitude, and how far the estimated position moved over the
+       last ``stall_window_s`` of driving against how far the commands would have taken it.
        Time is measured by ``t_s``; a step back in time adds nothing. An unusable estimate
        does not enter the slip's mean, and only a usable estimate ends the time unusable.
     3. If a stop is latched, or a check trips now (tipping, distance, slip, unusable slip,
@@ -176,6 +187,7 @@ class SafetySupervisor:
         self.inner = inner
         self.limits = limits if limits is not None else SupervisorLimits()
         self.rover = _inputs.check_rover("SafetySupervisor", rover)
+        self._r_s = float(self.rover.wheel.shearing_radius_m)
         self.reset()
 
     # -- public -------------------------------------------------------------------------------
@@ -234,8 +246,10 @@ class SafetySupervisor:
         self._slip = math.nan
         self._distance = math.nan
         self._tip_margin = math.nan
-        self._driven: deque[tuple[float, float, float]] = deque()  # (t, x, y) while driving
+        # (t, x, y, commanded travel since driving started) while driving
+        self._driven: deque[tuple[float, float, float, float]] = deque()
         self._moved = math.nan
+        self._commanded = math.nan
 
     def _latch(self, trigger: str, status: str, reason: str) -> None:
         if not self._trigger:
@@ -247,7 +261,8 @@ class SafetySupervisor:
                                 slip_window_mean=self._window_mean,
                                 slip_invalid_s=self._slip_invalid_s,
                                 distance_error_m=self._distance, tip_margin_rad=self._tip_margin,
-                                moved_m=self._moved, clamped=clamped)
+                                moved_m=self._moved, commanded_m=self._commanded,
+                                clamped=clamped)
 
     def _stop(self, t0: float, report: SupervisorReport, status: str | None = None,
               message: str | None = None) -> tuple[WheelCommand, StepInfo]:
@@ -289,14 +304,18 @@ class SafetySupervisor:
         self._tip_margin = attitude_tip_margin_rad(self.rover, state.roll_rad, state.pitch_rad)
         # Where the rover was while the last commands drove its wheels: the latest sample at or
         # before t − window is kept as the oldest.
-        self._moved = math.nan
+        # The commanded travel adds r_s · mean|ω_i| of the command that drove over the last dt.
+        self._moved = self._commanded = math.nan
         if lim.stall_window_s is not None and np.any(self._last_omega != 0.0):
-            self._driven.append((t, state.x_m, state.y_m))
+            travel = (self._driven[-1][3] if self._driven else 0.0) + dt * self._r_s * float(
+                np.mean(np.abs(self._last_omega)))
+            self._driven.append((t, state.x_m, state.y_m, travel))
             while len(self._driven) > 1 and self._driven[1][0] <= t - lim.stall_window_s + 1e-9:
                 self._driven.popleft()
-            t0, x0, y0 = self._driven[0]
+            t0, x0, y0, c0 = self._driven[0]
             if t0 <= t - lim.stall_window_s + 1e-9:
                 self._moved = math.hypot(state.x_m - x0, state.y_m - y0)
+                self._commanded = travel - c0
         else:
             self._driven.clear()
 
@@ -319,6 +338,10 @@ class SafetySupervisor:
         if lim.stall_window_s is not None and self._moved < lim.stall_distance_m:
             return "stalled", (f"moved {self._moved:.3f} m in {lim.stall_window_s:g} s of "
                                f"driving (less than {lim.stall_distance_m:g} m)")
+        if lim.stall_window_s is not None and self._moved < lim.stall_fraction * self._commanded:
+            return "stalled", (f"moved {self._moved:.3f} m in {lim.stall_window_s:g} s of "
+                               f"driving, less than {lim.stall_fraction:g} of the "
+                               f"{self._commanded:.3f} m commanded")
         return "", ""
 
     def _step(self, state: VehicleState, slip: Any, path: Path, t_s: float,
@@ -356,6 +379,6 @@ class SafetySupervisor:
         self._last_steer = np.array(cmd.steer_rad, dtype=float)
         self._last_omega = np.array(cmd.omega_radps, dtype=float)
         if not self._driven and np.any(self._last_omega != 0.0):
-            self._driven.append((t_s, state.x_m, state.y_m))  # driving starts here
+            self._driven.append((t_s, state.x_m, state.y_m, 0.0))  # driving starts here
         return cmd, StepInfo(info.status, info.fallback, time.perf_counter() - t0, message,
                              self._report("pass", info.status, clamped))
