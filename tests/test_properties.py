@@ -318,7 +318,11 @@ def check_ekf_output(ekf, state, slip):
     # marked usable has every wheel's slip known.
     assert state.is_finite()
     assert state.cov is not None and np.all(np.isfinite(state.cov))
-    assert np.all(np.linalg.eigvalsh(ekf.kf.P) > 0.0)
+    # Positive definite to working precision: a Cholesky factor exists. (Extreme readings can
+    # leave variances 10^16 apart, where an eigenvalue of -1e-7 beside one of 1e9 is rounding.)
+    p = ekf.kf.P
+    np.testing.assert_allclose(p, p.T, rtol=0.0, atol=1e-12 * float(np.max(np.abs(p))))
+    np.linalg.cholesky(p)
     assert np.all(np.isfinite(slip.slip_ratio)) and np.all(np.isfinite(slip.slip_angle_rad))
     assert math.isfinite(slip.vehicle_slip_angle_rad)
     if slip.valid:
