@@ -112,11 +112,15 @@ def classify(metrics: Mapping[str, Any], bounds: OutcomeBounds | None = None) ->
 
 
 def _row_key(res: Any, rec: Mapping[str, Any]) -> tuple[str, ...]:
-    from experiments.report import describe_row
+    from experiments.report import ESTIMATOR_LABELS, describe_row
 
-    c, e, p = describe_row(rec["config"])
+    c, _, p = describe_row(rec["config"])
     sup = rec["config"]["controller"].get("supervisor", {}).get("enabled", False)
-    return (str(rec.get("case") or ""), c, "on" if sup else "off", e, p)
+    # The estimator always names the row, also under no control: the supervisor reads its
+    # estimate, and a campaign's case (its sensors, its faults) belongs to one estimator.
+    kind = rec["config"].get("estimator", {}).get("kind", "truth")
+    return (str(rec.get("case") or ""), c, "on" if sup else "off",
+            ESTIMATOR_LABELS.get(kind, kind), p)
 
 
 def _counts(items: Sequence[str]) -> str:

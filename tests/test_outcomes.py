@@ -107,3 +107,21 @@ def test_a_two_run_slice_is_stopped_safely_with_and_fails_without_the_supervisor
     assert "| stuck wheel | slip compensation | on |" in report
     assert (tmp_path / "outcomes.csv").exists()
     assert len(load_results(tmp_path).records) == 2
+
+
+def test_rows_keep_the_estimator_under_no_control():
+    # The supervisor reads the estimate whatever the controller: two no-control runs of one
+    # case with different estimators are two rows, each named by its estimator.
+    from types import SimpleNamespace
+
+    from experiments.outcomes import outcome_rows
+
+    def rec(kind, end):
+        return {"case": "no fault", "metrics": m(end, trigger="slip_invalid"),
+                "config": {"controller": {"kind": "none", "supervisor": {"enabled": True}},
+                           "estimator": {"kind": kind}, "sim": {"plant": "realistic"}}}
+
+    res = SimpleNamespace(ok=[rec("truth", "completed"), rec("ekf", "slip_check")])
+    rows = outcome_rows(res, OutcomeBounds())
+    assert [(r["estimator"], r["within bounds"], r["stopped safely"]) for r in rows] == [
+        ("truth (ideal bound)", 1, 0), ("EKF", 0, 1)]
