@@ -1,13 +1,15 @@
 """A slip-state EKF on :class:`filterpy.kalman.ExtendedKalmanFilter` (docs/design.md §9.4).
 
-The filter carries pose, body twist, gyro bias, attitude, the bias of the terramechanics
-inversion, and the steering angles and wheel rates (the 18 states of
-:mod:`estimation.ekf_model`). Slips are not states: s_i, β_i and β0 are functions of the twist,
+The filter carries pose, body twist, gyro bias, attitude, the steering angles and wheel rates,
+the common drift rates of the slips, the errors of the terramechanics inversion — one shared
+by all wheels, one per wheel for the soil under it — and the steering zero errors (the 28
+states of :mod:`estimation.ekf_model`). Slips are not states: s_i, β_i and β0 are functions of the twist,
 the steering and the wheel rates [I eqs 1, 4, 15], reported with their covariance by Jacobian
 propagation.
 
 **Process** (predicted at every IMU sample, and at least every ``max_predict_dt_s``): the
-servos move toward the commanded angles at the steering rate limit, the wheel motors follow
+servos move toward the commanded angles (plus each wheel's zero error) at the steering rate
+limit, the wheel motors follow
 their command with a short lag, and the wheels keep their slip ratio and slip angle while they
 do — the twist follows the actuators through the shared kinematics ("held slip": a
 quasi-static rover's slip is set by slope and soil, not by the steering). Pose and attitude
@@ -21,8 +23,10 @@ integrate the twist and the gyro's x/y rates with the slope kinematics of
 - terramechanics inversion [D eqs 23–24]: every 1/``inversion_rate_hz`` the averaged motor
   torques and the static loads of the estimated attitude (:mod:`slipctl.loads`) are inverted by
   :func:`estimation.terramechanics.invert_load_torque` with the estimator's own soil; its slip
-  s_i + b_s is an update with the inversion's covariance plus a model-error term (b_s takes up
-  the common soil-model error);
+  s_i + b_s + e_i is an update with the inversion's covariance plus a small model-error term:
+  b_s takes up the soil-model error common to all wheels, e_i the soil under wheel i (patchy
+  ground: a Gauss–Markov error over the wheel's travel, so that an inverted slip that stays off
+  on one wheel is read as that wheel's soil, not as a lateral velocity of the body);
 - trace imprint [T]: the (s, β) of the imaged wheel when the image estimator says ok. The image
   shows the track laid down when the wheel was ``camera.track_offset_m`` back along its track;
   the filter dates it by the distance the wheel travelled (its own estimate) and compares it
@@ -200,8 +204,18 @@ class EkfConfig:
     inversion_load_std_N
         Uncertainty of the static wheel loads fed to the inversion [N].
     inversion_model_std
-        Slip error of the inversion beyond its measurement noise and the common bias b_s:
-        per-wheel soil-model error [-].
+        Slip error of the inversion beyond its measurement noise, the common bias b_s and the
+        soil errors e_i: white per-sample error [-].
+    steer_zero_std_rad, steer_zero_walk_rad_per_sqrt_s
+        Prior std and drift of each wheel's steering zero error o_i (states 24–27): the trim
+        of a servo and the alignment of a wheel are not known to better than a degree or two;
+        the steering encoders reveal it once a servo has settled.
+    soil_patch_slip_std, soil_patch_length_m
+        The per-wheel soil error e_i of the inversion (states 20–23): stationary std [-] and
+        correlation length over the wheel's travel [m]. Sized from the patchy sand the
+        estimator expects (strength varying by ~10 % over ~15 cm, docs/design.md §8): the
+        estimator's own inversion, fed the torque of slip 0.3 on a soil 10 % stronger or
+        weaker, returns a slip 0.05–0.06 off.
     imprint_slip_std, imprint_angle_std_rad
         Floors of the imprint estimate's uncertainty.
     slip_drift_per_sqrt_s, slip_angle_drift_rad_per_sqrt_s
@@ -267,6 +281,10 @@ class EkfConfig:
     inversion_rate_hz: float = 2.0
     inversion_load_std_N: float = 1.5
     inversion_model_std: float = 0.03
+    soil_patch_slip_std: float = 0.06
+    steer_zero_std_rad: float = math.radians(2.0)
+    steer_zero_walk_rad_per_sqrt_s: float = 1e-4
+    soil_patch_length_m: float = 0.15
     imprint_slip_std: float = 0.005
     imprint_angle_std_rad: float = math.radians(0.3)
     slip_drift_per_sqrt_s: float = 0.005
@@ -311,6 +329,7 @@ class EkfConfig:
                 check_range(o, f.name, v, -0.9, 0.9)
             elif f.name in ("wheel_tau_s", "max_predict_dt_s", "inversion_rate_hz",
                             "slip_rate_tau_s", "standstill_std_mps", "bias_watch_tau_s",
+                            "soil_patch_length_m",
                             "bias_watch_threshold",
                             "min_wheel_speed_mps", "valid_slip_std", "valid_angle_std_rad"):
                 check_range(o, f.name, v, 0.0, 1e6, lo_open=True)
@@ -412,7 +431,8 @@ class SlipEKF:
         self._r_s = rover.wheel.shearing_radius_m
         fns = em.model_functions(tuple(self._offsets.ravel().tolist()), self._r_s,
                                  rover.steer_rate_limit_radps, c.wheel_tau_s,
-                                 c.min_wheel_speed_mps, rover.gravity_mps2, c.slip_rate_tau_s)
+                                 c.min_wheel_speed_mps, rover.gravity_mps2, c.slip_rate_tau_s,
+                                 c.soil_patch_length_m)
         self._process = _Fast(fns.process, [N, 8, 2, 1, 8])
         self._start_var = np.r_[np.full(4, c.start_slip_std ** 2),
                                 np.full(4, c.start_angle_std_rad ** 2)]
@@ -431,6 +451,7 @@ class SlipEKF:
         q[em.IBS] = c.inversion_bias_walk_per_sqrt_s ** 2
         q[em.ISDOT] = c.slip_rate_walk_per_s_sqrt_s ** 2
         q[em.IBDOT] = c.slip_angle_rate_walk_radps_per_sqrt_s ** 2
+        q[em.IOFF] = c.steer_zero_walk_rad_per_sqrt_s ** 2
         self._q = q
         # Actuator model error: enters the steering and wheel-rate states through the
         # held-slip map (process Jacobian with respect to it), not as independent walks.
@@ -480,6 +501,8 @@ class SlipEKF:
         d[em.IOMEGA] = c.wheel_rate_std_radps ** 2
         d[em.ISDOT] = c.slip_rate_std_per_s ** 2
         d[em.IBDOT] = c.slip_angle_rate_std_radps ** 2
+        d[em.ISOIL] = c.soil_patch_slip_std ** 2
+        d[em.IOFF] = c.steer_zero_std_rad ** 2
         kf.P[np.arange(6, N), np.arange(6, N)] = d[6:]
         kf.P = 0.5 * (kf.P + kf.P.T) + np.diag(np.full(N, 1e-14))
         self.t_s = float(t_s)
@@ -585,7 +608,7 @@ class SlipEKF:
         the commanded steering and wheel rates on the estimated attitude (docs/design.md §9.4)."""
         c = self.config
         x = self.kf.x
-        steer, omega = self._cmd[:4], self._cmd[4:]
+        steer, omega = self._cmd[:4] + x[em.IOFF], self._cmd[4:]
         self._start_for = self._cmd.copy()
         self._start_distance = self._distance.copy()
         try:
@@ -621,6 +644,11 @@ class SlipEKF:
         q = self._qm
         q[:] = 0.0
         q[self._diag] = self._q * dt
+        # The soil error's Gauss–Markov noise keeps its variance at soil_patch_slip_std²
+        # (what it forgets over the travel is drawn anew).
+        c = self.config
+        q[_SOIL_DIAG] = c.soil_patch_slip_std ** 2 * -np.expm1(
+            -2.0 * self._wheel_speeds() * dt / c.soil_patch_length_m)
         q += (g_act * (self._q_act * dt)) @ g_act.T
         if starting.any():
             q += (g * self._start_var) @ g.T
@@ -814,9 +842,11 @@ class SlipEKF:
         h, hm = self._slip_rows(idx.tolist())
         hm = hm.copy()
         hm[:, em.IBS] += 1.0
+        soil = em.ISOIL.start + idx
+        hm[np.arange(idx.size), soil] += 1.0
         r = np.asarray(inv.cov)[idx, 0, 0] + c.inversion_model_std ** 2
         z = np.asarray(inv.slip)[idx]
-        self._update([(INVERSION, z, h + x[em.IBS], hm, r, ())])
+        self._update([(INVERSION, z, h + x[em.IBS] + x[soil], hm, r, ())])
 
     def _imprint_update(self, frame: ImageFrame) -> None:
         c = self.config
@@ -933,6 +963,7 @@ class SlipEKF:
 
 
 _ZEROS = np.zeros(64)
+_SOIL_DIAG = (np.arange(em.ISOIL.start, em.ISOIL.stop),) * 2
 # Estimator steps of slip history kept for the imprint's delay (60 s at 10 Hz).
 _HISTORY = 600
 _TWO_PI = 2.0 * math.pi

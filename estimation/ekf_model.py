@@ -16,7 +16,20 @@ CasADi for the Jacobians (docs/design.md §9.4). The state is
 10-13 δ_i         steering angles [rad]
 14-17 ω_i         wheel rates [rad/s]
 18-19 ṡ, β̇        common drift rate of the wheels' slip ratios and slip angles [1/s, rad/s]
+20-23 e_i         error of the inversion's slip from the soil under wheel i [-]
+24-27 o_i         steering zero error: where wheel i points when its servo has reached the
+                  commanded angle, less that angle [rad]
 ====  ==========  =========================================================
+
+b_s is the part of the inversion's error that all wheels share (the estimator's soil model is
+off as a whole); e_i is the part that belongs to the ground under one wheel (patchy soil). e_i
+is a first-order Gauss–Markov process in the distance the wheel travels over the ground: it
+forgets its value over a correlation length ℓ of travel, e_i ← e_i exp(−|v_i| dt / ℓ), v_i the
+wheel centre's ground velocity (docs/design.md §9.4).
+
+The servo drives each wheel toward the commanded angle plus its zero error o_i (trim,
+alignment): without o_i the model would pull every steering angle toward the command between
+two encoder samples, and the held-slip map would turn the twist with it each time.
 """
 
 from __future__ import annotations
@@ -31,18 +44,22 @@ import numpy as np
 from slipctl.attitude import euler_rates, gravity_in_body, horizontal_velocity
 from slipctl.kinematics import (
     twist_from_wheel_velocities,
+    wheel_velocities,
     wheel_slips,
     wheel_velocities_from_slips,
 )
 
-N_STATE = 20
+N_STATE = 28
 IX, IY, IPSI, IVX, IVY, IW, IBG, IROLL, IPITCH, IBS = range(10)
 ISTEER = slice(10, 14)
 IOMEGA = slice(14, 18)
 ISDOT, IBDOT = 18, 19
+ISOIL = slice(20, 24)
+IOFF = slice(24, 28)
 STATE_NAMES = ("x", "y", "yaw", "vx", "vy", "yaw_rate", "gyro_bias", "roll", "pitch",
                "inversion_bias", "steer1", "steer2", "steer3", "steer4", "omega1", "omega2",
-               "omega3", "omega4", "slip_rate", "slip_angle_rate")
+               "omega3", "omega4", "slip_rate", "slip_angle_rate", "soil1", "soil2", "soil3",
+               "soil4", "steer_zero1", "steer_zero2", "steer_zero3", "steer_zero4")
 
 
 @dataclass(frozen=True)
@@ -58,13 +75,14 @@ class ModelFunctions:
 def _unpack(x: Any) -> dict[str, Any]:
     return {"x": x[IX], "y": x[IY], "psi": x[IPSI], "vx": x[IVX], "vy": x[IVY], "w": x[IW],
             "bg": x[IBG], "roll": x[IROLL], "pitch": x[IPITCH], "bs": x[IBS],
-            "steer": x[ISTEER], "omega": x[IOMEGA], "sdot": x[ISDOT], "bdot": x[IBDOT]}
+            "steer": x[ISTEER], "omega": x[IOMEGA], "sdot": x[ISDOT], "bdot": x[IBDOT],
+            "soil": x[ISOIL], "off": x[IOFF]}
 
 
 @lru_cache(maxsize=8)
 def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_radps: float,
                     wheel_tau_s: float, min_wheel_speed_mps: float, gravity_mps2: float,
-                    slip_rate_tau_s: float) -> ModelFunctions:
+                    slip_rate_tau_s: float, soil_length_m: float) -> ModelFunctions:
     """Build the process, slip and IMU functions with their Jacobians (memoised per rover).
 
     Parameters
@@ -86,6 +104,8 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
         Gravitational acceleration [m/s²].
     slip_rate_tau_s
         Correlation time of the slip drift rates ṡ, β̇ (they decay as exp(−t/τ)) [s].
+    soil_length_m
+        Correlation length ℓ of the per-wheel soil error e_i over the wheel's travel [m].
     """
     offsets = np.array(offsets_key).reshape(4, 2)
     x = ca.SX.sym("x", N_STATE)
@@ -96,9 +116,10 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     w_act = ca.SX.sym("w_act", 8)  # actuator model error, evaluated at 0 for its Jacobian
     p = _unpack(x)
     steer, omega = p["steer"], p["omega"]
-    # Actuators: a rate-limited servo toward the commanded angle, a first-order wheel motor.
+    # Actuators: a rate-limited servo toward the commanded angle (plus the wheel's zero error),
+    # a first-order wheel motor.
     step = steer_rate_radps * dt
-    steer_new = steer + ca.fmin(ca.fmax(u[:4] - steer, -step), step) + w_act[:4]
+    steer_new = steer + ca.fmin(ca.fmax(u[:4] + p["off"] - steer, -step), step) + w_act[:4]
     omega_new = omega + (u[4:] - omega) * (1.0 - ca.exp(-dt / wheel_tau_s)) + w_act[4:]
     # Held slip: the wheels keep their slip ratio and slip angle while steering and wheel rates
     # change, so the twist follows the actuators through the shared kinematics.
@@ -115,9 +136,14 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     psi_mid = p["psi"] + 0.5 * dt * dpsi
     ux, uy = horizontal_velocity(vxm, vym, psi_mid, p["roll"], p["pitch"])
     decay = ca.exp(-dt / slip_rate_tau_s)
+    # The soil error of each wheel forgets itself over ℓ of the wheel's travel over the ground.
+    gbx, gby = wheel_velocities(p["vx"], p["vy"], p["w"], offsets)
+    travel = dt * ca.sqrt(gbx * gbx + gby * gby + 1e-12)
+    soil_new = p["soil"] * ca.exp(-travel / soil_length_m)
     x_new = ca.vertcat(p["x"] + dt * ux, p["y"] + dt * uy, p["psi"] + dt * dpsi, vx2, vy2, w2,
                        p["bg"], p["roll"] + dt * droll, p["pitch"] + dt * dpitch, p["bs"],
-                       steer_new, omega_new, p["sdot"] * decay, p["bdot"] * decay)
+                       steer_new, omega_new, p["sdot"] * decay, p["bdot"] * decay, soil_new,
+                       p["off"])
     # The actuator error enters before the held-slip map, so the twist moves with it: an
     # encoder that corrects a steering angle corrects the velocity direction too.
     jac_w = ca.substitute(ca.jacobian(x_new, w_act), w_act, ca.DM.zeros(8))
@@ -138,4 +164,4 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
 
 __all__ = ["N_STATE", "STATE_NAMES", "ModelFunctions", "model_functions", "IX", "IY", "IPSI",
            "IVX", "IVY", "IW", "IBG", "IROLL", "IPITCH", "IBS", "ISTEER", "IOMEGA", "ISDOT",
-           "IBDOT"]
+           "IBDOT", "ISOIL", "IOFF"]

@@ -2,7 +2,8 @@
 
 The scenario of the estimator's acceptance: the paper's side-slope traverse at 5, 7.5 and 10°
 (straight 1.07 m path across the slope) and a curved path across the 10° slope (an arc of 1 m
-radius turning uphill, 1.07 m long, driven by the NMPC), the paper's law fed by the EKF after
+radius turning uphill, 1.07 m long, driven by the NMPC), and for reference the 10° traverse on
+the quasi-static plant and on the realistic plant without steering zero errors, the paper's law fed by the EKF after
 5 s standing still (gyro calibration), the pose fix off, the
 imprint camera behind the rear-left wheel, the estimator's own model perturbed from the
 simulator's (`estimation.ekf.ModelPerturbation`), the plant as configured by default. The
@@ -15,7 +16,9 @@ writes ``DIR/metrics.csv`` (one row per run) and ``DIR/ekf_evaluation.md``: per 
 variant the mean over seeds, and the worst seed, of ``slip_ratio_rmse``,
 ``slip_angle_rmse_deg``, ``beta0_rmse_deg``, ``heading_rmse_deg``, ``position_drift_pct``,
 ``nees_in_band_frac``, with the law's RMS distance error beside them. Runs already done in DIR
-are not run again.
+are not run again. ``--rescore`` runs nothing: it recomputes the estimate metrics of every run
+stored in DIR from its time series (``experiments.metrics.estimate_metrics`` as it is now) and
+writes the table from those.
 """
 
 from __future__ import annotations
@@ -40,6 +43,11 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     # For reference: the quasi-static plant (no slip dynamics, no patchy soil, ideal actuators).
     "slope 10°, quasi-static plant": {"terrain": {"slope_deg": 10.0},
                                       "sim": {"plant": "quasi_static"}},
+    # For reference: the realistic plant with servos that point where they are told (no
+    # steering zero errors): the law steers each wheel against its true slip angle, so a zero
+    # error is left uncompensated and the wheels fight.
+    "slope 10°, no steering zero errors": {"terrain": {"slope_deg": 10.0},
+                                           "sim": {"actuators": {"steer_offset_std_deg": 0.0}}},
 }
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -112,6 +120,23 @@ def table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
     return "\n".join(lines) + "\n"
 
 
+def rescore(out_dir: str | Path) -> list[dict[str, Any]]:
+    """The records of the runs stored in ``out_dir``, their estimate metrics recomputed from
+    their time series (runs without one keep theirs)."""
+    from experiments.batch import run_paths
+    from experiments.metrics import estimate_metrics
+    from experiments.storage import read_record, read_timeseries
+
+    records = []
+    for path in sorted(Path(out_dir, "runs").glob("*.json")):
+        rec = read_record(path)
+        ts_path = run_paths(Path(out_dir), rec["run_id"])
+        if rec.get("status") == "ok" and ts_path.exists():
+            rec["metrics"] = {**rec["metrics"], **estimate_metrics(read_timeseries(ts_path))}
+        records.append(rec)
+    return records
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.ekf_evaluation",
                                 description=__doc__.split("\n\n")[0])
@@ -123,23 +148,30 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="only these scenarios (repeatable; default all)")
     p.add_argument("--variant", action="append", choices=list(VARIANTS),
                    help="only these variants (repeatable; default all)")
+    p.add_argument("--rescore", action="store_true",
+                   help="run nothing: rescore the runs stored in --out from their time series")
     args = p.parse_args(argv)
     from experiments.batch import run_batch
 
     scenarios = args.scenario or list(SCENARIOS)
     variants = args.variant or list(VARIANTS)
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
-    todo = specs(seeds, scenarios, variants)
-    print(f"{len(todo)} runs into {args.out}/", file=sys.stderr, flush=True)
-    res = run_batch(todo, args.out, workers=args.workers,
-                    log=lambda line: print(line, file=sys.stderr, flush=True))
-    md = table(res.records, scenarios, variants)
+    if args.rescore:
+        records = rescore(args.out)
+        failed: list[dict[str, Any]] = []
+    else:
+        seeds = range(args.first_seed, args.first_seed + args.seeds)
+        todo = specs(seeds, scenarios, variants)
+        print(f"{len(todo)} runs into {args.out}/", file=sys.stderr, flush=True)
+        res = run_batch(todo, args.out, workers=args.workers,
+                        log=lambda line: print(line, file=sys.stderr, flush=True))
+        records, failed = list(res.records), list(res.failed)
+    md = table(records, scenarios, variants)
     Path(args.out, "ekf_evaluation.md").write_text(
         "Paper's law fed by the EKF; mean over seeds (worst seed); bold: target missed.\n\n" + md)
     print(md)
-    for rec in res.failed:
+    for rec in failed:
         print(f"run {rec.get('run_id')} failed", file=sys.stderr)
-    return 1 if res.failed else 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -13,7 +13,10 @@ fault:
 - the imprint camera returning no estimate for 10 s (from 10 s to 20 s).
 
 Each replay is scored by its errors against the truth, as 2 s moving RMS values: the worst
-wheel's slip-ratio and slip-angle errors and the heading error. The bound at each time is the
+wheel's slip-ratio and slip-angle errors and the heading error. As in the run metrics
+(``experiments.metrics``), a wheel that does not turn has no slip ratio and one that does not
+travel over the ground (a wheel dug in, slip near 1) no slip angle: they are not scored, and
+slip-angle errors are taken modulo 180° (the angle of [I eq 4] is that of a line). The bound at each time is the
 unfaulted replay's moving RMS at that time plus a margin (0.02, 1°, 0.5°): a fault recovers at
 the first time after it ends from which every error stays within its bound — the fault's
 effect has gone. The heading has no absolute reference: what it lost while the gyro was
@@ -24,7 +27,8 @@ is left out of that fault's recovery and its drift reported instead.
     python -m experiments.ekf_faults [--seed 1]
 
 prints, per fault: finite throughout, covariance positive definite throughout, and the
-recovery time. ``tests/test_ekf_faults.py`` asserts these for every fault.
+recovery time, and for the bias steps how much of the step the filter's bias estimate has
+taken up by the end. ``tests/test_ekf_faults.py`` asserts these for every fault.
 """
 
 from __future__ import annotations
@@ -39,7 +43,13 @@ from typing import Any
 import numpy as np
 
 from estimation.ekf import SlipEKF
-from slipctl.kinematics import wrap_angle
+from estimation.ekf_model import IBG
+from experiments.metrics import (
+    MIN_WHEEL_GROUND_SPEED_MPS,
+    MIN_WHEEL_RATE_RADPS,
+    slip_angle_error,
+)
+from slipctl.kinematics import rover_wheel_offsets, wheel_velocities, wrap_angle
 from slipctl.messages import GYRO, IMPRINT, Measurement, Message
 from slipctl.types import WheelCommand
 
@@ -64,6 +74,7 @@ class Recording:
     slip: np.ndarray        # (n, 4)
     slip_angle: np.ndarray  # (n, 4)
     omega: np.ndarray       # (n, 4)
+    wheel_speed: np.ndarray  # (n, 4) ground speed of each wheel centre [m/s]
     yaw: np.ndarray         # (n,)
     scenario: Any
     initial: Any
@@ -81,7 +92,8 @@ def record(seed: int = 1, seconds: float = 28.0) -> Recording:
     parts = build_run(spec.config)
     sim, ctrl, sc = parts.simulator, parts.controller, parts.scenario
     init = _initial_estimate(sim, sc, parts.rngs["estimator"])
-    ts, msgs, cmds, slips, betas, omegas, yaws = [], [], [], [], [], [], []
+    ts, msgs, cmds, slips, betas, omegas, yaws, speeds = [], [], [], [], [], [], [], []
+    offsets = rover_wheel_offsets(sim.rover)
 
     def keep(cmd: WheelCommand) -> None:
         t = sim.truth
@@ -92,6 +104,8 @@ def record(seed: int = 1, seconds: float = 28.0) -> Recording:
         betas.append(t.slip_angle_rad)
         omegas.append(t.omega_radps)
         yaws.append(t.yaw_rad)
+        bx, by = wheel_velocities(t.vx_mps, t.vy_mps, t.yaw_rate_radps, offsets)
+        speeds.append(np.hypot(bx, by))
 
     stop = WheelCommand.stop()
     keep(stop)
@@ -103,7 +117,7 @@ def record(seed: int = 1, seconds: float = 28.0) -> Recording:
         sim.step(cmd)
         keep(cmd)
     return Recording(np.array(ts), msgs, cmds, np.array(slips), np.array(betas),
-                     np.array(omegas), np.array(yaws), sc, init, STANDSTILL_S)
+                     np.array(omegas), np.array(speeds), np.array(yaws), sc, init, STANDSTILL_S)
 
 
 class _CachedImprint:
@@ -132,6 +146,7 @@ class Replay:
     heading_err: np.ndarray  # [rad]
     finite: bool
     spd: bool
+    gyro_bias_radps: float = math.nan  # the filter's gyro z bias at the end
 
 
 def replay(rec: Recording, fault: Callable[[Message], Message | None] | None = None,
@@ -154,9 +169,12 @@ def replay(rec: Recording, fault: Callable[[Message], Message | None] | None = N
         if fault is not None:
             msgs = [m2 for m2 in (fault(m) for m in msgs) if m2 is not None]
         state, slip = ekf.step(msgs, rec.commands[k], float(rec.t_s[k]))
-        turning = np.abs(rec.omega[k]) >= 0.01  # a stopped wheel has no slip to score
+        # As the run metrics score them (experiments/metrics.py): a stopped wheel has no slip
+        # ratio, a wheel that does not travel over the ground no slip angle.
+        turning = np.abs(rec.omega[k]) >= MIN_WHEEL_RATE_RADPS
+        travelling = turning & (rec.wheel_speed[k] >= MIN_WHEEL_GROUND_SPEED_MPS)
         se[k] = np.max(np.abs(slip.slip_ratio - rec.slip[k]) * turning)
-        ae[k] = np.max(np.abs(wrap_angle(slip.slip_angle_rad - rec.slip_angle[k])) * turning)
+        ae[k] = np.max(np.abs(slip_angle_error(slip.slip_angle_rad, rec.slip_angle[k])) * travelling)
         he[k] = abs(float(wrap_angle(state.yaw_rad - rec.yaw[k])))
         finite &= state.is_finite() and slip.is_finite() and bool(np.isfinite(ekf.kf.P).all())
         if finite:
@@ -164,7 +182,7 @@ def replay(rec: Recording, fault: Callable[[Message], Message | None] | None = N
                 np.linalg.cholesky(ekf.kf.P)
             except np.linalg.LinAlgError:
                 spd = False
-    return Replay(rec.t_s, se, ae, he, finite, spd)
+    return Replay(rec.t_s, se, ae, he, finite, spd, float(ekf.kf.x[IBG]))
 
 
 WINDOW_STEPS = 20  # 2 s of 0.1 s steps
@@ -257,6 +275,9 @@ def evaluate(seed: int = 1, seconds: float = 28.0,
                      "recovery_s": recovery_time(r, t_end, b, slack),
                      "slip_recovery_s": recovery_time(
                          r, t_end, (b[0], np.full_like(b[1], np.inf), b[2]), None),
+                     # How much of a bias step the filter has taken up by the end.
+                     "gyro_bias_learned": (r.gyro_bias_radps - nominal.gyro_bias_radps)
+                     / GYRO_BIAS_STEP_RADPS if "bias step" in name else math.nan,
                      "heading_drift_degps": math.degrees(
                          float(r.heading_err[-1] - r.heading_err[k_end])
                          / max(float(r.t_s[-1]) - t_end, 1e-9)),
@@ -272,18 +293,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
     rows = evaluate(args.seed)
-    print(f"seed {args.seed}; bound: the unfaulted replay's 2 s moving RMS error + "
-          f"{FLOORS[0]:g} (slip), {math.degrees(FLOORS[1]):g}° (slip angle), "
-          f"{math.degrees(FLOORS[2]):g}° (heading)")
+    print(f"Recorded: the paper's law fed by truth, realistic plant, 10° side slope, seed "
+          f"{args.seed}; replayed: the slip EKF (its own model perturbed), pose fix off. Bound: "
+          f"the unfaulted replay's 2 s moving RMS error + {FLOORS[0]:g} (slip), "
+          f"{math.degrees(FLOORS[1]):g}° (slip angle), {math.degrees(FLOORS[2]):g}° (heading)")
     print("| fault | finite | P positive definite | all errors back within bounds after | slip "
-          "ratio back after | heading drift after the fault |")
-    print("|---|---|---|---|---|---|")
+          "ratio back after | heading drift after the fault | bias step taken up |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         drift = r.get("heading_drift_degps")
+        learned = r.get("gyro_bias_learned", math.nan)
         print(f"| {r['fault']} | {'yes' if r['finite'] else 'NO'} | "
               f"{'yes' if r['spd'] else 'NO'} | {r['recovery_s']:.1f} s | "
               f"{r.get('slip_recovery_s', 0.0):.1f} s | "
-              f"{'–' if drift is None else f'{drift:+.3f} °/s'} |")
+              f"{'–' if drift is None else f'{drift:+.3f} °/s'} | "
+              f"{'–' if not math.isfinite(learned) else f'{100 * learned:.0f} %'} |")
     return 0 if all(r["finite"] and r["spd"] for r in rows) else 1
 
 

@@ -13,7 +13,7 @@ from experiments.config import EPISODE, build_params
 from experiments.episode_end import EpisodeEnd, terrain_extent
 from experiments.metrics import estimate_metrics, path_metrics, rejection_metrics
 from experiments.scenario import build_run
-from slipctl.kinematics import wrap_angle
+from slipctl.kinematics import rover_wheel_offsets, wheel_velocities, wrap_angle
 from slipctl.messages import ImageFrame, Message
 from slipctl.types import SlipState, VehicleState, WheelCommand
 
@@ -89,7 +89,11 @@ def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray,
         "est_beta0_rad": est_slip.vehicle_slip_angle_rad, "est_valid": float(est_slip.valid),
         "nees": vehicle_nees(est, t),
     }
+    # Ground speed of each wheel centre (where its slip angle is defined).
+    bx, by = wheel_velocities(t.vx_mps, t.vy_mps, t.yaw_rate_radps, rover_wheel_offsets(sim.rover))
+    speed = np.hypot(bx, by)
     for i, w in enumerate(WHEELS):
+        row[f"wheel_speed{w}_mps"] = float(speed[i])
         row[f"steer{w}_rad"] = t.steer_rad[i]
         row[f"omega{w}_radps"] = t.omega_radps[i]
         row[f"cmd_steer{w}_rad"] = cmd_steer[i]

@@ -10,6 +10,18 @@ import numpy as np
 from slipctl.kinematics import wrap_angle
 
 
+def slip_angle_error(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Estimate − truth of slip angles, in [−π/2, π/2] [rad].
+
+    The slip angle of [I eqs 1, 4] is atan(v_lat / v_long): the angle between the wheel's (or
+    body's) axis and the line it travels along, defined modulo π — a wheel sliding almost
+    sideways reads ±90° either way, and −89° and +89° are 2° apart. Differences are therefore
+    wrapped modulo π, not 2π.
+    """
+    d = np.asarray(estimate, float) - np.asarray(truth, float)
+    return np.remainder(d + 0.5 * math.pi, math.pi) - 0.5 * math.pi
+
+
 def rms(x: np.ndarray) -> float:
     """Root mean square (NaN for an empty array)."""
     x = np.asarray(x, dtype=float)
@@ -53,6 +65,13 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
 
 #: Below this wheel rate a wheel counts as stopped: its slip is not scored [rad/s].
 MIN_WHEEL_RATE_RADPS = 0.01
+#: Below this ground speed of its centre a wheel's slip angle is not scored [m/s]. β_i is the
+#: direction of the wheel's travel over the ground [I eq 4]: undefined when the wheel does not
+#: travel, and ill-conditioned near it (a velocity error δv turns it by about δv / |v|). The
+#: threshold is a tenth of the test bed's wheel speed (r ω = 0.05 m × 0.9 rad/s): a wheel
+#: slower than that slips by more than 0.9 or barely turns, and 1 mm/s of velocity error
+#: already turns its direction by more than 10°.
+MIN_WHEEL_GROUND_SPEED_MPS = 0.0045
 #: Below this speed the rover counts as standing: its β0 is not scored [m/s].
 MIN_SPEED_MPS = 1e-3
 
@@ -67,8 +86,12 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
 
     - ``slip_ratio_rmse``: RMS of est − true s_i over all wheels, on the rows where the wheel
       turns (|ω_i| ≥ ``MIN_WHEEL_RATE_RADPS``: a stopped wheel has no slip ratio);
-    - ``slip_angle_rmse_deg``: RMS of est − true β_i (wrapped) on the same rows [deg];
-    - ``beta0_rmse_deg``: RMS of est − true β0 on the rows where the rover moves (speed ≥
+    - ``slip_angle_rmse_deg``: RMS of est − true β_i (:func:`slip_angle_error`) on the rows where the wheel
+      also travels over the ground (true speed of its centre ≥ ``MIN_WHEEL_GROUND_SPEED_MPS``,
+      column ``wheel_speed<i>_mps``: the slip angle of a wheel that does not travel is
+      undefined) [deg], and ``slip_angle_scored_frac``, the share of the turning wheel-rows
+      that were scored;
+    - ``beta0_rmse_deg``: RMS of est − true β0 (alike) on the rows where the rover moves (speed ≥
       ``MIN_SPEED_MPS``) [deg];
     - ``heading_rmse_deg``: RMS of est − true heading (wrapped) [deg];
     - ``position_drift_pct``: final position error over the distance the rover travelled [%];
@@ -81,11 +104,13 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     turning = np.stack([np.abs(np.asarray(ts[f"omega{i}_radps"])) >= MIN_WHEEL_RATE_RADPS
                         for i in w])[:, k]
     ds = np.stack([np.asarray(ts[f"est_slip{i}"]) - np.asarray(ts[f"slip{i}"]) for i in w])[:, k]
-    db = np.stack([wrap_angle(np.asarray(ts[f"est_beta{i}_rad"]) - np.asarray(ts[f"beta{i}_rad"]))
+    db = np.stack([slip_angle_error(ts[f"est_beta{i}_rad"], ts[f"beta{i}_rad"])
                    for i in w])[:, k]
-    ds, db = ds[turning], db[turning]
+    travelling = turning & (np.stack([np.asarray(ts[f"wheel_speed{i}_mps"]) for i in w])[:, k]
+                            >= MIN_WHEEL_GROUND_SPEED_MPS)
+    ds, db = ds[turning], db[travelling]
     moving = (np.hypot(np.asarray(ts["vx_mps"]), np.asarray(ts["vy_mps"])) >= MIN_SPEED_MPS)[k]
-    db0 = wrap_angle(np.asarray(ts["est_beta0_rad"]) - np.asarray(ts["beta0_rad"]))[k][moving]
+    db0 = slip_angle_error(ts["est_beta0_rad"], ts["beta0_rad"])[k][moving]
     dyaw = wrap_angle(np.asarray(ts["est_yaw_rad"]) - np.asarray(ts["yaw_rad"]))[k]
     x, y = np.asarray(ts["x_m"]), np.asarray(ts["y_m"])
     travelled = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
@@ -96,6 +121,8 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     return {
         "slip_ratio_rmse": rms(ds),
         "slip_angle_rmse_deg": float(np.degrees(rms(db))),
+        "slip_angle_scored_frac": float(travelling.sum() / turning.sum())
+        if turning.any() else math.nan,
         "beta0_rmse_deg": float(np.degrees(rms(db0))),
         "heading_rmse_deg": float(np.degrees(rms(dyaw))),
         "position_drift_pct": 100.0 * err / travelled if travelled > 0 else math.nan,

@@ -34,7 +34,7 @@ def functions():
     c = EkfConfig()
     return em.model_functions(tuple(rover_wheel_offsets(ROVER).ravel().tolist()), R_S,
                               ROVER.steer_rate_limit_radps, c.wheel_tau_s, c.min_wheel_speed_mps,
-                              G, c.slip_rate_tau_s)
+                              G, c.slip_rate_tau_s, c.soil_patch_length_m)
 
 
 def random_state(rng):
@@ -50,6 +50,8 @@ def random_state(rng):
     x[em.IOMEGA] = rng.uniform(0.6, 1.2, 4)
     x[em.ISDOT] = rng.normal(0, 0.01)
     x[em.IBDOT] = rng.normal(0, 0.005)
+    x[em.ISOIL] = rng.normal(0, 0.05, 4)
+    x[em.IOFF] = rng.normal(0, 0.02, 4)
     return x
 
 
