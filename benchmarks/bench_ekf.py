@@ -11,7 +11,8 @@ is then replayed on that stream and each ``step`` timed:
   sample) — the unit the baseline measures;
 - the imprint image pipeline separately (steps with an image, minus the mean without).
 
-Baseline, same run: ``filterpy.kalman.ExtendedKalmanFilter`` with the same state size (20) doing
+Baseline, same run: ``filterpy.kalman.ExtendedKalmanFilter`` with the same state size (the
+EKF's, ``estimation.ekf_model.N_STATE``) doing
 one predict and one update of a 4-row measurement (gyro z + accelerometer) per cycle with
 constant matrices — the cost of the library itself. Figures are mean and 99th percentile.
 

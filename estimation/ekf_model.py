@@ -44,8 +44,8 @@ import numpy as np
 from slipctl.attitude import euler_rates, gravity_in_body, horizontal_velocity
 from slipctl.kinematics import (
     twist_from_wheel_velocities,
-    wheel_velocities,
     wheel_slips,
+    wheel_velocities,
     wheel_velocities_from_slips,
 )
 

@@ -3,9 +3,9 @@
 The scenario of the estimator's acceptance: the paper's side-slope traverse at 5, 7.5 and 10°
 (straight 1.07 m path across the slope) and a curved path across the 10° slope (an arc of 1 m
 radius turning uphill, 1.07 m long, driven by the NMPC), and for reference the 10° traverse on
-the quasi-static plant and on the realistic plant without steering zero errors, the paper's law fed by the EKF after
-5 s standing still (gyro calibration), the pose fix off, the
-imprint camera behind the rear-left wheel, the estimator's own model perturbed from the
+the quasi-static plant and on the realistic plant without steering zero errors; the paper's
+law fed by the EKF after 5 s standing still (gyro calibration), the pose fix off, the imprint
+camera behind the rear-left wheel, the estimator's own model perturbed from the
 simulator's (`estimation.ekf.ModelPerturbation`), the plant as configured by default. The
 ablation repeats it without the imprint, without the terramechanics inversion, without both,
 and with a 1 Hz pose fix.

@@ -16,15 +16,15 @@ Each replay is scored by its errors against the truth, as 2 s moving RMS values:
 wheel's slip-ratio and slip-angle errors and the heading error. As in the run metrics
 (``experiments.metrics``), a wheel that does not turn has no slip ratio and one that does not
 travel over the ground (a wheel dug in, slip near 1) no slip angle: they are not scored, and
-slip-angle errors are taken modulo 180° (the angle of [I eq 4] is that of a line). The bound at each time is the
-unfaulted replay's moving RMS at that time plus a margin (0.02, 1°, 0.5°): a fault recovers at
-the first time after it ends from which every error stays within its bound — the fault's
+slip-angle errors are taken modulo 180° (the angle of [I eq 4] is that of a line). The bound
+at each time is the unfaulted replay's moving RMS at that time plus a margin (0.02, 1°, 0.5°):
+a fault recovers at the first time after it ends from which every error stays within its bound — the fault's
 effect has gone. The heading has no absolute reference: what it lost while the gyro was
 missing is allowed on top of its bound (the heading error at the end of the fault), and under a
 gyro bias step, which the wheels alone cannot tell from a slow turn, the heading drifts on — it
 is left out of that fault's recovery and its drift reported instead.
 
-    python -m experiments.ekf_faults [--seed 1]
+    python -m experiments.ekf_faults [--seed 1] [--seconds 28] [--fault-start 10]
 
 prints, per fault: finite throughout, covariance positive definite throughout, and the
 recovery time, and for the bias steps how much of the step the filter's bias estimate has
@@ -291,10 +291,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.ekf_faults",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seconds", type=float, default=28.0, help="length of the traverse [s]")
+    p.add_argument("--fault-start", type=float, default=FAULT_START_S,
+                   help="when the faults begin, after the traverse starts [s]")
     args = p.parse_args(argv)
-    rows = evaluate(args.seed)
+    rows = evaluate(args.seed, args.seconds, args.fault_start)
     print(f"Recorded: the paper's law fed by truth, realistic plant, 10° side slope, seed "
-          f"{args.seed}; replayed: the slip EKF (its own model perturbed), pose fix off. Bound: "
+          f"{args.seed}, {args.seconds:g} s, faults from {args.fault_start:g} s; replayed: the "
+          f"slip EKF (its own model perturbed), pose fix off. Bound: "
           f"the unfaulted replay's 2 s moving RMS error + {FLOORS[0]:g} (slip), "
           f"{math.degrees(FLOORS[1]):g}° (slip angle), {math.degrees(FLOORS[2]):g}° (heading)")
     print("| fault | finite | P positive definite | all errors back within bounds after | slip "

@@ -257,3 +257,22 @@ def test_a_gyro_bias_step_at_standstill_is_caught_and_relearned():
         ekf.step(msgs, WheelCommand.stop(), t_end)
     assert ekf.reacquired.get("gyro_bias", 0) >= 1
     assert abs(ekf.kf.x[em.IBG] - step) < 0.1 * step
+
+
+def test_a_steering_zero_error_is_learned_and_the_servo_model_keeps_it():
+    # Servos commanded straight whose wheels point 2° off (trim): the encoders show it. The
+    # filter learns the zero error, and its servo model then keeps the wheels there between
+    # encoder samples instead of driving them back to the command at the rate limit (which
+    # would turn the twist with them through the held-slip map).
+    off, omega = math.radians(2.0), 0.9
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False))
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    run(ekf, 10.0, cmd, omega=omega, steer=off)
+    np.testing.assert_allclose(ekf.kf.x[em.IOFF], off, atol=math.radians(0.2))
+    # 0.1 s of IMU samples only: at 1.5 rad/s a servo model without the zero error would be
+    # back at the command (2° in 23 ms).
+    msgs = [m for j in range(10) for m in msgs_at(round(10.0 + (j + 1) * 0.01, 10))
+            if m.sensor in (GYRO, ACCEL)]
+    state, _ = ekf.step(msgs, cmd, 10.1)
+    np.testing.assert_allclose(state.steer_rad, off, atol=math.radians(0.2))

@@ -32,12 +32,16 @@ def test_errors_are_back_within_bounds_soon_after_the_fault_ends(rows, fault):
 def test_a_gyro_bias_step_for_good_while_driving_is_not_undone(rows):
     # The wheels alone cannot tell a gyro bias from a slow turn: while driving without an
     # absolute heading the filter does not learn a lasting bias step (at rest it does, see
-    # test_ekf.py), and the heading drifts at nearly the step. Stated, not hidden.
-    # (The errors may drift back inside the run's loose heading bound late in the run; they
-    # are not back within the stated recovery time.)
+    # test_ekf.py). Its bias estimate takes up almost none of the step, the heading drifts at
+    # nearly the step, and the slip errors, which follow the mis-estimated yaw rate, stay
+    # outside their bounds to the end of the record. (When undefined slip angles were still
+    # scored, the unfaulted replay's error on a wheel dug in near the end — slip ≈ 1, its
+    # centre barely moving — jumped to ~150° and took the bound with it: the faulted replay
+    # then looked "recovered" 14.6 s after the step.)
     r = rows["gyro bias step +0.3 °/s for good"]
-    assert r["recovery_s"] > 2 * RECOVERY_S
-    assert 0.5 * 0.3 < r["heading_drift_degps"] < 1.2 * 0.3
+    assert r["recovery_s"] == math.inf
+    assert abs(r["gyro_bias_learned"]) < 0.2
+    assert 0.8 * 0.3 < r["heading_drift_degps"] < 1.2 * 0.3
 
 
 def test_recovery_times_are_measured_against_the_unfaulted_run():

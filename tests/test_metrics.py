@@ -7,7 +7,12 @@ import pytest
 from numpy.testing import assert_allclose
 
 from experiments.episode import _energy
-from experiments.metrics import path_metrics
+from experiments.metrics import (
+    MIN_WHEEL_GROUND_SPEED_MPS,
+    estimate_metrics,
+    path_metrics,
+    slip_angle_error,
+)
 from slipctl.path import StraightPath
 
 LENGTH = 1.07
@@ -146,3 +151,41 @@ def test_energy_of_a_ramp_on_one_wheel():
     ts = _series(4, [0.0, 0.0, 2.0, 0.0], [0.0, 0.0, 0.0, 0.0])
     ts["omega3_radps"] = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
     assert_allclose(_energy(ts, 0.25), 2.5, rtol=1e-12)
+
+
+def estimate_series(n=5):
+    """A time series of a perfect estimate (every est_* equal to the truth), wheels rolling."""
+    ts = {"x_m": np.linspace(0.0, 0.4, n), "y_m": np.zeros(n), "yaw_rad": np.zeros(n),
+          "vx_mps": np.full(n, 0.04), "vy_mps": np.zeros(n), "beta0_rad": np.zeros(n),
+          "nees": np.full(n, 6.0)}
+    for k in ("x_m", "y_m", "yaw_rad", "beta0_rad"):
+        ts[f"est_{k}"] = ts[k].copy()
+    for i in (1, 2, 3, 4):
+        ts[f"omega{i}_radps"] = np.full(n, 0.9)
+        ts[f"wheel_speed{i}_mps"] = np.full(n, 0.04)
+        ts[f"slip{i}"] = ts[f"est_slip{i}"] = np.full(n, 0.2)
+        ts[f"beta{i}_rad"] = np.full(n, math.radians(-10.0))
+        ts[f"est_beta{i}_rad"] = ts[f"beta{i}_rad"].copy()
+    return ts
+
+
+def test_slip_angle_errors_are_taken_modulo_180_degrees():
+    # β = atan(v_lat / v_long) is the angle of a line: −89° and +89° are 2° apart.
+    d = np.degrees(slip_angle_error(np.radians([89.0, 10.0, -170.0]), np.radians([-89.0, 5.0, 0.0])))
+    assert_allclose(d, [-2.0, 5.0, 10.0], atol=1e-9)
+
+
+def test_slip_angles_are_scored_only_where_the_wheel_travels():
+    ts = estimate_series()
+    # Wheel 1 digs in on the last two rows: it turns (its slip ratio counts) but its centre
+    # stands; its slip angle there (any value: it is undefined) must not be scored.
+    ts["wheel_speed1_mps"][3:] = 0.001
+    ts["est_beta1_rad"][3:] = math.radians(80.0)
+    # Wheel 2 travels slowly but above the threshold: its 3° error on one row counts.
+    ts["wheel_speed2_mps"][2] = 2.0 * MIN_WHEEL_GROUND_SPEED_MPS
+    ts["est_beta2_rad"][2] += math.radians(3.0)
+    m = estimate_metrics(ts)
+    # Rows 1..4 of 4 wheels (the first row is the reset): 16 turning, 14 travelling.
+    assert m["slip_angle_scored_frac"] == pytest.approx(14 / 16)
+    assert m["slip_angle_rmse_deg"] == pytest.approx(math.sqrt(9.0 / 14))
+    assert m["slip_ratio_rmse"] == 0.0 and m["beta0_rmse_deg"] == 0.0
