@@ -93,18 +93,37 @@ def specs(seeds: Sequence[int], scenarios: Sequence[str], variants: Sequence[str
     return out
 
 
+def _controller(sc: str) -> str:
+    kind = SCENARIOS[sc].get("controller", {}).get("kind", BASE["controller"]["kind"])
+    return {"paper": "slip compensation [I]", "nmpc": "NMPC"}.get(kind, kind)
+
+
+def _plant(sc: str) -> str:
+    sim = SCENARIOS[sc].get("sim", {})
+    plant = str(sim.get("plant", "realistic")).replace("_", "-")
+    if sim.get("actuators", {}).get("steer_offset_std_deg") == 0.0:
+        plant += ", no steering zero errors"
+    return plant
+
+
 def table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
           variants: Sequence[str]) -> str:
-    """The Markdown table: mean over seeds (worst seed in brackets) per scenario and variant."""
-    head = ["scenario", "estimator variant", "runs"] + [lab for _, _, lab in TARGETS] + [
-        "law: dist. RMS [%]", "path done"]
+    """The Markdown table: mean over seeds (worst seed in brackets) per scenario and variant.
+
+    Each row names its controller, its estimator (the EKF and its variant), its plant, its
+    scenario and its seeds.
+    """
+    head = ["controller", "estimator", "plant", "scenario", "runs (seeds)"] + [
+        lab for _, _, lab in TARGETS] + ["path: dist. RMS [%]", "path done"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for sc in scenarios:
         for var in variants:
             sel = [r for r in records if r.get("case") == f"{sc} | {var}" and r.get("status") == "ok"]
             if not sel:
                 continue
-            cells = [sc, var, str(len(sel))]
+            seeds = sorted(int(r["seed"]) for r in sel)
+            cells = [_controller(sc), f"ekf ({var})", _plant(sc), sc,
+                     f"{len(sel)} ({seeds[0]}–{seeds[-1]})"]
             for key, target, _ in TARGETS:
                 v = np.array([r["metrics"].get(key, np.nan) for r in sel], float)
                 worst = np.nanmin(v) if key == "nees_in_band_frac" else np.nanmax(v)
@@ -167,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         records, failed = list(res.records), list(res.failed)
     md = table(records, scenarios, variants)
     Path(args.out, "ekf_evaluation.md").write_text(
-        "Paper's law fed by the EKF; mean over seeds (worst seed); bold: target missed.\n\n" + md)
+        "The controller fed by the EKF; mean over seeds (worst seed); bold: target missed.\n\n" + md)
     print(md)
     for rec in failed:
         print(f"run {rec.get('run_id')} failed", file=sys.stderr)

@@ -26,6 +26,7 @@ def series(**over):
         ts[f"slip{i}"] = np.full(N, 0.2)
         ts[f"beta{i}_rad"] = np.full(N, -0.1)
         ts[f"omega{i}_radps"] = np.full(N, 0.9)
+        ts[f"wheel_speed{i}_mps"] = np.full(N, 0.05)  # wheel centres travel: β_i is defined
     for key in ("x_m", "y_m", "yaw_rad", "beta0_rad"):
         ts[f"est_{key}"] = ts[key].copy()
     for i in (1, 2, 3, 4):
