@@ -9,7 +9,7 @@ README = Path(__file__).resolve().parent.parent / "README.md"
 
 def test_readme_python_examples_run():
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert len(blocks) == 5
+    assert len(blocks) == 6
     ns: dict = {}
     for block in blocks:
         exec(compile(block, str(README), "exec"), ns)  # noqa: S102
@@ -20,3 +20,5 @@ def test_readme_python_examples_run():
     assert ns["track"].ok and abs(ns["track"].slip - 0.2) < 0.01
     assert abs(math.degrees(ns["track"].side_slip_rad) - 10.0) < 0.5
     assert not ns["sol"].traction_lost and ns["sol"].vy_mps < 0  # drifts downhill
+    assert ns["est_state"].cov.shape == (6, 6) and not ns["est_slip"].valid
+    assert ns["est_slip"].reason == "wheel slip unknown: 1, 2, 3, 4"
