@@ -141,7 +141,8 @@ def table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
 
 def rescore(out_dir: str | Path) -> list[dict[str, Any]]:
     """The records of the runs stored in ``out_dir``, their estimate metrics recomputed from
-    their time series (runs without one keep theirs)."""
+    their time series (runs without one keep theirs). A run of the same case and seed stored
+    again under another code version counts once (the newest record)."""
     from experiments.batch import run_paths
     from experiments.metrics import estimate_metrics
     from experiments.storage import read_record, read_timeseries
@@ -153,7 +154,10 @@ def rescore(out_dir: str | Path) -> list[dict[str, Any]]:
         if rec.get("status") == "ok" and ts_path.exists():
             rec["metrics"] = {**rec["metrics"], **estimate_metrics(read_timeseries(ts_path))}
         records.append(rec)
-    return records
+    newest: dict[tuple[Any, Any], dict[str, Any]] = {}
+    for rec in sorted(records, key=lambda r: str(r.get("code_version", {}).get("git_commit"))):
+        newest[(rec.get("case"), rec.get("seed"))] = rec
+    return list(newest.values())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
