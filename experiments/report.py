@@ -314,7 +314,18 @@ def _extra_keys(res: Results) -> list[str]:
     (sampled keys are not among them: their spread is what mean ± std summarise)."""
     sampled = set(_sampled_keys(res))
     return [k for k in res.varying
-            if k not in ROW_KEYS and not k.startswith("sim.") and k not in sampled]
+            if k not in ROW_KEYS and not k.startswith("sim.") and k not in sampled
+            and _splits_a_row(res, k)]
+
+
+def _splits_a_row(res: Results, key: str) -> bool:
+    """Whether ``key`` takes more than one value among the runs of one controller · estimator ·
+    plant: a key that only comes with the estimator (the EKF's calibration time, its camera)
+    says nothing the row's name does not."""
+    values: dict[tuple[str, str, str], set[str]] = {}
+    for rec in res.ok or res.records:
+        values.setdefault(describe_row(rec["config"]), set()).add(_fmt_value(res.value(rec, key)))
+    return any(len(v) > 1 for v in values.values())
 
 
 def group_label(res: Results, rec: Mapping[str, Any], extra: Sequence[str]) -> str:

@@ -239,3 +239,22 @@ def test_report_of_sampled_soils_over_three_slopes(tmp_path):
         assert f"({name})" in md
         img = cv2.imread(str(tmp_path / name))
         assert img is not None and np.std(img) > 10, name
+
+
+def test_figure_labels_name_only_keys_that_split_a_row(tmp_path):
+    # The EKF's calibration time comes with the EKF: it tells no two runs of one controller ·
+    # estimator · plant apart, so labels leave it out; a gain that differs within one does not.
+    from experiments.config import expand
+    from experiments.report import Results, _extra_keys
+
+    def rec(controller, estimator, calibration, k1):
+        (spec,) = expand({"controller": {"kind": controller, "gains": {"k1": k1}},
+                          "estimator": {"kind": estimator, "calibration_s": calibration}})
+        return {"status": "ok", "config": spec.config}
+
+    keys = ["controller.kind", "estimator.kind", "estimator.calibration_s",
+            "controller.gains.k1"]
+    same_gain = [rec("paper", "ekf", 5.0, 20.0), rec("paper", "mocap", 0.0, 20.0)]
+    assert _extra_keys(Results(tmp_path, same_gain, keys, {})) == []
+    two_gains = same_gain + [rec("paper", "ekf", 5.0, 40.0)]
+    assert _extra_keys(Results(tmp_path, two_gains, keys, {})) == ["controller.gains.k1"]
