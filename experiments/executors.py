@@ -93,6 +93,22 @@ def _marked_call(fn: Callable[[Any], Any], arg: Any, marker: str) -> Any:
     return fn(arg)
 
 
+def _exit_code(proc: Any, timeout_s: float = 5.0) -> int | None:
+    """The exit code of a worker that died, or None if it is not known within ``timeout_s``.
+
+    The pool's own management thread reaps a broken pool's workers at the same time. Of two
+    threads waiting on one child, only one gets its status; the other's ``join`` returns with
+    the code not yet recorded, so ask again until the first has recorded it.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        code = proc.exitcode
+        if code is not None or time.monotonic() >= deadline:
+            return code
+        time.sleep(0.01)
+
+
 def _exit_text(code: int | None) -> str:
     if code is None:
         return "exit code unknown"
@@ -191,9 +207,7 @@ class LocalPoolExecutor:
                 except cf.TimeoutError:
                     continue
                 except cf.process.BrokenProcessPool:
-                    for p in procs:
-                        p.join(1.0)
-                    code = procs[0].exitcode if procs else None
+                    code = _exit_code(procs[0]) if procs else None
                     on_done(key, False, f"the worker process running this run died "
                                         f"({_exit_text(code)})\n")
                 except Exception:

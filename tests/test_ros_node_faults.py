@@ -75,8 +75,18 @@ class Driver:
         self.odom_ns = max(self.odom_ns, convert.stamp_ns(m.header.stamp))
 
     def _matched(self):
+        # Matching is not symmetric: a reader can see a writer before the writer has matched
+        # the reader, and a sample written in between is lost. Both ends of every link are in
+        # this process, so wait for both.
+        node = self.node
+        node_pubs = (node.pub_odom, node.pub_diag, node.pub_steer, node.pub_wheel)
+        node_inputs = [s for s in node._inputs
+                       if s.topic_name.endswith(("/pose_fix", "/joint_states", "/imu", "/path"))]
         return (all(p.get_subscription_count() > 0 for p in self.pub.values())
-                and all(s.get_publisher_count() > 0 for s in self.me.subscriptions))
+                and all(s.get_publisher_count() > 0 for s in self.me.subscriptions)
+                and all(p.get_subscription_count() > 0 for p in node_pubs)
+                and len(node_inputs) == 4
+                and all(s.get_publisher_count() > 0 for s in node_inputs))
 
     def spin(self):
         self.ex.spin_once(timeout_sec=0.02)

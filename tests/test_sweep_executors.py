@@ -122,3 +122,36 @@ def test_a_killed_sweep_resumes_without_rerunning_finished_runs(tmp_path):
         assert (out / "runs" / name).read_bytes() == content
     t = table(out)
     assert sorted(t["seed"]) == [1, 2, 100, 101, 102, 103] and set(t["status"]) == {"ok"}
+
+
+class _DeadWorker:
+    """A dead worker whose exit code shows up only after ``late`` reads, as when the pool's
+    management thread reaps it first."""
+
+    def __init__(self, late: int, code: int | None = -9) -> None:
+        self.late, self.code, self.joins = late, code, 0
+
+    def join(self, timeout=None):
+        self.joins += 1
+
+    @property
+    def exitcode(self):
+        if self.late > 0:
+            self.late -= 1
+            return None
+        return self.code
+
+
+def test_exit_code_of_a_worker_reaped_by_another_thread_is_awaited():
+    from experiments.executors import _exit_code, _exit_text
+
+    worker = _DeadWorker(late=3)
+    assert _exit_text(_exit_code(worker)) == "killed by SIGKILL"
+    assert worker.joins == 4
+
+
+def test_exit_code_that_never_shows_up_is_unknown():
+    from experiments.executors import _exit_code, _exit_text
+
+    assert _exit_text(_exit_code(_DeadWorker(late=10**9), timeout_s=0.1)) == "exit code unknown"
+    assert _exit_text(3) == "exit code 3"
