@@ -931,7 +931,8 @@ class SlipEKF:
         c = self.config
         state = VehicleState(x[0], x[1], _wrap(x[2]), x[3], x[4], x[5],
                              steer_rad=x[em.ISTEER], roll_rad=x[em.IROLL],
-                             pitch_rad=x[em.IPITCH], cov=p[:6, :6])
+                             pitch_rad=x[em.IPITCH], cov=p[:6, :6],
+                             steer_zero_rad=x[em.IOFF])
         if not _is_spd(p):
             self._restore("covariance not positive definite")
             x, p = kf.x, kf.P

@@ -92,6 +92,9 @@ def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray,
     # Ground speed of each wheel centre (where its slip angle is defined).
     bx, by = wheel_velocities(t.vx_mps, t.vy_mps, t.yaw_rate_radps, rover_wheel_offsets(sim.rover))
     speed = np.hypot(bx, by)
+    zero = sim.steer_zero_rad
+    est_zero = (np.full(4, np.nan) if est.steer_zero_rad is None
+                else np.asarray(est.steer_zero_rad, dtype=float))
     for i, w in enumerate(WHEELS):
         row[f"wheel_speed{w}_mps"] = float(speed[i])
         row[f"steer{w}_rad"] = t.steer_rad[i]
@@ -105,6 +108,8 @@ def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray,
         row[f"sinkage{w}_m"] = t.sinkage_m[i]
         row[f"est_slip{w}"] = est_slip.slip_ratio[i]
         row[f"est_beta{w}_rad"] = est_slip.slip_angle_rad[i]
+        row[f"steer_zero{w}_rad"] = zero[i]
+        row[f"est_steer_zero{w}_rad"] = est_zero[i]
     return row
 
 

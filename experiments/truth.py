@@ -16,7 +16,8 @@ from slipctl.types import SlipState, VehicleState, WheelCommand
 
 
 class TruthEstimator:
-    """The true pose, twist, steering, attitude and slips of ``sim`` after its latest step.
+    """The true pose, twist, steering, attitude, steering zero errors and slips of ``sim`` after
+    its latest step.
 
     Parameters
     ----------
@@ -34,7 +35,8 @@ class TruthEstimator:
              t_s: float) -> tuple[VehicleState, SlipState]:
         t = self.sim.truth
         state = VehicleState(t.x_m, t.y_m, t.yaw_rad, t.vx_mps, t.vy_mps, t.yaw_rate_radps,
-                             steer_rad=t.steer_rad, roll_rad=t.roll_rad, pitch_rad=t.pitch_rad)
+                             steer_rad=t.steer_rad, roll_rad=t.roll_rad, pitch_rad=t.pitch_rad,
+                             steer_zero_rad=self.sim.steer_zero_rad)
         return state, SlipState(t.slip_ratio, t.slip_angle_rad, t.vehicle_slip_angle_rad)
 
 

@@ -148,6 +148,11 @@ class Simulator:
         t = self.truth
         return SlipState(t.slip_ratio, t.slip_angle_rad, t.vehicle_slip_angle_rad)
 
+    @property
+    def steer_zero_rad(self) -> np.ndarray:
+        """The true steering zero errors of the four servos (drawn once per run) [rad]."""
+        return self._actuators.offset_rad.copy()
+
     # --- stepping -------------------------------------------------------------------------
 
     def _frame(self) -> tuple[np.ndarray, np.ndarray]:

@@ -72,6 +72,10 @@ class VehicleState:
         Attitude: roll (left side up positive) and pitch (nose up positive) [rad], or ``None``.
     cov
         Covariance of (x, y, yaw, v_x, v_y, yaw rate), shape (6, 6), or ``None``.
+    steer_zero_rad
+        Steering zero errors o_i, shape (4,) [rad], or ``None`` when unknown: where each wheel
+        points once its servo has settled on a commanded angle, less that angle (trim,
+        alignment). Controllers take it off the angles they command (docs/design.md §7.4).
     """
 
     x_m: float
@@ -84,13 +88,15 @@ class VehicleState:
     roll_rad: float | None = None
     pitch_rad: float | None = None
     cov: np.ndarray | None = None
+    steer_zero_rad: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for name in ("x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps"):
             object.__setattr__(self, name, _float(f"VehicleState.{name}", getattr(self, name)))
-        if self.steer_rad is not None:
-            object.__setattr__(self, "steer_rad",
-                               wheel_array("VehicleState.steer_rad", self.steer_rad))
+        for name in ("steer_rad", "steer_zero_rad"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name,
+                                   wheel_array(f"VehicleState.{name}", getattr(self, name)))
         for name in ("roll_rad", "pitch_rad"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, _float(f"VehicleState.{name}", getattr(self, name)))

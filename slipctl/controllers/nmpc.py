@@ -592,7 +592,8 @@ class NMPCController:
     Each :meth:`step` projects the state on the path, fills the parameters (state, previous
     command, curvature preview at the predicted progress, slips, weights, terminal weight),
     solves from the shifted previous solution and returns the steering at the end of the first
-    stage and the first stage's wheel rates. On a solver failure, a non-finite result or a solve
+    stage (less the state's steering zero errors when it carries them, docs/design.md §7.4) and
+    the first stage's wheel rates. On a solver failure, a non-finite result or a solve
     longer than ``time_budget_s`` it returns the paper's law's command with
     ``StepInfo.fallback = True`` and the status (``solver_failed``, ``time_budget_exceeded``);
     an unusable slip estimate (invalid, non-finite, outside its domain), or an exception inside
@@ -723,7 +724,8 @@ class NMPCController:
         if state.steer_rad is not None and np.all(np.isfinite(state.steer_rad)):
             delta0 = np.asarray(state.steer_rad, dtype=float)
         else:
-            delta0 = self._last_steer
+            # Where the wheels point: the last command plus their zero errors (§7.4).
+            delta0 = self._last_steer + _inputs.steer_trim(state)
         lim = self.rover.steer_limit_rad
         delta0 = np.clip(delta0, -lim, lim)
         x0 = np.concatenate([[0.0, pp.l_e_m, theta_e], delta0, self._u_prev[:8]])
@@ -804,7 +806,9 @@ class NMPCController:
         stride = pb.stride
         steer_next = w[stride:stride + NX][3:7]
         u0 = w[NX:stride]
-        steer = np.clip(steer_next, -lim, lim)
+        # The model plans where the wheels point; the servos are told that less the zero
+        # errors (docs/design.md §7.4).
+        steer = _inputs.trimmed_steering(np.clip(steer_next, -lim, lim), state, lim)
         omega = np.clip(u0[4:8], 0.0, self._omega_max())
         self._last_steer = steer
         self._u_prev = u0.copy()

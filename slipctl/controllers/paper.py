@@ -52,7 +52,9 @@ class SlipCompensationController:
 
     - u_p = −k1 v0 l_e − k2 |v0| θ_e − k3 |v0| θ̇_e (front wheels) [I eq 2],
     - u_β = k4 β0 − k5 |v0| θ_e − k6 |v0| θ̇_e (rear wheels) [I eq 3],
-    - δ_i by [I eq 10] with θ̇_d = u_p or u_β, wrapped and clipped to the steering limit,
+    - δ_i by [I eq 10] with θ̇_d = u_p or u_β, wrapped and clipped to the steering limit; the
+      command is δ_i less the state's steering zero error o_i when it carries one
+      (``VehicleState.steer_zero_rad``, docs/design.md §7.4),
     - ω_i = |v_i| cos β_i / r_s [I eqs 12–14], then ω̂_i = ω_i / (1 − (s_ref − s_i)) [I eq 16]
       with the divisor bounded below by
       :data:`~slipctl.kinematics.SLIP_REGULATION_MIN_DIVISOR` (0.5) and the slip clipped to
@@ -168,6 +170,8 @@ class SlipCompensationController:
                                self._offsets)
         lim = self.rover.steer_limit_rad
         steer = np.clip(steer, -lim, lim)
+        # The wheels should point at `steer`; the servos are told that less their zero errors.
+        steer_cmd = _inputs.trimmed_steering(steer, state, lim)
         omega = paper_wheel_rate(g.v_d_mps, pp.theta_d_rad, state.yaw_rad, theta_dot_d, beta,
                                  self._offsets, self._r_s)
         s = np.asarray(slip.slip_ratio)
@@ -183,7 +187,7 @@ class SlipCompensationController:
         else:
             omega = speed_compensating_rate(omega * self._r_s, s, self._r_s)
         omega = np.clip(omega, 0.0, lim)
-        cmd = WheelCommand(steer, omega)
+        cmd = WheelCommand(steer_cmd, omega)
         if cmd.is_finite():
-            self._last_steer = steer
+            self._last_steer = steer_cmd
         return cmd, (STATUS_DEGRADED if notes else STATUS_OK), False, "; ".join(notes)
