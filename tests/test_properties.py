@@ -65,8 +65,10 @@ paths = st.sampled_from([
 def states(draw, value=finite):
     attitude = draw(st.none() | st.tuples(value, value))
     roll, pitch = attitude if attitude is not None else (None, None)
+    # Steering zero errors of any size, finite or not: the trim is bounded (§7.4).
+    zero = draw(st.none() | st.lists(st.one_of(value, non_finite), min_size=4, max_size=4))
     return VehicleState(draw(value), draw(value), draw(value), draw(value), draw(value),
-                        draw(value), roll_rad=roll, pitch_rad=pitch)
+                        draw(value), roll_rad=roll, pitch_rad=pitch, steer_zero_rad=zero)
 
 
 @st.composite
