@@ -171,6 +171,9 @@ SCHEMA: dict[str, Any] = {
             "invalid_slip_window_s": Leaf(OFF_OR_FLOAT, lo=0.0,
                                           doc="how long slip estimates may stay unusable [s] "
                                               "(false: check off)"),
+            "invalid_slip_grace_s": Leaf(FLOAT, lo=0.0,
+                                         doc="driving time after the start in which unusable "
+                                             "slip estimates are not counted [s]"),
             "max_distance_error_m": Leaf(OFF_OR_FLOAT, lo=0.0, lo_open=True,
                                          doc="largest |l_e| before a stop [m] (false: check off)"),
             "tip_margin_deg": Leaf(OFF_OR_FLOAT, lo=0.0, hi=89.0,
@@ -225,6 +228,7 @@ _SUP = SupervisorLimits()
 _SUPERVISOR_DEFAULTS = {
     "slip_limit": _SUP.slip_limit, "slip_window_s": _SUP.slip_window_s,
     "slip_measure": _SUP.slip_measure, "invalid_slip_window_s": _SUP.invalid_slip_window_s,
+    "invalid_slip_grace_s": _SUP.invalid_slip_grace_s,
     "max_distance_error_m": _SUP.max_distance_error_m,
     "tip_margin_deg": None if _SUP.tip_margin_rad is None else math.degrees(_SUP.tip_margin_rad),
     "stall_window_s": _SUP.stall_window_s, "stall_distance_m": _SUP.stall_distance_m,

@@ -180,12 +180,16 @@ def test_the_supervisor_stops_the_rover_before_it_slides():
 
 def test_supervisor_config_keys():
     (spec,) = expand({"controller": {"supervisor": {"enabled": True, "slip_limit": False,
-                                                    "tip_margin_deg": 5.0}}})
+                                                    "tip_margin_deg": 5.0,
+                                                    "invalid_slip_grace_s": 3.0}}})
     from experiments.scenario import build_run
 
     c = build_run(spec.config).controller
     assert c.limits.slip_limit is None
     assert c.limits.tip_margin_rad == pytest.approx(math.radians(5.0))
+    assert c.limits.invalid_slip_grace_s == 3.0
+    with pytest.raises(ConfigError, match="controller.supervisor.invalid_slip_grace_s"):
+        expand({"controller": {"supervisor": {"invalid_slip_grace_s": -1.0}}})
     with pytest.raises(ConfigError, match="controller.supervisor.slip_limit"):
         expand({"controller": {"supervisor": {"slip_limit": 1.5}}})
     with pytest.raises(ConfigError, match="give a number, or false"):

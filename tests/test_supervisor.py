@@ -45,6 +45,9 @@ def first_stop(results):
 
 
 def paper_sup(**limits):
+    # No grace for unusable slip unless a test asks for one: the timelines below count from
+    # the first step (the grace has its own tests).
+    limits.setdefault("invalid_slip_grace_s", 0.0)
     return SafetySupervisor(SlipCompensationController(ROVER, PaperGains.table1()),
                             SupervisorLimits(**limits))
 
@@ -54,6 +57,7 @@ def test_is_a_controller_with_the_mer_defaults():
     assert isinstance(sup, Controller)
     lim = sup.limits
     assert lim.slip_limit == 0.40 and lim.slip_measure == "mean"
+    assert SupervisorLimits().invalid_slip_grace_s == 10.0
 
 
 def test_opportunity_slip_stops_after_the_window_and_stays_stopped():
@@ -131,6 +135,40 @@ def test_unusable_slip_for_too_long_stops():
     assert_allclose(res[3][1].supervisor.slip_invalid_s, 1.5)
 
 
+def test_unusable_slip_in_the_first_seconds_of_driving_is_forgiven():
+    # Grace 1.0 s, window 2.0 s, steps of 0.5 s. Driving (the previous command turned the
+    # wheels) from index 1: 0.5, 1.0 s of driving are the grace, so time unusable counts from
+    # index 3 (0.5, 1.0, 1.5 s) and reaches the window at index 6, two steps later than
+    # without the grace.
+    res = run(paper_sup(invalid_slip_window_s=2.0, invalid_slip_grace_s=1.0), [INVALID] * 8)
+    assert [round(info.supervisor.slip_invalid_s, 9) for _, info in res[:6]] == [
+        0.0, 0.0, 0.0, 0.5, 1.0, 1.5]
+    assert first_stop(res) == 6
+    assert res[6][1].supervisor.trigger == "slip_invalid"
+
+
+def test_the_grace_starts_again_after_a_resume():
+    sup = paper_sup(invalid_slip_window_s=1.0, invalid_slip_grace_s=1.0)
+    res = run(sup, [INVALID] * 6)
+    stop = first_stop(res)
+    assert stop == 4  # 1.0 s of grace, then 1.0 s counted
+    sup.resume()
+    again = [sup.step(state(x=2.0 + 0.02 * k), INVALID, PATH, 10.0 + k * DT) for k in range(6)]
+    assert first_stop(again) == 4
+
+
+def test_the_grace_does_not_hold_back_the_other_checks():
+    # Far from the path with unknown slip at the start: the distance check stops at once.
+    sup = paper_sup(invalid_slip_grace_s=100.0, max_distance_error_m=0.2)
+    _, info = sup.step(state(y=0.5), INVALID, PATH, 0.0)
+    assert info.status == "slip_check" and info.supervisor.trigger == "distance_error"
+
+
+def test_a_negative_grace_is_refused():
+    with pytest.raises(ConfigError, match="invalid_slip_grace_s"):
+        SupervisorLimits(invalid_slip_grace_s=-1.0)
+
+
 def test_a_usable_estimate_ends_the_time_unusable():
     res = run(paper_sup(invalid_slip_window_s=2.0), [INVALID] * 4 + [slip(0.1)] + [INVALID] * 4)
     assert first_stop(res) is None
@@ -141,12 +179,14 @@ def test_standing_still_does_not_count_as_time_unusable():
     # A controller that commands no wheel rate: slip is undefined and the estimator says so
     # for 3 s; nothing counts. The same with the wheels driven stops at t = 2.0 (index 4).
     still = SafetySupervisor(NoControl(ROVER, omega_radps=0.0),
-                             SupervisorLimits(invalid_slip_window_s=2.0, stall_window_s=None))
+                             SupervisorLimits(invalid_slip_window_s=2.0, invalid_slip_grace_s=0.0,
+                                              stall_window_s=None))
     res = run(still, [INVALID] * 7)
     assert first_stop(res) is None
     assert_allclose(res[-1][1].supervisor.slip_invalid_s, 0.0)
     driven = SafetySupervisor(NoControl(ROVER, omega_radps=0.9),
-                              SupervisorLimits(invalid_slip_window_s=2.0, stall_window_s=None))
+                              SupervisorLimits(invalid_slip_window_s=2.0, invalid_slip_grace_s=0.0,
+                                              stall_window_s=None))
     res = run(driven, [INVALID] * 7)
     assert first_stop(res) == 4
     assert res[4][1].supervisor.trigger == "slip_invalid"

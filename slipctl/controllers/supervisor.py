@@ -9,7 +9,8 @@ with status ``slip_check`` when
 - the monitored slip ratio of usable estimates, averaged over the last ``slip_window_s``, is
   above ``slip_limit`` (as the Mars rovers measure slip over a drive segment);
 - the slip estimates stay unusable for ``invalid_slip_window_s`` of driving (standing still,
-  when slip is undefined, does not count);
+  when slip is undefined, does not count, nor do the first ``invalid_slip_grace_s`` of driving
+  after a start or a resume, while an estimator learns the slips);
 - the estimated distance to the path |l_e| exceeds ``max_distance_error_m``;
 - the wheels have been driven for ``stall_window_s`` while the estimated position moved less
   than ``stall_distance_m``, or less than ``stall_fraction`` of the distance the commanded wheel
@@ -74,6 +75,12 @@ class SupervisorLimits:
         How long the slip estimates may stay unusable while the wheels are driven before the
         stop [s], ≥ 0. Time standing still (the last command turned no wheel) does not count:
         slip is undefined then, and an estimator cannot be asked for it.
+    invalid_slip_grace_s
+        Driving time after a start (:meth:`SafetySupervisor.reset`) or a resume during which
+        unusable estimates are not counted [s], ≥ 0. An estimator needs some travel before it
+        knows the slips: the slip EKF reports them unknown for the first 4–5 s of the test
+        bed's traverse, and without the grace every supervised EKF run stopped there. The other
+        checks act throughout.
     max_distance_error_m
         Largest tolerated |l_e| of the estimated position from the path [m], > 0.
     tip_margin_rad
@@ -94,6 +101,7 @@ class SupervisorLimits:
     slip_window_s: float = 2.0
     slip_measure: Literal["mean", "max"] = "mean"
     invalid_slip_window_s: float | None = 2.0
+    invalid_slip_grace_s: float = 10.0
     max_distance_error_m: float | None = 0.20
     tip_margin_rad: float | None = math.radians(10.0)
     stall_window_s: float | None = 3.0
@@ -113,6 +121,9 @@ class SupervisorLimits:
             object.__setattr__(self, "invalid_slip_window_s",
                                check_range(o, "invalid_slip_window_s", self.invalid_slip_window_s,
                                            0.0, None))
+        object.__setattr__(self, "invalid_slip_grace_s",
+                           check_range(o, "invalid_slip_grace_s", self.invalid_slip_grace_s, 0.0,
+                                       None))
         if self.max_distance_error_m is not None:
             object.__setattr__(self, "max_distance_error_m",
                                check_range(o, "max_distance_error_m", self.max_distance_error_m,
@@ -243,6 +254,7 @@ class SafetySupervisor:
         self._window_mean = math.nan
         self._invalid = False       # the estimates have been unusable since ...
         self._slip_invalid_s = 0.0  # ... this long
+        self._driving_s = 0.0       # time the wheels have been driven since reset/resume
         self._slip = math.nan
         self._distance = math.nan
         self._tip_margin = math.nan
@@ -278,13 +290,16 @@ class SafetySupervisor:
         self._t_prev = t
         if self._t_first is None:
             self._t_first = t
+        # Slip is undefined while the wheels stand still (no command turned them over the last
+        # dt): only time spent driving, past the start's grace, counts as time without a usable
+        # estimate.
+        driving = bool(np.any(self._last_omega != 0.0))
+        if driving:
+            self._driving_s += dt
+        counted = dt if driving and self._driving_s > lim.invalid_slip_grace_s + 1e-9 else 0.0
         if _inputs.slip_problem(slip):
             self._slip = math.nan
-            # Slip is undefined while the wheels stand still (no command turned them over the
-            # last dt): only time spent driving counts as time without a usable estimate.
-            driving = bool(np.any(self._last_omega != 0.0))
-            self._slip_invalid_s = (self._slip_invalid_s + (dt if driving else 0.0)
-                                    if self._invalid else 0.0)
+            self._slip_invalid_s = self._slip_invalid_s + counted if self._invalid else 0.0
             self._invalid = True
         else:
             s = np.asarray(slip.slip_ratio, dtype=float)
