@@ -14,6 +14,11 @@ def test_readme_python_examples_run():
     for block in blocks:
         exec(compile(block, str(README), "exec"), ns)  # noqa: S102
     assert ns["info"].status == "ok" and ns["command"].steer_rad.shape == (4,)
+    first: dict = {}  # later blocks reuse the first block's names
+    exec(compile(blocks[0], str(README), "exec"), first)  # noqa: S102
+    assert (abs(first["trimmed"].steer_rad - (first["command"].steer_rad - first["zero"]))
+            < 1e-12).all()
+    assert (first["trimmed"].omega_radps == first["command"].omega_radps).all()
     assert ns["checked"].status == "slip_check" and ns["checked"].supervisor.trigger == "slip_high"
     assert ns["est"].ok and abs(ns["est"].slip - 0.2) < 0.01
     assert ns["est"].cov.shape == (2, 2)
