@@ -57,7 +57,7 @@ def test_is_a_controller_with_the_mer_defaults():
     assert isinstance(sup, Controller)
     lim = sup.limits
     assert lim.slip_limit == 0.40 and lim.slip_measure == "mean"
-    assert SupervisorLimits().invalid_slip_grace_s == 10.0
+    assert SupervisorLimits().invalid_slip_grace_s == 0.0
 
 
 def test_opportunity_slip_stops_after_the_window_and_stays_stopped():

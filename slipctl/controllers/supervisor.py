@@ -77,10 +77,11 @@ class SupervisorLimits:
         slip is undefined then, and an estimator cannot be asked for it.
     invalid_slip_grace_s
         Driving time after a start (:meth:`SafetySupervisor.reset`) or a resume during which
-        unusable estimates are not counted [s], ≥ 0. An estimator needs some travel before it
-        knows the slips: the slip EKF reports them unknown for the first 4–5 s of the test
-        bed's traverse, and without the grace every supervised EKF run stopped there. The other
-        checks act throughout.
+        unusable estimates are not counted [s], ≥ 0 (default 0: none). An estimator needs some
+        travel before it knows the slips: the slip EKF reports them unknown for the first
+        4–5 s of the test bed's traverse, so without a grace a supervised EKF run stops there.
+        A grace lets it drive on while the slip check is blind; the other checks act
+        throughout (docs/design.md §14.3 has what that cost in the fault campaign).
     max_distance_error_m
         Largest tolerated |l_e| of the estimated position from the path [m], > 0.
     tip_margin_rad
@@ -101,7 +102,7 @@ class SupervisorLimits:
     slip_window_s: float = 2.0
     slip_measure: Literal["mean", "max"] = "mean"
     invalid_slip_window_s: float | None = 2.0
-    invalid_slip_grace_s: float = 10.0
+    invalid_slip_grace_s: float = 0.0
     max_distance_error_m: float | None = 0.20
     tip_margin_rad: float | None = math.radians(10.0)
     stall_window_s: float | None = 3.0
