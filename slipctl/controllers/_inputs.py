@@ -135,23 +135,22 @@ def held_steering(last_steer: np.ndarray) -> np.ndarray:
 MAX_STEER_TRIM_RAD = math.radians(5.0)
 
 
-def steer_trim(state: Any) -> np.ndarray:
+def steer_trim(state: VehicleState) -> np.ndarray:
     """The steering zero errors to take off the commanded angles (docs/design.md §7.4).
 
-    The state's ``steer_zero_rad`` where it is finite, clipped to ±:data:`MAX_STEER_TRIM_RAD`;
-    0 for a wheel whose value is not finite, and for every wheel when the state carries none.
+    The state's ``steer_zero_rad`` (a (4,) array, :class:`VehicleState` checks its shape) where
+    it is finite, clipped to ±:data:`MAX_STEER_TRIM_RAD`; 0 for a wheel whose value is not
+    finite, and for every wheel when the state carries none.
     """
-    zero = getattr(state, "steer_zero_rad", None)
+    zero = state.steer_zero_rad
     if zero is None:
         return np.zeros(N_WHEELS)
-    try:
-        z = np.asarray(zero, dtype=float).reshape(N_WHEELS)
-    except (TypeError, ValueError):
-        return np.zeros(N_WHEELS)
-    return np.clip(np.where(np.isfinite(z), z, 0.0), -MAX_STEER_TRIM_RAD, MAX_STEER_TRIM_RAD)
+    return np.clip(np.where(np.isfinite(zero), zero, 0.0), -MAX_STEER_TRIM_RAD,
+                   MAX_STEER_TRIM_RAD)
 
 
-def trimmed_steering(steer_rad: np.ndarray, state: Any, limit_rad: float) -> np.ndarray:
+def trimmed_steering(steer_rad: np.ndarray, state: VehicleState,
+                     limit_rad: float) -> np.ndarray:
     """The angles to command for wheels that should point at ``steer_rad``: less their zero
     errors (:func:`steer_trim`), within ±``limit_rad``."""
     return np.clip(np.asarray(steer_rad, dtype=float) - steer_trim(state), -limit_rad, limit_rad)
