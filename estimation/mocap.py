@@ -29,14 +29,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from slipctl._validate import check_range
+from slipctl.attitude import euler_rates
 from slipctl.errors import ConfigError
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wrap_angle
-from slipctl.messages import POSE_FIX, Measurement, Message
+from slipctl.messages import ACCEL, GYRO, POSE_FIX, Measurement, Message
 from slipctl.params import RoverParams
 from slipctl.types import SlipState, VehicleState, WheelCommand
 
 # Half a tolerance for matching fix times to the differencing period [s].
 _T_EPS_S = 1e-9
+#: Where the heading comes from: the integrated gyro ([I Sec. IV-A]) or the camera.
+HEADING_SOURCES = ("gyro", "camera")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -58,6 +61,11 @@ class MocapConfig:
       drift, so its error is noise only.)
     - ``diff_period_s = 0.5``: the paper's control period, the interval over which it
       differentiated positions.
+    - ``heading = "camera"``: the heading of each fix is the camera's. ``"gyro"`` is what [I]
+      did: the first fix's heading, then the integrated z rate of the rover's gyro (its IMU
+      messages; the yaw rate ψ̇ of the body rates through :func:`slipctl.attitude.euler_rates`,
+      with roll and pitch from the accelerometer standing in for [I]'s inclinometers). Its
+      error is the gyro's drift instead of the camera's noise.
 
     Parameters
     ----------
@@ -70,12 +78,15 @@ class MocapConfig:
     diff_period_s
         Time between the two fixes that are differenced [s]; the newest fix is paired with the
         one nearest to this long before it.
+    heading
+        ``"camera"`` or ``"gyro"`` (:data:`HEADING_SOURCES`).
     """
 
     rate_hz: float = 10.0
     position_noise_std_m: float = 0.005
     yaw_noise_std_rad: float = math.radians(0.9)
     diff_period_s: float = 0.5
+    heading: str = "camera"
 
     def __post_init__(self) -> None:
         o = "MocapConfig"
@@ -83,6 +94,9 @@ class MocapConfig:
         check_range(o, "position_noise_std_m", self.position_noise_std_m, 0.0, 1.0)
         check_range(o, "yaw_noise_std_rad", self.yaw_noise_std_rad, 0.0, math.pi / 2)
         check_range(o, "diff_period_s", self.diff_period_s, 0.0, 60.0, lo_open=True)
+        if self.heading not in HEADING_SOURCES:
+            raise ConfigError(f"{o}.heading = {self.heading!r} is not one of: "
+                              f"{', '.join(map(repr, HEADING_SOURCES))}")
         if self.diff_period_s * self.rate_hz < 1.0 - 1e-9:
             raise ConfigError(f"{o}.diff_period_s = {self.diff_period_s:g} is shorter than one "
                               f"camera frame (rate_hz = {self.rate_hz:g}): must be >= "
@@ -103,9 +117,11 @@ class MocapEstimator:
     The covariance of the reported :class:`~slipctl.types.VehicleState` is the camera's: σ_p² on
     x, y, σ_ψ² on the yaw, and 2σ²/T² on the differenced velocities and yaw rate (two
     independent fixes over T); it leaves out the correlation between a fix and the velocity it
-    enters. Before two fixes T apart have arrived the twist is zero and the slip is reported
-    invalid. Messages of other sensors are ignored; a fix with a non-finite value is dropped
-    and counted in :attr:`rejected`.
+    enters (with ``heading = "gyro"`` the yaw variance stays the camera's figure: the gyro's
+    drift is not modelled). Before two fixes T apart have arrived the twist is zero and the slip
+    is reported invalid. Messages of other sensors are ignored (with ``heading = "gyro"`` the
+    gyro and accelerometer are read); a fix with a non-finite value is dropped and counted in
+    :attr:`rejected`, a non-finite IMU sample is skipped.
     """
 
     def __init__(self, rover: RoverParams, config: MocapConfig | None = None) -> None:
@@ -124,6 +140,10 @@ class MocapEstimator:
         self._initial = initial if initial is not None else VehicleState(0.0, 0.0, 0.0)
         self._t0 = float(t_s)
         self.rejected = 0
+        self._gyro_yaw: float | None = None   # integrated heading, from the first fix on
+        self._gyro_t: float | None = None
+        self._gyro_rate = 0.0
+        self._tilt = (0.0, 0.0)
 
     def _add(self, m: Measurement) -> None:
         v = m.value
@@ -146,11 +166,37 @@ class MocapEstimator:
             return None
         return old, new
 
+    def _read_imu(self, m: Measurement) -> None:
+        """Heading from the gyro (``heading = "gyro"``): tilt from the accelerometer, the yaw
+        rate integrated by the trapezoidal rule from the first fix on."""
+        v = m.value
+        if v.shape != (3,) or not np.all(np.isfinite(v)) or not math.isfinite(m.t_s):
+            return
+        if m.sensor == ACCEL:
+            # At rest an accelerometer reads −g in the body frame, g (sin θ, cos θ sin φ,
+            # cos θ cos φ) (slipctl.attitude.gravity_in_body): an inclinometer.
+            self._tilt = (math.atan2(v[1], v[2]), math.atan2(v[0], math.hypot(v[1], v[2])))
+            return
+        rate = float(euler_rates(v[0], v[1], v[2], *self._tilt)[2])
+        if self._gyro_yaw is not None and self._gyro_t is not None and m.t_s > self._gyro_t:
+            self._gyro_yaw += 0.5 * (rate + self._gyro_rate) * (m.t_s - self._gyro_t)
+        self._gyro_rate, self._gyro_t = rate, m.t_s
+
     def step(self, messages: Sequence[Message], command: WheelCommand,
              t_s: float) -> tuple[VehicleState, SlipState]:
-        for m in messages:
-            if isinstance(m, Measurement) and m.sensor == POSE_FIX:
+        gyro = self.config.heading == "gyro"
+        for m in messages:  # in the order they came: the yaw of a fix is the gyro's so far
+            if not isinstance(m, Measurement):
+                continue
+            if m.sensor == POSE_FIX:
+                if gyro and m.value.shape == (3,) and np.all(np.isfinite(m.value)):
+                    if self._gyro_yaw is None:
+                        self._gyro_yaw = float(m.value[2])  # the start heading: the camera's
+                    fix = np.array([m.value[0], m.value[1], self._gyro_yaw])
+                    m = Measurement(POSE_FIX, m.t_s, fix, m.std)
                 self._add(m)
+            elif gyro and m.sensor in (GYRO, ACCEL):
+                self._read_imu(m)
         c = self.config
         sp, sy = c.position_noise_std_m, c.yaw_noise_std_rad
         if not self._fixes:

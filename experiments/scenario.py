@@ -382,7 +382,9 @@ def build_sensor_config(sc: Scenario) -> SensorSuiteConfig | None:
                              yaw_noise_std_rad=cam.yaw_noise_std_rad)
         if store:
             return dataclasses.replace(conf, pose_fix=pose)
-        return SensorSuiteConfig(imu=ImuConfig(enabled=False),
+        # The paper's rover integrated a gyro for its heading [I Sec. IV-A].
+        imu = conf.imu if cam.heading == "gyro" else ImuConfig(enabled=False)
+        return SensorSuiteConfig(imu=imu,
                                  wheel_encoders=WheelEncoderConfig(enabled=False),
                                  steering_encoders=SteeringEncoderConfig(enabled=False),
                                  motor_torque=MotorTorqueConfig(enabled=False), pose_fix=pose)

@@ -11,7 +11,7 @@ from experiments.cli import main
 from experiments.config import expand
 from experiments.scenario import build_scenario, build_sensor_config, build_simulator
 from slipctl.errors import ConfigError
-from slipctl.messages import POSE_FIX
+from slipctl.messages import ACCEL, GYRO, POSE_FIX
 
 SHORT = {"duration_s": 3.0, "seed": 3, "terrain": {"slope_deg": 10.0}}
 
@@ -75,6 +75,16 @@ def test_mocap_camera_is_the_pose_fix_sensor_at_the_configured_rate():
         sim.step(episode.WheelCommand.stop())
         times += [m.t_s for m in sim.measurements]
     assert times == pytest.approx(np.arange(1, 5) / 4.0)
+
+
+def test_a_gyro_heading_camera_also_samples_the_imu():
+    (spec,) = expand({**SHORT, "estimator": {"kind": "mocap", "mocap": {"heading": "gyro"}}})
+    sc = build_scenario(spec.config)
+    sim = build_simulator(sc, sc.rngs())
+    assert sim.sensors is not None and set(sim.sensors.names) == {POSE_FIX, GYRO, ACCEL}
+    (spec,) = expand({**SHORT, "estimator": {"kind": "mocap", "mocap": {"heading": 3}}})
+    with pytest.raises(ConfigError, match=r"MocapConfig.heading = 3 is not one of"):
+        build_sensor_config(build_scenario(spec.config))
 
 
 def test_pose_fix_stays_off_for_other_estimators_unless_configured():

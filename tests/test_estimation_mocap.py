@@ -8,7 +8,7 @@ import pytest
 from estimation.base import Estimator
 from estimation.mocap import MocapConfig, MocapEstimator
 from slipctl.errors import ConfigError
-from slipctl.messages import GYRO, POSE_FIX, Measurement
+from slipctl.messages import ACCEL, GYRO, POSE_FIX, Measurement
 from slipctl.params import RoverParams
 from slipctl.types import VehicleState, WheelCommand
 
@@ -99,3 +99,61 @@ def test_config_rejects_a_differencing_period_shorter_than_a_frame():
         MocapConfig(rate_hz=10.0, diff_period_s=0.05)
     with pytest.raises(ConfigError, match=r"MocapConfig.rate_hz = 0 is out of range"):
         MocapConfig(rate_hz=0.0)
+
+
+def imu_samples(t0, t1, rate_hz, gyro, accel):
+    n = int(round((t1 - t0) * rate_hz))
+    out = []
+    for k in range(n + 1):
+        t = t0 + k / rate_hz
+        out += [Measurement(ACCEL, t, accel, 0.0), Measurement(GYRO, t, gyro, 0.0)]
+    return out
+
+
+def test_gyro_heading_integrates_the_yaw_rate_from_the_first_fix():
+    # heading = "gyro" ([I Sec. IV-A]): the first fix gives the start heading, then the gyro's
+    # z rate is integrated; the camera's later headings (here deliberately wrong) are not used.
+    est = MocapEstimator(ROVER, MocapConfig(heading="gyro"))
+    level = [0.0, 0.0, ROVER.gravity_mps2]
+    msgs = [Measurement(POSE_FIX, 0.0, [0.0, 0.0, 0.3], 0.0)]
+    msgs += imu_samples(0.0, 2.0, 100.0, [0.0, 0.0, 0.01], level)
+    msgs += [Measurement(POSE_FIX, 2.0, [0.0, 0.0, -1.0], 0.0)]
+    state, _ = est.step(msgs, WheelCommand.stop(), 2.0)
+    assert state.yaw_rad == pytest.approx(0.3 + 0.01 * 2.0, abs=1e-9)
+    # The camera heading (the default) reads the fix.
+    cam = MocapEstimator(ROVER)
+    assert cam.step(msgs, WheelCommand.stop(), 2.0)[0].yaw_rad == pytest.approx(-1.0)
+
+
+def test_gyro_heading_on_a_tilted_rover_uses_the_euler_rates():
+    # Rolled by φ (accelerometer g (0, sin φ, cos φ)), a body z rate ω_z turns the heading at
+    # ψ̇ = ω_z cos φ (slipctl.attitude.euler_rates with ω_y = 0, θ = 0).
+    phi, wz, g = 0.2, 0.01, ROVER.gravity_mps2
+    est = MocapEstimator(ROVER, MocapConfig(heading="gyro", diff_period_s=1.0))
+    msgs = imu_samples(0.0, 0.1, 100.0, [0.0, 0.0, wz], [0.0, g * math.sin(phi), g * math.cos(phi)])
+    msgs += [Measurement(POSE_FIX, 0.1, [0.0, 0.0, 0.0], 0.0)]
+    msgs += imu_samples(0.11, 1.1, 100.0, [0.0, 0.0, wz], [0.0, g * math.sin(phi), g * math.cos(phi)])
+    msgs += [Measurement(POSE_FIX, 1.1, [0.0, 0.0, 0.0], 0.0)]
+    state, _ = est.step(msgs, WheelCommand.stop(), 1.1)
+    assert state.yaw_rad == pytest.approx(wz * math.cos(phi) * 1.0, rel=1e-9)
+    assert state.yaw_rate_radps == pytest.approx(wz * math.cos(phi), rel=1e-9)
+
+
+def test_gyro_heading_skips_bad_imu_samples():
+    est = MocapEstimator(ROVER, MocapConfig(heading="gyro"))
+    level = [0.0, 0.0, ROVER.gravity_mps2]
+    msgs = [Measurement(POSE_FIX, 0.0, [0.0, 0.0, 0.0], 0.0),
+            Measurement(GYRO, 0.0, [0.0, 0.0, 0.02], 0.0),
+            Measurement(GYRO, 0.5, [0.0, 0.0, math.nan], 0.0),
+            Measurement(ACCEL, 0.5, [math.inf, 0.0, 0.0], 0.0),
+            Measurement(GYRO, 1.0, [0.0, 0.0, 0.02], 0.0),
+            Measurement(ACCEL, 1.0, level, 0.0),
+            Measurement(POSE_FIX, 1.0, [0.0, 0.0, 0.0], 0.0)]
+    state, _ = est.step(msgs, WheelCommand.stop(), 1.0)
+    assert state.is_finite() and state.yaw_rad == pytest.approx(0.02)
+
+
+def test_config_rejects_an_unknown_heading_source():
+    with pytest.raises(ConfigError, match=r"MocapConfig.heading = 'compass' is not one of: "
+                                          r"'gyro', 'camera'"):
+        MocapConfig(heading="compass")
