@@ -79,14 +79,25 @@ TARGETS: tuple[tuple[str, float, str], ...] = (
 )
 
 
-def specs(seeds: Sequence[int], scenarios: Sequence[str], variants: Sequence[str]) -> list[Any]:
-    """One run per (scenario, variant, seed), labelled ``scenario | variant``."""
-    from experiments.config import deep_merge, expand
+def specs(seeds: Sequence[int], scenarios: Sequence[str], variants: Sequence[str],
+          overrides: Sequence[str] = ()) -> list[Any]:
+    """One run per (scenario, variant, seed), labelled ``scenario | variant``.
 
+    ``overrides`` are ``key.path=value`` items (as ``slipctl run --set``), applied to every run
+    on top of its scenario and variant, e.g. ``estimator.ekf.twist_walk_mps_per_sqrt_s=0.003``.
+    """
+    from experiments.config import deep_merge, expand, parse_override, split_key
+
+    extra: dict[str, Any] = {}
+    for item in overrides:
+        key, value = parse_override(item)
+        for part in reversed(split_key(key)):
+            value = {part: value}
+        extra = deep_merge(extra, value)
     out = []
     for sc in scenarios:
         for var in variants:
-            base = deep_merge(deep_merge(BASE, SCENARIOS[sc]), VARIANTS[var])
+            base = deep_merge(deep_merge(deep_merge(BASE, SCENARIOS[sc]), VARIANTS[var]), extra)
             for seed in seeds:
                 (spec,) = expand({**copy.deepcopy(base), "seed": int(seed)})
                 out.append(type(spec)(spec.config, {"seed": seed}, f"{sc} | {var}"))
@@ -114,7 +125,8 @@ def table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
     scenario and its seeds.
     """
     head = ["controller", "estimator", "plant", "scenario", "runs (seeds)"] + [
-        lab for _, _, lab in TARGETS] + ["path: dist. RMS [%]", "path done"]
+        lab for _, _, lab in TARGETS] + ["NEES below / above band", "path: dist. RMS [%]",
+                                         "path done"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for sc in scenarios:
         for var in variants:
@@ -132,6 +144,11 @@ def table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
                 fmt = "{:.3f}" if key in ("slip_ratio_rmse", "nees_in_band_frac") else "{:.2f}"
                 cells.append(("**" if not ok else "") + fmt.format(mean) + ("**" if not ok else "")
                              + f" ({fmt.format(worst)})")
+            # Which way the NEES leaves its band: below, the covariance is larger than the
+            # errors (cautious); above, smaller (overconfident).
+            below, above = (float(np.nanmean([r["metrics"].get(k, np.nan) for r in sel]))
+                            for k in ("nees_below_band_frac", "nees_above_band_frac"))
+            cells.append(f"{below:.3f} / {above:.3f}")
             d = np.array([r["metrics"]["rms_distance_pct"] for r in sel])
             done = np.array([r["metrics"]["path_completed"] for r in sel])
             cells += [f"{d.mean():.2f} ({d.max():.2f})", f"{100 * done.mean():.0f} %"]
@@ -171,6 +188,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="only these scenarios (repeatable; default all)")
     p.add_argument("--variant", action="append", choices=list(VARIANTS),
                    help="only these variants (repeatable; default all)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override a config value of every run (TOML syntax, e.g. "
+                        "estimator.ekf.twist_walk_mps_per_sqrt_s=0.003); may be repeated")
     p.add_argument("--rescore", action="store_true",
                    help="run nothing: rescore the runs stored in --out from their time series")
     args = p.parse_args(argv)
@@ -183,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         failed: list[dict[str, Any]] = []
     else:
         seeds = range(args.first_seed, args.first_seed + args.seeds)
-        todo = specs(seeds, scenarios, variants)
+        todo = specs(seeds, scenarios, variants, args.set)
         print(f"{len(todo)} runs into {args.out}/", file=sys.stderr, flush=True)
         res = run_batch(todo, args.out, workers=args.workers,
                         log=lambda line: print(line, file=sys.stderr, flush=True))

@@ -96,7 +96,9 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     - ``heading_rmse_deg``: RMS of est − true heading (wrapped) [deg];
     - ``position_drift_pct``: final position error over the distance the rover travelled [%];
     - ``nees_in_band_frac``: share of rows whose NEES lies in the 95 % χ²(6) band
-      (:data:`NEES_BAND_6`; rows without a finite NEES count as outside), and
+      (:data:`NEES_BAND_6`; rows without a finite NEES count as outside), with
+      ``nees_below_band_frac`` and ``nees_above_band_frac`` the shares below it (the covariance
+      larger than the errors: a cautious estimator) and above it (an overconfident one), and
       ``nees_mean``, the mean of the finite ones (6 for a consistent estimator).
     """
     w = (1, 2, 3, 4)
@@ -128,6 +130,8 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
         "position_drift_pct": 100.0 * err / travelled if travelled > 0 else math.nan,
         "nees_in_band_frac": float(np.mean(finite & (nees >= lo) & (nees <= hi)))
         if nees.size else math.nan,
+        "nees_below_band_frac": float(np.mean(finite & (nees < lo))) if nees.size else math.nan,
+        "nees_above_band_frac": float(np.mean(finite & (nees > hi))) if nees.size else math.nan,
         "nees_mean": float(np.mean(nees[finite])) if finite.any() else math.nan,
     }
 

@@ -96,6 +96,8 @@ def test_nees_band_counts_both_edges_and_missing_values():
     m = estimate_metrics(ts)
     # Scored rows: below the band, inside, above, missing: one in four.
     assert m["nees_in_band_frac"] == 0.25
+    # ... one below (cautious), one above (overconfident); the missing row is neither.
+    assert m["nees_below_band_frac"] == 0.25 and m["nees_above_band_frac"] == 0.25
     assert_allclose(m["nees_mean"], (0.5 * lo + 0.5 * (lo + hi) + 2.0 * hi) / 3.0, rtol=1e-12)
 
 

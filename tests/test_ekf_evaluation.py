@@ -1,0 +1,41 @@
+"""The EKF evaluation's run list and its table (experiments/ekf_evaluation.py)."""
+
+import pytest
+
+from experiments import ekf_evaluation as ev
+from slipctl.errors import ConfigError
+
+
+def test_overrides_reach_every_run_on_top_of_scenario_and_variant():
+    runs = ev.specs([1, 2], ["slope 5°"], ["full", "no imprint"],
+                    ["estimator.ekf.twist_walk_mps_per_sqrt_s=0.003"])
+    assert len(runs) == 4
+    for r in runs:
+        assert r.config["estimator"]["ekf"]["twist_walk_mps_per_sqrt_s"] == 0.003
+        assert r.config["estimator"]["kind"] == "ekf"
+    # The variant still applies beside the override.
+    assert {r.config["estimator"]["ekf"].get("use_imprint", True) for r in runs} == {True, False}
+    with pytest.raises(ConfigError, match="no_such_key"):
+        ev.specs([1], ["slope 5°"], ["full"], ["estimator.ekf.no_such_key=1"])
+
+
+def record(seed, **metrics):
+    base = {"slip_ratio_rmse": 0.01, "slip_angle_rmse_deg": 0.5, "beta0_rmse_deg": 0.5,
+            "heading_rmse_deg": 0.5, "position_drift_pct": 1.0, "nees_in_band_frac": 0.95,
+            "nees_below_band_frac": 0.04, "nees_above_band_frac": 0.01,
+            "rms_distance_pct": 1.0, "path_completed": True}
+    return {"case": "slope 5° | full", "status": "ok", "seed": seed, "metrics": {**base, **metrics}}
+
+
+def test_table_marks_missed_targets_and_says_which_way_the_nees_leaves_its_band():
+    recs = [record(1, nees_in_band_frac=0.7, nees_below_band_frac=0.3, nees_above_band_frac=0.0),
+            record(2, nees_in_band_frac=0.9, nees_below_band_frac=0.0, nees_above_band_frac=0.1),
+            record(3, slip_ratio_rmse=0.05)]
+    row = [line for line in ev.table(recs, ["slope 5°"], ["full"]).splitlines()
+           if line.startswith("| slip compensation")][0]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    # slip: mean 0.0233 > 0.02, bold, worst seed 0.05; NEES in band: mean 0.85 < 0.9, worst 0.7.
+    assert cells[5] == "**0.023** (0.050)"
+    assert cells[10] == "**0.850** (0.700)"
+    assert cells[11] == "0.113 / 0.037"
+    assert cells[6] == "0.50 (0.50)"   # β_i met: not bold
