@@ -127,7 +127,8 @@ def test_rti_iterations_converge_to_the_full_solution(ipopt: NMPCController,
     ipopt.reset()
     ipopt.step(STATE, SLIP, PATH, 1.0)
     ref = ipopt.last_solution
-    lbx, ubx = rti._bounds(rti.options.horizon)
+    bounds = rti._bounds()
+    lbx, ubx = bounds.lbx, bounds.ubx
     pb = rti._pb
     args = {"x0": np.zeros(pb.n_w) + 0.01, "p": ref["p"], "lbx": lbx, "ubx": ubx,
             "lbg": 0.0, "ubg": 0.0}
@@ -271,6 +272,29 @@ def test_slip_invalid_as_a_whole_gives_the_paper_law(fatrop: NMPCController) -> 
         cmd, info = fatrop.step(STATE, bad, PATH, 1.0)
         assert info.fallback and info.status == "fallback"
         assert_allclose(cmd.steer_rad, _law_command(STATE, SlipState.zero()).steer_rad)
+
+
+def test_fallback_is_the_law_stepped_at_every_step(fatrop: NMPCController) -> None:
+    """At a fallback the NMPC returns the command of a law that was stepped at every step: its
+    θ̇_e memory follows the steps the NMPC solved, so it differs from a law stepped only then."""
+    fatrop.reset()
+    law = SlipCompensationController(ROVER)
+    invalid = dataclasses.replace(SLIP, valid=False, reason="filter restored")
+    fallbacks = (3, 4, 7)
+    for k in range(8):
+        # A heading error that changes from step to step: θ̇_e is not zero.
+        state = dataclasses.replace(STATE, x_m=0.3 + 0.02 * k, yaw_rad=0.02 + 0.01 * k * k)
+        slip, t = (invalid if k in fallbacks else SLIP), 1.0 + 0.5 * k
+        cmd, info = fatrop.step(state, slip, PATH, t)
+        ref, _ = law.step(state, slip, PATH, t)
+        if k not in fallbacks:
+            assert info.status == "ok", info.message
+            continue
+        assert info.fallback and info.status == "fallback"
+        assert np.array_equal(cmd.steer_rad, ref.steer_rad), k
+        assert np.array_equal(cmd.omega_radps, ref.omega_radps), k
+        once, _ = SlipCompensationController(ROVER).step(state, slip, PATH, t)
+        assert not np.allclose(once.steer_rad, ref.steer_rad, atol=1e-6), k
 
 
 def test_steps_never_print(fatrop: NMPCController, rti: NMPCController,

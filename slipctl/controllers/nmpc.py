@@ -28,6 +28,7 @@ new episode therefore reuses the built solver.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import os
@@ -57,7 +58,7 @@ from slipctl.kinematics import (
 )
 from slipctl.loads import gravity_direction_from_attitude, static_wheel_loads_checked
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
-from slipctl.path import Path
+from slipctl.path import Path, PathPoint
 from slipctl.smooth_forces import smooth_force_model
 from slipctl.types import (
     STATUS_DEGRADED,
@@ -74,6 +75,11 @@ from slipctl.types import (
 )
 
 _DATACLASS = dict(frozen=True, slots=True, kw_only=True)
+
+#: Owed steps of the fallback law kept for its next command (``NMPCController._law_command``):
+#: the step itself, the one before (the law's held steering) and the one before that (the θ̇_e
+#: memory of the one before).
+_LAW_REPLAY = 3
 
 NXC = 7  # the model's own states: p, l_e, θ_e, δ1..δ4
 NX = NXC + 8  # ... and the previous input (δ̇, ω), so that input changes are stage-wise costs
@@ -288,6 +294,21 @@ def _predicted_outputs(x: Any, u: Any, kappa: Any, rover: RoverParams,
     return xdot, s, beta, beta0, p_dot
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class _Bounds:
+    """Variable bounds of one set of limits, as arrays and as the solver's DM arguments."""
+
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbx_dm: Any
+    ubx_dm: Any
+
+
 @dataclass(frozen=True)
 class _Structure:
     """What a built solver depends on (the cache key)."""
@@ -447,17 +468,49 @@ class _Problem:
         nlp = {"x": self.w, "p": P, "f": cost, "g": self.g}
         self.nlp = nlp
         self.solver = ca.nlpsol("nmpc", self._plugin_name(st), nlp, self._options(st))
-        # Index helpers: stage k's state starts at k (NX + NU).
-        self.stride = NX + NU
-        self.lam_x0 = np.zeros(self.n_w)
-        self.lam_g0 = np.zeros(self.n_g)
-        self._lin = self._linearisation(offsets, st.r_s_m, dt)
-        self.lock = threading.Lock()
         # One throw-away solve: CasADi builds the derivative functions on the first call
         # (about a second), which belongs to the build, not to the first control step.
         guess = np.zeros(self.n_w)
         guess[NX + 4:NX + 8] = 1.0
         self.solver(x0=guess, p=np.zeros(self.n_p), lbg=0.0, ubg=0.0)
+        # Index helpers: stage k's state starts at k (NX + NU).
+        self.stride = NX + NU
+        self.lam_x0 = np.zeros(self.n_w)
+        self.lam_g0 = np.zeros(self.n_g)
+        # Constraint bounds depend on the structure only: built once, and handed to the solver
+        # as DM (CasADi converts a NumPy argument element by element, tens of µs per vector).
+        lbg = np.zeros(self.n_g)
+        lbg[np.array(self.g_kinds) == "slip"] = -np.inf
+        self.lbg, self.ubg = _read_only(lbg), _read_only(np.zeros(self.n_g))
+        self.lbg_dm, self.ubg_dm = ca.DM(self.lbg), ca.DM(self.ubg)
+        self._bounds: dict[tuple[float, float, float], _Bounds] = {}
+        # FATROP's interface starts its multipliers itself: lam_x0 and lam_g0 do not change its
+        # primal solution, so they are neither shifted nor passed.
+        self.warm_duals = st.solver != "fatrop"
+        self._lin = self._linearisation(offsets, st.r_s_m, dt)
+        self.lock = threading.Lock()
+
+    def bounds(self, steer_limit_rad: float, steer_rate_radps: float,
+               omega_max_radps: float) -> _Bounds:
+        """Variable bounds for these limits (built on first use, kept with the problem)."""
+        key = (steer_limit_rad, steer_rate_radps, omega_max_radps)
+        b = self._bounds.get(key)
+        if b is None:
+            lim, rate = steer_limit_rad, steer_rate_radps
+            xl = np.array([-np.inf, -np.inf, -np.inf] + [-lim] * 4 + [-np.inf] * 8)
+            xu = np.array([np.inf, np.inf, np.inf] + [lim] * 4 + [np.inf] * 8)
+            extra_lo, extra_hi = ([0.0] + [-np.inf] * 3, [np.inf] * 4) if self.soft_slip \
+                else ([], [])
+            ul = np.array([-rate] * 4 + [0.0] * 4 + extra_lo)
+            uu = np.array([rate] * 4 + [omega_max_radps] * 4 + extra_hi)
+            n = self.st.horizon
+            lb = _read_only(np.concatenate([np.tile(np.concatenate([xl, ul]), n), xl]))
+            ub = _read_only(np.concatenate([np.tile(np.concatenate([xu, uu]), n), xu]))
+            b = _Bounds(lb, ub, ca.DM(lb), ca.DM(ub))
+            if len(self._bounds) >= 64:  # limits are per controller: a handful at most
+                self._bounds.clear()
+            self._bounds[key] = b
+        return b
 
     def gn_hessian(self) -> ca.Function:
         """Gauss-Newton Hessian of the Lagrangian: 2 J_r' J_r for the stage costs' sum of squares
@@ -618,6 +671,8 @@ class NMPCController:
                                      SoilParams.ding_simulant_testbed())
         self._pb = _problem(self._structure)
         self._fallback = SlipCompensationController(rover, o.fallback_gains)
+        self._law_pending: collections.deque[tuple[VehicleState, SlipState, Path, float]] = \
+            collections.deque(maxlen=_LAW_REPLAY)
         self._terminal_key: tuple[float, ...] | None = None
         self._terminal_p = np.zeros((NT, NT))
         self.reset()
@@ -635,6 +690,7 @@ class NMPCController:
     def reset(self) -> None:
         """Forget the warm start, the last command and the fallback law's memory."""
         self._fallback.reset()
+        self._law_pending.clear()
         self._w_prev: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
@@ -655,6 +711,7 @@ class NMPCController:
             pp, why = _inputs.project(path, state)
         if why or pp is None:
             self._fallback.reset()
+            self._law_pending.clear()
             return (WheelCommand.stop(_inputs.held_steering(self._last_steer)),
                     StepInfo(STATUS_INVALID_INPUT, True, time.perf_counter() - t0, why))
         if _inputs.at_path_end(pp, path):
@@ -664,9 +721,10 @@ class NMPCController:
         t_s = float(t_s)
         try:
             with np.errstate(all="ignore"):
-                return self._step(state, slip, path, t_s, t0)
+                return self._step(state, slip, path, pp, t_s, t0)
         except Exception as exc:  # noqa: BLE001 - the loop must never raise
-            cmd, _ = self._safe_fallback(state, slip, path, t_s)
+            self._law_pending.append((state, slip, path, t_s))
+            cmd = self._law_command()
             return cmd, StepInfo(STATUS_FALLBACK, True, time.perf_counter() - t0,
                                  f"NMPC step failed ({type(exc).__name__}: {exc}): the paper's law")
 
@@ -683,11 +741,23 @@ class NMPCController:
             cmd = WheelCommand.stop(np.nan_to_num(self._last_steer))
         return cmd, info
 
-    def _fallback_result(self, status: str, message: str, state: VehicleState, slip: SlipState,
-                         path: Path, t_s: float, t0: float,
-                         cmd: WheelCommand | None = None) -> tuple[WheelCommand, StepInfo]:
-        if cmd is None:
-            cmd, _ = self._safe_fallback(state, slip, path, t_s)
+    def _law_command(self) -> WheelCommand:
+        """The fallback law's command for the last of the steps it was owed.
+
+        The law is owed a step at every NMPC step (its θ̇_e memory and held steering follow
+        every step), but its command is needed only when the NMPC falls back. The owed steps are
+        kept (the last :data:`_LAW_REPLAY` of them) and run here, in order, so the command is the
+        one the law stepped at every step gives: the oldest kept step sets the θ̇_e memory of the
+        next, the one before the last its held steering.
+        """
+        cmd = WheelCommand.stop(np.nan_to_num(self._last_steer))
+        while self._law_pending:
+            cmd, _ = self._safe_fallback(*self._law_pending.popleft())
+        return cmd
+
+    def _fallback_result(self, status: str, message: str,
+                         t0: float) -> tuple[WheelCommand, StepInfo]:
+        cmd = self._law_command()
         self._last_steer = np.array(cmd.steer_rad, dtype=float)
         self._u_prev = np.concatenate([np.zeros(4), cmd.omega_radps, np.zeros(self._pb.nu - 8)])
         # A fallback breaks the warm start's continuity.
@@ -695,7 +765,7 @@ class NMPCController:
         self._lam_x = self._lam_g = None
         return cmd, StepInfo(status, True, time.perf_counter() - t0, message)
 
-    def _step(self, state: VehicleState, slip: SlipState, path: Path, t_s: float,
+    def _step(self, state: VehicleState, slip: SlipState, path: Path, pp: PathPoint, t_s: float,
               t0: float) -> tuple[WheelCommand, StepInfo]:
         o = self.options
         pb = self._pb
@@ -712,13 +782,13 @@ class NMPCController:
             wv = np.asarray(slip.wheel_valid, dtype=bool)
             slip = dataclasses.replace(slip, slip_ratio=np.where(wv, slip.slip_ratio, 0.0),
                                        slip_angle_rad=np.where(wv, slip.slip_angle_rad, 0.0))
+        # The fallback law is owed this step either way (its θ̇_e memory stays current); it is
+        # run only when its command is used (_law_command).
+        self._law_pending.append((state, slip, path, t_s))
         if why_slip:
             # The optimisation needs a slip to predict with; the paper's law runs on zero slip.
             return self._fallback_result(STATUS_FALLBACK, f"{why_slip}: the paper's law on zero "
-                                         "slip", state, slip, path, t_s, t0)
-        # The fallback law runs every step so its derivative memory stays current.
-        fb_cmd, _ = self._safe_fallback(state, slip, path, t_s)
-        pp = path.project(state.x_m, state.y_m)
+                                         "slip", t0)
         theta_e = float(wrap_angle(state.yaw_rad - pp.theta_d_rad))
         self._twist_guess = np.array([state.vx_mps, state.vy_mps, state.yaw_rate_radps])
         if state.steer_rad is not None and np.all(np.isfinite(state.steer_rad)):
@@ -739,13 +809,14 @@ class NMPCController:
         headings = self._predicted_headings(state, pp.theta_d_rad, theta_e, prog, path, s_now)
         s_arr = np.clip(np.asarray(slip.slip_ratio, float), -0.9, 0.95)
         b_arr = np.clip(np.asarray(slip.slip_angle_rad, float), -1.2, 1.2)
+        rows = stage.reshape(n, NS)  # a view: stage k's parameters are row k
+        rows[:, 1:5] = s_arr
+        rows[:, 5:9] = b_arr
+        length = path.length_m
         for k in range(n):
             ahead = s_now + max(float(prog[k]), 0.0)
-            kappa = path.point_at(ahead).curvature_1pm if ahead < path.length_m else 0.0
-            stage[NS * k] = kappa
-            stage[NS * k + 1:NS * k + 5] = s_arr
-            stage[NS * k + 5:NS * k + 9] = b_arr
-            if self._pb.soft_slip:
+            stage[NS * k] = path.point_at(ahead).curvature_1pm if ahead < length else 0.0
+            if pb.soft_slip:
                 g_k, loads_k = self._stage_gravity(state, headings[k])
                 stage[NS * k + 9:NS * k + 11] = g_k[:2]
                 stage[NS * k + 11:NS * k + 15] = loads_k
@@ -756,20 +827,16 @@ class NMPCController:
         term_ref = np.concatenate([[0.0, 0.0], -b_arr])  # steering that cancels the held β
         p = np.concatenate([x0, stage, weights, [v_ref, o.slip_max],
                             self._terminal_p.ravel(order="F"), term_ref])
-        lbw, ubw = self._bounds(n)
-        lbg = np.zeros(pb.n_g)
-        ubg = np.zeros(pb.n_g)
-        kinds = pb.g_kinds
-        for i, kind in enumerate(kinds):
-            if kind == "slip":
-                lbg[i] = -np.inf
-        args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbw, "ubx": ubw, "lbg": lbg,
-                                "ubg": ubg}
-        self._shift_duals()
-        if self._lam_x is not None and self._lam_g is not None:
-            args["lam_x0"] = self._lam_x
-            args["lam_g0"] = self._lam_g
-        self._last_args = {k: np.asarray(v, dtype=float) for k, v in args.items()}
+        bounds = self._bounds()
+        args: dict[str, Any] = {"x0": w0, "p": p, "lbx": bounds.lbx_dm, "ubx": bounds.ubx_dm,
+                                "lbg": pb.lbg_dm, "ubg": pb.ubg_dm}
+        self._last_args = {"x0": w0, "p": p, "lbx": bounds.lbx, "ubx": bounds.ubx,
+                           "lbg": pb.lbg, "ubg": pb.ubg}
+        if pb.warm_duals:
+            self._shift_duals()
+            if self._lam_x is not None and self._lam_g is not None:
+                args["lam_x0"] = self._last_args["lam_x0"] = self._lam_x
+                args["lam_g0"] = self._last_args["lam_g0"] = self._lam_g
         t_solve = time.perf_counter()
         with pb.lock:
             sol = pb.solver(**args)
@@ -778,31 +845,28 @@ class NMPCController:
             except RuntimeError:  # seen when a QP fails inside sqpmethod (no status string)
                 stats = {"return_status": "no status (QP failed)", "success": False}
         solve_s = time.perf_counter() - t_solve
-        self.last_stats = {"return_status": stats.get("return_status", ""),
-                           "success": bool(stats.get("success", False)),
-                           "iter_count": stats.get("iter_count", -1), "solve_s": solve_s}
-        w = np.asarray(sol["x"], dtype=float).ravel()
         status_txt = str(stats.get("return_status", ""))
         success = bool(stats.get("success", False))
+        self.last_stats = {"return_status": stats.get("return_status", ""), "success": success,
+                           "iter_count": stats.get("iter_count", -1), "solve_s": solve_s}
+        w = np.array(sol["x"].elements())
         if o.solver == "sqp-rti":
             # One iteration by design: "Maximum_Iterations_Exceeded" is its normal end; a failed
             # QP ends it with another status.
             success = status_txt in ("Maximum_Iterations_Exceeded", "Solve_Succeeded")
         if not np.all(np.isfinite(w)):
             return self._fallback_result(STATUS_SOLVER_FAILED,
-                                         f"non-finite solution ({status_txt})", state, slip, path,
-                                         t_s, t0, fb_cmd)
+                                         f"non-finite solution ({status_txt})", t0)
         if not success:
-            return self._fallback_result(STATUS_SOLVER_FAILED, f"solver: {status_txt}", state,
-                                         slip, path, t_s, t0, fb_cmd)
+            return self._fallback_result(STATUS_SOLVER_FAILED, f"solver: {status_txt}", t0)
         if solve_s > o.time_budget_s:
             return self._fallback_result(STATUS_TIME_BUDGET,
                                          f"solve took {1e3 * solve_s:.1f} ms > budget "
-                                         f"{1e3 * o.time_budget_s:.1f} ms ({status_txt})",
-                                         state, slip, path, t_s, t0, fb_cmd)
+                                         f"{1e3 * o.time_budget_s:.1f} ms ({status_txt})", t0)
         self._w_prev = w
-        self._lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
-        self._lam_g = np.asarray(sol["lam_g"], dtype=float).ravel()
+        if pb.warm_duals:
+            self._lam_x = np.array(sol["lam_x"].elements())
+            self._lam_g = np.array(sol["lam_g"].elements())
         stride = pb.stride
         steer_next = w[stride:stride + NX][3:7]
         u0 = w[NX:stride]
@@ -912,7 +976,7 @@ class NMPCController:
 
     def solver_inputs(self) -> dict[str, np.ndarray]:
         """The solver inputs of the last successful step (x0, p, bounds), for an exported solver."""
-        return dict(self._last_args)
+        return {k: np.array(v, dtype=float) for k, v in self._last_args.items()}
 
     def _predicted_headings(self, state: VehicleState, theta_d_now: float, theta_e_now: float,
                             prog: np.ndarray, path: Path, s_now: float) -> np.ndarray:
@@ -958,28 +1022,23 @@ class NMPCController:
         o = self.options
         return o.omega_max_radps if o.omega_max_radps is not None else self.rover.omega_limit_radps
 
-    def _bounds(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self) -> _Bounds:
         o = self.options
-        lim = self.rover.steer_limit_rad
         rate = o.steer_rate_limit_radps if o.steer_rate_limit_radps is not None \
             else self.rover.steer_rate_limit_radps
-        xl = np.array([-np.inf, -np.inf, -np.inf] + [-lim] * 4 + [-np.inf] * 8)
-        xu = np.array([np.inf, np.inf, np.inf] + [lim] * 4 + [np.inf] * 8)
-        extra_lo, extra_hi = ([0.0] + [-np.inf] * 3, [np.inf] * 4) if self._pb.soft_slip \
-            else ([], [])
-        ul = np.array([-rate] * 4 + [0.0] * 4 + extra_lo)
-        uu = np.array([rate] * 4 + [self._omega_max()] * 4 + extra_hi)
-        lb = np.concatenate([np.tile(np.concatenate([xl, ul]), n), xl])
-        ub = np.concatenate([np.tile(np.concatenate([xu, uu]), n), xu])
-        return lb, ub
+        return self._pb.bounds(self.rover.steer_limit_rad, rate, self._omega_max())
 
     def _states(self, w: np.ndarray) -> np.ndarray:
+        """The stage states x_0..x_N of a solution vector, one row each (a copy)."""
         n, s = self.options.horizon, self._pb.stride
-        return np.stack([w[k * s:k * s + NX] for k in range(n + 1)])
+        w = np.ascontiguousarray(w, dtype=float)
+        return np.lib.stride_tricks.as_strided(w, shape=(n + 1, NX),
+                                               strides=(s * w.itemsize, w.itemsize)).copy()
 
     def _inputs(self, w: np.ndarray) -> np.ndarray:
+        """The stage inputs u_0..u_{N−1} of a solution vector, one row each (a copy)."""
         n, s = self.options.horizon, self._pb.stride
-        return np.stack([w[k * s + NX:(k + 1) * s] for k in range(n)])
+        return w[:n * s].reshape(n, s)[:, NX:].copy()
 
 
 
