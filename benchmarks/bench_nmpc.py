@@ -9,7 +9,13 @@ the solve time of each step is recorded (the controllers' own step time, i.e. th
 - do-mpc (``do_mpc.controller.MPC``, discrete-time model with the same one-step map, IPOPT),
   the benchmark-only extra ``pip install .[benchmarks]``; skipped with a note if missing.
 
-Run: ``python benchmarks/bench_nmpc.py [--steps 60]``.
+With ``--jit`` FATROP is also timed with its functions compiled by the C compiler
+(``NMPCOptions.jit``, the default flags), and each ``--jit-flags=-O2`` (one flag set, e.g.
+``--jit-flags="-O2 -march=native"``) adds one such row; the build time of each is printed below
+the table. Also printed: the median time
+of each controller's step outside its solver call (Python around the solver).
+
+Run: ``python benchmarks/bench_nmpc.py [--steps 60] [--jit] [--jit-flags=-O1 ...]``.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 from slipctl.controllers import NMPCController, NMPCOptions  # noqa: E402
+from slipctl.controllers.nmpc import JIT_DEFAULT_FLAGS  # noqa: E402
 from slipctl.kinematics import (  # noqa: E402
     rover_wheel_offsets,
     twist_from_wheel_velocities,
@@ -66,9 +73,13 @@ def closed_loop(step, steps: int) -> tuple[np.ndarray, int]:  # noqa: ANN001
     return np.array(times), fails
 
 
-def controller_step(c: NMPCController):  # noqa: ANN201
+def controller_step(c: NMPCController, outside: list[float] | None = None):  # noqa: ANN201
+    """A closed-loop step of the controller; ``outside`` collects each step's time outside the
+    solver call (the whole step less ``last_stats["solve_s"]``)."""
     def step(st, slip, t):  # noqa: ANN001, ANN202
         cmd, info = c.step(st, slip, PATH, t)
+        if outside is not None:
+            outside.append(info.solve_time_s - c.last_stats.get("solve_s", math.nan))
         return cmd.steer_rad, cmd.omega_radps, info.solve_time_s, not info.fallback
     return step
 
@@ -201,17 +212,31 @@ def summary(name: str, times: np.ndarray, fails: int, ref: float | None) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--jit", action="store_true",
+                    help=f"also time FATROP built with jit (flags {' '.join(JIT_DEFAULT_FLAGS)})")
+    ap.add_argument("--jit-flags", action="append", default=[], metavar="FLAGS",
+                    help='also time FATROP built with jit and these flags; repeat for more '
+                         'rows (e.g. --jit-flags=-O0 --jit-flags="-O2 -march=native")')
     args = ap.parse_args()
     _common.pin_to_one_core()
-    rows = {}
-    for solver, qp in (("ipopt", "osqp"), ("fatrop", "osqp"), ("sqp-rti", "hpipm"),
-                       ("sqp-rti", "osqp")):
-        c = NMPCController(ROVER, NMPCOptions(solver=solver, qp_solver=qp,
-                                              time_budget_s=NO_BUDGET))
+    rows, outside, builds = {}, {}, {}
+    variants: list[tuple[str, dict]] = [
+        ("ipopt", {"solver": "ipopt"}), ("fatrop", {"solver": "fatrop"}),
+        ("sqp-rti (hpipm)", {"solver": "sqp-rti", "qp_solver": "hpipm"}),
+        ("sqp-rti (osqp)", {"solver": "sqp-rti", "qp_solver": "osqp"})]
+    flag_sets = ([JIT_DEFAULT_FLAGS] if args.jit else []) + [tuple(f.split()) for f in
+                                                            args.jit_flags]
+    for flags in dict.fromkeys(flag_sets):
+        variants.append((f"fatrop, jit {' '.join(flags)}",
+                         {"solver": "fatrop", "jit": True, "jit_flags": flags}))
+    for name, kw in variants:
+        t0 = time.perf_counter()
+        c = NMPCController(ROVER, NMPCOptions(time_budget_s=NO_BUDGET, **kw))
+        builds[name] = time.perf_counter() - t0
         closed_loop(controller_step(c), 3)  # first calls build derivatives
         c.reset()
-        name = solver if solver != "sqp-rti" else f"sqp-rti ({qp})"
-        rows[name] = closed_loop(controller_step(c), args.steps)
+        outside[name] = []
+        rows[name] = closed_loop(controller_step(c, outside[name]), args.steps)
     ref = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET))
     rows["IPOPT via ca.Opti (baseline)"] = closed_loop(opti_step(ref), args.steps)
     try:
@@ -233,6 +258,12 @@ def main() -> None:
     print("\nca.Opti / this: " + ", ".join(
         f"{name} {opti_med / (1e3 * float(np.median(t[3:]))):.1f}×" for name, (t, _) in
         rows.items()))
+    print("\nstep outside the solver call, median [ms]: " + ", ".join(
+        f"{name} {1e3 * float(np.median(v[3:])):.3f}" for name, v in outside.items()))
+    jit_builds = {k: v for k, v in builds.items() if ", jit" in k}
+    if jit_builds:
+        print("build time (the controller's construction) [s]: " + ", ".join(
+            f"{name} {builds[name]:.1f}" for name in ("fatrop", *jit_builds)))
 
 
 if __name__ == "__main__":

@@ -29,12 +29,17 @@ new episode therefore reuses the built solver.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import math
 import os
 import pathlib
+import re
+import shutil
+import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path as Path_
 from typing import Any, Literal
@@ -90,6 +95,14 @@ SLIP_MODES = ("hold", "predict")
 NS = 15  # stage parameters: κ, s(4), β(4), in-plane gravity (g_x, g_y), loads W(4)
 INTEGRATORS = ("rk4", "euler")
 QP_SOLVERS = ("osqp", "qrqp", "qpoases", "daqp", "proxqp", "hpipm")
+
+#: Compiler flags of a ``jit`` build unless NMPCOptions.jit_flags says otherwise.
+JIT_DEFAULT_FLAGS = ("-O1",)
+#: Compilers tried, in order, when NMPCOptions.jit_compiler is None.
+JIT_COMPILERS = ("cc", "gcc")
+# The compiler and its flags reach a shell: single words of a plain alphabet only.
+_FLAG = re.compile(r"-[A-Za-z0-9_=.,+:-]+")
+_COMMAND = re.compile(r"[A-Za-z0-9_./+-]+")
 
 # Order of the weights in the parameter vector (NMPCWeights fields).
 _WEIGHT_NAMES = ("lateral", "heading", "vehicle_slip", "speed", "steer_rate", "steer_rate_change",
@@ -190,6 +203,18 @@ class NMPCOptions:
         The cost weights (parameters of the built problem: changing them does not rebuild).
     fallback_gains
         Gains of the paper's law used as the fallback command.
+    jit
+        Compile the solver's functions (cost, constraints and their derivatives) to machine
+        code with a C compiler when the problem is built (CasADi's ``jit``, docs/design.md
+        §10.4): a shorter step for a build of seconds to a minute per process and structure.
+        Constructing the controller raises :class:`~slipctl.errors.ConfigError` if the
+        compiler is missing or the compilation fails.
+    jit_flags
+        Compiler flags of the ``jit`` build (``-O1``: most of the gain of ``-O2`` at about
+        half its build time; ``-O0`` gains nothing).
+    jit_compiler
+        C compiler of the ``jit`` build, a command name on ``PATH`` or a path; ``None``: ``cc``,
+        else ``gcc``.
     """
 
     horizon: int = 20
@@ -211,6 +236,9 @@ class NMPCOptions:
     time_budget_s: float = 0.25
     weights: NMPCWeights = field(default_factory=NMPCWeights)
     fallback_gains: PaperGains = field(default_factory=PaperGains.table1)
+    jit: bool = False
+    jit_flags: tuple[str, ...] = JIT_DEFAULT_FLAGS
+    jit_compiler: str | None = None
 
     def __post_init__(self) -> None:
         o = "NMPCOptions"
@@ -248,6 +276,18 @@ class NMPCOptions:
             raise ConfigError(f"{o}.weights = {self.weights!r} must be NMPCWeights")
         if not isinstance(self.fallback_gains, PaperGains):
             raise ConfigError(f"{o}.fallback_gains = {self.fallback_gains!r} must be PaperGains")
+        if not isinstance(self.jit, bool):
+            raise ConfigError(f"{o}.jit = {self.jit!r} must be True or False")
+        flags = self.jit_flags
+        if isinstance(flags, str) or not isinstance(flags, (tuple, list)) or not all(
+                isinstance(f, str) and _FLAG.fullmatch(f) for f in flags):
+            raise ConfigError(f"{o}.jit_flags = {flags!r} must be a list of compiler flags, "
+                              "each one word starting with '-' (e.g. ['-O1'])")
+        object.__setattr__(self, "jit_flags", tuple(flags))
+        if self.jit_compiler is not None and not (isinstance(self.jit_compiler, str)
+                                                  and _COMMAND.fullmatch(self.jit_compiler)):
+            raise ConfigError(f"{o}.jit_compiler = {self.jit_compiler!r} must be None or one "
+                              "command name or path (letters, digits, '_', '.', '/', '+', '-')")
 
 
 # --- the model, symbolic -----------------------------------------------------------------------
@@ -325,6 +365,13 @@ class _Structure:
     tol: float
     rover: RoverParams
     soil: SoilParams
+    #: The compiler (resolved path) and flags of a ``jit`` build; "" and () for a plain one.
+    jit_compiler: str = ""
+    jit_flags: tuple[str, ...] = ()
+
+    @property
+    def jit(self) -> bool:
+        return bool(self.jit_compiler)
 
 
 class _Problem:
@@ -467,12 +514,14 @@ class _Problem:
             self._gn_hessian = self.gn_hessian()
         nlp = {"x": self.w, "p": P, "f": cost, "g": self.g}
         self.nlp = nlp
-        self.solver = ca.nlpsol("nmpc", self._plugin_name(st), nlp, self._options(st))
-        # One throw-away solve: CasADi builds the derivative functions on the first call
-        # (about a second), which belongs to the build, not to the first control step.
-        guess = np.zeros(self.n_w)
-        guess[NX + 4:NX + 8] = 1.0
-        self.solver(x0=guess, p=np.zeros(self.n_p), lbg=0.0, ubg=0.0)
+        with _jit_workspace(st) as jit_opts:
+            self.solver = ca.nlpsol("nmpc", self._plugin_name(st), nlp,
+                                    {**self._options(st), **jit_opts})
+            # One throw-away solve: CasADi builds the derivative functions on the first call
+            # (about a second), which belongs to the build, not to the first control step.
+            guess = np.zeros(self.n_w)
+            guess[NX + 4:NX + 8] = 1.0
+            self.solver(x0=guess, p=np.zeros(self.n_p), lbg=0.0, ubg=0.0)
         # Index helpers: stage k's state starts at k (NX + NU).
         self.stride = NX + NU
         self.lam_x0 = np.zeros(self.n_w)
@@ -599,6 +648,68 @@ class _Problem:
         return np.asarray(p, dtype=float)
 
 
+_CWD_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _working_directory(path: str | os.PathLike[str]) -> Iterator[None]:
+    """Run the block in ``path`` as the working directory (CasADi writes generated code there)."""
+    with _CWD_LOCK:
+        cwd = os.getcwd()
+        os.chdir(path)
+        try:
+            yield
+        finally:
+            os.chdir(cwd)
+
+
+def find_jit_compiler(name: str | None) -> str:
+    """The path of the C compiler of a ``jit`` build (``NMPCOptions.jit_compiler``).
+
+    ``name`` is a command on ``PATH`` or a path; ``None`` tries :data:`JIT_COMPILERS` in order.
+    Raises :class:`~slipctl.errors.ConfigError` naming ``NMPCOptions.jit`` if none is found.
+    """
+    names = (name,) if name else JIT_COMPILERS
+    for n in names:
+        found = shutil.which(n)
+        if found:
+            return os.path.abspath(found)
+    raise ConfigError("NMPCOptions.jit = True needs a C compiler, but "
+                      f"{' or '.join(map(repr, names))} is not found on PATH (set "
+                      "NMPCOptions.jit_compiler to one that is, or jit = False)")
+
+
+@contextlib.contextmanager
+def _jit_workspace(st: _Structure) -> Iterator[dict[str, Any]]:
+    """The nlpsol options of a ``jit`` build, for a block that builds the solver.
+
+    CasADi writes the generated C file into the working directory and the object and library
+    beside it: the block runs in a fresh temporary directory, removed afterwards (the loaded
+    library stays mapped). A failed compilation becomes a ConfigError naming NMPCOptions.jit.
+    A plain build gets no options and runs where it is.
+    """
+    if not st.jit:
+        yield {}
+        return
+    tmp = tempfile.mkdtemp(prefix="slipctl-nmpc-jit-")
+    opts = {"jit": True, "compiler": "shell", "jit_name": "nmpc_jit", "jit_temp_suffix": False,
+            "jit_cleanup": False,
+            "jit_options": {"compiler": st.jit_compiler, "linker": st.jit_compiler,
+                            "flags": list(st.jit_flags), "directory": tmp + os.sep,
+                            "cleanup": False, "verbose": False}}
+    try:
+        with _working_directory(tmp):
+            yield opts
+    except RuntimeError as exc:
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        why = next((ln for ln in reversed(lines) if "failed" in ln), lines[-1] if lines else "")
+        why = why.split(": ", 1)[1] if why.startswith(".../") and ": " in why else why
+        raise ConfigError(f"NMPCOptions.jit = True: building the solver with "
+                          f"{st.jit_compiler} {' '.join(st.jit_flags)} failed: {why}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 _CACHE: dict[_Structure, _Problem] = {}
 _CACHE_LOCK = threading.Lock()
 
@@ -668,7 +779,9 @@ class NMPCController:
                                      o.slip_mode, tuple(self._offsets.ravel().tolist()),
                                      self._r_s, o.max_iter, o.tol, model_rover,
                                      o.soil if o.slip_mode == "predict" else
-                                     SoilParams.ding_simulant_testbed())
+                                     SoilParams.ding_simulant_testbed(),
+                                     find_jit_compiler(o.jit_compiler) if o.jit else "",
+                                     o.jit_flags if o.jit else ())
         self._pb = _problem(self._structure)
         self._fallback = SlipCompensationController(rover, o.fallback_gains)
         self._law_pending: collections.deque[tuple[VehicleState, SlipState, Path, float]] = \
@@ -960,12 +1073,8 @@ class NMPCController:
                 "qpsol_options": {"print_iter": False, "print_header": False,
                                   "print_info": False, "error_on_fail": False}}
         solver = ca.nlpsol("nmpc_solver", "sqpmethod", pb.nlp, opts)
-        cwd = os.getcwd()
-        try:
-            os.chdir(out)
+        with _working_directory(out):
             solver.generate("nmpc_solver.c", {"with_header": True})
-        finally:
-            os.chdir(cwd)
         n, stride = self.options.horizon, pb.stride
         (out / "layout.txt").write_text(
             f"horizon {n}\nstage stride {stride} (state {NX}, input {pb.nu})\n"
