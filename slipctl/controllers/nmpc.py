@@ -1140,9 +1140,10 @@ class NMPCController:
     def _states(self, w: np.ndarray) -> np.ndarray:
         """The stage states x_0..x_N of a solution vector, one row each (a copy)."""
         n, s = self.options.horizon, self._pb.stride
-        w = np.ascontiguousarray(w, dtype=float)
-        return np.lib.stride_tricks.as_strided(w, shape=(n + 1, NX),
-                                               strides=(s * w.itemsize, w.itemsize)).copy()
+        x = np.empty((n + 1, NX))
+        x[:n] = w[:n * s].reshape(n, s)[:, :NX]
+        x[n] = w[n * s:n * s + NX]
+        return x
 
     def _inputs(self, w: np.ndarray) -> np.ndarray:
         """The stage inputs u_0..u_{N−1} of a solution vector, one row each (a copy)."""
