@@ -178,8 +178,8 @@ class EkfConfig:
         size of the slip changes patchy soil makes (0.05 in slip over a few seconds at
         45 mm/s wheel speed, about 1–2 mm/s/√s), with room for the law's steering; chosen for a
         consistent NEES on runs not used for the tables (seeds 21–35 of the paper's traverse:
-        4 mm/s/√s left 8–17 % of the steps below the NEES band, 3 mm/s/√s puts 92–95 % in it,
-        docs/design.md §9.5).
+        4 mm/s/√s put 83–92 % of the steps in the NEES band and 4–16 % below it, 3 mm/s/√s
+        92–95 % in it, docs/design.md §9.5).
     pose_walk_m_per_sqrt_s, heading_walk_rad_per_sqrt_s
         Integration error of position and heading.
     attitude_walk_rad_per_sqrt_s
