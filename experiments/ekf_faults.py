@@ -304,12 +304,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("| fault | finite | P positive definite | all errors back within bounds after | slip "
           "ratio back after | heading drift after the fault | bias step taken up |")
     print("|---|---|---|---|---|---|---|")
+    def after(seconds: float) -> str:
+        return f"{seconds:.1f} s" if math.isfinite(seconds) else "never"
+
     for r in rows:
         drift = r.get("heading_drift_degps")
         learned = r.get("gyro_bias_learned", math.nan)
         print(f"| {r['fault']} | {'yes' if r['finite'] else 'NO'} | "
-              f"{'yes' if r['spd'] else 'NO'} | {r['recovery_s']:.1f} s | "
-              f"{r.get('slip_recovery_s', 0.0):.1f} s | "
+              f"{'yes' if r['spd'] else 'NO'} | {after(r['recovery_s'])} | "
+              f"{after(r.get('slip_recovery_s', 0.0))} | "
               f"{'–' if drift is None else f'{drift:+.3f} °/s'} | "
               f"{'–' if not math.isfinite(learned) else f'{100 * learned:.0f} %'} |")
     return 0 if all(r["finite"] and r["spd"] for r in rows) else 1
