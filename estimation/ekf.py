@@ -174,12 +174,10 @@ class EkfConfig:
     Parameters
     ----------
     twist_walk_mps_per_sqrt_s, yaw_rate_walk_radps_per_sqrt_s
-        Change of v_x, v_y and of ω that the held-slip model does not predict. 3 mm/s/√s: the
-        size of the slip changes patchy soil makes (0.05 in slip over a few seconds at
-        45 mm/s wheel speed, about 1–2 mm/s/√s), with room for the law's steering; chosen for a
-        consistent NEES on runs not used for the tables (seeds 21–35 of the paper's traverse:
-        4 mm/s/√s put 83–92 % of the steps in the NEES band and 4–16 % below it, 3 mm/s/√s
-        92–95 % in it, docs/design.md §9.5).
+        Change of v_x, v_y and of ω that the held-slip model does not predict. The twist's
+        4 mm/s/√s leaves the NEES below its band on 12–25 % of the steps; 3 mm/s/√s would be
+        consistent but makes the slip valid early enough to drive into a soil change that the
+        filter does not see (docs/design.md §9.5).
     pose_walk_m_per_sqrt_s, heading_walk_rad_per_sqrt_s
         Integration error of position and heading.
     attitude_walk_rad_per_sqrt_s
@@ -264,7 +262,7 @@ class EkfConfig:
         perturb it (experiments do; the filter itself takes the models it is given).
     """
 
-    twist_walk_mps_per_sqrt_s: float = 0.003
+    twist_walk_mps_per_sqrt_s: float = 0.004
     yaw_rate_walk_radps_per_sqrt_s: float = 0.01
     pose_walk_m_per_sqrt_s: float = 2e-4
     heading_walk_rad_per_sqrt_s: float = 2e-4
