@@ -114,10 +114,13 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--topics", nargs="*", help="only these topics (full names)")
     ap.add_argument("--lockstep", action="store_true",
                     help="after each /clock message on a whole tick, wait until the node has "
-                         "published its odom for that time (deterministic, as fast as the node "
-                         "computes; --rate is then ignored)")
+                         "published its odom for that time (deterministic as long as a tick's "
+                         "messages reach the node within --settle; --rate is then ignored)")
     ap.add_argument("--tick", type=float, default=0.1, metavar="S",
                     help="the node's tick period, for --lockstep (default: %(default)s)")
+    ap.add_argument("--settle", type=float, default=0.02, metavar="S",
+                    help="for --lockstep: time given to the node to receive a tick's messages "
+                         "before the /clock message of that tick (default: %(default)s)")
     ap.add_argument("--wait", type=float, default=5.0, metavar="S",
                     help="wait up to S seconds for every topic to have a subscriber before "
                          "playing (default: %(default)s)")
@@ -145,7 +148,7 @@ def run(argv: list[str]) -> int:
     tick_ns = round(args.tick * 1e9)
 
     def publish(topic: str, msgtype: str, raw: bytes) -> None:
-        pubs[topic].publish(raw)
+        on_tick = False
         if args.lockstep and msgtype == "rosgraph_msgs/msg/Clock":
             from rclpy.serialization import deserialize_message
             from rosgraph_msgs.msg import Clock
@@ -153,13 +156,23 @@ def run(argv: list[str]) -> int:
             from slipctl_ros.convert import stamp_ns
 
             t_ns = stamp_ns(deserialize_message(raw, Clock).clock)
-            if t_ns % tick_ns == 0:
-                limit = time.monotonic() + args.wait
-                while odom_ns[0] < t_ns:
-                    if time.monotonic() > limit:
-                        raise ConfigError(f"--lockstep: no odom for t = {t_ns * 1e-9:.3f} s "
-                                          f"within {args.wait:g} s")
-                    executor.spin_once(timeout_sec=0.01)
+            on_tick = t_ns % tick_ns == 0
+            if on_tick:
+                # DDS keeps the order of one topic's messages, not across topics, and the
+                # sensor subscriptions are best effort (no acknowledgement to wait for): give
+                # the node's readers time to receive this tick's messages before the clock
+                # message that runs the tick.
+                settle = time.monotonic() + args.settle
+                while (left := settle - time.monotonic()) > 0:
+                    executor.spin_once(timeout_sec=min(left, 0.01))
+        pubs[topic].publish(raw)
+        if on_tick:
+            limit = time.monotonic() + args.wait
+            while odom_ns[0] < t_ns:
+                if time.monotonic() > limit:
+                    raise ConfigError(f"--lockstep: no odom for t = {t_ns * 1e-9:.3f} s "
+                                      f"within {args.wait:g} s")
+                executor.spin_once(timeout_sec=0.01)
 
     try:
         deadline = time.monotonic() + args.wait
