@@ -99,6 +99,11 @@ def test_nees_band_counts_both_edges_and_missing_values():
     # ... one below (cautious), one above (overconfident); the missing row is neither.
     assert m["nees_below_band_frac"] == 0.25 and m["nees_above_band_frac"] == 0.25
     assert_allclose(m["nees_mean"], (0.5 * lo + 0.5 * (lo + hi) + 2.0 * hi) / 3.0, rtol=1e-12)
+    # Two below, one inside, one above: which way the NEES leaves its band is told apart.
+    ts = series(nees=np.array([100.0, 0.5 * lo, 0.9 * lo, 1.1 * lo, 1.1 * hi]))
+    m = estimate_metrics(ts)
+    assert (m["nees_below_band_frac"], m["nees_in_band_frac"], m["nees_above_band_frac"]) == (
+        0.5, 0.25, 0.25)
 
 
 class _Truth:
