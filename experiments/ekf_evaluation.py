@@ -86,20 +86,14 @@ def specs(seeds: Sequence[int], scenarios: Sequence[str], variants: Sequence[str
     ``overrides`` are ``key.path=value`` items (as ``slipctl run --set``), applied to every run
     on top of its scenario and variant, e.g. ``estimator.ekf.twist_walk_mps_per_sqrt_s=0.003``.
     """
-    from experiments.config import deep_merge, expand, parse_override, split_key
+    from experiments.config import deep_merge, expand
 
-    extra: dict[str, Any] = {}
-    for item in overrides:
-        key, value = parse_override(item)
-        for part in reversed(split_key(key)):
-            value = {part: value}
-        extra = deep_merge(extra, value)
     out = []
     for sc in scenarios:
         for var in variants:
-            base = deep_merge(deep_merge(deep_merge(BASE, SCENARIOS[sc]), VARIANTS[var]), extra)
+            base = deep_merge(deep_merge(BASE, SCENARIOS[sc]), VARIANTS[var])
             for seed in seeds:
-                (spec,) = expand({**copy.deepcopy(base), "seed": int(seed)})
+                (spec,) = expand({**copy.deepcopy(base), "seed": int(seed)}, overrides)
                 out.append(type(spec)(spec.config, {"seed": seed}, f"{sc} | {var}"))
     return out
 
