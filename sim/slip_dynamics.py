@@ -266,17 +266,25 @@ class DynamicSlipModel:
         held = g_hi > tol
         if not np.any(held):
             return sol, omega, None
+        # Every trial starts from the step's own solution: chained warm starts (the bracket
+        # at rest, then each trial from the last) can land on another root of the balance,
+        # a twist jump of several times the rover's speed in one step.
+        anchor = self.solver.warm_start()
+
+        def solve_at(w: np.ndarray) -> BalanceSolution:
+            self.solver.restore_warm_start(anchor)
+            return self.solver.solve(self._problem(ctx, w), forces,
+                                     slips=self._slip_function(ctx, w))
+
         hi, lo = omega.copy(), np.where(held, 0.0, omega)
-        s_lo = self.solver.solve(self._problem(ctx, lo), forces,
-                                 slips=self._slip_function(ctx, lo))
+        s_lo = solve_at(lo)
         g_lo = np.where(held, excess(s_lo, lo), 0.0)
         best, w = sol, omega
         for _ in range(12):
             ok = held & (g_lo < 0) & (g_hi > 0)
             w = np.where(ok, (lo * g_hi - hi * g_lo) / np.where(ok, g_hi - g_lo, 1.0),
                          np.where(held & (g_lo >= 0), lo, np.where(held, hi, omega)))
-            best = self.solver.solve(self._problem(ctx, w), forces,
-                                     slips=self._slip_function(ctx, w))
+            best = solve_at(w)
             if best.traction_lost:
                 break
             g = np.where(held, excess(best, w), 0.0)

@@ -39,7 +39,7 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -415,6 +415,15 @@ def _zero_forces() -> WheelForces:
     return WheelForces(z, z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
 
 
+class WarmStart(NamedTuple):
+    """A :class:`ForceBalanceSolver`'s warm start (:meth:`ForceBalanceSolver.warm_start`)."""
+
+    last: BalanceSolution | None
+    jacobian: np.ndarray | None
+    theta1_rad: np.ndarray | None
+    gravity_xy_mps2: np.ndarray | None
+
+
 class ForceBalanceSolver:
     """Numerical solver of the force balance, warm-started from its previous solve.
 
@@ -445,6 +454,23 @@ class ForceBalanceSolver:
     def last(self) -> BalanceSolution | None:
         """The last solution returned (``None`` after :meth:`reset`)."""
         return self._last
+
+    def warm_start(self) -> WarmStart:
+        """What the next solve starts from: the last solution, its Jacobian, the wheels' entry
+        angles and the in-plane gravity it was solved for. Hand it to
+        :meth:`restore_warm_start` to solve variants of one problem from the same point."""
+        return WarmStart(self._last, self._jac, self._theta1, self._gravity_xy)
+
+    def restore_warm_start(self, state: WarmStart) -> None:
+        """Start the next solve from ``state`` (taken by :meth:`warm_start`).
+
+        The force balance can have more than one root near saturated wheels (slip ratios of
+        0.6 and more): a search over a family of problems (e.g. over wheel rates) that
+        warm-starts each solve from the previous *trial* can wander onto another root, a twist
+        the body cannot reach within a step. Restarting each trial from the same state keeps
+        them all on the root continuous with the trajectory.
+        """
+        self._last, self._jac, self._theta1, self._gravity_xy = state
 
     # -- the residual, vectorised over a batch of twists --------------------------------------
 
@@ -710,5 +736,5 @@ def steady_slip(rover: RoverParams, soil: SoilParams, slope_rad: float,
 __all__ = ["MAX_SLIP_ANGLE_RAD", "wheel_wrench", "balance_residual", "WheelForceFunction",
            "SoilForceFunction", "exact_forces", "ExactForces", "shared_force_map",
            "TabulatedForces", "forces_per_soil",
-           "BalanceSolverConfig", "BalanceProblem", "BalanceSolution", "ForceBalanceSolver",
+           "BalanceSolverConfig", "BalanceProblem", "BalanceSolution", "ForceBalanceSolver", "WarmStart",
            "plane_gravity_body", "steady_slip"]

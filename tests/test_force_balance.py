@@ -155,3 +155,30 @@ def test_per_soil_forces_split_the_columns():
     b = forces_at_load(33.0, 0.2, 0.0, ROVER.wheel, soft)
     assert_allclose(f.drawbar_pull_N[:, [0, 2]], float(a.drawbar_pull_N), rtol=1e-9)
     assert_allclose(f.drawbar_pull_N[:, [1, 3]], float(b.drawbar_pull_N), rtol=1e-9)
+
+
+def test_a_restored_warm_start_repeats_a_solve_bit_for_bit():
+    # Solve on 9°, keep the warm start, solve P1 on 10° (the predictor uses the kept Jacobian and
+    # gravity), then an unrelated P2 (two wheels at rest), restore, and solve P1 again: the
+    # second solve of P1 must be the first one exactly, so every part of the warm start (twist,
+    # Jacobian, entry angles, gravity) must come back.
+    g0 = plane_gravity_body(math.radians(9.0), -math.pi / 2, ROVER.gravity_mps2)
+    g = plane_gravity_body(math.radians(10.0), math.radians(-85.0), ROVER.gravity_mps2)
+    loads = static_wheel_loads(ROVER, g)
+    steer = np.radians([20.0, 2.0, 2.0, 24.0])
+    p1 = BalanceProblem(ROVER, steer, np.array([1.5, 1.1, 1.4, 1.5]), loads, g)
+    p2 = BalanceProblem(ROVER, steer, np.array([1.5, 1.1, 0.0, 0.0]), loads, g)
+    forces = forces_per_soil(exact_forces, ROVER.wheel, (SOIL,) * 4)
+    solver = ForceBalanceSolver()
+    solver.solve(BalanceProblem(ROVER, steer, np.full(4, 1.0), static_wheel_loads(ROVER, g0), g0),
+                 forces)
+    anchor = solver.warm_start()
+    a = solver.solve(p1, forces)
+    assert a.iterations > 0 and not a.traction_lost
+    solver.restore_warm_start(anchor)
+    solver.solve(p2, forces)
+    assert solver.warm_start().last is not anchor.last
+    solver.restore_warm_start(anchor)
+    b = solver.solve(p1, forces)
+    assert (b.vx_mps, b.vy_mps, b.yaw_rate_radps) == (a.vx_mps, a.vy_mps, a.yaw_rate_radps)
+    assert b.iterations == a.iterations

@@ -331,3 +331,36 @@ def test_the_gains_pull_an_offset_back_and_without_them_it_stays():
     assert abs(with_gains[-1]) < 0.6 * abs(zero[-1])
     no_k1 = _offset_run(dataclasses.replace(table1, k1=0.0))
     assert abs(no_k1[-1]) > 1.5 * abs(with_gains[-1])
+
+
+def test_every_trial_of_the_torque_limited_search_starts_from_the_steps_own_solution():
+    # Near saturation the force balance has more than one root. The search over the held
+    # wheels' rates solves the balance at rest and at each trial rate; chained warm starts (each
+    # trial from the last) carried the twist onto another root — on a 10° slope a jump from
+    # (0.03 m/s, 0, 0.03 rad/s) to yaw rates of ±0.2–0.7 rad/s within one 0.1 s step. Each trial
+    # must start from the warm start the step's first solve left.
+    act = ActuatorConfig(motor_stall_torque_Nm=1.2, motor_no_load_radps=2.0)
+    model = DynamicSlipModel(ExactForces(), EquilibriumConfig(), WheelSoilConfig())
+    sim = sim_with(model, slope_deg=10.0, actuators=act)
+    drive(sim, 5)
+    solver, steps = model.solver, []
+    inner_solve, inner_step = solver.solve, model.solve
+
+    def recording(problem, forces, **kw):
+        steps[-1].append(solver.warm_start())
+        return inner_solve(problem, forces, **kw)
+
+    def step(ctx):
+        steps.append([])
+        return inner_step(ctx)
+
+    solver.solve, model.solve = recording, step
+    t = drive(sim, 3, WheelCommand(np.zeros(4), np.full(4, 1.8)))[-1]
+    assert np.all(t.omega_radps < 1.75)  # the motors were held: the search ran
+    for starts in steps:
+        # The first solve starts from the last step; the search's bracket and trials follow.
+        assert len(starts) >= 3
+        anchor = starts[1]
+        assert anchor.last is not starts[0].last  # the step's own solution
+        for s in starts[2:]:
+            assert s.last is anchor.last and s.jacobian is anchor.jacobian
