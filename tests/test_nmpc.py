@@ -192,6 +192,33 @@ def test_weight_change_takes_effect_without_a_rebuild(fatrop: NMPCController) ->
     assert other._pb is pb and build_count() == n_built
 
 
+
+def test_the_terminal_cost_is_computed_when_the_weights_change_not_inside_step(
+        fatrop: NMPCController, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The terminal cost's LQR (python-control, imported on first use: 0.6-1.3 s) belongs to
+    # construction and to with_weights; a step with unchanged weights must not compute it.
+    calls = []
+    pb = fatrop._pb
+    inner = type(pb).terminal_weight
+
+    def counting(self, weights, v_ref):  # noqa: ANN001, ANN202
+        calls.append(tuple(weights))
+        return inner(self, weights, v_ref)
+
+    monkeypatch.setattr(type(pb), "terminal_weight", counting)
+    c = NMPCController(ROVER, NMPCOptions(solver="fatrop", weights=NMPCWeights(lateral=123.0)))
+    assert len(calls) == 1
+    c.step(STATE, SLIP, PATH, 1.0)
+    c.step(STATE, SLIP, PATH, 1.5)
+    assert len(calls) == 1
+    c.with_weights(NMPCWeights(lateral=7.0))
+    assert len(calls) == 2
+    c.step(STATE, SLIP, PATH, 2.0)
+    assert len(calls) == 2
+    # ... and what step uses is the LQR of the weights in force.
+    assert_allclose(c._terminal_p, inner(pb, NMPCWeights(lateral=7.0).vector(),
+                                         c.options.fallback_gains.v_d_mps))
+
 # --- fallbacks ---------------------------------------------------------------------------------
 
 

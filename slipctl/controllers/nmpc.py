@@ -788,6 +788,7 @@ class NMPCController:
             collections.deque(maxlen=_LAW_REPLAY)
         self._terminal_key: tuple[float, ...] | None = None
         self._terminal_p = np.zeros((NT, NT))
+        self._update_terminal_cost()
         self.reset()
 
     # -- public API ---------------------------------------------------------------------------
@@ -799,6 +800,23 @@ class NMPCController:
     def with_weights(self, weights: NMPCWeights) -> None:
         """Use new cost weights from the next step on (no rebuild: they are NLP parameters)."""
         self.options = dataclasses.replace(self.options, weights=weights)
+        self._update_terminal_cost()
+
+    def _update_terminal_cost(self) -> None:
+        """The LQR terminal weight of the current weights and reference speed.
+
+        Computed when they change — at construction and in :meth:`with_weights` — not in
+        :meth:`step`: the first computation in a process imports python-control (0.6–1.3 s),
+        far beyond any control period. ``step`` still recomputes it if the options were
+        replaced some other way.
+        """
+        o = self.options
+        v_ref = o.v_ref_mps if o.v_ref_mps is not None else o.fallback_gains.v_d_mps
+        weights = o.weights.vector()
+        key = (*weights.tolist(), v_ref)
+        if key != self._terminal_key:
+            self._terminal_p = self._pb.terminal_weight(weights, v_ref)
+            self._terminal_key = key
 
     def reset(self) -> None:
         """Forget the warm start, the last command and the fallback law's memory."""
@@ -933,10 +951,7 @@ class NMPCController:
                 g_k, loads_k = self._stage_gravity(state, headings[k])
                 stage[NS * k + 9:NS * k + 11] = g_k[:2]
                 stage[NS * k + 11:NS * k + 15] = loads_k
-        key = (*weights.tolist(), v_ref)
-        if key != self._terminal_key:
-            self._terminal_p = pb.terminal_weight(weights, v_ref)
-            self._terminal_key = key
+        self._update_terminal_cost()
         term_ref = np.concatenate([[0.0, 0.0], -b_arr])  # steering that cancels the held β
         p = np.concatenate([x0, stage, weights, [v_ref, o.slip_max],
                             self._terminal_p.ravel(order="F"), term_ref])
