@@ -190,6 +190,13 @@ class EkfConfig:
         Prior standard deviations at reset (the pose/twist prior comes with the initial state).
     wheel_tau_s
         Time constant of the estimator's wheel-motor model [s].
+    motor_stall_torque_Nm, motor_no_load_radps
+        The wheel motors' torque line, T_avail(ω) = T_stall (1 − |ω|/ω0), from their data sheet
+        (the test bed's, as the simulator's actuators, docs/design.md §8.6). A wheel whose
+        measured motor torque exceeds T_avail of its command cannot reach the command: the
+        motor model then drives it toward the rate on the torque line at the measured torque,
+        ω0 (1 − T/T_stall), instead (the plant's torque limit, §8.11). ``motor_stall_torque_Nm
+        = 0`` takes the motors to reach every command.
     start_slip_std, start_angle_std_rad
         How well the estimator's own quasi-static model predicts the slips of wheels that start
         from rest (the force balance of :mod:`slipctl.force_balance` with its own soil, solved
@@ -276,6 +283,8 @@ class EkfConfig:
     inversion_bias_std: float = 0.1
     wheel_rate_std_radps: float = 0.02
     wheel_tau_s: float = 0.02
+    motor_stall_torque_Nm: float = 1.5
+    motor_no_load_radps: float = 3.0
     start_slip_std: float = 0.06
     start_angle_std_rad: float = math.radians(2.5)
     start_slip: float = 0.15
@@ -331,6 +340,7 @@ class EkfConfig:
             elif f.name == "start_slip":
                 check_range(o, f.name, v, -0.9, 0.9)
             elif f.name in ("wheel_tau_s", "max_predict_dt_s", "inversion_rate_hz",
+                            "motor_no_load_radps",
                             "slip_rate_tau_s", "standstill_std_mps", "bias_watch_tau_s",
                             "soil_patch_length_m",
                             "bias_watch_threshold",
@@ -512,6 +522,7 @@ class SlipEKF:
         self._cmd = np.zeros(8)
         self._gyro_xy = np.zeros(2)
         self._torque_sum = np.zeros(4)
+        self._torque_now: np.ndarray | None = None
         self._torque_var = np.zeros(4)
         self._torque_n = 0
         self._next_inversion_t = self.t_s + 1.0 / c.inversion_rate_hz
@@ -629,6 +640,27 @@ class SlipEKF:
         else:
             self._start = np.r_[np.full(4, c.start_slip), np.zeros(4)]
 
+    def _reachable_command(self) -> np.ndarray:
+        """The command with each wheel's rate capped where its motor cannot reach it.
+
+        A wheel whose latest measured motor torque T exceeds what its motor delivers at the
+        commanded rate, T_stall (1 − |ω_cmd|/ω0), turns at the rate of the torque line at T,
+        ω0 (1 − T/T_stall), not at its command (docs/design.md §9.4)."""
+        c = self.config
+        t_now = self._torque_now
+        if c.motor_stall_torque_Nm <= 0 or t_now is None:
+            return self._cmd
+        u = self._cmd[4:]
+        drive = np.sign(u) * t_now
+        held = (np.abs(u) > 0) & (drive > c.motor_stall_torque_Nm
+                                  * (1.0 - np.abs(u) / c.motor_no_load_radps))
+        if not held.any():
+            return self._cmd
+        line = c.motor_no_load_radps * (1.0 - np.clip(drive / c.motor_stall_torque_Nm, 0.0, 1.0))
+        out = self._cmd.copy()
+        out[4:] = np.where(held, np.sign(u) * np.minimum(np.abs(u), line), u)
+        return out
+
     def _predict(self, dt: float) -> None:
         kf = self.kf
         x = kf.x
@@ -637,7 +669,8 @@ class SlipEKF:
                                > self.config.min_wheel_speed_mps).any() and (
                 self._start_for is None or not np.array_equal(self._start_for, self._cmd)):
             self._start_slips()
-        x_next, f, g, g_act = self._process(x, self._cmd, self._gyro_xy, dt, self._start)
+        x_next, f, g, g_act = self._process(x, self._reachable_command(), self._gyro_xy, dt,
+                                            self._start)
         if not (np.isfinite(x_next).all() and np.isfinite(f).all()):
             self._restore("non-finite prediction")
             return
@@ -699,6 +732,7 @@ class SlipEKF:
                 blocks.append((STEERING_ENCODERS, v, x[em.ISTEER].copy(), self._h_steer,
                                np.maximum(std, 1e-5) ** 2, (0, 1, 2, 3)))
             elif m.sensor == MOTOR_TORQUE:
+                self._torque_now = np.asarray(v, dtype=float).copy()
                 self._torque_sum += v
                 self._torque_var += np.maximum(std, 1e-3) ** 2
                 self._torque_n += 1

@@ -14,6 +14,7 @@ from slipctl.kinematics import rover_wheel_offsets
 from slipctl.messages import (
     ACCEL,
     GYRO,
+    MOTOR_TORQUE,
     POSE_FIX,
     STEERING_ENCODERS,
     WHEEL_ENCODERS,
@@ -276,3 +277,44 @@ def test_a_steering_zero_error_is_learned_and_the_servo_model_keeps_it():
             if m.sensor in (GYRO, ACCEL)]
     state, _ = ekf.step(msgs, cmd, 10.1)
     np.testing.assert_allclose(state.steer_rad, off, atol=math.radians(0.2))
+
+
+def _with_torque(ekf, seconds, command, omega, torque):
+    """Drive as ``run`` does, with motor torque messages of ``torque`` at 50 Hz."""
+    for k in range(1, round(seconds / 0.1) + 1):
+        t_end = k * 0.1
+        msgs = []
+        for j in range(10):
+            t = round(t_end - 0.1 + (j + 1) * 0.01, 10)
+            msgs += msgs_at(t, omega=omega)
+            if round(t * 100) % 2 == 0:
+                msgs.append(Measurement(MOTOR_TORQUE, t, np.full(4, torque), 0.02))
+        ekf.step(msgs, command, t_end)
+
+
+@pytest.mark.parametrize("stall", [1.5, 0.0])
+def test_a_wheel_held_on_its_torque_line_is_followed_by_its_encoder(stall):
+    # Asked for 1.8 rad/s, the motors (T_stall 1.5 N·m, ω0 3 rad/s) deliver 0.6 N·m there, and
+    # the soil takes 0.9 N·m: the wheels turn at 3 (1 − 0.9/1.5) = 1.2 rad/s, the encoders say
+    # so. A filter that knows the torque line follows them; one whose motors reach every
+    # command (stall = 0) gates the encoders out again and again.
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(motor_stall_torque_Nm=stall, motor_no_load_radps=3.0))
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    _with_torque(ekf, 3.0, WheelCommand(np.zeros(4), np.full(4, 1.8)), omega=1.2, torque=0.9)
+    gated = ekf.rejections[WHEEL_ENCODERS]["gate"]
+    if stall > 0:
+        assert gated == 0
+        np.testing.assert_allclose(ekf.kf.x[em.IOMEGA], 1.2, atol=0.02)
+    else:
+        assert gated > 20
+
+
+def test_a_motor_below_its_torque_line_is_modelled_as_reaching_its_command():
+    # 0.9 rad/s with 0.7 N·m (the motors deliver 1.5 (1 − 0.3) = 1.05 there): the torque line
+    # is not reached, and the filter is the one of motors that reach every command, exactly.
+    a, b = (SlipEKF(ROVER, SOIL, EkfConfig(motor_stall_torque_Nm=s)) for s in (1.5, 0.0))
+    cmd = WheelCommand(np.zeros(4), np.full(4, 0.9))
+    for f in (a, b):
+        f.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+        _with_torque(f, 2.0, cmd, omega=0.9, torque=0.7)
+    np.testing.assert_array_equal(a.kf.x, b.kf.x)
