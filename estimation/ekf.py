@@ -83,6 +83,9 @@ from slipctl.types import SlipState, VehicleState, WheelCommand
 
 N = em.N_STATE
 INVERSION = "inversion"
+#: A motor torque older than this no longer says whether a wheel is on its torque line [s]
+#: (ten samples of the 50 Hz torque sensor).
+MAX_TORQUE_AGE_S = 0.2
 #: The zero-velocity pseudo-measurement while the rover stands still.
 STANDSTILL = "standstill"
 #: Sensors the filter counts rejections for.
@@ -523,6 +526,7 @@ class SlipEKF:
         self._gyro_xy = np.zeros(2)
         self._torque_sum = np.zeros(4)
         self._torque_now: np.ndarray | None = None
+        self._torque_now_t = -math.inf
         self._torque_var = np.zeros(4)
         self._torque_n = 0
         self._next_inversion_t = self.t_s + 1.0 / c.inversion_rate_hz
@@ -645,10 +649,12 @@ class SlipEKF:
 
         A wheel whose latest measured motor torque T exceeds what its motor delivers at the
         commanded rate, T_stall (1 − |ω_cmd|/ω0), turns at the rate of the torque line at T,
-        ω0 (1 − T/T_stall), not at its command (docs/design.md §9.4)."""
+        ω0 (1 − T/T_stall), not at its command (docs/design.md §9.4). A torque older than
+        :data:`MAX_TORQUE_AGE_S` (a silent torque sensor) caps nothing."""
         c = self.config
         t_now = self._torque_now
-        if c.motor_stall_torque_Nm <= 0 or t_now is None:
+        if (c.motor_stall_torque_Nm <= 0 or t_now is None
+                or self.t_s - self._torque_now_t > MAX_TORQUE_AGE_S):
             return self._cmd
         u = self._cmd[4:]
         drive = np.sign(u) * t_now
@@ -733,6 +739,7 @@ class SlipEKF:
                                np.maximum(std, 1e-5) ** 2, (0, 1, 2, 3)))
             elif m.sensor == MOTOR_TORQUE:
                 self._torque_now = np.asarray(v, dtype=float).copy()
+                self._torque_now_t = m.t_s
                 self._torque_sum += v
                 self._torque_var += np.maximum(std, 1e-3) ** 2
                 self._torque_n += 1

@@ -736,5 +736,5 @@ def steady_slip(rover: RoverParams, soil: SoilParams, slope_rad: float,
 __all__ = ["MAX_SLIP_ANGLE_RAD", "wheel_wrench", "balance_residual", "WheelForceFunction",
            "SoilForceFunction", "exact_forces", "ExactForces", "shared_force_map",
            "TabulatedForces", "forces_per_soil",
-           "BalanceSolverConfig", "BalanceProblem", "BalanceSolution", "ForceBalanceSolver", "WarmStart",
-           "plane_gravity_body", "steady_slip"]
+           "BalanceSolverConfig", "BalanceProblem", "BalanceSolution", "ForceBalanceSolver",
+           "WarmStart", "plane_gravity_body", "steady_slip"]

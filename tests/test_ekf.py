@@ -318,3 +318,23 @@ def test_a_motor_below_its_torque_line_is_modelled_as_reaching_its_command():
         f.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
         _with_torque(f, 2.0, cmd, omega=0.9, torque=0.7)
     np.testing.assert_array_equal(a.kf.x, b.kf.x)
+
+
+def test_a_silent_torque_sensor_caps_no_wheel():
+    # On the torque line for 2 s (1.2 rad/s of the 1.8 asked for), then the torque sensor goes
+    # silent while the wheels reach their command. Within MAX_TORQUE_AGE_S the last torque
+    # still holds the model on the line (the encoders' jump to 1.8 is gated out); after it, a
+    # silent sensor must cap nothing: no encoder is gated out any more and the model is at 1.8.
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    cmd = WheelCommand(np.zeros(4), np.full(4, 1.8))
+    _with_torque(ekf, 2.0, cmd, omega=1.2, torque=0.9)
+    gated = []
+    for k in range(21, 41):  # 2.1 … 4.0 s: encoders and IMU only
+        t_end = k * 0.1
+        ekf.step([m for j in range(10)
+                  for m in msgs_at(round(t_end - 0.1 + (j + 1) * 0.01, 10), omega=1.8)],
+                 cmd, t_end)
+        gated.append(ekf.rejections[WHEEL_ENCODERS]["gate"])
+    assert gated[-1] == gated[4]  # none gated out from 2.5 s on
+    np.testing.assert_allclose(ekf.kf.x[em.IOMEGA], 1.8, atol=0.02)
