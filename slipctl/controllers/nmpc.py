@@ -802,8 +802,9 @@ class NMPCController:
         self.options = dataclasses.replace(self.options, weights=weights)
         self._update_terminal_cost()
 
-    def _update_terminal_cost(self) -> None:
-        """The LQR terminal weight of the current weights and reference speed.
+    def _update_terminal_cost(self) -> tuple[np.ndarray, float]:
+        """The weight vector and reference speed of the options in force, with the LQR terminal
+        weight brought up to date for them.
 
         Computed when they change — at construction and in :meth:`with_weights` — not in
         :meth:`step`: the first computation in a process imports python-control (0.6–1.3 s),
@@ -817,6 +818,7 @@ class NMPCController:
         if key != self._terminal_key:
             self._terminal_p = self._pb.terminal_weight(weights, v_ref)
             self._terminal_key = key
+        return weights, v_ref
 
     def reset(self) -> None:
         """Forget the warm start, the last command and the fallback law's memory."""
@@ -930,8 +932,7 @@ class NMPCController:
         lim = self.rover.steer_limit_rad
         delta0 = np.clip(delta0, -lim, lim)
         x0 = np.concatenate([[0.0, pp.l_e_m, theta_e], delta0, self._u_prev[:8]])
-        v_ref = o.v_ref_mps if o.v_ref_mps is not None else o.fallback_gains.v_d_mps
-        weights = o.weights.vector()
+        weights, v_ref = self._update_terminal_cost()
 
         w0, prog = self._initial_guess(x0, v_ref, slip)
         # Path preview at the predicted progress.
@@ -951,7 +952,6 @@ class NMPCController:
                 g_k, loads_k = self._stage_gravity(state, headings[k])
                 stage[NS * k + 9:NS * k + 11] = g_k[:2]
                 stage[NS * k + 11:NS * k + 15] = loads_k
-        self._update_terminal_cost()
         term_ref = np.concatenate([[0.0, 0.0], -b_arr])  # steering that cancels the held β
         p = np.concatenate([x0, stage, weights, [v_ref, o.slip_max],
                             self._terminal_p.ravel(order="F"), term_ref])
