@@ -278,6 +278,23 @@ def speed_compensating_rate(v_long_mps: Any, slip: Any, r_m: float) -> Any:
     return v_long_mps / (r_m * (1.0 - o.fmin(slip, 0.95)))
 
 
+def slip_limited_speed(v_ref_mps: float, slip: Any, slip_max: float) -> float:
+    """Reference speed slowed where the slip exceeds its limit [m/s] (NumPy only).
+
+    v = v_ref min(1, (1 − s̄) / (1 − s_max)), s̄ the mean of the finite slip ratios, clipped to
+    [0, 0.95]. At s̄ ≤ s_max the speed is v_ref; above, the wheels turn no faster than moving at
+    v_ref with slip s_max needs, r ω = v_ref / (1 − s_max), instead of faster and faster with
+    the slip (ω = v / (r (1 − s))). The speed counterpart of the slip regulation of [I eq 16],
+    which slows the paper's law's wheels as their slip grows (docs/design.md §10.3).
+    """
+    s = np.asarray(slip, dtype=float)
+    s = s[np.isfinite(s)]
+    if s.size == 0 or slip_max >= 1.0:
+        return float(v_ref_mps)
+    mean = float(np.clip(np.mean(s), 0.0, 0.95))
+    return float(v_ref_mps) * min(1.0, (1.0 - mean) / (1.0 - slip_max))
+
+
 def wrap_angle(a: Any) -> Any:
     """Wrap angles to (−π, π] (NumPy or CasADi)."""
     if is_symbolic(a):

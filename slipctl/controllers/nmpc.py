@@ -55,6 +55,7 @@ from slipctl.force_balance import balance_residual, plane_gravity_body
 from slipctl.kinematics import (
     rover_wheel_offsets,
     slip_angle,
+    slip_limited_speed,
     twist_from_wheel_velocities,
     wheel_slips,
     wheel_velocities,
@@ -191,6 +192,12 @@ class NMPCOptions:
         Reference progress speed [m/s]; ``None``: the fallback law's v_d.
     slip_max
         Soft bound on the predicted slip ratio (the MER limit 0.4).
+    slow_on_slip
+        Track a slower speed while the estimated mean slip exceeds ``slip_max``:
+        v_ref (1 − s̄)/(1 − s_max) (:func:`slipctl.kinematics.slip_limited_speed`), so that the
+        wheels turn no faster than reaching v_ref at the slip limit needs. Off, the speed term
+        asks for ever faster wheels as the slip grows, up to ``omega_max_radps`` — on the
+        rover's motors their no-load speed, where they give no torque (docs/design.md §10.3).
     steer_rate_limit_radps, omega_max_radps
         Limits |δ̇| and 0 ≤ ω ≤ ω_max; ``None``: the rover's.
     max_iter
@@ -229,6 +236,7 @@ class NMPCOptions:
     downhill_deg: float = -90.0
     v_ref_mps: float | None = None
     slip_max: float = 0.4
+    slow_on_slip: bool = True
     steer_rate_limit_radps: float | None = None
     omega_max_radps: float | None = None
     max_iter: int = 50
@@ -933,6 +941,10 @@ class NMPCController:
         delta0 = np.clip(delta0, -lim, lim)
         x0 = np.concatenate([[0.0, pp.l_e_m, theta_e], delta0, self._u_prev[:8]])
         weights, v_ref = self._update_terminal_cost()
+        if o.slow_on_slip:
+            # The terminal weight stays linearised at the nominal speed; only the tracked
+            # speed falls.
+            v_ref = slip_limited_speed(v_ref, slip.slip_ratio, o.slip_max)
 
         w0, prog = self._initial_guess(x0, v_ref, slip)
         # Path preview at the predicted progress.
