@@ -62,7 +62,7 @@ from estimation.terramechanics import Inversion, invert_load_torque
 from slipctl._validate import check_int, check_range
 from slipctl.attitude import gravity_in_body
 from slipctl.errors import ConfigError
-from slipctl.force_balance import BalanceProblem, ForceBalanceSolver, exact_forces, forces_per_soil
+from slipctl.force_balance import BalanceProblem, ExactForces, ForceBalanceSolver, forces_per_soil
 from slipctl.kinematics import rover_wheel_offsets, wheel_velocities
 from slipctl.loads import static_wheel_loads
 from slipctl.messages import (
@@ -79,6 +79,7 @@ from slipctl.messages import (
     Message,
 )
 from slipctl.params import RoverParams, SoilParams
+from slipctl.terramechanics import ContactModel
 from slipctl.types import SlipState, VehicleState, WheelCommand
 
 N = em.N_STATE
@@ -207,6 +208,12 @@ class EkfConfig:
         slip and 2–3° in slip angle on a 10° slope.
     start_slip
         Slip assumed for a starting wheel when that force balance has no solution [-].
+    combined_slip, bulldozing
+        Contact options of the estimator's terramechanics in that force balance
+        (:class:`slipctl.terramechanics.ContactModel`): shear strength shared by the
+        longitudinal and lateral slip, and the sidewall's bulldozing resistance. With both off
+        (the contact of [D] alone) the force balance of a rover on a 10° side slope puts the
+        slips 0.035 and 2.5° below those of a plant with them (docs/design.md §9.4).
     max_predict_dt_s
         Longest single prediction step [s] (longer gaps are subdivided).
     accel_model_std_mps2
@@ -291,6 +298,8 @@ class EkfConfig:
     start_slip_std: float = 0.06
     start_angle_std_rad: float = math.radians(2.5)
     start_slip: float = 0.15
+    combined_slip: bool = True
+    bulldozing: bool = True
     max_predict_dt_s: float = 0.02
     accel_model_std_mps2: float = 0.05
     inversion_rate_hz: float = 2.0
@@ -332,7 +341,8 @@ class EkfConfig:
             if f.name == "perturbation":
                 continue
             v = getattr(self, f.name)
-            if isinstance(v, bool) or f.name in ("use_imprint", "use_inversion"):
+            if isinstance(v, bool) or f.name in ("use_imprint", "use_inversion", "combined_slip",
+                                                 "bulldozing"):
                 if not isinstance(v, bool):
                     raise ConfigError(f"{o}.{f.name} = {v!r} must be true or false")
                 continue
@@ -450,6 +460,8 @@ class SlipEKF:
                                  c.min_wheel_speed_mps, rover.gravity_mps2, c.slip_rate_tau_s,
                                  c.soil_patch_length_m)
         self._process = _Fast(fns.process, [N, 8, 2, 1, 8])
+        self._forces = ExactForces(ContactModel(combined_slip=c.combined_slip,
+                                                bulldozing=c.bulldozing))
         self._start_var = np.r_[np.full(4, c.start_slip_std ** 2),
                                 np.full(4, c.start_angle_std_rad ** 2)]
         self._slips = _Fast(fns.slips, [N])
@@ -634,7 +646,7 @@ class SlipEKF:
             loads = static_wheel_loads(self.rover, g)
             sol = ForceBalanceSolver().solve(
                 BalanceProblem(self.rover, steer.copy(), omega.copy(), loads, g),
-                forces_per_soil(exact_forces, self.rover.wheel, (self.soil,) * 4))
+                forces_per_soil(self._forces, self.rover.wheel, (self.soil,) * 4))
             ok = (not sol.traction_lost and np.isfinite(sol.slip_ratio).all()
                   and np.isfinite(sol.slip_angle_rad).all())
         except (ArithmeticError, ValueError, np.linalg.LinAlgError):

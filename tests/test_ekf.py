@@ -10,6 +10,7 @@ from estimation import ekf_model as em
 from estimation.base import Estimator
 from estimation.ekf import EkfConfig, ModelPerturbation, SlipEKF
 from slipctl.errors import ConfigError
+from slipctl.force_balance import ExactForces, steady_slip
 from slipctl.kinematics import rover_wheel_offsets
 from slipctl.messages import (
     ACCEL,
@@ -22,6 +23,7 @@ from slipctl.messages import (
     Measurement,
 )
 from slipctl.params import RoverParams, SoilParams
+from slipctl.terramechanics import ContactModel
 from slipctl.types import VehicleState, WheelCommand
 
 ROVER = RoverParams.ishigami_testbed()
@@ -241,6 +243,30 @@ def test_config_errors_name_the_field():
         EkfConfig(twist_walk_mps_per_sqrt_s=-1.0)
     with pytest.raises(ConfigError, match=r"EkfConfig.use_imprint = 1 must be true or false"):
         EkfConfig(use_imprint=1)
+    with pytest.raises(ConfigError, match=r"EkfConfig.combined_slip = 1 must be true or false"):
+        EkfConfig(combined_slip=1)
+
+
+@pytest.mark.parametrize("combined", [True, False])
+def test_start_slips_are_the_force_balance_of_the_configured_contact(combined):
+    # A rover on a 10° side slope (roll 10°, downhill to its right) starting straight ahead:
+    # the slips it expects are the steady slips of its own rover and soil on that plane, with
+    # its contact model; computed here from the slope angle, not from its roll and pitch.
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(combined_slip=combined, bulldozing=combined))
+    slope = math.radians(10.0)
+    ekf.reset(VehicleState(x_m=0.0, y_m=0.0, yaw_rad=0.0, roll_rad=slope, pitch_rad=0.0))
+    ekf._cmd = np.r_[np.zeros(4), np.full(4, 0.9)]
+    ekf._start_slips()
+    want = steady_slip(ROVER, SOIL, slope, -math.pi / 2, 0.0, 0.9,
+                       forces=ExactForces(ContactModel(combined_slip=combined,
+                                                       bulldozing=combined)))
+    np.testing.assert_allclose(ekf._start[:4], want.slip_ratio, atol=1e-6)
+    np.testing.assert_allclose(ekf._start[4:], want.slip_angle_rad, atol=1e-6)
+    # The contact matters at this size: shared shear strength needs more slip for the same pull.
+    other = steady_slip(ROVER, SOIL, slope, -math.pi / 2, 0.0, 0.9,
+                        forces=ExactForces(ContactModel(combined_slip=not combined,
+                                                        bulldozing=not combined)))
+    assert np.abs(other.slip_ratio - want.slip_ratio).min() > 0.01
 
 
 def test_a_gyro_bias_step_at_standstill_is_caught_and_relearned():

@@ -171,6 +171,35 @@ def test_slip_regulation_hand_case():
     assert_allclose(kin.slip_regulated_rate(1.0, 0.1, 0.1), 1.0, rtol=1e-15)
 
 
+def test_slip_limited_speed_hand_cases():
+    # Below the limit the reference speed; at mean slip 0.7 and s_max 0.4: (1 - 0.7)/(1 - 0.4).
+    assert kin.slip_limited_speed(0.04, [0.1, 0.2, 0.3, 0.2], 0.4) == 0.04
+    assert_allclose(kin.slip_limited_speed(0.04, [0.6, 0.8, 0.7, 0.7], 0.4), 0.02, rtol=1e-14)
+    # Non-finite slips are left out of the mean; none finite, or no limit: the reference speed.
+    assert_allclose(kin.slip_limited_speed(0.04, [0.7, math.nan, 0.7, math.inf], 0.4), 0.02,
+                    rtol=1e-14)
+    assert kin.slip_limited_speed(0.04, [math.nan] * 4, 0.4) == 0.04
+    assert kin.slip_limited_speed(0.04, [0.9] * 4, 1.0) == 0.04
+    # A skidding (negative) mean counts as no slip.
+    assert kin.slip_limited_speed(0.04, [-0.5] * 4, 0.4) == 0.04
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4), st.floats(0.05, 0.9))
+def test_slip_limited_speed_caps_the_wheel_speed_at_the_slip_limit(slip, s_max):
+    v_ref = 0.05
+    v = kin.slip_limited_speed(v_ref, slip, s_max)
+    assert 0.0 < v <= v_ref
+    mean = min(max(float(np.mean(slip)), 0.0), 0.95)
+    # The rim speed that drives at v with the mean slip, v / (1 - s), never exceeds the one
+    # that drives at v_ref with the limit's slip; above the limit it is that one.
+    rim = v / (1.0 - mean)
+    assert rim <= v_ref / (1.0 - s_max) * (1 + 1e-12)
+    if mean > s_max:
+        assert_allclose(rim, v_ref / (1.0 - s_max), rtol=1e-12)
+    else:
+        assert v == v_ref
+
+
 def test_wrap_angle():
     assert_allclose(kin.wrap_angle(np.array([math.pi, -math.pi, 3 * math.pi, 0.5, -4.0])),
                     [math.pi, math.pi, math.pi, 0.5, -4.0 + 2 * math.pi], atol=1e-12)

@@ -219,6 +219,40 @@ def test_the_terminal_cost_is_computed_when_the_weights_change_not_inside_step(
     assert_allclose(c._terminal_p, inner(pb, NMPCWeights(lateral=7.0).vector(),
                                          c.options.fallback_gains.v_d_mps))
 
+def test_high_slip_slows_the_tracked_speed_instead_of_spinning_the_wheels() -> None:
+    # On the path, held slip 0.7 on every wheel: tracking v_ref needs r_s ω = v_ref / 0.3; above
+    # the slip limit the NMPC tracks v_ref (1 - s)/(1 - s_max) instead, at a rim speed of
+    # v_ref / (1 - s_max).
+    slip = SlipState(slip_ratio=np.full(4, 0.7), slip_angle_rad=np.zeros(4),
+                     vehicle_slip_angle_rad=0.0)
+    state = VehicleState(x_m=0.3, y_m=0.0, yaw_rad=0.0, vx_mps=0.015, vy_mps=0.0)
+    fast = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET,
+                                             slow_on_slip=False))
+    slow = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET))
+    r_s = ROVER.wheel.shearing_radius_m
+    v_ref = slow.options.fallback_gains.v_d_mps
+    for _ in range(8):  # a few steps, so the wheel-rate change cost has let the rates settle
+        c_fast, i_fast = fast.step(state, slip, PATH, 1.0)
+        c_slow, i_slow = slow.step(state, slip, PATH, 1.0)
+    assert i_fast.status == i_slow.status == "ok"
+    lo, _ = slow._pb.p_layout["v_ref"]
+    assert slow.last_solution["p"][lo] == pytest.approx(v_ref * 0.3 / 0.6, rel=1e-12)
+    assert fast.last_solution["p"][lo] == v_ref
+    assert r_s * c_slow.omega_radps == pytest.approx(np.full(4, v_ref / 0.6), rel=0.02)
+    assert r_s * c_fast.omega_radps == pytest.approx(np.full(4, v_ref / 0.3), rel=0.02)
+
+
+def test_slip_below_the_limit_keeps_the_reference_speed(fatrop: NMPCController) -> None:
+    # SLIP's wheels slip 0.17-0.19 < 0.4: the option changes nothing, bit for bit.
+    other = NMPCController(ROVER, NMPCOptions(solver="fatrop", time_budget_s=NO_BUDGET,
+                                              slow_on_slip=False))
+    fatrop.reset()
+    c1, _ = fatrop.step(STATE, SLIP, PATH, 1.0)
+    c2, _ = other.step(STATE, SLIP, PATH, 1.0)
+    assert np.array_equal(c1.omega_radps, c2.omega_radps)
+    assert np.array_equal(c1.steer_rad, c2.steer_rad)
+
+
 # --- fallbacks ---------------------------------------------------------------------------------
 
 
