@@ -79,7 +79,7 @@ from slipctl.messages import (
     Message,
 )
 from slipctl.params import RoverParams, SoilParams
-from slipctl.terramechanics import ContactModel
+from slipctl.terramechanics import SLIP_ANGLE_MAX_RAD, ContactModel
 from slipctl.types import SlipState, VehicleState, WheelCommand
 
 N = em.N_STATE
@@ -209,11 +209,12 @@ class EkfConfig:
     start_slip
         Slip assumed for a starting wheel when that force balance has no solution [-].
     combined_slip, bulldozing
-        Contact options of the estimator's terramechanics in that force balance
-        (:class:`slipctl.terramechanics.ContactModel`): shear strength shared by the
-        longitudinal and lateral slip, and the sidewall's bulldozing resistance. With both off
-        (the contact of [D] alone) the force balance of a rover on a 10° side slope puts the
-        slips 0.035 and 2.5° below those of a plant with them (docs/design.md §9.4).
+        Contact options of the estimator's terramechanics, in that force balance and in the
+        torque inversion (:class:`slipctl.terramechanics.ContactModel`): shear strength shared
+        by the longitudinal and lateral slip, and the sidewall's bulldozing resistance. With
+        both off (the contact of [D] alone) the force balance of a rover on a 10° side slope
+        puts the slips 0.035 and 2.5° below those of a plant with them, and the inversion of a
+        wheel at slip 0.2 and slip angle −11° (−20°) returns 0.18 (0.14) (docs/design.md §9.4).
     max_predict_dt_s
         Longest single prediction step [s] (longer gaps are subdivided).
     accel_model_std_mps2
@@ -883,10 +884,14 @@ class SlipEKF:
         g = np.array(gravity_in_body(x[em.IROLL], x[em.IPITCH], self.rover.gravity_mps2))
         loads = static_wheel_loads(self.rover, g)
         moving = np.abs(x[em.IOMEGA]) * self._r_s > c.min_wheel_speed_mps
+        # The torque of a wheel slipping sideways depends on its slip angle (combined slip):
+        # inverted at the estimated one, within the range the force model covers.
+        beta = np.clip(self._slips(x)[0][4:8], -SLIP_ANGLE_MAX_RAD, SLIP_ANGLE_MAX_RAD)
         inv = invert_load_torque(loads, torque, self.rover.wheel, self.soil,
                                  load_std_N=c.inversion_load_std_N,
                                  torque_std_Nm=float(max(np.max(torque_std), 1e-4)),
-                                 initial=self._last_inversion)
+                                 initial=self._last_inversion, slip_angle_rad=beta,
+                                 contact=self._forces.contact)
         self._last_inversion = inv
         ok = np.asarray(inv.ok) & moving & (torque > 0.0)
         for i in np.flatnonzero(~ok):

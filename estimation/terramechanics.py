@@ -22,7 +22,9 @@ from slipctl._validate import check_range
 from slipctl.errors import ShapeError
 from slipctl.params import SoilParams, WheelParams
 from slipctl.terramechanics import (
+    INDEPENDENT,
     SLIP_BOUNDS,
+    ContactModel,
     SlipSolution,
     WheelForces,
     solve_slip_and_entry_angle,
@@ -95,7 +97,8 @@ def _initial_arrays(initial: Any, shape: tuple[int, ...]) -> tuple[np.ndarray, n
 def invert_load_torque(
     load_N: Any, torque_Nm: Any, wheel: WheelParams, soil: SoilParams, *,
     load_std_N: float, torque_std_Nm: float, initial: Any = None,
-    slip_bounds: tuple[float, float] = SLIP_BOUNDS,
+    slip_bounds: tuple[float, float] = SLIP_BOUNDS, slip_angle_rad: Any = 0.0,
+    contact: ContactModel = INDEPENDENT,
 ) -> Inversion:
     """Slip ratio and entry angle of wheels from measured load and torque [D eqs 23–24].
 
@@ -116,6 +119,12 @@ def invert_load_torque(
         measurements is a caller error (:class:`slipctl.errors.ShapeError`).
     slip_bounds
         Slip range searched (default (−0.9, 1.0)).
+    slip_angle_rad, contact
+        The wheels' slip angles [rad] (broadcast with the measurements; a non-finite one makes
+        the wheel's inversion fail with "non-finite input") and the contact options of the
+        estimator's terramechanics. With combined slip a wheel that slips sideways makes less
+        torque at the same slip ratio, so inverting its torque without its slip angle
+        underestimates the slip (:func:`slipctl.terramechanics.solve_slip_and_entry_angle`).
 
     Returns
     -------
@@ -127,13 +136,14 @@ def invert_load_torque(
     sig_w = check_range("invert_load_torque", "load_std_N", load_std_N, 0.0, None, lo_open=True)
     sig_t = check_range("invert_load_torque", "torque_std_Nm", torque_std_Nm, 0.0, None,
                         lo_open=True)
-    load, torque = np.broadcast_arrays(np.asarray(load_N, dtype=float),
-                                       np.asarray(torque_Nm, dtype=float))
+    load, torque, beta = np.broadcast_arrays(np.asarray(load_N, dtype=float),
+                                             np.asarray(torque_Nm, dtype=float),
+                                             np.asarray(slip_angle_rad, dtype=float))
     shape = load.shape
-    load, torque = load.ravel(), torque.ravel()
+    load, torque, beta = load.ravel(), torque.ravel(), beta.ravel()
     m = load.shape[0]
     reason = np.full(m, REASON_OK, dtype=object)
-    finite = np.isfinite(load) & np.isfinite(torque)
+    finite = np.isfinite(load) & np.isfinite(torque) & np.isfinite(beta)
     reason[~finite] = REASON_NON_FINITE
     reason[finite & (load < 0.0)] = REASON_NEGATIVE_LOAD
     reason[finite & (load == 0.0)] = REASON_ZERO_LOAD
@@ -149,7 +159,8 @@ def invert_load_torque(
         # Absurd but finite measurements (1e300 N) overflow inside the solver; they end as
         # "no solution in bounds" and must not print NumPy warnings inside the loop.
         with np.errstate(all="ignore"):
-            sol = _solve_with_restart(load[idx], torque[idx], wheel, soil, s0, t0, slip_bounds)
+            sol = _solve_with_restart(load[idx], torque[idx], wheel, soil, s0, t0, slip_bounds,
+                                      beta[idx], contact)
         jac = sol.jacobian
         with np.errstate(all="ignore"):
             det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
@@ -182,7 +193,8 @@ def invert_load_torque(
 
 def _solve_with_restart(load: np.ndarray, torque: np.ndarray, wheel: WheelParams,
                         soil: SoilParams, s0: np.ndarray | None, t0: np.ndarray | None,
-                        slip_bounds: tuple[float, float]) -> SlipSolution:
+                        slip_bounds: tuple[float, float], beta: np.ndarray,
+                        contact: ContactModel) -> SlipSolution:
     """Solve warm where there is a start value, cold elsewhere; warm failures retry cold."""
     m = load.shape[0]
     warm = np.zeros(m, dtype=bool)
@@ -192,12 +204,14 @@ def _solve_with_restart(load: np.ndarray, torque: np.ndarray, wheel: WheelParams
         if np.any(warm):
             part = solve_slip_and_entry_angle(load[warm], torque[warm], "torque", wheel, soil,
                                               slip_guess=s0[warm], theta1_guess_rad=t0[warm],
-                                              slip_bounds=slip_bounds)
+                                              slip_bounds=slip_bounds,
+                                              slip_angle_rad=beta[warm], contact=contact)
             sol = part if np.all(warm) else _merge(None, part, warm)
     cold = ~warm if sol is None else ~sol.converged
     if np.any(cold):
         part = solve_slip_and_entry_angle(load[cold], torque[cold], "torque", wheel, soil,
-                                          slip_bounds=slip_bounds)
+                                          slip_bounds=slip_bounds, slip_angle_rad=beta[cold],
+                                          contact=contact)
         sol = part if np.all(cold) else _merge(sol, part, cold)
     assert sol is not None
     return sol

@@ -711,8 +711,8 @@ def _pick(f: WheelForces, quantity: str) -> np.ndarray:
 
 
 def _scan_start(load: np.ndarray, target: np.ndarray, quantity: str, wheel: WheelParams,
-                soil: SoilParams, slip_bounds: tuple[float, float], n_nodes: int
-                ) -> tuple[np.ndarray, np.ndarray]:
+                soil: SoilParams, slip_bounds: tuple[float, float], n_nodes: int,
+                beta: np.ndarray, contact: ContactModel) -> tuple[np.ndarray, np.ndarray]:
     """Cold start: X along the load curve W = load at a few slips; first crossing, interpolated.
 
     Taking the first crossing from low slip picks the stable (rising) branch of DP(s), which
@@ -720,8 +720,8 @@ def _scan_start(load: np.ndarray, target: np.ndarray, quantity: str, wheel: Whee
     """
     slips = np.clip(_SCAN_SLIPS, *slip_bounds)
     m, k = load.shape[0], slips.shape[0]
-    f = forces_at_load(np.repeat(load, k), np.tile(slips, m), 0.0, wheel, soil,
-                       n_nodes=n_nodes)
+    f = forces_at_load(np.repeat(load, k), np.tile(slips, m), np.repeat(beta, k), wheel, soil,
+                       n_nodes=n_nodes, contact=contact)
     x = _pick(f, quantity).reshape(m, k)
     th = f.theta1_rad.reshape(m, k)
     up = (x[:, :-1] <= target[:, None]) & (x[:, 1:] > target[:, None])
@@ -741,7 +741,7 @@ def solve_slip_and_entry_angle(
     load_N: Any, target: Any, quantity: str, wheel: WheelParams, soil: SoilParams, *,
     slip_guess: Any = None, theta1_guess_rad: Any = None,
     slip_bounds: tuple[float, float] = SLIP_BOUNDS, tol: float = 1e-10, max_iter: int = 40,
-    n_nodes: int = N_NODES,
+    n_nodes: int = N_NODES, slip_angle_rad: Any = 0.0, contact: ContactModel = INDEPENDENT,
 ) -> SlipSolution:
     """Solve W(θ1, s) = load and X(θ1, s) = target for (s, θ1), X = T or DP [D eqs 23–24].
 
@@ -769,6 +769,13 @@ def solve_slip_and_entry_angle(
         Optional warm start (both or neither).
     slip_bounds
         Search range of the slip ratio.
+    slip_angle_rad, contact
+        The wheel's slip angle β [rad] (scalar or one per wheel) and the contact options of
+        :func:`wheel_forces`. They matter with ``contact.combined_slip``: the lateral shear
+        then takes part of the shear strength, and a wheel slipping sideways makes less
+        torque at the same slip ratio (at β = −11° about 0.02 of slip at s = 0.2 on the test
+        bed; docs/design.md §5.6). With the independent contact of [D] (the default) β does not
+        change W, T or DP.
 
     Returns
     -------
@@ -779,16 +786,18 @@ def solve_slip_and_entry_angle(
     load = np.atleast_1d(np.asarray(load_N, dtype=float)).ravel()
     tgt = np.broadcast_to(np.asarray(target, dtype=float), load.shape).astype(float)
     m = load.shape[0]
+    beta = np.broadcast_to(np.asarray(slip_angle_rad, dtype=float), load.shape).astype(float)
     lo_s, hi_s = slip_bounds
     if slip_guess is None or theta1_guess_rad is None:
-        s, th = _scan_start(load, tgt, quantity, wheel, soil, slip_bounds, n_nodes)
+        s, th = _scan_start(load, tgt, quantity, wheel, soil, slip_bounds, n_nodes, beta,
+                            contact)
     else:
         s = np.broadcast_to(np.asarray(slip_guess, dtype=float), load.shape).astype(float)
         th = np.broadcast_to(np.asarray(theta1_guess_rad, dtype=float), load.shape).astype(float)
     s = np.clip(np.nan_to_num(s, nan=0.1), lo_s, hi_s)
     th = np.clip(np.nan_to_num(th, nan=0.3), _THETA1_MIN_RAD, THETA1_MAX_RAD)
     sc_x = load * wheel.radius_m if quantity == "torque" else load
-    out_w, out_dp, out_t, out_th, out_s = (np.zeros(m) for _ in range(5))
+    out_w, out_dp, out_t, out_fy, out_th, out_s = (np.zeros(m) for _ in range(6))
     jac = np.zeros((m, 2, 2))
     conv = np.zeros(m, dtype=bool)
     prev_s, prev_th, prev_merit = s.copy(), th.copy(), np.full(m, np.inf)
@@ -798,8 +807,10 @@ def solve_slip_and_entry_angle(
         n = act.shape[0]
         hs = np.where(sa + 1e-6 <= hi_s, 1e-6, -1e-6)
         ht = 1e-6 * ta
+        ba = beta[act]
         f = wheel_forces(np.concatenate([ta, ta, ta + ht]), np.concatenate([sa, sa + hs, sa]),
-                         wheel, soil, n_nodes=n_nodes)
+                         wheel, soil, np.concatenate([ba, ba, ba]), n_nodes=n_nodes,
+                         contact=contact)
         w3, x3 = f.load_N, _pick(f, quantity)
         fw = (w3[:n] - load[act]) / load[act]
         fx = (x3[:n] - tgt[act]) / sc_x[act]
@@ -809,7 +820,7 @@ def solve_slip_and_entry_angle(
         j21 = (x3[n:2 * n] - x3[:n]) / hs / sc_x[act]
         j22 = (x3[2 * n:] - x3[:n]) / ht / sc_x[act]
         # Record the state at this iterate (final for the converged ones).
-        out_w[act], out_t[act] = f.load_N[:n], f.torque_Nm[:n]
+        out_w[act], out_t[act], out_fy[act] = f.load_N[:n], f.torque_Nm[:n], f.lateral_N[:n]
         out_dp[act], out_th[act], out_s[act] = f.drawbar_pull_N[:n], ta, sa
         jac[act] = np.stack([np.stack([j11 * load[act], j12 * load[act]], -1),
                              np.stack([j21 * sc_x[act], j22 * sc_x[act]], -1)], -2)
@@ -838,7 +849,7 @@ def solve_slip_and_entry_angle(
         if act.size == 0:
             break
     forces = WheelForces(load_N=out_w, drawbar_pull_N=out_dp, torque_Nm=out_t,
-                         lateral_N=np.zeros(m), sinkage_m=wheel.radius_m * (1 - np.cos(out_th)),
+                         lateral_N=out_fy, sinkage_m=wheel.radius_m * (1 - np.cos(out_th)),
                          theta1_rad=out_th)
     return SlipSolution(slip=out_s, theta1_rad=out_th, forces=forces,
                         jacobian=jac, converged=conv)

@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 from estimation.terramechanics import Inversion, invert_load_torque
 from slipctl.errors import ConfigError, ShapeError
 from slipctl.params import SoilParams, WheelParams
-from slipctl.terramechanics import forces_at_load, wheel_forces
+from slipctl.terramechanics import ContactModel, forces_at_load, wheel_forces
 
 WH2 = WheelParams.ding_wh2(0.015)
 SOIL2 = SoilParams.ding_simulant_wh2()
@@ -33,6 +33,28 @@ def test_noise_free_round_trip():
     assert np.max(np.abs(np.degrees(inv.theta1_rad - f.theta1_rad))) < 0.1
     assert_allclose(inv.sinkage_m, f.sinkage_m, rtol=1e-6)
     assert_allclose(inv.drawbar_pull_N, f.drawbar_pull_N, rtol=1e-5, atol=1e-6)
+
+
+def test_round_trip_with_combined_slip_needs_the_slip_angle():
+    # Torque and load of wheels slipping sideways under combined slip (the forward model):
+    # inverted at their slip angle with the same contact, they give back their slip ratio;
+    # inverted as if they rolled straight (the contact of [D]), a lower one.
+    combined = ContactModel(combined_slip=True, bulldozing=True)
+    s = np.array([0.1, 0.2, 0.3, 0.5, 0.2, 0.3])
+    beta = np.radians([-11.0, -11.0, -20.0, -20.0, 25.0, 0.0])
+    load = np.array([60.0, 80.0, 100.0, 80.0, 70.0, 90.0])
+    f = forces_at_load(load, s, beta, WH2, SOIL2, contact=combined)
+    inv = _invert(load, f.torque_Nm, slip_angle_rad=beta, contact=combined)
+    assert np.all(inv.ok)
+    assert np.max(np.abs(inv.slip - s)) < 0.005
+    assert_allclose(inv.theta1_rad, f.theta1_rad, atol=math.radians(0.1))
+    plain = _invert(load, f.torque_Nm)
+    sideways = np.abs(beta) > math.radians(10.0)
+    assert np.all(plain.slip[sideways] < s[sideways] - 0.005)
+    assert abs(plain.slip[-1] - s[-1]) < 0.005  # β = 0: the contacts agree
+    # The slip angle is checked like the measurements.
+    bad = _invert(80.0, 0.5, slip_angle_rad=math.nan, contact=combined)
+    assert not bad.ok and bad.reason == "non-finite input"
 
 
 def test_skidding_round_trip():
