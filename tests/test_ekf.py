@@ -9,9 +9,11 @@ import pytest
 from estimation import ekf_model as em
 from estimation.base import Estimator
 from estimation.ekf import EkfConfig, ModelPerturbation, SlipEKF
+from slipctl.attitude import gravity_in_body
 from slipctl.errors import ConfigError
 from slipctl.force_balance import ExactForces, steady_slip
 from slipctl.kinematics import rover_wheel_offsets
+from slipctl.loads import static_wheel_loads
 from slipctl.messages import (
     ACCEL,
     GYRO,
@@ -23,7 +25,7 @@ from slipctl.messages import (
     Measurement,
 )
 from slipctl.params import RoverParams, SoilParams
-from slipctl.terramechanics import ContactModel
+from slipctl.terramechanics import ContactModel, forces_at_load
 from slipctl.types import VehicleState, WheelCommand
 
 ROVER = RoverParams.ishigami_testbed()
@@ -364,3 +366,34 @@ def test_a_silent_torque_sensor_caps_no_wheel():
         gated.append(ekf.rejections[WHEEL_ENCODERS]["gate"])
     assert gated[-1] == gated[4]  # none gated out from 2.5 s on
     np.testing.assert_allclose(ekf.kf.x[em.IOMEGA], 1.8, atol=0.02)
+
+
+@pytest.mark.parametrize("combined", [True, False])
+def test_the_inversion_runs_at_the_estimated_slip_angle(combined):
+    # A filter that holds its wheels at slip 0.3 and slip angle -20° (body sliding sideways,
+    # wheels straight) is sent the torques those wheels make under combined slip. With its
+    # contact model set to combined slip it inverts them at its slip angle and finds 0.3;
+    # with the contact of [D] alone it finds less.
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(combined_slip=combined, bulldozing=combined))
+    ekf.reset(VehicleState(x_m=0.0, y_m=0.0, yaw_rad=0.0))
+    r_s = ROVER.wheel.shearing_radius_m
+    omega, s, beta = 0.9, 0.3, math.radians(-20.0)
+    x = ekf.kf.x
+    x[em.IVX] = r_s * omega * (1.0 - s)
+    x[em.IVY] = x[em.IVX] * math.tan(beta)
+    x[em.IOMEGA] = omega
+    sl = ekf._slips(x)[0]
+    np.testing.assert_allclose(sl[:4], s, atol=1e-12)
+    np.testing.assert_allclose(sl[4:8], beta, atol=1e-12)
+    loads = static_wheel_loads(ROVER, np.array(gravity_in_body(0.0, 0.0, ROVER.gravity_mps2)))
+    torque = forces_at_load(loads, s, beta, ROVER.wheel, SOIL,
+                            contact=ContactModel(combined_slip=True, bulldozing=True)).torque_Nm
+    ekf._torque_sum[:] = torque
+    ekf._torque_var[:] = 0.01 ** 2
+    ekf._torque_n = 1
+    ekf._inversion_update()
+    got = np.asarray(ekf._last_inversion.slip)
+    if combined:
+        np.testing.assert_allclose(got, s, atol=0.005)
+    else:
+        assert np.all(got < s - 0.02)
