@@ -193,7 +193,8 @@ class EkfConfig:
     gyro_bias_std_radps, attitude_std_rad, inversion_bias_std, wheel_rate_std_radps
         Prior standard deviations at reset (the pose/twist prior comes with the initial state).
     wheel_tau_s
-        Time constant of the estimator's wheel-motor model [s].
+        Time constant of the estimator's wheel-motor model [s]: the wheel's velocity loop, 0.1 s
+        on the test bed (its data, docs/design.md §8.13).
     motor_stall_torque_Nm, motor_no_load_radps
         The wheel motors' torque line, T_avail(ω) = T_stall (1 − |ω|/ω0), from their data sheet
         (the test bed's, as the simulator's actuators, docs/design.md §8.6). A wheel whose
@@ -204,8 +205,8 @@ class EkfConfig:
     start_slip_std, start_angle_std_rad
         How well the estimator's own quasi-static model predicts the slips of wheels that start
         from rest (the force balance of :mod:`slipctl.force_balance` with its own soil, solved
-        then): the perturbed models of :class:`ModelPerturbation` put it within about 0.06 in
-        slip and 2–3° in slip angle on a 10° slope.
+        then): over the perturbed models of :class:`ModelPerturbation` that prediction is off
+        by 0.088 RMS in slip and 3.1° in slip angle on a 10° slope (docs/design.md §9.4).
     start_slip
         Slip assumed for a starting wheel when that force balance has no solution [-].
     combined_slip, bulldozing
@@ -293,11 +294,11 @@ class EkfConfig:
     attitude_std_rad: float = math.radians(10.0)
     inversion_bias_std: float = 0.1
     wheel_rate_std_radps: float = 0.02
-    wheel_tau_s: float = 0.02
+    wheel_tau_s: float = 0.1
     motor_stall_torque_Nm: float = 1.5
     motor_no_load_radps: float = 3.0
-    start_slip_std: float = 0.06
-    start_angle_std_rad: float = math.radians(2.5)
+    start_slip_std: float = 0.09
+    start_angle_std_rad: float = math.radians(3.1)
     start_slip: float = 0.15
     combined_slip: bool = True
     bulldozing: bool = True

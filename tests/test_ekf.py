@@ -325,8 +325,11 @@ def test_a_wheel_held_on_its_torque_line_is_followed_by_its_encoder(stall):
     # Asked for 1.8 rad/s, the motors (T_stall 1.5 N·m, ω0 3 rad/s) deliver 0.6 N·m there, and
     # the soil takes 0.9 N·m: the wheels turn at 3 (1 − 0.9/1.5) = 1.2 rad/s, the encoders say
     # so. A filter that knows the torque line follows them; one whose motors reach every
-    # command (stall = 0) gates the encoders out again and again.
-    ekf = SlipEKF(ROVER, SOIL, EkfConfig(motor_stall_torque_Nm=stall, motor_no_load_radps=3.0))
+    # command (stall = 0) gates the encoders out again and again. The encoders here read
+    # 1.2 rad/s from the first sample on: a fast motor model (20 ms) keeps the start, which a
+    # motor does not make in a step, from being what tells the two filters apart.
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(motor_stall_torque_Nm=stall, motor_no_load_radps=3.0,
+                                         wheel_tau_s=0.02))
     ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
     _with_torque(ekf, 3.0, WheelCommand(np.zeros(4), np.full(4, 1.8)), omega=1.2, torque=0.9)
     gated = ekf.rejections[WHEEL_ENCODERS]["gate"]
