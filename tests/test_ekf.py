@@ -400,3 +400,22 @@ def test_the_inversion_runs_at_the_estimated_slip_angle(combined):
         np.testing.assert_allclose(got, s, atol=0.005)
     else:
         assert np.all(got < s - 0.02)
+
+
+def test_the_motor_model_is_the_test_beds_velocity_loop():
+    # The filter's wheel motors are the test bed's data sheet, as the simulator's actuators are:
+    # the same velocity loop and torque line (a change to one of them should be a change to both).
+    from sim.actuators import ActuatorConfig
+
+    bed, c = ActuatorConfig.testbed(), EkfConfig()
+    assert c.wheel_tau_s == bed.wheel_lag_s
+    assert (c.motor_stall_torque_Nm, c.motor_no_load_radps) == (bed.motor_stall_torque_Nm,
+                                                                bed.motor_no_load_radps)
+    # ... and the process model's wheel follows a command step as a first-order lag of it.
+    fns = functions()
+    x = np.zeros(em.N_STATE)
+    u = np.r_[np.zeros(4), np.full(4, 1.0)]
+    for dt in (0.01, 0.05, 0.2):
+        x_next = np.array(fns.process(x, u, np.zeros(2), dt, np.zeros(8))[0]).ravel()
+        np.testing.assert_allclose(x_next[em.IOMEGA], 1.0 - math.exp(-dt / c.wheel_tau_s),
+                                   rtol=1e-12)
