@@ -78,6 +78,7 @@ from slipctl.messages import (
     Measurement,
     Message,
 )
+from slipctl.motors import drive_torque_limit, rate_on_torque_line
 from slipctl.params import RoverParams, SoilParams
 from slipctl.terramechanics import SLIP_ANGLE_MAX_RAD, ContactModel
 from slipctl.types import SlipState, VehicleState, WheelCommand
@@ -672,11 +673,11 @@ class SlipEKF:
             return self._cmd
         u = self._cmd[4:]
         drive = np.sign(u) * t_now
-        held = (np.abs(u) > 0) & (drive > c.motor_stall_torque_Nm
-                                  * (1.0 - np.abs(u) / c.motor_no_load_radps))
+        held = (np.abs(u) > 0) & (drive > drive_torque_limit(u, c.motor_stall_torque_Nm,
+                                                             c.motor_no_load_radps))
         if not held.any():
             return self._cmd
-        line = c.motor_no_load_radps * (1.0 - np.clip(drive / c.motor_stall_torque_Nm, 0.0, 1.0))
+        line = rate_on_torque_line(drive, c.motor_stall_torque_Nm, c.motor_no_load_radps)
         out = self._cmd.copy()
         out[4:] = np.where(held, np.sign(u) * np.minimum(np.abs(u), line), u)
         return out

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slipctl._validate import check_range
+from slipctl.motors import drive_torque_limit
 from slipctl.params import RoverParams
 from slipctl.types import WheelCommand
 
@@ -191,9 +192,7 @@ class Actuators:
         if c.motor_stall_torque_Nm <= 0.0:
             return np.full(4, np.inf), np.full(4, np.inf)
         t = c.motor_stall_torque_Nm
-        w = np.abs(np.asarray(omega_radps, dtype=float))
-        drive = t * np.clip(1.0 - w / c.motor_no_load_radps, 0.0, 1.0) \
-            if c.motor_no_load_radps > 0.0 else np.full(4, t)
+        drive = drive_torque_limit(np.broadcast_to(omega_radps, (4,)), t, c.motor_no_load_radps)
         return drive, np.full(4, t)
 
     def set_actual_rates(self, omega_radps: np.ndarray) -> None:
