@@ -1,6 +1,5 @@
 """The wheel motors' speed–torque line (slipctl.motors)."""
 
-import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
