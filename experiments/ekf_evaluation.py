@@ -150,12 +150,48 @@ def table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
     return "\n".join(lines) + "\n"
 
 
+#: Columns of the delay table: metric, label.
+DELAY_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("delay_rows_slip_ratio_rmse", "slip RMS, EKF"),
+    ("delay_truth_slip_ratio_rmse", "slip RMS, delayed truth"),
+    ("delay_rows_slip_angle_rmse_deg", "β_i RMS [°], EKF"),
+    ("delay_truth_slip_angle_rmse_deg", "β_i RMS [°], delayed truth"),
+)
+
+
+def delay_table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
+                variants: Sequence[str]) -> str:
+    """The Markdown table of the estimate against the delayed truth
+    (:func:`experiments.metrics.delayed_truth_metrics`): mean over seeds (worst seed), on the
+    rows after each wheel has travelled the imprint camera's track offset. Runs without an
+    imprint camera have no row."""
+    head = ["controller", "estimator", "plant", "scenario", "runs (seeds)"] + [
+        lab for _, lab in DELAY_COLUMNS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for sc in scenarios:
+        for var in variants:
+            sel = [r for r in records if r.get("case") == f"{sc} | {var}"
+                   and r.get("status") == "ok"
+                   and np.isfinite(r["metrics"].get("delay_truth_slip_ratio_rmse", np.nan))]
+            if not sel:
+                continue
+            seeds = sorted(int(r["seed"]) for r in sel)
+            cells = [_controller(sc), f"ekf ({var})", _plant(sc), sc,
+                     f"{len(sel)} ({seeds[0]}–{seeds[-1]})"]
+            for key, _ in DELAY_COLUMNS:
+                v = np.array([r["metrics"][key] for r in sel], float)
+                fmt = "{:.3f}" if "ratio" in key else "{:.2f}"
+                cells.append(f"{fmt.format(float(np.nanmean(v)))} ({fmt.format(np.nanmax(v))})")
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
+
+
 def rescore(out_dir: str | Path) -> list[dict[str, Any]]:
     """The records of the runs stored in ``out_dir``, their estimate metrics recomputed from
     their time series (runs without one keep theirs). A run of the same case and seed stored
     again under another code version counts once (the newest record)."""
     from experiments.batch import run_paths
-    from experiments.metrics import estimate_metrics
+    from experiments.metrics import delayed_truth_metrics, estimate_metrics
     from experiments.storage import read_record, read_timeseries
 
     records = []
@@ -163,7 +199,11 @@ def rescore(out_dir: str | Path) -> list[dict[str, Any]]:
         rec = read_record(path)
         ts_path = run_paths(Path(out_dir), rec["run_id"])
         if rec.get("status") == "ok" and ts_path.exists():
-            rec["metrics"] = {**rec["metrics"], **estimate_metrics(read_timeseries(ts_path))}
+            ts = read_timeseries(ts_path)
+            rec["metrics"] = {**rec["metrics"], **estimate_metrics(ts)}
+            offset = rec["metrics"].get("imprint_track_offset_m")
+            if offset is not None and np.isfinite(offset):
+                rec["metrics"].update(delayed_truth_metrics(ts, float(offset)))
         records.append(rec)
     newest: dict[tuple[Any, Any], dict[str, Any]] = {}
     for rec in sorted(records, key=lambda r: str(r.get("code_version", {}).get("git_commit"))):
@@ -203,6 +243,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                         log=lambda line: print(line, file=sys.stderr, flush=True))
         records, failed = list(res.records), list(res.failed)
     md = table(records, scenarios, variants)
+    delay = delay_table(records, scenarios, variants)
+    if delay:
+        md += ("\nAgainst the imprint's delay: the EKF and the delayed truth (every wheel's true "
+               "slip of when the track in the camera's view was laid, held since), on the rows "
+               "after each wheel has travelled the camera's track offset; mean over seeds "
+               "(worst seed).\n\n" + delay)
     Path(args.out, "ekf_evaluation.md").write_text(
         "The controller fed by the EKF; mean over seeds (worst seed); bold: target missed.\n\n" + md)
     print(md)

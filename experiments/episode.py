@@ -11,7 +11,12 @@ import numpy as np
 
 from experiments.config import EPISODE, build_params
 from experiments.episode_end import EpisodeEnd, terrain_extent
-from experiments.metrics import estimate_metrics, path_metrics, rejection_metrics
+from experiments.metrics import (
+    delayed_truth_metrics,
+    estimate_metrics,
+    path_metrics,
+    rejection_metrics,
+)
 from experiments.scenario import build_run
 from slipctl.kinematics import rover_wheel_offsets, wheel_velocities, wrap_angle
 from slipctl.messages import ImageFrame, Message
@@ -186,6 +191,10 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     if config["estimator"]["kind"] != "truth":
         metrics.update(estimate_metrics(ts))
         metrics.update(rejection_metrics(getattr(estimator, "rejections", None)))
+        if sim.imprint_camera is not None:
+            offset = sim.imprint_camera.track_offset_m
+            metrics["imprint_track_offset_m"] = offset
+            metrics.update(delayed_truth_metrics(ts, offset))
     slips = np.stack([ts[f"slip{w}"] for w in WHEELS], axis=-1)
     betas = np.degrees(np.stack([ts[f"beta{w}_rad"] for w in WHEELS], axis=-1))
     metrics.update({

@@ -136,6 +136,53 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     }
 
 
+def delayed_truth_metrics(ts: Mapping[str, np.ndarray], track_offset_m: float) -> dict[str, float]:
+    """The estimate against the truth as the imprint camera sees it, late (docs/design.md §11.3).
+
+    An imprint image shows the track laid when the wheel was ``track_offset_m`` back along it
+    (:class:`sim.imprint.ImprintCameraSensor`), so it tells the slip of that moment, not of now.
+    For reference, this scores the *delayed truth*: an estimate that knew every wheel's true
+    slip ratio and slip angle of that moment and held them since. It is not a bound on every
+    estimator (one that predicts how the slip changes can do better), but it says how much of an
+    estimator's error the camera's delay alone explains when the slip changes along the path.
+
+    Scored on the rows (after the reset row) where the wheel is scored by
+    :func:`estimate_metrics` and has travelled ``track_offset_m`` since it started turning, so
+    that the delayed truth exists; the wheel's travel is the integral of its centre's ground
+    speed (``wheel_speed<i>_mps``). Returns ``delay_truth_slip_ratio_rmse`` and
+    ``delay_truth_slip_angle_rmse_deg`` (the delayed truth), and
+    ``delay_rows_slip_ratio_rmse`` and ``delay_rows_slip_angle_rmse_deg`` (the estimate on the
+    same rows), all NaN where no row qualifies.
+    """
+    t = np.asarray(ts["t_s"], float)
+    dt = np.diff(t, prepend=t[0])
+    ds_truth, ds_est, db_truth, db_est = [], [], [], []
+    for i in (1, 2, 3, 4):
+        s, beta = np.asarray(ts[f"slip{i}"], float), np.asarray(ts[f"beta{i}_rad"], float)
+        speed = np.asarray(ts[f"wheel_speed{i}_mps"], float)
+        turning = np.abs(np.asarray(ts[f"omega{i}_radps"], float)) >= MIN_WHEEL_RATE_RADPS
+        turning[0] = False
+        if not turning.any():
+            continue
+        travel = np.cumsum(np.where(np.isfinite(speed), speed, 0.0) * dt)
+        start = travel[int(np.argmax(turning))]
+        then = np.searchsorted(travel, travel - track_offset_m, side="left")
+        rows = turning & (travel - start >= track_offset_m)
+        angle_rows = rows & (speed >= MIN_WHEEL_GROUND_SPEED_MPS)
+        ds_truth.append((s[then] - s)[rows])
+        ds_est.append((np.asarray(ts[f"est_slip{i}"], float) - s)[rows])
+        db_truth.append(slip_angle_error(beta[then], beta)[angle_rows])
+        db_est.append(slip_angle_error(ts[f"est_beta{i}_rad"], beta)[angle_rows])
+
+    def cat(parts: list[np.ndarray]) -> np.ndarray:
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    return {"delay_truth_slip_ratio_rmse": rms(cat(ds_truth)),
+            "delay_truth_slip_angle_rmse_deg": float(np.degrees(rms(cat(db_truth)))),
+            "delay_rows_slip_ratio_rmse": rms(cat(ds_est)),
+            "delay_rows_slip_angle_rmse_deg": float(np.degrees(rms(cat(db_est))))}
+
+
 def rejection_metrics(rejections: Mapping[str, Mapping[str, int]] | None) -> dict[str, float]:
     """Rejected measurements by sensor (``rejected_<sensor>``) and by reason
     (``rejected_by_<reason>``), from an estimator's ``rejections[sensor][reason]`` counts."""

@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 
 from experiments.config import expand
 from experiments.episode import run_episode, vehicle_nees
-from experiments.metrics import NEES_BAND_6, estimate_metrics
+from experiments.metrics import NEES_BAND_6, delayed_truth_metrics, estimate_metrics
 from slipctl.types import VehicleState
 
 N = 5  # rows, the first one the reset
@@ -133,3 +133,69 @@ def test_fallback_fraction_of_an_episode(budget_s, expected):
     m = run_episode(cfg).metrics
     assert m["fallback_frac"] == expected
     assert m["fallback_steps"] == expected * 4
+
+
+# The delayed truth. Rows every 0.125 s, wheel centres at 0.5 m/s: 0.0625 m per row, so a
+# track offset of 0.25 m is exactly four rows (binary-exact numbers, no rounding at the edge).
+DT, SPEED, OFFSET, M = 0.125, 0.5, 0.25, 12
+
+
+def ramp_series(**over):
+    n = np.arange(M, dtype=float)
+    ts = {"t_s": DT * n}
+    for i in (1, 2, 3, 4):
+        ts[f"slip{i}"] = 0.2 + 0.01 * n          # slip climbs 0.01 per row
+        ts[f"beta{i}_rad"] = -0.1 + 0.02 * n     # slip angle 0.02 rad per row
+        ts[f"omega{i}_radps"] = np.full(M, 0.9)
+        ts[f"wheel_speed{i}_mps"] = np.full(M, SPEED)
+        ts[f"est_slip{i}"] = ts[f"slip{i}"] + 0.03
+        ts[f"est_beta{i}_rad"] = ts[f"beta{i}_rad"] - 0.05
+    ts.update(over)
+    return ts
+
+
+def test_the_delayed_truth_is_the_truth_of_four_rows_back():
+    # Wheels turn from row 1 (row 0 is the reset): from row 5 on they have travelled 0.25 m
+    # since, and the delayed truth is the truth of row n − 4, four steps of the ramp behind.
+    m = delayed_truth_metrics(ramp_series(), OFFSET)
+    assert_allclose(m["delay_truth_slip_ratio_rmse"], 0.04, rtol=1e-12)
+    assert_allclose(m["delay_truth_slip_angle_rmse_deg"], math.degrees(0.08), rtol=1e-12)
+    assert_allclose(m["delay_rows_slip_ratio_rmse"], 0.03, rtol=1e-12)
+    assert_allclose(m["delay_rows_slip_angle_rmse_deg"], math.degrees(0.05), rtol=1e-12)
+
+
+def test_the_delayed_truth_scores_only_rows_whose_track_was_laid_after_the_start():
+    # Wheel 1 starts turning at row 4: it qualifies from row 8 on. Its estimate is off by 0.3
+    # on rows 5-7, before it qualifies, and by 0.03 after, as the other wheels' all along: a
+    # metric that took the start at the reset would score those 0.3 errors too.
+    n = np.arange(M)
+    omega = np.where(n >= 4, 0.9, 0.0)
+    est = 0.2 + 0.01 * n + np.where(n < 8, 0.3, 0.03)
+    m = delayed_truth_metrics(ramp_series(omega1_radps=omega, est_slip1=est), OFFSET)
+    assert_allclose(m["delay_rows_slip_ratio_rmse"], 0.03, rtol=1e-12)
+    assert_allclose(m["delay_truth_slip_ratio_rmse"], 0.04, rtol=1e-12)
+
+
+def test_the_delayed_truth_follows_a_slip_that_stops_changing():
+    # The slip climbs to 0.26 at row 6 and stays: the delayed truth lags it by four rows and
+    # catches up at row 10.
+    flat = np.minimum(0.2 + 0.01 * np.arange(M), 0.26)
+    m = delayed_truth_metrics(ramp_series(**{f"slip{i}": flat for i in (1, 2, 3, 4)}), OFFSET)
+    lag = np.array([flat[k - 4] - flat[k] for k in range(5, M)])
+    assert lag[-1] == 0.0 and lag[0] < 0.0
+    assert_allclose(m["delay_truth_slip_ratio_rmse"], math.sqrt(np.mean(lag ** 2)), rtol=1e-12)
+
+
+def test_no_row_qualifies_when_the_offset_is_longer_than_the_run():
+    m = delayed_truth_metrics(ramp_series(), SPEED * DT * M + 1.0)
+    assert all(math.isnan(v) for v in m.values())
+
+
+def test_a_run_with_the_imprint_camera_reports_the_delayed_truth():
+    from experiments.ekf_evaluation import specs
+
+    (spec,) = specs([1], ["slope 5°"], ["full"], ["duration_s=8.0"])
+    m = run_episode(spec.config).metrics
+    assert m["imprint_track_offset_m"] > 0.05
+    for key in ("delay_truth_slip_ratio_rmse", "delay_rows_slip_ratio_rmse"):
+        assert math.isfinite(m[key]), key
