@@ -39,3 +39,18 @@ def test_table_marks_missed_targets_and_says_which_way_the_nees_leaves_its_band(
     assert cells[10] == "**0.850** (0.700)"
     assert cells[11] == "0.113 / 0.037"
     assert cells[6] == "0.50 (0.50)"   # β_i met: not bold
+
+
+def test_delay_table_sets_the_estimate_beside_the_delayed_truth():
+    delay = {"delay_rows_slip_ratio_rmse": 0.03, "delay_truth_slip_ratio_rmse": 0.02,
+             "delay_rows_slip_angle_rmse_deg": 1.0, "delay_truth_slip_angle_rmse_deg": 0.5}
+    recs = [record(1, **delay),
+            record(2, **{**delay, "delay_rows_slip_ratio_rmse": 0.05,
+                         "delay_truth_slip_angle_rmse_deg": 1.5})]
+    row = [line for line in ev.delay_table(recs, ["slope 5°"], ["full"]).splitlines()
+           if line.startswith("| slip compensation")][0]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[4] == "2 (1–2)"
+    assert cells[5:] == ["0.040 (0.050)", "0.020 (0.020)", "1.00 (1.00)", "1.00 (1.50)"]
+    # Runs without an imprint camera have no delayed truth: no table at all.
+    assert ev.delay_table([record(1)], ["slope 5°"], ["full"]) == ""
