@@ -93,3 +93,16 @@ def test_predict_mode_steps_and_its_twist_balances() -> None:
     s, beta, twist = predict_steady_slip(ROVER, SOIL, math.radians(10.0), math.radians(-90.0),
                                          x0[3:7], u0[4:8], twist_guess=u0[9:12])
     np.testing.assert_allclose(u0[9:12], twist, atol=1e-6)
+
+
+def test_predict_mode_starts_from_rest() -> None:
+    # A rover at rest: a twist of zero has no slip angles, and the solver used to stop at its
+    # first iteration on their NaN derivatives, handing every first step to the fallback law.
+    c = NMPCController(ROVER, NMPCOptions(slip_mode="predict", solver="ipopt", horizon=6,
+                                          slope_deg=10.0, downhill_deg=-90.0,
+                                          time_budget_s=5.0))
+    path = StraightPath((0.0, 0.0), 0.0, 3.0)
+    cmd, info = c.step(VehicleState(0.0, 0.0, 0.0, steer_rad=np.zeros(4)), SlipState.zero(),
+                       path, 0.0)
+    assert info.status == "ok" and not info.fallback, info.message
+    assert np.all(cmd.omega_radps > 0.5)

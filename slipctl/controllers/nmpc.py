@@ -97,6 +97,9 @@ NS = 15  # stage parameters: κ, s(4), β(4), in-plane gravity (g_x, g_y), loads
 INTEGRATORS = ("rk4", "euler")
 QP_SOLVERS = ("osqp", "qrqp", "qpoases", "daqp", "proxqp", "hpipm")
 
+#: Below this fraction of the reference speed the current twist is no start for predict mode's
+#: twist variables (a cold start from rest): the body driving at the reference speed is.
+COLD_START_SPEED_FRACTION = 0.1
 #: Compiler flags of a ``jit`` build unless NMPCOptions.jit_flags says otherwise.
 JIT_DEFAULT_FLAGS = ("-O1",)
 #: Compilers tried, in order, when NMPCOptions.jit_compiler is None.
@@ -1043,7 +1046,14 @@ class NMPCController:
             omega0 = min(v_ref / (self._r_s * (1.0 - mean_slip)), self._omega_max())
             u_guess = np.concatenate([np.zeros(4), np.full(4, omega0), np.zeros(pb.nu - 8)])
             if pb.soft_slip:
-                u_guess[9:12] = self._twist_guess
+                tw = self._twist_guess
+                if math.hypot(tw[0], tw[1]) < COLD_START_SPEED_FRACTION * v_ref:
+                    # A body at (or near) rest has no slip angles — atan2(0, 0), whose
+                    # derivatives are NaN — so the solver stopped at its first iteration
+                    # ("Invalid_Number_Detected"). Start it from the body driving at the
+                    # reference speed, as the progress guess does.
+                    tw = np.array([v_ref, 0.0, 0.0])
+                u_guess[9:12] = tw
             prog = v_ref * o.dt_s * np.arange(n + 1)
             w0 = np.empty(pb.n_w)
             for k in range(n + 1):
