@@ -8,15 +8,18 @@ and :class:`slipctl.force_map.ForceMap`'s B-spline cannot be expanded in SX and 
 itself, a closed form that evaluates on NumPy and on CasADi symbols, is smooth (C∞) and has
 non-zero gradients everywhere (docs/design.md §10):
 
-    DP / W  = Σ_ij a_ij T_i(ξ_W) T_j(ξ_s)
+    DP / W  = Σ_ijm a_ijm T_i(ξ_W) T_j(ξ_s) T_m(ξ_β)
     F_y / W = Σ_ijk b_ijk T_i(ξ_W) T_j(ξ_s) tanh(tan β / c_k)
 
 with T_n Chebyshev polynomials, ξ_W and ξ_s the load (logarithmically) and slip mapped onto
 [−1, 1] over the fitted range and passed through a soft bound ξ → 1.2 tanh(ξ / 1.2) (so the
 polynomials cannot run away outside the range; the fit absorbs the slight warp inside it), and
 c_k a geometric ladder of slip-angle scales (F_y is odd in β and saturates, as the Janosi shear
-does). The coefficients are the linear least-squares fit to the exact model on a grid of loads,
-slips and slip angles. The fit reports its own error (:attr:`SmoothForceModel.max_error`), the
+does). With the contact of [D] alone the drawbar pull does not depend on β and only m = 0 is
+fitted; with combined slip (:class:`slipctl.terramechanics.ContactModel`) it falls as |β| grows,
+and ξ_β = 2 u² − 1, u = β/β_max under the same soft bound, carries that even dependence. The
+coefficients are the linear least-squares fit to the exact model on a grid of loads, slips and
+slip angles. The fit reports its own error (:attr:`SmoothForceModel.max_error`), the
 largest |error| / W over an independent set of points inside the range.
 """
 
@@ -31,7 +34,7 @@ import numpy as np
 
 from slipctl._backend import ops
 from slipctl.params import SoilParams, WheelParams
-from slipctl.terramechanics import forces_at_load
+from slipctl.terramechanics import INDEPENDENT, ContactModel, forces_at_load
 
 _SOFT = 1.2  # soft bound of the mapped coordinates
 
@@ -46,6 +49,7 @@ class SmoothFitRange:
     degree_load: int = 3
     degree_slip: int = 8
     degree_slip_lateral: int = 6
+    degree_slip_angle_drawbar: int = 6
     lateral_scales: tuple[float, ...] = (0.02, 0.06, 0.18, 0.5, 1.5)
 
 
@@ -66,22 +70,33 @@ class SmoothForceModel:
         The model's wheel and soil (the NMPC's own, not necessarily the simulator's).
     fit_range
         Range and degrees of the fit.
+    contact
+        The contact model fitted (:class:`slipctl.terramechanics.ContactModel`; the default is
+        the contact of [D] alone).
     """
 
     def __init__(self, wheel: WheelParams, soil: SoilParams,
-                 fit_range: SmoothFitRange | None = None) -> None:
-        self.wheel, self.soil = wheel, soil
+                 fit_range: SmoothFitRange | None = None,
+                 contact: ContactModel = INDEPENDENT) -> None:
+        self.wheel, self.soil, self.contact = wheel, soil, contact
         self.fit_range = fr = fit_range or SmoothFitRange()
+        # Degree of the drawbar pull's even dependence on β (none without combined slip).
+        self._nb = fr.degree_slip_angle_drawbar if contact.combined_slip else 0
         loads = np.geomspace(fr.load_N[0], fr.load_N[1], 9)
         slips = np.linspace(fr.slip[0], fr.slip[1], 36)
         bmax = fr.slip_angle_rad
         # Denser near β = 0, where F_y rises steeply.
         betas = bmax * np.sign(np.linspace(-1, 1, 41)) * np.linspace(-1, 1, 41) ** 2
         ww, ss, bb = np.meshgrid(loads, slips, betas, indexing="ij")
-        f = forces_at_load(ww, ss, bb, wheel, soil)
-        self._ax = np.linalg.lstsq(self._basis_x(ww[..., 0].ravel(), ss[..., 0].ravel()),
-                                   (f.drawbar_pull_N[..., 0] / ww[..., 0]).ravel(),
-                                   rcond=None)[0]
+        f = forces_at_load(ww, ss, bb, wheel, soil, contact=contact)
+        if self._nb:
+            self._ax = np.linalg.lstsq(self._basis_x(ww.ravel(), ss.ravel(), bb.ravel()),
+                                       (f.drawbar_pull_N / ww).ravel(), rcond=None)[0]
+        else:
+            self._ax = np.linalg.lstsq(self._basis_x(ww[..., 0].ravel(), ss[..., 0].ravel(),
+                                                     bb[..., 0].ravel()),
+                                       (f.drawbar_pull_N[..., 0] / ww[..., 0]).ravel(),
+                                       rcond=None)[0]
         self._ay = np.linalg.lstsq(self._basis_y(ww.ravel(), ss.ravel(), bb.ravel()),
                                    (f.lateral_N / ww).ravel(), rcond=None)[0]
         # Error on independent points (a shifted grid, never the fitting nodes).
@@ -90,7 +105,7 @@ class SmoothForceModel:
         wt = np.exp(rng.uniform(math.log(fr.load_N[0]), math.log(fr.load_N[1]), n))
         st = rng.uniform(fr.slip[0], fr.slip[1], n)
         bt = rng.uniform(-bmax, bmax, n)
-        ft = forces_at_load(wt, st, bt, wheel, soil)
+        ft = forces_at_load(wt, st, bt, wheel, soil, contact=contact)
         dp, lat = self.forces(wt, st, bt)
         self.max_error = {"drawbar_pull": float(np.max(np.abs(dp - ft.drawbar_pull_N) / wt)),
                           "lateral": float(np.max(np.abs(lat - ft.lateral_N) / wt))}
@@ -109,12 +124,20 @@ class SmoothForceModel:
         xs = (2.0 * slip - (fr.slip[0] + fr.slip[1])) / (fr.slip[1] - fr.slip[0])
         return _SOFT * o.tanh(xw / _SOFT), _SOFT * o.tanh(xs / _SOFT)
 
-    def _terms_x(self, load_N: Any, slip: Any) -> list[Any]:
-        o = ops(load_N, slip)
+    def _beta_coord(self, slip_angle_rad: Any) -> Any:
+        o = ops(slip_angle_rad)
+        u = _SOFT * o.tanh(slip_angle_rad / (self.fit_range.slip_angle_rad * _SOFT))
+        return 2.0 * u * u - 1.0
+
+    def _terms_x(self, load_N: Any, slip: Any, slip_angle_rad: Any) -> list[Any]:
+        o = ops(load_N, slip, slip_angle_rad)
         fr = self.fit_range
         xw, xs = self._coords(load_N, slip)
         tw, ts = _cheb(o, xw, fr.degree_load), _cheb(o, xs, fr.degree_slip)
-        return [a * b for a in tw for b in ts]
+        if not self._nb:
+            return [a * b for a in tw for b in ts]
+        tb = _cheb(o, self._beta_coord(slip_angle_rad), self._nb)
+        return [a * b * c for a in tw for b in ts for c in tb]
 
     def _terms_y(self, load_N: Any, slip: Any, slip_angle_rad: Any) -> list[Any]:
         o = ops(load_N, slip, slip_angle_rad)
@@ -125,8 +148,8 @@ class SmoothForceModel:
         hb = [o.tanh(tb / c) for c in fr.lateral_scales]
         return [a * b * h for a in tw for b in ts for h in hb]
 
-    def _basis_x(self, load: np.ndarray, slip: np.ndarray) -> np.ndarray:
-        return np.stack(self._terms_x(load, slip), axis=-1)
+    def _basis_x(self, load: np.ndarray, slip: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        return np.stack(np.broadcast_arrays(*self._terms_x(load, slip, beta)), axis=-1)
 
     def _basis_y(self, load: np.ndarray, slip: np.ndarray, beta: np.ndarray) -> np.ndarray:
         return np.stack(self._terms_y(load, slip, beta), axis=-1)
@@ -146,16 +169,19 @@ class SmoothForceModel:
             tsx = _cheb(o, xs, fr.degree_slip)
             tsy = tsx[: fr.degree_slip_lateral + 1]
             tb = o.tan(slip_angle_rad)
-            ax = self._ax.reshape(len(tw), len(tsx))
+            tbx = _cheb(o, self._beta_coord(slip_angle_rad), self._nb) if self._nb else [1.0]
+            ax = self._ax.reshape(len(tw), len(tsx), len(tbx))
             ay = self._ay.reshape(len(tw), len(tsy), len(fr.lateral_scales))
-            mx = sum(tw[i] * sum(float(ax[i, j]) * tsx[j] for j in range(len(tsx)))
-                     for i in range(len(tw)))
+            mx = sum(tbx[m] * sum(tw[i] * sum(float(ax[i, j, m]) * tsx[j]
+                                              for j in range(len(tsx)))
+                                  for i in range(len(tw)))
+                     for m in range(len(tbx)))
             my = sum(o.tanh(tb / c) * sum(tw[i] * sum(float(ay[i, j, k]) * tsy[j]
                                                         for j in range(len(tsy)))
                                           for i in range(len(tw)))
                      for k, c in enumerate(fr.lateral_scales))
             return load_N * mx, load_N * my
-        tx = self._terms_x(load_N, slip)
+        tx = self._terms_x(load_N, slip, slip_angle_rad)
         ty = self._terms_y(load_N, slip, slip_angle_rad)
         mx = np.stack(np.broadcast_arrays(*tx), axis=-1) @ self._ax
         my = np.stack(np.broadcast_arrays(*ty), axis=-1) @ self._ay
@@ -164,9 +190,11 @@ class SmoothForceModel:
 
 @functools.lru_cache(maxsize=8)
 def smooth_force_model(wheel: WheelParams, soil: SoilParams,
-                       fit_range: SmoothFitRange | None = None) -> SmoothForceModel:
-    """The fitted model of a wheel and soil, fitted once per process (about a second)."""
-    return SmoothForceModel(wheel, soil, fit_range)
+                       fit_range: SmoothFitRange | None = None,
+                       contact: ContactModel = INDEPENDENT) -> SmoothForceModel:
+    """The fitted model of a wheel, soil and contact, fitted once per process (a few
+    seconds)."""
+    return SmoothForceModel(wheel, soil, fit_range, contact)
 
 
 __all__ = ["SmoothFitRange", "SmoothForceModel", "smooth_force_model"]

@@ -66,6 +66,7 @@ from slipctl.loads import gravity_direction_from_attitude, static_wheel_loads_ch
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 from slipctl.path import Path, PathPoint
 from slipctl.smooth_forces import smooth_force_model
+from slipctl.terramechanics import INDEPENDENT, ContactModel
 from slipctl.types import (
     STATUS_DEGRADED,
     STATUS_FALLBACK,
@@ -188,6 +189,13 @@ class NMPCOptions:
         downhill pull of the stage's predicted heading; slips follow from that twist.
     soil, wheel
         The controller's own soil and wheel for ``"predict"`` (``wheel`` ``None``: the rover's).
+    combined_slip, bulldozing
+        Contact options of that model (:class:`slipctl.terramechanics.ContactModel`): the shear
+        strength shared by the longitudinal and lateral slip, and the side-wall bulldozing
+        resistance. With combined slip a wheel steered against a sideslip loses drawbar pull as
+        its slip angle grows: on a steep slope steering uphill raises the slip without holding
+        the rover on its line, which the contact of [D] alone does not show (docs/design.md
+        §10.3).
     slope_deg, downhill_deg
         The slope the controller assumes when the vehicle state carries no attitude: its angle
         and the world direction in which it falls [deg] (``"predict"`` only).
@@ -235,6 +243,8 @@ class NMPCOptions:
     slip_mode: Literal["hold", "predict"] = "hold"
     soil: SoilParams = field(default_factory=SoilParams.ding_simulant_testbed)
     wheel: WheelParams | None = None
+    combined_slip: bool = False
+    bulldozing: bool = False
     slope_deg: float = 0.0
     downhill_deg: float = -90.0
     v_ref_mps: float | None = None
@@ -287,8 +297,9 @@ class NMPCOptions:
             raise ConfigError(f"{o}.weights = {self.weights!r} must be NMPCWeights")
         if not isinstance(self.fallback_gains, PaperGains):
             raise ConfigError(f"{o}.fallback_gains = {self.fallback_gains!r} must be PaperGains")
-        if not isinstance(self.jit, bool):
-            raise ConfigError(f"{o}.jit = {self.jit!r} must be True or False")
+        for name in ("jit", "combined_slip", "bulldozing"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{o}.{name} = {getattr(self, name)!r} must be True or False")
         flags = self.jit_flags
         if isinstance(flags, str) or not isinstance(flags, (tuple, list)) or not all(
                 isinstance(f, str) and _FLAG.fullmatch(f) for f in flags):
@@ -376,6 +387,7 @@ class _Structure:
     tol: float
     rover: RoverParams
     soil: SoilParams
+    contact: ContactModel
     #: The compiler (resolved path) and flags of a ``jit`` build; "" and () for a plain one.
     jit_compiler: str = ""
     jit_flags: tuple[str, ...] = ()
@@ -396,7 +408,7 @@ class _Problem:
         self.soft_slip = predict = st.slip_mode == "predict"
         NU = self.nu = NU_HOLD + (4 if predict else 0)   # + σ and the twist (v_x, v_y, ω_z)
         if predict:
-            self.force_model = smooth_force_model(st.rover.wheel, st.soil)
+            self.force_model = smooth_force_model(st.rover.wheel, st.soil, contact=st.contact)
         offsets = np.array(st.offsets).reshape(4, 2)
         xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
         kap, sl, be = ca.SX.sym("kappa"), ca.SX.sym("s", 4), ca.SX.sym("beta", 4)
@@ -791,6 +803,9 @@ class NMPCController:
                                      self._r_s, o.max_iter, o.tol, model_rover,
                                      o.soil if o.slip_mode == "predict" else
                                      SoilParams.ding_simulant_testbed(),
+                                     ContactModel(combined_slip=o.combined_slip,
+                                                  bulldozing=o.bulldozing)
+                                     if o.slip_mode == "predict" else INDEPENDENT,
                                      find_jit_compiler(o.jit_compiler) if o.jit else "",
                                      o.jit_flags if o.jit else ())
         self._pb = _problem(self._structure)
@@ -1193,7 +1208,8 @@ class NMPCController:
 
 def predict_steady_slip(rover: RoverParams, soil: SoilParams, slope_rad: float,
                         downhill_body_rad: float, steer_rad: Any, omega_radps: Any,
-                        twist_guess: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                        twist_guess: Any = None, contact: ContactModel = INDEPENDENT,
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The slips the NMPC's ``"predict"`` model gives for a steady state on a plane.
 
     The same equations as a stage of the OCP: static loads on the slope, the force balance of
@@ -1207,7 +1223,7 @@ def predict_steady_slip(rover: RoverParams, soil: SoilParams, slope_rad: float,
     offsets = rover_wheel_offsets(rover)
     g = plane_gravity_body(slope_rad, downhill_body_rad, rover.gravity_mps2)
     loads, _ = static_wheel_loads_checked(rover, g)
-    fm = smooth_force_model(rover.wheel, soil)
+    fm = smooth_force_model(rover.wheel, soil, contact=contact)
     steer = np.broadcast_to(np.asarray(steer_rad, dtype=float), (4,)).copy()
     omega = np.broadcast_to(np.asarray(omega_radps, dtype=float), (4,)).copy()
     tw = ca.SX.sym("twist", 3)
