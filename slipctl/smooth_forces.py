@@ -185,7 +185,9 @@ class SmoothForceModel:
         ty = self._terms_y(load_N, slip, slip_angle_rad)
         mx = np.stack(np.broadcast_arrays(*tx), axis=-1) @ self._ax
         my = np.stack(np.broadcast_arrays(*ty), axis=-1) @ self._ay
-        return load_N * mx, load_N * my
+        # Without combined slip DP has no β terms: broadcast it over β as F_y is.
+        shape = np.broadcast_shapes(np.shape(load_N), np.shape(slip), np.shape(slip_angle_rad))
+        return np.broadcast_to(load_N * mx, shape), load_N * my
 
 
 @functools.lru_cache(maxsize=8)

@@ -10,11 +10,12 @@ import pytest
 
 from slipctl.controllers import NMPCController, NMPCOptions
 from slipctl.controllers.nmpc import predict_steady_slip
-from slipctl.force_balance import steady_slip
+from slipctl.errors import ConfigError
+from slipctl.force_balance import ExactForces, steady_slip
 from slipctl.params import RoverParams, SoilParams
 from slipctl.path import StraightPath
 from slipctl.smooth_forces import smooth_force_model
-from slipctl.terramechanics import forces_at_load
+from slipctl.terramechanics import ContactModel, forces_at_load
 from slipctl.types import SlipState, VehicleState
 
 ROVER = RoverParams.ishigami_testbed()
@@ -106,3 +107,60 @@ def test_predict_mode_starts_from_rest() -> None:
                        path, 0.0)
     assert info.status == "ok" and not info.fallback, info.message
     assert np.all(cmd.omega_radps > 0.5)
+
+
+COMBINED = ContactModel(combined_slip=True, bulldozing=True)
+
+
+@pytest.fixture(scope="module")
+def combined_model():  # noqa: ANN201
+    return smooth_force_model(ROVER.wheel, SOIL, contact=COMBINED)
+
+
+def test_smooth_forces_of_combined_slip_match_the_exact_model(combined_model) -> None:  # noqa: ANN001
+    rng = np.random.default_rng(8)
+    w = rng.uniform(10.0, 70.0, 500)
+    s = rng.uniform(-0.4, 0.85, 500)
+    b = rng.uniform(-1.0, 1.0, 500)
+    exact = forces_at_load(w, s, b, ROVER.wheel, SOIL, contact=COMBINED)
+    dp, lat = combined_model.forces(w, s, b)
+    m = combined_model.max_error
+    assert np.max(np.abs(dp - exact.drawbar_pull_N) / w) <= 1.5 * m["drawbar_pull"]
+    assert np.max(np.abs(lat - exact.lateral_N) / w) <= 1.5 * m["lateral"]
+    assert m["drawbar_pull"] < 0.01 and m["lateral"] < 0.015
+
+
+def test_under_combined_slip_the_drawbar_pull_falls_with_the_slip_angle(model,  # noqa: ANN001
+                                                                        combined_model) -> None:  # noqa: ANN001
+    # At slip 0.3 and 30 N: the exact combined contact loses drawbar pull as |β| grows, and so
+    # does its smooth form (even in β); the contact of [D] alone keeps it, exactly.
+    betas = np.radians([0.0, 15.0, 30.0, -30.0])
+    exact = forces_at_load(30.0, 0.3, betas, ROVER.wheel, SOIL, contact=COMBINED).drawbar_pull_N
+    smooth = combined_model.forces(30.0, 0.3, betas)[0]
+    assert exact[0] > exact[1] > exact[2] and smooth[0] > smooth[1] > smooth[2]
+    assert smooth[2] == pytest.approx(smooth[3], rel=1e-12)
+    np.testing.assert_allclose(smooth, exact, atol=0.01 * 30.0)
+    plain = model.forces(30.0, 0.3, betas)[0]
+    assert np.all(plain == plain[0])
+
+
+@pytest.mark.parametrize("slope_deg, steer_deg", [(10.0, 10.0), (15.0, 20.0), (20.0, 10.0)])
+def test_predicted_slip_with_combined_slip_matches_the_plants_steady_state(
+        slope_deg: float, steer_deg: float) -> None:
+    # All wheels steered uphill against the sideslip, at the plant's contact: the predicted
+    # steady slips are the exact force balance's (on 20° the slip climbs from 0.29 to 0.45 for
+    # 10° of steering while the rover still slides 27° downhill).
+    steer, omega = np.full(4, math.radians(steer_deg)), np.full(4, 0.9)
+    ref = steady_slip(ROVER, SOIL, math.radians(slope_deg), math.radians(-90.0), steer, omega,
+                      forces=ExactForces(COMBINED))
+    s, beta, twist = predict_steady_slip(ROVER, SOIL, math.radians(slope_deg),
+                                         math.radians(-90.0), steer, omega, contact=COMBINED)
+    assert not ref.traction_lost
+    np.testing.assert_allclose(s, ref.slip_ratio, atol=0.01)
+    np.testing.assert_allclose(beta, ref.slip_angle_rad, atol=math.radians(0.5))
+
+
+def test_the_contact_options_are_checked() -> None:
+    for name in ("combined_slip", "bulldozing"):
+        with pytest.raises(ConfigError, match=name):
+            NMPCOptions(**{name: 1})
