@@ -164,3 +164,15 @@ def test_the_contact_options_are_checked() -> None:
     for name in ("combined_slip", "bulldozing"):
         with pytest.raises(ConfigError, match=name):
             NMPCOptions(**{name: 1})
+
+
+def test_the_contact_reaches_the_predict_model_from_a_config() -> None:
+    from experiments.config import expand
+    from experiments.scenario import build_nmpc_options
+
+    (spec,) = expand({"controller": {"kind": "nmpc", "nmpc": {
+        "slip_mode": "predict", "solver": "ipopt", "horizon": 4, "combined_slip": True}}})
+    o = build_nmpc_options(spec.config)
+    assert o.combined_slip and not o.bulldozing
+    c = NMPCController(ROVER, o)
+    assert c._pb.force_model.contact == ContactModel(combined_slip=True)
