@@ -183,6 +183,10 @@ class EkfConfig:
         4 mm/s/√s leaves the NEES below its band on 12–25 % of the steps; 3 mm/s/√s would be
         consistent but makes the slip valid early enough to drive into a soil change that the
         filter does not see (docs/design.md §9.5).
+    lateral_walk_mps_per_sqrt_s
+        The walk of v_y alone when given (``None``: ``twist_walk_mps_per_sqrt_s``). On the
+        side-slope traverses the true lateral velocity changes at about two thirds of the rate
+        of the longitudinal one (docs/design.md §9.5).
     pose_walk_m_per_sqrt_s, heading_walk_rad_per_sqrt_s
         Integration error of position and heading.
     attitude_walk_rad_per_sqrt_s
@@ -283,6 +287,7 @@ class EkfConfig:
     """
 
     twist_walk_mps_per_sqrt_s: float = 0.004
+    lateral_walk_mps_per_sqrt_s: float | None = None
     yaw_rate_walk_radps_per_sqrt_s: float = 0.01
     pose_walk_m_per_sqrt_s: float = 2e-4
     heading_walk_rad_per_sqrt_s: float = 2e-4
@@ -341,7 +346,8 @@ class EkfConfig:
             raise ConfigError(f"{o}.perturbation = {self.perturbation!r} must be a "
                               "ModelPerturbation")
         for f in dataclasses.fields(self):
-            if f.name == "perturbation":
+            if f.name == "perturbation" or (f.name == "lateral_walk_mps_per_sqrt_s"
+                                            and getattr(self, f.name) is None):
                 continue
             v = getattr(self, f.name)
             if isinstance(v, bool) or f.name in ("use_imprint", "use_inversion", "combined_slip",
@@ -476,6 +482,8 @@ class SlipEKF:
         q[[em.IX, em.IY]] = c.pose_walk_m_per_sqrt_s ** 2
         q[em.IPSI] = c.heading_walk_rad_per_sqrt_s ** 2
         q[[em.IVX, em.IVY]] = c.twist_walk_mps_per_sqrt_s ** 2
+        if c.lateral_walk_mps_per_sqrt_s is not None:
+            q[em.IVY] = c.lateral_walk_mps_per_sqrt_s ** 2
         q[em.IW] = c.yaw_rate_walk_radps_per_sqrt_s ** 2
         q[em.IBG] = c.gyro_bias_walk_radps_per_sqrt_s ** 2
         q[[em.IROLL, em.IPITCH]] = c.attitude_walk_rad_per_sqrt_s ** 2
