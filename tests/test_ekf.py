@@ -419,3 +419,19 @@ def test_the_motor_model_is_the_test_beds_velocity_loop():
         x_next = np.array(fns.process(x, u, np.zeros(2), dt, np.zeros(8))[0]).ravel()
         np.testing.assert_allclose(x_next[em.IOMEGA], 1.0 - math.exp(-dt / c.wheel_tau_s),
                                    rtol=1e-12)
+
+
+def test_the_lateral_walk_replaces_the_twist_walk_for_v_y_only():
+    default = SlipEKF(ROVER, SOIL)
+    lateral = SlipEKF(ROVER, SOIL, EkfConfig(twist_walk_mps_per_sqrt_s=0.004,
+                                             lateral_walk_mps_per_sqrt_s=0.002))
+    assert default._q[em.IVY] == default._q[em.IVX] == pytest.approx(0.004 ** 2)
+    assert lateral._q[em.IVX] == pytest.approx(0.004 ** 2)
+    assert lateral._q[em.IVY] == pytest.approx(0.002 ** 2)
+    # At rest the held-slip map sets the twist from the standing wheels, so after a prediction
+    # the variance of v_y is the walk's alone (v_x also carries the wheel rates' uncertainty).
+    lateral.reset(VehicleState(0.0, 0.0, 0.0))
+    lateral._predict(0.01)
+    assert lateral.kf.P[em.IVY, em.IVY] == pytest.approx(0.002 ** 2 * 0.01, rel=1e-6)
+    with pytest.raises(ConfigError, match="lateral_walk_mps_per_sqrt_s"):
+        EkfConfig(lateral_walk_mps_per_sqrt_s=-0.001)
