@@ -185,7 +185,7 @@ class EkfConfig:
         filter does not see (docs/design.md §9.5).
     lateral_walk_mps_per_sqrt_s
         The walk of v_y alone when given (``None``: ``twist_walk_mps_per_sqrt_s``). On the
-        side-slope traverses the true lateral velocity changes at about two thirds of the rate
+        side-slope traverses the true lateral velocity changes at half to two thirds of the rate
         of the longitudinal one (docs/design.md §9.5).
     pose_walk_m_per_sqrt_s, heading_walk_rad_per_sqrt_s
         Integration error of position and heading.
