@@ -49,12 +49,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from scipy.linalg import LinAlgWarning
 from scipy.stats import chi2
 
 from estimation import ekf_model as em
@@ -860,8 +862,13 @@ class SlipEKF:
             y = np.concatenate(ys)
             rd = np.concatenate([b[4] for b in blocks])
         r = np.diag(rd)
-        # The residual is formed outside (angles wrapped): z = y with h(x) = 0.
-        kf.update(y, HJacobian=lambda _x: hm, Hx=lambda _x: _ZEROS[:len(y)], R=r)
+        # The residual is formed outside (angles wrapped): z = y with h(x) = 0. filterpy
+        # inverts S with scipy, which warns on an ill-conditioned S (a sensor far more precise
+        # than the state, a gated-out outlier): the NIS gate and the checks below decide what
+        # to keep, and a filter inside a control loop does not write to stderr.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", LinAlgWarning)
+            kf.update(y, HJacobian=lambda _x: hm, Hx=lambda _x: _ZEROS[:len(y)], R=r)
         if gate:
             nis = float(y @ kf.SI @ y)
             if not (math.isfinite(nis) and nis <= self._gates[min(len(y), len(self._gates) - 1)]):

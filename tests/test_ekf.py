@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -435,3 +436,19 @@ def test_the_lateral_walk_replaces_the_twist_walk_for_v_y_only():
     assert lateral.kf.P[em.IVY, em.IVY] == pytest.approx(0.002 ** 2 * 0.01, rel=1e-6)
     with pytest.raises(ConfigError, match="lateral_walk_mps_per_sqrt_s"):
         EkfConfig(lateral_walk_mps_per_sqrt_s=-0.001)
+
+
+def test_an_ill_conditioned_update_writes_nothing():
+    # Two position rows that are the same to 1e-15 with noise of 1e-15 m: S is singular to
+    # working precision, and scipy's inverse inside filterpy warns. The filter decides by its
+    # gate and checks; it does not write to stderr from the loop.
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    h = np.zeros((2, em.N_STATE))
+    h[0, em.IX], h[1, em.IX] = 1.0, 1.0 + 1e-15
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ekf._apply([(POSE_FIX, None, None, h, np.array([1e-30, 1e-30]), ())],
+                   [np.array([1e-3, 1e-3])])
+    assert not caught, [str(w.message) for w in caught]
+    assert np.all(np.isfinite(ekf.kf.x)) and np.all(np.isfinite(ekf.kf.P))
