@@ -111,6 +111,13 @@ def _plant(sc: str) -> str:
     return plant
 
 
+def _head_cells(sc: str, var: str, sel: Sequence[dict[str, Any]]) -> list[str]:
+    """What fed a row: controller, estimator (the EKF and its variant), plant, scenario, seeds."""
+    seeds = sorted(int(r["seed"]) for r in sel)
+    return [_controller(sc), f"ekf ({var})", _plant(sc), sc,
+            f"{len(sel)} ({seeds[0]}–{seeds[-1]})"]
+
+
 def table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
           variants: Sequence[str]) -> str:
     """The Markdown table: mean over seeds (worst seed in brackets) per scenario and variant.
@@ -127,9 +134,7 @@ def table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
             sel = [r for r in records if r.get("case") == f"{sc} | {var}" and r.get("status") == "ok"]
             if not sel:
                 continue
-            seeds = sorted(int(r["seed"]) for r in sel)
-            cells = [_controller(sc), f"ekf ({var})", _plant(sc), sc,
-                     f"{len(sel)} ({seeds[0]}–{seeds[-1]})"]
+            cells = _head_cells(sc, var, sel)
             for key, target, _ in TARGETS:
                 v = np.array([r["metrics"].get(key, np.nan) for r in sel], float)
                 worst = np.nanmin(v) if key == "nees_in_band_frac" else np.nanmax(v)
@@ -175,9 +180,7 @@ def delay_table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
                    and np.isfinite(r["metrics"].get("delay_truth_slip_ratio_rmse", np.nan))]
             if not sel:
                 continue
-            seeds = sorted(int(r["seed"]) for r in sel)
-            cells = [_controller(sc), f"ekf ({var})", _plant(sc), sc,
-                     f"{len(sel)} ({seeds[0]}–{seeds[-1]})"]
+            cells = _head_cells(sc, var, sel)
             for key, _ in DELAY_COLUMNS:
                 v = np.array([r["metrics"][key] for r in sel], float)
                 fmt = "{:.3f}" if "ratio" in key else "{:.2f}"

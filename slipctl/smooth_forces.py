@@ -89,14 +89,10 @@ class SmoothForceModel:
         betas = bmax * np.sign(np.linspace(-1, 1, 41)) * np.linspace(-1, 1, 41) ** 2
         ww, ss, bb = np.meshgrid(loads, slips, betas, indexing="ij")
         f = forces_at_load(ww, ss, bb, wheel, soil, contact=contact)
-        if self._nb:
-            self._ax = np.linalg.lstsq(self._basis_x(ww.ravel(), ss.ravel(), bb.ravel()),
-                                       (f.drawbar_pull_N / ww).ravel(), rcond=None)[0]
-        else:
-            self._ax = np.linalg.lstsq(self._basis_x(ww[..., 0].ravel(), ss[..., 0].ravel(),
-                                                     bb[..., 0].ravel()),
-                                       (f.drawbar_pull_N[..., 0] / ww[..., 0]).ravel(),
-                                       rcond=None)[0]
+        # DP without β terms is fitted on one slip-angle slice (it does not depend on β).
+        dp = np.s_[...] if self._nb else np.s_[..., 0]
+        self._ax = np.linalg.lstsq(self._basis_x(ww[dp].ravel(), ss[dp].ravel(), bb[dp].ravel()),
+                                   (f.drawbar_pull_N[dp] / ww[dp]).ravel(), rcond=None)[0]
         self._ay = np.linalg.lstsq(self._basis_y(ww.ravel(), ss.ravel(), bb.ravel()),
                                    (f.lateral_N / ww).ravel(), rcond=None)[0]
         # Error on independent points (a shifted grid, never the fitting nodes).
