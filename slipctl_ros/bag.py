@@ -147,6 +147,11 @@ def run(argv: list[str]) -> int:
     executor.add_node(node)
     tick_ns = round(args.tick * 1e9)
 
+    def spin_for(seconds: float) -> None:
+        until = time.monotonic() + seconds
+        while (left := until - time.monotonic()) > 0:
+            executor.spin_once(timeout_sec=min(left, 0.01))
+
     def publish(topic: str, msgtype: str, raw: bytes) -> None:
         on_tick = False
         if args.lockstep and msgtype == "rosgraph_msgs/msg/Clock":
@@ -162,16 +167,21 @@ def run(argv: list[str]) -> int:
                 # sensor subscriptions are best effort (no acknowledgement to wait for): give
                 # the node's readers time to receive this tick's messages before the clock
                 # message that runs the tick.
-                settle = time.monotonic() + args.settle
-                while (left := settle - time.monotonic()) > 0:
-                    executor.spin_once(timeout_sec=min(left, 0.01))
+                spin_for(args.settle)
         pubs[topic].publish(raw)
         if on_tick:
             limit = time.monotonic() + args.wait
+            resend = time.monotonic() + 1.0
             while odom_ns[0] < t_ns:
                 if time.monotonic() > limit:
                     raise ConfigError(f"--lockstep: no odom for t = {t_ns * 1e-9:.3f} s "
                                       f"within {args.wait:g} s")
+                if time.monotonic() > resend:
+                    # rclpy's clock subscription is best effort with a depth of 1: a loaded
+                    # machine can lose the tick's /clock message, and the same time sent
+                    # again cannot move the node's clock twice.
+                    pubs[topic].publish(raw)
+                    resend = time.monotonic() + 1.0
                 executor.spin_once(timeout_sec=0.01)
 
     try:
@@ -188,6 +198,10 @@ def run(argv: list[str]) -> int:
                               f"odom within {args.wait:g} s")
         n = play(args.bag, publish, rate=0.0 if args.lockstep else args.rate, topics=keep,
                  spin=lambda s: executor.spin_once(timeout_sec=s))
+        # The last messages may follow the last tick (a fix stamped after it): give the
+        # readers the same settling time before this process and its writers go away, or a
+        # node stopped right after the replay has not received them yet.
+        spin_for(args.settle)
         print(f"played {n} messages from {args.bag}")
     finally:
         executor.remove_node(node)

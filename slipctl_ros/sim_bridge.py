@@ -299,7 +299,12 @@ class SimBridge(Node):
                 last_path_pub = t_ns
             if self.lockstep:
                 if k % self.steps_per_tick == 0:
-                    self._wait(spin, self._odom_after(t_ns), f"no odom for t = {t_ns * 1e-9:.3f} s")
+                    # rclpy's clock subscription is best effort with a depth of 1, so a loaded
+                    # machine can lose the tick's /clock message; sending the same time again
+                    # cannot move the node's clock twice (not recorded: the bag has it once).
+                    self._wait(spin, self._odom_after(t_ns), f"no odom for t = {t_ns * 1e-9:.3f} s",
+                               every=lambda t=t_ns: self.pub["/clock"].publish(
+                                   Clock(clock=convert.time_msg(t))))
                 if k % self.steps_per_control == 0:
                     self._wait(spin, self._commands_after(n_s, n_w),
                                f"no commands for t = {t_ns * 1e-9:.3f} s")
