@@ -271,6 +271,23 @@ def test_solver_failure_gives_the_paper_law() -> None:
     assert_allclose(cmd.omega_radps, law.omega_radps)
 
 
+def test_fatrop_keeps_its_iteration_limit_and_tolerance_after_the_build() -> None:
+    """FATROP ran every step on its own defaults once the build's throw-away solve had other
+    finite bounds than the steps: an iteration limit of 1 did not make it fail, and a loose
+    tolerance did not end it sooner."""
+    c = NMPCController(ROVER, NMPCOptions(solver="fatrop", max_iter=1, time_budget_s=NO_BUDGET))
+    _, info = c.step(STATE, SLIP, PATH, 1.0)
+    assert info.fallback and info.status == "solver_failed"
+    assert c.last_stats["iter_count"] <= 2 and not c.last_stats["success"]
+    iterations = {}
+    for tol in (1e-8, 1e-2):
+        c = NMPCController(ROVER, NMPCOptions(solver="fatrop", tol=tol, time_budget_s=NO_BUDGET))
+        _, info = c.step(STATE, SLIP, PATH, 1.0)
+        assert not info.fallback
+        iterations[tol] = c.last_stats["iter_count"]
+    assert iterations[1e-2] < iterations[1e-8]
+
+
 def test_blown_time_budget_gives_the_paper_law(fatrop: NMPCController) -> None:
     c = NMPCController(ROVER, dataclasses.replace(fatrop.options, time_budget_s=1e-9))
     cmd, info = c.step(STATE, SLIP, PATH, 1.0)

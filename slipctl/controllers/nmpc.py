@@ -214,7 +214,10 @@ class NMPCOptions:
     max_iter
         Iteration limit of ``"ipopt"`` and ``"fatrop"``.
     tol
-        Convergence tolerance of ``"ipopt"`` and ``"fatrop"``.
+        Convergence tolerance of ``"ipopt"`` and ``"fatrop"``. At 1e-4 the commands agree
+        with those at 1e-8 to within 5e-5° of steering and 2e-6 rad/s of wheel rate over an
+        EKF-fed traverse of the 10° slope (far below the servos' play), for one interior-point
+        iteration in four less than at 1e-6 (docs/design.md §10.4).
     time_budget_s
         A step whose solve takes longer returns the fallback command [s].
     weights
@@ -253,7 +256,7 @@ class NMPCOptions:
     steer_rate_limit_radps: float | None = None
     omega_max_radps: float | None = None
     max_iter: int = 50
-    tol: float = 1e-6
+    tol: float = 1e-4
     time_budget_s: float = 0.25
     weights: NMPCWeights = field(default_factory=NMPCWeights)
     fallback_gains: PaperGains = field(default_factory=PaperGains.table1)
@@ -537,14 +540,6 @@ class _Problem:
             self._gn_hessian = self.gn_hessian()
         nlp = {"x": self.w, "p": P, "f": cost, "g": self.g}
         self.nlp = nlp
-        with _jit_workspace(st) as jit_opts:
-            self.solver = ca.nlpsol("nmpc", self._plugin_name(st), nlp,
-                                    {**self._options(st), **jit_opts})
-            # One throw-away solve: CasADi builds the derivative functions on the first call
-            # (about a second), which belongs to the build, not to the first control step.
-            guess = np.zeros(self.n_w)
-            guess[NX + 4:NX + 8] = 1.0
-            self.solver(x0=guess, p=np.zeros(self.n_p), lbg=0.0, ubg=0.0)
         # Index helpers: stage k's state starts at k (NX + NU).
         self.stride = NX + NU
         self.lam_x0 = np.zeros(self.n_w)
@@ -556,6 +551,19 @@ class _Problem:
         self.lbg, self.ubg = _read_only(lbg), _read_only(np.zeros(self.n_g))
         self.lbg_dm, self.ubg_dm = ca.DM(self.lbg), ca.DM(self.ubg)
         self._bounds: dict[tuple[float, float, float], _Bounds] = {}
+        with _jit_workspace(st) as jit_opts:
+            self.solver = ca.nlpsol("nmpc", self._plugin_name(st), nlp,
+                                    {**self._options(st), **jit_opts})
+            # One throw-away solve: CasADi builds the derivative functions on the first call
+            # (about a second), which belongs to the build, not to the first control step.
+            # It has the steps' pattern of finite bounds: FATROP sets its inequalities up on
+            # the first solve, and once a later solve changes which bounds are finite it runs
+            # on its default options (mu_init, tol, max_iter), not on the ones set here.
+            guess = np.zeros(self.n_w)
+            guess[NX + 4:NX + 8] = 1.0
+            any_limits = self.bounds(1.0, 1.0, 2.0)
+            self.solver(x0=guess, p=np.zeros(self.n_p), lbx=any_limits.lbx_dm,
+                        ubx=any_limits.ubx_dm, lbg=self.lbg_dm, ubg=self.ubg_dm)
         # FATROP's interface starts its multipliers itself: lam_x0 and lam_g0 do not change its
         # primal solution, so they are neither shifted nor passed.
         self.warm_duals = st.solver != "fatrop"
