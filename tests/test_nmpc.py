@@ -288,6 +288,20 @@ def test_fatrop_keeps_its_iteration_limit_and_tolerance_after_the_build() -> Non
     assert iterations[1e-2] < iterations[1e-8]
 
 
+def test_the_default_tolerance_gives_the_tight_tolerance_commands(fatrop: NMPCController) -> None:
+    """The default tolerance saves iterations, not accuracy: the first command is the one of a
+    tolerance of 1e-8 to within 1e-5 rad of steering and 1e-5 rad/s of wheel rate."""
+    tight = NMPCController(ROVER, dataclasses.replace(fatrop.options, tol=1e-8))
+    fatrop.reset()
+    c1, i1 = fatrop.step(STATE, SLIP, PATH, 1.0)
+    loose_iterations = fatrop.last_stats["iter_count"]
+    c2, i2 = tight.step(STATE, SLIP, PATH, 1.0)
+    assert not (i1.fallback or i2.fallback)
+    assert loose_iterations < tight.last_stats["iter_count"]
+    assert_allclose(c1.steer_rad, c2.steer_rad, atol=1e-5, rtol=0)
+    assert_allclose(c1.omega_radps, c2.omega_radps, atol=1e-5, rtol=0)
+
+
 def test_blown_time_budget_gives_the_paper_law(fatrop: NMPCController) -> None:
     c = NMPCController(ROVER, dataclasses.replace(fatrop.options, time_budget_s=1e-9))
     cmd, info = c.step(STATE, SLIP, PATH, 1.0)
