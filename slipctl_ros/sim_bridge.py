@@ -36,6 +36,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -303,8 +304,8 @@ class SimBridge(Node):
                     # machine can lose the tick's /clock message; sending the same time again
                     # cannot move the node's clock twice (not recorded: the bag has it once).
                     self._wait(spin, self._odom_after(t_ns), f"no odom for t = {t_ns * 1e-9:.3f} s",
-                               every=lambda t=t_ns: self.pub["/clock"].publish(
-                                   Clock(clock=convert.time_msg(t))))
+                               every=partial(self.pub["/clock"].publish,
+                                             Clock(clock=convert.time_msg(t_ns))))
                 if k % self.steps_per_control == 0:
                     self._wait(spin, self._commands_after(n_s, n_w),
                                f"no commands for t = {t_ns * 1e-9:.3f} s")
