@@ -160,6 +160,15 @@ def test_predicted_slip_with_combined_slip_matches_the_plants_steady_state(
     np.testing.assert_allclose(beta, ref.slip_angle_rad, atol=math.radians(0.5))
 
 
+def test_fatrop_is_refused_for_the_predict_problem() -> None:
+    """FATROP did not return from some solves of the predict problem; a controller that can hang
+    in its loop is refused when it is configured, with the way out."""
+    with pytest.raises(ConfigError, match=r"NMPCOptions\.solver = 'fatrop'.*'predict'.*'ipopt'"):
+        NMPCOptions(solver="fatrop", slip_mode="predict")
+    NMPCOptions(solver="ipopt", slip_mode="predict")
+    NMPCOptions(solver="fatrop", slip_mode="hold")
+
+
 def test_the_contact_options_are_checked() -> None:
     for name in ("combined_slip", "bulldozing"):
         with pytest.raises(ConfigError, match=name):

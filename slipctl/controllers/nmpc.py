@@ -174,8 +174,10 @@ class NMPCOptions:
     dt_s
         Stage length [s]; choose the control period (the warm start shifts by one stage).
     solver
-        ``"ipopt"`` (reference), ``"fatrop"`` (structure-exploiting interior point) or
-        ``"sqp-rti"`` (one SQP iteration per step, a real-time iteration).
+        ``"ipopt"`` (reference), ``"fatrop"`` (structure-exploiting interior point; ``hold``
+        only: it can fail to return from a solve of the ``predict`` problem, so that
+        combination is refused) or ``"sqp-rti"`` (one SQP iteration per step, a real-time
+        iteration).
     qp_solver
         QP solver of ``"sqp-rti"`` (a QP solver shipped with CasADi).
     integrator
@@ -274,6 +276,13 @@ class NMPCOptions:
             if getattr(self, name) not in choices:
                 raise ConfigError(f"{o}.{name} = {getattr(self, name)!r} is not one of: "
                                   f"{', '.join(map(repr, choices))}")
+        if self.solver == "fatrop" and self.slip_mode == "predict":
+            # FATROP 1.1.8 did not return from some solves of the predict problem (its build's
+            # solve at zero loads; with loads, a step at 15° on true slip), and nothing can
+            # interrupt a solver call from the control loop (docs/design.md §10.4).
+            raise ConfigError(f"{o}.solver = 'fatrop' cannot be used with slip_mode = "
+                              "'predict': FATROP can fail to return from a solve of that "
+                              "problem; use solver = 'ipopt' (or 'sqp-rti')")
         if self.v_ref_mps is not None:
             object.__setattr__(self, "v_ref_mps", check_range(o, "v_ref_mps", self.v_ref_mps,
                                                               0.0, 10.0, lo_open=True))
