@@ -159,6 +159,7 @@ SCHEMA: dict[str, Any] = {
         "kind": Leaf((str,), choices=("none", "paper", "nmpc")),
         "omega_radps": Leaf(FLOAT, doc="wheel rate of the 'none' controller"),
         "slip_regulation": Leaf((str,), choices=("paper", "speed")),
+        "slip_angles": Leaf((str,), choices=("per_wheel", "axle_mean")),
         "gains": GAINS,
         "nmpc": NMPC,
         "supervisor": {
@@ -252,6 +253,7 @@ DEFAULTS: dict[str, Any] = {
     "path": {"kind": "straight", "length_m": 1.07, "heading_deg": 0.0, "radius_m": 1.0,
              "points": [], "corner_radius_m": 0.3},
     "controller": {"kind": "paper", "omega_radps": 0.9, "slip_regulation": "paper",
+                   "slip_angles": "per_wheel",
                    "gains": {"preset": "table1"}, "nmpc": {},
                    "supervisor": {"enabled": False, **_SUPERVISOR_DEFAULTS}},
     "episode": {},

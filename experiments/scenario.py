@@ -246,7 +246,8 @@ def build_controller(sc: Scenario) -> Controller:
         inner = NoControl(sc.rover, omega_radps=float(c["omega_radps"]))
     elif c["kind"] == "paper":
         gains = build_params(GAINS, c["gains"], "controller.gains")
-        inner = SlipCompensationController(sc.rover, gains, slip_regulation=c["slip_regulation"])
+        inner = SlipCompensationController(sc.rover, gains, slip_regulation=c["slip_regulation"],
+                                           slip_angles=c["slip_angles"])
     elif c["kind"] == "nmpc":
         inner = NMPCController(sc.rover, build_nmpc_options(sc.config))
     else:

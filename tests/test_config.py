@@ -18,6 +18,14 @@ def test_defaults_reproduce_the_papers_scenario():
     assert isinstance(build_controller(sc), SlipCompensationController)
 
 
+def test_the_laws_slip_angle_source_reaches_the_controller():
+    for value in ("per_wheel", "axle_mean"):
+        (spec,) = expand({"controller": {"slip_angles": value}})
+        assert build_controller(build_scenario(spec.config)).slip_angles == value
+    with pytest.raises(ConfigError, match=r"'controller.slip_angles' = 'mean'"):
+        expand({"controller": {"slip_angles": "mean"}})
+
+
 @pytest.mark.parametrize(("data", "match"), [
     ({"terrain": {"slop_deg": 5}}, r"unknown key 'terrain.slop_deg' \(did you mean 'slope_deg'\?\)"),
     ({"speed": 3}, r"unknown key 'speed'"),

@@ -137,3 +137,43 @@ def test_speed_compensating_variant_restores_speed():
     c = SlipCompensationController(ROVER, G, slip_regulation="speed")
     cmd, _ = c.step(VehicleState(1.0, 0.0, 0.0, 0.045, 0.0, 0.0), slip(0.2), PATH, 0.0)
     assert_allclose(cmd.omega_radps, G.v_d_mps / (R_S * 0.8), rtol=1e-12)
+
+
+# --- slip angles per wheel or per axle --------------------------------------------------------
+
+
+def test_axle_mean_by_hand():
+    from slipctl.controllers.paper import axle_mean
+
+    assert_allclose(axle_mean([0.1, 0.3, -0.1, 0.0]), [0.05, 0.1, 0.1, 0.05], rtol=0, atol=1e-15)
+
+
+def test_axle_mean_steers_each_wheel_against_its_axles_mean_slip_angle():
+    state = VehicleState(0.7, 0.01, 0.02, 0.04, -0.004, 0.0)
+    beta = [0.10, 0.30, -0.10, 0.02]
+    per = SlipCompensationController(ROVER, G).step(state, SlipState(np.full(4, 0.1), beta, 0.05),
+                                                    PATH, 0.0)[0]
+    mean = SlipCompensationController(ROVER, G, slip_angles="axle_mean").step(
+        state, SlipState(np.full(4, 0.1), beta, 0.05), PATH, 0.0)[0]
+    same = SlipCompensationController(ROVER, G).step(
+        state, SlipState(np.full(4, 0.1), [0.06, 0.10, 0.10, 0.06], 0.05), PATH, 0.0)[0]
+    assert_allclose(mean.steer_rad, same.steer_rad, rtol=0, atol=1e-15)
+    assert_allclose(mean.omega_radps, same.omega_radps, rtol=0, atol=1e-15)
+    assert not np.allclose(per.steer_rad, mean.steer_rad)
+
+
+@pytest.mark.parametrize("slip_angles, toe_left", [("per_wheel", 10.0), ("axle_mean", 0.0)])
+def test_a_toe_angle_the_body_does_not_show_is_kept_per_wheel_and_removed_per_axle(slip_angles,
+                                                                                   toe_left):
+    """The body moves as the law wants, but the rear wheels were commanded with a toe of 10°
+    between them. A camera measures each wheel's slip angle against its commanded heading, so
+    it reports the toe as slip angles of ±5°: per wheel, the law steers each wheel back to where
+    it was (an integrator: the toe stays); per axle, the mean is zero and the toe is gone."""
+    state = VehicleState(0.7, 0.0, 0.0, 0.04, 0.0, 0.0)
+    c = SlipCompensationController(ROVER, G, slip_angles=slip_angles)
+    desired = c.step(state, SlipState(np.full(4, 0.1), np.zeros(4), 0.0), PATH, 0.0)[0].steer_rad
+    toe = np.radians([0.0, 5.0, -5.0, 0.0])
+    commanded = desired + toe
+    c.reset()
+    cmd = c.step(state, SlipState(np.full(4, 0.1), desired - commanded, 0.0), PATH, 0.0)[0]
+    assert math.degrees(cmd.steer_rad[1] - cmd.steer_rad[2]) == pytest.approx(toe_left, abs=1e-9)

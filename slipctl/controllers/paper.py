@@ -39,6 +39,18 @@ from slipctl.types import (
     WheelCommand,
 )
 
+#: Valid values of ``slip_angles``.
+SLIP_ANGLE_SOURCES = ("per_wheel", "axle_mean")
+
+
+def axle_mean(values: np.ndarray) -> np.ndarray:
+    """Each wheel's value replaced by the mean over its axle (wheels 1 and 4 front, 2 and 3
+    rear)."""
+    v = np.asarray(values, dtype=float)
+    front, rear = 0.5 * (v[0] + v[3]), 0.5 * (v[1] + v[2])
+    return np.array([front, rear, rear, front])
+
+
 #: Shortest time step over which θ̇_e is differenced [s]; a smaller one counts as "time does
 #: not advance" (θ̇_e = 0), which keeps the law's products finite.
 MIN_DERIVATIVE_DT_S = 1e-6
@@ -77,6 +89,13 @@ class SlipCompensationController:
     slip_regulation
         ``"paper"`` for [I eq 16]; ``"speed"`` for the speed-compensating variant
         ω = v_ix / (r_s (1 − s_i)) (not the paper's law; docs/design.md §7).
+    slip_angles
+        ``"per_wheel"`` ([I eq 10]: each wheel steered against its own slip angle β_i) or
+        ``"axle_mean"`` (each wheel against the mean slip angle of its axle; not the paper's
+        law). Measured against the commanded steering, [I eq 10] makes each wheel's angle an
+        integrator of its own direction error, and a left–right difference (a toe angle) that
+        leaves the body's motion alone is never corrected; the axle mean leaves the toe to the
+        desired velocities (docs/design.md §8.13).
 
     Inside :meth:`step` nothing raises (docs/design.md §14). A state, time or path that cannot
     be used (:mod:`slipctl.controllers._inputs`: not a :class:`VehicleState`, non-finite,
@@ -92,16 +111,21 @@ class SlipCompensationController:
     """
 
     def __init__(self, rover: RoverParams, gains: PaperGains | None = None,
-                 slip_regulation: Literal["paper", "speed"] = "paper") -> None:
+                 slip_regulation: Literal["paper", "speed"] = "paper",
+                 slip_angles: Literal["per_wheel", "axle_mean"] = "per_wheel") -> None:
         if slip_regulation not in ("paper", "speed"):
             raise ConfigError(f"SlipCompensationController.slip_regulation = {slip_regulation!r}: "
                               "must be 'paper' or 'speed'")
+        if slip_angles not in SLIP_ANGLE_SOURCES:
+            raise ConfigError(f"SlipCompensationController.slip_angles = {slip_angles!r}: "
+                              "must be 'per_wheel' or 'axle_mean'")
         if gains is not None and not isinstance(gains, PaperGains):
             raise ConfigError(f"SlipCompensationController.gains = {gains!r} must be a "
                               "PaperGains or None")
         self.rover = _inputs.check_rover("SlipCompensationController", rover)
         self.gains = gains if gains is not None else PaperGains.table1()
         self.slip_regulation = slip_regulation
+        self.slip_angles = slip_angles
         self._offsets = rover_wheel_offsets(rover)
         self._r_s = rover.wheel.shearing_radius_m
         self.reset()
@@ -165,7 +189,9 @@ class SlipCompensationController:
         g = self.gains
         u_p, u_b = self._turn_rates(state, slip, pp, t_s)
         theta_dot_d = np.where(FRONT, u_p, u_b)
-        beta = np.asarray(slip.slip_angle_rad)
+        beta = np.asarray(slip.slip_angle_rad, dtype=float)
+        if self.slip_angles == "axle_mean":
+            beta = axle_mean(beta)
         steer = paper_steering(g.v_d_mps, pp.theta_d_rad, state.yaw_rad, theta_dot_d, beta,
                                self._offsets)
         lim = self.rover.steer_limit_rad
