@@ -432,8 +432,10 @@ def _finite_message(m: Message) -> bool:
     if n is None or not isinstance(m, Measurement) or m.value.shape != (n,) \
             or m.std.shape != (n,) or not math.isfinite(m.t_s):
         return False
-    # One reduction for all: a NaN or inf anywhere makes the sum non-finite; std ≥ 0.
-    total = float(m.value.sum()) + float(m.std.sum())
+    # One sum for all: a NaN or inf anywhere makes it non-finite, and so do values whose sum
+    # overflows (rejected with them). Summed as Python floats, which overflow without the
+    # RuntimeWarning NumPy's sum wrote from the loop; std ≥ 0.
+    total = sum(m.value.tolist()) + sum(m.std.tolist())
     return math.isfinite(total) and float(m.std.min()) >= 0.0
 
 

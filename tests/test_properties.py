@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from estimation.ekf import SlipEKF
@@ -346,6 +346,9 @@ def test_ekf_any_finite_messages_give_a_finite_estimate(steps):
 
 @settings(max_examples=max(5, BUDGET // 4))
 @given(ekf_messages(), st.integers(0, 3), non_finite)
+# Values whose sum overflows: the check warned (an error here), which the filter took for an
+# internal error instead of counting the message.
+@example([("accel", [0.0, 8.988465674311579e307, 8.98846567431158e307], 1.0)], 1, math.nan)
 def test_ekf_non_finite_messages_are_rejected_and_counted(msgs, field, bad):
     # Each message broken in one place (a value, its std or its time) is counted as invalid and
     # changes nothing: the filter ends where a filter that got no messages ends.
