@@ -44,6 +44,7 @@ from sim.slip_model import ScriptedSlipConfig
 from sim.terrain import SoilFieldConfig
 from slipctl.controllers import SupervisorLimits
 from slipctl.controllers.nmpc import NMPCOptions, NMPCWeights
+from slipctl.controllers.paper import SLIP_ANGLE_SOURCES
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
 
@@ -159,7 +160,7 @@ SCHEMA: dict[str, Any] = {
         "kind": Leaf((str,), choices=("none", "paper", "nmpc")),
         "omega_radps": Leaf(FLOAT, doc="wheel rate of the 'none' controller"),
         "slip_regulation": Leaf((str,), choices=("paper", "speed")),
-        "slip_angles": Leaf((str,), choices=("per_wheel", "axle_mean")),
+        "slip_angles": Leaf((str,), choices=SLIP_ANGLE_SOURCES),
         "gains": GAINS,
         "nmpc": NMPC,
         "supervisor": {

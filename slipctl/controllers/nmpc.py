@@ -218,8 +218,8 @@ class NMPCOptions:
     tol
         Convergence tolerance of ``"ipopt"`` and ``"fatrop"``. At 1e-4 the commands agree
         with those at 1e-8 to within 5e-5° of steering and 2e-6 rad/s of wheel rate over an
-        EKF-fed traverse of the 10° slope (far below the servos' play), for one interior-point
-        iteration in four less than at 1e-6 (docs/design.md §10.4).
+        EKF-fed traverse of the 10° slope (far below the servos' play), in three FATROP
+        iterations a step instead of four at 1e-6 (docs/design.md §10.4).
     time_budget_s
         A step whose solve takes longer returns the fallback command [s].
     weights
@@ -565,9 +565,9 @@ class _Problem:
                                     {**self._options(st), **jit_opts})
             # One throw-away solve: CasADi builds the derivative functions on the first call
             # (about a second), which belongs to the build, not to the first control step.
-            # It has the steps' pattern of finite bounds: FATROP sets its inequalities up on
-            # the first solve, and once a later solve changes which bounds are finite it runs
-            # on its default options (mu_init, tol, max_iter), not on the ones set here.
+            # It has the steps' pattern of finite bounds: once a solve has other finite bounds
+            # than the first, FATROP was seen to run on its default options (mu_init, tol,
+            # max_iter) instead of the ones set here (docs/design.md §10.4).
             guess = np.zeros(self.n_w)
             guess[NX + 4:NX + 8] = 1.0
             any_limits = self.bounds(1.0, 1.0, 2.0)

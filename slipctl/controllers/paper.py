@@ -118,7 +118,7 @@ class SlipCompensationController:
                               "must be 'paper' or 'speed'")
         if slip_angles not in SLIP_ANGLE_SOURCES:
             raise ConfigError(f"SlipCompensationController.slip_angles = {slip_angles!r}: "
-                              "must be 'per_wheel' or 'axle_mean'")
+                              f"must be one of {SLIP_ANGLE_SOURCES}")
         if gains is not None and not isinstance(gains, PaperGains):
             raise ConfigError(f"SlipCompensationController.gains = {gains!r} must be a "
                               "PaperGains or None")
