@@ -177,3 +177,10 @@ def test_a_toe_angle_the_body_does_not_show_is_kept_per_wheel_and_removed_per_ax
     c.reset()
     cmd = c.step(state, SlipState(np.full(4, 0.1), desired - commanded, 0.0), PATH, 0.0)[0]
     assert math.degrees(cmd.steer_rad[1] - cmd.steer_rad[2]) == pytest.approx(toe_left, abs=1e-9)
+
+
+def test_an_unknown_slip_angle_source_is_refused_by_name():
+    from slipctl.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"slip_angles = 'mean': must be one of"):
+        SlipCompensationController(ROVER, G, slip_angles="mean")
