@@ -14,6 +14,7 @@ from experiments.episode_end import EpisodeEnd, terrain_extent
 from experiments.metrics import (
     delayed_truth_metrics,
     estimate_metrics,
+    max_commanded_toe_deg,
     path_metrics,
     rejection_metrics,
 )
@@ -201,6 +202,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         "duration_s": float(ts["t_s"][-1] - ts["t_s"][0]),
         "mean_slip": float(np.mean(slips[1:])) if len(slips) > 1 else math.nan,
         "max_abs_slip_angle_deg": float(np.max(np.abs(betas))),
+        "max_commanded_toe_deg": max_commanded_toe_deg(ts),
         "max_abs_vehicle_slip_deg": float(np.max(np.abs(np.degrees(ts["beta0_rad"])))),
         "traction_lost_fraction": float(np.mean(ts["traction_lost"][1:])) if len(rows) > 1 else 0.0,
         "energy_J": _energy(ts, dt),

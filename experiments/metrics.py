@@ -28,6 +28,21 @@ def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
 
 
+def max_commanded_toe_deg(ts: Mapping[str, np.ndarray]) -> float:
+    """Largest left–right difference of an axle's commanded steering over a run [deg].
+
+    max over the samples of |δ1 − δ4| (front) and |δ2 − δ3| (rear), from ``cmd_steer*_rad``. On
+    a straight path the paper's law wants none; on an arc of radius R the wheels' geometry wants
+    about 2 l d / R² rad (1.7° for the test bed at R = 1.5 m). A larger figure is the toe the
+    per-wheel law builds up (docs/design.md §8.13). NaN without samples.
+    """
+    front = np.abs(ts["cmd_steer1_rad"] - ts["cmd_steer4_rad"])
+    rear = np.abs(ts["cmd_steer2_rad"] - ts["cmd_steer3_rad"])
+    if front.size == 0:
+        return math.nan
+    return float(np.degrees(max(np.max(front), np.max(rear))))
+
+
 def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str, float]:
     """Distance and orientation errors of a time series, in the units of [I Table II].
 

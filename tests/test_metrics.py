@@ -189,3 +189,15 @@ def test_slip_angles_are_scored_only_where_the_wheel_travels():
     assert m["slip_angle_scored_frac"] == pytest.approx(14 / 16)
     assert m["slip_angle_rmse_deg"] == pytest.approx(math.sqrt(9.0 / 14))
     assert m["slip_ratio_rmse"] == 0.0 and m["beta0_rmse_deg"] == 0.0
+
+
+def test_the_commanded_toe_is_the_largest_left_right_difference_of_an_axle():
+    from experiments.metrics import max_commanded_toe_deg
+
+    d = np.radians
+    ts = {"cmd_steer1_rad": d(np.array([0.0, 10.0, 3.0])), "cmd_steer4_rad": d(np.array([0.0, 8.0, 3.0])),
+          "cmd_steer2_rad": d(np.array([0.0, -4.0, 5.0])), "cmd_steer3_rad": d(np.array([0.0, -4.0, -1.0]))}
+    assert max_commanded_toe_deg(ts) == pytest.approx(6.0, abs=1e-12)  # rear, last sample
+    ts["cmd_steer4_rad"] = d(np.array([0.0, 1.0, 3.0]))
+    assert max_commanded_toe_deg(ts) == pytest.approx(9.0, abs=1e-12)  # front, second sample
+    assert math.isnan(max_commanded_toe_deg({k: v[:0] for k, v in ts.items()}))
