@@ -44,11 +44,10 @@ SLIP_ANGLE_SOURCES = ("per_wheel", "axle_mean")
 
 
 def axle_mean(values: np.ndarray) -> np.ndarray:
-    """Each wheel's value replaced by the mean over its axle (wheels 1 and 4 front, 2 and 3
-    rear)."""
+    """Each wheel's value replaced by the mean over its axle (:data:`~slipctl.kinematics.FRONT`
+    and the rear)."""
     v = np.asarray(values, dtype=float)
-    front, rear = 0.5 * (v[0] + v[3]), 0.5 * (v[1] + v[2])
-    return np.array([front, rear, rear, front])
+    return np.where(FRONT, v[FRONT].mean(), v[~FRONT].mean())
 
 
 #: Shortest time step over which θ̇_e is differenced [s]; a smaller one counts as "time does
