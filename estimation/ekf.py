@@ -90,6 +90,11 @@ INVERSION = "inversion"
 #: A motor torque older than this no longer says whether a wheel is on its torque line [s]
 #: (ten samples of the 50 Hz torque sensor).
 MAX_TORQUE_AGE_S = 0.2
+#: A predicted body speed [m/s] or yaw rate [rad/s] beyond these is a diverged filter, not a
+#: rover (ten times anything the test bed can do, sliding included): the prediction is dropped
+#: and the filter restored to its last good state, as for a non-finite one.
+MAX_PLAUSIBLE_SPEED_MPS = 10.0
+MAX_PLAUSIBLE_YAW_RATE_RADPS = 20.0
 #: The zero-velocity pseudo-measurement while the rover stands still.
 STANDSTILL = "standstill"
 #: Sensors the filter counts rejections for.
@@ -564,6 +569,7 @@ class SlipEKF:
         self._distance = np.zeros(4)
         self.rejections = {s: dict.fromkeys(REJECT_REASONS, 0) for s in SENSORS}
         self.reacquired: dict[str, int] = {}
+        self.restores: dict[str, int] = {}
         self._gyro_mean = 0.0
         # The IMU rate is not known in advance: the watch assumes 100 Hz samples.
         self._watch_a = math.exp(-0.01 / c.bias_watch_tau_s)
@@ -592,6 +598,7 @@ class SlipEKF:
         self.kf.x, self.kf.P = x.copy(), p.copy()
         self.healthy = False
         self._why = why
+        self.restores[why] = self.restores.get(why, 0) + 1
 
     def _step(self, messages: Sequence[Message], command: WheelCommand, t_s: float) -> None:
         cmd = np.concatenate([command.steer_rad, command.omega_radps])
@@ -707,6 +714,10 @@ class SlipEKF:
         if not (np.isfinite(x_next).all() and np.isfinite(f).all()):
             self._restore("non-finite prediction")
             return
+        if (math.hypot(x_next[em.IVX], x_next[em.IVY]) > MAX_PLAUSIBLE_SPEED_MPS
+                or abs(x_next[em.IW]) > MAX_PLAUSIBLE_YAW_RATE_RADPS):
+            self._restore("implausible prediction")
+            return
         x_next[em.IPSI] = _wrap(x_next[em.IPSI])
         kf.x_next = x_next
         kf.F = f
@@ -722,7 +733,8 @@ class SlipEKF:
         if starting.any():
             q += (g * self._start_var) @ g.T
         kf.Q = q
-        kf.predict()
+        with np.errstate(all="ignore"):  # a non-finite P is caught before the output (_output)
+            kf.predict()
         p = kf.P
         kf.P = 0.5 * (p + p.T)
 
@@ -842,7 +854,10 @@ class SlipEKF:
         (time constant ``bias_watch_tau_s``) beyond ``bias_watch_threshold`` times its own
         std makes the bias uncertain again by the size of the shift (docs/design.md §9.4)."""
         c = self.config
-        s = float(h @ self.kf.P @ h) + r
+        with np.errstate(all="ignore"):
+            s = float(h @ self.kf.P @ h) + r
+        if not (math.isfinite(s) and s > 0.0 and math.isfinite(y)):
+            return  # a NaN here would stay in the moving mean for the rest of the run
         nu = y / math.sqrt(s)
         a = self._watch_a
         self._gyro_mean = a * self._gyro_mean + (1.0 - a) * nu
@@ -868,7 +883,7 @@ class SlipEKF:
         # inverts S with scipy, which warns on an ill-conditioned S (a sensor far more precise
         # than the state, a gated-out outlier): the NIS gate and the checks below decide what
         # to keep, and a filter inside a control loop does not write to stderr.
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", LinAlgWarning)
             kf.update(y, HJacobian=lambda _x: hm, Hx=lambda _x: _ZEROS[:len(y)], R=r)
         if gate:
@@ -1007,17 +1022,17 @@ class SlipEKF:
 
     def _output(self) -> tuple[VehicleState, SlipState]:
         kf = self.kf
-        x, p = kf.x, kf.P
         c = self.config
+        # Checked before the state is read out: a restored filter reports what it was restored to.
+        if not _is_spd(kf.P):
+            self._restore("covariance not positive definite")
+        else:
+            self._last_good = (kf.x.copy(), kf.P.copy())
+        x, p = kf.x, kf.P
         state = VehicleState(x[0], x[1], _wrap(x[2]), x[3], x[4], x[5],
                              steer_rad=x[em.ISTEER], roll_rad=x[em.IROLL],
                              pitch_rad=x[em.IPITCH], cov=p[:6, :6],
                              steer_zero_rad=x[em.IOFF])
-        if not _is_spd(p):
-            self._restore("covariance not positive definite")
-            x, p = kf.x, kf.P
-        else:
-            self._last_good = (x.copy(), p.copy())
         sl, j = self._slips(x)
         self._remember()
         cov = j @ p @ j.T

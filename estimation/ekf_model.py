@@ -50,6 +50,13 @@ from slipctl.kinematics import (
 )
 
 N_STATE = 28
+#: Lowest slip ratio the held-slip map propagates. A skidding wheel's travel velocity is
+#: r_s ω / (1 + s) [D eq 7]: at s = −1 (a locked wheel dragged by the others) it does not
+#: follow from ω at all, and near it a wheel turning at 1 mm/s would be given metres per second
+#: (seen: a wheel commanded to stop took the force balance's start slip −1, and the predicted
+#: twist went to 1e41 in three IMU periods). At −0.9 a wheel moves at most ten times its rim
+#: speed in the prediction; the measurements correct the rest (docs/design.md §9.4).
+SKID_SLIP_MIN = -0.9
 IX, IY, IPSI, IVX, IVY, IW, IBG, IROLL, IPITCH, IBS = range(10)
 ISTEER = slice(10, 14)
 IOMEGA = slice(14, 18)
@@ -126,7 +133,7 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     s, beta, _ = wheel_slips(p["vx"], p["vy"], p["w"], steer, omega, offsets, r_s_m)
     moving = ca.fabs(omega) * r_s_m > min_wheel_speed_mps
     # ... up to their common drift: a wheel's slip changes at ṡ, its slip angle at β̇.
-    s = ca.if_else(moving, s + p["sdot"] * dt, start[:4])
+    s = ca.fmax(ca.if_else(moving, s + p["sdot"] * dt, start[:4]), SKID_SLIP_MIN)
     beta = ca.if_else(moving, beta + p["bdot"] * dt, start[4:])
     vbx, vby = wheel_velocities_from_slips(omega_new, s, beta, steer_new, r_s_m)
     vx2, vy2, w2, _ = twist_from_wheel_velocities(vbx, vby, offsets)
@@ -162,6 +169,6 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     return ModelFunctions(process=process, slips=slips, imu=imu)
 
 
-__all__ = ["N_STATE", "STATE_NAMES", "ModelFunctions", "model_functions", "IX", "IY", "IPSI",
-           "IVX", "IVY", "IW", "IBG", "IROLL", "IPITCH", "IBS", "ISTEER", "IOMEGA", "ISDOT",
-           "IBDOT", "ISOIL", "IOFF"]
+__all__ = ["N_STATE", "SKID_SLIP_MIN", "STATE_NAMES", "ModelFunctions", "model_functions", "IX",
+           "IY", "IPSI", "IVX", "IVY", "IW", "IBG", "IROLL", "IPITCH", "IBS", "ISTEER", "IOMEGA",
+           "ISDOT", "IBDOT", "ISOIL", "IOFF"]

@@ -192,6 +192,9 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     if config["estimator"]["kind"] != "truth":
         metrics.update(estimate_metrics(ts))
         metrics.update(rejection_metrics(getattr(estimator, "rejections", None)))
+        restores = getattr(estimator, "restores", None)
+        if restores is not None:
+            metrics["estimator_restores"] = float(sum(restores.values()))
         if sim.imprint_camera is not None:
             offset = sim.imprint_camera.track_offset_m
             metrics["imprint_track_offset_m"] = offset

@@ -452,3 +452,79 @@ def test_an_ill_conditioned_update_writes_nothing():
                    [np.array([1e-3, 1e-3])])
     assert not caught, [str(w.message) for w in caught]
     assert np.all(np.isfinite(ekf.kf.x)) and np.all(np.isfinite(ekf.kf.P))
+
+
+def test_a_wheel_at_rest_with_a_locked_wheels_start_slip_keeps_the_twist_finite():
+    # A wheel commanded to stop while the others push the rover takes the force balance's slip
+    # of a locked wheel, s = −1, as its start slip. The held-slip map gives it the velocity
+    # r_s ω / (1 + s) [D eq 7], unbounded at s = −1: with the wheel still turning at 0.013 rad/s
+    # (a rim speed under the 1 mm/s at which slip is defined) the prediction used to put the
+    # body at metres per second within one IMU period. Clipped at SKID_SLIP_MIN, the wheel moves
+    # at most ten times its rim speed.
+    fns = functions()
+    x = np.zeros(em.N_STATE)
+    x[em.IVX], x[em.IVY] = 0.005, 0.003
+    x[em.IOMEGA] = [0.18, 0.013, 0.68, 0.33]
+    u = np.r_[np.zeros(4), 0.18, 0.0, 0.68, 0.33]
+    start = np.r_[0.67, -1.0, 0.8, 0.6, 0.06, -0.74, -0.6, -0.17]
+    xn, *_ = numeric(fns.process, x, u, np.zeros(2), 0.01, start)
+    xn = xn.ravel()
+    assert np.all(np.isfinite(xn))
+    rim = R_S * 0.013
+    assert math.hypot(xn[em.IVX], xn[em.IVY]) < 0.02
+    assert abs(xn[em.IW]) < 0.2
+    # The clip is exactly the bound: the wheel's own velocity is r_s ω / (1 + SKID_SLIP_MIN).
+    x1 = x.copy()
+    x1[em.IOMEGA] = 0.013
+    xs, *_ = numeric(fns.process, x1, np.r_[np.zeros(4), np.full(4, 0.013)], np.zeros(2), 0.01,
+                     np.r_[np.full(4, -1.0), np.zeros(4)])
+    omega_new = 0.013  # commanded = current: the motor model leaves it
+    assert xs.ravel()[em.IVX] == pytest.approx(R_S * omega_new / (1.0 + em.SKID_SLIP_MIN), rel=1e-9)
+    assert rim < 1e-3  # the wheel is "at rest" for the filter: its start slip is used
+
+
+def test_a_diverged_prediction_is_dropped_and_the_filter_restored():
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.02, 0.0, 0.0))
+    drive = WheelCommand(np.zeros(4), np.full(4, 0.5))
+    run(ekf, 0.5, drive, omega=0.5)
+    good_x = ekf.kf.x.copy()
+    ekf._last_good = (good_x.copy(), ekf.kf.P.copy())
+    ekf.kf.x = good_x.copy()
+    # Finite, but no rover: wheels at 1000 rad/s and the body at 50 m/s, which the held-slip
+    # map carries on.
+    ekf.kf.x[em.IVX], ekf.kf.x[em.IOMEGA] = 50.0, 1000.0
+    state, slip = ekf.step([], drive, ekf.t_s + 0.01)
+    assert not slip.valid and "implausible prediction" in slip.reason
+    assert ekf.restores == {"implausible prediction": 1}
+    assert abs(state.vx_mps) < 1.0
+    assert np.all(np.isfinite(ekf.kf.P))
+
+
+def test_a_restored_filter_reports_the_state_it_was_restored_to():
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    ekf._last_good = (ekf.kf.x.copy(), ekf.kf.P.copy())
+    bad_p = ekf.kf.P.copy()
+    bad_p[0, 0] = -1.0
+    ekf.kf.x = ekf.kf.x.copy()
+    ekf.kf.x[em.IX] = 1e6
+    ekf.kf.P = bad_p
+    state, slip = ekf._output()
+    assert "covariance not positive definite" in slip.reason
+    assert state.x_m == 0.0 and ekf.kf.x[em.IX] == 0.0
+    assert np.all(np.linalg.eigvalsh(state.cov) > 0.0)
+
+
+def test_a_non_finite_covariance_does_not_disable_the_gyro_bias_watch():
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    h = np.zeros(em.N_STATE)
+    h[em.IW] = h[em.IBG] = 1.0
+    p = ekf.kf.P.copy()
+    ekf.kf.P = np.full_like(p, np.inf)
+    ekf._watch_gyro(0.01, h, 1e-6)
+    ekf.kf.P = p
+    assert math.isfinite(ekf._gyro_mean)
+    ekf._watch_gyro(0.01, h, 1e-6)  # and it still reacts to the next residual
+    assert ekf._gyro_mean != 0.0

@@ -197,5 +197,6 @@ def test_a_run_with_the_imprint_camera_reports_the_delayed_truth():
     (spec,) = specs([1], ["slope 5°"], ["full"], ["duration_s=8.0"])
     m = run_episode(spec.config).metrics
     assert m["imprint_track_offset_m"] > 0.05
+    assert m["estimator_restores"] == 0.0  # a healthy run: the filter never fell back
     for key in ("delay_truth_slip_ratio_rmse", "delay_rows_slip_ratio_rmse"):
         assert math.isfinite(m[key]), key
