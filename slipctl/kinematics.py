@@ -9,6 +9,7 @@ y left; steering angles positive to the left.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import Any
 
@@ -293,6 +294,37 @@ def slip_limited_speed(v_ref_mps: float, slip: Any, slip_max: float) -> float:
         return float(v_ref_mps)
     mean = float(np.clip(np.mean(s), 0.0, 0.95))
     return float(v_ref_mps) * min(1.0, (1.0 - mean) / (1.0 - slip_max))
+
+
+def slip_limited_wheel_rate(v_ref_mps: float, curvature_1pm: float, offsets: np.ndarray,
+                            r_s_m: float, slip_max: float) -> float:
+    """Fastest wheel rate worth commanding on loose soil [rad/s] (NumPy only).
+
+    ω_cap = v_ref max_i |(1 − κ p_y,i, κ p_x,i)| / (r_s (1 − s_max)): the rate at which the
+    outermost wheel of a body moving at v_ref along a path of curvature κ (rigid-body wheel
+    speeds v_ref (1 − κ p_y, κ p_x), [I eqs 7–8]) travels at its speed with the slip limit
+    s_max [D eq 7]. A model that holds the slip fixed sees only more speed in a faster wheel; on
+    loose soil beyond the slip limit the extra rate goes mostly into slip and sinkage, and the
+    wheel digs in (docs/design.md §10.3). ``inf`` for s_max ≥ 1.
+
+    Parameters
+    ----------
+    v_ref_mps
+        Reference body speed [m/s].
+    curvature_1pm
+        Path curvature κ [1/m] (either sign; the sharpest of a preview, say).
+    offsets
+        Wheel offsets (4×2) [m].
+    r_s_m
+        Shearing radius [m].
+    slip_max
+        Slip-ratio limit s_max (the MER limit 0.4).
+    """
+    if slip_max >= 1.0:
+        return math.inf
+    px, py = np.asarray(offsets, dtype=float).T
+    ratio = float(np.max(np.hypot(1.0 - curvature_1pm * py, curvature_1pm * px)))
+    return float(v_ref_mps) * ratio / (r_s_m * (1.0 - slip_max))
 
 
 def wrap_angle(a: Any) -> Any:

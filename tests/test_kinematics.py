@@ -184,6 +184,20 @@ def test_slip_limited_speed_hand_cases():
     assert kin.slip_limited_speed(0.04, [-0.5] * 4, 0.4) == 0.04
 
 
+def test_slip_limited_wheel_rate_hand_cases():
+    offsets = kin.wheel_offsets(0.22, 0.15)
+    # Straight: every wheel at v_ref, which at slip 0.4 needs r_s ω = v_ref / 0.6.
+    assert_allclose(kin.slip_limited_wheel_rate(0.045, 0.0, offsets, 0.0525, 0.4),
+                    0.045 / (0.0525 * 0.6), rtol=1e-14)
+    # A left turn of radius 0.4 m (κ = 2.5): the right wheels, 0.15 m outside, move at
+    # v_ref |(1 + 0.375, ±0.55)|; a right turn is the mirror image.
+    outer = math.hypot(1.375, 0.55)
+    for kappa in (2.5, -2.5):
+        assert_allclose(kin.slip_limited_wheel_rate(0.045, kappa, offsets, 0.0525, 0.4),
+                        0.045 * outer / (0.0525 * 0.6), rtol=1e-14)
+    assert kin.slip_limited_wheel_rate(0.045, 1.0, offsets, 0.0525, 1.0) == math.inf
+
+
 @given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4), st.floats(0.05, 0.9))
 def test_slip_limited_speed_caps_the_wheel_speed_at_the_slip_limit(slip, s_max):
     v_ref = 0.05

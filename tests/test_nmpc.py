@@ -227,8 +227,9 @@ def test_high_slip_slows_the_tracked_speed_instead_of_spinning_the_wheels() -> N
                      vehicle_slip_angle_rad=0.0)
     state = VehicleState(x_m=0.3, y_m=0.0, yaw_rad=0.0, vx_mps=0.015, vy_mps=0.0)
     fast = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET,
-                                             slow_on_slip=False))
-    slow = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET))
+                                             slow_on_slip=False, wheel_rate_cap=False))
+    slow = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET,
+                                             wheel_rate_cap=False))
     r_s = ROVER.wheel.shearing_radius_m
     v_ref = slow.options.fallback_gains.v_d_mps
     for _ in range(8):  # a few steps, so the wheel-rate change cost has let the rates settle
@@ -240,6 +241,36 @@ def test_high_slip_slows_the_tracked_speed_instead_of_spinning_the_wheels() -> N
     assert fast.last_solution["p"][lo] == v_ref
     assert r_s * c_slow.omega_radps == pytest.approx(np.full(4, v_ref / 0.6), rel=0.02)
     assert r_s * c_fast.omega_radps == pytest.approx(np.full(4, v_ref / 0.3), rel=0.02)
+
+
+def test_the_wheel_rate_cap_bounds_the_wheels_that_held_slip_would_spin() -> None:
+    # Held slip 0.7, speed tracking unslowed: without the cap the NMPC asks for
+    # r_s ω = v_ref / 0.3 (2.9 rad/s); with it each wheel stays at the rate that reaches v_ref
+    # at the slip limit, v_ref / (r_s (1 - 0.4)) = 1.43 rad/s, rounded down to 0.01.
+    slip = SlipState(slip_ratio=np.full(4, 0.7), slip_angle_rad=np.zeros(4),
+                     vehicle_slip_angle_rad=0.0)
+    state = VehicleState(x_m=0.3, y_m=0.0, yaw_rad=0.0, vx_mps=0.015, vy_mps=0.0)
+    capped = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET,
+                                               slow_on_slip=False))
+    free = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET,
+                                             slow_on_slip=False, wheel_rate_cap=False))
+    r_s = ROVER.wheel.shearing_radius_m
+    v_ref = capped.options.fallback_gains.v_d_mps
+    cap = math.floor(100.0 * v_ref / (r_s * 0.6)) / 100.0
+    for _ in range(8):
+        c_cap, i_cap = capped.step(state, slip, PATH, 1.0)
+        c_free, _ = free.step(state, slip, PATH, 1.0)
+    assert i_cap.status == "ok"
+    assert np.all(c_cap.omega_radps <= cap + 1e-6)
+    assert c_cap.omega_radps == pytest.approx(np.full(4, cap), abs=0.01)
+    assert np.all(c_free.omega_radps > 2.0 * cap * 0.95)
+    # On an arc the outer wheels may turn faster: the cap follows the preview's curvature.
+    arc = ArcPath.from_start((0.0, 0.0), 0.0, 0.4, 2.0)
+    capped.reset()
+    for _ in range(8):
+        c_arc, _ = capped.step(VehicleState(x_m=0.0, y_m=0.0, yaw_rad=0.0, vx_mps=0.015),
+                               slip, arc, 1.0)
+    assert c_arc.omega_radps.max() > cap + 0.1
 
 
 def test_slip_below_the_limit_keeps_the_reference_speed(fatrop: NMPCController) -> None:

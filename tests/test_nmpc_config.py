@@ -29,6 +29,8 @@ def test_nmpc_options_from_the_config() -> None:
     ({"solver": "snopt"}, "solver"),
     ({"horizon": 1}, "horizon"),
     ({"weights": {"lateral": -1.0}}, "lateral"),
+    ({"wheel_rate_cap": "yes"}, "wheel_rate_cap"),
+    ({"slow_on_slip": 1}, "slow_on_slip"),
 ])
 def test_bad_nmpc_options_are_named(bad: dict, match: str) -> None:
     cfg = expand({"controller": {"kind": "nmpc", "nmpc": bad}})[0].config

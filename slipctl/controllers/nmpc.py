@@ -56,6 +56,7 @@ from slipctl.kinematics import (
     rover_wheel_offsets,
     slip_angle,
     slip_limited_speed,
+    slip_limited_wheel_rate,
     twist_from_wheel_velocities,
     wheel_slips,
     wheel_velocities,
@@ -211,6 +212,14 @@ class NMPCOptions:
         wheels turn no faster than reaching v_ref at the slip limit needs. Off, the speed term
         asks for ever faster wheels as the slip grows, up to ``omega_max_radps`` — on the
         rover's motors their no-load speed, where they give no torque (docs/design.md §10.3).
+    wheel_rate_cap
+        ``hold`` only: bound the wheel rates of each step by the rate at which the outermost
+        wheel, on the sharpest curvature of the preview, reaches the reference speed at the slip
+        limit (:func:`slipctl.kinematics.slip_limited_wheel_rate`; 1.43 rad/s for the test bed on
+        a straight path). Held slip makes a faster wheel only faster; on loose soil beyond the
+        slip limit it digs in. On the EKF-fed acceptance runs it halved the error on the arc,
+        and at 15° took the finished runs from 4 to 8 of 10 (docs/design.md §10.3). ``predict``
+        models how the slip grows with the wheel rate and is not capped.
     steer_rate_limit_radps, omega_max_radps
         Limits |δ̇| and 0 ≤ ω ≤ ω_max; ``None``: the rover's.
     max_iter
@@ -255,6 +264,7 @@ class NMPCOptions:
     v_ref_mps: float | None = None
     slip_max: float = 0.4
     slow_on_slip: bool = True
+    wheel_rate_cap: bool = True
     steer_rate_limit_radps: float | None = None
     omega_max_radps: float | None = None
     max_iter: int = 50
@@ -309,7 +319,7 @@ class NMPCOptions:
             raise ConfigError(f"{o}.weights = {self.weights!r} must be NMPCWeights")
         if not isinstance(self.fallback_gains, PaperGains):
             raise ConfigError(f"{o}.fallback_gains = {self.fallback_gains!r} must be PaperGains")
-        for name in ("jit", "combined_slip", "bulldozing"):
+        for name in ("jit", "combined_slip", "bulldozing", "slow_on_slip", "wheel_rate_cap"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{o}.{name} = {getattr(self, name)!r} must be True or False")
         flags = self.jit_flags
@@ -976,6 +986,7 @@ class NMPCController:
         delta0 = np.clip(delta0, -lim, lim)
         x0 = np.concatenate([[0.0, pp.l_e_m, theta_e], delta0, self._u_prev[:8]])
         weights, v_ref = self._update_terminal_cost()
+        v_nominal = v_ref
         if o.slow_on_slip:
             # The terminal weight stays linearised at the nominal speed; only the tracked
             # speed falls.
@@ -1002,7 +1013,14 @@ class NMPCController:
         term_ref = np.concatenate([[0.0, 0.0], -b_arr])  # steering that cancels the held β
         p = np.concatenate([x0, stage, weights, [v_ref, o.slip_max],
                             self._terminal_p.ravel(order="F"), term_ref])
-        bounds = self._bounds()
+        omega_max = self._omega_max()
+        if o.wheel_rate_cap and not pb.soft_slip:
+            sharpest = float(np.max(np.abs(stage[0::NS])))
+            cap = slip_limited_wheel_rate(v_nominal, sharpest, self._offsets, self._r_s,
+                                          o.slip_max)
+            # Rounded down to 0.01 rad/s: the bounds are built once per value and kept.
+            omega_max = min(omega_max, math.floor(100.0 * cap) / 100.0)
+        bounds = self._bounds(omega_max)
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": bounds.lbx_dm, "ubx": bounds.ubx_dm,
                                 "lbg": pb.lbg_dm, "ubg": pb.ubg_dm}
         self._last_args = {"x0": w0, "p": p, "lbx": bounds.lbx, "ubx": bounds.ubx,
@@ -1200,11 +1218,12 @@ class NMPCController:
         o = self.options
         return o.omega_max_radps if o.omega_max_radps is not None else self.rover.omega_limit_radps
 
-    def _bounds(self) -> _Bounds:
+    def _bounds(self, omega_max_radps: float | None = None) -> _Bounds:
         o = self.options
         rate = o.steer_rate_limit_radps if o.steer_rate_limit_radps is not None \
             else self.rover.steer_rate_limit_radps
-        return self._pb.bounds(self.rover.steer_limit_rad, rate, self._omega_max())
+        omega_max = self._omega_max() if omega_max_radps is None else omega_max_radps
+        return self._pb.bounds(self.rover.steer_limit_rad, rate, omega_max)
 
     def _states(self, w: np.ndarray) -> np.ndarray:
         """The stage states x_0..x_N of a solution vector, one row each (a copy)."""
