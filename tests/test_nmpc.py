@@ -271,6 +271,12 @@ def test_the_wheel_rate_cap_bounds_the_wheels_that_held_slip_would_spin() -> Non
         c_arc, _ = capped.step(VehicleState(x_m=0.0, y_m=0.0, yaw_rad=0.0, vx_mps=0.015),
                                slip, arc, 1.0)
     assert c_arc.omega_radps.max() > cap + 0.1
+    # Without a slip limit there is nothing to cap.
+    unlimited = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET,
+                                                  slow_on_slip=False, slip_max=1.0))
+    for _ in range(8):
+        c_unl, i_unl = unlimited.step(state, slip, PATH, 1.0)
+    assert i_unl.status == "ok" and np.all(c_unl.omega_radps > 2.0 * cap * 0.95)
 
 
 def test_slip_below_the_limit_keeps_the_reference_speed(fatrop: NMPCController) -> None:

@@ -1018,8 +1018,9 @@ class NMPCController:
             sharpest = float(np.max(np.abs(stage[0::NS])))
             cap = slip_limited_wheel_rate(v_nominal, sharpest, self._offsets, self._r_s,
                                           o.slip_max)
-            # Rounded down to 0.01 rad/s: the bounds are built once per value and kept.
-            omega_max = min(omega_max, math.floor(100.0 * cap) / 100.0)
+            if math.isfinite(cap):  # s_max = 1: no cap
+                # Rounded down to 0.01 rad/s: the bounds are built once per value and kept.
+                omega_max = min(omega_max, math.floor(100.0 * cap) / 100.0)
         bounds = self._bounds(omega_max)
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": bounds.lbx_dm, "ubx": bounds.ubx_dm,
                                 "lbg": pb.lbg_dm, "ubg": pb.ubg_dm}
