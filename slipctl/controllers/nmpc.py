@@ -219,8 +219,7 @@ class NMPCOptions:
         a straight path). Held slip makes a faster wheel only faster; on loose soil beyond the
         slip limit it digs in. On the EKF-fed acceptance runs it more than halved the error on
         the arc, and at 15° took the finished runs from 4 to 7 of 10 (docs/design.md §10.3).
-        ``predict``
-        models how the slip grows with the wheel rate and is not capped.
+        ``predict`` models how the slip grows with the wheel rate and is not capped.
     steer_rate_limit_radps, omega_max_radps
         Limits |δ̇| and 0 ≤ ω ≤ ω_max; ``None``: the rover's.
     max_iter
