@@ -57,6 +57,12 @@ N_STATE = 28
 #: twist went to 1e41 in three IMU periods). At −0.9 a wheel moves at most ten times its rim
 #: speed in the prediction; the measurements correct the rest (docs/design.md §9.4).
 SKID_SLIP_MIN = -0.9
+#: Largest slip angle the held-slip map propagates [rad]. A wheel's lateral velocity is
+#: v_long tan β [I eq 4], unbounded at β = ±90° (a wheel sliding straight sideways, v_long = 0):
+#: a slip-angle drift that carried β across 90°, or a slip-ratio drift that carried s past 1,
+#: turned a wheel at v_long ≈ 0 into one moving at 1e12 m/s. The held slip ratio stays within
+#: [SKID_SLIP_MIN, 1] and the slip angle within ±89° (tan 57).
+HELD_SLIP_ANGLE_MAX_RAD = float(np.radians(89.0))
 IX, IY, IPSI, IVX, IVY, IW, IBG, IROLL, IPITCH, IBS = range(10)
 ISTEER = slice(10, 14)
 IOMEGA = slice(14, 18)
@@ -133,8 +139,9 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     s, beta, _ = wheel_slips(p["vx"], p["vy"], p["w"], steer, omega, offsets, r_s_m)
     moving = ca.fabs(omega) * r_s_m > min_wheel_speed_mps
     # ... up to their common drift: a wheel's slip changes at ṡ, its slip angle at β̇.
-    s = ca.fmax(ca.if_else(moving, s + p["sdot"] * dt, start[:4]), SKID_SLIP_MIN)
-    beta = ca.if_else(moving, beta + p["bdot"] * dt, start[4:])
+    s = ca.fmin(ca.fmax(ca.if_else(moving, s + p["sdot"] * dt, start[:4]), SKID_SLIP_MIN), 1.0)
+    beta = ca.fmin(ca.fmax(ca.if_else(moving, beta + p["bdot"] * dt, start[4:]),
+                           -HELD_SLIP_ANGLE_MAX_RAD), HELD_SLIP_ANGLE_MAX_RAD)
     vbx, vby = wheel_velocities_from_slips(omega_new, s, beta, steer_new, r_s_m)
     vx2, vy2, w2, _ = twist_from_wheel_velocities(vbx, vby, offsets)
     # Pose and attitude over dt at the mean twist (the simulator's motion is smooth in a step).
@@ -169,6 +176,6 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     return ModelFunctions(process=process, slips=slips, imu=imu)
 
 
-__all__ = ["N_STATE", "SKID_SLIP_MIN", "STATE_NAMES", "ModelFunctions", "model_functions", "IX",
-           "IY", "IPSI", "IVX", "IVY", "IW", "IBG", "IROLL", "IPITCH", "IBS", "ISTEER", "IOMEGA",
-           "ISDOT", "IBDOT", "ISOIL", "IOFF"]
+__all__ = ["N_STATE", "SKID_SLIP_MIN", "HELD_SLIP_ANGLE_MAX_RAD", "STATE_NAMES", "ModelFunctions",
+           "model_functions", "IX", "IY", "IPSI", "IVX", "IVY", "IW", "IBG", "IROLL", "IPITCH",
+           "IBS", "ISTEER", "IOMEGA", "ISDOT", "IBDOT", "ISOIL", "IOFF"]

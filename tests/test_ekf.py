@@ -6,6 +6,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
 from estimation import ekf_model as em
 from estimation.base import Estimator
@@ -481,6 +483,41 @@ def test_a_wheel_at_rest_with_a_locked_wheels_start_slip_keeps_the_twist_finite(
     omega_new = 0.013  # commanded = current: the motor model leaves it
     assert xs.ravel()[em.IVX] == pytest.approx(R_S * omega_new / (1.0 + em.SKID_SLIP_MIN), rel=1e-9)
     assert rim < 1e-3  # the wheel is "at rest" for the filter: its start slip is used
+
+
+_F4 = st.lists(st.floats(-1.5, 1.5), min_size=4, max_size=4)
+_RATES = st.lists(st.floats(0.0, 3.0), min_size=4, max_size=4)
+
+
+@settings(max_examples=max(200, 20 * settings.default.max_examples), deadline=None)
+@given(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-1.0, 1.0), _F4, _RATES, _F4,
+       _RATES, st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4),
+       st.lists(st.floats(-1.2, 1.2), min_size=4, max_size=4), st.floats(-0.5, 0.5),
+       st.floats(-0.5, 0.5))
+# A body sliding straight sideways over a turning wheel (s = 1, β = 90°) with a slip drift that
+# carried s past 1: v_long tan β at v_long ≈ 0 gave 1e12 m/s.
+@example(0.0, 0.125, 0.0, [0.0] * 4, [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4, [0.0] * 4,
+         [0.0] * 4, 0.5, 0.0)
+# A wheel at rest whose start slip is a locked wheel's, s = −1.
+@example(0.005, 0.003, 0.0, [0.0] * 4, [0.18, 0.013, 0.68, 0.33], [0.0] * 4,
+         [0.18, 0.0, 0.68, 0.33], [0.67, -1.0, 0.8, 0.6], [0.06, -0.74, -0.6, -0.17], 0.0, 0.0)
+def test_one_imu_period_of_prediction_keeps_a_slow_body_slow(vx, vy, w, steer, omega, cmd_steer,
+                                                              cmd_omega, start_s, start_b, sdot,
+                                                              bdot):
+    # Whatever the wheels, commands, start slips and slip drifts: a body at ≤ 0.42 m/s and
+    # 1 rad/s stays below 1 m/s and 10 rad/s over 10 ms. The held-slip map is singular at
+    # s = −1 (r_s ω / (1 + s)) and β = ±90° (v_long tan β); it is kept off both.
+    fns = functions()
+    x = np.zeros(em.N_STATE)
+    x[em.IVX], x[em.IVY], x[em.IW] = vx, vy, w
+    x[em.ISTEER], x[em.IOMEGA] = steer, omega
+    x[em.ISDOT], x[em.IBDOT] = sdot, bdot
+    xn, *_ = numeric(fns.process, x, np.r_[cmd_steer, cmd_omega], np.zeros(2), 0.01,
+                     np.r_[start_s, start_b])
+    xn = xn.ravel()
+    assert np.all(np.isfinite(xn))
+    assert math.hypot(xn[em.IVX], xn[em.IVY]) < 1.0
+    assert abs(xn[em.IW]) < 10.0
 
 
 def test_a_diverged_prediction_is_dropped_and_the_filter_restored():
