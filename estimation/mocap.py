@@ -52,20 +52,26 @@ class MocapConfig:
       each 0.5 s control instant behaves the same here, because the velocity is a difference
       over the control period whatever the rate; 10 Hz is a modest rate for a tracking camera
       and keeps a fix at most 0.1 s old between control instants.
-    - ``position_noise_std_m = 0.005``: [I Sec. IV-D] says its distance errors (≈ 1 cm RMS) are
-      "almost equal to the sensor accuracy of the stereo labeling camera"; 5 mm per fix and axis
-      is the camera's accuracy read that way.
-    - ``yaw_noise_std_rad = 0.9°``: a marker on the CG gives no heading; two markers one
-      wheelbase (0.44 m) apart, each with 5 mm noise, give atan(√2 · 5 mm / 0.44 m) ≈ 0.9°.
-      ([I] took yaw from an integrated gyro; a camera heading keeps this estimator free of
-      drift, so its error is noise only.)
+    - ``position_noise_std_m = 0.001``: the white noise of each fix is the tracker's precision,
+      which is what differencing feels. [I Sec. IV-D] calls its ≈ 1 cm distance errors "almost
+      equal to the sensor accuracy" of its camera; an optical tracker's precision is about a
+      tenth of its accuracy (lens and calibration errors are smooth over the field and cancel
+      in a difference), and [I Table II] bounds it too: its orientation error, computed from
+      the same differenced velocities, leaves room for at most ≈ 1.6 mm per fix
+      (docs/design.md §8.13). At 5 mm the slips from differenced fixes are noise: slip ratios
+      of ±1 and slip angles of ±90° at the test bed's 4.5 cm/s.
+    - ``yaw_noise_std_rad = 0.02°``: [I Sec. IV-A] takes the yaw from an integrated gyro, whose
+      heading carries only the noise it gathers over a control period (docs/design.md §8.13).
+      A heading from the camera itself (two markers one wheelbase apart, each with 5 mm of
+      noise: atan(√2 · 5 mm / 0.44 m) ≈ 0.9°) makes the law's front and rear slip angles fight.
+      ``heading = "gyro"`` integrates the gyro for real.
     - ``diff_period_s = 0.5``: the paper's control period, the interval over which it
       differentiated positions.
-    - ``heading = "camera"``: the heading of each fix is the camera's. ``"gyro"`` is what [I]
-      did: the first fix's heading, then the integrated z rate of the rover's gyro (its IMU
-      messages; the yaw rate ψ̇ of the body rates through :func:`slipctl.attitude.euler_rates`,
-      with roll and pitch from the accelerometer standing in for [I]'s inclinometers). Its
-      error is the gyro's drift instead of the camera's noise.
+    - ``heading = "camera"``: the heading of each fix comes with the fix, with the noise above.
+      ``"gyro"`` is what [I] did: the first fix's heading, then the integrated z rate of the
+      rover's gyro (its IMU messages; the yaw rate ψ̇ of the body rates through
+      :func:`slipctl.attitude.euler_rates`, with roll and pitch from the accelerometer standing
+      in for [I]'s inclinometers). Its error is the gyro's drift instead of white noise.
 
     Parameters
     ----------
@@ -83,8 +89,8 @@ class MocapConfig:
     """
 
     rate_hz: float = 10.0
-    position_noise_std_m: float = 0.005
-    yaw_noise_std_rad: float = math.radians(0.9)
+    position_noise_std_m: float = 0.001
+    yaw_noise_std_rad: float = math.radians(0.02)
     diff_period_s: float = 0.5
     heading: str = "camera"
 

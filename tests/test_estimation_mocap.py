@@ -157,3 +157,18 @@ def test_config_rejects_an_unknown_heading_source():
     with pytest.raises(ConfigError, match=r"MocapConfig.heading = 'compass' is not one of: "
                                           r"'gyro', 'camera'"):
         MocapConfig(heading="compass")
+
+
+def test_the_default_camera_is_the_papers_sensing_of_the_demo():
+    # The demo's table2.toml spells out the paper's sensing (1 mm per fix, a gyro's 0.02° on the
+    # heading, docs/design.md §8.13); a run that asks for `mocap` without options gets the same.
+    from experiments.cli import packaged_config
+    from experiments.config import expand, load_runs
+    from experiments.scenario import build_mocap_config, build_scenario
+
+    (spec, *_) = load_runs(packaged_config("table2.toml"), ["seed=1"])
+    demo = build_mocap_config(build_scenario(spec.config))
+    plain = build_mocap_config(build_scenario(expand({"estimator": {"kind": "mocap"}})[0].config))
+    assert demo == plain == MocapConfig()
+    assert MocapConfig().position_noise_std_m == 0.001
+    assert MocapConfig().yaw_noise_std_rad == pytest.approx(math.radians(0.02), rel=1e-12)
