@@ -11,6 +11,7 @@ from numpy.testing import assert_allclose
 
 from slipctl.controllers import NMPCController, NMPCOptions, NMPCWeights, SlipCompensationController
 from slipctl.controllers.nmpc import NX, NXC, build_count
+from slipctl.errors import ConfigError
 from slipctl.kinematics import (
     rover_wheel_offsets,
     twist_from_wheel_velocities,
@@ -306,6 +307,21 @@ def test_solver_failure_gives_the_paper_law() -> None:
     law = _law_command(STATE, SLIP)
     assert_allclose(cmd.steer_rad, law.steer_rad)
     assert_allclose(cmd.omega_radps, law.omega_radps)
+
+
+def test_the_fallback_can_be_the_axle_mean_law() -> None:
+    # SLIP's slip angles differ between the left and the right wheel of each axle, so the two
+    # laws steer differently; the fallback is the one the options name.
+    c = NMPCController(ROVER, NMPCOptions(solver="ipopt", max_iter=1,
+                                          fallback_slip_angles="axle_mean"))
+    cmd, info = c.step(STATE, SLIP, PATH, 1.0)
+    assert info.fallback
+    axle = SlipCompensationController(ROVER, slip_angles="axle_mean").step(STATE, SLIP, PATH,
+                                                                           1.0)[0]
+    assert_allclose(cmd.steer_rad, axle.steer_rad)
+    assert np.max(np.abs(cmd.steer_rad - _law_command(STATE, SLIP).steer_rad)) > 1e-3
+    with pytest.raises(ConfigError, match="fallback_slip_angles"):
+        NMPCOptions(fallback_slip_angles="per_axle")
 
 
 def test_fatrop_keeps_its_iteration_limit_and_tolerance_after_the_build() -> None:

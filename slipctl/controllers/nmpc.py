@@ -49,7 +49,7 @@ import numpy as np
 
 from slipctl._validate import check_int, check_range
 from slipctl.controllers import _inputs
-from slipctl.controllers.paper import SlipCompensationController
+from slipctl.controllers.paper import SLIP_ANGLE_SOURCES, SlipCompensationController
 from slipctl.errors import ConfigError
 from slipctl.force_balance import balance_residual, plane_gravity_body
 from slipctl.kinematics import (
@@ -235,6 +235,10 @@ class NMPCOptions:
         The cost weights (parameters of the built problem: changing them does not rebuild).
     fallback_gains
         Gains of the paper's law used as the fallback command.
+    fallback_slip_angles
+        The fallback law's ``slip_angles`` (:class:`SlipCompensationController`): ``"per_wheel"``
+        (the paper's law) or ``"axle_mean"`` (each axle steered against its mean slip angle,
+        without the per-wheel law's toe mode, docs/design.md §8.13).
     jit
         Compile the solver's functions (cost, constraints and their derivatives) to machine
         code with a C compiler when the problem is built (CasADi's ``jit``, docs/design.md
@@ -272,6 +276,7 @@ class NMPCOptions:
     time_budget_s: float = 0.25
     weights: NMPCWeights = field(default_factory=NMPCWeights)
     fallback_gains: PaperGains = field(default_factory=PaperGains.table1)
+    fallback_slip_angles: Literal["per_wheel", "axle_mean"] = "per_wheel"
     jit: bool = False
     jit_flags: tuple[str, ...] = JIT_DEFAULT_FLAGS
     jit_compiler: str | None = None
@@ -282,7 +287,8 @@ class NMPCOptions:
         object.__setattr__(self, "dt_s", check_range(o, "dt_s", self.dt_s, 0.0, 10.0,
                                                      lo_open=True))
         for name, choices in (("solver", SOLVERS), ("qp_solver", QP_SOLVERS),
-                              ("integrator", INTEGRATORS), ("slip_mode", SLIP_MODES)):
+                              ("integrator", INTEGRATORS), ("slip_mode", SLIP_MODES),
+                              ("fallback_slip_angles", SLIP_ANGLE_SOURCES)):
             if getattr(self, name) not in choices:
                 raise ConfigError(f"{o}.{name} = {getattr(self, name)!r} is not one of: "
                                   f"{', '.join(map(repr, choices))}")
@@ -836,7 +842,8 @@ class NMPCController:
                                      find_jit_compiler(o.jit_compiler) if o.jit else "",
                                      o.jit_flags if o.jit else ())
         self._pb = _problem(self._structure)
-        self._fallback = SlipCompensationController(rover, o.fallback_gains)
+        self._fallback = SlipCompensationController(rover, o.fallback_gains,
+                                                    slip_angles=o.fallback_slip_angles)
         self._law_pending: collections.deque[tuple[VehicleState, SlipState, Path, float]] = \
             collections.deque(maxlen=_LAW_REPLAY)
         self._terminal_key: tuple[float, ...] | None = None
