@@ -22,6 +22,7 @@ def test_nmpc_options_from_the_config() -> None:
     assert (opts.solver, opts.horizon, opts.dt_s) == ("ipopt", 12, 0.4)
     assert opts.weights.lateral == 5.0
     assert opts.fallback_gains.k1 == 3.0 and opts.fallback_gains.k2 == 1.5
+    assert opts.fallback_slip_angles == "per_wheel"  # the paper's law unless asked otherwise
     assert isinstance(build_controller(build_scenario(cfg)), NMPCController)
 
 
@@ -31,6 +32,7 @@ def test_nmpc_options_from_the_config() -> None:
     ({"weights": {"lateral": -1.0}}, "lateral"),
     ({"wheel_rate_cap": "yes"}, "wheel_rate_cap"),
     ({"slow_on_slip": 1}, "slow_on_slip"),
+    ({"fallback_slip_angles": "per_axle"}, "fallback_slip_angles"),
 ])
 def test_bad_nmpc_options_are_named(bad: dict, match: str) -> None:
     cfg = expand({"controller": {"kind": "nmpc", "nmpc": bad}})[0].config
