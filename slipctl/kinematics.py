@@ -322,8 +322,9 @@ def slip_limited_wheel_rate(v_ref_mps: float, curvature_1pm: float, offsets: np.
     """
     if slip_max >= 1.0:
         return math.inf
-    px, py = np.asarray(offsets, dtype=float).T
-    ratio = float(np.max(np.hypot(1.0 - curvature_1pm * py, curvature_1pm * px)))
+    # The wheel speeds per unit body speed: the twist (1, 0, κ) through the rigid-body map.
+    ux, uy = wheel_velocities(1.0, 0.0, float(curvature_1pm), np.asarray(offsets, dtype=float))
+    ratio = float(np.max(np.hypot(ux, uy)))
     return float(v_ref_mps) * ratio / (r_s_m * (1.0 - slip_max))
 
 
