@@ -34,6 +34,7 @@ integrate the twist and the gyro's x/y rates with the slope kinematics of
   successive images reveal a trend (slip rising through a turn up the slope) and the delay
   does not hide it;
 - pose fix (x, y, ψ), when a sensor sends one;
+- visual odometry (v_x, v_y), the body's velocity over the ground, when a sensor sends it;
 - standing still (all wheels commanded and estimated at rest): zero twist, which calibrates
   the gyro bias before a traverse.
 
@@ -75,6 +76,7 @@ from slipctl.messages import (
     POSE_FIX,
     SENSOR_DIMS,
     STEERING_ENCODERS,
+    VISUAL_ODOMETRY,
     WHEEL_ENCODERS,
     ImageFrame,
     Measurement,
@@ -98,8 +100,8 @@ MAX_PLAUSIBLE_YAW_RATE_RADPS = 20.0
 #: The zero-velocity pseudo-measurement while the rover stands still.
 STANDSTILL = "standstill"
 #: Sensors the filter counts rejections for.
-SENSORS = (GYRO, ACCEL, WHEEL_ENCODERS, STEERING_ENCODERS, MOTOR_TORQUE, POSE_FIX, IMPRINT,
-           INVERSION, STANDSTILL)
+SENSORS = (GYRO, ACCEL, WHEEL_ENCODERS, STEERING_ENCODERS, MOTOR_TORQUE, POSE_FIX,
+           VISUAL_ODOMETRY, IMPRINT, INVERSION, STANDSTILL)
 #: Reasons a measurement is not used.
 REJECT_REASONS = ("invalid", "late", "gate", "no_estimate", "transient", "numerical")
 
@@ -280,6 +282,9 @@ class EkfConfig:
         periods, and its residual is taken against the prediction at its own time).
     use_imprint, use_inversion
         Switches for ablations.
+    visual_odometry_scale_std
+        Relative scale error the filter allows a visual-odometry velocity [-]: added to that
+        measurement's variance as (σ v)² per axis (a constant scale error taken as noise).
     min_wheel_speed_mps
         Below this circumferential speed a wheel's slip is undefined (reported invalid).
     standstill_std_mps
@@ -341,6 +346,7 @@ class EkfConfig:
     imprint_start_skip_m: float = 0.05
     use_imprint: bool = True
     use_inversion: bool = True
+    visual_odometry_scale_std: float = 0.01
     min_wheel_speed_mps: float = 1e-3
     standstill_std_mps: float = 1e-4
     valid_slip_std: float = 0.1
@@ -513,6 +519,8 @@ class SlipEKF:
         self._h_steer[:, em.ISTEER] = np.eye(4)
         self._h_pose = np.zeros((3, N))
         self._h_pose[:, :3] = np.eye(3)
+        self._h_vo = np.zeros((2, N))
+        self._h_vo[:, em.IVX:em.IVY + 1] = np.eye(2)
         self._h_twist = np.zeros((3, N))
         self._h_twist[:, em.IVX:em.IW + 1] = np.eye(3)
         self.reset()
@@ -785,6 +793,13 @@ class SlipEKF:
             elif m.sensor == POSE_FIX:
                 blocks.append((POSE_FIX, v, x[:3].copy(), self._h_pose,
                                np.maximum(std, 1e-4) ** 2, (2,)))
+            elif m.sensor == VISUAL_ODOMETRY:
+                # The body's velocity over the ground, in the body frame: the twist states.
+                # Its scale error is a fraction of the speed, added to the variance.
+                r = (np.maximum(std, 1e-5) ** 2
+                     + (self.config.visual_odometry_scale_std * x[em.IVX:em.IVY + 1]) ** 2)
+                blocks.append((VISUAL_ODOMETRY, v, x[em.IVX:em.IVY + 1].copy(), self._h_vo,
+                               r, ()))
         if self._stationary and any(m.sensor == GYRO for m in group
                                     if isinstance(m, Measurement)):
             # Standing still (every wheel commanded and measured at rest): the twist is zero,
@@ -832,6 +847,19 @@ class SlipEKF:
                 keep.append(b)
                 keep_y.append(y)
                 self._streak[name] = 0
+            elif name == VISUAL_ODOMETRY and math.isfinite(nis) and self._starting_up():
+                # A wheel has just started from rest: it spins until the soil's shear has
+                # built up and the body then lurches, a transient the held-slip model does not
+                # have (docs/design.md §9.6). The ground velocity is measured, so the twist is
+                # re-opened by its residual and taken from the reading.
+                kf.P = kf.P.copy()
+                iv = np.arange(em.IVX, em.IVY + 1)
+                kf.P[iv, iv] += y * y
+                keep.append(b)
+                keep_y.append(y)
+                self._streak[name] = 0
+                self.reacquired["visual_odometry_start"] = (
+                    self.reacquired.get("visual_odometry_start", 0) + 1)
             elif math.isfinite(nis) and self._streak.get(name, 0) + 1 >= \
                     self.config.gate_lockout_count:
                 # A sensor gated out again and again more likely shows that the filter has
@@ -848,6 +876,11 @@ class SlipEKF:
             kf.x, kf.P = x0, p0
             for b in keep:
                 self._count(b[0], "numerical")
+
+    def _starting_up(self) -> bool:
+        """Whether a wheel is within ``imprint_start_skip_m`` of travel of its start from rest."""
+        return self._start_for is not None and bool(np.any(
+            self._distance - self._start_distance < self.config.imprint_start_skip_m))
 
     def _watch_gyro(self, y: float, h: np.ndarray, r: float) -> None:
         """Detect a change of the gyro bias: a moving mean of the normalised gyro residual

@@ -37,6 +37,7 @@ from sim.sensors import (
     PoseFixConfig,
     SensorSuiteConfig,
     SteeringEncoderConfig,
+    VisualOdometryConfig,
     WheelEncoderConfig,
 )
 from sim.slip_dynamics import WheelSoilConfig
@@ -97,7 +98,8 @@ NMPC = ParamTable(NMPCOptions, nested={"weights": ParamTable(NMPCWeights), "fall
 SENSORS = ParamTable(SensorSuiteConfig, nested={
     "imu": ParamTable(ImuConfig), "wheel_encoders": ParamTable(WheelEncoderConfig),
     "steering_encoders": ParamTable(SteeringEncoderConfig),
-    "motor_torque": ParamTable(MotorTorqueConfig), "pose_fix": ParamTable(PoseFixConfig)})
+    "motor_torque": ParamTable(MotorTorqueConfig), "pose_fix": ParamTable(PoseFixConfig),
+    "visual_odometry": ParamTable(VisualOdometryConfig)})
 
 #: Valid values of ``estimator.kind``.
 ESTIMATOR_KINDS = ("truth", "mocap", "ekf")

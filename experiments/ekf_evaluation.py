@@ -58,6 +58,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "neither": {"estimator": {"ekf": {"use_imprint": False, "use_inversion": False}},
                 "sensors": {"imprint": {"enabled": False}}},
     "with pose fix": {"sensors": {"config": {"pose_fix": {"enabled": True}}}},
+    # A downward-looking camera measuring the ground velocity at 10 Hz. With the twist measured,
+    # the filter's twist walks are the plant's own (docs/design.md §9.5: 1.5–2.1 mm/s/√s along,
+    # 0.8–1.4 across) instead of the wider walk that covers the unmeasured twist.
+    "with visual odometry": {"sensors": {"config": {"visual_odometry": {"enabled": True}}},
+                             "estimator": {"ekf": {"twist_walk_mps_per_sqrt_s": 0.002,
+                                                   "lateral_walk_mps_per_sqrt_s": 0.001}}},
 }
 
 BASE: dict[str, Any] = {

@@ -94,7 +94,8 @@ class BiasStep:
         Time of the step [s].
     bias
         Offset in the sensor's units: as many entries as the sensor has channels (gyro 3,
-        accel 3, wheel_encoders 4, steering_encoders 4, motor_torque 4, pose_fix 3: x, y, yaw),
+        accel 3, wheel_encoders 4, steering_encoders 4, motor_torque 4, pose_fix 3: x, y, yaw,
+        visual_odometry 2: v_x, v_y),
         or a single entry added to every channel.
     """
 

@@ -1,4 +1,5 @@
-"""Simulated sensors: IMU, wheel and steering encoders, motor torque and an optional pose fix.
+"""Simulated sensors: IMU, wheel and steering encoders, motor torque, optional pose fix and
+visual odometry.
 
 Every sensor samples at its own rate with white noise, a bias (constant, a random turn-on part
 drawn once, and a random walk) and random dropout, all from its config and from a seeded
@@ -38,6 +39,7 @@ from slipctl.messages import (
     MOTOR_TORQUE,
     POSE_FIX,
     STEERING_ENCODERS,
+    VISUAL_ODOMETRY,
     WHEEL_ENCODERS,
     Measurement,
     trusted_measurement,
@@ -365,19 +367,75 @@ class PoseFixConfig:
 
 
 @dataclass(**_DATACLASS)
+class VisualOdometryConfig:
+    """A downward-looking camera that measures the CG's velocity over the ground (v_x, v_y).
+
+    Visual odometry tracks the ground's texture from frame to frame; the displacement between
+    two frames over their interval is the body's velocity over the ground in the body frame —
+    the one quantity from which every wheel's slip follows at once (docs/design.md §9.6). [I
+    Sec. V] names it as the on-board replacement for its overhead camera. The camera sits at
+    the CG looking down, so it sees the CG's velocity; the sample is the velocity at its time
+    (the mean over a 0.1 s frame interval differs from it by a·Δt/2, micrometres per second at
+    the test bed's accelerations). Off by default.
+
+    Defaults and why: 10 Hz; 1 mm/s white noise per axis — a camera 0.15 m above the sand
+    with 640 pixels across a 0.2 m patch sees 0.3 mm per pixel, frame-to-frame correlation of
+    sand texture resolves 0.1–0.2 pixel (0.03–0.06 mm, 0.3–0.6 mm/s at 10 Hz), doubled for
+    motion blur and dust; a scale error drawn once per run with 1 % std — pixels become metres
+    through the camera's height over the ground, which the body's sinkage and tilt change by a
+    millimetre or two out of 150.
+
+    Parameters
+    ----------
+    enabled, rate_hz, dropout_prob
+        On/off, sample rate [Hz], probability that a due sample is lost.
+    noise_std_mps
+        White noise per sample on v_x and v_y [m/s].
+    bias_mps
+        Constant (v_x, v_y) offset [m/s].
+    scale_error
+        Relative scale error of both axes [-], in (−1, 1): the measurement is (1 + e) v.
+    scale_error_std
+        Std of an additional random scale error drawn once [-].
+    """
+
+    enabled: bool = False
+    rate_hz: float = 10.0
+    dropout_prob: float = 0.0
+    noise_std_mps: float = 0.001
+    bias_mps: tuple[float, float] = (0.0, 0.0)
+    scale_error: float = 0.0
+    scale_error_std: float = 0.01
+
+    def __post_init__(self) -> None:
+        o = "VisualOdometryConfig"
+        rate, p = _common(o, self.rate_hz, self.dropout_prob, self.enabled)
+        _set(self, "rate_hz", rate)
+        _set(self, "dropout_prob", p)
+        _set(self, "noise_std_mps", _nonneg(o, "noise_std_mps", self.noise_std_mps))
+        _set(self, "bias_mps", _vec(o, "bias_mps", self.bias_mps, 2))
+        _set(self, "scale_error", check_range(o, "scale_error", self.scale_error, -1.0, 1.0,
+                                              lo_open=True, hi_open=True))
+        _set(self, "scale_error_std", check_range(o, "scale_error_std", self.scale_error_std,
+                                                  0.0, 0.5))
+
+
+@dataclass(**_DATACLASS)
 class SensorSuiteConfig:
-    """One config per built-in sensor (defaults: all on except the pose fix)."""
+    """One config per built-in sensor (defaults: all on except the pose fix and visual odometry)."""
 
     imu: ImuConfig = field(default_factory=ImuConfig)
     wheel_encoders: WheelEncoderConfig = field(default_factory=WheelEncoderConfig)
     steering_encoders: SteeringEncoderConfig = field(default_factory=SteeringEncoderConfig)
     motor_torque: MotorTorqueConfig = field(default_factory=MotorTorqueConfig)
     pose_fix: PoseFixConfig = field(default_factory=PoseFixConfig)
+    visual_odometry: VisualOdometryConfig = field(default_factory=VisualOdometryConfig)
 
     def __post_init__(self) -> None:
         for name, cls in (("imu", ImuConfig), ("wheel_encoders", WheelEncoderConfig),
                           ("steering_encoders", SteeringEncoderConfig),
-                          ("motor_torque", MotorTorqueConfig), ("pose_fix", PoseFixConfig)):
+                          ("motor_torque", MotorTorqueConfig), ("pose_fix", PoseFixConfig),
+                          ("visual_odometry", VisualOdometryConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"SensorSuiteConfig.{name} = {getattr(self, name)!r} must be "
                                   f"a {cls.__name__}")
@@ -600,6 +658,24 @@ class PoseFixSensor(_PeriodicSensor):
         return values
 
 
+class VisualOdometrySensor(_PeriodicSensor):
+    """Ground velocity of the CG in the body frame (v_x, v_y) [m/s], with a scale error."""
+
+    def __init__(self, config: VisualOdometryConfig, rng: np.random.Generator) -> None:
+        self._scale = 1.0 + config.scale_error + rng.standard_normal() * config.scale_error_std
+        super().__init__(VISUAL_ODOMETRY, config.rate_hz, config.dropout_prob, rng,
+                         config.noise_std_mps, config.bias_mps, 0.0, 2)
+
+    @property
+    def scale(self) -> float:
+        """Actual scale factor 1 + e of the measurement."""
+        return self._scale
+
+    def _truth_values(self, motion: StepMotion, times: np.ndarray) -> np.ndarray:
+        vx, vy, _ = motion.twist(times)
+        return self._scale * np.column_stack((vx, vy))
+
+
 class SensorSuite:
     """All sensors of the rover; :meth:`sample` is called once per simulator step.
 
@@ -617,7 +693,7 @@ class SensorSuite:
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"SensorSuite rng must be a numpy.random.Generator, got {rng!r}")
         self.config = config
-        g_gyro, g_accel, g_enc, g_steer, g_torque, g_pose = rng.spawn(6)
+        g_gyro, g_accel, g_enc, g_steer, g_torque, g_pose, g_vo = rng.spawn(7)
         self._sensors: list[Sensor] = []
         if config.imu.enabled:
             self._sensors += [GyroSensor(config.imu, g_gyro), AccelSensor(config.imu, g_accel)]
@@ -629,6 +705,8 @@ class SensorSuite:
             self._sensors.append(MotorTorqueSensor(config.motor_torque, g_torque))
         if config.pose_fix.enabled:
             self._sensors.append(PoseFixSensor(config.pose_fix, g_pose))
+        if config.visual_odometry.enabled:
+            self._sensors.append(VisualOdometrySensor(config.visual_odometry, g_vo))
         self._prev: TruthSample | None = None
         self._motion: StepMotion | None = None
 
@@ -679,7 +757,7 @@ class SensorSuite:
 __all__ = [
     "Sensor", "SampleClock",
     "ImuConfig", "WheelEncoderConfig", "SteeringEncoderConfig", "MotorTorqueConfig",
-    "PoseFixConfig", "SensorSuiteConfig",
+    "PoseFixConfig", "VisualOdometryConfig", "SensorSuiteConfig",
     "GyroSensor", "AccelSensor", "WheelEncoderSensor", "SteeringEncoderSensor",
-    "MotorTorqueSensor", "PoseFixSensor", "SensorSuite",
+    "MotorTorqueSensor", "PoseFixSensor", "VisualOdometrySensor", "SensorSuite",
 ]

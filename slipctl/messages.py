@@ -5,7 +5,8 @@ the estimators (:mod:`estimation`) consume them; neither side imports the other.
 plain data with a time stamp and carries no truth.
 
 - :class:`Measurement` — one sample of a vector sensor: gyro, accelerometer, wheel encoders,
-  steering encoders, motor torque, pose fix (names and sizes in :data:`SENSOR_DIMS`).
+  steering encoders, motor torque, pose fix, visual odometry (names and sizes in
+  :data:`SENSOR_DIMS`).
 - :class:`ImageFrame` — one image of the imprint camera behind a wheel.
 
 Units and frames (docs/design.md §3): SI units, radians; body x forward, y left, z along the
@@ -21,6 +22,7 @@ sensor                 size  value
 ``steering_encoders``  4     steering angles δ_i [rad]
 ``motor_torque``       4     wheel torques T_i from motor current [N·m]
 ``pose_fix``           3     external pose (x [m], y [m], yaw [rad]) of the CG
+``visual_odometry``    2     ground velocity of the CG in the body frame (v_x, v_y) [m/s]
 =====================  ====  ==========================================================
 
 Constructors convert and freeze arrays but do not judge values: a message with NaN or the wrong
@@ -42,12 +44,13 @@ WHEEL_ENCODERS = "wheel_encoders"
 STEERING_ENCODERS = "steering_encoders"
 MOTOR_TORQUE = "motor_torque"
 POSE_FIX = "pose_fix"
+VISUAL_ODOMETRY = "visual_odometry"
 #: Sensor name of the imprint camera (its messages are :class:`ImageFrame`).
 IMPRINT = "imprint"
 
 #: Names of the built-in vector sensors and the size of their measurement vectors.
 SENSOR_DIMS: dict[str, int] = {GYRO: 3, ACCEL: 3, WHEEL_ENCODERS: 4, STEERING_ENCODERS: 4,
-                               MOTOR_TORQUE: 4, POSE_FIX: 3}
+                               MOTOR_TORQUE: 4, POSE_FIX: 3, VISUAL_ODOMETRY: 2}
 SENSOR_NAMES: tuple[str, ...] = tuple(SENSOR_DIMS)
 
 
@@ -145,5 +148,6 @@ class ImageFrame:
 Message = Measurement | ImageFrame
 
 __all__ = ["GYRO", "ACCEL", "WHEEL_ENCODERS", "STEERING_ENCODERS", "MOTOR_TORQUE", "POSE_FIX",
+           "VISUAL_ODOMETRY",
            "IMPRINT", "SENSOR_DIMS", "SENSOR_NAMES", "Measurement", "ImageFrame", "Message",
            "frozen_array", "trusted_measurement"]

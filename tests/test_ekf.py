@@ -23,6 +23,7 @@ from slipctl.messages import (
     MOTOR_TORQUE,
     POSE_FIX,
     STEERING_ENCODERS,
+    VISUAL_ODOMETRY,
     WHEEL_ENCODERS,
     ImageFrame,
     Measurement,
@@ -36,6 +37,7 @@ SOIL = SoilParams.ding_simulant_testbed()
 R_S = ROVER.wheel.shearing_radius_m
 G = ROVER.gravity_mps2
 GYRO_STD, ACCEL_STD, ENC_STD, STEER_STD = math.radians(0.1), 0.02, 0.005, math.radians(0.1)
+VO_STD = 0.001
 
 
 def functions():
@@ -121,7 +123,8 @@ def test_held_slip_process_keeps_the_slips_when_the_steering_changes():
     assert not np.allclose(xn[em.IVX:em.IW + 1], x[em.IVX:em.IW + 1])
 
 
-def msgs_at(t, *, bias=0.0, omega=0.0, steer=0.0, accel=(0.0, 0.0, G), pose=None, rng=None):
+def msgs_at(t, *, bias=0.0, omega=0.0, steer=0.0, accel=(0.0, 0.0, G), pose=None, vo=None,
+            rng=None):
     rng = rng or np.random.default_rng(int(t * 1000))
     out = [Measurement(GYRO, t, [0.0, 0.0, bias] + rng.normal(0, GYRO_STD, 3), GYRO_STD),
            Measurement(ACCEL, t, np.array(accel) + rng.normal(0, ACCEL_STD, 3), ACCEL_STD)]
@@ -132,6 +135,9 @@ def msgs_at(t, *, bias=0.0, omega=0.0, steer=0.0, accel=(0.0, 0.0, G), pose=None
                             STEER_STD)]
     if pose is not None and round(t * 100) % 100 == 0:
         out.append(Measurement(POSE_FIX, t, pose(t), [0.001, 0.001, 0.002]))
+    if vo is not None and round(t * 100) % 10 == 0:
+        out.append(Measurement(VISUAL_ODOMETRY, t, np.asarray(vo(t)) + rng.normal(0, VO_STD, 2),
+                               VO_STD))
     return out
 
 
@@ -175,6 +181,65 @@ def test_pose_fixes_recover_a_known_slip_without_any_simulator():
     assert state.vx_mps == pytest.approx(v, abs=3 * math.sqrt(state.cov[3, 3]) + 2e-4)
     np.testing.assert_allclose(state.steer_rad, 0.0, atol=3e-3)
     assert np.all(np.linalg.eigvalsh(ekf.kf.P) > 0)
+
+
+def test_visual_odometry_recovers_slip_and_a_sideways_drift_without_any_simulator():
+    # Straight ahead on level ground at ω = 0.9 rad/s, slip 0.2, the body drifting sideways at
+    # 4 mm/s: every wheel's slip angle is atan(v_y / v_x) ≈ −6.3°. Nothing but the ground
+    # velocity sees the drift (no imprint, no inversion, no pose fix).
+    omega, s_true, vy = 0.9, 0.2, -0.004
+    vx = R_S * omega * (1.0 - s_true)
+    beta = math.atan2(vy, vx)
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    config = EkfConfig(use_inversion=False, use_imprint=False)
+    ekf, blind = SlipEKF(ROVER, SOIL, config), SlipEKF(ROVER, SOIL, config)
+    for f in (ekf, blind):
+        f.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    state, slip = run(ekf, 10.0, cmd, omega=omega, vo=lambda t: (vx, vy))
+    sd = np.sqrt(np.diag(slip.cov))
+    assert slip.valid and slip.wheel_valid.all()
+    np.testing.assert_array_less(np.abs(slip.slip_ratio - s_true), 3 * sd[:4] + 2e-3)
+    np.testing.assert_array_less(np.abs(slip.slip_angle_rad - beta), 3 * sd[4:8] + 2e-3)
+    assert sd[4] < math.radians(1.5)
+    assert state.vy_mps == pytest.approx(vy, abs=3 * math.sqrt(state.cov[4, 4]) + 2e-4)
+    # Without it, the filter holds the start's slip angle of a level straight drive (zero).
+    _, blind_slip = run(blind, 10.0, cmd, omega=omega)
+    assert np.all(np.abs(blind_slip.slip_angle_rad - beta) > math.radians(4.0))
+
+
+def test_the_start_transient_reopens_the_twist_to_the_ground_velocity_only_then():
+    # A rover at rest starts its wheels: they spin in place (the ground velocity says zero)
+    # and then the body lurches to 4 cm/s. The held-slip model has slip ≈ 1 by then and gates
+    # the lurch out; within a wheel's first travel the ground velocity re-opens the twist.
+    omega = 0.9
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False))
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    run(ekf, 1.0, WheelCommand.stop())
+    spin = [m for j in range(10) for m in msgs_at(round(1.0 + (j + 1) * 0.01, 10), omega=omega,
+                                                    vo=lambda t: (0.0, 0.0))]
+    ekf.step(spin, cmd, 1.1)
+    assert ekf.kf.x[em.IVX] < 0.005  # wheels spinning, body at rest
+    n_open = ekf.reacquired.get("visual_odometry_start", 0)
+    lurch = [Measurement(VISUAL_ODOMETRY, 1.15, [0.04, -0.01], VO_STD)]
+    ekf.step(lurch, cmd, 1.15)
+    assert ekf.reacquired.get("visual_odometry_start") == n_open + 1
+    assert ekf.kf.x[em.IVX] == pytest.approx(0.04, abs=0.003)
+    assert ekf.kf.x[em.IVY] == pytest.approx(-0.01, abs=0.003)
+    assert ekf.rejections[VISUAL_ODOMETRY]["gate"] == 0
+    # Well past the start, a jump like that is an outlier and is gated out.
+    t = 1.15
+    for _ in range(30):
+        msgs = [m for j in range(10) for m in msgs_at(round(t + (j + 1) * 0.01, 10), omega=omega,
+                                                        vo=lambda _t: (0.04, -0.01))]
+        t = round(t + 0.1, 10)
+        ekf.step(msgs, cmd, t)
+    assert (ekf._distance - ekf._start_distance).min() > ekf.config.imprint_start_skip_m
+    vx = ekf.kf.x[em.IVX]
+    ekf.step([Measurement(VISUAL_ODOMETRY, t + 0.05, [vx + 0.03, -0.01], VO_STD)], cmd, t + 0.05)
+    assert ekf.rejections[VISUAL_ODOMETRY]["gate"] == 1
+    assert ekf.reacquired.get("visual_odometry_start") == n_open + 1
+    assert ekf.kf.x[em.IVX] == pytest.approx(vx, abs=0.002)
 
 
 def test_bad_messages_are_rejected_and_counted_never_used_or_raised():

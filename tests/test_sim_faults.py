@@ -125,7 +125,8 @@ def test_from_mappings_like_toml_tables() -> None:
 def test_validation() -> None:
     with pytest.raises(ConfigError, match=r"dropouts\[0\].sensor = 'gps' is not a known sensor: "
                                           r"must be one of gyro, accel, wheel_encoders, "
-                                          r"steering_encoders, motor_torque, pose_fix, imprint"):
+                                          r"steering_encoders, motor_torque, pose_fix, "
+                                          r"visual_odometry, imprint"):
         FaultSchedule(dropouts=(DropoutWindow(sensor="gps", t_start_s=0.0),))
     with pytest.raises(ConfigError, match=r"bias_steps\[0\].sensor = 'lidar'"):
         FaultSchedule(bias_steps=(BiasStep(sensor="lidar", t_s=0.0, bias=(1.0,)),))

@@ -20,6 +20,7 @@ from sim.sensors import (
     SensorSuite,
     SensorSuiteConfig,
     SteeringEncoderConfig,
+    VisualOdometryConfig,
     WheelEncoderConfig,
 )
 from sim.terrain import PlaneTerrain
@@ -64,7 +65,8 @@ def times(ms: list[Measurement], name: str) -> np.ndarray:
     return np.array([m.t_s for m in ms if m.sensor == name])
 
 
-ALL_ON = SensorSuiteConfig(pose_fix=PoseFixConfig(enabled=True))
+ALL_ON = SensorSuiteConfig(pose_fix=PoseFixConfig(enabled=True),
+                           visual_odometry=VisualOdometryConfig(enabled=True))
 
 
 def test_deterministic_for_a_seed() -> None:
@@ -324,6 +326,40 @@ def test_pose_fix_default_off_and_wrapped_yaw() -> None:
                                rtol=0, atol=1e-12)
 
 
+def test_visual_odometry_measures_the_body_velocity_with_its_scale_error() -> None:
+    assert "visual_odometry" not in SensorSuite(SensorSuiteConfig(),
+                                                np.random.default_rng(0)).names
+    quiet = VisualOdometryConfig(enabled=True, noise_std_mps=0.0, scale_error=0.02,
+                                 scale_error_std=0.0, bias_mps=(0.0, 0.001))
+    cfg = SensorSuiteConfig(imu=QUIET_IMU, visual_odometry=quiet)
+    ms = run(cfg, 0, 1.0, vx_mps=0.04, vy_mps=-0.01, yaw_rate_radps=0.1, x_m=0.3, yaw_rad=1.0)
+    v = values(ms, "visual_odometry")
+    assert v.shape == (11, 2)  # 10 Hz over 1 s, both ends
+    # Body frame, whatever the heading and position; (1 + e) v + bias.
+    np.testing.assert_allclose(v, np.tile([0.0408, -0.0092], (11, 1)), rtol=0, atol=1e-12)
+    # Along a step the sample sees the velocity of its own time, not the step's end.
+    suite = SensorSuite(SensorSuiteConfig(imu=QUIET_IMU, visual_odometry=dataclasses.replace(
+        quiet, rate_hz=20.0, scale_error=0.0, bias_mps=(0.0, 0.0))), np.random.default_rng(0))
+    suite.sample(truth(0.0))
+    mid = [m for m in suite.sample(truth(0.1, vx_mps=0.04)) if m.sensor == "visual_odometry"]
+    assert [m.t_s for m in mid] == pytest.approx([0.05, 0.1])
+    assert 0.0 < mid[0].value[0] < 0.04 and mid[1].value[0] == pytest.approx(0.04)
+    # The random scale error is drawn once per run with its std.
+    noisy = VisualOdometryConfig(enabled=True, noise_std_mps=0.0)
+    scales = [SensorSuite(SensorSuiteConfig(visual_odometry=noisy), np.random.default_rng(k))
+              .get("visual_odometry").scale for k in range(400)]  # type: ignore[attr-defined]
+    assert np.std(scales) == pytest.approx(0.01, rel=0.15)
+    assert np.mean(scales) == pytest.approx(1.0, abs=0.003)
+
+
+def test_visual_odometry_does_not_change_the_other_sensors_streams() -> None:
+    kw = dict(omega_radps=np.full(4, 0.9), torque_Nm=np.full(4, 0.3), vx_mps=0.03)
+    base = SensorSuiteConfig(pose_fix=PoseFixConfig(enabled=True))
+    a = run(base, 3, 1.0, **kw)
+    b = [m for m in run(ALL_ON, 3, 1.0, **kw) if m.sensor != "visual_odometry"]
+    assert a == b
+
+
 class _Camera:
     name = "imprint"
 
@@ -376,6 +412,10 @@ def test_config_validation() -> None:
         MotorTorqueConfig(gain_error=(0.0, -1.0, 0.0, 0.0))
     with pytest.raises(ConfigError, match=r"noise_std_rad = -0.1 is out of range"):
         SteeringEncoderConfig(noise_std_rad=-0.1)
+    with pytest.raises(ConfigError, match=r"VisualOdometryConfig.scale_error = -1 is out of range"):
+        VisualOdometryConfig(scale_error=-1.0)
+    with pytest.raises(ConfigError, match=r"VisualOdometryConfig.bias_mps = \(0.1,\) has 1"):
+        VisualOdometryConfig(bias_mps=(0.1,))  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match=r"SensorSuiteConfig.imu"):
         SensorSuiteConfig(imu=PoseFixConfig())  # type: ignore[arg-type]
     # A single number is repeated over the channels.
