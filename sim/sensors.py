@@ -114,13 +114,12 @@ class SampleClock:
 # Configs
 
 
-def _common(o: str, rate_hz: Any, dropout_prob: Any, enabled: Any) -> tuple[float, float]:
-    """Validate the fields every sensor config has; return (rate_hz, dropout_prob)."""
-    rate = check_range(o, "rate_hz", rate_hz, 0.0, 1e6, lo_open=True)
-    p = check_range(o, "dropout_prob", dropout_prob, 0.0, 1.0)
-    if not isinstance(enabled, bool):
-        raise ConfigError(f"{o}.enabled = {enabled!r} must be true or false")
-    return rate, p
+def _common(obj: Any, o: str) -> None:
+    """Validate and store the fields every sensor config has: enabled, rate_hz, dropout_prob."""
+    _set(obj, "rate_hz", check_range(o, "rate_hz", obj.rate_hz, 0.0, 1e6, lo_open=True))
+    _set(obj, "dropout_prob", check_range(o, "dropout_prob", obj.dropout_prob, 0.0, 1.0))
+    if not isinstance(obj.enabled, bool):
+        raise ConfigError(f"{o}.enabled = {obj.enabled!r} must be true or false")
 
 
 def _vec(o: str, name: str, value: Any, n: int) -> tuple[float, ...]:
@@ -185,9 +184,7 @@ class ImuConfig:
 
     def __post_init__(self) -> None:
         o = "ImuConfig"
-        rate, p = _common(o, self.rate_hz, self.dropout_prob, self.enabled)
-        _set(self, "rate_hz", rate)
-        _set(self, "dropout_prob", p)
+        _common(self, o)
         for name in ("gyro_noise_std_radps", "gyro_bias_turn_on_std_radps",
                      "gyro_bias_walk_radps_per_sqrt_s", "accel_noise_std_mps2",
                      "accel_bias_turn_on_std_mps2", "accel_bias_walk_mps2_per_sqrt_s"):
@@ -228,9 +225,7 @@ class WheelEncoderConfig:
 
     def __post_init__(self) -> None:
         o = "WheelEncoderConfig"
-        rate, p = _common(o, self.rate_hz, self.dropout_prob, self.enabled)
-        _set(self, "rate_hz", rate)
-        _set(self, "dropout_prob", p)
+        _common(self, o)
         _set(self, "noise_std_radps", _nonneg(o, "noise_std_radps", self.noise_std_radps))
         _set(self, "bias_radps", _vec(o, "bias_radps", self.bias_radps, 4))
         _set(self, "bias_walk_radps_per_sqrt_s",
@@ -265,9 +260,7 @@ class SteeringEncoderConfig:
 
     def __post_init__(self) -> None:
         o = "SteeringEncoderConfig"
-        rate, p = _common(o, self.rate_hz, self.dropout_prob, self.enabled)
-        _set(self, "rate_hz", rate)
-        _set(self, "dropout_prob", p)
+        _common(self, o)
         _set(self, "noise_std_rad", _nonneg(o, "noise_std_rad", self.noise_std_rad))
         _set(self, "bias_rad", _vec(o, "bias_rad", self.bias_rad, 4))
         _set(self, "bias_walk_rad_per_sqrt_s",
@@ -310,9 +303,7 @@ class MotorTorqueConfig:
 
     def __post_init__(self) -> None:
         o = "MotorTorqueConfig"
-        rate, p = _common(o, self.rate_hz, self.dropout_prob, self.enabled)
-        _set(self, "rate_hz", rate)
-        _set(self, "dropout_prob", p)
+        _common(self, o)
         _set(self, "noise_std_Nm", _nonneg(o, "noise_std_Nm", self.noise_std_Nm))
         _set(self, "bias_Nm", _vec(o, "bias_Nm", self.bias_Nm, 4))
         _set(self, "bias_walk_Nm_per_sqrt_s",
@@ -356,9 +347,7 @@ class PoseFixConfig:
 
     def __post_init__(self) -> None:
         o = "PoseFixConfig"
-        rate, p = _common(o, self.rate_hz, self.dropout_prob, self.enabled)
-        _set(self, "rate_hz", rate)
-        _set(self, "dropout_prob", p)
+        _common(self, o)
         _set(self, "position_noise_std_m",
              _nonneg(o, "position_noise_std_m", self.position_noise_std_m))
         _set(self, "yaw_noise_std_rad", _nonneg(o, "yaw_noise_std_rad", self.yaw_noise_std_rad))
@@ -409,9 +398,7 @@ class VisualOdometryConfig:
 
     def __post_init__(self) -> None:
         o = "VisualOdometryConfig"
-        rate, p = _common(o, self.rate_hz, self.dropout_prob, self.enabled)
-        _set(self, "rate_hz", rate)
-        _set(self, "dropout_prob", p)
+        _common(self, o)
         _set(self, "noise_std_mps", _nonneg(o, "noise_std_mps", self.noise_std_mps))
         _set(self, "bias_mps", _vec(o, "bias_mps", self.bias_mps, 2))
         _set(self, "scale_error", check_range(o, "scale_error", self.scale_error, -1.0, 1.0,
