@@ -318,7 +318,7 @@ class MotorTorqueConfig:
 
 @dataclass(**_DATACLASS)
 class PoseFixConfig:
-    """A low-rate external pose fix (x, y, yaw): overhead camera, motion capture or visual odometry.
+    """A low-rate external pose fix (x, y, yaw): an overhead camera or motion capture.
 
     Disabled by default (the rover has no absolute positioning); when enabled, 1 Hz with 5 mm
     position and 0.5° yaw noise, like a calibrated overhead camera over a test bed.
@@ -362,7 +362,7 @@ class VisualOdometryConfig:
     Visual odometry tracks the ground's texture from frame to frame; the displacement between
     two frames over their interval is the body's velocity over the ground in the body frame —
     the one quantity from which every wheel's slip follows at once (docs/design.md §9.6). [I
-    Sec. V] names it as the on-board replacement for its overhead camera. The camera sits at
+    Sec. IV-E] names it as the on-board replacement for its overhead camera. The camera sits at
     the CG looking down, so it sees the CG's velocity; the sample is the velocity at its time
     (the mean over a 0.1 s frame interval differs from it by a·Δt/2, micrometres per second at
     the test bed's accelerations). Off by default.
