@@ -519,8 +519,6 @@ class SlipEKF:
         self._h_steer[:, em.ISTEER] = np.eye(4)
         self._h_pose = np.zeros((3, N))
         self._h_pose[:, :3] = np.eye(3)
-        self._h_vo = np.zeros((2, N))
-        self._h_vo[:, em.IVX:em.IVY + 1] = np.eye(2)
         self._h_twist = np.zeros((3, N))
         self._h_twist[:, em.IVX:em.IW + 1] = np.eye(3)
         self.reset()
@@ -798,7 +796,7 @@ class SlipEKF:
                 # Its scale error is a fraction of the speed, added to the variance.
                 r = (np.maximum(std, 1e-5) ** 2
                      + (self.config.visual_odometry_scale_std * x[em.IVX:em.IVY + 1]) ** 2)
-                blocks.append((VISUAL_ODOMETRY, v, x[em.IVX:em.IVY + 1].copy(), self._h_vo,
+                blocks.append((VISUAL_ODOMETRY, v, x[em.IVX:em.IVY + 1].copy(), self._h_twist[:2],
                                r, ()))
         if self._stationary and any(m.sensor == GYRO for m in group
                                     if isinstance(m, Measurement)):
