@@ -106,6 +106,9 @@ SENSORS = (GYRO, ACCEL, WHEEL_ENCODERS, STEERING_ENCODERS, MOTOR_TORQUE, POSE_FI
 REJECT_REASONS = ("invalid", "late", "gate", "no_estimate", "transient", "numerical")
 
 _T_EPS_S = 1e-9
+#: Sensors of the twist whose readings, gated out during a start from rest, re-open these
+#: states by their residual and are taken (docs/design.md §9.6).
+_START_REOPENS = {VISUAL_ODOMETRY: np.arange(em.IVX, em.IVY + 1), GYRO: np.array([em.IW])}
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -823,7 +826,11 @@ class SlipEKF:
             for a in ang:
                 y[a] = _wrap(y[a])
             ys.append(y)
-            if name == GYRO:
+            if name == GYRO and self._stationary:
+                # Only at rest is the yaw rate pinned (the zero-twist update), so that a
+                # lasting gyro residual can only be its bias. While driving it is as likely
+                # the held-slip map's yaw rate in a turn or a start's lurch, which a re-opened
+                # bias would take up and turn into heading drift (docs/design.md §9.4).
                 self._watch_gyro(float(y[0]), hm[0], float(r[0]))
         x0, p0 = kf.x.copy(), kf.P.copy()
         if self._apply(blocks, ys):
@@ -845,19 +852,19 @@ class SlipEKF:
                 keep.append(b)
                 keep_y.append(y)
                 self._streak[name] = 0
-            elif name == VISUAL_ODOMETRY and math.isfinite(nis) and self._starting_up():
+            elif name in _START_REOPENS and math.isfinite(nis) and self._starting_up():
                 # A wheel has just started from rest: it spins until the soil's shear has
                 # built up and the body then lurches, a transient the held-slip model does not
-                # have (docs/design.md §9.6). The ground velocity is measured, so the twist is
-                # re-opened by its residual and taken from the reading.
+                # have (docs/design.md §9.6). The gyro and the ground velocity measure the
+                # twist, so the twist is re-opened by their residual and taken from the
+                # reading (not the gyro's bias: the residual is the lurch).
                 kf.P = kf.P.copy()
-                iv = np.arange(em.IVX, em.IVY + 1)
+                iv = _START_REOPENS[name]
                 kf.P[iv, iv] += y * y
                 keep.append(b)
                 keep_y.append(y)
                 self._streak[name] = 0
-                self.reacquired["visual_odometry_start"] = (
-                    self.reacquired.get("visual_odometry_start", 0) + 1)
+                self.reacquired[f"{name}_start"] = self.reacquired.get(f"{name}_start", 0) + 1
             elif math.isfinite(nis) and self._streak.get(name, 0) + 1 >= \
                     self.config.gate_lockout_count:
                 # A sensor gated out again and again more likely shows that the filter has

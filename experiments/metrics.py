@@ -80,15 +80,13 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
 
 #: Below this wheel rate a wheel counts as stopped: its slip is not scored [rad/s].
 MIN_WHEEL_RATE_RADPS = 0.01
-#: Below this ground speed of its centre a wheel's slip angle is not scored [m/s]. β_i is the
-#: direction of the wheel's travel over the ground [I eq 4]: undefined when the wheel does not
-#: travel, and ill-conditioned near it (a velocity error δv turns it by about δv / |v|). The
-#: threshold is a tenth of the test bed's wheel speed (r ω = 0.05 m × 0.9 rad/s): a wheel
-#: slower than that slips by more than 0.9 or barely turns, and 1 mm/s of velocity error
-#: already turns its direction by more than 10°.
+#: Below this ground speed a slip angle is not scored [m/s]: a wheel's β_i for its centre, the
+#: rover's β0 for its CG. A slip angle is the direction of travel over the ground [I eqs 1,
+#: 4]: undefined when there is no travel, and ill-conditioned near it (a velocity error δv
+#: turns it by about δv / |v|). The threshold is a tenth of the test bed's wheel speed
+#: (r ω = 0.05 m × 0.9 rad/s): slower than that the wheels slip by more than 0.9 or barely
+#: turn, and 1 mm/s of velocity error already turns the direction by more than 10°.
 MIN_WHEEL_GROUND_SPEED_MPS = 0.0045
-#: Below this speed the rover counts as standing: its β0 is not scored [m/s].
-MIN_SPEED_MPS = 1e-3
 
 #: The 95 % two-sided χ² band of the NEES of a 6-dimensional estimate (x, y, yaw, v_x, v_y, ω).
 NEES_BAND_6 = (1.2373442457, 14.4493753638)
@@ -106,8 +104,9 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
       column ``wheel_speed<i>_mps``: the slip angle of a wheel that does not travel is
       undefined) [deg], and ``slip_angle_scored_frac``, the share of the turning wheel-rows
       that were scored;
-    - ``beta0_rmse_deg``: RMS of est − true β0 (alike) on the rows where the rover moves (speed ≥
-      ``MIN_SPEED_MPS``) [deg];
+    - ``beta0_rmse_deg``: RMS of est − true β0 (alike) on the rows where the CG travels (true
+      speed ≥ ``MIN_WHEEL_GROUND_SPEED_MPS``, the same rule as for β_i) [deg], and
+      ``beta0_scored_frac``, the share of the rows that were scored;
     - ``heading_rmse_deg``: RMS of est − true heading (wrapped) [deg];
     - ``position_drift_pct``: final position error over the distance the rover travelled [%];
     - ``nees_in_band_frac``: share of rows whose NEES lies in the 95 % χ²(6) band
@@ -126,7 +125,8 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     travelling = turning & (np.stack([np.asarray(ts[f"wheel_speed{i}_mps"]) for i in w])[:, k]
                             >= MIN_WHEEL_GROUND_SPEED_MPS)
     ds, db = ds[turning], db[travelling]
-    moving = (np.hypot(np.asarray(ts["vx_mps"]), np.asarray(ts["vy_mps"])) >= MIN_SPEED_MPS)[k]
+    moving = (np.hypot(np.asarray(ts["vx_mps"]), np.asarray(ts["vy_mps"]))
+              >= MIN_WHEEL_GROUND_SPEED_MPS)[k]
     db0 = slip_angle_error(ts["est_beta0_rad"], ts["beta0_rad"])[k][moving]
     dyaw = wrap_angle(np.asarray(ts["est_yaw_rad"]) - np.asarray(ts["yaw_rad"]))[k]
     x, y = np.asarray(ts["x_m"]), np.asarray(ts["y_m"])
@@ -141,6 +141,7 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
         "slip_angle_scored_frac": float(travelling.sum() / turning.sum())
         if turning.any() else math.nan,
         "beta0_rmse_deg": float(np.degrees(rms(db0))),
+        "beta0_scored_frac": float(np.mean(moving)) if moving.size else math.nan,
         "heading_rmse_deg": float(np.degrees(rms(dyaw))),
         "position_drift_pct": 100.0 * err / travelled if travelled > 0 else math.nan,
         "nees_in_band_frac": float(np.mean(finite & (nees >= lo) & (nees <= hi)))

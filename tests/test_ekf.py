@@ -242,6 +242,66 @@ def test_the_start_transient_reopens_the_twist_to_the_ground_velocity_only_then(
     assert ekf.kf.x[em.IVX] == pytest.approx(vx, abs=0.002)
 
 
+def test_a_start_lurch_in_yaw_goes_to_the_yaw_rate_not_the_gyro_bias():
+    # The same start, turning: the body lurches into a yaw of 3 °/s that the held-slip model
+    # (wheels straight, spinning) does not have. Within the wheels' first travel the gyro
+    # re-opens the yaw rate by its residual, so the yaw rate takes the lurch and the bias
+    # calibrated at rest stays; past the start a jump like that is gated out.
+    omega, lurch = 0.9, math.radians(3.0)
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False))
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    run(ekf, 3.0, WheelCommand.stop())
+    bias = ekf.kf.x[em.IBG]
+    ekf.step([m for j in range(10) for m in msgs_at(round(3.0 + (j + 1) * 0.01, 10),
+                                                     omega=omega, vo=lambda t: (0.0, 0.0))],
+             cmd, 3.1)
+    ekf.step([m for j in range(5) for m in msgs_at(round(3.1 + (j + 1) * 0.01, 10), omega=omega,
+                                                    bias=lurch, vo=lambda t: (0.04, 0.0))],
+             cmd, 3.15)
+    assert ekf.reacquired.get("gyro_start", 0) >= 1
+    assert ekf.kf.x[em.IW] == pytest.approx(lurch, abs=0.1 * lurch)
+    assert abs(ekf.kf.x[em.IBG] - bias) < 0.01 * lurch
+    assert ekf.rejections[GYRO]["gate"] == 0
+    t = 3.15
+    for _ in range(30):
+        msgs = [m for j in range(10) for m in msgs_at(round(t + (j + 1) * 0.01, 10), omega=omega,
+                                                        vo=lambda _t: (0.04, 0.0))]
+        t = round(t + 0.1, 10)
+        ekf.step(msgs, cmd, t)
+    assert (ekf._distance - ekf._start_distance).min() > ekf.config.imprint_start_skip_m
+    n_start, w = ekf.reacquired.get("gyro_start", 0), ekf.kf.x[em.IW]
+    ekf.step([Measurement(GYRO, t + 0.01, [0.0, 0.0, w + lurch], GYRO_STD)], cmd, t + 0.01)
+    assert ekf.rejections[GYRO]["gate"] == 1
+    assert ekf.reacquired.get("gyro_start", 0) == n_start
+
+
+def test_a_yaw_transient_while_driving_turns_the_heading_not_the_gyro_bias():
+    # Driving straight, the body yaws at 5 °/s for 0.5 s (a slide the held-slip map does not
+    # have), a lasting gyro residual. Without an absolute heading that cannot be told from a
+    # bias step, so the bias watch (which re-opens the bias on a lasting residual) runs only
+    # at rest: the heading takes the 2.5° turn and the bias calibrated at rest stays. (With
+    # the watch running while driving, the bias took up 0.16 °/s and the heading lost the
+    # turn and drifted on.)
+    omega, yaw_rate, duration = 0.9, math.radians(5.0), 0.5
+    v = R_S * omega * 0.8
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False))
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    run(ekf, 3.0, WheelCommand.stop())
+    bias = ekf.kf.x[em.IBG]
+    t = 3.0
+    for _ in range(80):
+        msgs = [m for j in range(10) for tj in [round(t + (j + 1) * 0.01, 10)]
+                for m in msgs_at(tj, omega=omega, vo=lambda _t: (v, 0.0),
+                                 bias=yaw_rate if 6.0 < tj <= 6.0 + duration else 0.0)]
+        t = round(t + 0.1, 10)
+        ekf.step(msgs, cmd, t)
+    assert ekf.reacquired.get("gyro_bias", 0) == 0
+    assert abs(ekf.kf.x[em.IBG] - bias) < math.radians(0.01)
+    assert ekf.kf.x[em.IPSI] == pytest.approx(yaw_rate * duration, rel=0.1)
+
+
 def test_bad_messages_are_rejected_and_counted_never_used_or_raised():
     ekf, twin = SlipEKF(ROVER, SOIL), SlipEKF(ROVER, SOIL)
     for f in (ekf, twin):  # the same (seeded) messages

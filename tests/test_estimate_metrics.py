@@ -75,10 +75,14 @@ def test_slip_angle_and_heading_errors_are_wrapped():
 
 
 def test_vehicle_slip_angle_is_scored_only_while_moving():
+    # Standing, β0 is undefined; creeping at 2 mm/s (starting off), 1 mm/s of velocity error
+    # turns it by 30°: neither is scored, by the rule for the wheels' slip angles.
     ts = series()
-    ts["vx_mps"] = np.array([0.05, 0.0, 0.0, 0.05, 0.05])
-    ts["est_beta0_rad"] = np.array([0.0, 1.0, 1.0, 0.03, -0.03])  # standing: β0 undefined
-    assert_allclose(estimate_metrics(ts)["beta0_rmse_deg"], math.degrees(0.03), rtol=1e-12)
+    ts["vx_mps"] = np.array([0.05, 0.0, 0.002, 0.05, 0.05])
+    ts["est_beta0_rad"] = np.array([0.0, 1.0, 1.0, 0.03, -0.03])
+    m = estimate_metrics(ts)
+    assert_allclose(m["beta0_rmse_deg"], math.degrees(0.03), rtol=1e-12)
+    assert m["beta0_scored_frac"] == pytest.approx(2 / 4)
 
 
 def test_position_drift_is_the_final_error_over_the_distance_travelled():
