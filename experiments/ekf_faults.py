@@ -46,6 +46,7 @@ from estimation.ekf import SlipEKF
 from estimation.ekf_model import IBG
 from experiments.metrics import (
     MIN_WHEEL_GROUND_SPEED_MPS,
+    MIN_SLIP_WHEEL_RATE_RADPS,
     MIN_WHEEL_RATE_RADPS,
     slip_angle_error,
 )
@@ -169,11 +170,12 @@ def replay(rec: Recording, fault: Callable[[Message], Message | None] | None = N
         if fault is not None:
             msgs = [m2 for m2 in (fault(m) for m in msgs) if m2 is not None]
         state, slip = ekf.step(msgs, rec.commands[k], float(rec.t_s[k]))
-        # As the run metrics score them (experiments/metrics.py): a stopped wheel has no slip
-        # ratio, a wheel that does not travel over the ground no slip angle.
+        # As the run metrics score them (experiments/metrics.py): a wheel that barely turns
+        # has no slip ratio, a wheel that does not travel over the ground no slip angle.
         turning = np.abs(rec.omega[k]) >= MIN_WHEEL_RATE_RADPS
+        slipping = np.abs(rec.omega[k]) >= MIN_SLIP_WHEEL_RATE_RADPS
         travelling = turning & (rec.wheel_speed[k] >= MIN_WHEEL_GROUND_SPEED_MPS)
-        se[k] = np.max(np.abs(slip.slip_ratio - rec.slip[k]) * turning)
+        se[k] = np.max(np.abs(slip.slip_ratio - rec.slip[k]) * slipping)
         ae[k] = np.max(np.abs(slip_angle_error(slip.slip_angle_rad, rec.slip_angle[k])) * travelling)
         he[k] = abs(float(wrap_angle(state.yaw_rad - rec.yaw[k])))
         finite &= state.is_finite() and slip.is_finite() and bool(np.isfinite(ekf.kf.P).all())

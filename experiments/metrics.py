@@ -78,8 +78,15 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
     return out
 
 
-#: Below this wheel rate a wheel counts as stopped: its slip is not scored [rad/s].
+#: Below this wheel rate a wheel counts as stopped [rad/s].
 MIN_WHEEL_RATE_RADPS = 0.01
+#: Below this wheel rate a wheel's slip ratio is not scored [rad/s]. s = 1 − v / (r ω) [I eq
+#: 15] is ill-conditioned as r ω → 0 (a velocity error δv moves it by δv / (r ω)): at the
+#: stopped-wheel threshold above, 1 mm/s of error moves it by 2. This is the rule for the
+#: slip angles below (a tenth of the test bed's wheel speed, r ω = 4.5 mm/s for its 5 cm
+#: wheels): slower, 1 mm/s of velocity error moves s by more than 0.2. In a run these are
+#: the rows where the wheels spin up from rest or stop at the path's end.
+MIN_SLIP_WHEEL_RATE_RADPS = 0.09
 #: Below this ground speed a slip angle is not scored [m/s]: a wheel's β_i for its centre, the
 #: rover's β0 for its CG. A slip angle is the direction of travel over the ground [I eqs 1,
 #: 4]: undefined when there is no travel, and ill-conditioned near it (a velocity error δv
@@ -98,7 +105,9 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     Over every row after the start (the first row is the estimator's reset):
 
     - ``slip_ratio_rmse``: RMS of est − true s_i over all wheels, on the rows where the wheel
-      turns (|ω_i| ≥ ``MIN_WHEEL_RATE_RADPS``: a stopped wheel has no slip ratio);
+      turns fast enough for its slip ratio to be defined (|ω_i| ≥
+      ``MIN_SLIP_WHEEL_RATE_RADPS``), and ``slip_ratio_scored_frac``, the share of the turning
+      wheel-rows (|ω_i| ≥ ``MIN_WHEEL_RATE_RADPS``) that were scored;
     - ``slip_angle_rmse_deg``: RMS of est − true β_i (:func:`slip_angle_error`) on the rows where the wheel
       also travels over the ground (true speed of its centre ≥ ``MIN_WHEEL_GROUND_SPEED_MPS``,
       column ``wheel_speed<i>_mps``: the slip angle of a wheel that does not travel is
@@ -124,7 +133,9 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
                    for i in w])[:, k]
     travelling = turning & (np.stack([np.asarray(ts[f"wheel_speed{i}_mps"]) for i in w])[:, k]
                             >= MIN_WHEEL_GROUND_SPEED_MPS)
-    ds, db = ds[turning], db[travelling]
+    slip_rows = turning & (np.stack([np.abs(np.asarray(ts[f"omega{i}_radps"])) for i in w])[:, k]
+                           >= MIN_SLIP_WHEEL_RATE_RADPS)
+    ds, db = ds[slip_rows], db[travelling]
     moving = (np.hypot(np.asarray(ts["vx_mps"]), np.asarray(ts["vy_mps"]))
               >= MIN_WHEEL_GROUND_SPEED_MPS)[k]
     db0 = slip_angle_error(ts["est_beta0_rad"], ts["beta0_rad"])[k][moving]
@@ -137,6 +148,8 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     lo, hi = NEES_BAND_6
     return {
         "slip_ratio_rmse": rms(ds),
+        "slip_ratio_scored_frac": float(slip_rows.sum() / turning.sum())
+        if turning.any() else math.nan,
         "slip_angle_rmse_deg": float(np.degrees(rms(db))),
         "slip_angle_scored_frac": float(travelling.sum() / turning.sum())
         if turning.any() else math.nan,
@@ -185,8 +198,10 @@ def delayed_truth_metrics(ts: Mapping[str, np.ndarray], track_offset_m: float) -
         then = np.searchsorted(travel, travel - track_offset_m, side="left")
         rows = turning & (travel - start >= track_offset_m)
         angle_rows = rows & (speed >= MIN_WHEEL_GROUND_SPEED_MPS)
-        ds_truth.append((s[then] - s)[rows])
-        ds_est.append((np.asarray(ts[f"est_slip{i}"], float) - s)[rows])
+        slip_rows = rows & (np.abs(np.asarray(ts[f"omega{i}_radps"], float))
+                            >= MIN_SLIP_WHEEL_RATE_RADPS)
+        ds_truth.append((s[then] - s)[slip_rows])
+        ds_est.append((np.asarray(ts[f"est_slip{i}"], float) - s)[slip_rows])
         db_truth.append(slip_angle_error(beta[then], beta)[angle_rows])
         db_est.append(slip_angle_error(ts[f"est_beta{i}_rad"], beta)[angle_rows])
 

@@ -74,6 +74,22 @@ def test_slip_angle_and_heading_errors_are_wrapped():
     assert_allclose(m["heading_rmse_deg"], math.degrees(0.01), rtol=1e-9)
 
 
+def test_slip_ratio_is_scored_only_where_the_wheel_turns_fast_enough_to_have_one():
+    # Wheel 1 stops at the path's end (last row, 0.005 rad/s: r ω = 0.25 mm/s, where 1 mm/s
+    # of velocity error moves s by 4) and spins up on row 1 (0.05 rad/s): neither slip is
+    # scored, by the rule for slip angles (a tenth of the test bed's wheel speed). Wheel 2
+    # turns slowly but above it (0.1 rad/s): its 0.05 error counts.
+    ts = series()
+    ts["omega1_radps"][[1, -1]] = [0.05, 0.005]
+    ts["est_slip1"][[1, -1]] = [0.9, 0.95]
+    ts["omega2_radps"][2] = 0.1
+    ts["est_slip2"][2] += 0.05
+    m = estimate_metrics(ts)
+    # Rows 1..4 of 4 wheels (row 0 is the reset): 15 turning (row 4 of wheel 1 stopped), 14 scored.
+    assert m["slip_ratio_scored_frac"] == pytest.approx(14 / 15)
+    assert m["slip_ratio_rmse"] == pytest.approx(math.sqrt(0.05 ** 2 / 14))
+
+
 def test_vehicle_slip_angle_is_scored_only_while_moving():
     # Standing, β0 is undefined; creeping at 2 mm/s (starting off), 1 mm/s of velocity error
     # turns it by 30°: neither is scored, by the rule for the wheels' slip angles.
