@@ -34,6 +34,7 @@ two encoder samples, and the held-slip map would turn the twist with it each tim
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -43,11 +44,14 @@ import numpy as np
 
 from slipctl.attitude import euler_rates, gravity_in_body, horizontal_velocity
 from slipctl.kinematics import (
+    from_wheel_frame,
+    to_wheel_frame,
     twist_from_wheel_velocities,
     wheel_slips,
     wheel_velocities,
-    wheel_velocities_from_slips,
 )
+from slipctl.slip import travel_velocity
+from slipctl.terramechanics import SLIP_ANGLE_MAX_RAD
 
 N_STATE = 28
 #: Lowest slip ratio the held-slip map propagates. A skidding wheel's travel velocity is
@@ -142,7 +146,17 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     s = ca.fmin(ca.fmax(ca.if_else(moving, s + p["sdot"] * dt, start[:4]), SKID_SLIP_MIN), 1.0)
     beta = ca.fmin(ca.fmax(ca.if_else(moving, beta + p["bdot"] * dt, start[4:]),
                            -HELD_SLIP_ANGLE_MAX_RAD), HELD_SLIP_ANGLE_MAX_RAD)
-    vbx, vby = wheel_velocities_from_slips(omega_new, s, beta, steer_new, r_s_m)
+    # v_lat = v_long tan β grows without bound toward β = ±90°: a wheel sliding nearly
+    # sideways that spins up would be carried sideways tens of times faster. Beyond the
+    # contact model's slip angles the held lateral velocity is kept within the wheel's present
+    # one (the map is unchanged wherever |β| ≤ SLIP_ANGLE_MAX_RAD or the lateral velocity
+    # does not grow).
+    v_long = travel_velocity(omega_new, s, r_s_m)
+    gbx, gby = wheel_velocities(p["vx"], p["vy"], p["w"], offsets)
+    _, lat_now = to_wheel_frame(gbx, gby, steer)
+    lat_max = ca.fmax(ca.fabs(lat_now), ca.fabs(v_long) * math.tan(SLIP_ANGLE_MAX_RAD))
+    v_lat = ca.fmin(ca.fmax(v_long * ca.tan(beta), -lat_max), lat_max)
+    vbx, vby = from_wheel_frame(v_long, v_lat, steer_new)
     vx2, vy2, w2, _ = twist_from_wheel_velocities(vbx, vby, offsets)
     # Pose and attitude over dt at the mean twist (the simulator's motion is smooth in a step).
     vxm, vym, wm = 0.5 * (p["vx"] + vx2), 0.5 * (p["vy"] + vy2), 0.5 * (p["w"] + w2)
@@ -151,7 +165,6 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     ux, uy = horizontal_velocity(vxm, vym, psi_mid, p["roll"], p["pitch"])
     decay = ca.exp(-dt / slip_rate_tau_s)
     # The soil error of each wheel forgets itself over ℓ of the wheel's travel over the ground.
-    gbx, gby = wheel_velocities(p["vx"], p["vy"], p["w"], offsets)
     travel = dt * ca.sqrt(gbx * gbx + gby * gby + 1e-12)
     soil_new = p["soil"] * ca.exp(-travel / soil_length_m)
     x_new = ca.vertcat(p["x"] + dt * ux, p["y"] + dt * uy, p["psi"] + dt * dpsi, vx2, vy2, w2,

@@ -623,6 +623,10 @@ _RATES = st.lists(st.floats(0.0, 3.0), min_size=4, max_size=4)
 # carried s past 1: v_long tan β at v_long ≈ 0 gave 1e12 m/s.
 @example(0.0, 0.125, 0.0, [0.0] * 4, [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4, [0.0] * 4,
          [0.0] * 4, 0.5, 0.0)
+# A body sliding sideways at 0.28 m/s over a wheel that barely turns (β held near 89°, s at
+# the skid limit) and spins up toward 3 rad/s: v_long tan β took it to 1.1 m/s in 10 ms.
+@example(0.0, 0.28125, 0.0, [0.0, 0.0, 0.0, 0.03125], [0.0, 0.0, 0.0, 0.0234375], [0.0] * 4,
+         [0.0, 0.0, 0.0, 3.0], [0.0] * 4, [0.0] * 4, 0.0, 0.5)
 # A wheel at rest whose start slip is a locked wheel's, s = −1.
 @example(0.005, 0.003, 0.0, [0.0] * 4, [0.18, 0.013, 0.68, 0.33], [0.0] * 4,
          [0.18, 0.0, 0.68, 0.33], [0.67, -1.0, 0.8, 0.6], [0.06, -0.74, -0.6, -0.17], 0.0, 0.0)
