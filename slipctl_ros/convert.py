@@ -3,8 +3,9 @@
 Inputs: ``sensor_msgs/Imu`` → gyro and accelerometer :class:`~slipctl.messages.Measurement`;
 ``sensor_msgs/JointState`` → steering encoders (positions of the steering joints), wheel
 encoders (velocities of the wheel joints) and motor torque (efforts of the wheel joints);
-``nav_msgs/Odometry`` → pose fix (x, y, yaw); ``sensor_msgs/Image`` (mono8) →
-:class:`~slipctl.messages.ImageFrame`; ``nav_msgs/Path`` → :class:`~slipctl.path.PolylinePath`.
+``nav_msgs/Odometry`` → pose fix (x, y, yaw); ``geometry_msgs/TwistStamped`` → visual odometry
+(v_x, v_y); ``sensor_msgs/Image`` (mono8) → :class:`~slipctl.messages.ImageFrame`;
+``nav_msgs/Path`` → :class:`~slipctl.path.PolylinePath`.
 Each ``*_in`` function returns the converted parts and the reasons any part was rejected
 (wrong lengths, NaN or infinity, missing joints, wrong frame or encoding); it never raises for a
 bad message.
@@ -17,7 +18,8 @@ ros2_control forward-command convention); :class:`~slipctl.types.SlipState` → 
 Standard deviations: a message's covariance gives them where it has one (diagonal, square
 root); a covariance of zeros means "unknown" (sensor_msgs/Imu) and the configured defaults
 (:class:`SensorStd`) are used; element 0 = −1 means "not provided" and the part is skipped.
-``JointState`` has no covariance, so its parts always carry the defaults.
+``JointState`` and ``TwistStamped`` have no covariance, so their parts always carry the
+defaults.
 """
 
 from __future__ import annotations
@@ -30,12 +32,13 @@ from typing import Any
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from sensor_msgs.msg import Image, Imu, JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from sim.sensors import VisualOdometryConfig
 from slipctl.errors import SlipctlError
 from slipctl.imprint_camera import ImprintCamera
 from slipctl.messages import (
@@ -44,6 +47,7 @@ from slipctl.messages import (
     MOTOR_TORQUE,
     POSE_FIX,
     STEERING_ENCODERS,
+    VISUAL_ODOMETRY,
     WHEEL_ENCODERS,
     ImageFrame,
     Measurement,
@@ -60,7 +64,12 @@ Parts = tuple[list[Any], list[str]]
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class SensorStd:
-    """Standard deviations used where a message carries none (SI units, rad)."""
+    """Standard deviations used where a message carries none (SI units, rad).
+
+    The defaults are the simulator's sensors' (:mod:`sim.sensors`); a node takes them from the
+    configuration's ``[sensors.config]``. ``ground_velocity_mps`` is the visual odometry's, per
+    axis: 1 mm/s, :class:`~sim.sensors.VisualOdometryConfig`'s ``noise_std_mps``.
+    """
 
     gyro_radps: float = math.radians(0.1)
     accel_mps2: float = 0.02
@@ -69,6 +78,7 @@ class SensorStd:
     torque_Nm: float = 0.02
     position_m: float = 0.005
     yaw_rad: float = math.radians(0.5)
+    ground_velocity_mps: float = VisualOdometryConfig().noise_std_mps
 
 
 # --- time ------------------------------------------------------------------------------
@@ -217,6 +227,23 @@ def pose_fix_in(msg: Odometry, world_frame: str, std: SensorStd) -> Parts:
     sd = default if s is None else np.where(s > 0, s, default)
     return [Measurement(POSE_FIX, _t_s(msg.header.stamp), np.array([xy[0], xy[1], yaw_of(q)]),
                         sd)], []
+
+
+def visual_odometry_in(msg: TwistStamped, base_frame: str, std: SensorStd) -> Parts:
+    """``geometry_msgs/TwistStamped`` → visual odometry (v_x, v_y [m/s]) in the body frame.
+
+    ``linear.x`` and ``linear.y`` are the CG's velocity over the ground; the rest of the twist
+    is not used. The header frame must be ``base_frame`` (or empty) and the two values finite.
+    The message has no covariance: both axes carry ``std.ground_velocity_mps``.
+    """
+    if not _frame_ok(msg.header.frame_id, base_frame):
+        return [], [f"visual_odometry: frame {msg.header.frame_id!r} is not {base_frame!r}"]
+    lin = msg.twist.linear
+    v = np.array([lin.x, lin.y], dtype=float)
+    if not np.all(np.isfinite(v)):
+        return [], ["visual_odometry: velocity is not finite"]
+    return [Measurement(VISUAL_ODOMETRY, _t_s(msg.header.stamp), v,
+                        np.full(2, std.ground_velocity_mps))], []
 
 
 def image_in(msg: Image, camera: ImprintCamera, wheel_index: int) -> Parts:
@@ -433,6 +460,17 @@ def pose_fix_out(fix: Measurement, t_ns: int, world_frame: str, base_frame: str)
     return m
 
 
+def visual_odometry_out(vo: Measurement, t_ns: int, base_frame: str) -> TwistStamped:
+    """A visual-odometry sample (v_x, v_y [m/s]) as ``geometry_msgs/TwistStamped`` in the body
+    frame; the other components are 0 and the std is not carried (the message has no
+    covariance)."""
+    m = TwistStamped()
+    m.header.stamp = time_msg(t_ns)
+    m.header.frame_id = base_frame
+    m.twist.linear.x, m.twist.linear.y = (float(v) for v in vo.value)
+    return m
+
+
 def image_out(frame: ImageFrame, t_ns: int, frame_id: str = "imprint_camera") -> Image:
     """An imprint image as ``sensor_msgs/Image`` (mono8)."""
     img = np.ascontiguousarray(frame.image, dtype=np.uint8)
@@ -474,7 +512,8 @@ def diagnostics_out(entries: Sequence[Diagnostic], t_ns: int, hardware_id: str) 
     return m
 
 
-__all__ = ["SensorStd", "imu_in", "joint_states_in", "pose_fix_in", "image_in", "path_in",
-           "commands_out", "commands_in", "slip_out", "slip_in", "odom_out", "odom_state",
-           "path_out", "diagnostics_out", "stamp_ns", "time_msg", "yaw_of", "SLIP_STATE_LABEL",
-           "imu_out", "joint_states_out", "pose_fix_out", "image_out", "initial_pose_out"]
+__all__ = ["SensorStd", "imu_in", "joint_states_in", "pose_fix_in", "visual_odometry_in",
+           "image_in", "path_in", "commands_out", "commands_in", "slip_out", "slip_in",
+           "odom_out", "odom_state", "path_out", "diagnostics_out", "stamp_ns", "time_msg",
+           "yaw_of", "SLIP_STATE_LABEL", "imu_out", "joint_states_out", "pose_fix_out",
+           "visual_odometry_out", "image_out", "initial_pose_out"]

@@ -5,9 +5,9 @@ the node's clock to :class:`~slipctl_ros.core.NodeCore`; one timer at ``ros.esti
 ticks the core and publishes what it returns. Topic names are relative, so a namespace
 (``--ros-args -r __ns:=/rover``) or remapping (``-r imu:=/imu/data``) moves them.
 
-Subscribed: ``imu``, ``joint_states``, ``pose_fix``, ``imprint/image`` (best effort, so that
-reliable and best-effort publishers both connect), ``path``, ``initialpose`` and ``resume``
-(reliable).
+Subscribed: ``imu``, ``joint_states``, ``pose_fix``, ``visual_odometry``, ``imprint/image``
+(best effort, so that reliable and best-effort publishers both connect), ``path``,
+``initialpose`` and ``resume`` (reliable).
 Published (reliable): ``steering_controller/commands``, ``wheel_controller/commands`` and
 ``diagnostics`` every control period, ``odom`` and ``slip_state`` every tick.
 """
@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped, TwistStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
@@ -49,6 +49,7 @@ from slipctl_ros.settings import (
     POSE_FIX,
     SLIP_STATE,
     STEERING_COMMANDS,
+    VISUAL_ODOMETRY,
     WHEEL_COMMANDS,
     NodeConfig,
 )
@@ -97,7 +98,8 @@ def build_parts(cfg: NodeConfig) -> NodeParts:
         wheel_rate_radps=sensors.wheel_encoders.noise_std_radps,
         torque_Nm=sensors.motor_torque.noise_std_Nm,
         position_m=sensors.pose_fix.position_noise_std_m,
-        yaw_rad=sensors.pose_fix.yaw_noise_std_rad)
+        yaw_rad=sensors.pose_fix.yaw_noise_std_rad,
+        ground_velocity_mps=sensors.visual_odometry.noise_std_mps)
     imp = cfg.run["sensors"]["imprint"]
     camera = None
     if imp["enabled"]:
@@ -152,6 +154,9 @@ class SlipctlNode(Node):
             SENSOR_QOS))
         self._inputs.append(self.create_subscription(Odometry, POSE_FIX, self._sensor(
             POSE_FIX, lambda m: convert.pose_fix_in(m, ros.world_frame, std)), SENSOR_QOS))
+        self._inputs.append(self.create_subscription(TwistStamped, VISUAL_ODOMETRY, self._sensor(
+            VISUAL_ODOMETRY, lambda m: convert.visual_odometry_in(m, ros.base_frame, std)),
+            SENSOR_QOS))
         if p.camera is not None:
             camera, wheel = p.camera, p.imprint_wheel_index
             self._inputs.append(self.create_subscription(Image, IMPRINT_IMAGE, self._sensor(

@@ -22,9 +22,9 @@ from slipctl._validate import check_range
 from slipctl.errors import ConfigError
 
 #: The node's input topics (relative names: a namespace or remapping moves them).
-IMU, JOINT_STATES, POSE_FIX, IMPRINT_IMAGE, PATH = ("imu", "joint_states", "pose_fix",
-                                                    "imprint/image", "path")
-SENSOR_TOPICS = (IMU, JOINT_STATES, POSE_FIX, IMPRINT_IMAGE)
+IMU, JOINT_STATES, POSE_FIX, VISUAL_ODOMETRY, IMPRINT_IMAGE, PATH = (
+    "imu", "joint_states", "pose_fix", "visual_odometry", "imprint/image", "path")
+SENSOR_TOPICS = (IMU, JOINT_STATES, POSE_FIX, VISUAL_ODOMETRY, IMPRINT_IMAGE)
 #: Its output topics.
 STEERING_COMMANDS, WHEEL_COMMANDS = "steering_controller/commands", "wheel_controller/commands"
 SLIP_STATE, ODOM, DIAGNOSTICS = "slip_state", "odom", "diagnostics"
@@ -79,7 +79,7 @@ class NodeSettings:
         commands back into the joint's.
     world_frame, base_frame
         Frame of the path and pose fix (the estimate's ``odom`` parent) and of the body.
-    imu_timeout_s, joint_states_timeout_s, pose_fix_timeout_s, imprint_timeout_s
+    imu_timeout_s, joint_states_timeout_s, pose_fix_timeout_s, visual_odometry_timeout_s, imprint_timeout_s
         A topic whose last accepted message is older than this is stale [s].
     required_topics
         Topics without which the node commands a stop; empty list: the estimator kind's
@@ -102,6 +102,7 @@ class NodeSettings:
     imu_timeout_s: float = 0.5
     joint_states_timeout_s: float = 0.5
     pose_fix_timeout_s: float = 2.5
+    visual_odometry_timeout_s: float = 0.5
     imprint_timeout_s: float = 5.0
     required_topics: tuple[str, ...] = ()
     max_future_stamp_s: float = 0.5
@@ -119,7 +120,7 @@ class NodeSettings:
         object.__setattr__(self, "estimator_period_s", check_range(
             o, "estimator_period_s", self.estimator_period_s, 1e-3, 10.0))
         for name in ("imu_timeout_s", "joint_states_timeout_s", "pose_fix_timeout_s",
-                     "imprint_timeout_s", "max_future_stamp_s"):
+                     "visual_odometry_timeout_s", "imprint_timeout_s", "max_future_stamp_s"):
             object.__setattr__(self, name, check_range(o, name, getattr(self, name), 0.0, 3600.0,
                                                        lo_open=True))
         object.__setattr__(self, "steer_joints", _names(o, "steer_joints", self.steer_joints))
@@ -138,7 +139,9 @@ class NodeSettings:
     def timeout_s(self, topic: str) -> float:
         """Age after which ``topic`` is stale [s]."""
         return {IMU: self.imu_timeout_s, JOINT_STATES: self.joint_states_timeout_s,
-                POSE_FIX: self.pose_fix_timeout_s, IMPRINT_IMAGE: self.imprint_timeout_s}[topic]
+                POSE_FIX: self.pose_fix_timeout_s,
+                VISUAL_ODOMETRY: self.visual_odometry_timeout_s,
+                IMPRINT_IMAGE: self.imprint_timeout_s}[topic]
 
     def required_for(self, estimator_kind: str) -> tuple[str, ...]:
         """The required topics: as set, or the estimator kind's default."""
@@ -255,6 +258,6 @@ def load_node_config(path: str | Path | None = None, overrides: Iterable[str] = 
 
 
 __all__ = ["NodeSettings", "NodeConfig", "load_node_config", "read_param_file",
-           "REQUIRED_BY_ESTIMATOR", "IMU", "JOINT_STATES", "POSE_FIX", "IMPRINT_IMAGE", "PATH",
-           "SENSOR_TOPICS", "STEERING_COMMANDS", "WHEEL_COMMANDS", "SLIP_STATE", "ODOM",
-           "DIAGNOSTICS"]
+           "REQUIRED_BY_ESTIMATOR", "IMU", "JOINT_STATES", "POSE_FIX", "VISUAL_ODOMETRY",
+           "IMPRINT_IMAGE", "PATH", "SENSOR_TOPICS", "STEERING_COMMANDS", "WHEEL_COMMANDS",
+           "SLIP_STATE", "ODOM", "DIAGNOSTICS"]

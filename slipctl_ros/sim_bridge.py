@@ -3,8 +3,9 @@
 The bridge builds the run of a configuration as ``slipctl run`` does (scenario, simulator with
 its sensors, the surveyed start pose), publishes
 
-- the sensors of every simulator step on ``imu``, ``joint_states``, ``pose_fix`` and
-  ``imprint/image``, stamped with their sample times,
+- the sensors of every simulator step on ``imu``, ``joint_states``, ``pose_fix``,
+  ``visual_odometry`` and ``imprint/image``, stamped with their sample times (a sensor the
+  run has off publishes nothing),
 - the path on ``path`` (every second) and the surveyed start pose on ``initialpose``,
 - the true pose on ``sim/truth`` and the command applied over each step on
   ``sim/applied_command`` (for comparison only; a node does not read them),
@@ -41,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
@@ -56,6 +58,7 @@ from slipctl.messages import (
     MOTOR_TORQUE,
     POSE_FIX,
     STEERING_ENCODERS,
+    VISUAL_ODOMETRY,
     WHEEL_ENCODERS,
     ImageFrame,
 )
@@ -73,6 +76,7 @@ from slipctl_ros.settings import (
     NodeConfig,
 )
 from slipctl_ros.settings import POSE_FIX as POSE_FIX_TOPIC
+from slipctl_ros.settings import VISUAL_ODOMETRY as VISUAL_ODOMETRY_TOPIC
 
 TRUTH = "sim/truth"
 #: The command applied over each simulator step (δ1..δ4, ω1..ω4), stamped at the step's start.
@@ -152,6 +156,7 @@ class SimBridge(Node):
             IMU: self.create_publisher(Imu, IMU, QOS),
             JOINT_STATES: self.create_publisher(JointState, JOINT_STATES, QOS),
             POSE_FIX_TOPIC: self.create_publisher(Odometry, POSE_FIX_TOPIC, QOS),
+            VISUAL_ODOMETRY_TOPIC: self.create_publisher(TwistStamped, VISUAL_ODOMETRY_TOPIC, QOS),
             IMPRINT_IMAGE: self.create_publisher(Image, IMPRINT_IMAGE, QOS),
             PATH: self.create_publisher(PathMsg, PATH, QOS),
             INITIAL_POSE: self.create_publisher(type(convert.initial_pose_out(
@@ -223,6 +228,9 @@ class SimBridge(Node):
             if POSE_FIX in group:
                 self._publish(POSE_FIX_TOPIC, convert.pose_fix_out(
                     group[POSE_FIX], t_ns, ros.world_frame, ros.base_frame), t_ns)
+            if VISUAL_ODOMETRY in group:
+                self._publish(VISUAL_ODOMETRY_TOPIC, convert.visual_odometry_out(
+                    group[VISUAL_ODOMETRY], t_ns, ros.base_frame), t_ns)
         for shot in self.sim.images:
             t_shot = float(shot.t_s if shot.t_s is not None else self.sim.truth.t_s)
             t_ns = t0 + round(t_shot * 1e9)

@@ -8,6 +8,7 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("sensor_msgs.msg")
 
+from geometry_msgs.msg import TwistStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from sensor_msgs.msg import Image, Imu, JointState  # noqa: E402
@@ -19,6 +20,7 @@ from slipctl.messages import (  # noqa: E402
     MOTOR_TORQUE,
     POSE_FIX,
     STEERING_ENCODERS,
+    VISUAL_ODOMETRY,
     WHEEL_ENCODERS,
     ImageFrame,
     Measurement,
@@ -169,6 +171,47 @@ def test_pose_fix_without_covariance_takes_the_defaults():
     m = convert.pose_fix_out(Measurement(POSE_FIX, 0.0, [0, 0, 0], 0.0), 0, "odom", "base_link")
     parts, problems = convert.pose_fix_in(m, "odom", STD)
     assert problems == [] and parts[0].std[0] == STD.position_m
+
+
+def test_visual_odometry_round_trip_with_the_configured_std():
+    std = convert.SensorStd(ground_velocity_mps=0.002)
+    vo = Measurement(VISUAL_ODOMETRY, 4.25, [0.042, -0.004], 0.002)
+    msg = convert.visual_odometry_out(vo, 4_250_000_000, "base_link")
+    assert isinstance(msg, TwistStamped) and msg.header.frame_id == "base_link"
+    assert (msg.twist.linear.x, msg.twist.linear.y) == (0.042, -0.004)
+    parts, problems = convert.visual_odometry_in(msg, "base_link", std)
+    assert problems == []
+    assert parts == [vo]  # sensor, time, (v_x, v_y) and the std of the configuration
+    # The message has no covariance: the std is the node's default, 1 mm/s as the simulator's.
+    from sim.sensors import VisualOdometryConfig
+
+    assert STD.ground_velocity_mps == VisualOdometryConfig().noise_std_mps == 0.001
+    np.testing.assert_array_equal(convert.visual_odometry_in(msg, "base_link", STD)[0][0].std,
+                                  [0.001, 0.001])
+    for frame in ("", "/base_link"):
+        msg.header.frame_id = frame
+        assert convert.visual_odometry_in(msg, "base_link", std) == ([vo], [])
+
+
+def test_the_node_takes_the_std_of_visual_odometry_from_the_sensors_configuration():
+    from slipctl_ros.node import build_parts
+    from slipctl_ros.settings import load_node_config
+
+    cfg = load_node_config(None, ["estimator.kind=mocap",
+                                  "sensors.config.visual_odometry.noise_std_mps=0.003"])
+    assert build_parts(cfg).std.ground_velocity_mps == 0.003
+
+
+def test_visual_odometry_in_a_wrong_frame_or_not_finite_is_rejected():
+    msg = convert.visual_odometry_out(Measurement(VISUAL_ODOMETRY, 1.0, [0.04, 0.0], 0.001),
+                                      1_000_000_000, "odom")
+    assert convert.visual_odometry_in(msg, "base_link", STD) == (
+        [], ["visual_odometry: frame 'odom' is not 'base_link'"])
+    msg.header.frame_id = "base_link"
+    for x, y in ((math.nan, 0.0), (0.04, math.inf)):
+        msg.twist.linear.x, msg.twist.linear.y = x, y
+        assert convert.visual_odometry_in(msg, "base_link", STD) == (
+            [], ["visual_odometry: velocity is not finite"])
 
 
 def test_image_round_trip_with_row_padding_and_rejections():

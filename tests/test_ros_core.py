@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 
 from slipctl.controllers import NoControl
-from slipctl.messages import GYRO, POSE_FIX, Measurement
+from slipctl.messages import GYRO, POSE_FIX, VISUAL_ODOMETRY, Measurement
 from slipctl.params import RoverParams
 from slipctl.path import PolylinePath, StraightPath
 from slipctl.types import SlipState, VehicleState
 from slipctl_ros.core import ERROR, OK, WARN, NodeCore, initial_state, same_path, to_ns
-from slipctl_ros.settings import IMPRINT_IMAGE, IMU, NodeSettings
+from slipctl_ros.settings import IMPRINT_IMAGE, IMU, REQUIRED_BY_ESTIMATOR, NodeSettings
 from slipctl_ros.settings import POSE_FIX as POSE_TOPIC
+from slipctl_ros.settings import VISUAL_ODOMETRY as VO_TOPIC
 
 S = 1_000_000_000  # ns per s
 ROVER = RoverParams.ishigami_testbed()
@@ -146,6 +147,21 @@ def test_an_optional_stale_topic_degrades_but_does_not_stop():
     diag = {d.name: d for d in res.diagnostics}
     assert diag["slipctl: input imu"].level == WARN
     assert diag["slipctl: input imprint/image"].level == OK  # never used: not a problem
+
+
+def test_visual_odometry_is_an_optional_topic_with_its_own_timeout():
+    assert not any(VO_TOPIC in topics for topics in REQUIRED_BY_ESTIMATOR.values())
+    core, _ = make(required=(), visual_odometry_timeout_s=0.25)
+    assert not core.watch[VO_TOPIC].required and core.watch[VO_TOPIC].timeout_ns == to_ns(0.25)
+    assert {d.name: d for d in core.tick(0).diagnostics}[
+        "slipctl: input visual_odometry"].message == "not received (optional)"
+    core.accept(VO_TOPIC, to_ns(0.1), [Measurement(VISUAL_ODOMETRY, 0.1, [0.04, 0.0], 0.001)])
+    assert core.watch[VO_TOPIC].accepted == 1
+    res = run(core, 1, 5)  # at 0.5 s the reading of 0.1 s is 0.4 s old
+    assert res.info.status == "degraded" and "visual_odometry stale" in res.info.message
+    np.testing.assert_array_equal(res.command.omega_radps, 0.9)
+    diag = {d.name: d for d in res.diagnostics}
+    assert diag["slipctl: input visual_odometry"].level == WARN
 
 
 def test_rejections_are_counted_with_their_reason():

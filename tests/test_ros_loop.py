@@ -42,6 +42,30 @@ CONFIG = packaged_config("ros.toml")
 
 QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
+# The first 3 s of the same traverse with the EKF on the IMU, the joints and visual odometry
+# (10 Hz, 1 mm/s).
+VO_CONFIG = """
+name = "ros_vo"
+seed = 1
+duration_s = 3.0
+control_period_s = 0.5
+[terrain]
+slope_deg = 10.0
+downhill_deg = -90.0
+[path]
+kind = "straight"
+length_m = 1.07
+[controller]
+kind = "paper"
+[estimator]
+kind = "ekf"
+[sensors.config.visual_odometry]
+enabled = true
+[ros]
+use_sim_time = true
+path_from_config = true
+"""
+
 
 class Listener:
     """A third participant that watches the node's diagnostics and wheel commands."""
@@ -195,3 +219,20 @@ def test_a_recorded_bag_replays_into_a_node(driven):
     assert wheel.shape == (len(rec) + 1, 4)
     np.testing.assert_allclose(wheel[:-1], rec, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(wheel[-1], 0.0)
+
+
+def test_the_bridge_publishes_visual_odometry_and_the_node_takes_it(tmp_path):
+    """With the simulator's visual odometry on, the bridge publishes every reading on
+    `visual_odometry` (geometry_msgs/TwistStamped in the bag) and the node, an EKF for which the
+    topic is optional, takes each one in time."""
+    cfg_file = tmp_path / "vo.toml"
+    cfg_file.write_text(VO_CONFIG)
+    ros, diag, sim_out = _drive(cfg_file, tmp_path, "--record", str(tmp_path / "bag"))
+    assert ros["commands_received"] == math.ceil(ros["steps"] / 5), sim_out
+    # One reading at t = 0 and one per step, each accepted, none late or rejected.
+    _, _, vo = diag.last("slipctl: input visual_odometry")
+    assert int(vo["accepted"]) == ros["steps"] + 1
+    assert vo["rejected"] == "0" and vo["late"] == "0" and vo["required"] == "false"
+    topics = bag_topics(tmp_path / "bag")
+    name = next(t for t in topics if t.endswith("/visual_odometry"))
+    assert topics[name] == ("geometry_msgs/msg/TwistStamped", ros["steps"] + 1)

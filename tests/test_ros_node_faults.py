@@ -13,6 +13,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from _ros_util import private_domain, wait_until  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import TwistStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -20,7 +21,15 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
-from slipctl.messages import POSE_FIX, Measurement  # noqa: E402
+from slipctl.messages import (  # noqa: E402
+    ACCEL,
+    GYRO,
+    POSE_FIX,
+    STEERING_ENCODERS,
+    VISUAL_ODOMETRY,
+    WHEEL_ENCODERS,
+    Measurement,
+)
 from slipctl.path import StraightPath  # noqa: E402
 from slipctl_ros import convert  # noqa: E402
 from slipctl_ros.node import SlipctlNode  # noqa: E402
@@ -29,20 +38,24 @@ from slipctl_ros.settings import load_node_config  # noqa: E402
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 S = 1_000_000_000
 T0 = S  # the test's clock starts at 1 s
+#: The node of most tests: the overhead camera's fixes and the paper's law.
+MOCAP = ["estimator.kind=mocap", "controller.kind=paper", "ros.use_sim_time=true",
+         "ros.pose_fix_timeout_s=0.5"]
+#: The EKF on the IMU, the joints and visual odometry, wheels at the configured 0.9 rad/s.
+EKF = ["estimator.kind=ekf", "controller.kind=none", "ros.use_sim_time=true",
+       "ros.path_from_config=true"]
 
 
 class Driver:
     """The rover's side: publishes sensors, path and clock; reads commands and diagnostics."""
 
-    def __init__(self, domain, ns, monkeypatch):
+    def __init__(self, domain, ns, monkeypatch, sets=MOCAP):
         monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.ctx_node, self.ctx = rclpy.context.Context(), rclpy.context.Context()
         rclpy.init(context=self.ctx_node, domain_id=domain,
                    args=["test", "--ros-args", "-r", f"/clock:={ns}/clock"])
         rclpy.init(context=self.ctx, domain_id=domain)
-        cfg = load_node_config(None, [
-            "estimator.kind=mocap", "controller.kind=paper", "ros.use_sim_time=true",
-            "ros.pose_fix_timeout_s=0.5"])
+        cfg = load_node_config(None, sets)
         self.node = SlipctlNode(cfg, context=self.ctx_node, namespace=ns)
         self._stop = False
         ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx_node)
@@ -58,9 +71,9 @@ class Driver:
         n = self.me = rclpy.create_node("driver", namespace=ns, context=self.ctx)
         self.pub = {name: n.create_publisher(t, name, QOS) for name, t in (
             ("clock", Clock), ("pose_fix", Odometry), ("joint_states", JointState),
-            ("imu", Imu), ("path", PathMsg))}
+            ("imu", Imu), ("visual_odometry", TwistStamped), ("path", PathMsg))}
         self.pub["clock"] = n.create_publisher(Clock, f"{ns}/clock", QOS)
-        self.odom_ns, self.diag, self.wheel, self.steer = -1, [], [], []
+        self.odom_ns, self.odom, self.diag, self.wheel, self.steer = -1, None, [], [], []
         n.create_subscription(Odometry, "odom", self._odom, QOS)
         n.create_subscription(DiagnosticArray, "diagnostics", self.diag.append, QOS)
         n.create_subscription(Float64MultiArray, "wheel_controller/commands",
@@ -73,6 +86,7 @@ class Driver:
 
     def _odom(self, m):
         self.odom_ns = max(self.odom_ns, convert.stamp_ns(m.header.stamp))
+        self.odom = m
 
     def _matched(self):
         # Matching is not symmetric: a reader can see a writer before the writer has matched
@@ -81,11 +95,12 @@ class Driver:
         node = self.node
         node_pubs = (node.pub_odom, node.pub_diag, node.pub_steer, node.pub_wheel)
         node_inputs = [s for s in node._inputs
-                       if s.topic_name.endswith(("/pose_fix", "/joint_states", "/imu", "/path"))]
+                       if s.topic_name.endswith(("/pose_fix", "/joint_states", "/imu",
+                                                 "/visual_odometry", "/path"))]
         return (all(p.get_subscription_count() > 0 for p in self.pub.values())
                 and all(s.get_publisher_count() > 0 for s in self.me.subscriptions)
                 and all(p.get_subscription_count() > 0 for p in node_pubs)
-                and len(node_inputs) == 4
+                and len(node_inputs) == 5
                 and all(s.get_publisher_count() > 0 for s in node_inputs))
 
     def spin(self):
@@ -137,9 +152,9 @@ class Driver:
 
 
 @pytest.fixture
-def driver(monkeypatch):
+def driver(request, monkeypatch):
     domain, ns = private_domain()
-    d = Driver(domain, ns, monkeypatch)
+    d = Driver(domain, ns, monkeypatch, getattr(request, "param", MOCAP))
     yield d
     d.close()
 
@@ -238,3 +253,43 @@ def test_malformed_and_silent_topics(driver):
     assert v["status"] == "invalid_input" and msg.endswith("no path")
     assert list(d.wheel[-1]) == [0.0] * 4
     assert int(v["fallback_count"]) == 3  # t = 1.0 (nothing), 4.0 (silent), 5.0 (no path)
+
+
+@pytest.mark.parametrize("driver", [EKF], indirect=True)
+def test_the_ekf_follows_visual_odometry(driver):
+    """Straight ahead on level ground at 0.9 rad/s, the body drifting sideways at 4 mm/s and
+    slipping: only visual odometry sees either (the wheels alone give r_s ω = 39 mm/s ahead and
+    nothing sideways), so the node's estimate moves to its reading only if it reaches the EKF."""
+    d = driver
+    vx, vy = 0.036, -0.004
+    ones = (1.0,) * 4
+    ros = d.node.cfg.ros
+    for k, t in enumerate(ticks(0, 20)):
+        ts, omega = t * 1e-9, 0.9 if k else 0.0  # the wheels start with the first command
+        d.pub["imu"].publish(convert.imu_out(Measurement(GYRO, ts, [0.0, 0.0, 0.0], 0.002),
+                                             Measurement(ACCEL, ts, [0.0, 0.0, 9.81], 0.02),
+                                             t, "base_link"))
+        for js in convert.joint_states_out(
+                [Measurement(STEERING_ENCODERS, ts, [0.0] * 4, 0.002),
+                 Measurement(WHEEL_ENCODERS, ts, [omega] * 4, 0.005)],
+                t, ros.steer_joints, ros.wheel_joints, ones, ones):
+            d.pub["joint_states"].publish(js)
+        d.pub["visual_odometry"].publish(convert.visual_odometry_out(
+            Measurement(VISUAL_ODOMETRY, ts, [vx, vy] if k else [0.0, 0.0], 0.001), t,
+            "base_link"))
+        if k == 10:  # beside the good reading: one in the wrong frame, one not finite
+            bad = convert.visual_odometry_out(Measurement(VISUAL_ODOMETRY, ts, [vx, vy], 0.001),
+                                              t, "odom")
+            d.pub["visual_odometry"].publish(bad)
+            bad.header.frame_id, bad.twist.linear.y = "base_link", math.nan
+            d.pub["visual_odometry"].publish(bad)
+        d.tick(t)
+    watch = d.node.core.watch["visual_odometry"]
+    wait_until(lambda: watch.accepted == 21, d.spin, 30.0, "every visual-odometry reading")
+    assert watch.rejected == 2 and not watch.required
+    assert watch.last_reason == "visual_odometry: velocity is not finite"
+    assert not any(d.node.core.estimator.rejections[VISUAL_ODOMETRY].values())
+    twist = d.odom.twist.twist.linear
+    assert twist.x == pytest.approx(vx, abs=2e-4) and twist.y == pytest.approx(vy, abs=2e-4)
+    level, msg, values = d.status("slipctl: input visual_odometry")
+    assert level == 0 and msg == "ok" and values["required"] == "false"
