@@ -45,8 +45,8 @@ import numpy as np
 from estimation.ekf import SlipEKF
 from estimation.ekf_model import IBG
 from experiments.metrics import (
-    MIN_WHEEL_GROUND_SPEED_MPS,
     MIN_SLIP_WHEEL_RATE_RADPS,
+    MIN_WHEEL_GROUND_SPEED_MPS,
     MIN_WHEEL_RATE_RADPS,
     slip_angle_error,
 )
