@@ -118,6 +118,10 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
       ``beta0_scored_frac``, the share of the rows that were scored;
     - ``heading_rmse_deg``: RMS of est − true heading (wrapped) [deg];
     - ``position_drift_pct``: final position error over the distance the rover travelled [%];
+    - ``cross_track_estimate_rmse_m`` (when the series has the path's tangent, ``theta_d_rad``):
+      RMS of the estimate's position error across the path, normal to its tangent at the
+      rover's true projection [m]. A controller steers the *estimated* rover onto the path, so
+      it leaves about this much true distance error however well it steers;
     - ``nees_in_band_frac``: share of rows whose NEES lies in the 95 % χ²(6) band
       (:data:`NEES_BAND_6`; rows without a finite NEES count as outside), with
       ``nees_below_band_frac`` and ``nees_above_band_frac`` the shares below it (the covariance
@@ -146,7 +150,13 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     nees = np.asarray(ts["nees"], float)[k]
     finite = np.isfinite(nees)
     lo, hi = NEES_BAND_6
-    return {
+    extra = {}
+    if "theta_d_rad" in ts:
+        th = np.asarray(ts["theta_d_rad"], float)[k]
+        ex = (np.asarray(ts["est_x_m"], float) - x)[k]
+        ey = (np.asarray(ts["est_y_m"], float) - y)[k]
+        extra["cross_track_estimate_rmse_m"] = rms(-ex * np.sin(th) + ey * np.cos(th))
+    return extra | {
         "slip_ratio_rmse": rms(ds),
         "slip_ratio_scored_frac": float(slip_rows.sum() / turning.sum())
         if turning.any() else math.nan,

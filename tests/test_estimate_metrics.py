@@ -110,6 +110,18 @@ def test_position_drift_is_the_final_error_over_the_distance_travelled():
     assert_allclose(estimate_metrics(ts)["position_drift_pct"], 5.0, rtol=1e-12)
 
 
+def test_the_cross_track_error_of_the_estimate_is_its_error_normal_to_the_path():
+    # A path along +45°: an estimate 3 mm ahead along it and 4 mm to its left is 4 mm across it.
+    ts = series(theta_d_rad=np.full(N, math.pi / 4))
+    along, left = np.array([1.0, 1.0]) / math.sqrt(2.0), np.array([-1.0, 1.0]) / math.sqrt(2.0)
+    off = 0.003 * along + 0.004 * left
+    ts["est_x_m"] = ts["x_m"] + off[0]
+    ts["est_y_m"] = ts["y_m"] + off[1]
+    ts["est_x_m"][0] += 1.0  # the reset row is not scored
+    assert_allclose(estimate_metrics(ts)["cross_track_estimate_rmse_m"], 0.004, rtol=1e-9)
+    assert "cross_track_estimate_rmse_m" not in estimate_metrics(series())
+
+
 def test_nees_band_counts_both_edges_and_missing_values():
     lo, hi = NEES_BAND_6
     ts = series(nees=np.array([100.0, 0.5 * lo, 0.5 * (lo + hi), 2.0 * hi, math.nan]))
