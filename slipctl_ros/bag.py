@@ -114,8 +114,9 @@ def run(argv: list[str]) -> int:
     ap.add_argument("--topics", nargs="*", help="only these topics (full names)")
     ap.add_argument("--lockstep", action="store_true",
                     help="after each /clock message on a whole tick, wait until the node has "
-                         "published its odom for that time (deterministic as long as a tick's "
-                         "messages reach the node within --settle; --rate is then ignored)")
+                         "published its odom for that time, and after a start pose for its echo "
+                         "(deterministic as long as a tick's messages reach the node within "
+                         "--settle; --rate is then ignored)")
     ap.add_argument("--tick", type=float, default=0.1, metavar="S",
                     help="the node's tick period, for --lockstep (default: %(default)s)")
     ap.add_argument("--settle", type=float, default=0.02, metavar="S",
@@ -132,7 +133,8 @@ def run(argv: list[str]) -> int:
     node = rclpy.create_node("slipctl_play", context=context)
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     pubs = {t: node.create_publisher(ros_type(topics[t][0]), t, qos) for t in keep}
-    odom_ns = [-1]
+    odom_ns = [-1]  # the newest stamp of the node's odom
+    odom_count = [0]  # odom messages received
     odom_sub: Any = None
     if args.lockstep:
         from nav_msgs.msg import Odometry
@@ -141,6 +143,7 @@ def run(argv: list[str]) -> int:
 
         def on_odom(msg: Any) -> None:
             odom_ns[0] = max(odom_ns[0], stamp_ns(msg.header.stamp))
+            odom_count[0] += 1
 
         odom_sub = node.create_subscription(Odometry, "odom", on_odom, qos)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
@@ -153,30 +156,39 @@ def run(argv: list[str]) -> int:
             executor.spin_once(timeout_sec=min(left, 0.01))
 
     def publish(topic: str, msgtype: str, raw: bytes) -> None:
-        on_tick = False
-        if args.lockstep and msgtype == "rosgraph_msgs/msg/Clock":
+        on_tick = start_pose = False
+        if args.lockstep and msgtype in ("rosgraph_msgs/msg/Clock",
+                                         "geometry_msgs/msg/PoseWithCovarianceStamped"):
             from rclpy.serialization import deserialize_message
-            from rosgraph_msgs.msg import Clock
 
             from slipctl_ros.convert import stamp_ns
 
-            t_ns = stamp_ns(deserialize_message(raw, Clock).clock)
-            on_tick = t_ns % tick_ns == 0
+            msg = deserialize_message(raw, ros_type(msgtype))
+            if msgtype == "rosgraph_msgs/msg/Clock":
+                t_ns = stamp_ns(msg.clock)
+                on_tick = t_ns % tick_ns == 0
+            else:
+                # A start pose: wait for the node's echo of it, as slipctl ros-sim does. It
+                # may carry the stamp of the first tick, and must not be taken for its estimate.
+                t_ns = stamp_ns(msg.header.stamp)
+                start_pose = True
             if on_tick:
                 # DDS keeps the order of one topic's messages, not across topics, and the
                 # sensor subscriptions are best effort (no acknowledgement to wait for): give
                 # the node's readers time to receive this tick's messages before the clock
                 # message that runs the tick.
                 spin_for(args.settle)
+        n_odom = odom_count[0]
         pubs[topic].publish(raw)
-        if on_tick:
+        if on_tick or start_pose:
             limit = time.monotonic() + args.wait
             resend = time.monotonic() + 1.0
-            while odom_ns[0] < t_ns:
+            # The node's answer: an odom received after this message, stamped at or after it.
+            while odom_count[0] == n_odom or odom_ns[0] < t_ns:
                 if time.monotonic() > limit:
                     raise ConfigError(f"--lockstep: no odom for t = {t_ns * 1e-9:.3f} s "
                                       f"within {args.wait:g} s")
-                if time.monotonic() > resend:
+                if on_tick and time.monotonic() > resend:
                     # rclpy's clock subscription is best effort with a depth of 1: a loaded
                     # machine can lose the tick's /clock message, and the same time sent
                     # again cannot move the node's clock twice.

@@ -10,7 +10,9 @@ exact at sim-time ticks.
 Per tick:
 
 1. the buffered messages stamped at or before now go to ``estimator.step`` with the command
-   being applied (messages stamped later wait for a later tick);
+   being applied, in the order of their stamps and, within one stamp, of their sensors (as a
+   run in process passes them, not as they happened to arrive); messages stamped later wait
+   for a later tick;
 2. a tick at or past the next control instant (the first tick, then every ``control_every``
    ticks' worth of time, on a fixed grid) is a control tick: the controller runs
    on the estimate, unless the node must stop — no path, a required topic silent or stale, a
@@ -39,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from slipctl.controllers.base import Controller
-from slipctl.messages import Message
+from slipctl.messages import SENSOR_NAMES, Message
 from slipctl.path import Path
 from slipctl.types import (
     STATUS_CONTROLLER_FAULT,
@@ -61,6 +63,12 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 #: Status of the command → level of the node's control diagnostic.
 STATUS_LEVEL = {STATUS_OK: OK, STATUS_PATH_END: OK, STATUS_INVALID_INPUT: ERROR,
                 STATUS_CONTROLLER_FAULT: ERROR, STATUS_SLIP_CHECK: ERROR}
+
+
+#: Rank of a message among those of one time stamp: the sensor order of
+#: :data:`slipctl.messages.SENSOR_NAMES`, images after the measurements — the order in which a
+#: run in process hands a step's messages to the estimator, whatever order they arrived in.
+_RANK = {s: i for i, s in enumerate(SENSOR_NAMES)}
 
 
 def to_ns(t_s: float) -> int:
@@ -356,7 +364,7 @@ class NodeCore:
     def _estimate(self, now_ns: int, t_s: float) -> None:
         ready = [(s, m) for s, m in self._buffer if s <= now_ns]
         self._buffer = [(s, m) for s, m in self._buffer if s > now_ns]
-        ready.sort(key=lambda sm: sm[0])
+        ready.sort(key=lambda sm: (sm[0], _RANK.get(sm[1].sensor, len(_RANK))))
         t0 = time.perf_counter()
         try:
             if not self._started:

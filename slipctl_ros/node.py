@@ -103,10 +103,13 @@ def build_parts(cfg: NodeConfig) -> NodeParts:
     imp = cfg.run["sensors"]["imprint"]
     camera = None
     if imp["enabled"]:
-        from sim.imprint import default_px_per_m
+        from sim.imprint import ImprintCameraSensor, default_px_per_m
 
+        # The simulator's camera, its track offset included: the estimator dates an image by
+        # it (the image shows the track laid that far back along it), as in a run.
         camera = ImprintCamera(px_per_m=default_px_per_m(sc.rover.wheel),
-                               tilt_rad=math.radians(imp["camera_tilt_deg"]))
+                               tilt_rad=math.radians(imp["camera_tilt_deg"]),
+                               track_offset_m=ImprintCameraSensor(sc.rover.wheel).track_offset_m)
     return NodeParts(estimator, controller, sc.path if cfg.ros.path_from_config else None, std,
                      camera, int(imp["wheel"]) - 1, float(cfg.run["path"]["corner_radius_m"]))
 

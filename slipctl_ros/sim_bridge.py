@@ -25,9 +25,11 @@ Two ways of keeping time:
   computes and does not depend on the machine's load; it is the mode the tests use.
 
 Start-up: the bridge waits for the node (its subscriptions matched), publishes the start pose
-stamped 1 µs before ``t0_s`` and waits for the node's ``odom`` echo of it, then starts the clock
-at ``t0_s``. With the node's tick timer started at ROS time 0, ``t0_s`` a whole number of tick
-periods puts the node's ticks on the simulator's steps (docs/integration.md, "Timing").
+stamped ``t0_s``, the instant of the first samples (a run in process resets its estimator at
+t = 0 and steps it with those samples, so any earlier stamp adds a prediction the run does not
+have), waits for the node's ``odom`` echo of it, then starts the clock at ``t0_s``. With the
+node's tick timer started at ROS time 0, ``t0_s`` a whole number of tick periods puts the
+node's ticks on the simulator's steps (docs/integration.md, "Timing").
 """
 
 from __future__ import annotations
@@ -282,7 +284,10 @@ class SimBridge(Node):
         self._wait(spin, self.node_ready, "node not found (is slipctl ros-node running with "
                                           "use_sim_time?)")
         self.publish_path()
-        t_init = self.t0_ns - 1000
+        # At the instant of the first samples, as a run resets its estimator. The echo then
+        # carries the stamp of the first tick, whose wait in :meth:`run` is therefore met at
+        # once; the first tick is a control tick, and the wait for its commands holds the step.
+        t_init = self.t0_ns
         msg = convert.initial_pose_out(self.initial, t_init, self.ros.world_frame)
         self._publish(INITIAL_POSE, msg, t_init)
         self._wait(spin, lambda: self._odom_ns >= t_init, "no odom after the start pose",

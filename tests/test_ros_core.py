@@ -7,12 +7,29 @@ import numpy as np
 import pytest
 
 from slipctl.controllers import NoControl
-from slipctl.messages import GYRO, POSE_FIX, VISUAL_ODOMETRY, Measurement
+from slipctl.imprint_camera import ImprintCamera
+from slipctl.messages import (
+    ACCEL,
+    GYRO,
+    IMPRINT,
+    POSE_FIX,
+    STEERING_ENCODERS,
+    VISUAL_ODOMETRY,
+    WHEEL_ENCODERS,
+    ImageFrame,
+    Measurement,
+)
 from slipctl.params import RoverParams
 from slipctl.path import PolylinePath, StraightPath
 from slipctl.types import SlipState, VehicleState
 from slipctl_ros.core import ERROR, OK, WARN, NodeCore, initial_state, same_path, to_ns
-from slipctl_ros.settings import IMPRINT_IMAGE, IMU, REQUIRED_BY_ESTIMATOR, NodeSettings
+from slipctl_ros.settings import (
+    IMPRINT_IMAGE,
+    IMU,
+    JOINT_STATES,
+    REQUIRED_BY_ESTIMATOR,
+    NodeSettings,
+)
 from slipctl_ros.settings import POSE_FIX as POSE_TOPIC
 from slipctl_ros.settings import VISUAL_ODOMETRY as VO_TOPIC
 
@@ -87,6 +104,34 @@ def test_messages_reach_the_estimator_at_the_first_tick_at_or_after_their_stamp(
     assert [c[0] for c in est.calls] == [[], [0.05, 0.10], [0.15], []]
     assert [c[2] for c in est.calls] == pytest.approx([0.0, 0.1, 0.2, 0.3])
     assert len(est.resets) == 1  # once, at the first tick
+
+
+def test_the_messages_of_one_stamp_reach_the_estimator_in_the_order_of_their_sensors():
+    """Within one stamp the order is the sensors' (slipctl.messages.SENSOR_NAMES, images last),
+    as a run in process passes a step's messages, not their arrival order, which DDS does not
+    keep across topics."""
+
+    class Sensors(Recorder):
+        def step(self, messages, command, t_s):
+            self.calls.append([(m.t_s, m.sensor) for m in messages])
+            return self.state, SlipState.zero()
+
+    core, _ = make(est=Sensors())
+    meas = [Measurement(name, t, np.zeros(n), 0.1) for name, t, n in (
+        (GYRO, 0.1, 3), (ACCEL, 0.1, 3), (GYRO, 0.05, 3), (ACCEL, 0.05, 3))]
+    image = ImageFrame(0.1, 1, np.zeros((16, 16), np.uint8), ImprintCamera(px_per_m=4000.0))
+    core.accept(IMPRINT_IMAGE, 0, [image])
+    core.accept(VO_TOPIC, 0, [Measurement(VISUAL_ODOMETRY, 0.1, [0.01, 0.0], 0.001)])
+    core.accept(POSE_TOPIC, 0, [fix(0.1)])
+    core.accept(JOINT_STATES, 0, [Measurement(STEERING_ENCODERS, 0.1, np.zeros(4), 0.01),
+                                  Measurement(WHEEL_ENCODERS, 0.1, np.zeros(4), 0.01)])
+    core.accept(IMU, 0, meas[:2])
+    core.accept(IMU, 0, meas[2:])
+    core.tick(0)
+    core.tick(to_ns(0.1))
+    assert core.estimator.calls[-1] == [
+        (0.05, GYRO), (0.05, ACCEL), (0.1, GYRO), (0.1, ACCEL), (0.1, WHEEL_ENCODERS),
+        (0.1, STEERING_ENCODERS), (0.1, POSE_FIX), (0.1, VISUAL_ODOMETRY), (0.1, IMPRINT)]
 
 
 def test_control_runs_on_the_first_tick_and_every_control_every_ticks():

@@ -67,17 +67,45 @@ path_from_config = true
 """
 
 
+# The first 5 s of the traverse with the slip EKF on the IMU and the joints and the imprint
+# camera behind the rear-left wheel (images at 2 Hz from 3.3 s); the perturbed estimator model
+# of the run's seed, no calibration standstill.
+EKF_CONFIG = """
+name = "ros_ekf"
+seed = 1
+duration_s = 5.0
+control_period_s = 0.5
+[terrain]
+slope_deg = 10.0
+downhill_deg = -90.0
+[path]
+kind = "straight"
+length_m = 1.07
+[controller]
+kind = "paper"
+[estimator]
+kind = "ekf"
+[sensors.imprint]
+enabled = true
+[ros]
+use_sim_time = true
+path_from_config = true
+"""
+
+
 class Listener:
-    """A third participant that watches the node's diagnostics and wheel commands."""
+    """A third participant that watches the node's diagnostics and commands."""
 
     def __init__(self, domain, ns):
         self.ctx = rclpy.context.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node("listener", namespace=ns, context=self.ctx)
-        self.diag, self.wheel = [], []
+        self.diag, self.wheel, self.steer = [], [], []
         self.node.create_subscription(DiagnosticArray, "diagnostics", self.diag.append, QOS)
         self.node.create_subscription(Float64MultiArray, "wheel_controller/commands",
                                       lambda m: self.wheel.append(list(m.data)), QOS)
+        self.node.create_subscription(Float64MultiArray, "steering_controller/commands",
+                                      lambda m: self.steer.append(list(m.data)), QOS)
         self.ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
 
@@ -236,3 +264,52 @@ def test_the_bridge_publishes_visual_odometry_and_the_node_takes_it(tmp_path):
     topics = bag_topics(tmp_path / "bag")
     name = next(t for t in topics if t.endswith("/visual_odometry"))
     assert topics[name] == ("geometry_msgs/msg/TwistStamped", ros["steps"] + 1)
+
+
+@pytest.mark.parametrize("visual_odometry", [False, True], ids=["imu_joints_imprint", "and_vo"])
+def test_the_node_with_the_ekf_drives_like_the_run_in_process(tmp_path, visual_odometry):
+    """The slip EKF in the node, fed by `ros-sim --lockstep`, gives the commands and the path
+    of the run in process (5 s of the traverse, with and without visual odometry).
+
+    The filter gets the same inputs both ways: the model perturbed by the run's seed, the start
+    pose at the instant of the first samples, each stamp's messages in the sensors' order, the
+    imprint camera with the simulator's track offset. (Stamped 1 µs early, the start pose added
+    a prediction the run does not make, and the EKF adds the start-slip uncertainty of wheels
+    at rest at every prediction: here the path error was 15.7 mm against 20.7 mm in process,
+    5.02 against 4.74 mm with visual odometry. Without the track offset the filter took an
+    image at 3.8 s that the run rejects as laid during the start: 20.0 against 20.7 mm.)
+
+    What still differs is legitimate: times in integer nanoseconds offset by 1 s (~1e-16 s),
+    and `initialpose` has no steering angles, so the node's filter starts its steering at
+    0 ± 1° where the run gives it the true angles ± 0.2°; that moves the steering states of the
+    first estimate by 6e-4 rad and nothing after (the servo model reaches the commanded angle
+    within the next prediction). Measured: commands equal to ~1e-13, path errors to ~1e-16 m.
+    The images are rendered from the true state in float32 and rounded to gray levels, so a
+    difference that small can flip a pixel and move an image's reading (by 2e-7 in a command,
+    once, between two runs over ROS): hence the tolerances of 1e-6 (m, rad, rad/s).
+    """
+    cfg = EKF_CONFIG + ("[sensors.config.visual_odometry]\nenabled = true\n"
+                        if visual_odometry else "")
+    cfg_file = tmp_path / "ekf.toml"
+    cfg_file.write_text(cfg)
+    local = run_episode(load_node_config(cfg_file).run)
+    ros, diag, sim_out = _drive(cfg_file, tmp_path)
+    m, lm = ros["metrics"], local.metrics
+    assert ros["steps"] == len(local.timeseries["t_s"]) - 1 == 50, sim_out
+    assert lm["imprint_images"] >= 2
+    for key in ("rms_distance_m", "final_distance_m", "max_distance_m"):
+        assert abs(m[key] - lm[key]) < 1e-6, (key, m[key], lm[key])
+    assert abs(m["rms_orientation_deg"] - lm["rms_orientation_deg"]) < 1e-4
+    # The commands of the control ticks (every 5th step, from t = 0); then come the command of
+    # the tick at the run's end (5 s), which the run in process does not compute, and the stop.
+    ts = local.timeseries
+    for got, col in ((diag.steer, "cmd_steer{}_rad"), (diag.wheel, "cmd_omega{}_radps")):
+        want = np.stack([ts[col.format(w)][1::5] for w in (1, 2, 3, 4)], axis=-1)
+        assert len(got) == len(want) + 2 == 12
+        np.testing.assert_allclose(np.array(got)[:-2], want, rtol=0, atol=1e-6)
+    # Every message in time: none late, none rejected.
+    topics = ["imu", "joint_states", "imprint/image"] + (["visual_odometry"] if visual_odometry
+                                                         else [])
+    for topic in topics:
+        _, _, v = diag.last(f"slipctl: input {topic}")
+        assert v["late"] == "0" and v["rejected"] == "0" and int(v["accepted"]) > 0, (topic, v)
