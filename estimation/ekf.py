@@ -109,6 +109,9 @@ _T_EPS_S = 1e-9
 #: Sensors of the twist whose readings, gated out during a start from rest, re-open these
 #: states by their residual and are taken (docs/design.md §9.6).
 _START_REOPENS = {VISUAL_ODOMETRY: np.arange(em.IVX, em.IVY + 1), GYRO: np.array([em.IW])}
+#: Driving, the gyro-bias watch acts only if no other sensor of the twist failed its gate
+#: within this time [s] (a bias shows in the gyro alone).
+_BIAS_WATCH_ALONE_S = 0.5
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -274,7 +277,15 @@ class EkfConfig:
     bias_watch_tau_s, bias_watch_threshold
         Gyro-bias change detection: a moving mean (time constant [s], at 100 Hz) of the
         normalised gyro residual that leaves ± threshold × its std re-opens the bias's
-        covariance by the size of the shift.
+        covariance by the size of the shift. Not while a wheel starts from rest (the start's
+        lurch is the body's yaw, not a bias).
+    bias_watch_driving_min_radps, bias_watch_driving_persist_s
+        While driving, the watch acts only on a gyro residual at least this large [rad/s]
+        that has kept its sign for at least this long [s]. Driving, a lasting residual is as
+        likely the body's own yaw that the held-slip map lacks as a bias: in turns it is
+        0.1–0.4 °/s, in a slide it reaches several °/s but changes sign within a tenth of a
+        second; a bias fault of a degree per second or more keeps its sign (docs/design.md
+        §9.4).
     imprint_start_skip_m
         Images of track laid within this distance after a wheel started from rest are not used:
         the start's slip transient (a few relaxation lengths, ≈ 14 mm each for the test bed's
@@ -345,6 +356,8 @@ class EkfConfig:
     gate_lockout_count: int = 4
     bias_watch_tau_s: float = 1.0
     bias_watch_threshold: float = 5.0
+    bias_watch_driving_min_radps: float = math.radians(1.0)
+    bias_watch_driving_persist_s: float = 0.1
     imu_samples_per_update: int = 2
     imprint_start_skip_m: float = 0.05
     use_imprint: bool = True
@@ -580,9 +593,12 @@ class SlipEKF:
         self.reacquired: dict[str, int] = {}
         self.restores: dict[str, int] = {}
         self._gyro_mean = 0.0
+        self._gyro_big_since: float | None = None  # start of a large gyro residual of one sign
+        self._gyro_big_sign = 0.0
         # The IMU rate is not known in advance: the watch assumes 100 Hz samples.
         self._watch_a = math.exp(-0.01 / c.bias_watch_tau_s)
         self._streak: dict[str, int] = {}
+        self._disagreed: dict[str, float] = {}  # when each sensor last failed its gate
         self._start_distance = np.zeros(4)
         self.imprint_log: list[tuple[float, int, Any]] = []
         self.healthy = True
@@ -826,11 +842,8 @@ class SlipEKF:
             for a in ang:
                 y[a] = _wrap(y[a])
             ys.append(y)
-            if name == GYRO and self._stationary:
-                # Only at rest is the yaw rate pinned (the zero-twist update), so that a
-                # lasting gyro residual can only be its bias. While driving it is as likely
-                # the held-slip map's yaw rate in a turn or a start's lurch, which a re-opened
-                # bias would take up and turn into heading drift (docs/design.md §9.4).
+            if name == GYRO and not self._starting_up():
+                # During a start the residual is the body's lurch, not a bias.
                 self._watch_gyro(float(y[0]), hm[0], float(r[0]))
         x0, p0 = kf.x.copy(), kf.P.copy()
         if self._apply(blocks, ys):
@@ -852,7 +865,9 @@ class SlipEKF:
                 keep.append(b)
                 keep_y.append(y)
                 self._streak[name] = 0
-            elif name in _START_REOPENS and math.isfinite(nis) and self._starting_up():
+                continue
+            self._disagreed[name] = self.t_s
+            if name in _START_REOPENS and math.isfinite(nis) and self._starting_up():
                 # A wheel has just started from rest: it spins until the soil's shear has
                 # built up and the body then lurches, a transient the held-slip model does not
                 # have (docs/design.md §9.6). The gyro and the ground velocity measure the
@@ -900,7 +915,21 @@ class SlipEKF:
         a = self._watch_a
         self._gyro_mean = a * self._gyro_mean + (1.0 - a) * nu
         limit = c.bias_watch_threshold * math.sqrt((1.0 - a) / (1.0 + a))
-        if abs(self._gyro_mean) > limit:
+        if abs(y) < c.bias_watch_driving_min_radps:
+            self._gyro_big_since = None
+        elif self._gyro_big_since is None or math.copysign(1.0, y) != self._gyro_big_sign:
+            self._gyro_big_since, self._gyro_big_sign = self.t_s, math.copysign(1.0, y)
+        # At rest the zero-twist update pins the yaw rate, so a lasting residual can only be
+        # the bias. Driving, it is as likely the body's yaw that the held-slip map lacks (a
+        # turn, a slide), which a re-opened bias would take up and turn into heading drift:
+        # only a large residual that keeps its sign, as a bias fault does, is taken.
+        lasting = (self._gyro_big_since is not None
+                   and self.t_s - self._gyro_big_since >= c.bias_watch_driving_persist_s)
+        # A bias is seen by the gyro alone; the body's own yaw moves the other sensors of the
+        # twist as well (a slide fails their gates too).
+        alone = all(self.t_s - self._disagreed.get(n, -math.inf) > _BIAS_WATCH_ALONE_S
+                    for n in (ACCEL, WHEEL_ENCODERS, STEERING_ENCODERS, VISUAL_ODOMETRY))
+        if abs(self._gyro_mean) > limit and (self._stationary or (lasting and alone)):
             shift = self._gyro_mean * math.sqrt(s)
             self.kf.P[em.IBG, em.IBG] += 4.0 * shift * shift
             self._gyro_mean = 0.0
