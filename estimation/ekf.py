@@ -595,6 +595,7 @@ class SlipEKF:
         self._gyro_mean = 0.0
         self._gyro_big_since: float | None = None  # start of a large gyro residual of one sign
         self._gyro_big_sign = 0.0
+        self._gyro_big_w0 = 0.0  # the yaw rate when it began
         # The IMU rate is not known in advance: the watch assumes 100 Hz samples.
         self._watch_a = math.exp(-0.01 / c.bias_watch_tau_s)
         self._streak: dict[str, int] = {}
@@ -919,6 +920,7 @@ class SlipEKF:
             self._gyro_big_since = None
         elif self._gyro_big_since is None or math.copysign(1.0, y) != self._gyro_big_sign:
             self._gyro_big_since, self._gyro_big_sign = self.t_s, math.copysign(1.0, y)
+            self._gyro_big_w0 = float(self.kf.x[em.IW])
         # At rest the zero-twist update pins the yaw rate, so a lasting residual can only be
         # the bias. Driving, it is as likely the body's yaw that the held-slip map lacks (a
         # turn, a slide), which a re-opened bias would take up and turn into heading drift:
@@ -932,6 +934,15 @@ class SlipEKF:
         if abs(self._gyro_mean) > limit and (self._stationary or (lasting and alone)):
             shift = self._gyro_mean * math.sqrt(s)
             self.kf.P[em.IBG, em.IBG] += 4.0 * shift * shift
+            if not self._stationary:
+                # Driving, the watch acts on the step itself, as large as the residual, and
+                # the yaw rate the gyro alone has shown since the step began was the bias
+                # (the gyro reads their sum, which stays as it is).
+                x = self.kf.x
+                moved = float(x[em.IW]) - self._gyro_big_w0
+                x[em.IW] -= moved
+                x[em.IBG] += moved
+                self.kf.P[em.IBG, em.IBG] += y * y
             self._gyro_mean = 0.0
             self.reacquired["gyro_bias"] = self.reacquired.get("gyro_bias", 0) + 1
 

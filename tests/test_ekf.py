@@ -276,14 +276,12 @@ def test_a_start_lurch_in_yaw_goes_to_the_yaw_rate_not_the_gyro_bias():
     assert ekf.reacquired.get("gyro_start", 0) == n_start
 
 
-def test_a_yaw_transient_while_driving_turns_the_heading_not_the_gyro_bias():
-    # Driving straight, the body yaws at 5 °/s for 0.5 s (a slide the held-slip map does not
-    # have), a lasting gyro residual. Without an absolute heading that cannot be told from a
-    # bias step, so the bias watch (which re-opens the bias on a lasting residual) runs only
-    # at rest: the heading takes the 2.5° turn and the bias calibrated at rest stays. (With
-    # the watch running while driving, the bias took up 0.16 °/s and the heading lost the
-    # turn and drifted on.)
-    omega, yaw_rate, duration = 0.9, math.radians(5.0), 0.5
+def _drive_with_yaw(yaw_rate, t0, t1, seconds=8.0, vo_slide=0.0):
+    """Calibrated at rest for 3 s, then straight ahead while the gyro reads ``yaw_rate`` (a
+    number, or a function of time) from t0 to t1 (the ground velocity, if ``vo_slide``,
+    sliding sideways at it meanwhile)."""
+    rate = yaw_rate if callable(yaw_rate) else (lambda _t: yaw_rate)
+    omega = 0.9
     v = R_S * omega * 0.8
     cmd = WheelCommand(np.zeros(4), np.full(4, omega))
     ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False))
@@ -291,15 +289,60 @@ def test_a_yaw_transient_while_driving_turns_the_heading_not_the_gyro_bias():
     run(ekf, 3.0, WheelCommand.stop())
     bias = ekf.kf.x[em.IBG]
     t = 3.0
-    for _ in range(80):
+    for _ in range(round(seconds / 0.1)):
         msgs = [m for j in range(10) for tj in [round(t + (j + 1) * 0.01, 10)]
-                for m in msgs_at(tj, omega=omega, vo=lambda _t: (v, 0.0),
-                                 bias=yaw_rate if 6.0 < tj <= 6.0 + duration else 0.0)]
+                for m in msgs_at(tj, omega=omega, bias=rate(tj) if t0 < tj <= t1 else 0.0,
+                                 vo=lambda tv: (v, vo_slide if t0 < tv <= t1 else 0.0))]
         t = round(t + 0.1, 10)
         ekf.step(msgs, cmd, t)
+    return ekf, bias
+
+
+def test_a_gyro_bias_fault_while_driving_is_caught():
+    # Driving straight, the gyro's bias jumps by 3 °/s and stays; the wheels and the ground
+    # velocity say the rover goes straight on. A residual that large, of one sign, in the
+    # gyro alone is a bias fault: the watch re-opens the bias, which takes up the step, and
+    # the heading does not run away with it (3 °/s for the 6 s after the step would be 18°).
+    step = math.radians(3.0)
+    ekf, bias = _drive_with_yaw(step, 5.0, math.inf)
+    assert ekf.reacquired.get("gyro_bias", 0) >= 1
+    assert ekf.kf.x[em.IBG] - bias == pytest.approx(step, rel=0.1)
+    assert abs(ekf.kf.x[em.IPSI]) < math.radians(3.0)
+
+
+def test_a_slide_while_driving_turns_the_heading_not_the_gyro_bias():
+    # The same gyro reading for 0.5 s, but the body slides: it yaws, and the ground velocity
+    # shows it sliding sideways at 2 cm/s, far outside its gate. That is the body's own yaw,
+    # which the held-slip map lacks, not a bias: the bias calibrated at rest stays and the
+    # heading takes the 2.5° turn. (With the watch acting on any lasting residual, the bias
+    # took up 0.16 °/s and the heading lost the turn and drifted on.)
+    yaw_rate = math.radians(5.0)
+    ekf, bias = _drive_with_yaw(yaw_rate, 6.0, 6.5, vo_slide=0.02)
+    assert ekf.rejections[VISUAL_ODOMETRY]["gate"] + ekf.reacquired.get(VISUAL_ODOMETRY, 0) > 0
     assert ekf.reacquired.get("gyro_bias", 0) == 0
     assert abs(ekf.kf.x[em.IBG] - bias) < math.radians(0.01)
-    assert ekf.kf.x[em.IPSI] == pytest.approx(yaw_rate * duration, rel=0.1)
+    assert ekf.kf.x[em.IPSI] == pytest.approx(yaw_rate * 0.5, rel=0.1)
+
+
+def test_a_yaw_that_builds_up_while_driving_is_not_taken_for_a_bias():
+    # The body's yaw rate rising to 5 °/s over 0.5 s and falling back (a turn beginning and
+    # ending): the yaw-rate estimate lags it by a few tenths of a degree per second, a residual
+    # of one sign that lasts, seen by the gyro alone. Below 1 °/s it is not a bias fault: the
+    # bias stays and the heading takes the 2.5° turn.
+    peak = math.radians(5.0)
+    ekf, bias = _drive_with_yaw(lambda t: peak * (1.0 - abs(t - 6.5) / 0.5), 6.0, 7.0)
+    assert ekf.reacquired.get("gyro_bias", 0) == 0
+    assert abs(ekf.kf.x[em.IBG] - bias) < math.radians(0.01)
+    assert ekf.kf.x[em.IPSI] == pytest.approx(peak * 0.5, rel=0.1)
+
+
+def test_a_small_lasting_gyro_residual_while_driving_is_not_taken_for_a_bias():
+    # A turn's yaw that the held-slip map has wrong by 0.5 °/s, for good: without an absolute
+    # heading it cannot be told from a bias step of that size, and driving the watch leaves
+    # it (the heading follows the gyro; at the next standstill the bias would be learned).
+    ekf, bias = _drive_with_yaw(math.radians(0.5), 5.0, math.inf)
+    assert ekf.reacquired.get("gyro_bias", 0) == 0
+    assert abs(ekf.kf.x[em.IBG] - bias) < math.radians(0.01)
 
 
 def test_bad_messages_are_rejected_and_counted_never_used_or_raised():
