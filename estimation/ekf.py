@@ -928,9 +928,10 @@ class SlipEKF:
         lasting = (self._gyro_big_since is not None
                    and self.t_s - self._gyro_big_since >= c.bias_watch_driving_persist_s)
         # A bias is seen by the gyro alone; the body's own yaw moves the other sensors of the
-        # twist as well (a slide fails their gates too).
+        # twist as well (a slide fails their gates too). Not the accelerometer: its model has
+        # no dv/dt, so it fails its gate whenever the wheels' commands change.
         alone = all(self.t_s - self._disagreed.get(n, -math.inf) > _BIAS_WATCH_ALONE_S
-                    for n in (ACCEL, WHEEL_ENCODERS, STEERING_ENCODERS, VISUAL_ODOMETRY))
+                    for n in (WHEEL_ENCODERS, STEERING_ENCODERS, VISUAL_ODOMETRY))
         if abs(self._gyro_mean) > limit and (self._stationary or (lasting and alone)):
             shift = self._gyro_mean * math.sqrt(s)
             self.kf.P[em.IBG, em.IBG] += 4.0 * shift * shift
