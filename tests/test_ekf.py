@@ -276,10 +276,11 @@ def test_a_start_lurch_in_yaw_goes_to_the_yaw_rate_not_the_gyro_bias():
     assert ekf.reacquired.get("gyro_start", 0) == n_start
 
 
-def _drive_with_yaw(yaw_rate, t0, t1, seconds=8.0, vo_slide=0.0):
+def _drive_with_yaw(yaw_rate, t0, t1, seconds=8.0, vo_slide=0.0, kick=0.0):
     """Calibrated at rest for 3 s, then straight ahead while the gyro reads ``yaw_rate`` (a
     number, or a function of time) from t0 to t1 (the ground velocity, if ``vo_slide``,
-    sliding sideways at it meanwhile)."""
+    sliding sideways at it meanwhile; the accelerometer, if ``kick``, reading that much
+    forward acceleration for 0.1 s from t0)."""
     rate = yaw_rate if callable(yaw_rate) else (lambda _t: yaw_rate)
     omega = 0.9
     v = R_S * omega * 0.8
@@ -292,7 +293,8 @@ def _drive_with_yaw(yaw_rate, t0, t1, seconds=8.0, vo_slide=0.0):
     for _ in range(round(seconds / 0.1)):
         msgs = [m for j in range(10) for tj in [round(t + (j + 1) * 0.01, 10)]
                 for m in msgs_at(tj, omega=omega, bias=rate(tj) if t0 < tj <= t1 else 0.0,
-                                 vo=lambda tv: (v, vo_slide if t0 < tv <= t1 else 0.0))]
+                                 vo=lambda tv: (v, vo_slide if t0 < tv <= t1 else 0.0),
+                                 accel=(kick if t0 < tj <= t0 + 0.1 else 0.0, 0.0, G))]
         t = round(t + 0.1, 10)
         ekf.step(msgs, cmd, t)
     return ekf, bias
@@ -308,6 +310,16 @@ def test_a_gyro_bias_fault_while_driving_is_caught():
     assert ekf.reacquired.get("gyro_bias", 0) >= 1
     assert ekf.kf.x[em.IBG] - bias == pytest.approx(step, rel=0.1)
     assert abs(ekf.kf.x[em.IPSI]) < math.radians(3.0)
+
+
+def test_a_bias_fault_at_a_change_of_the_wheels_commands_is_caught_too():
+    # The wheels' commands change at the instant of the fault: the body accelerates (0.3 m/s²
+    # for 0.1 s), which the accelerometer's model (no dv/dt) gates out. That says nothing
+    # about the yaw, so the watch still takes the gyro's step for the bias it is.
+    step = math.radians(3.0)
+    ekf, bias = _drive_with_yaw(step, 5.0, math.inf, kick=0.3)
+    assert ekf.rejections[ACCEL]["gate"] + ekf.reacquired.get(ACCEL, 0) > 0
+    assert ekf.kf.x[em.IBG] - bias == pytest.approx(step, rel=0.1)
 
 
 def test_a_slide_while_driving_turns_the_heading_not_the_gyro_bias():
