@@ -42,12 +42,10 @@ CONFIG = packaged_config("ros.toml")
 
 QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
-# The first 3 s of the same traverse with the EKF on the IMU, the joints and visual odometry
-# (10 Hz, 1 mm/s).
-VO_CONFIG = """
-name = "ros_vo"
+# The paper's traverse with the slip EKF, the node on sim time starting on the configured path
+# (the keys the two runs below share).
+_EKF_TRAVERSE = """
 seed = 1
-duration_s = 3.0
 control_period_s = 0.5
 [terrain]
 slope_deg = 10.0
@@ -59,38 +57,20 @@ length_m = 1.07
 kind = "paper"
 [estimator]
 kind = "ekf"
-[sensors.config.visual_odometry]
-enabled = true
 [ros]
 use_sim_time = true
 path_from_config = true
 """
 
+# The first 3 s of it with the EKF on the IMU, the joints and visual odometry (10 Hz, 1 mm/s).
+VO_CONFIG = ('name = "ros_vo"\nduration_s = 3.0\n' + _EKF_TRAVERSE
+             + "[sensors.config.visual_odometry]\nenabled = true\n")
 
-# The first 5 s of the traverse with the slip EKF on the IMU and the joints and the imprint
-# camera behind the rear-left wheel (images at 2 Hz from 3.3 s); the perturbed estimator model
-# of the run's seed, no calibration standstill.
-EKF_CONFIG = """
-name = "ros_ekf"
-seed = 1
-duration_s = 5.0
-control_period_s = 0.5
-[terrain]
-slope_deg = 10.0
-downhill_deg = -90.0
-[path]
-kind = "straight"
-length_m = 1.07
-[controller]
-kind = "paper"
-[estimator]
-kind = "ekf"
-[sensors.imprint]
-enabled = true
-[ros]
-use_sim_time = true
-path_from_config = true
-"""
+# The first 5 s of it with the EKF on the IMU and the joints and the imprint camera behind the
+# rear-left wheel (images at 2 Hz from 3.3 s); the perturbed estimator model of the run's seed,
+# no calibration standstill.
+EKF_CONFIG = ('name = "ros_ekf"\nduration_s = 5.0\n' + _EKF_TRAVERSE
+              + "[sensors.imprint]\nenabled = true\n")
 
 
 class Listener:
