@@ -130,15 +130,14 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     """
     w = (1, 2, 3, 4)
     k = slice(1, None)
-    turning = np.stack([np.abs(np.asarray(ts[f"omega{i}_radps"])) >= MIN_WHEEL_RATE_RADPS
-                        for i in w])[:, k]
+    rates = np.stack([np.abs(np.asarray(ts[f"omega{i}_radps"])) for i in w])[:, k]
+    turning = rates >= MIN_WHEEL_RATE_RADPS
     ds = np.stack([np.asarray(ts[f"est_slip{i}"]) - np.asarray(ts[f"slip{i}"]) for i in w])[:, k]
     db = np.stack([slip_angle_error(ts[f"est_beta{i}_rad"], ts[f"beta{i}_rad"])
                    for i in w])[:, k]
     travelling = turning & (np.stack([np.asarray(ts[f"wheel_speed{i}_mps"]) for i in w])[:, k]
                             >= MIN_WHEEL_GROUND_SPEED_MPS)
-    slip_rows = turning & (np.stack([np.abs(np.asarray(ts[f"omega{i}_radps"])) for i in w])[:, k]
-                           >= MIN_SLIP_WHEEL_RATE_RADPS)
+    slip_rows = turning & (rates >= MIN_SLIP_WHEEL_RATE_RADPS)
     ds, db = ds[slip_rows], db[travelling]
     moving = (np.hypot(np.asarray(ts["vx_mps"]), np.asarray(ts["vy_mps"]))
               >= MIN_WHEEL_GROUND_SPEED_MPS)[k]
