@@ -685,23 +685,63 @@ _RATES = st.lists(st.floats(0.0, 3.0), min_size=4, max_size=4)
 # A wheel at rest whose start slip is a locked wheel's, s = −1.
 @example(0.005, 0.003, 0.0, [0.0] * 4, [0.18, 0.013, 0.68, 0.33], [0.0] * 4,
          [0.18, 0.0, 0.68, 0.33], [0.67, -1.0, 0.8, 0.6], [0.06, -0.74, -0.6, -0.17], 0.0, 0.0)
+# A body exactly at rest over turning wheels (a stalled start, the wheels spinning at s = 1):
+# the slip angles' derivatives were 0/0.
+@example(0.0, 0.0, 0.0, [0.0] * 4, [0.5] * 4, [0.0] * 4, [0.5] * 4, [0.0] * 4, [0.0] * 4, 0.0,
+         0.0)
 def test_one_imu_period_of_prediction_keeps_a_slow_body_slow(vx, vy, w, steer, omega, cmd_steer,
                                                               cmd_omega, start_s, start_b, sdot,
                                                               bdot):
     # Whatever the wheels, commands, start slips and slip drifts: a body at ≤ 0.42 m/s and
-    # 1 rad/s stays below 1 m/s and 10 rad/s over 10 ms. The held-slip map is singular at
-    # s = −1 (r_s ω / (1 + s)) and β = ±90° (v_long tan β); it is kept off both.
+    # 1 rad/s stays below 1 m/s and 10 rad/s over 10 ms, and the prediction's Jacobians are
+    # finite. The held-slip map is singular at s = −1 (r_s ω / (1 + s)) and β = ±90°
+    # (v_long tan β); it is kept off both. A slip angle's derivative is 0/0 at rest.
     fns = functions()
     x = np.zeros(em.N_STATE)
     x[em.IVX], x[em.IVY], x[em.IW] = vx, vy, w
     x[em.ISTEER], x[em.IOMEGA] = steer, omega
     x[em.ISDOT], x[em.IBDOT] = sdot, bdot
-    xn, *_ = numeric(fns.process, x, np.r_[cmd_steer, cmd_omega], np.zeros(2), 0.01,
-                     np.r_[start_s, start_b])
+    xn, *jacobians = numeric(fns.process, x, np.r_[cmd_steer, cmd_omega], np.zeros(2), 0.01,
+                             np.r_[start_s, start_b])
     xn = xn.ravel()
     assert np.all(np.isfinite(xn))
+    assert all(np.all(np.isfinite(j)) for j in jacobians)
+    assert np.all(np.isfinite(numeric(fns.slips, x)[1]))
     assert math.hypot(xn[em.IVX], xn[em.IVY]) < 1.0
     assert abs(xn[em.IW]) < 10.0
+
+
+def test_a_body_at_rest_over_spinning_wheels_has_finite_jacobians_and_is_predicted_on():
+    # The twist exactly zero while the wheels turn: every wheel slips at s = 1 and its slip
+    # angle is that of a zero velocity. Its derivative was 0/0, so the prediction's Jacobian
+    # was NaN, the filter was restored to this same state at every IMU period and predicted
+    # nothing more (on a 20° slope: hundreds of restores a run, the position frozen).
+    fns = functions()
+    x = np.zeros(em.N_STATE)
+    x[em.IOMEGA] = 0.5
+    u = np.r_[np.zeros(4), np.full(4, 0.5)]
+    _, f, g, g_act = numeric(fns.process, x, u, np.zeros(2), 0.01, np.zeros(8))
+    sl, jac = numeric(fns.slips, x)
+    for a in (f, g, g_act, jac):
+        assert np.all(np.isfinite(a))
+    np.testing.assert_allclose(sl.ravel()[:4], 1.0)  # s = 1 [I eq 15]
+    np.testing.assert_array_equal(sl.ravel()[4:], 0.0)  # the angle of a zero velocity: 0
+    # Off rest the slip angles are the shared definition's, and so are their derivatives.
+    x[em.IVX], x[em.IVY] = 0.01, -0.004
+    def slips(xx):
+        return numeric(fns.slips, xx)[0].ravel()
+    np.testing.assert_allclose(numeric(fns.slips, x)[1], fd_jacobian(slips, x), rtol=1e-5,
+                               atol=1e-8)
+    # The filter itself: wheels that start turning under a body that does not move.
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    ekf.kf.x[em.IOMEGA] = 0.5
+    ekf._last_good = (ekf.kf.x.copy(), ekf.kf.P.copy())
+    t0 = ekf.t_s
+    state, slip = ekf.step([], WheelCommand(np.zeros(4), np.full(4, 0.5)), t0 + 0.1)
+    assert ekf.restores == {}
+    assert slip.valid and ekf.t_s == pytest.approx(t0 + 0.1)
+    assert np.all(np.isfinite(ekf.kf.P))
 
 
 def test_a_diverged_prediction_is_dropped_and_the_filter_restored():
