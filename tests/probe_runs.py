@@ -49,6 +49,9 @@ def start(probe: Path, *args: str, fast: bool = False) -> subprocess.Popen:
     """``python -m experiments.cli ARGS`` in its own process group, with the probe."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(probe), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    # Temporary files of the batch (its executor's marks of started runs) go beside the probe,
+    # inside the test's own directory: a batch killed with SIGKILL cannot remove them.
+    env["TMPDIR"] = str(probe.parent)
     env.pop("SLIPCTL_PROBE_FAST", None)
     if fast:
         env["SLIPCTL_PROBE_FAST"] = "1"

@@ -52,6 +52,8 @@ def test_first_ctrl_c_keeps_finished_runs_and_the_same_command_resumes(tmp_path,
     done = metrics(out)
     assert sorted(r["seed"] for r in done) == ["1", "2"] and {r["status"] for r in done} == {"ok"}
     assert finished_runs(out) == 2
+    # The executor's marks of started runs are removed on an interrupt as on success.
+    assert not list(tmp_path.glob("slipctl-started-*"))
 
     again = start(probe, config, out, fast=True)
     stdout, stderr = again.communicate(timeout=HANG_S)
@@ -59,6 +61,7 @@ def test_first_ctrl_c_keeps_finished_runs_and_the_same_command_resumes(tmp_path,
     assert "skipping 2 of 8 runs already done" in stdout
     assert "8 of 8 runs ok" in stdout
     assert len(metrics(out)) == 8
+    assert not list(tmp_path.glob("slipctl-started-*"))
 
 
 def test_a_second_ctrl_c_never_hangs(tmp_path, probe):
