@@ -15,7 +15,7 @@ from estimation.ekf import EkfConfig, ModelPerturbation, SlipEKF
 from slipctl.attitude import gravity_in_body
 from slipctl.errors import ConfigError
 from slipctl.force_balance import ExactForces, steady_slip
-from slipctl.kinematics import rover_wheel_offsets
+from slipctl.kinematics import rover_wheel_offsets, wheel_slips
 from slipctl.loads import static_wheel_loads
 from slipctl.messages import (
     ACCEL,
@@ -726,10 +726,14 @@ def test_a_body_at_rest_over_spinning_wheels_has_finite_jacobians_and_is_predict
         assert np.all(np.isfinite(a))
     np.testing.assert_allclose(sl.ravel()[:4], 1.0)  # s = 1 [I eq 15]
     np.testing.assert_array_equal(sl.ravel()[4:], 0.0)  # the angle of a zero velocity: 0
-    # Off rest the slip angles are the shared definition's, and so are their derivatives.
+    # Off rest the slips are the shared definition's [I eqs 1, 4, 15], and so are their
+    # derivatives.
     x[em.IVX], x[em.IVY] = 0.01, -0.004
     def slips(xx):
         return numeric(fns.slips, xx)[0].ravel()
+    s_ref, b_ref, b0_ref = wheel_slips(0.01, -0.004, 0.0, np.zeros(4), np.full(4, 0.5),
+                                       rover_wheel_offsets(ROVER), R_S)
+    np.testing.assert_allclose(slips(x), np.r_[s_ref, b_ref, b0_ref], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(numeric(fns.slips, x)[1], fd_jacobian(slips, x), rtol=1e-5,
                                atol=1e-8)
     # The filter itself: wheels that start turning under a body that does not move.
