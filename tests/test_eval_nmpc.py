@@ -1,0 +1,91 @@
+"""The NMPC acceptance's verdict layer (`benchmarks/eval_nmpc.py`): the checks run by run, what
+counts as a completed path, the limit check and the table rows, on hand-built metrics."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.outcomes import OutcomeBounds
+
+_BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+@pytest.fixture(scope="module")
+def ev():
+    sys.path.insert(0, str(_BENCH))
+    try:
+        spec = importlib.util.spec_from_file_location("eval_nmpc", _BENCH / "eval_nmpc.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path.remove(str(_BENCH))
+    return mod
+
+
+def run(rms_mm, orient_deg, end="completed", done=1.0):
+    return {"rms_distance_m": rms_mm / 1e3, "rms_orientation_deg": orient_deg,
+            "end_reason": end, "path_completed": done}
+
+
+def test_a_path_counts_as_completed_when_it_ended_so_or_stopped_at_its_end(ev):
+    need = OutcomeBounds().min_path_completed
+    assert ev.completed(run(1, 1, "completed", 0.5))
+    assert ev.completed(run(1, 1, "path_end", need))
+    assert not ev.completed(run(1, 1, "path_end", need - 0.01))
+    assert not ev.completed(run(1, 1, "dug_in", 1.0))
+
+
+def test_the_checks_compare_run_by_run_on_the_same_seeds(ev):
+    nmpc = [run(1, 1), run(3, 5, "dug_in", 0.3), run(2, 2, "dug_in", 0.4)]
+    law = [run(2, 2), run(4, 4, "dug_in", 0.2), run(5, 2)]
+    none = [run(0.5, 9), run(10, 9), run(2, 9)]
+    # ≤ ½ law: 1 ≤ 1 (equal counts), 3 > 2, 2 ≤ 2.5; orientation strictly lower only in the
+    # first; the second pair counts as completing what the law completes (the law did not),
+    # the third does not; ≤ no control: 1 > 0.5, 3 ≤ 10, 2 ≤ 2.
+    ratio = np.mean([1, 3, 2]) / np.mean([2, 4, 5])
+    assert ev.checks(nmpc, law, none) == (
+        f"RMS ≤ ½ law: 2/3 (mean ratio {ratio:.2f}); orientation lower: 1/3; "
+        "completes what the law completes: 2/3; RMS ≤ no control: 2/3")
+    assert ev.checks(nmpc, None, none) == "RMS ≤ no control: 2/3"
+    with pytest.raises(ValueError):  # runs of different seeds are never paired
+        ev.checks(nmpc, law[:2], none)
+
+
+def test_the_limit_check_holds_at_the_limit_and_fails_just_beyond(ev):
+    n = 5
+    ts = {f"{p}{q}{w}_{u}": np.zeros(n) for p in ("", "cmd_") for q, u in
+          (("steer", "rad"), ("omega", "radps")) for w in (1, 2, 3, 4)}
+    ts["cmd_steer2_rad"][3] = -1.5
+    ts["cmd_omega4_radps"][:] = 3.0
+    assert ev.limits_kept(ts, 1.5, 3.0, "cmd_")
+    ts["cmd_steer2_rad"][3] = -1.5 - 1e-4
+    assert not ev.limits_kept(ts, 1.5, 3.0, "cmd_")
+    assert ev.limits_kept(ts, 1.5, 3.0, "")  # the actual joints are another set of columns
+    ts["omega1_radps"][0] = -1e-4  # a wheel turning backwards leaves 0 ≤ ω
+    assert not ev.limits_kept(ts, 1.5, 3.0, "")
+
+
+def _record(ctrl, seed, m):
+    return {"scenario": "s", "controller": ctrl, "seed": seed, "estimator": "ekf",
+            "plant": "realistic", "sets": [],
+            "metrics": {**m, "fallback_frac": 0.0, "cmd_limits_kept": True,
+                        "actual_limits_kept": seed != 2, "solve_time_median_ms": 2.0,
+                        "solve_time_p99_ms": 4.0}}
+
+
+def test_the_table_pairs_the_seeds_every_controller_ran(ev):
+    recs = [_record("paper", 1, run(10, 2)), _record("paper", 2, run(20, 4, "dug_in", 0.5)),
+            _record("paper", 3, run(99, 9)),  # no NMPC run on seed 3: left out
+            _record("nmpc hold", 1, run(4, 1)), _record("nmpc hold", 2, run(8, 5, "path_end", 0.97))]
+    rows, notes = ev.table(recs, "s", ["paper", "nmpc hold"], [1, 2, 3])
+    assert rows[0] == ("| s | paper | ekf | realistic | 2 (1–2) | 15.0 (20.0) | 3.00 | 1/2, 0.50 | "
+                       "completed 1, dug_in 1 | 0.000 | – | 2/2 / 1/2 |")
+    assert rows[1] == ("| s | nmpc hold | ekf | realistic | 2 (1–2) | 6.0 (8.0) | 3.00 | 2/2, 0.97 | "
+                       "completed 1, path_end 1 | 0.000 | 2.0 / 4.0 | 2/2 / 1/2 |")
+    assert notes == ["s, nmpc hold: RMS ≤ ½ law: 2/2 (mean ratio 0.40); orientation lower: 1/2; "
+                     "completes what the law completes: 2/2"]
