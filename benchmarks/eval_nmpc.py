@@ -28,6 +28,7 @@ import argparse  # noqa: E402
 import copy  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
+import os  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -111,6 +112,36 @@ def run_one(scenario: str, ctrl: str, seed: int, estimator: str,
     return {"scenario": scenario, "controller": ctrl, "seed": seed,
             "estimator": cfg["estimator"]["kind"], "plant": cfg["sim"]["plant"],
             "sets": sets, "metrics": m}
+
+
+def read_runs(path: Path) -> list[dict[str, Any]]:
+    """The runs stored in ``path`` (one JSON record a line). A last line cut short — the
+    process killed while it wrote — is left out with a note on stderr; the run is redone."""
+    lines = path.read_text().splitlines() if path.exists() else []
+    runs = []
+    for i, line in enumerate(lines):
+        if not line:
+            continue
+        try:
+            runs.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i < len(lines) - 1:
+                raise ValueError(f"{path}:{i + 1} is not a JSON record") from None
+            print(f"{path}: its last line is cut short; that run is run again",
+                  file=sys.stderr)
+    return runs
+
+
+def append_run(path: Path, record: dict[str, Any]) -> None:
+    """Append one run to ``path`` in a single write, flushed to the disk before it returns, so
+    that a run either is stored whole or, cut short, is read as missing (:func:`read_runs`)."""
+    data = (json.dumps(record) + "\n").encode()
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, data)
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def completed(m: dict[str, Any]) -> bool:
@@ -201,11 +232,9 @@ def main() -> None:
     records: list[dict[str, Any]] = []
     if store is not None:
         store.parent.mkdir(parents=True, exist_ok=True)
-        if store.exists():
-            records = [json.loads(line) for line in store.read_text().splitlines() if line]
+        records = read_runs(store)
     for extra in args.also:
-        records += [json.loads(line) for line in Path(extra, "runs.jsonl").read_text().splitlines()
-                    if line]
+        records += read_runs(Path(extra, "runs.jsonl"))
     # Seed by seed, so that a run cut short leaves complete pairs of runs on the same seeds.
     for seed in seeds if not args.table_only else []:
         for name in args.scenarios:
@@ -220,8 +249,7 @@ def main() -> None:
                       f"{1e3 * rec['metrics']['rms_distance_m']:.1f} mm, "
                       f"{rec['metrics']['wall_s']:.1f} s", file=sys.stderr, flush=True)
                 if store is not None:
-                    with store.open("a") as f:
-                        f.write(json.dumps(rec) + "\n")
+                    append_run(store, rec)
     mine = [r for r in records if r["sets"] == args.set and r["estimator"] == args.estimator]
     rows, notes = [], []
     for name in args.scenarios:

@@ -89,3 +89,18 @@ def test_the_table_pairs_the_seeds_every_controller_ran(ev):
                        "completed 1, path_end 1 | 0.000 | 2.0 / 4.0 | 2/2 / 1/2 |")
     assert notes == ["s, nmpc hold: RMS ≤ ½ law: 2/2 (mean ratio 0.40); orientation lower: 1/2; "
                      "completes what the law completes: 2/2"]
+
+
+def test_stored_runs_survive_a_write_cut_short(ev, tmp_path, capsys):
+    store = tmp_path / "runs.jsonl"
+    assert ev.read_runs(store) == []
+    ev.append_run(store, {"seed": 1})
+    ev.append_run(store, {"seed": 2})
+    with store.open("a") as f:
+        f.write('{"seed": 3, "metr')  # the process killed in the middle of a write
+    assert ev.read_runs(store) == [{"seed": 1}, {"seed": 2}]
+    assert "cut short" in capsys.readouterr().err
+    # A broken line before the last is not a cut-short write: it is reported, not skipped.
+    store.write_text('{"seed": 1}\n{"se\n{"seed": 2}\n')
+    with pytest.raises(ValueError, match=":2 is not a JSON record"):
+        ev.read_runs(store)
