@@ -45,12 +45,12 @@ import numpy as np
 from slipctl.attitude import euler_rates, gravity_in_body, horizontal_velocity
 from slipctl.kinematics import (
     from_wheel_frame,
-    slip_angle,
     to_wheel_frame,
     twist_from_wheel_velocities,
+    wheel_slips,
     wheel_velocities,
 )
-from slipctl.slip import slip_ratio, travel_velocity
+from slipctl.slip import travel_velocity
 from slipctl.terramechanics import SLIP_ANGLE_MAX_RAD
 
 N_STATE = 28
@@ -67,12 +67,12 @@ SKID_SLIP_MIN = -0.9
 #: turned a wheel at v_long ≈ 0 into one moving at 1e12 m/s. The held slip ratio stays within
 #: [SKID_SLIP_MIN, 1] and the slip angle within ±89° (tan 57).
 HELD_SLIP_ANGLE_MAX_RAD = float(np.radians(89.0))
-#: Below this speed over the ground [m/s] a wheel's or the body's slip angle is taken as 0.
-#: The angle of a velocity is undefined at rest and its derivative is 0/0 there: a state with
-#: wheels turning and the twist exactly zero (a stalled start, wheels spinning at s = 1) made
-#: every prediction's Jacobian NaN, and the filter, restored to that same state each time,
-#: stopped predicting (seen on a 20° slope: 657 restores in one run, 63 % drift). At 1 µm/s
-#: the lateral velocity that the angle carries is far below any sensor's resolution.
+#: Below this speed over the ground [m/s] the model takes a wheel's or the body's slip angle as
+#: 0 (:func:`slipctl.kinematics.slip_angle`). A velocity's angle has the derivative 0/0 at rest:
+#: with the wheels turning under a body exactly at rest (a stalled start, every wheel at s = 1)
+#: every prediction's Jacobian was NaN, and the filter, restored to that same state each time,
+#: stopped predicting (one 20° run: 657 restores). At 1 µm/s the lateral velocity the angle
+#: carries is far below any sensor's resolution.
 STILL_SPEED_MPS = 1e-6
 IX, IY, IPSI, IVX, IVY, IW, IBG, IROLL, IPITCH, IBS = range(10)
 ISTEER = slice(10, 14)
@@ -101,21 +101,6 @@ def _unpack(x: Any) -> dict[str, Any]:
             "bg": x[IBG], "roll": x[IROLL], "pitch": x[IPITCH], "bs": x[IBS],
             "steer": x[ISTEER], "omega": x[IOMEGA], "sdot": x[ISDOT], "bdot": x[IBDOT],
             "soil": x[ISOIL], "off": x[IOFF]}
-
-
-def _angle(v_long: Any, v_lat: Any) -> Any:
-    """:func:`slipctl.kinematics.slip_angle`, 0 (with zero derivative) below STILL_SPEED_MPS."""
-    still = v_long * v_long + v_lat * v_lat < STILL_SPEED_MPS ** 2
-    return slip_angle(ca.if_else(still, 1.0, v_long), ca.if_else(still, 0.0, v_lat))
-
-
-def _slips(vx: Any, vy: Any, w: Any, steer: Any, omega: Any, offsets: np.ndarray,
-           r_s_m: float) -> tuple[Any, Any, Any]:
-    """:func:`slipctl.kinematics.wheel_slips` with a finite Jacobian at rest: s_i [I eq 15],
-    β_i [I eq 4], β0 [I eq 1], each slip angle 0 where its velocity is below STILL_SPEED_MPS."""
-    v_bx, v_by = wheel_velocities(vx, vy, w, offsets)
-    v_long, v_lat = to_wheel_frame(v_bx, v_by, steer)
-    return slip_ratio(v_long, omega, r_s_m), _angle(v_long, v_lat), _angle(vx, vy)
 
 
 @lru_cache(maxsize=8)
@@ -162,7 +147,8 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     omega_new = omega + (u[4:] - omega) * (1.0 - ca.exp(-dt / wheel_tau_s)) + w_act[4:]
     # Held slip: the wheels keep their slip ratio and slip angle while steering and wheel rates
     # change, so the twist follows the actuators through the shared kinematics.
-    s, beta, _ = _slips(p["vx"], p["vy"], p["w"], steer, omega, offsets, r_s_m)
+    s, beta, _ = wheel_slips(p["vx"], p["vy"], p["w"], steer, omega, offsets, r_s_m,
+                             STILL_SPEED_MPS)
     moving = ca.fabs(omega) * r_s_m > min_wheel_speed_mps
     # ... up to their common drift: a wheel's slip changes at ṡ, its slip angle at β̇.
     s = ca.fmin(ca.fmax(ca.if_else(moving, s + p["sdot"] * dt, start[:4]), SKID_SLIP_MIN), 1.0)
@@ -201,7 +187,8 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     process = ca.Function("ekf_process", [x, u, gxy, dt, start],
                           [x_new, ca.densify(jac_x), ca.densify(jac_s), ca.densify(jac_w)])
     # Slips of the state [I eqs 1, 4, 15].
-    s_x, b_x, b0_x = _slips(p["vx"], p["vy"], p["w"], steer, omega, offsets, r_s_m)
+    s_x, b_x, b0_x = wheel_slips(p["vx"], p["vy"], p["w"], steer, omega, offsets, r_s_m,
+                                 STILL_SPEED_MPS)
     sl = ca.vertcat(s_x, b_x, b0_x)
     slips = ca.Function("ekf_slips", [x], [sl, ca.densify(ca.jacobian(sl, x))])
     # Gyro z and accelerometer: f = a − g with a = ω × v (quasi-static: v̇ ≈ 0).

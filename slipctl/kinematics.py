@@ -133,21 +133,33 @@ def twist_from_wheel_velocities(v_bx: Any, v_by: Any,
     return t[..., 0], t[..., 1], t[..., 2], np.linalg.norm(r, axis=-1)
 
 
-def slip_angle(v_long: Any, v_lat: Any) -> Any:
+def slip_angle(v_long: Any, v_lat: Any, still_speed_mps: float = 0.0) -> Any:
     """Slip angle atan(v_lat / v_long) [I eqs 1, 4], in [−π/2, π/2] [rad].
 
     Computed as atan2(v_lat·sgn(v_long), |v_long|) so that a wheel or body moving backwards still
     gets the angle of the printed formula, and v_long = 0 gives ±π/2 instead of a division by 0.
     Both the vehicle slip angle β0 (body velocities) and wheel slip angles β_i (wheel-frame
     velocities) use it.
+
+    The angle of a velocity is undefined at rest (0 by atan2's convention) and its derivative is
+    0/0 there. With ``still_speed_mps`` > 0 the angle of a velocity slower than it is 0, with a
+    zero derivative in a CasADi graph: the inputs are made safe before atan2, so that no branch
+    evaluates 0/0 (the slip EKF's Jacobians at a body at rest over turning wheels were NaN,
+    docs/design.md §9.4).
     """
     o = ops(v_long, v_lat)
+    if still_speed_mps > 0.0:
+        still = v_long * v_long + v_lat * v_lat < still_speed_mps ** 2
+        v_long, v_lat = o.where(still, 1.0, v_long), o.where(still, 0.0, v_lat)
     return o.atan2(v_lat * sign_nonneg(o, v_long), o.abs(v_long))
 
 
 def wheel_slips(vx_mps: Any, vy_mps: Any, yaw_rate_radps: Any, steer_rad: Any, omega_radps: Any,
-                offsets: np.ndarray, r_s_m: float) -> tuple[Any, Any, Any]:
+                offsets: np.ndarray, r_s_m: float,
+                still_speed_mps: float = 0.0) -> tuple[Any, Any, Any]:
     """Slip ratios s_i [I eq 15], wheel slip angles β_i [I eq 4] and β0 [I eq 1] of a twist.
+
+    ``still_speed_mps``: below this speed a slip angle is 0 (:func:`slip_angle`).
 
     Returns
     -------
@@ -155,8 +167,8 @@ def wheel_slips(vx_mps: Any, vy_mps: Any, yaw_rate_radps: Any, steer_rad: Any, o
     """
     v_bx, v_by = wheel_velocities(vx_mps, vy_mps, yaw_rate_radps, offsets)
     v_long, v_lat = to_wheel_frame(v_bx, v_by, steer_rad)
-    return (slip_ratio(v_long, omega_radps, r_s_m), slip_angle(v_long, v_lat),
-            slip_angle(vx_mps, vy_mps))
+    return (slip_ratio(v_long, omega_radps, r_s_m), slip_angle(v_long, v_lat, still_speed_mps),
+            slip_angle(vx_mps, vy_mps, still_speed_mps))
 
 
 def wheel_velocities_from_slips(omega_radps: Any, slip: Any, slip_angle_rad: Any, steer_rad: Any,

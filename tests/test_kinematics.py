@@ -74,6 +74,26 @@ def test_slip_angle_is_atan_of_the_velocity_ratio(v_long, v_lat, deg):
     assert_allclose(math.degrees(kin.slip_angle(v_long, v_lat)), deg, atol=1e-12)
 
 
+def test_a_casadi_slip_angle_is_differentiable_at_rest_and_the_same_angle_elsewhere():
+    # atan2's derivative is 0/0 at (0, 0); asked for, the angle of a velocity below a still
+    # speed is 0 with a zero derivative in a graph, and NumPy's value everywhere else.
+    v = ca.SX.sym("v", 2)
+    b = kin.slip_angle(v[0], v[1], 1e-6)
+    f = ca.Function("b", [v], [b, ca.jacobian(b, v)])
+    val, jac = (np.array(o).ravel() for o in f([0.0, 0.0]))
+    assert val[0] == 0.0 and np.all(np.isfinite(jac)) and np.all(jac == 0.0)
+    assert kin.slip_angle(0.0, 0.0) == 0.0  # NumPy: atan2's own convention
+    assert kin.slip_angle(1e-7, 5e-7, 1e-6) == 0.0 and kin.slip_angle(1e-7, 5e-7) > 1.3
+    # Without a still speed the graph is atan2's own (its derivative at rest is NaN).
+    b0 = kin.slip_angle(v[0], v[1])
+    assert not np.all(np.isfinite(np.array(ca.Function("j", [v], [ca.jacobian(b0, v)])([0, 0]))))
+    for vl, vt in [(1e-3, 2e-4), (-0.02, 0.01), (1e-7, 3e-6), (2e-6, -1e-7)]:
+        val, jac = (np.array(o).ravel() for o in f([vl, vt]))
+        assert_allclose(val[0], kin.slip_angle(vl, vt), rtol=1e-14)
+        r2 = vl * vl + vt * vt  # d atan(v_t/v_l) = (v_l dv_t − v_t dv_l) / |v|², either sign
+        assert_allclose(jac, [-vt / r2, vl / r2], rtol=1e-9)
+
+
 def test_wheel_slips_of_a_straight_slipping_drive():
     r_s, omega = 0.0525, 0.9
     vx = r_s * omega * (1 - 0.2)
