@@ -297,8 +297,8 @@ class EkfConfig:
     use_imprint, use_inversion
         Switches for ablations.
     visual_odometry_scale_std
-        Relative scale error the filter allows a visual-odometry velocity [-]: added to that
-        measurement's variance as (σ v)² per axis (a constant scale error taken as noise).
+        Prior std of the visual odometry's scale error e_vo [-], a state of the filter (a
+        random constant: the sensor measures (1 + e_vo)(v_x, v_y)).
     min_wheel_speed_mps
         Below this circumferential speed a wheel's slip is undefined (reported invalid).
     standstill_std_mps
@@ -573,6 +573,7 @@ class SlipEKF:
         d[em.IBDOT] = c.slip_angle_rate_std_radps ** 2
         d[em.ISOIL] = c.soil_patch_slip_std ** 2
         d[em.IOFF] = c.steer_zero_std_rad ** 2
+        d[em.IVOS] = c.visual_odometry_scale_std ** 2
         kf.P[np.arange(6, N), np.arange(6, N)] = d[6:]
         kf.P = 0.5 * (kf.P + kf.P.T) + np.diag(np.full(N, 1e-14))
         self.t_s = float(t_s)
@@ -812,12 +813,14 @@ class SlipEKF:
                 blocks.append((POSE_FIX, v, x[:3].copy(), self._h_pose,
                                np.maximum(std, 1e-4) ** 2, (2,)))
             elif m.sensor == VISUAL_ODOMETRY:
-                # The body's velocity over the ground, in the body frame: the twist states.
-                # Its scale error is a fraction of the speed, added to the variance.
-                r = (np.maximum(std, 1e-5) ** 2
-                     + (self.config.visual_odometry_scale_std * x[em.IVX:em.IVY + 1]) ** 2)
-                blocks.append((VISUAL_ODOMETRY, v, x[em.IVX:em.IVY + 1].copy(), self._h_twist[:2],
-                               r, ()))
+                # The body's velocity over the ground in the body frame, times the sensor's
+                # scale (1 + e_vo).
+                twist = x[em.IVX:em.IVY + 1]
+                h_vo = np.zeros((2, N))
+                h_vo[[0, 1], [em.IVX, em.IVY]] = 1.0 + x[em.IVOS]
+                h_vo[:, em.IVOS] = twist
+                blocks.append((VISUAL_ODOMETRY, v, (1.0 + x[em.IVOS]) * twist, h_vo,
+                               np.maximum(std, 1e-5) ** 2, ()))
         if self._stationary and any(m.sensor == GYRO for m in group
                                     if isinstance(m, Measurement)):
             # Standing still (every wheel commanded and measured at rest): the twist is zero,

@@ -19,6 +19,7 @@ CasADi for the Jacobians (docs/design.md §9.4). The state is
 20-23 e_i         error of the inversion's slip from the soil under wheel i [-]
 24-27 o_i         steering zero error: where wheel i points when its servo has reached the
                   commanded angle, less that angle [rad]
+28    e_vo        scale error of the visual odometry: it measures (1 + e_vo)(v_x, v_y) [-]
 ====  ==========  =========================================================
 
 b_s is the part of the inversion's error that all wheels share (the estimator's soil model is
@@ -30,6 +31,10 @@ wheel centre's ground velocity (docs/design.md §9.4).
 The servo drives each wheel toward the commanded angle plus its zero error o_i (trim,
 alignment): without o_i the model would pull every steering angle toward the command between
 two encoder samples, and the held-slip map would turn the twist with it each time.
+
+e_vo is a random constant (the camera's height over the ground turns pixels into metres). As
+white noise on each sample instead, the filter averaged it away: its position covariance grew
+with the samples' noise while the position error grew with e_vo times the distance.
 """
 
 from __future__ import annotations
@@ -53,7 +58,7 @@ from slipctl.kinematics import (
 from slipctl.slip import travel_velocity
 from slipctl.terramechanics import SLIP_ANGLE_MAX_RAD
 
-N_STATE = 28
+N_STATE = 29
 #: Lowest slip ratio the held-slip map propagates. A skidding wheel's travel velocity is
 #: r_s ω / (1 + s) [D eq 7]: at s = −1 (a locked wheel dragged by the others) it does not
 #: follow from ω at all, and near it a wheel turning at 1 mm/s would be given metres per second
@@ -80,10 +85,11 @@ IOMEGA = slice(14, 18)
 ISDOT, IBDOT = 18, 19
 ISOIL = slice(20, 24)
 IOFF = slice(24, 28)
+IVOS = 28
 STATE_NAMES = ("x", "y", "yaw", "vx", "vy", "yaw_rate", "gyro_bias", "roll", "pitch",
                "inversion_bias", "steer1", "steer2", "steer3", "steer4", "omega1", "omega2",
                "omega3", "omega4", "slip_rate", "slip_angle_rate", "soil1", "soil2", "soil3",
-               "soil4", "steer_zero1", "steer_zero2", "steer_zero3", "steer_zero4")
+               "soil4", "steer_zero1", "steer_zero2", "steer_zero3", "steer_zero4", "vo_scale")
 
 
 @dataclass(frozen=True)
@@ -100,7 +106,7 @@ def _unpack(x: Any) -> dict[str, Any]:
     return {"x": x[IX], "y": x[IY], "psi": x[IPSI], "vx": x[IVX], "vy": x[IVY], "w": x[IW],
             "bg": x[IBG], "roll": x[IROLL], "pitch": x[IPITCH], "bs": x[IBS],
             "steer": x[ISTEER], "omega": x[IOMEGA], "sdot": x[ISDOT], "bdot": x[IBDOT],
-            "soil": x[ISOIL], "off": x[IOFF]}
+            "soil": x[ISOIL], "off": x[IOFF], "vo_scale": x[IVOS]}
 
 
 @lru_cache(maxsize=8)
@@ -178,7 +184,7 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     x_new = ca.vertcat(p["x"] + dt * ux, p["y"] + dt * uy, p["psi"] + dt * dpsi, vx2, vy2, w2,
                        p["bg"], p["roll"] + dt * droll, p["pitch"] + dt * dpitch, p["bs"],
                        steer_new, omega_new, p["sdot"] * decay, p["bdot"] * decay, soil_new,
-                       p["off"])
+                       p["off"], p["vo_scale"])
     # The actuator error enters before the held-slip map, so the twist moves with it: an
     # encoder that corrects a steering angle corrects the velocity direction too.
     jac_w = ca.substitute(ca.jacobian(x_new, w_act), w_act, ca.DM.zeros(8))
@@ -201,4 +207,4 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
 __all__ = ["N_STATE", "SKID_SLIP_MIN", "HELD_SLIP_ANGLE_MAX_RAD", "STILL_SPEED_MPS",
            "STATE_NAMES", "ModelFunctions", "model_functions", "IX", "IY", "IPSI", "IVX", "IVY",
            "IW", "IBG", "IROLL", "IPITCH", "IBS", "ISTEER", "IOMEGA", "ISDOT", "IBDOT", "ISOIL",
-           "IOFF"]
+           "IOFF", "IVOS"]

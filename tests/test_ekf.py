@@ -207,6 +207,31 @@ def test_visual_odometry_recovers_slip_and_a_sideways_drift_without_any_simulato
     assert np.all(np.abs(blind_slip.slip_angle_rad - beta) > math.radians(4.0))
 
 
+def test_the_visual_odometrys_scale_error_is_a_state_that_pose_fixes_make_observable():
+    # Visual odometry reads 3 % fast, a constant of the camera's height over the ground. With
+    # 1 Hz pose fixes the filter must learn that scale and keep the velocity of the fixes, not
+    # the odometry's: a scale taken as white noise per sample would leave v_x biased.
+    omega, s_true, scale = 0.9, 0.2, 0.03
+    v = R_S * omega * (1.0 - s_true)
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False,
+                                         visual_odometry_scale_std=0.05))
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    kw = {"omega": omega, "pose": lambda t: [v * t, 0.0, 0.0],
+          "vo": lambda t: ((1.0 + scale) * v, 0.0)}
+    run(ekf, 20.0, cmd, **kw)
+    vx = []
+    for k in range(201, 301):  # 10 s more, one 0.1 s step at a time
+        t1 = k * 0.1
+        msgs = [m for j in range(10) for m in msgs_at(round(t1 - 0.1 + (j + 1) * 0.01, 10), **kw)]
+        vx.append(ekf.step(msgs, cmd, t1)[0].vx_mps)
+    e, se = ekf.kf.x[em.IVOS], math.sqrt(ekf.kf.P[em.IVOS, em.IVOS])
+    assert se < 0.006 and abs(e - scale) < 3 * se
+    # The odometry alone would put v_x 1.1 mm/s fast.
+    assert np.mean(vx) == pytest.approx(v, abs=0.25e-3)
+    assert em.STATE_NAMES[em.IVOS] == "vo_scale"
+
+
 def test_the_start_transient_reopens_the_twist_to_the_ground_velocity_only_then():
     # A rover at rest starts its wheels: they spin in place (the ground velocity says zero)
     # and then the body lurches to 4 cm/s. The held-slip model has slip ≈ 1 by then and gates
