@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.linalg import LinAlgWarning
 from scipy.stats import chi2
@@ -297,8 +298,9 @@ class EkfConfig:
     use_imprint, use_inversion
         Switches for ablations.
     visual_odometry_scale_std
-        Prior std of the visual odometry's scale error e_vo [-], a state of the filter (a
-        random constant: the sensor measures (1 + e_vo)(v_x, v_y)).
+        Std of the visual odometry's scale error e_vo [-]: the sensor measures
+        (1 + e_vo)(v_x, v_y), e_vo a constant that the filter carries in its covariance but
+        never estimates (a consider state, docs/design.md §9.6).
     min_wheel_speed_mps
         Below this circumferential speed a wheel's slip is undefined (reported invalid).
     standstill_std_mps
@@ -405,15 +407,43 @@ class EkfConfig:
 
 
 class _Filter(ExtendedKalmanFilter):
-    """filterpy's EKF with the nonlinear state prediction computed outside (with F)."""
+    """filterpy's EKF with the nonlinear state prediction computed outside (with F), and
+    *consider* states: their uncertainty enters every update, but no update moves them or
+    shrinks their variance (a Schmidt–Kalman update: their rows of the gain are zero).
 
-    def __init__(self) -> None:
+    A consider state is a parameter the measurements see only through channels that carry
+    errors of their own; estimated, it would take up those errors (docs/design.md §9.6).
+    """
+
+    def __init__(self, consider: Sequence[int] = ()) -> None:
         super().__init__(dim_x=N, dim_z=1)
         self.x = np.zeros(N)
         self.x_next = np.zeros(N)
+        self.consider = np.asarray(consider, dtype=int)
 
     def predict_x(self, u: Any = 0) -> None:
         self.x = self.x_next.copy()
+
+    def update(self, z: Any, HJacobian: Any, Hx: Any, R: Any = None, args: Any = (),
+               hx_args: Any = (), residual: Any = np.subtract) -> None:
+        """filterpy's update, step for step, with the consider states' gain rows zero.
+
+        The Joseph form P = (I − KH) P (I − KH)ᵀ + K R Kᵀ holds for any gain, this one too.
+        """
+        H = HJacobian(self.x, *args)
+        PHT = np.dot(self.P, H.T)
+        self.S = np.dot(H, PHT) + R
+        self.SI = scipy.linalg.inv(self.S)
+        self.K = PHT.dot(self.SI)
+        self.K[self.consider] = 0.0
+        self.y = residual(z, Hx(self.x, *hx_args))
+        self.x = self.x + np.dot(self.K, self.y)
+        I_KH = self._I - np.dot(self.K, H)
+        self.P = np.dot(I_KH, self.P).dot(I_KH.T) + np.dot(self.K, R).dot(self.K.T)
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
+        self.z = np.array(z, copy=True)
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
 
 
 class _Fast:
@@ -544,7 +574,7 @@ class SlipEKF:
     def reset(self, initial: VehicleState | None = None, t_s: float = 0.0) -> None:
         """Start at ``initial`` (pose, twist and its covariance; at rest if no twist is given)."""
         c = self.config
-        kf = self.kf = _Filter()
+        kf = self.kf = _Filter(consider=(em.IVOS,))
         x = np.zeros(N)
         p = np.zeros(N)
         p[:6] = [0.01**2, 0.01**2, math.radians(1.0)**2, 1e-8, 1e-8, 1e-8]

@@ -32,9 +32,8 @@ The servo drives each wheel toward the commanded angle plus its zero error o_i (
 alignment): without o_i the model would pull every steering angle toward the command between
 two encoder samples, and the held-slip map would turn the twist with it each time.
 
-e_vo is a random constant (the camera's height over the ground turns pixels into metres). As
-white noise on each sample instead, the filter averaged it away: its position covariance grew
-with the samples' noise while the position error grew with e_vo times the distance.
+e_vo is a random constant (the camera's height over the ground turns pixels into metres), which
+the filter keeps as a consider state: in the covariance, never estimated (docs/design.md §9.6).
 """
 
 from __future__ import annotations

@@ -207,28 +207,64 @@ def test_visual_odometry_recovers_slip_and_a_sideways_drift_without_any_simulato
     assert np.all(np.abs(blind_slip.slip_angle_rad - beta) > math.radians(4.0))
 
 
-def test_the_visual_odometrys_scale_error_is_a_state_that_pose_fixes_make_observable():
-    # Visual odometry reads 3 % fast, a constant of the camera's height over the ground. With
-    # 1 Hz pose fixes the filter must learn that scale and keep the velocity of the fixes, not
-    # the odometry's: a scale taken as white noise per sample would leave v_x biased.
-    omega, s_true, scale = 0.9, 0.2, 0.03
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_filters_update_is_filterpys_and_leaves_consider_states_alone(seed):
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from estimation.ekf import _Filter
+
+    rng = np.random.default_rng(seed)
+    n = em.N_STATE
+    a = rng.normal(size=(n, n))
+    p0, x0 = a @ a.T + n * np.eye(n), rng.normal(size=n)
+    h, r, z = rng.normal(size=(3, n)), np.diag(rng.uniform(0.5, 2.0, 3)), rng.normal(size=3)
+    ref = ExtendedKalmanFilter(dim_x=n, dim_z=3)
+    ours, cons = _Filter(), _Filter(consider=(em.IVOS, em.IBS))
+    for f in (ref, ours, cons):
+        f.x, f.P = x0.copy(), p0.copy()
+        f.update(z, HJacobian=lambda _x: h, Hx=lambda _x: h @ _x, R=r)
+    # No consider state: filterpy's update to the last bit.
+    np.testing.assert_array_equal(ours.x, ref.x)
+    np.testing.assert_array_equal(ours.P, ref.P)
+    np.testing.assert_array_equal(ours.SI, ref.SI)
+    # Consider states keep their value and variance; the others still move, and the Joseph
+    # form keeps P symmetric positive definite.
+    for i in (em.IVOS, em.IBS):
+        assert cons.x[i] == x0[i] and cons.P[i, i] == pytest.approx(p0[i, i], rel=1e-12)
+    assert not np.allclose(cons.x, x0)
+    np.testing.assert_allclose(cons.P, cons.P.T, atol=1e-9)
+    assert np.all(np.linalg.eigvalsh(0.5 * (cons.P + cons.P.T)) > 0)
+
+
+def test_the_visual_odometrys_scale_error_is_carried_in_the_covariance_and_never_estimated():
+    # The odometry reads 3 % fast and its scale is uncertain by 5 %, a constant (the camera's
+    # height over the ground). Driven on the odometry, the position along the path is then
+    # known to a few percent of the distance, not to the millimetres of a scale taken as white
+    # noise on each sample, which averaged away.
+    omega, s_true, sigma = 0.9, 0.2, 0.05
     v = R_S * omega * (1.0 - s_true)
-    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False,
-                                         visual_odometry_scale_std=0.05))
-    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
     cmd = WheelCommand(np.zeros(4), np.full(4, omega))
-    kw = {"omega": omega, "pose": lambda t: [v * t, 0.0, 0.0],
-          "vo": lambda t: ((1.0 + scale) * v, 0.0)}
-    run(ekf, 20.0, cmd, **kw)
-    vx = []
-    for k in range(201, 301):  # 10 s more, one 0.1 s step at a time
-        t1 = k * 0.1
-        msgs = [m for j in range(10) for m in msgs_at(round(t1 - 0.1 + (j + 1) * 0.01, 10), **kw)]
-        vx.append(ekf.step(msgs, cmd, t1)[0].vx_mps)
-    e, se = ekf.kf.x[em.IVOS], math.sqrt(ekf.kf.P[em.IVOS, em.IVOS])
-    assert se < 0.006 and abs(e - scale) < 3 * se
-    # The odometry alone would put v_x 1.1 mm/s fast.
-    assert np.mean(vx) == pytest.approx(v, abs=0.25e-3)
+    sd_x = {}
+    for sig in (0.0, sigma):
+        ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False,
+                                             visual_odometry_scale_std=sig))
+        ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+        state, _ = run(ekf, 20.0, cmd, omega=omega, vo=lambda t: (1.03 * v, 0.0))
+        sd_x[sig] = math.sqrt(ekf.kf.P[em.IX, em.IX])
+        assert abs(state.x_m - 20.0 * v) < 3 * sd_x[sig]
+    assert sd_x[sigma] > 2.0 * sd_x[0.0] and sd_x[sigma] > 0.02 * state.x_m
+    config = EkfConfig(use_inversion=False, use_imprint=False, visual_odometry_scale_std=sigma)
+    # A consider state: the scale's estimate and variance stay as they started, with pose
+    # fixes too (through the other sensors it would take up their errors, docs/design.md §9.6).
+    fixed = SlipEKF(ROVER, SOIL, config)
+    fixed.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    state, _ = run(fixed, 20.0, cmd, omega=omega, vo=lambda t: (1.03 * v, 0.0),
+                   pose=lambda t: [v * t, 0.0, 0.0])
+    assert fixed.kf.x[em.IVOS] == 0.0
+    assert fixed.kf.P[em.IVOS, em.IVOS] == pytest.approx(sigma ** 2, rel=1e-9)
+    # ... while the fixes hold the position: the covariance's cross terms are kept.
+    assert abs(state.x_m - 20.0 * v) < 3 * math.sqrt(fixed.kf.P[em.IX, em.IX])
+    assert math.sqrt(fixed.kf.P[em.IX, em.IX]) < 0.002
     assert em.STATE_NAMES[em.IVOS] == "vo_scale"
 
 
