@@ -415,6 +415,8 @@ class _Filter(ExtendedKalmanFilter):
     errors of their own; estimated, it would take up those errors (docs/design.md §9.6).
     """
 
+    P: np.ndarray
+
     def __init__(self, consider: Sequence[int] = ()) -> None:
         super().__init__(dim_x=N, dim_z=1)
         self.x = np.zeros(N)
