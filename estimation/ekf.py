@@ -428,20 +428,25 @@ class _Filter(ExtendedKalmanFilter):
 
     def update(self, z: Any, HJacobian: Any, Hx: Any, R: Any = None, args: Any = (),
                hx_args: Any = (), residual: Any = np.subtract) -> None:
-        """filterpy's update, step for step, with the consider states' gain rows zero.
+        """The extended Kalman update with the consider states' gain rows zero.
 
-        The Joseph form P = (I − KH) P (I − KH)ᵀ + K R Kᵀ holds for any gain, this one too.
+        Gain K = P Hᵀ S⁻¹ with S = H P Hᵀ + R, then x ← x + K y and the Joseph form
+        P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ, which holds for any gain, this one too. The
+        arithmetic is filterpy's, in its order, so that without consider states the result is
+        filterpy's to the last bit (a test checks it); so are the attributes it leaves (S, SI,
+        K, y, z and the posterior copies).
         """
-        H = HJacobian(self.x, *args)
-        PHT = np.dot(self.P, H.T)
-        self.S = np.dot(H, PHT) + R
+        jac = HJacobian(self.x, *args)
+        p_jt = np.dot(self.P, jac.T)
+        self.S = np.dot(jac, p_jt) + R
         self.SI = scipy.linalg.inv(self.S)
-        self.K = PHT.dot(self.SI)
-        self.K[self.consider] = 0.0
+        gain = p_jt.dot(self.SI)
+        gain[self.consider] = 0.0
+        self.K = gain
         self.y = residual(z, Hx(self.x, *hx_args))
-        self.x = self.x + np.dot(self.K, self.y)
-        I_KH = self._I - np.dot(self.K, H)
-        self.P = np.dot(I_KH, self.P).dot(I_KH.T) + np.dot(self.K, R).dot(self.K.T)
+        self.x = self.x + np.dot(gain, self.y)
+        keep = self._I - np.dot(gain, jac)
+        self.P = np.dot(keep, self.P).dot(keep.T) + np.dot(gain, R).dot(gain.T)
         self._log_likelihood = self._likelihood = self._mahalanobis = None
         self.z = np.array(z, copy=True)
         self.x_post = self.x.copy()
