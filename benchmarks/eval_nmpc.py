@@ -13,8 +13,9 @@ Prints one Markdown table per scenario with, per controller: mean and worst RMS 
 error, mean RMS orientation error, worst path completion, fallback fraction, NMPC step time,
 whether the commanded and the actual steering and wheel rates stayed within the rover's
 limits, and the acceptance checks of the NMPC run by run against the law and no control on the
-same seed (RMS distance ≤ half the law's, orientation lower, completes what the law completes,
-never worse than no control), as the number of runs that pass.
+same seed (RMS distance ≤ half the law's; orientation lower, over the run and, for reference,
+from 1 s after the start's lurch; completes what the law completes; never worse than no
+control), as the number of runs that pass.
 
 Run: ``python benchmarks/eval_nmpc.py --seeds 10 [--first-seed 1] [--out DIR] [--set key=value]``.
 With ``--out`` each run's metrics are kept in ``DIR/runs.jsonl`` and runs already there are not
@@ -165,7 +166,16 @@ def checks(ms: list[dict[str, Any]], law: list[dict[str, Any]] | None,
         ratio = np.mean([a["rms_distance_m"] for a in ms]) / np.mean(
             [b["rms_distance_m"] for b in law])
         out += [f"RMS ≤ ½ law: {half}/{n} (mean ratio {ratio:.2f})",
-                f"orientation lower: {orient}/{n}", f"completes what the law completes: {done}/{n}"]
+                f"orientation lower: {orient}/{n}"]
+        # The same comparison from 1 s after the start's lurch (experiments.metrics), for the
+        # pairs where both runs have the figure (runs stored before it was kept have none).
+        key = "rms_orientation_after_start_deg"
+        pairs = [(a[key], b[key]) for a, b in zip(ms, law, strict=True)
+                 if np.isfinite(a.get(key, np.nan)) and np.isfinite(b.get(key, np.nan))]
+        if pairs:
+            after = sum(a < b for a, b in pairs)
+            out.append(f"orientation lower after the start: {after}/{len(pairs)}")
+        out.append(f"completes what the law completes: {done}/{n}")
     if none is not None:
         ok = sum(a["rms_distance_m"] <= b["rms_distance_m"] for a, b in zip(ms, none, strict=True))
         out.append(f"RMS ≤ no control: {ok}/{n}")

@@ -50,7 +50,15 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
       path length;
     - orientation error: θ0 + β0 − θ_d (the direction of travel against the path), RMS and
       final, in degrees;
-    - ``path_completed``: the fraction of the path's length covered (progress, clipped to 0–1).
+    - ``path_completed``: the fraction of the path's length covered (progress, clipped to 0–1);
+    - ``rms_orientation_after_start_deg`` (when the series has ``t_s``, ``vx_mps`` and
+      ``vy_mps``): the orientation RMS from :data:`START_LURCH_S` after the body first moves
+      (true speed ≥ :data:`MIN_WHEEL_GROUND_SPEED_MPS`), NaN if it never does. The RMS over
+      the whole run is a time average, and on loose soil one row dominates it: as the wheels
+      start, they spin before the soil's shear builds up and the body lurches downhill (a
+      direction of travel of about −40° for 0.1 s on the 10° slope), before any controller has
+      a slip to steer against. The same lurch then weighs more in a run that finishes sooner
+      (docs/design.md §11.3).
 
     Parameters
     ----------
@@ -75,9 +83,21 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
     }
     out["rms_distance_pct"] = 100.0 * out["rms_distance_m"] / path_length_m
     out["final_distance_pct"] = 100.0 * out["final_distance_m"] / path_length_m
+    if all(k in ts for k in ("t_s", "vx_mps", "vy_mps")):
+        t = np.asarray(ts["t_s"], float)
+        moving = np.nonzero(np.hypot(np.asarray(ts["vx_mps"], float), np.asarray(ts["vy_mps"], float))
+                            >= MIN_WHEEL_GROUND_SPEED_MPS)[0]
+        out["rms_orientation_after_start_deg"] = (
+            rms(orient_deg[t >= t[moving[0]] + START_LURCH_S]) if moving.size else math.nan)
     return out
 
 
+#: How long after the body first moves the start's lurch lasts, for
+#: ``rms_orientation_after_start_deg`` [s]: the wheels spin until the soil's shear has built up
+#: over a relaxation length or two (≈ 14 mm each for the test bed's wheel, a few tenths of a
+#: second at its speed), and the first control period (0.5 s) passes before any controller
+#: has a slip to steer against.
+START_LURCH_S = 1.0
 #: Below this wheel rate a wheel counts as stopped [rad/s].
 MIN_WHEEL_RATE_RADPS = 0.01
 #: Below this wheel rate a wheel's slip ratio is not scored [rad/s]. s = 1 − v / (r ω) [I eq

@@ -40,6 +40,17 @@ def test_a_path_counts_as_completed_when_it_ended_so_or_stopped_at_its_end(ev):
     assert not ev.completed(run(1, 1, "dug_in", 1.0))
 
 
+def test_the_orientation_after_the_start_is_compared_where_both_runs_have_it(ev):
+    key = "rms_orientation_after_start_deg"
+    nmpc = [run(1, 5) | {key: 1.0}, run(1, 5) | {key: 3.0}, run(1, 5), run(1, 5) | {key: 1.0}]
+    law = [run(2, 4) | {key: 2.0}, run(2, 4) | {key: 2.0}, run(2, 4) | {key: 0.5},
+           run(2, 4) | {key: float("nan")}]
+    # Pairs 1 and 2 have the figure on both sides (lower in the first only); 3 has none on the
+    # NMPC's side (a run stored before the figure was kept), 4 a NaN on the law's.
+    assert ("orientation lower: 0/4; orientation lower after the start: 1/2; completes"
+            in ev.checks(nmpc, law, None))
+
+
 def test_the_checks_compare_run_by_run_on_the_same_seeds(ev):
     nmpc = [run(1, 1), run(3, 5, "dug_in", 0.3), run(2, 2, "dug_in", 0.4)]
     law = [run(2, 2), run(4, 4, "dug_in", 0.2), run(5, 2)]

@@ -122,6 +122,33 @@ def test_final_values_are_those_of_the_last_sample():
     assert_allclose(m["final_distance_pct"], 100 * 0.03 / 1.07, rtol=1e-12)
 
 
+def test_the_orientation_after_the_start_leaves_out_the_lurch_of_the_first_second():
+    # 0.1 s rows. At rest for 0.5 s (heading 1° off), then the body moves at 40 mm/s: the first
+    # moving row (t = 0.5 s) lurches at θ0 + β0 = −40°, the next 0.2 s at −10°, then 5° to
+    # t = 1.4 s and 2° from 1.5 s. Whole run (20 rows):
+    # sqrt((5·1 + 1600 + 2·100 + 7·25 + 5·4) / 20) = sqrt(100) = 10°.
+    # From 1 s after the first move (t ≥ 1.5 s: rows 15..19, 2° each): exactly 2°.
+    n = 20
+    t = 0.1 * np.arange(n)
+    speed = np.where(t >= 0.45, 0.04, 0.0)
+    x = np.concatenate([[0.0], np.cumsum(speed[1:] * 0.1)])
+    o = np.array([1.0] * 5 + [-40.0, -10.0, -10.0] + [5.0] * 7 + [2.0] * 5)
+    ts = trajectory(x, np.zeros(n), o, 0.0) | {"t_s": t, "vx_mps": speed, "vy_mps": 0.0 * t}
+    m = path_metrics(ts, LENGTH)
+    assert_allclose(m["rms_orientation_deg"], 10.0, rtol=1e-12)
+    assert_allclose(m["rms_orientation_after_start_deg"], 2.0, rtol=1e-12)
+    # A creep below the moving threshold before it is no start (counted from t = 0 instead,
+    # rows 10..19 would give sqrt((5·25 + 5·4) / 10) = 3.81°).
+    creep = ts | {"vx_mps": np.where(t >= 0.45, 0.04, 0.5 * MIN_WHEEL_GROUND_SPEED_MPS)}
+    assert_allclose(path_metrics(creep, LENGTH)["rms_orientation_after_start_deg"], 2.0,
+                    rtol=1e-12)
+    # A body that never moves has no figure; nor does a series without the time and the twist.
+    still = ts | {"vx_mps": np.zeros(n)}
+    assert math.isnan(path_metrics(still, LENGTH)["rms_orientation_after_start_deg"])
+    plain = path_metrics(trajectory(x, np.zeros(n), o, 0.0), LENGTH)
+    assert "rms_orientation_after_start_deg" not in plain
+
+
 # --- energy proxy Σ_i Σ_k |T_i ω_i| dt (docs/design.md §11) -------------------------------------
 
 
