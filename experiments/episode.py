@@ -16,6 +16,7 @@ from experiments.metrics import (
     estimate_metrics,
     max_commanded_toe_deg,
     path_metrics,
+    reacquisition_metrics,
     rejection_metrics,
 )
 from experiments.scenario import build_run
@@ -192,6 +193,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     if config["estimator"]["kind"] != "truth":
         metrics.update(estimate_metrics(ts))
         metrics.update(rejection_metrics(getattr(estimator, "rejections", None)))
+        metrics.update(reacquisition_metrics(getattr(estimator, "reacquired", None)))
         restores = getattr(estimator, "restores", None)
         if restores is not None:
             metrics["estimator_restores"] = float(sum(restores.values()))

@@ -243,6 +243,20 @@ def delayed_truth_metrics(ts: Mapping[str, np.ndarray], track_offset_m: float) -
             "delay_rows_slip_angle_rmse_deg": float(np.degrees(rms(cat(db_est))))}
 
 
+def reacquisition_metrics(reacquired: Mapping[str, int] | None) -> dict[str, float]:
+    """How often an estimator re-opened its state to take a measurement it had refused, or
+    re-opened its gyro bias (``reacquired_<what>``), from its ``reacquired[what]`` counts.
+
+    ``reacquired_gyro_bias`` is always there (0 when the gyro-bias watch never acted): driving,
+    the watch can take a lasting yaw of the body that the filter's model lacks for a bias
+    step, and the heading then drifts at that false bias (docs/design.md §9.4).
+    """
+    if reacquired is None:
+        return {}
+    counts = {"gyro_bias": 0, **reacquired}
+    return {f"reacquired_{what}": float(n) for what, n in counts.items()}
+
+
 def rejection_metrics(rejections: Mapping[str, Mapping[str, int]] | None) -> dict[str, float]:
     """Rejected measurements by sensor (``rejected_<sensor>``) and by reason
     (``rejected_by_<reason>``), from an estimator's ``rejections[sensor][reason]`` counts."""

@@ -11,7 +11,12 @@ from numpy.testing import assert_allclose
 
 from experiments.config import expand
 from experiments.episode import run_episode, vehicle_nees
-from experiments.metrics import NEES_BAND_6, delayed_truth_metrics, estimate_metrics
+from experiments.metrics import (
+    NEES_BAND_6,
+    delayed_truth_metrics,
+    estimate_metrics,
+    reacquisition_metrics,
+)
 from slipctl.types import VehicleState
 
 N = 5  # rows, the first one the reset
@@ -230,5 +235,17 @@ def test_a_run_with_the_imprint_camera_reports_the_delayed_truth():
     m = run_episode(spec.config).metrics
     assert m["imprint_track_offset_m"] > 0.05
     assert m["estimator_restores"] == 0.0  # a healthy run: the filter never fell back
+    assert m["reacquired_gyro_bias"] == 0.0  # ... nor took a yaw for a gyro bias step
     for key in ("delay_truth_slip_ratio_rmse", "delay_rows_slip_ratio_rmse"):
         assert math.isfinite(m[key]), key
+
+
+def test_reacquisitions_are_counted_by_what_and_the_gyro_bias_always():
+    m = reacquisition_metrics({"visual_odometry": 3, "gyro_bias": 2, "gyro_start": 1})
+    assert m == {"reacquired_gyro_bias": 2.0, "reacquired_visual_odometry": 3.0,
+                 "reacquired_gyro_start": 1.0}
+    # A watch that never acted still has its column (0), so batches can be compared on it.
+    assert reacquisition_metrics({"imprint": 4}) == {"reacquired_gyro_bias": 0.0,
+                                                    "reacquired_imprint": 4.0}
+    assert reacquisition_metrics({}) == {"reacquired_gyro_bias": 0.0}
+    assert reacquisition_metrics(None) == {}  # an estimator that counts none reports none
