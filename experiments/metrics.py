@@ -22,6 +22,13 @@ def slip_angle_error(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.remainder(d + 0.5 * math.pi, math.pi) - 0.5 * math.pi
 
 
+def body_moving(ts: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Rows where the CG travels over the ground: true speed ≥ ``MIN_WHEEL_GROUND_SPEED_MPS``
+    (the rule under which β0 is scored and a run's start is found)."""
+    return (np.hypot(np.asarray(ts["vx_mps"], float), np.asarray(ts["vy_mps"], float))
+            >= MIN_WHEEL_GROUND_SPEED_MPS)
+
+
 def rms(x: np.ndarray) -> float:
     """Root mean square (NaN for an empty array)."""
     x = np.asarray(x, dtype=float)
@@ -85,8 +92,7 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
     out["final_distance_pct"] = 100.0 * out["final_distance_m"] / path_length_m
     if all(k in ts for k in ("t_s", "vx_mps", "vy_mps")):
         t = np.asarray(ts["t_s"], float)
-        moving = np.nonzero(np.hypot(np.asarray(ts["vx_mps"], float), np.asarray(ts["vy_mps"], float))
-                            >= MIN_WHEEL_GROUND_SPEED_MPS)[0]
+        moving = np.nonzero(body_moving(ts))[0]
         out["rms_orientation_after_start_deg"] = (
             rms(orient_deg[t >= t[moving[0]] + START_LURCH_S]) if moving.size else math.nan)
     return out
@@ -159,8 +165,7 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
                             >= MIN_WHEEL_GROUND_SPEED_MPS)
     slip_rows = turning & (rates >= MIN_SLIP_WHEEL_RATE_RADPS)
     ds, db = ds[slip_rows], db[travelling]
-    moving = (np.hypot(np.asarray(ts["vx_mps"]), np.asarray(ts["vy_mps"]))
-              >= MIN_WHEEL_GROUND_SPEED_MPS)[k]
+    moving = body_moving(ts)[k]
     db0 = slip_angle_error(ts["est_beta0_rad"], ts["beta0_rad"])[k][moving]
     dyaw = wrap_angle(np.asarray(ts["est_yaw_rad"]) - np.asarray(ts["yaw_rad"]))[k]
     x, y = np.asarray(ts["x_m"]), np.asarray(ts["y_m"])
