@@ -8,7 +8,7 @@ the simulated world has: ground inhomogeneity that scales each wheel's soil forc
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -30,6 +30,9 @@ from slipctl.terramechanics import WheelForces
 # Re-exported: the force functions the simulator's configs name.
 ForceFunction = SoilForceFunction
 
+#: The solver's own defaults, which the simulator's settings take over.
+_SOLVER_DEFAULTS = BalanceSolverConfig()
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class EquilibriumConfig:
@@ -48,13 +51,13 @@ class EquilibriumConfig:
         Correlation length of ε_i along the path [m].
     """
 
-    tol_rel: float = 1e-4
-    traction_lost_rel: float = 1e-3
-    max_iter: int = 30
-    fd_step_mps: float = 1e-7
-    stuck_regularisation: float = 1e-3
-    max_step_rel: float = 2.0
-    max_speed_rel: float = 6.0
+    tol_rel: float = _SOLVER_DEFAULTS.tol_rel
+    traction_lost_rel: float = _SOLVER_DEFAULTS.traction_lost_rel
+    max_iter: int = _SOLVER_DEFAULTS.max_iter
+    fd_step_mps: float = _SOLVER_DEFAULTS.fd_step_mps
+    stuck_regularisation: float = _SOLVER_DEFAULTS.stuck_regularisation
+    max_step_rel: float = _SOLVER_DEFAULTS.max_step_rel
+    max_speed_rel: float = _SOLVER_DEFAULTS.max_speed_rel
     variability_std: float = 0.0
     variability_length_m: float = 0.2
 
@@ -67,11 +70,8 @@ class EquilibriumConfig:
 
     def solver_config(self) -> BalanceSolverConfig:
         """The solver part of these settings."""
-        return BalanceSolverConfig(tol_rel=self.tol_rel, traction_lost_rel=self.traction_lost_rel,
-                                   max_iter=self.max_iter, fd_step_mps=self.fd_step_mps,
-                                   stuck_regularisation=self.stuck_regularisation,
-                                   max_step_rel=self.max_step_rel,
-                                   max_speed_rel=self.max_speed_rel)
+        return BalanceSolverConfig(**{f.name: getattr(self, f.name)
+                                      for f in fields(BalanceSolverConfig)})
 
 
 def _scaled(fn: WheelForceFunction, k: np.ndarray) -> WheelForceFunction:

@@ -180,3 +180,16 @@ def test_an_unreadable_height_map_file_is_a_config_error(tmp_path):
                                   "heightmap_file": str(tmp_path / "missing.npy")}})
     with pytest.raises(ConfigError, match="terrain.heightmap_file"):
         build_scenario(spec.config)
+
+
+def test_the_simulators_solver_settings_are_the_shared_solvers_with_its_defaults():
+    # Every setting of the shared force-balance solver can be set from the simulator's config,
+    # starts at the solver's own default, and reaches the solver as given.
+    from dataclasses import fields
+
+    from slipctl.force_balance import BalanceSolverConfig
+
+    assert EquilibriumConfig().solver_config() == BalanceSolverConfig()
+    changed = {f.name: 2 * getattr(BalanceSolverConfig(), f.name)
+               for f in fields(BalanceSolverConfig)}
+    assert EquilibriumConfig(**changed).solver_config() == BalanceSolverConfig(**changed)
