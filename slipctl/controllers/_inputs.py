@@ -21,7 +21,13 @@ import numpy as np
 from slipctl.errors import ConfigError
 from slipctl.params import RoverParams
 from slipctl.path import PathPoint
-from slipctl.types import N_WHEELS, SlipState, VehicleState
+from slipctl.types import (
+    N_WHEELS,
+    STATUS_INVALID_INPUT,
+    STATUS_PATH_END,
+    SlipState,
+    VehicleState,
+)
 
 #: Largest |x|, |y| of a usable state [m]. Beyond this the state is out of range (and the
 #: path-error products of the paper's law could overflow).
@@ -101,6 +107,28 @@ def project(path: Any, state: VehicleState) -> tuple[PathPoint | None, str]:
 def at_path_end(pp: PathPoint, path: Any) -> bool:
     """True when the projected progress has reached the path's length."""
     return float(pp.progress_m) >= float(path.length_m)
+
+
+#: The message of a stop at the end of the path.
+PATH_END_MESSAGE = "end of the path reached"
+
+
+def screen(state: Any, path: Any, t_s: Any) -> tuple[PathPoint | None, str, str]:
+    """The checks that come first in every controller's step: (pp, stop, why).
+
+    ``stop`` is "" when the controller goes on with the projection ``pp``;
+    ``STATUS_INVALID_INPUT`` (``pp`` None) when the state, time or path cannot be used, with
+    ``why``; ``STATUS_PATH_END`` when the state is at or beyond the end of the path.
+    """
+    why = state_problem(state, t_s) or path_problem(path)
+    pp = None
+    if not why:
+        pp, why = project(path, state)
+    if why or pp is None:
+        return None, STATUS_INVALID_INPUT, why
+    if at_path_end(pp, path):
+        return pp, STATUS_PATH_END, PATH_END_MESSAGE
+    return pp, "", ""
 
 
 def slip_problem(slip: Any) -> str:

@@ -73,7 +73,6 @@ from slipctl.types import (
     STATUS_FALLBACK,
     STATUS_INVALID_INPUT,
     STATUS_OK,
-    STATUS_PATH_END,
     STATUS_SOLVER_FAILED,
     STATUS_TIME_BUDGET,
     SlipState,
@@ -898,19 +897,13 @@ class NMPCController:
         t0 = time.perf_counter()
         # The checks every controller shares (docs/design.md §14): an unusable state, time or
         # path is a stop with invalid_input, the end of the path a stop with path_end.
-        why = _inputs.state_problem(state, t_s) or _inputs.path_problem(path)
-        pp = None
-        if not why:
-            pp, why = _inputs.project(path, state)
-        if why or pp is None:
+        pp, stop, why = _inputs.screen(state, path, t_s)
+        if stop == STATUS_INVALID_INPUT:
             self._fallback.reset()
             self._law_pending.clear()
+        if stop or pp is None:
             return (WheelCommand.stop(_inputs.held_steering(self._last_steer)),
-                    StepInfo(STATUS_INVALID_INPUT, True, time.perf_counter() - t0, why))
-        if _inputs.at_path_end(pp, path):
-            return (WheelCommand.stop(_inputs.held_steering(self._last_steer)),
-                    StepInfo(STATUS_PATH_END, False, time.perf_counter() - t0,
-                             "end of the path reached"))
+                    StepInfo(stop, stop == STATUS_INVALID_INPUT, time.perf_counter() - t0, why))
         t_s = float(t_s)
         try:
             with np.errstate(all="ignore"):

@@ -14,7 +14,6 @@ from slipctl.path import Path
 from slipctl.types import (
     STATUS_INVALID_INPUT,
     STATUS_OK,
-    STATUS_PATH_END,
     SlipState,
     StepInfo,
     VehicleState,
@@ -47,15 +46,10 @@ class NoControl:
     def step(self, state: VehicleState, slip: SlipState | Any, path: Path,
              t_s: float) -> tuple[WheelCommand, StepInfo]:
         t0 = time.perf_counter()
-        why = _inputs.state_problem(state, t_s) or _inputs.path_problem(path)
-        pp = None
-        if not why:
-            pp, why = _inputs.project(path, state)
-        if why or pp is None:
-            return self._stop, StepInfo(STATUS_INVALID_INPUT, True, time.perf_counter() - t0, why)
-        if _inputs.at_path_end(pp, path):
-            return self._stop, StepInfo(STATUS_PATH_END, False, time.perf_counter() - t0,
-                                        "end of the path reached")
+        _, stop, why = _inputs.screen(state, path, t_s)
+        if stop:
+            return self._stop, StepInfo(stop, stop == STATUS_INVALID_INPUT,
+                                        time.perf_counter() - t0, why)
         return self._command, StepInfo(STATUS_OK, False, time.perf_counter() - t0)
 
     def reset(self) -> None:

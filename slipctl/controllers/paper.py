@@ -32,7 +32,6 @@ from slipctl.types import (
     STATUS_DEGRADED,
     STATUS_INVALID_INPUT,
     STATUS_OK,
-    STATUS_PATH_END,
     SlipState,
     StepInfo,
     VehicleState,
@@ -170,15 +169,10 @@ class SlipCompensationController:
 
     def _step(self, state: VehicleState, slip: SlipState, path: Path,
               t_s: float) -> tuple[WheelCommand, str, bool, str]:
-        why = _inputs.state_problem(state, t_s) or _inputs.path_problem(path)
-        pp = None
-        if not why:
-            pp, why = _inputs.project(path, state)
-        if why or pp is None:
-            return WheelCommand.stop(self._last_steer), STATUS_INVALID_INPUT, True, why
-        if _inputs.at_path_end(pp, path):
-            return (WheelCommand.stop(self._last_steer), STATUS_PATH_END, False,
-                    "end of the path reached")
+        pp, stop, why = _inputs.screen(state, path, t_s)
+        if stop or pp is None:
+            return (WheelCommand.stop(self._last_steer), stop, stop == STATUS_INVALID_INPUT,
+                    why)
         t_s = float(t_s)
         notes = []
         why_slip = _inputs.slip_problem(slip)
