@@ -112,15 +112,14 @@ def classify(metrics: Mapping[str, Any], bounds: OutcomeBounds | None = None) ->
 
 
 def _row_key(res: Any, rec: Mapping[str, Any]) -> tuple[str, ...]:
-    from experiments.report import ESTIMATOR_LABELS, describe_row
+    from experiments.report import describe_row, estimator_label
 
     c, _, p = describe_row(rec["config"])
     sup = rec["config"]["controller"].get("supervisor", {}).get("enabled", False)
     # The estimator always names the row, also under no control: the supervisor reads its
     # estimate, and a campaign's case (its sensors, its faults) belongs to one estimator.
-    kind = rec["config"].get("estimator", {}).get("kind", "truth")
     return (str(rec.get("case") or ""), c, "on" if sup else "off",
-            ESTIMATOR_LABELS.get(kind, kind), p)
+            estimator_label(rec["config"]), p)
 
 
 def _counts(items: Sequence[str]) -> str:

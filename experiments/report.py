@@ -225,11 +225,46 @@ def plant_label(config: Mapping[str, Any]) -> str:
     return label + (" + " + ", ".join(extra) if extra else "")
 
 
+#: The slip EKF's sensors that a run adds to its standard set (IMU, wheel and steering
+#: encoders, motor torques, the wheel-track camera), as ``sensors.config`` keys.
+EKF_ADDED_SENSORS = (("visual_odometry", "visual odometry"), ("pose_fix", "pose fix"))
+#: The standard set's sensors under ``sensors.config`` (the camera is ``sensors.imprint``).
+EKF_STANDARD_SENSORS = (("imu", "IMU"), ("wheel_encoders", "wheel encoders"),
+                        ("steering_encoders", "steering encoders"),
+                        ("motor_torque", "motor torques"))
+
+
+def estimator_label(config: Mapping[str, Any]) -> str:
+    """What fed the controller: the estimator and, for the slip EKF, how its sensors differ
+    from its standard set — ``"EKF + visual odometry"``, ``"EKF without imprint"``."""
+    est = config.get("estimator", {})
+    kind = est.get("kind", "truth")
+    label = ESTIMATOR_LABELS.get(kind, kind)
+    if kind != "ekf":
+        return label
+    sensors = config.get("sensors", {})
+    suite = sensors.get("config", {})
+
+    def on(key: str, default: bool) -> bool:
+        return bool(suite.get(key, {}).get("enabled", default))
+
+    ekf = est.get("ekf", {})
+    added = [name for key, name in EKF_ADDED_SENSORS if on(key, False)]
+    missing = [name for key, name in EKF_STANDARD_SENSORS if not on(key, True)]
+    if not (sensors.get("imprint", {}).get("enabled", False) and ekf.get("use_imprint", True)):
+        missing.append("imprint")
+    if on("motor_torque", True) and not ekf.get("use_inversion", True):
+        missing.append("inversion")
+    label += "".join(f" + {a}" for a in added)
+    if missing:
+        label += (", without " if added else " without ") + ", ".join(missing)
+    return label
+
+
 def describe_row(config: Mapping[str, Any]) -> tuple[str, str, str]:
     """(controller, estimator, plant) labels of a run."""
     c = config["controller"]["kind"]
-    e = config.get("estimator", {}).get("kind", "truth")
-    est = NO_ESTIMATE if c == "none" else ESTIMATOR_LABELS.get(e, e)
+    est = NO_ESTIMATE if c == "none" else estimator_label(config)
     return CONTROLLER_LABELS.get(c, c), est, plant_label(config)
 
 

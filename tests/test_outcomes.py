@@ -119,7 +119,8 @@ def test_rows_keep_the_estimator_under_no_control():
     def rec(kind, end):
         return {"case": "no fault", "metrics": m(end, trigger="slip_invalid"),
                 "config": {"controller": {"kind": "none", "supervisor": {"enabled": True}},
-                           "estimator": {"kind": kind}, "sim": {"plant": "realistic"}}}
+                           "estimator": {"kind": kind}, "sim": {"plant": "realistic"},
+                           "sensors": {"imprint": {"enabled": True}}}}
 
     res = SimpleNamespace(ok=[rec("truth", "completed"), rec("ekf", "slip_check")])
     rows = outcome_rows(res, OutcomeBounds())

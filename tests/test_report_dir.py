@@ -91,6 +91,24 @@ def test_rows_say_what_fed_them():
     assert p == "quasi-static + actuators.steer_lag_s=0.5"
     (spec,) = expand({})
     assert plant_label(spec.config) == "realistic"
+    # The slip EKF's row says how its sensors differ from its standard set (IMU, encoders,
+    # motor torques through the inversion, the wheel-track camera).
+    camera = {"imprint": {"enabled": True}}
+    for over, label in [
+            ({"sensors": camera}, "EKF"),
+            ({}, "EKF without imprint"),
+            ({"sensors": {**camera, "config": {"visual_odometry": {"enabled": True}}}},
+             "EKF + visual odometry"),
+            ({"sensors": {**camera, "config": {"pose_fix": {"enabled": True},
+                                               "motor_torque": {"enabled": False}}}},
+             "EKF + pose fix, without motor torques"),
+            ({"sensors": camera, "estimator": {"ekf": {"use_inversion": False,
+                                                       "use_imprint": False}}},
+             "EKF without imprint, inversion")]:
+        est = {"kind": "ekf", **over.get("estimator", {})}
+        (spec,) = expand({"controller": {"kind": "paper"}, "sensors": over.get("sensors", {}),
+                          "estimator": est})
+        assert describe_row(spec.config)[1] == label
     (spec,) = expand({"sim": {"slip_model": "exact"}, "terrain": {"soil_field": {"std": 0.2}}})
     assert plant_label(spec.config) == "realistic (exact forces) + soil_field.std=0.2"
 
