@@ -29,6 +29,21 @@ def body_moving(ts: Mapping[str, np.ndarray]) -> np.ndarray:
             >= MIN_WHEEL_GROUND_SPEED_MPS)
 
 
+def slip_ratio_scored(ts: Mapping[str, np.ndarray], wheel: int) -> np.ndarray:
+    """Rows where wheel ``wheel``'s slip ratio is defined and scored: it turns at
+    |ω| ≥ ``MIN_SLIP_WHEEL_RATE_RADPS`` (:func:`estimate_metrics`)."""
+    rate = np.abs(np.asarray(ts[f"omega{wheel}_radps"], float))
+    return (rate >= MIN_WHEEL_RATE_RADPS) & (rate >= MIN_SLIP_WHEEL_RATE_RADPS)
+
+
+def slip_angle_scored(ts: Mapping[str, np.ndarray], wheel: int) -> np.ndarray:
+    """Rows where wheel ``wheel``'s slip angle is defined and scored: it turns and its centre
+    travels over the ground at ≥ ``MIN_WHEEL_GROUND_SPEED_MPS`` (:func:`estimate_metrics`)."""
+    rate = np.abs(np.asarray(ts[f"omega{wheel}_radps"], float))
+    return ((rate >= MIN_WHEEL_RATE_RADPS)
+            & (np.asarray(ts[f"wheel_speed{wheel}_mps"], float) >= MIN_WHEEL_GROUND_SPEED_MPS))
+
+
 def rms(x: np.ndarray) -> float:
     """Root mean square (NaN for an empty array)."""
     x = np.asarray(x, dtype=float)
@@ -161,9 +176,8 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     ds = np.stack([np.asarray(ts[f"est_slip{i}"]) - np.asarray(ts[f"slip{i}"]) for i in w])[:, k]
     db = np.stack([slip_angle_error(ts[f"est_beta{i}_rad"], ts[f"beta{i}_rad"])
                    for i in w])[:, k]
-    travelling = turning & (np.stack([np.asarray(ts[f"wheel_speed{i}_mps"]) for i in w])[:, k]
-                            >= MIN_WHEEL_GROUND_SPEED_MPS)
-    slip_rows = turning & (rates >= MIN_SLIP_WHEEL_RATE_RADPS)
+    travelling = np.stack([slip_angle_scored(ts, i) for i in w])[:, k]
+    slip_rows = np.stack([slip_ratio_scored(ts, i) for i in w])[:, k]
     ds, db = ds[slip_rows], db[travelling]
     moving = body_moving(ts)[k]
     db0 = slip_angle_error(ts["est_beta0_rad"], ts["beta0_rad"])[k][moving]
@@ -231,9 +245,8 @@ def delayed_truth_metrics(ts: Mapping[str, np.ndarray], track_offset_m: float) -
         start = travel[int(np.argmax(turning))]
         then = np.searchsorted(travel, travel - track_offset_m, side="left")
         rows = turning & (travel - start >= track_offset_m)
-        angle_rows = rows & (speed >= MIN_WHEEL_GROUND_SPEED_MPS)
-        slip_rows = rows & (np.abs(np.asarray(ts[f"omega{i}_radps"], float))
-                            >= MIN_SLIP_WHEEL_RATE_RADPS)
+        angle_rows = rows & slip_angle_scored(ts, i)
+        slip_rows = rows & slip_ratio_scored(ts, i)
         ds_truth.append((s[then] - s)[slip_rows])
         ds_est.append((np.asarray(ts[f"est_slip{i}"], float) - s)[slip_rows])
         db_truth.append(slip_angle_error(beta[then], beta)[angle_rows])

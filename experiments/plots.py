@@ -167,33 +167,59 @@ def plot_time_series(traces: Sequence[Trace], out_png: Path, title: str = "") ->
 
 
 def plot_estimates(traces: Sequence[Trace], out_png: Path, title: str = "") -> Path | None:
-    """Estimate against truth for runs whose time series has ``est_*`` columns: position
-    error of the estimate, vehicle slip angle β0, wheel 1 slip ratio and slip angle (truth in
-    black, estimates in the group's colour; seeds by line style). None if nothing to draw."""
+    """How far the estimate was from the truth, for runs whose time series has ``est_*``
+    columns: the position error of the estimate, and estimate − truth of the vehicle slip angle
+    β0 and of wheel 1's slip ratio and slip angle on the rows where :mod:`experiments.metrics`
+    scores them (a slip angle of a body that does not travel, a slip ratio of a wheel that does
+    not turn, are undefined and left blank; a series without the columns those rules read is
+    drawn on every row). Each run in its group's colour, seeds by line style. None if nothing
+    to draw."""
+    from experiments.metrics import (
+        body_moving,
+        slip_angle_error,
+        slip_angle_scored,
+        slip_ratio_scored,
+    )
+
     traces = [t for t in traces if "est_x_m" in t.ts]
     if not traces:
         return None
     plt = _plt()
     colors, seeds = _styles(traces)
+
+    def where(rule: Any, ts: Mapping[str, np.ndarray], err: np.ndarray) -> np.ndarray:
+        try:
+            return np.where(rule(ts), err, np.nan)
+        except KeyError:  # a series without the columns the rule reads: every row
+            return err
+
     panels = [
-        ("position error |p̂ − p| [mm]", None,
+        ("position error |p̂ − p| [mm]",
          lambda ts: 1e3 * np.hypot(np.asarray(ts["est_x_m"]) - ts["x_m"],
                                    np.asarray(ts["est_y_m"]) - ts["y_m"])),
-        ("vehicle slip angle β0 [deg]", lambda ts: np.degrees(ts["beta0_rad"]),
-         lambda ts: np.degrees(ts["est_beta0_rad"])),
-        ("wheel 1 slip ratio s1 [–]", lambda ts: ts["slip1"], lambda ts: ts["est_slip1"]),
-        ("wheel 1 slip angle β1 [deg]", lambda ts: np.degrees(ts["beta1_rad"]),
-         lambda ts: np.degrees(ts["est_beta1_rad"])),
+        ("vehicle slip angle β0: error [deg]",
+         lambda ts: where(body_moving, ts, np.degrees(slip_angle_error(ts["est_beta0_rad"],
+                                                                       ts["beta0_rad"])))),
+        ("wheel 1 slip ratio s1: error [–]",
+         lambda ts: where(lambda x: slip_ratio_scored(x, 1), ts,
+                          np.asarray(ts["est_slip1"], float) - ts["slip1"])),
+        ("wheel 1 slip angle β1: error [deg]",
+         lambda ts: where(lambda x: slip_angle_scored(x, 1), ts, np.degrees(slip_angle_error(
+             ts["est_beta1_rad"], ts["beta1_rad"])))),
     ]
     ncol = 2
-    n_legend = len(colors) + (len(seeds) if len(seeds) > 1 else 0) + 1
+    n_legend = len(colors) + (len(seeds) if len(seeds) > 1 else 0)
     bottom = _legend_rows(n_legend, ncol) + 0.2
     fig, axes = plt.subplots(2, 2, figsize=(10.0, 5.6 + bottom), sharex=True)
-    for ax, (label, truth, est) in zip(axes.ravel(), panels, strict=True):
-        for t in traces:
-            ax.plot(t.ts["t_s"], est(t.ts), color=colors[t.group], lw=1.1, **seeds[t.seed])
-            if truth is not None:  # on top: the estimate is usually the noisier line
-                ax.plot(t.ts["t_s"], truth(t.ts), color="k", lw=0.9, zorder=3, **seeds[t.seed])
+    for i, (ax, (label, err)) in enumerate(zip(axes.ravel(), panels, strict=True)):
+        if i > 0:
+            ax.axhline(0.0, color="0.3", lw=0.8)
+        # The widest spread first, so that the closest estimates are drawn on top.
+        curves = [(t, err(t.ts)) for t in traces]
+        curves.sort(key=lambda c: -float(np.nanmean(np.abs(c[1]))) if np.isfinite(c[1]).any()
+                    else 0.0)
+        for t, e in curves:
+            ax.plot(t.ts["t_s"], e, color=colors[t.group], lw=1.0, alpha=0.8, **seeds[t.seed])
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
@@ -201,7 +227,7 @@ def plot_estimates(traces: Sequence[Trace], out_png: Path, title: str = "") -> P
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, bottom / fig.get_figheight(), 1, 1))
-    _legend(fig, colors, seeds, [("truth", {"color": "k", "lw": 0.9})], ncol=ncol)
+    _legend(fig, colors, seeds, ncol=ncol)
     return save(fig, out_png)
 
 

@@ -750,9 +750,11 @@ def write_report(out_dir: str | Path) -> Path:
         top = max(t.slope_deg for t in est) if est else None
         est = [t for t in est if t.slope_deg == top]
         if est and plots.plot_estimates(est, out / "estimates.png",
-                                        title=f"{name}: estimate against truth at {top:g}°"):
+                                        title=f"{name}: estimate − truth at {top:g}°"):
             md += ["## Estimate against truth", "", f"Runs at the steepest slope ({top:g}°) "
-                   "whose controller was fed by an estimator.", "",
+                   "whose controller was fed by an estimator: the estimate's position error, "
+                   "and estimate − truth of the slip angles and slip ratio where they are "
+                   "defined and scored (docs/design.md §11.3).", "",
                    "![estimates](estimates.png)", ""]
     if grid_keys is not None:
         grid = make_grid(res, *grid_keys)

@@ -276,3 +276,29 @@ def test_figure_labels_name_only_keys_that_split_a_row(tmp_path):
     assert _extra_keys(Results(tmp_path, same_gain, keys, {})) == []
     two_gains = same_gain + [rec("paper", "ekf", 5.0, 40.0)]
     assert _extra_keys(Results(tmp_path, two_gains, keys, {})) == ["controller.gains.k1"]
+
+
+def test_the_estimate_figure_draws_the_errors_the_metrics_score(monkeypatch, tmp_path):
+    # Estimate − truth as experiments.metrics scores it: the slip ratio only where the wheel
+    # turns fast enough, slip angles wrapped modulo 180° (89° against −89° is 2° off).
+    from experiments import plots
+
+    n = 20
+    t = np.arange(n) * 0.1
+    ts = {"t_s": t, "x_m": 0.01 * t, "y_m": np.zeros(n), "est_x_m": 0.01 * t + 0.003,
+          "est_y_m": np.full(n, 0.004), "vx_mps": np.full(n, 0.02), "vy_mps": np.zeros(n),
+          "beta0_rad": np.full(n, math.radians(-89.0)),
+          "est_beta0_rad": np.full(n, math.radians(89.0)),
+          "omega1_radps": np.where(t < 1.0, 0.05, 0.9), "slip1": np.full(n, 0.2),
+          "est_slip1": np.full(n, 0.3), "wheel_speed1_mps": np.full(n, 0.02),
+          "beta1_rad": np.zeros(n), "est_beta1_rad": np.full(n, math.radians(1.5))}
+    figs = []
+    monkeypatch.setattr(plots, "save", lambda fig, out_png, dpi=120: figs.append(fig) or out_png)
+    assert plots.plot_estimates([plots.Trace("law · EKF", 1, 10.0, ts)], tmp_path / "e.png")
+    pos, beta0, slip1, beta1 = (ax.lines[-1].get_ydata() for ax in figs[0].axes[:4])
+    np.testing.assert_allclose(pos, 5.0)  # mm
+    np.testing.assert_allclose(beta0, -2.0)
+    slow = t < 1.0
+    assert np.all(np.isnan(slip1[slow]))
+    np.testing.assert_allclose(slip1[~slow], 0.1)
+    np.testing.assert_allclose(beta1[~slow], 1.5)
