@@ -131,6 +131,15 @@ def _pick_slopes(slopes: Sequence[float], most: int = 3) -> list[float]:
     return [slopes[i] for i in idx]
 
 
+def _widest_first(curves: list[tuple[Trace, np.ndarray]]) -> list[tuple[Trace, np.ndarray]]:
+    """Curves by their mean absolute value, largest first: drawn in this order, the large
+    excursions (no control's drift, a noisy estimate) lie under the small ones."""
+    def size(c: tuple[Trace, np.ndarray]) -> float:
+        v = np.abs(np.asarray(c[1], float))
+        return float(np.nanmean(v)) if np.isfinite(v).any() else 0.0
+    return sorted(curves, key=size, reverse=True)
+
+
 def plot_time_series(traces: Sequence[Trace], out_png: Path, title: str = "") -> Path:
     """Distance and orientation errors, mean wheel slip ratio and vehicle slip angle against
     time; one column per slope (at most three: the lowest, a middle and the highest)."""
@@ -151,10 +160,8 @@ def plot_time_series(traces: Sequence[Trace], out_png: Path, title: str = "") ->
         axes[0, j].set_title(f"slope {slope:g}°", fontsize=9)
         for i, (label, fn) in enumerate(rows):
             ax = axes[i, j]
-            for t in traces:
-                if t.slope_deg == slope:
-                    ax.plot(t.ts["t_s"], fn(t.ts), color=colors[t.group], lw=1.1,
-                            **seeds[t.seed])
+            for t, y in _widest_first([(t, fn(t.ts)) for t in traces if t.slope_deg == slope]):
+                ax.plot(t.ts["t_s"], y, color=colors[t.group], lw=1.1, **seeds[t.seed])
             ax.grid(alpha=0.3)
             if j == 0:
                 ax.set_ylabel(label, fontsize=8)
@@ -214,11 +221,7 @@ def plot_estimates(traces: Sequence[Trace], out_png: Path, title: str = "") -> P
     for i, (ax, (label, err)) in enumerate(zip(axes.ravel(), panels, strict=True)):
         if i > 0:
             ax.axhline(0.0, color="0.3", lw=0.8)
-        # The widest spread first, so that the closest estimates are drawn on top.
-        curves = [(t, err(t.ts)) for t in traces]
-        curves.sort(key=lambda c: -float(np.nanmean(np.abs(c[1]))) if np.isfinite(c[1]).any()
-                    else 0.0)
-        for t, e in curves:
+        for t, e in _widest_first([(t, err(t.ts)) for t in traces]):
             ax.plot(t.ts["t_s"], e, color=colors[t.group], lw=1.0, alpha=0.8, **seeds[t.seed])
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
