@@ -366,16 +366,23 @@ def _splits_a_row(res: Results, key: str) -> bool:
 def group_label(res: Results, rec: Mapping[str, Any], extra: Sequence[str]) -> str:
     """The configuration a run belongs to: controller · estimator · plant, then what else
     varied (the seed and slope aside)."""
-    c, e, p = describe_row(rec["config"])
-    parts = [c, e, p] + [f"{key_label(k).split(' [')[0].rsplit('.', 1)[-1]}="
-                         f"{_fmt_value(res.value(rec, k))}" for k in extra]
+    parts = _named(describe_row(rec["config"])) + [
+        f"{key_label(k).split(' [')[0].rsplit('.', 1)[-1]}={_fmt_value(res.value(rec, k))}"
+        for k in extra]
     return " · ".join(parts)
+
+
+def _named(row: tuple[str, str, str]) -> list[str]:
+    """Controller, estimator and plant for a label, without the estimator of a controller that
+    uses none (a table's column says so; a legend need not)."""
+    return [part for part in row if part != NO_ESTIMATE]
 
 
 def setting_label(res: Results) -> str:
     """The controller · estimator · plant of a results folder's runs, for a figure's title
     (each different triple once, joined by ``;``)."""
-    triples = dict.fromkeys(" · ".join(describe_row(r["config"])) for r in res.ok or res.records)
+    triples = dict.fromkeys(" · ".join(_named(describe_row(r["config"])))
+                            for r in res.ok or res.records)
     return "; ".join(triples)
 
 

@@ -302,3 +302,17 @@ def test_the_estimate_figure_draws_the_errors_the_metrics_score(monkeypatch, tmp
     assert np.all(np.isnan(slip1[slow]))
     np.testing.assert_allclose(slip1[~slow], 0.1)
     np.testing.assert_allclose(beta1[~slow], 1.5)
+
+
+def test_figure_labels_name_what_fed_each_run(tmp_path):
+    # A legend names controller · estimator · plant, leaving out the estimator of a controller
+    # that uses none (the table's column says "– (uses none)").
+    from experiments.report import group_label, setting_label
+
+    make_dir(tmp_path, [({"controller": {"kind": "none"}}, m(5.0, 9.0)),
+                        ({"controller": {"kind": "paper"}, "estimator": {"kind": "mocap"}},
+                         m(0.4, 0.3))])
+    res = load_results(tmp_path)
+    labels = sorted(group_label(res, r, []) for r in res.records)
+    assert labels == ["no control · realistic", "slip compensation · camera (mocap) · realistic"]
+    assert setting_label(res).count(" · ") == 3
