@@ -233,7 +233,8 @@ def test_validating_a_sweep_builds_no_force_table(monkeypatch):
     assert len(batch.tasks) == 48
 
 
-@pytest.mark.parametrize("name", ["gain_sweep.toml", "slope_sweep.toml", "soil_sweep.toml"])
+@pytest.mark.parametrize("name", ["gain_sweep.toml", "slope_sweep.toml", "soil_sweep.toml",
+                                  "ekf_vo.toml"])
 def test_shipped_sweeps_have_the_run_count_their_header_states(name):
     # The header of each shipped spec ends its description with "... = N runs": a change of
     # the base config (its grid of seeds, say) must not silently multiply a sweep.
@@ -247,3 +248,25 @@ def test_shipped_sweeps_have_the_run_count_their_header_states(name):
     stated = re.search(r"= (\d+) runs", header)
     assert stated, name
     assert len(load_sweep(path).runs()) == int(stated.group(1))
+
+
+def test_the_visual_odometry_sweep_feeds_the_ekf_its_camera():
+    # The shipped spec's runs are the EKF's with visual odometry, named so in their rows; on a
+    # short 10° run the camera makes the filter's slips better than the same run without it.
+    from experiments.cli import packaged_config
+    from experiments.config import expand
+    from experiments.episode import run_episode
+    from experiments.report import describe_row
+
+    runs = load_sweep(packaged_config("ekf_vo.toml")).runs()
+    assert {describe_row(r.config)[:2] for r in runs} == {
+        ("slip compensation", "EKF + visual odometry"), ("NMPC", "EKF + visual odometry")}
+    law = next(r.config for r in runs if r.config["controller"]["kind"] == "paper"
+               and r.config["terrain"]["slope_deg"] == 10.0 and r.config["seed"] == 1)
+    short = ["duration_s=15.0"]
+    (with_vo,) = expand(law, short)
+    (without,) = expand(law, [*short, "sensors.config.visual_odometry.enabled=false"])
+    assert describe_row(without.config)[1] == "EKF"
+    m_vo, m_no = (run_episode(s.config).metrics for s in (with_vo, without))
+    assert m_vo["slip_ratio_rmse"] < m_no["slip_ratio_rmse"]
+    assert m_vo["slip_angle_rmse_deg"] < m_no["slip_angle_rmse_deg"]
