@@ -42,6 +42,7 @@ from experiments.config import deep_merge, expand  # noqa: E402
 from experiments.ekf_evaluation import BASE as EKF_BASE  # noqa: E402
 from experiments.episode import run_episode  # noqa: E402
 from experiments.outcomes import OutcomeBounds  # noqa: E402
+from experiments.report import ESTIMATOR_LABELS, estimator_label  # noqa: E402
 from experiments.scenario import build_scenario  # noqa: E402
 
 SCENARIOS: dict[str, dict[str, Any]] = {
@@ -89,6 +90,13 @@ def limits_kept(ts: dict[str, np.ndarray], lim_steer: float, lim_omega: float,
                 and np.all(omega <= lim_omega + _SLACK))
 
 
+def estimator_name(cfg: dict[str, Any]) -> str:
+    """The estimator column of the tables: its kind ("ekf", "truth"), and how the EKF's
+    sensors differ from its standard set, as the reports say it ("ekf + visual odometry")."""
+    kind = str(cfg["estimator"]["kind"])
+    return kind + estimator_label(cfg).removeprefix(ESTIMATOR_LABELS.get(kind, kind))
+
+
 def run_one(scenario: str, ctrl: str, seed: int, estimator: str,
             sets: list[str]) -> dict[str, Any]:
     """One episode; its metrics plus the limit checks, estimator and plant names."""
@@ -111,7 +119,7 @@ def run_one(scenario: str, ctrl: str, seed: int, estimator: str,
                                      for w in (1, 2, 3, 4) for p in ("cmd_", "")))
     m["wall_s"] = time.perf_counter() - t0
     return {"scenario": scenario, "controller": ctrl, "seed": seed,
-            "estimator": cfg["estimator"]["kind"], "plant": cfg["sim"]["plant"],
+            "estimator": estimator_name(cfg), "plant": cfg["sim"]["plant"],
             "sets": sets, "metrics": m}
 
 

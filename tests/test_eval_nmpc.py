@@ -115,3 +115,16 @@ def test_stored_runs_survive_a_write_cut_short(ev, tmp_path, capsys):
     store.write_text('{"seed": 1}\n{"se\n{"seed": 2}\n')
     with pytest.raises(ValueError, match=":2 is not a JSON record"):
         ev.read_runs(store)
+
+
+def test_the_estimator_column_says_which_sensors_fed_the_ekf(ev):
+    from experiments.config import deep_merge, expand
+
+    def name(est, sets=()):
+        base = deep_merge(ev.ESTIMATORS[est], ev.SCENARIOS["straight 10°"])
+        return ev.estimator_name(expand(base, list(sets))[0].config)
+
+    assert name("ekf") == "ekf"  # the acceptance's standard set, as its tables have it
+    assert name("truth") == "truth"
+    assert name("ekf", ["sensors.config.visual_odometry.enabled=true"]) == \
+        "ekf + visual odometry"
