@@ -97,6 +97,16 @@ def estimator_name(cfg: dict[str, Any]) -> str:
     return kind + estimator_label(cfg).removeprefix(ESTIMATOR_LABELS.get(kind, kind))
 
 
+def runs_of(records: list[dict[str, Any]], estimator: str,
+            sets: list[str]) -> list[dict[str, Any]]:
+    """The stored runs fed by the estimator kind ``estimator`` with the overrides ``sets``.
+
+    A run's estimator column names its sensors as well ("ekf + visual odometry"), so it is
+    matched on its first word, the kind the run was asked for."""
+    return [r for r in records
+            if r["sets"] == sets and str(r["estimator"]).split()[0] == estimator]
+
+
 def run_one(scenario: str, ctrl: str, seed: int, estimator: str,
             sets: list[str]) -> dict[str, Any]:
     """One episode; its metrics plus the limit checks, estimator and plant names."""
@@ -202,6 +212,8 @@ def table(records: list[dict[str, Any]], scenario: str, controllers: list[str],
                   if r["scenario"] == scenario and r["controller"] == ctrl}
            for ctrl in controllers}
     sel = {ctrl: runs for ctrl, runs in sel.items() if runs}
+    if not sel:
+        return [], []
     common = [s for s in seeds if all(s in runs for runs in sel.values())]
     if not common:
         return [], []
@@ -258,8 +270,7 @@ def main() -> None:
         for name in args.scenarios:
             for ctrl in args.controllers:
                 if any(r["scenario"] == name and r["controller"] == ctrl and r["seed"] == seed
-                       and r["sets"] == args.set and r["estimator"] == args.estimator
-                       for r in records):
+                       for r in runs_of(records, args.estimator, args.set)):
                     continue
                 rec = run_one(name, ctrl, seed, args.estimator, args.set)
                 records.append(rec)
@@ -268,7 +279,7 @@ def main() -> None:
                       f"{rec['metrics']['wall_s']:.1f} s", file=sys.stderr, flush=True)
                 if store is not None:
                     append_run(store, rec)
-    mine = [r for r in records if r["sets"] == args.set and r["estimator"] == args.estimator]
+    mine = runs_of(records, args.estimator, args.set)
     rows, notes = [], []
     for name in args.scenarios:
         r, n = table(mine, name, args.controllers, seeds)

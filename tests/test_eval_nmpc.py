@@ -128,3 +128,19 @@ def test_the_estimator_column_says_which_sensors_fed_the_ekf(ev):
     assert name("truth") == "truth"
     assert name("ekf", ["sensors.config.visual_odometry.enabled=true"]) == \
         "ekf + visual odometry"
+
+
+def test_runs_are_found_by_the_estimator_kind_they_were_asked_for(ev):
+    vo = ["sensors.config.visual_odometry.enabled=true"]
+    records = [{"seed": 1, "estimator": "ekf + visual odometry", "sets": vo},
+               {"seed": 2, "estimator": "ekf", "sets": []},
+               {"seed": 3, "estimator": "truth", "sets": vo}]
+    # The column names the sensors; resuming and the tables select on the kind and overrides.
+    assert [r["seed"] for r in ev.runs_of(records, "ekf", vo)] == [1]
+    assert [r["seed"] for r in ev.runs_of(records, "ekf", [])] == [2]
+    assert [r["seed"] for r in ev.runs_of(records, "truth", vo)] == [3]
+    assert ev.runs_of(records, "truth", []) == []
+
+
+def test_a_scenario_without_runs_gives_no_table_rows(ev):
+    assert ev.table([], "straight 10°", ["paper", "nmpc hold"], [1, 2]) == ([], [])
