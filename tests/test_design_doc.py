@@ -55,3 +55,13 @@ def test_links_into_the_design_document_resolve():
     assert len(own_links) >= 14
     for a in readme_links + own_links:
         assert not a or a in anchors, a
+
+
+def test_the_readmes_links_to_its_own_sections_resolve():
+    text = README.read_text()
+    prose = re.sub(r"^```.*?^```", "", text, flags=re.M | re.S)  # "# " in code is no heading
+    anchors = {_anchor(h) for h in re.findall(r"^#{1,6} (.+)$", prose, flags=re.M)}
+    links = re.findall(r"\]\(#([^)]*)\)", text)
+    assert len(links) >= 20  # the contents list and the summary's links
+    for a in links:
+        assert a in anchors, a
