@@ -265,12 +265,13 @@ def main() -> None:
         records = read_runs(store)
     for extra in args.also:
         records += read_runs(Path(extra, "runs.jsonl"))
+    done = {(r["scenario"], r["controller"], r["seed"])
+            for r in runs_of(records, args.estimator, args.set)}
     # Seed by seed, so that a run cut short leaves complete pairs of runs on the same seeds.
     for seed in seeds if not args.table_only else []:
         for name in args.scenarios:
             for ctrl in args.controllers:
-                if any(r["scenario"] == name and r["controller"] == ctrl and r["seed"] == seed
-                       for r in runs_of(records, args.estimator, args.set)):
+                if (name, ctrl, seed) in done:
                     continue
                 rec = run_one(name, ctrl, seed, args.estimator, args.set)
                 records.append(rec)
