@@ -200,6 +200,18 @@ def yaw_of(q: Any) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
+def roll_pitch_of(q: Any) -> tuple[float, float]:
+    """slipctl's roll and pitch of a unit quaternion (x, y, z, w) [rad].
+
+    The quaternion is REP 103's z-y-x rotation R_z(ψ) R_y(θ_ROS) R_x(φ), in which a positive
+    rotation about +y (left) lowers the nose; slipctl's pitch is positive nose-up
+    (docs/design.md §3.2, :mod:`slipctl.attitude`), so θ = −θ_ROS. Roll is the same in both.
+    """
+    roll = math.atan2(2.0 * (q.w * q.x + q.y * q.z), 1.0 - 2.0 * (q.x * q.x + q.y * q.y))
+    s = max(-1.0, min(1.0, 2.0 * (q.w * q.y - q.z * q.x)))
+    return roll, -math.asin(s)
+
+
 def _frame_ok(frame_id: str, expected: str) -> bool:
     return frame_id.lstrip("/") in ("", expected.lstrip("/"))
 
@@ -327,6 +339,10 @@ def slip_in(msg: Float64MultiArray) -> SlipState | None:
 
 
 def _quat_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Quaternion (x, y, z, w) of REP 103's z-y-x rotation R_z(yaw) R_y(pitch) R_x(roll).
+
+    ``pitch`` here is REP 103's (positive lowers the nose): callers pass minus slipctl's.
+    """
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
@@ -337,6 +353,10 @@ def _quat_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, floa
 def odom_out(state: VehicleState, t_ns: int, world_frame: str, base_frame: str) -> Odometry:
     """The estimate as ``nav_msgs/Odometry``: pose in the world frame, twist in the body frame.
 
+    The orientation is the body → world rotation of :func:`slipctl.attitude.attitude_matrix`,
+    R_z(ψ) R_y(−θ) R_x(φ) with slipctl's nose-up pitch θ (docs/design.md §3.2): as REP 103's
+    z-y-x quaternion, its pitch is −θ. A missing roll or pitch is taken as 0.
+
     Covariances are filled from ``state.cov`` (x, y, yaw; v_x, v_y, yaw rate); entries the
     estimate does not have (z, roll, pitch) are 0 with −1 nowhere (Odometry has no such flag);
     without ``state.cov`` both covariances are zero (unknown).
@@ -346,7 +366,7 @@ def odom_out(state: VehicleState, t_ns: int, world_frame: str, base_frame: str) 
     m.header.frame_id = world_frame
     m.child_frame_id = base_frame
     m.pose.pose.position.x, m.pose.pose.position.y = state.x_m, state.y_m
-    q = _quat_rpy(state.roll_rad or 0.0, state.pitch_rad or 0.0, state.yaw_rad)
+    q = _quat_rpy(state.roll_rad or 0.0, -(state.pitch_rad or 0.0), state.yaw_rad)
     o = m.pose.pose.orientation
     o.x, o.y, o.z, o.w = q
     m.twist.twist.linear.x, m.twist.twist.linear.y = state.vx_mps, state.vy_mps
@@ -363,10 +383,14 @@ def odom_out(state: VehicleState, t_ns: int, world_frame: str, base_frame: str) 
 
 
 def odom_state(msg: Odometry) -> VehicleState:
-    """``nav_msgs/Odometry`` → VehicleState (pose, body twist)."""
-    p, tw = msg.pose.pose.position, msg.twist.twist
-    return VehicleState(p.x, p.y, yaw_of(msg.pose.pose.orientation), tw.linear.x, tw.linear.y,
-                        tw.angular.z)
+    """``nav_msgs/Odometry`` → VehicleState (pose with roll and pitch, body twist).
+
+    The inverse of :func:`odom_out`: roll and pitch in slipctl's signs (:func:`roll_pitch_of`).
+    """
+    p, tw, q = msg.pose.pose.position, msg.twist.twist, msg.pose.pose.orientation
+    roll, pitch = roll_pitch_of(q)
+    return VehicleState(p.x, p.y, yaw_of(q), tw.linear.x, tw.linear.y, tw.angular.z,
+                        roll_rad=roll, pitch_rad=pitch)
 
 
 def path_out(path: Path, t_ns: int, world_frame: str, spacing_m: float = 0.05) -> PathMsg:
@@ -515,5 +539,5 @@ def diagnostics_out(entries: Sequence[Diagnostic], t_ns: int, hardware_id: str) 
 __all__ = ["SensorStd", "imu_in", "joint_states_in", "pose_fix_in", "visual_odometry_in",
            "image_in", "path_in", "commands_out", "commands_in", "slip_out", "slip_in",
            "odom_out", "odom_state", "path_out", "diagnostics_out", "stamp_ns", "time_msg",
-           "yaw_of", "SLIP_STATE_LABEL", "imu_out", "joint_states_out", "pose_fix_out",
+           "yaw_of", "roll_pitch_of", "SLIP_STATE_LABEL", "imu_out", "joint_states_out", "pose_fix_out",
            "visual_odometry_out", "image_out", "initial_pose_out"]

@@ -7,8 +7,8 @@ its sensors, the surveyed start pose), publishes
   ``visual_odometry`` and ``imprint/image``, stamped with their sample times (a sensor the
   run has off publishes nothing),
 - the path on ``path`` (every second) and the surveyed start pose on ``initialpose``,
-- the true pose on ``sim/truth`` and the command applied over each step on
-  ``sim/applied_command`` (for comparison only; a node does not read them),
+- the true pose (roll and pitch included) on ``sim/truth`` and the command applied over each
+  step on ``sim/applied_command`` (for comparison only; a node does not read them),
 - the simulated time on ``/clock`` (ROS time = ``t0_s`` + simulator time),
 
 and applies the commands it receives on ``steering_controller/commands`` and
@@ -53,6 +53,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Imu, JointState
 from std_msgs.msg import Float64MultiArray
 
+from sim.truth import TruthSample
 from slipctl.errors import ConfigError
 from slipctl.messages import (
     ACCEL,
@@ -84,6 +85,15 @@ TRUTH = "sim/truth"
 #: The command applied over each simulator step (δ1..δ4, ω1..ω4), stamped at the step's start.
 APPLIED, APPLIED_LABEL = "sim/applied_command", "steer1..4_rad,omega1..4_radps"
 QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+def truth_odom(truth: TruthSample, t_ns: int, world_frame: str, base_frame: str) -> Odometry:
+    """A truth sample as ``nav_msgs/Odometry`` (``sim/truth``): the true pose with its roll
+    and pitch, and the body twist, in the conventions of :func:`convert.odom_out`."""
+    t = truth
+    state = VehicleState(t.x_m, t.y_m, t.yaw_rad, t.vx_mps, t.vy_mps, t.yaw_rate_radps,
+                         roll_rad=t.roll_rad, pitch_rad=t.pitch_rad)
+    return convert.odom_out(state, t_ns, world_frame, base_frame)
 
 
 class LockstepTimeout(RuntimeError):
@@ -240,9 +250,7 @@ class SimBridge(Node):
             self._publish(IMPRINT_IMAGE, convert.image_out(frame, t_ns), t_ns)
         t = self.sim.truth
         t_ns = t0 + round(t.t_s * 1e9)
-        self._publish(TRUTH, convert.odom_out(VehicleState(t.x_m, t.y_m, t.yaw_rad, t.vx_mps,
-                                                           t.vy_mps, t.yaw_rate_radps),
-                                              t_ns, ros.world_frame, ros.base_frame), t_ns)
+        self._publish(TRUTH, truth_odom(t, t_ns, ros.world_frame, ros.base_frame), t_ns)
 
     def publish_path(self) -> None:
         self._publish(PATH, convert.path_out(self.sc.path, self.now_ns, self.ros.world_frame),
@@ -435,4 +443,5 @@ def run(argv: list[str]) -> int:
     return 0
 
 
-__all__ = ["SimBridge", "BridgeResult", "LockstepTimeout", "TRUTH", "APPLIED", "run"]
+__all__ = ["SimBridge", "BridgeResult", "LockstepTimeout", "TRUTH", "APPLIED", "run",
+           "truth_odom"]

@@ -303,6 +303,52 @@ def test_odometry_of_the_estimate():
     assert (tc[0, 0], tc[1, 1], tc[5, 5]) == pytest.approx((4e-4, 5e-4, 6e-4))
 
 
+def _rotation(q) -> np.ndarray:
+    """Body → world rotation of a unit quaternion (x, y, z, w), straight from its components."""
+    x, y, z, w = q.x, q.y, q.z, q.w
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("roll_deg, pitch_deg", [(0.0, 10.0), (0.0, -10.0), (5.0, 8.0)])
+def test_odometry_orientation_has_slipctl_attitude(roll_deg, pitch_deg):
+    from slipctl.attitude import attitude_matrix
+
+    roll, pitch, yaw = math.radians(roll_deg), math.radians(pitch_deg), 0.3
+    state = VehicleState(0.5, -0.1, yaw, roll_rad=roll, pitch_rad=pitch)
+    msg = convert.odom_out(state, 7, "odom", "base_link")
+    r = _rotation(msg.pose.pose.orientation)
+    # Nose up (pitch > 0) turns body x upward: its world z is sin(pitch).
+    assert r[2, 0] == pytest.approx(math.sin(pitch), abs=1e-12)
+    assert math.copysign(1.0, r[2, 0]) == math.copysign(1.0, pitch_deg)
+    np.testing.assert_allclose(r, attitude_matrix(yaw, roll, pitch), rtol=0, atol=1e-12)
+    back = convert.odom_state(msg)
+    assert (back.roll_rad, back.pitch_rad, back.yaw_rad) == pytest.approx((roll, pitch, yaw),
+                                                                          abs=1e-12)
+
+
+@pytest.mark.parametrize("downhill_rad", [math.pi, -math.pi / 2, 2.5])
+def test_the_bridge_publishes_the_true_attitude(downhill_rad):
+    from sim.attitude import body_axes
+    from sim.equilibrium import ForceBalanceSlipModel
+    from sim.simulator import InitialPose, Simulator
+    from sim.terrain import PlaneTerrain
+    from slipctl.params import RoverParams, SoilParams
+    from slipctl_ros.sim_bridge import truth_odom
+
+    terrain = PlaneTerrain(slope_rad=math.radians(10.0), downhill_rad=downhill_rad)
+    sim = Simulator(RoverParams.ishigami_testbed(), terrain, SoilParams.ding_simulant_testbed(),
+                    ForceBalanceSlipModel(), initial=InitialPose(yaw_rad=0.2))
+    t = sim.truth
+    msg = truth_odom(t, 5, "odom", "base_link")
+    # The quaternion turns body axes where the simulator has them on its terrain.
+    expected = body_axes(t.yaw_rad, *terrain.gradient(t.x_m, t.y_m))
+    np.testing.assert_allclose(_rotation(msg.pose.pose.orientation), expected, rtol=0, atol=1e-12)
+    back = convert.odom_state(msg)
+    assert (back.roll_rad, back.pitch_rad) == pytest.approx((t.roll_rad, t.pitch_rad), abs=1e-12)
+
+
 def test_diagnostics_message():
     msg = convert.diagnostics_out([Diagnostic("slipctl: control", 2, "stopped", {"a": "1"})], 5,
                                   "/slipctl")
