@@ -125,10 +125,12 @@ class Simulator:
         self._frame_key: tuple[float, float, float] | None = None
         _, g0 = self._frame()
         loads0, tipped0 = static_wheel_loads_checked(rover, g0)
-        # At rest with the wheels stopped: no wheel forces or torques (sinkage unknown).
+        # At rest with the wheels stopped: no wheel forces or torques (sinkage unknown). The
+        # wheels point where the servos hold them, their zero errors off straight ahead
+        # (docs/design.md §8.6: the truth keeps the actual steering angles).
         rest = SlipSolution(0.0, 0.0, 0.0, drawbar_pull_N=np.zeros(4),
                             lateral_force_N=np.zeros(4), torque_Nm=np.zeros(4))
-        self.truth = self._record(rest, *self._frame(), np.zeros(4),
+        self.truth = self._record(rest, *self._frame(), self._actuators.steer_rad.copy(),
                                   np.zeros(4), (0.0, 0.0), loads0, tipped0)
         # The sensors start with the simulation: their samples at t = 0.
         if self.sensors is not None:

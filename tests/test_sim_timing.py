@@ -6,17 +6,25 @@ import math
 import numpy as np
 import pytest
 
+from sim.actuators import ActuatorConfig
 from sim.equilibrium import ForceBalanceSlipModel
 from sim.faults import FaultSchedule, SoilChange
 from sim.imprint import ImprintCameraSensor
 from sim.motion import StepMotion, heading_factor, integrate_pose
-from sim.sensors import ImuConfig, PoseFixConfig, SensorSuite, SensorSuiteConfig
+from sim.sensors import (
+    ImuConfig,
+    PoseFixConfig,
+    SensorSuite,
+    SensorSuiteConfig,
+    SteeringEncoderConfig,
+)
 from sim.simulator import Simulator
 from sim.slip_model import ScriptedSlipConfig, ScriptedSlipModel
 from sim.terrain import PlaneTerrain
 from sim.truth import TruthSample
 from slipctl.attitude import horizontal_velocity
 from slipctl.kinematics import wheel_velocities
+from slipctl.messages import STEERING_ENCODERS
 from slipctl.params import RoverParams, SoilParams
 from slipctl.types import WheelCommand
 
@@ -106,6 +114,29 @@ def test_samples_inside_a_long_step_lie_on_the_integrated_trajectory():
     d2 = np.abs(np.diff(fixes[:, :2], 2, axis=0)).max()
     d1 = np.abs(np.diff(fixes[:, :2], 1, axis=0)).max()
     assert d2 < 0.05 * d1
+
+
+def test_the_wheels_start_at_their_steering_zero_errors():
+    # The servos start at 0 and are told 0: each wheel points at its zero error from the start
+    # and never moves, so the truth and noise-free steering encoders read that angle at t = 0
+    # and at every sample of the first step (no sweep from 0 across it).
+    sensors = SensorSuite(SensorSuiteConfig(steering_encoders=SteeringEncoderConfig(
+        noise_std_rad=0.0)), np.random.default_rng(0))
+    model = ScriptedSlipModel(ScriptedSlipConfig(noise_std=0.0), np.random.default_rng(0))
+    sim = Simulator(ROVER, PlaneTerrain(slope_rad=0.0), SOIL, model, dt_s=0.1,
+                    actuators=ActuatorConfig.testbed(), sensors=sensors,
+                    actuator_rng=np.random.default_rng(7))
+    zero = sim.steer_zero_rad
+    assert np.all(np.abs(zero) > 0.0)
+    np.testing.assert_array_equal(sim.truth.steer_rad, zero)
+    first = [m for m in sim.measurements if m.sensor == STEERING_ENCODERS]
+    assert [m.t_s for m in first] == [0.0]
+    sim.step(WheelCommand(np.zeros(4), np.full(4, 0.5)))
+    np.testing.assert_array_equal(sim.truth.steer_rad, zero)
+    step = [m for m in sim.measurements if m.sensor == STEERING_ENCODERS]
+    assert len(step) == 5  # 50 Hz over 0.1 s
+    for m in first + step:
+        np.testing.assert_allclose(m.value, zero, rtol=0, atol=1e-15)
 
 
 def test_imprint_shows_the_slip_of_when_the_track_was_laid():
