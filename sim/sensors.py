@@ -47,8 +47,9 @@ from slipctl.messages import (
 
 _DATACLASS = dict(frozen=True, slots=True, kw_only=True)
 
-# Timestamps within this of a due time count as reaching it [s] (float round-off of k / rate).
-_T_EPS_S = 1e-9
+#: Times within this of a due time (or of a fault's start or end) count as reaching it [s]:
+#: float round-off of k / rate and of k · dt.
+TIME_TOL_S = 1e-9
 
 
 def _wrap(a: Any) -> Any:
@@ -101,8 +102,8 @@ class SampleClock:
             return np.empty(0)
         r = self.rate_hz
         if self._k is None:
-            self._k = math.ceil(t_s * r - _T_EPS_S * r)
-        k_last = math.floor((t_s + _T_EPS_S) * r)
+            self._k = math.ceil(t_s * r - TIME_TOL_S * r)
+        k_last = math.floor((t_s + TIME_TOL_S) * r)
         if k_last < self._k:
             return np.empty(0)
         ks = np.arange(self._k, k_last + 1)

@@ -24,7 +24,7 @@ from sim.attitude import body_axes, gravity_in_body, roll_pitch
 from sim.faults import FaultSchedule
 from sim.imprint import ImprintCameraSensor, ImprintImage
 from sim.motion import integrate_pose
-from sim.sensors import SensorSuite
+from sim.sensors import TIME_TOL_S, SensorSuite
 from sim.slip_model import SlipContext, SlipModel, SlipSolution
 from sim.terrain import SoilStrengthField, Terrain
 from sim.truth import TruthSample
@@ -86,6 +86,12 @@ class Simulator:
     sensor samples of the step (faults applied; after construction, the samples at t = 0) and
     :attr:`images` the imprint images taken in it (a dropout window of sensor ``"imprint"``
     suppresses them).
+
+    :attr:`t_s` is the simulated time [s], the number of steps times ``dt_s`` (a running sum
+    would drift below the step's nominal time). Faults act from the step that starts at their
+    start time: stuck wheels and soil changes are looked up at the step's start, imprint
+    dropouts at the capture time, each within :data:`sim.sensors.TIME_TOL_S` as the sensors'
+    clocks are (docs/design.md §8.8).
     """
 
     def __init__(self, rover: RoverParams, terrain: Terrain, soil: SoilParams,
@@ -118,6 +124,7 @@ class Simulator:
         self._track: list[tuple[float, float, float, float, float]] = []
         self._track_m = 0.0
         init = initial or InitialPose()
+        self._steps = 0
         self.t_s = 0.0
         self._x, self._y, self._yaw = init.x_m, init.y_m, init.yaw_rad
         self._previous: SlipSolution | None = None
@@ -172,7 +179,7 @@ class Simulator:
         return np.array([self._x, self._y]) + self._offsets @ r[:2, :2].T
 
     def _soils(self, r: np.ndarray) -> tuple[SoilParams, ...]:
-        override = self.faults.soil_override(self.t_s)
+        override = self.faults.soil_override(self.t_s + TIME_TOL_S)
         if override is not None:
             return (override,) * 4
         return tuple(self.terrain.soil_at(float(px), float(py)) or self.soil
@@ -187,7 +194,7 @@ class Simulator:
     def step(self, command: WheelCommand, stuck: np.ndarray | None = None) -> TruthSample:
         """Advance by one step ``dt_s`` under ``command``; returns the new truth sample."""
         dt = self.dt_s
-        stuck_now = self.faults.stuck_mask(self.t_s)
+        stuck_now = self.faults.stuck_mask(self.t_s + TIME_TOL_S)
         if stuck is not None:
             stuck_now = stuck_now | np.asarray(stuck, bool)
         steer, omega = self._actuators.update(command, dt, stuck_now)
@@ -212,7 +219,8 @@ class Simulator:
         self._advance_track(self._twist, (vx, vy, w), dt)
         self._x, self._y = x1, y1
         self._yaw = float(wrap_angle(yaw1))
-        self.t_s += dt
+        self._steps += 1
+        self.t_s = self._steps * dt
         # The motion's acceleration a = v̇ + ω × v at the step's end, where v̇ = 0.
         accel = (-w * vy, w * vx)
         self._twist = (vx, vy, w)
@@ -279,7 +287,7 @@ class Simulator:
         shot = cam.maybe_capture(t.t_s, slip, beta, sink if math.isfinite(sink) else None,
                                  self._imprint_rng)
         # The camera keeps its schedule through a dropout; the images taken then are lost.
-        if shot is None or self.faults.sensor_dropped(IMPRINT, t.t_s):
+        if shot is None or self.faults.sensor_dropped(IMPRINT, t.t_s + TIME_TOL_S):
             return []
         return [replace(shot, laid_t_s=laid_t)]
 
