@@ -396,7 +396,9 @@ def _shade(depth: np.ndarray, *, k: float, light: np.ndarray, ambient: float, z0
     # Grooves below the rim floor see less sky (ambient occlusion), and pressed soil is a
     # little darker than loose soil.
     occl = np.clip((depth - z0) / h, 0.0, 1.0)
-    pressed = np.clip(depth / (0.25 * z0), 0.0, 1.0)
+    # Without rim sinkage (z0 = 0) only the lugs' grooves are pressed.
+    pressed = (np.clip(depth / (0.25 * z0), 0.0, 1.0) if z0 > 0.0
+               else (depth > 0.0).astype(np.float32))
     return (bright * (1.0 - 0.35 * occl) * (1.0 - 0.06 * pressed)).astype(np.float32)
 
 
@@ -450,7 +452,9 @@ class ImprintCameraSensor:
 
         The first call captures; later captures follow every ``period_s`` (a late call
         captures once and re-synchronises). Slip is clipped to the renderable range
-        [−0.5, 0.95] and |β| to 60°; a NaN sinkage uses the default.
+        [−0.5, 0.95], |β| to 60° and the sinkage [m] to [0, r/2] (a wheel sunk deeper leaves a
+        track rendered as at r/2, and its truth says r/2); a NaN sinkage uses the default.
+        Nothing here raises for the values it is given (docs/design.md §3.6).
         """
         if self._next_t_s is not None and t_s < self._next_t_s - 1e-9:
             return None
@@ -458,6 +462,10 @@ class ImprintCameraSensor:
         self._next_t_s = max(nxt, t_s + 0.5 * self.period_s)
         s = float(np.clip(slip, -0.5, 0.95))
         beta = float(np.clip(side_slip_rad, -math.pi / 3, math.pi / 3))
+        if sinkage_m is not None and math.isfinite(sinkage_m):
+            sinkage_m = float(np.clip(sinkage_m, 0.0, 0.5 * self.wheel.radius_m))
+        else:
+            sinkage_m = None
         shot = render_imprint(s, beta, self.wheel, sinkage_m=sinkage_m, rng=rng,
                               **self.render_options)
         camera = replace(shot.camera, track_offset_m=self.track_offset_m)

@@ -196,6 +196,23 @@ def test_sensor_clips_and_validates():
         ImprintCameraSensor(WHEEL, rate_hz=0.0)
 
 
+@pytest.mark.filterwarnings("error")  # a 0/0 in the shading would be a RuntimeWarning
+def test_sensor_clips_the_sinkage_to_what_it_renders():
+    # A wheel sunk deeper than r/2 (or a negative sinkage) is rendered, and labelled, at the
+    # nearest renderable depth instead of raising: the sensor runs inside the simulator's step.
+    half = 0.5 * WHEEL.radius_m
+    for sinkage, drawn in ((1.2 * half, half), (half, half), (-1e-3, 0.0), (0.0, 0.0),
+                           (0.3 * half, 0.3 * half)):
+        sensor = ImprintCameraSensor(WHEEL, image_size=(120, 160))
+        shot = sensor.maybe_capture(0.0, 0.2, 0.0, sinkage, np.random.default_rng(0))
+        assert shot is not None and shot.truth.sinkage_m == drawn
+        # The lugs' grooves are still drawn (darker than the flat ground around them).
+        assert shot.depth_m.max() > 0.0 and shot.image.min() < 0.5 * shot.image.max()
+    sensor = ImprintCameraSensor(WHEEL, image_size=(120, 160))
+    shot = sensor.maybe_capture(0.0, 0.2, 0.0, math.nan, np.random.default_rng(0))
+    assert shot is not None and shot.truth.sinkage_m == default_sinkage_m(WHEEL)
+
+
 def test_core_camera_and_kinematics_do_not_need_cv2():
     code = ("import sys, slipctl.imprint_camera, slipctl.trace; "
             "bad = [m for m in ('cv2', 'sim', 'estimation') if m in sys.modules]; "

@@ -170,3 +170,24 @@ def test_imprint_shows_the_slip_of_when_the_track_was_laid():
             assert shot.t_s - shot.laid_t_s == pytest.approx(0.1 / speed, rel=0.03)
     late = [s for s in shots if 5.0 < s.t_s < 5.0 + 0.08 / speed]
     assert late and all(s.truth.slip == pytest.approx(slip2[45], abs=2e-3) for s in late)
+
+
+def test_a_wheel_sunk_deeper_than_the_renderer_draws_still_gets_images():
+    # Flat ground on a soft soil (k_phi and c at 12 % of the test bed's): the imaged wheel
+    # sinks past r/2 while it still moves. Its images are rendered at r/2; the step does not
+    # raise (docs/design.md §3.6).
+    soft = dataclasses.replace(SOIL, k_phi=0.12 * SOIL.k_phi, cohesion_Pa=0.12 * SOIL.cohesion_Pa)
+    cam = ImprintCameraSensor(ROVER.wheel, rate_hz=2.0, wheel_index=1, track_offset_m=0.0,
+                              image_size=(64, 96))
+    sim = Simulator(ROVER, PlaneTerrain(slope_rad=0.0), soft, ForceBalanceSlipModel(), dt_s=0.1,
+                    imprint_camera=cam, imprint_rng=np.random.default_rng(0))
+    half = 0.5 * ROVER.wheel.radius_m
+    deep = []
+    for _ in range(80):
+        truth = sim.step(WheelCommand(np.zeros(4), np.full(4, 0.9)))
+        for shot in sim.images:
+            # Looking right at the wheel: the image shows the sinkage of its time, clipped.
+            assert shot.truth.sinkage_m == min(float(truth.sinkage_m[1]), half)
+            if truth.sinkage_m[1] > half:
+                deep.append(shot)
+    assert deep and sim.truth.x_m > 0.05  # deeper than r/2 in several images, and moving
