@@ -72,13 +72,11 @@ class ActuatorConfig:
 
     def __post_init__(self) -> None:
         o = "ActuatorConfig"
-        check_range(o, "wheel_lag_s", self.wheel_lag_s, 0.0, 100.0)
-        check_range(o, "steer_lag_s", self.steer_lag_s, 0.0, 100.0)
-        check_range(o, "steer_backlash_rad", self.steer_backlash_rad, 0.0, math.radians(30.0))
-        check_range(o, "motor_stall_torque_Nm", self.motor_stall_torque_Nm, 0.0, 1e4)
-        check_range(o, "motor_no_load_radps", self.motor_no_load_radps, 0.0, 1e4)
-        check_range(o, "steer_offset_std_rad", self.steer_offset_std_rad, 0.0,
-                    math.radians(10.0))
+        for name, hi in (("wheel_lag_s", 100.0), ("steer_lag_s", 100.0),
+                         ("steer_backlash_rad", math.radians(30.0)),
+                         ("motor_stall_torque_Nm", 1e4), ("motor_no_load_radps", 1e4),
+                         ("steer_offset_std_rad", math.radians(10.0))):
+            object.__setattr__(self, name, check_range(o, name, getattr(self, name), 0.0, hi))
 
     @classmethod
     def ideal(cls) -> ActuatorConfig:

@@ -63,10 +63,16 @@ class EquilibriumConfig:
 
     def __post_init__(self) -> None:
         o = "EquilibriumConfig"
-        self.solver_config()  # validates the solver settings (named as BalanceSolverConfig's)
-        check_range(o, "variability_std", self.variability_std, 0.0, 0.5)
-        check_range(o, "variability_length_m", self.variability_length_m, 0.0, None,
-                    lo_open=True)
+        # The solver settings are validated (and named) as BalanceSolverConfig's; keep its
+        # checked values.
+        solver = self.solver_config()
+        for f in fields(BalanceSolverConfig):
+            object.__setattr__(self, f.name, getattr(solver, f.name))
+        object.__setattr__(self, "variability_std",
+                           check_range(o, "variability_std", self.variability_std, 0.0, 0.5))
+        object.__setattr__(self, "variability_length_m",
+                           check_range(o, "variability_length_m", self.variability_length_m,
+                                       0.0, None, lo_open=True))
 
     def solver_config(self) -> BalanceSolverConfig:
         """The solver part of these settings."""

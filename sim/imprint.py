@@ -193,20 +193,26 @@ def render_imprint(
              else check_range(o, "lug_thickness_m", lug_thickness_m, 0.0, 0.5 * r))
     size = (check_int(o, "image_size[0]", image_size[0], 16, 20000),
             check_int(o, "image_size[1]", image_size[1], 16, 20000))
-    k = default_px_per_m(wheel, size) if px_per_m is None else px_per_m
-    camera = ImprintCamera(px_per_m=k, image_size=size, tilt_rad=camera_tilt_rad,
+    camera = ImprintCamera(px_per_m=default_px_per_m(wheel, size) if px_per_m is None
+                           else px_per_m, image_size=size, tilt_rad=camera_tilt_rad,
                            distance_m=camera_distance_m)
-    for name, val in (("ambient", ambient), ("illumination_gradient", illumination_gradient)):
-        check_range(o, name, val, 0.0, 1.0)
-    check_range(o, "noise_std", noise_std, 0.0, 100.0)
-    check_range(o, "blur_sigma_px", blur_sigma_px, 0.0, 50.0)
-    light = np.asarray(light_dir, dtype=float)
+    k = camera.px_per_m
+    ambient = check_range(o, "ambient", ambient, 0.0, 1.0)
+    illumination_gradient = check_range(o, "illumination_gradient", illumination_gradient,
+                                        0.0, 1.0)
+    noise_std = check_range(o, "noise_std", noise_std, 0.0, 100.0)
+    blur_sigma_px = check_range(o, "blur_sigma_px", blur_sigma_px, 0.0, 50.0)
+    try:
+        light = np.asarray(light_dir, dtype=float)
+    except (TypeError, ValueError):
+        light = np.full(1, np.nan)
     if light.shape != (3,) or not np.all(np.isfinite(light)) or light[2] <= 0.0:
         raise ConfigError(f"{o}.light_dir = {light_dir!r} must be 3 finite numbers with z > 0")
     light = light / np.linalg.norm(light)
     if rng is None:
         rng = np.random.default_rng(0)
-    phase = float(rng.uniform(0.0, 2.0 * math.pi / n)) if phase_rad is None else float(phase_rad)
+    phase = (float(rng.uniform(0.0, 2.0 * math.pi / n)) if phase_rad is None
+             else check_range(o, "phase_rad", phase_rad))
 
     hgt, wid = size
     cu, cv = camera.principal_point
@@ -419,7 +425,9 @@ class ImprintCameraSensor:
         extent, the nearest stretch of track the wheel does not hide.
     **render_options
         Keyword arguments passed on to :func:`render_imprint` (image size, scale, tilt, light,
-        noise, …). ``rng`` and ``sinkage_m`` come with each capture instead.
+        noise, …). ``rng`` and ``sinkage_m`` come with each capture instead. They are checked
+        here, by rendering one image with them: a bad option raises :class:`ConfigError` at
+        construction, not at a capture inside a simulator step (docs/design.md §3.6).
     """
 
     def __init__(self, wheel: WheelParams, rate_hz: float = 2.0, wheel_index: int = 1,
@@ -433,8 +441,13 @@ class ImprintCameraSensor:
                 raise ConfigError(f"ImprintCameraSensor: {bad} is given per capture, "
                                   "not as a render option")
         self.render_options = dict(render_options)
-        size = tuple(self.render_options.get("image_size", (480, 640)))
-        k = self.render_options.get("px_per_m") or default_px_per_m(wheel, size)
+        try:
+            check = render_imprint(0.0, 0.0, wheel, rng=np.random.default_rng(0),
+                                   **self.render_options)
+        except TypeError as exc:  # an option render_imprint does not have
+            raise ConfigError(f"ImprintCameraSensor: {exc}") from None
+        size = check.camera.image_size
+        k = check.camera.px_per_m
         if track_offset_m is None:
             track_offset_m = wheel.radius_m + 0.5 * size[1] / k
         self.track_offset_m = check_range("ImprintCameraSensor", "track_offset_m",

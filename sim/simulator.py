@@ -46,7 +46,7 @@ class InitialPose:
 
     def __post_init__(self) -> None:
         for name in ("x_m", "y_m", "yaw_rad"):
-            check_range("InitialPose", name, getattr(self, name))
+            object.__setattr__(self, name, check_range("InitialPose", name, getattr(self, name)))
 
 
 class Simulator:

@@ -104,7 +104,7 @@ class WheelSoilConfig:
     def __post_init__(self) -> None:
         o = "WheelSoilConfig"
         for name in ("relaxation_long_m", "relaxation_lat_m", "sinkage_relaxation_m"):
-            check_range(o, name, getattr(self, name), 0.0, 1.0)
+            object.__setattr__(self, name, check_range(o, name, getattr(self, name), 0.0, 1.0))
         _check_bool(o, "combined_slip", self.combined_slip)
         _check_bool(o, "bulldozing", self.bulldozing)
 

@@ -132,11 +132,11 @@ class ScriptedSlipConfig:
 
     def __post_init__(self) -> None:
         o = "ScriptedSlipConfig"
-        check_range(o, "slip_flat", self.slip_flat, -0.9, 0.9)
-        check_range(o, "slip_per_grade", self.slip_per_grade, 0.0, 20.0)
-        check_range(o, "drift_per_grade", self.drift_per_grade, 0.0, 50.0)
-        check_range(o, "noise_std", self.noise_std, 0.0, 0.5)
-        check_range(o, "noise_tau_s", self.noise_tau_s, 0.0, None, lo_open=True)
+        for name, lo, hi in (("slip_flat", -0.9, 0.9), ("slip_per_grade", 0.0, 20.0),
+                             ("drift_per_grade", 0.0, 50.0), ("noise_std", 0.0, 0.5)):
+            object.__setattr__(self, name, check_range(o, name, getattr(self, name), lo, hi))
+        object.__setattr__(self, "noise_tau_s", check_range(o, "noise_tau_s", self.noise_tau_s,
+                                                            0.0, None, lo_open=True))
 
 
 class ScriptedSlipModel:

@@ -63,11 +63,11 @@ class PlaneTerrain:
     downhill_rad: float = -math.pi / 2
 
     def __post_init__(self) -> None:
-        if not (0.0 <= self.slope_rad < math.pi / 2) or not math.isfinite(self.slope_rad):
-            raise ConfigError(f"PlaneTerrain.slope_rad = {self.slope_rad!r} is out of range: "
-                              "must be in [0, pi/2)")
-        if not math.isfinite(self.downhill_rad):
-            raise ConfigError(f"PlaneTerrain.downhill_rad = {self.downhill_rad!r} must be finite")
+        o = "PlaneTerrain"
+        object.__setattr__(self, "slope_rad", check_range(o, "slope_rad", self.slope_rad, 0.0,
+                                                          math.pi / 2, hi_open=True))
+        object.__setattr__(self, "downhill_rad", check_range(o, "downhill_rad",
+                                                             self.downhill_rad))
 
     @property
     def _grad(self) -> tuple[float, float]:
@@ -427,9 +427,10 @@ class SoilFieldConfig:
 
     def __post_init__(self) -> None:
         o = "SoilFieldConfig"
-        check_range(o, "std", self.std, 0.0, 1.0)
-        check_range(o, "correlation_length_m", self.correlation_length_m, 0.0, 100.0,
-                    lo_open=True)
+        object.__setattr__(self, "std", check_range(o, "std", self.std, 0.0, 1.0))
+        object.__setattr__(self, "correlation_length_m",
+                           check_range(o, "correlation_length_m", self.correlation_length_m,
+                                       0.0, 100.0, lo_open=True))
         try:
             ext = tuple(float(v) for v in self.extent_m)
         except (TypeError, ValueError):

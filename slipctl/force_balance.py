@@ -341,13 +341,22 @@ class BalanceSolverConfig:
 
     def __post_init__(self) -> None:
         o = "BalanceSolverConfig"
-        check_range(o, "max_step_rel", self.max_step_rel, 0.0, 1e3, lo_open=True)
-        check_range(o, "max_speed_rel", self.max_speed_rel, 1.0, 1e3)
-        check_range(o, "tol_rel", self.tol_rel, 0.0, 1e-2, lo_open=True)
-        check_range(o, "traction_lost_rel", self.traction_lost_rel, self.tol_rel, 1.0)
-        check_int(o, "max_iter", self.max_iter, 1, 1000)
-        check_range(o, "fd_step_mps", self.fd_step_mps, 0.0, 1e-3, lo_open=True)
-        check_range(o, "stuck_regularisation", self.stuck_regularisation, 0.0, 1.0, lo_open=True)
+
+        def put(name: str, value: float) -> None:
+            object.__setattr__(self, name, value)
+
+        put("max_step_rel", check_range(o, "max_step_rel", self.max_step_rel, 0.0, 1e3,
+                                        lo_open=True))
+        put("max_speed_rel", check_range(o, "max_speed_rel", self.max_speed_rel, 1.0, 1e3))
+        put("tol_rel", check_range(o, "tol_rel", self.tol_rel, 0.0, 1e-2, lo_open=True))
+        put("traction_lost_rel", check_range(o, "traction_lost_rel", self.traction_lost_rel,
+                                             self.tol_rel, 1.0))
+        put("max_iter", check_int(o, "max_iter", self.max_iter, 1, 1000))
+        put("fd_step_mps", check_range(o, "fd_step_mps", self.fd_step_mps, 0.0, 1e-3,
+                                       lo_open=True))
+        put("stuck_regularisation", check_range(o, "stuck_regularisation",
+                                                self.stuck_regularisation, 0.0, 1.0,
+                                                lo_open=True))
 
 
 @dataclass(frozen=True, slots=True)
