@@ -26,8 +26,12 @@ from slipctl.params import SoilParams
 _DATACLASS = dict(frozen=True, slots=True, kw_only=True)
 
 #: Sensor names a fault may name without ``extra_sensor_names``: the built-ins and the imprint
-#: camera that plugs into :class:`sim.sensors.SensorSuite` under the name ``"imprint"``.
+#: camera (``"imprint"``). The camera is not a :class:`sim.sensors.SensorSuite` sensor: the
+#: simulator drops its images in a dropout window, but they have no values a bias could offset.
 KNOWN_SENSOR_NAMES: tuple[str, ...] = (*SENSOR_NAMES, IMPRINT)
+
+#: Sensors a bias step may name without ``extra_sensor_names``: those with values.
+BIAS_SENSOR_NAMES: tuple[str, ...] = SENSOR_NAMES
 
 
 def _set(obj: object, name: str, value: object) -> None:
@@ -89,7 +93,8 @@ class BiasStep:
     Parameters
     ----------
     sensor
-        Sensor name.
+        Sensor name: one of :data:`BIAS_SENSOR_NAMES` or a plugged-in sensor; not the imprint
+        camera, whose images have no values to offset.
     t_s
         Time of the step [s].
     bias
@@ -106,6 +111,11 @@ class BiasStep:
     def __post_init__(self) -> None:
         o = "BiasStep"
         _set(self, "sensor", _sensor(o, self.sensor))
+        if self.sensor == IMPRINT:
+            raise ConfigError(f"{o}.sensor = {IMPRINT!r} takes no bias steps (the imprint "
+                              "camera's images have no values to offset; it takes dropout "
+                              f"windows): must be one of {', '.join(BIAS_SENSOR_NAMES)} or a "
+                              "plugged-in sensor")
         _set(self, "t_s", _time(o, "t_s", self.t_s))
         b = self.bias
         if isinstance(b, (int, float)) and not isinstance(b, bool):
@@ -226,8 +236,9 @@ class FaultSchedule:
             if not isinstance(name, str) or not name:
                 raise ConfigError(f"{o}.extra_sensor_names[{i}] = {name!r} must be a name")
         _set(self, "extra_sensor_names", extra)
-        valid = (*KNOWN_SENSOR_NAMES, *extra)
-        for field_name in ("dropouts", "bias_steps"):
+        for field_name, known in (("dropouts", KNOWN_SENSOR_NAMES),
+                                  ("bias_steps", BIAS_SENSOR_NAMES)):
+            valid = (*known, *extra)
             for i, f in enumerate(getattr(self, field_name)):
                 if f.sensor not in valid:
                     raise ConfigError(f"{o}.{field_name}[{i}].sensor = {f.sensor!r} is not a "
@@ -299,5 +310,5 @@ class FaultSchedule:
         return soil
 
 
-__all__ = ["KNOWN_SENSOR_NAMES", "DropoutWindow", "BiasStep", "StuckWheel", "SoilChange",
+__all__ = ["KNOWN_SENSOR_NAMES", "BIAS_SENSOR_NAMES", "DropoutWindow", "BiasStep", "StuckWheel", "SoilChange",
            "FaultSchedule"]

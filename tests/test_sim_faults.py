@@ -75,9 +75,23 @@ def test_bias_steps_add_from_their_time_and_sum() -> None:
 
 
 def test_bias_that_does_not_fit_a_plugged_in_sensor() -> None:
-    f = FaultSchedule(bias_steps=(BiasStep(sensor="imprint", t_s=0.0, bias=(1.0, 2.0, 3.0)),))
-    with pytest.raises(ShapeError, match="does not fit sensor 'imprint'"):
-        f.filter([meas("imprint", 0.5, [0.1, 0.2])])
+    f = FaultSchedule(bias_steps=(BiasStep(sensor="lidar", t_s=0.0, bias=(1.0, 2.0, 3.0)),),
+                      extra_sensor_names=("lidar",))
+    with pytest.raises(ShapeError, match="does not fit sensor 'lidar'"):
+        f.filter([meas("lidar", 0.5, [0.1, 0.2])])
+
+
+def test_the_imprint_camera_takes_dropouts_but_no_bias_steps() -> None:
+    # Its images have no values to offset: a bias step on it would be accepted and do nothing.
+    accepted = ("must be one of gyro, accel, wheel_encoders, steering_encoders, motor_torque, "
+                "pose_fix, visual_odometry or a plugged-in sensor")
+    with pytest.raises(ConfigError, match=r"BiasStep.sensor = 'imprint' takes no bias steps.*"
+                                          + accepted):
+        BiasStep(sensor="imprint", t_s=0.0, bias=(100.0,))
+    with pytest.raises(ConfigError, match=r"BiasStep.sensor = 'imprint' takes no bias steps"):
+        FaultSchedule(bias_steps=[{"sensor": "imprint", "t_s": 1.0, "bias": [1.0]}])
+    f = FaultSchedule(dropouts=(DropoutWindow(sensor="imprint", t_start_s=1.0, t_end_s=2.0),))
+    assert f.sensor_dropped("imprint", 1.5) and not f.sensor_dropped("imprint", 2.0)
 
 
 def test_stuck_wheel_mask() -> None:
