@@ -12,11 +12,12 @@ so δ stays put until the servo has taken up the play, then moves with it, b/2 b
 Wheel motors, per wheel: the velocity loop makes the rate approach the command through a
 first-order lag (``wheel_lag_s``), within ±``rover.omega_limit_radps`` and the motor's no-load
 speed ω0. The motor delivers at most T_avail(ω) = T_stall (1 − |ω|/ω0) when driving (the speed–
-torque line of a DC motor at full voltage) and T_stall when braking. Whether the wheel actually
-turns at that rate depends on the soil's resisting torque, so the torque limit acts inside the
-slip model's force balance (:mod:`sim.slip_dynamics`): :meth:`Actuators.torque_limits` gives the
-limits for the current rate and :meth:`Actuators.set_actual_rates` takes back the rates the wheels
-reached.
+torque line of a DC motor at full voltage); braking torque is not limited (docs/design.md §8.6):
+a wheel held back by its motor against gravity or the soil keeps its rate whatever torque that
+takes. Whether a driven wheel actually turns at its rate depends on the soil's resisting
+torque, so the torque limit acts inside the slip model's force balance
+(:mod:`sim.slip_dynamics`): :meth:`Actuators.torque_limits` gives the limits for the current
+rate and :meth:`Actuators.set_actual_rates` takes back the rates the wheels reached.
 
 With the defaults (:meth:`ActuatorConfig.ideal`) there is no lag, no backlash and no torque limit:
 only the rover's rate and range limits (the plant before these effects).
@@ -50,7 +51,8 @@ class ActuatorConfig:
         Total play b between servo and wheel in the steering [rad] (configs may give
         ``steer_backlash_deg``); 0 for none.
     motor_stall_torque_Nm
-        Stall torque T_stall of each wheel motor at the wheel [N·m]; 0 means no torque limit.
+        Stall torque T_stall of each wheel motor at the wheel [N·m], the most it drives with
+        (braking is not limited); 0 means no torque limit.
     motor_no_load_radps
         No-load wheel speed ω0 of the motor [rad/s]; 0 means none (T_avail = T_stall at any
         rate).
@@ -181,17 +183,19 @@ class Actuators:
         return self.config.motor_stall_torque_Nm > 0.0
 
     def torque_limits(self, omega_radps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(drive, brake) torque limits [N·m] at the wheel rates ``omega_radps``.
+        """(drive, brake) torque limits [N·m] at the wheel rates ``omega_radps``, shape (4,) each.
 
-        Drive: the largest torque in the direction of rotation, T_stall (1 − |ω|/ω0) (≥ 0);
-        brake: the largest torque against it, T_stall. Infinite without a torque limit.
+        Drive: the largest torque in the direction of rotation, T_stall (1 − |ω|/ω0) (≥ 0),
+        infinite without a torque limit. Brake: the largest torque against it, always infinite:
+        braking is not limited (docs/design.md §8.6).
         """
         c = self.config
+        brake = np.full(4, np.inf)
         if c.motor_stall_torque_Nm <= 0.0:
-            return np.full(4, np.inf), np.full(4, np.inf)
-        t = c.motor_stall_torque_Nm
-        drive = drive_torque_limit(np.broadcast_to(omega_radps, (4,)), t, c.motor_no_load_radps)
-        return drive, np.full(4, t)
+            return np.full(4, np.inf), brake
+        drive = drive_torque_limit(np.broadcast_to(omega_radps, (4,)), c.motor_stall_torque_Nm,
+                                   c.motor_no_load_radps)
+        return drive, brake
 
     def set_actual_rates(self, omega_radps: np.ndarray) -> None:
         """The rates the wheels turned at (a torque-limited wheel is slower than its loop aims)."""

@@ -55,7 +55,8 @@ class SlipContext:
     torque_limits
         ``torque_limits(omega_radps) -> (drive, brake)``: the torque limits of the wheel motors
         [N·m] (each shape (4,)) at given wheel rates, or ``None`` for ideal motors
-        (:meth:`sim.actuators.Actuators.torque_limits`).
+        (:meth:`sim.actuators.Actuators.torque_limits`; its brake limit is infinite, braking
+        is not limited).
     """
 
     rover: RoverParams

@@ -156,7 +156,21 @@ def test_motor_no_load_speed_caps_the_rate():
     _, w = act.update(WheelCommand(np.zeros(4), np.full(4, 2.5)), 0.1)
     assert_allclose(w, 2.0)
     d, b = act.torque_limits(np.array([0.0, 1.0, 2.0, 3.0]))
-    assert_allclose(d, [1.0, 0.5, 0.0, 0.0]) and assert_allclose(b, 1.0)
+    assert_allclose(d, [1.0, 0.5, 0.0, 0.0])
+    assert np.all(b == np.inf)  # braking is not limited (docs/design.md §8.6)
+
+
+def test_a_braking_wheel_holds_its_rate_beyond_the_stall_torque():
+    # Straight down a 20° slope at 0.3 rad/s with T_stall = 0.08 N·m: gravity pushes, every
+    # wheel brakes with more than T_stall and still turns at its rate (braking is not limited).
+    act = ActuatorConfig(motor_stall_torque_Nm=0.08, motor_no_load_radps=3.0)
+    terrain = PlaneTerrain(slope_rad=math.radians(20.0), downhill_rad=0.0)
+    sim = sim_with(DynamicSlipModel(ExactForces(), EquilibriumConfig(), WheelSoilConfig()),
+                   terrain=terrain, actuators=act)
+    t = drive(sim, 30, WheelCommand(np.zeros(4), np.full(4, 0.3)))[-1]
+    assert np.all(t.torque_Nm < -0.08)
+    assert_allclose(t.omega_radps, 0.3, rtol=1e-12)
+    assert np.all(Actuators(ROVER, act).torque_limits(t.omega_radps)[1] == np.inf)
 
 
 def test_backlash_by_hand():
