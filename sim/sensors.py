@@ -150,8 +150,9 @@ class ImuConfig:
 
     Defaults describe a typical industrial MEMS IMU at 100 Hz: gyro white noise 0.1 °/s per
     sample (≈ 0.01 °/s/√Hz), turn-on bias 0.05 °/s (1σ, after factory calibration), bias random
-    walk 2·10⁻⁵ rad/s/√s (≈ 4 °/h after an hour); accelerometer noise 0.02 m/s² per sample
-    (≈ 200 µg/√Hz), turn-on bias 0.02 m/s² (2 mg), bias walk 10⁻⁴ m/s²/√s.
+    walk 2·10⁻⁵ rad/s/√s (≈ 250 °/h/√h: after an hour the bias has wandered by ≈ 250 °/h,
+    0.07 °/s, 1σ — on the pessimistic side for such a part); accelerometer noise 0.02 m/s² per
+    sample (≈ 200 µg/√Hz), turn-on bias 0.02 m/s² (2 mg), bias walk 10⁻⁴ m/s²/√s.
 
     Parameters
     ----------
