@@ -78,17 +78,29 @@ def _xy(owner: str, name: str, value: object) -> tuple[float, float]:
     return float(arr[0]), float(arr[1])
 
 
-def _extend(start: PathPoint, end: PathPoint, length: float, x: float, y: float) -> PathPoint | None:
-    """Projection onto the tangent extensions beyond the ends, if the point lies beyond one."""
-    for anchor, sign in ((start, -1.0), (end, 1.0)):
-        c, s = math.cos(anchor.theta_d_rad), math.sin(anchor.theta_d_rad)
-        along = (x - anchor.x_m) * c + (y - anchor.y_m) * s
-        if along * sign > 0.0:
-            lat = -(x - anchor.x_m) * s + (y - anchor.y_m) * c
-            base = 0.0 if sign < 0 else length
-            return PathPoint(lat, anchor.theta_d_rad, 0.0, base + along,
-                             anchor.x_m + along * c, anchor.y_m + along * s)
-    return None
+def _ray(anchor: PathPoint, sign: float, base: float, x: float,
+         y: float) -> tuple[PathPoint, float]:
+    """Projection onto the tangent ray at ``anchor`` (forwards for ``sign`` 1, backwards for −1),
+    and the distance to it [m]. A point behind the ray's anchor is nearest to the anchor."""
+    c, s = math.cos(anchor.theta_d_rad), math.sin(anchor.theta_d_rad)
+    dx, dy = x - anchor.x_m, y - anchor.y_m
+    along = sign * max(sign * (dx * c + dy * s), 0.0)
+    fx, fy = anchor.x_m + along * c, anchor.y_m + along * s
+    return (PathPoint(-dx * s + dy * c, anchor.theta_d_rad, 0.0, base + along, fx, fy),
+            math.hypot(x - fx, y - fy))
+
+
+def _extend(start: PathPoint, end: PathPoint, length: float, x: float, y: float) -> PathPoint:
+    """Projection onto the nearer of the two tangent extensions beyond the ends.
+
+    The start's extension runs backwards from the start along its heading, the end's forwards
+    from the end (docs/design.md §7.2). Both are compared: beyond an arc of more than 180° the
+    end lies behind the start tangent, and the start's extension alone would take a point just
+    past the end back to the start. On a tie the end wins.
+    """
+    at_end, d_end = _ray(end, 1.0, length, x, y)
+    at_start, d_start = _ray(start, -1.0, 0.0, x, y)
+    return at_end if d_end <= d_start else at_start
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,7 +158,14 @@ class ArcPath:
     start_angle_rad
         Polar angle of the start point as seen from the centre [rad].
     sweep_rad
-        Swept angle [rad]: positive counter-clockwise (a left turn), negative clockwise.
+        Swept angle [rad]: positive counter-clockwise (a left turn), negative clockwise;
+        0 < |sweep_rad| < 2π (a closed circle has no end).
+
+    Notes
+    -----
+    :meth:`project` projects a point whose polar angle about the centre lies within the swept
+    span onto the arc, and any other point onto the nearer of the two end tangents (the start's
+    backwards, the end's forwards), docs/design.md §7.2.
     """
 
     center_xy_m: tuple[float, float]
@@ -163,9 +182,11 @@ class ArcPath:
         object.__setattr__(self, "start_angle_rad",
                            _finite("ArcPath", "start_angle_rad", self.start_angle_rad))
         sweep = _finite("ArcPath", "sweep_rad", self.sweep_rad)
-        if sweep == 0 or abs(sweep) > 2 * math.pi:
+        if sweep == 0 or abs(sweep) >= 2 * math.pi:
+            # A closed circle has no end: a projection without memory cannot tell its end from
+            # its start, so progress would wrap to 0 and never reach the length (§7.2).
             raise ConfigError(f"ArcPath.sweep_rad = {sweep:g} is out of range: must be in "
-                              "[-2*pi, 2*pi] and not 0")
+                              "(-2*pi, 2*pi) and not 0 (a closed circle has no end)")
         object.__setattr__(self, "sweep_rad", sweep)
 
     @classmethod
@@ -173,7 +194,8 @@ class ArcPath:
                    signed_radius_m: float, length_m: float) -> ArcPath:
         """An arc that starts at ``start_xy_m`` heading ``heading_rad``.
 
-        It turns left for ``signed_radius_m > 0`` and right for ``< 0``, over ``length_m`` of arc.
+        It turns left for ``signed_radius_m > 0`` and right for ``< 0``, over ``length_m`` of arc
+        [m], less than a full circle (0 < ``length_m`` < 2π |``signed_radius_m``|).
         """
         signed_radius_m = _finite("ArcPath", "radius_m", signed_radius_m)
         length_m = _finite("ArcPath", "length_m", length_m)
@@ -181,9 +203,11 @@ class ArcPath:
         if signed_radius_m == 0:
             raise ConfigError(f"ArcPath radius_m = {signed_radius_m!r} must be finite and not 0 "
                               "(> 0 turns left, < 0 turns right)")
-        if not (math.isfinite(length_m) and length_m > 0):
-            raise ConfigError(f"ArcPath length_m = {length_m!r} is out of range: must be > 0")
         r = abs(signed_radius_m)
+        if not (math.isfinite(length_m) and 0 < length_m < 2 * math.pi * r):
+            raise ConfigError(f"ArcPath length_m = {length_m!r} is out of range: must be in "
+                              f"(0, 2*pi*|radius_m|) = (0, {2 * math.pi * r:g}) m (a closed "
+                              "circle has no end)")
         side = math.copysign(1.0, signed_radius_m)
         x0, y0 = _xy("ArcPath", "start_xy_m", start_xy_m)
         # The centre lies to the left of the heading for a left turn, to the right otherwise.
@@ -216,18 +240,9 @@ class ArcPath:
         rel = (t * (ang - self.start_angle_rad)) % (2 * math.pi)
         sweep = abs(self.sweep_rad)
         if rel > sweep:
-            # Beyond the arc: nearest end, extended along its tangent.
-            start, end = self.point_at(0.0), self.point_at(self.length_m)
-            ext = _extend(start, end, self.length_m, x_m, y_m)
-            gap_end = rel - sweep
-            gap_start = 2 * math.pi - rel
-            if ext is not None:
-                return ext
-            rel = sweep if gap_end < gap_start else 0.0
-            dist_pt = self.point_at(rel * self.radius_m)
-            lat = (dist - self.radius_m) * -t
-            return PathPoint(lat, dist_pt.theta_d_rad, dist_pt.curvature_1pm, dist_pt.progress_m,
-                             dist_pt.x_m, dist_pt.y_m)
+            # Outside the arc's angular span: the nearer of the two end tangents.
+            return _extend(self.point_at(0.0), self.point_at(self.length_m), self.length_m,
+                           x_m, y_m)
         p = self.point_at(rel * self.radius_m)
         # Left of a left-turning arc is the inside: l_e = R − dist; for a right turn, dist − R.
         lat = t * (self.radius_m - dist)

@@ -79,3 +79,113 @@ def test_polyline_has_bounded_curvature_and_continuous_heading():
 def test_invalid_paths_raise_config_errors(make, match):
     with pytest.raises(ConfigError, match=match):
         make()
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@pytest.mark.parametrize("turn", [1.0, -1.0])
+@pytest.mark.parametrize("past", [0.05, 0.3])
+def test_past_the_end_of_a_270_degree_arc_the_path_goes_on_along_the_end_tangent(turn, past):
+    # From (1, 0) heading ±y round 270° to (0, ∓1), heading +x: the end lies behind the
+    # start tangent, so only the end's extension is the path there (§7.2).
+    arc = ArcPath((0.0, 0.0), 1.0, 0.0, turn * 1.5 * math.pi)
+    end = arc.point_at(arc.length_m)
+    assert_allclose([end.x_m, end.y_m, _wrap(end.theta_d_rad)], [0.0, -turn, 0.0], atol=1e-12)
+    pp = arc.project(past, -turn)
+    assert_allclose([pp.progress_m, pp.l_e_m, _wrap(pp.theta_d_rad - end.theta_d_rad)],
+                    [arc.length_m + past, 0.0, 0.0], atol=1e-12)
+    assert_allclose([pp.x_m, pp.y_m], [past, -turn], atol=1e-12)
+    # Left of the extension (towards the centre for a left turn) is positive.
+    assert arc.project(past, -turn + 0.02).l_e_m == pytest.approx(0.02, abs=1e-12)
+
+
+def test_the_paper_law_stops_just_past_the_end_of_a_270_degree_arc():
+    from slipctl.controllers import SlipCompensationController
+    from slipctl.params import RoverParams
+    from slipctl.types import SlipState, VehicleState
+
+    arc = ArcPath((0.0, 0.0), 1.0, 0.0, 1.5 * math.pi)
+    law = SlipCompensationController(RoverParams.ishigami_testbed())
+    cmd, info = law.step(VehicleState(0.05, -1.0, 0.0, 0.045), SlipState.zero(), arc, 0.0)
+    assert info.status == "path_end"
+    assert np.all(cmd.omega_radps == 0.0)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: ArcPath((0.0, 0.0), 1.0, 0.3, 2 * math.pi),
+    lambda: ArcPath((0.0, 0.0), 1.0, 0.3, -2 * math.pi),
+    lambda: ArcPath((0.0, 0.0), 1.0, 0.3, 7.0),
+])
+def test_a_closed_circle_is_refused_it_has_no_end(make):
+    with pytest.raises(ConfigError, match=r"ArcPath.sweep_rad = .* must be in \(-2\*pi, 2\*pi\)"):
+        make()
+
+
+@pytest.mark.parametrize("length", [2 * math.pi * 0.5, 4.0])
+def test_an_arc_of_a_full_circle_or_more_is_refused_by_its_length(length):
+    with pytest.raises(ConfigError, match=r"ArcPath length_m = .* must be in \(0, 2\*pi\*\|radius_m\|\)"):
+        ArcPath.from_start((0.0, 0.0), 0.0, -0.5, length)
+
+
+def _extended_arc_samples(arc, n=40001):
+    """Dense points of the arc and of its end tangents (3 R long each), computed from the arc's
+    parameters alone, with the spacing of the samples [m]."""
+    t = math.copysign(1.0, arc.sweep_rad)
+    r, a0, length = arc.radius_m, arc.start_angle_rad, arc.length_m
+    cx, cy = arc.center_xy_m
+    ang = a0 + t * np.linspace(0.0, length, n) / r
+    on_arc = np.c_[cx + r * np.cos(ang), cy + r * np.sin(ang)]
+    h0, h1 = a0 + t * math.pi / 2, ang[-1] + t * math.pi / 2
+    e = np.linspace(0.0, 3.0 * r, n)
+    back = on_arc[0] - np.c_[e * math.cos(h0), e * math.sin(h0)]
+    ahead = on_arc[-1] + np.c_[e * math.cos(h1), e * math.sin(h1)]
+    return np.r_[back, on_arc, ahead], max(length, 3.0 * r) / (n - 1)
+
+
+def _extended_arc_point(arc, s):
+    """The point at progress s of the arc extended by its end tangents, and its heading."""
+    if 0.0 <= s <= arc.length_m:
+        p = arc.point_at(s)
+        return p.x_m, p.y_m, p.theta_d_rad
+    e = arc.point_at(0.0 if s < 0 else arc.length_m)
+    ds = s if s < 0 else s - arc.length_m
+    return (e.x_m + ds * math.cos(e.theta_d_rad), e.y_m + ds * math.sin(e.theta_d_rad),
+            e.theta_d_rad)
+
+
+@given(radius=st.floats(0.2, 3.0), start=st.floats(-4.0, 4.0),
+       sweep=st.floats(0.05, 2 * math.pi - 1e-3), turn=st.sampled_from([1.0, -1.0]),
+       where=st.floats(0.0, 1.0), offset=st.floats(0.0, 0.5), direction=st.floats(0.0, 6.3))
+def test_arc_projection_is_the_nearest_point_of_the_arc_extended_by_its_end_tangents(
+        radius, start, sweep, turn, where, offset, direction):
+    arc = ArcPath((0.4, -0.7), radius, start, turn * sweep)
+    # A point within R/2 of the extended path: near the arc, or beyond either end.
+    s0 = -radius + where * (arc.length_m + 2 * radius)
+    x0, y0, _ = _extended_arc_point(arc, s0)
+    x = x0 + offset * radius * math.cos(direction)
+    y = y0 + offset * radius * math.sin(direction)
+    pp = arc.project(x, y)
+    fx, fy, heading = _extended_arc_point(arc, pp.progress_m)
+    # The foot is the point of the extended path at the reported progress, with its heading
+    # and the signed distance to it (left positive) as l_e.
+    assert_allclose([pp.x_m, pp.y_m], [fx, fy], atol=1e-9)
+    assert abs(_wrap(pp.theta_d_rad - heading)) < 1e-9
+    assert_allclose(pp.l_e_m, -(x - fx) * math.sin(heading) + (y - fy) * math.cos(heading),
+                    atol=1e-9)
+    dist = math.hypot(x - fx, y - fy)
+    assert_allclose(abs(pp.l_e_m), dist, atol=1e-9)
+    rel = (turn * (math.atan2(y + 0.7, x - 0.4) - start)) % (2 * math.pi)
+    if sweep > 1.5 * math.pi and rel <= sweep:
+        # Past 270° the end tangents come back round into the swept span, beside the arc's
+        # other end; there the arc itself is the path (without memory, a rover near one end
+        # would otherwise be sent to the other).
+        assert 0.0 <= pp.progress_m <= arc.length_m
+        assert_allclose(abs(pp.l_e_m), abs(math.hypot(x - 0.4, y + 0.7) - radius), atol=1e-9)
+        return
+    pts, spacing = _extended_arc_samples(arc)
+    nearest = float(np.min(np.hypot(pts[:, 0] - x, pts[:, 1] - y)))
+    # No sample is nearer than the foot; the nearest sample is at most one spacing further.
+    assert nearest >= dist - 1e-9
+    assert nearest <= dist + spacing
