@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 from slipctl.errors import ConfigError
@@ -10,6 +11,12 @@ from slipctl.errors import ConfigError
 
 def _fmt(x: float) -> str:
     return f"{x:g}"
+
+
+def _short(value: Any) -> str:
+    """``repr(value)``, shortened in the middle if long (an integer of hundreds of digits)."""
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:18]}...{text[-18:]} ({len(text)} characters)"
 
 
 def check_range(
@@ -25,17 +32,19 @@ def check_range(
     """Return ``value`` as a float if it is finite and inside the range, else raise.
 
     The message reads e.g. ``WheelParams.radius_m = -0.1 is out of range: must be in (0, inf)``.
+    An integer too large to be a float is refused with the same message format (docs/design.md
+    §3.5), not with the ``OverflowError`` of its conversion.
     """
     lo_txt = "-inf" if lo is None else _fmt(lo)
     hi_txt = "inf" if hi is None else _fmt(hi)
     rng = f"{'(' if lo_open or lo is None else '['}{lo_txt}, {hi_txt}{')' if hi_open or hi is None else ']'}"
     where = f"{owner}.{name}"
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise ConfigError(f"{where} = {value!r} is not a number: must be in {rng}") from None
-    v = float(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where} = {value!r} is not a number: must be in {rng}") from None
+    except OverflowError:  # e.g. an integer beyond the float range
+        raise ConfigError(f"{where} = {_short(value)} is not finite: must be in {rng}") from None
     if not math.isfinite(v):
         raise ConfigError(f"{where} = {v!r} is not finite: must be in {rng}")
     ok = True
@@ -49,14 +58,22 @@ def check_range(
 
 
 def check_int(owner: str, name: str, value: Any, lo: int, hi: int | None = None) -> int:
-    """Return ``value`` if it is an integer in ``[lo, hi]``, else raise :class:`ConfigError`."""
+    """Return ``value`` as an ``int`` if it is an integer in ``[lo, hi]``, else raise
+    :class:`ConfigError`.
+
+    Integers are Python and NumPy integers (a sweep grid built with NumPy gives ``np.int64``)
+    and floats with an integral value; booleans are not integers here.
+    """
     where = f"{owner}.{name}"
     hi_txt = "inf" if hi is None else str(hi)
-    if isinstance(value, bool) or not isinstance(value, int):
+    # numbers.Integral holds the NumPy integers but not np.bool_; bool is excluded by name.
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:
             raise ConfigError(f"{where} = {value!r} is not an integer: must be in [{lo}, {hi_txt}]")
+    value = int(value)
     if value < lo or (hi is not None and value > hi):
-        raise ConfigError(f"{where} = {value} is out of range: must be an integer in [{lo}, {hi_txt}]")
-    return int(value)
+        raise ConfigError(f"{where} = {_short(value)} is out of range: must be an integer in "
+                          f"[{lo}, {hi_txt}]")
+    return value

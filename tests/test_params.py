@@ -61,3 +61,29 @@ def test_params_are_frozen_and_replace_revalidates():
     assert dataclasses.replace(w, radius_m=0.06).radius_m == 0.06
     with pytest.raises(ConfigError, match="lug_height_m"):
         dataclasses.replace(w, lug_height_m=0.5)
+
+
+def test_numpy_integers_are_integers_and_booleans_are_not():
+    import numpy as np
+
+    from slipctl._validate import check_int
+
+    for value in (np.int64(20), np.int32(20), np.uint8(20), 20, 20.0):
+        got = check_int("Owner", "count", value, 2, 500)
+        assert got == 20 and type(got) is int
+    for value in (True, np.bool_(True)):
+        with pytest.raises(ConfigError, match=r"Owner.count = .* is not an integer: must be in \[0, 5\]"):
+            check_int("Owner", "count", value, 0, 5)
+    with pytest.raises(ConfigError,
+                       match=r"Owner.count = 600 is out of range: must be an integer in \[2, 500\]"):
+        check_int("Owner", "count", np.int64(600), 2, 500)
+    wheel = WheelParams(radius_m=0.1, width_m=0.1, n_lugs=np.int64(12))
+    assert wheel.n_lugs == 12 and type(wheel.n_lugs) is int
+
+
+@pytest.mark.parametrize("value", [10**400, -10**400], ids=["huge", "minus_huge"])
+def test_an_integer_too_large_for_a_float_names_the_field_and_the_range(value):
+    with pytest.raises(ConfigError, match=r"PaperGains.k1 = .* is not finite: must be in \[0, 1e\+06\]"):
+        PaperGains(k1=value)
+    with pytest.raises(ConfigError, match=r"WheelParams.n_lugs = .* is out of range: must be an integer"):
+        WheelParams(radius_m=0.1, width_m=0.1, n_lugs=value)
