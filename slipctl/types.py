@@ -4,7 +4,8 @@ Rover software constructs these directly; the simulator and the estimators produ
 arrays always have four entries in the wheel order of docs/design.md §3: 1 front-left, 2 rear-left,
 3 rear-right, 4 front-right. Constructors check shapes (a caller error raises
 :class:`slipctl.errors.ShapeError`) but accept NaN: a controller that receives NaN answers with a
-safe command rather than an exception.
+safe command rather than an exception. An integer too large for a float becomes ±inf, for the
+same reason (docs/design.md §3.6).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def wheel_array(name: str, value: Any) -> np.ndarray:
     if value is None or isinstance(value, (bool, np.bool_, str, bytes)):
         raise ShapeError(f"{name} must be 4 numbers (one per wheel), got {value!r}")
     try:
-        arr = np.array(value, dtype=float)
+        arr = _float_array(value)
     except (TypeError, ValueError):
         raise ShapeError(f"{name} must be 4 numbers (one per wheel), got {value!r}") from None
     if arr.ndim == 0:
@@ -39,11 +40,33 @@ def wheel_array(name: str, value: Any) -> np.ndarray:
     return arr
 
 
+def _as_float(value: Any) -> float:
+    """``float(value)``, with an integer beyond the float range (of 400 digits, say) as ±inf
+    instead of an ``OverflowError``: it is a value, not a type, and the code that uses it
+    answers it like any other non-finite value (docs/design.md §3.6)."""
+    try:
+        return float(value)
+    except OverflowError:
+        if isinstance(value, (int, np.integer)):
+            return math.inf if value > 0 else -math.inf
+        raise ValueError(f"{value!r} is not a number") from None
+
+
+def _float_array(value: Any) -> np.ndarray:
+    """``np.array(value, dtype=float)``, with numbers beyond the float range as ±inf
+    (:func:`_as_float`). Raises TypeError or ValueError for what is not numbers."""
+    try:
+        return np.array(value, dtype=float)
+    except OverflowError:
+        items = np.array(value, dtype=object)
+        return np.array([_as_float(v) for v in items.ravel()], dtype=float).reshape(items.shape)
+
+
 def _float(name: str, value: Any) -> float:
     if isinstance(value, (bool, np.bool_, str, bytes)):
         raise ShapeError(f"{name} must be a number, got {value!r}")
     try:
-        return float(value)
+        return _as_float(value)
     except (TypeError, ValueError):
         raise ShapeError(f"{name} must be a number, got {value!r}") from None
 
@@ -101,7 +124,7 @@ class VehicleState:
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, _float(f"VehicleState.{name}", getattr(self, name)))
         if self.cov is not None:
-            cov = np.array(self.cov, dtype=float)
+            cov = _float_array(self.cov)
             if cov.shape != (6, 6):
                 raise ShapeError(f"VehicleState.cov must have shape (6, 6), got {cov.shape}")
             cov.setflags(write=False)
@@ -158,7 +181,7 @@ class SlipState:
         object.__setattr__(self, "vehicle_slip_angle_rad",
                            _float("SlipState.vehicle_slip_angle_rad", self.vehicle_slip_angle_rad))
         if self.cov is not None:
-            cov = np.array(self.cov, dtype=float)
+            cov = _float_array(self.cov)
             if cov.shape != (2 * N_WHEELS + 1, 2 * N_WHEELS + 1):
                 raise ShapeError(f"SlipState.cov must have shape (9, 9), got {cov.shape}")
             cov.setflags(write=False)

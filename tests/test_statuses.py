@@ -66,6 +66,32 @@ def test_unusable_state_time_or_path_is_a_stop_with_invalid_input(kind, state, s
 
 
 @pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("t", [10**400, -10**400], ids=["huge", "minus_huge"])
+def test_a_time_too_large_for_a_float_is_invalid_input_and_nothing_latches(kind, t):
+    # A finite integer whose float conversion overflows: not a finite number (§14.2).
+    c = make(kind)
+    cmd, info = c.step(ON_PATH, SLIP, PATH, t)
+    assert info.status == "invalid_input" and info.fallback
+    assert "time is not a finite number" in info.message
+    assert_stop(cmd)
+    assert not getattr(c, "latched", False)
+    cmd, info = c.step(ON_PATH, SLIP, PATH, 0.5)
+    assert info.status not in STOP_STATUSES and np.all(cmd.omega_radps > 0)
+
+
+def test_a_state_too_large_for_a_float_is_infinite_and_invalid_input():
+    state = VehicleState(10**400, 0.0, 0.0, vy_mps=-10**400, steer_rad=[0, 10**400, 0, 0],
+                         roll_rad=10**400)
+    assert (state.x_m, state.vy_mps, state.roll_rad) == (math.inf, -math.inf, math.inf)
+    assert_allclose(state.steer_rad, [0.0, math.inf, 0.0, 0.0])
+    assert SlipState([10**400] * 4, np.zeros(4), -10**400).vehicle_slip_angle_rad == -math.inf
+    for kind in KINDS:
+        cmd, info = make(kind).step(state, SLIP, PATH, 0.0)
+        assert info.status == "invalid_input" and info.message == "non-finite vehicle state"
+        assert_stop(cmd)
+
+
+@pytest.mark.parametrize("kind", KINDS)
 def test_end_of_path_is_a_stop_with_path_end(kind):
     c = make(kind)
     cmd, info = c.step(VehicleState(1.069, 0.0, 0.0, 0.045, 0.0, 0.0), SLIP, PATH, 0.0)

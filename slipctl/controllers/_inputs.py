@@ -56,15 +56,20 @@ def state_problem(state: Any, t_s: Any) -> str:
 
     Usable: a :class:`VehicleState` whose pose and twist are finite and inside the ranges
     :data:`MAX_ABS_POSITION_M`, :data:`MAX_ABS_SPEED_MPS`, :data:`MAX_ABS_YAW_RATE_RADPS`,
-    :data:`MAX_ABS_YAW_RAD`, and a time that is a finite real number. The optional fields
-    (steering, attitude, covariance) are not judged here.
+    :data:`MAX_ABS_YAW_RAD`, and a time that is a finite real number: one whose conversion to a
+    float is finite (an integer too large for a float is not). The optional fields (steering,
+    attitude, covariance) are not judged here.
     """
     if not isinstance(state, VehicleState):
         return f"state is not a VehicleState (got {type(state).__name__})"
     if isinstance(t_s, (bool, np.bool_)) or not isinstance(t_s, (int, float, np.integer, np.floating)):
         return f"time is not a number (got {type(t_s).__name__})"
-    if not math.isfinite(float(t_s)):
-        return f"time is not finite ({t_s!r})"
+    try:
+        t = float(t_s)
+    except (OverflowError, TypeError, ValueError):  # an integer beyond the float range
+        return "time is not a finite number (beyond the float range)"
+    if not math.isfinite(t):
+        return f"time is not a finite number ({t_s!r})"
     if not state.is_finite():
         return "non-finite vehicle state"
     if max(abs(state.x_m), abs(state.y_m)) > MAX_ABS_POSITION_M:
