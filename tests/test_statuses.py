@@ -179,6 +179,13 @@ def test_controllers_reject_caller_errors_at_construction():
         SlipCompensationController(ROVER, {"k1": 1.0})
     with pytest.raises(ConfigError, match=r"NoControl.omega_radps = 4 is out of range"):
         NoControl(ROVER, 4.0)
+    with pytest.raises(ConfigError, match="NMPCController.rover = None must be a RoverParams"):
+        NMPCController(None)
+    with pytest.raises(ConfigError, match="NMPCController.rover = 'testbed' must be a RoverParams"):
+        NMPCController("testbed", NMPCOptions(horizon=5))
+    with pytest.raises(ConfigError, match=r"NMPCController.options = \{'horizon': 5\} must be "
+                                          "NMPCOptions or None"):
+        NMPCController(ROVER, {"horizon": 5})
 
 
 @pytest.mark.parametrize("make_path", [

@@ -805,8 +805,14 @@ class NMPCController:
     rover
         The controller's rover model (its own wheel, limits and geometry).
     options
-        :class:`NMPCOptions`; the built solver is shared by every controller with the same
-        structure in the process.
+        :class:`NMPCOptions` (``None``: the defaults); the built solver is shared by every
+        controller with the same structure in the process.
+
+    Raises
+    ------
+    ConfigError
+        If ``rover`` is not a :class:`~slipctl.params.RoverParams` or ``options`` is neither
+        :class:`NMPCOptions` nor ``None``.
 
     Each :meth:`step` projects the state on the path, fills the parameters (state, previous
     command, curvature preview at the predicted progress, slips, weights, terminal weight),
@@ -823,7 +829,10 @@ class NMPCController:
     """
 
     def __init__(self, rover: RoverParams, options: NMPCOptions | None = None) -> None:
-        self.rover = rover
+        # Caller errors raise here, naming the argument (docs/design.md §14.2).
+        self.rover = _inputs.check_rover("NMPCController", rover)
+        if options is not None and not isinstance(options, NMPCOptions):
+            raise ConfigError(f"NMPCController.options = {options!r} must be NMPCOptions or None")
         self.options = options if options is not None else NMPCOptions()
         o = self.options
         self._offsets = rover_wheel_offsets(rover)
