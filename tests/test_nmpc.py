@@ -160,6 +160,29 @@ def test_limits_hold_on_a_hard_case(fatrop: NMPCController) -> None:
         st = dataclasses.replace(st, steer_rad=cmd.steer_rad)
 
 
+@pytest.mark.parametrize(("name", "value", "match"), [
+    ("omega_max_radps", 10.0, r"NMPCOptions.omega_max_radps = 10 is out of range: must be in "
+                              r"\(0, 3\], at most the rover's omega_limit_radps"),
+    ("steer_rate_limit_radps", 2.0, r"NMPCOptions.steer_rate_limit_radps = 2 is out of range: "
+                                    r"must be in \(0, 1.5\], at most the rover's "
+                                    r"steer_rate_limit_radps"),
+])
+def test_limits_above_the_rovers_are_refused(name: str, value: float, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        NMPCController(ROVER, NMPCOptions(horizon=5, **{name: value}))
+
+
+def test_limits_up_to_the_rovers_are_kept() -> None:
+    c = NMPCController(ROVER, NMPCOptions(horizon=5, solver="ipopt", omega_max_radps=3.0,
+                                          steer_rate_limit_radps=1.0, time_budget_s=NO_BUDGET))
+    # The first stage's input bounds: |δ̇| ≤ 1 rad/s, 0 ≤ ω ≤ 3 rad/s.
+    assert_allclose(c._bounds().ubx[NX:NX + 8], [1.0] * 4 + [3.0] * 4)
+    # Options replaced after construction still cannot widen the rover's limits.
+    c.options = dataclasses.replace(c.options, omega_max_radps=10.0, steer_rate_limit_radps=9.0)
+    assert c._omega_max() == ROVER.omega_limit_radps
+    assert_allclose(c._bounds().ubx[NX:NX + 8], [ROVER.steer_rate_limit_radps] * 4 + [3.0] * 4)
+
+
 def test_steering_starts_from_the_measured_angles(fatrop: NMPCController) -> None:
     fatrop.reset()
     measured = np.array([0.5, -0.4, 0.3, -0.2])

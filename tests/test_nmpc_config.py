@@ -53,3 +53,10 @@ def test_nmpc_episode_reports_solve_times() -> None:
     assert m["fallback_frac"] == 0.0
     assert 0.0 < m["solve_time_median_ms"] <= m["solve_time_p99_ms"]
     assert m["rms_distance_m"] < 0.01
+
+
+@pytest.mark.parametrize("key", ["omega_max_radps", "steer_rate_limit_radps"])
+def test_nmpc_limits_above_the_rovers_are_refused_before_the_run(key: str) -> None:
+    cfg = expand({"controller": {"kind": "nmpc", "nmpc": {key: 10.0}}})[0].config
+    with pytest.raises(ConfigError, match=rf"NMPCOptions.{key} = 10 is out of range.*rover's"):
+        build_controller(build_scenario(cfg))

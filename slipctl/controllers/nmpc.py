@@ -220,7 +220,10 @@ class NMPCOptions:
         the arc, and at 15° took the finished runs from 4 to 7 of 10 (docs/design.md §10.3).
         ``predict`` models how the slip grows with the wheel rate and is not capped.
     steer_rate_limit_radps, omega_max_radps
-        Limits |δ̇| and 0 ≤ ω ≤ ω_max; ``None``: the rover's.
+        Limits |δ̇| ≤ δ̇_max [rad/s] and 0 ≤ ω ≤ ω_max [rad/s]; ``None``: the rover's
+        (``RoverParams.steer_rate_limit_radps``, ``omega_limit_radps``). They may only narrow
+        the rover's limits: :class:`NMPCController` refuses a larger value with a
+        :class:`~slipctl.errors.ConfigError`.
     max_iter
         Iteration limit of ``"ipopt"`` and ``"fatrop"``.
     tol
@@ -811,8 +814,9 @@ class NMPCController:
     Raises
     ------
     ConfigError
-        If ``rover`` is not a :class:`~slipctl.params.RoverParams` or ``options`` is neither
-        :class:`NMPCOptions` nor ``None``.
+        If ``rover`` is not a :class:`~slipctl.params.RoverParams`, ``options`` is neither
+        :class:`NMPCOptions` nor ``None``, or the options' ``omega_max_radps`` or
+        ``steer_rate_limit_radps`` is above the rover's limit.
 
     Each :meth:`step` projects the state on the path, fills the parameters (state, previous
     command, curvature preview at the predicted progress, slips, weights, terminal weight),
@@ -835,6 +839,15 @@ class NMPCController:
             raise ConfigError(f"NMPCController.options = {options!r} must be NMPCOptions or None")
         self.options = options if options is not None else NMPCOptions()
         o = self.options
+        # The options may narrow the rover's limits, not widen them: every command stays within
+        # the rover's wheel-rate limit (docs/design.md §14.1).
+        for name, limit in (("omega_max_radps", "omega_limit_radps"),
+                            ("steer_rate_limit_radps", "steer_rate_limit_radps")):
+            value, rover_limit = getattr(o, name), getattr(rover, limit)
+            if value is not None and value > rover_limit:
+                raise ConfigError(f"NMPCOptions.{name} = {value:g} is out of range: must be in "
+                                  f"(0, {rover_limit:g}], at most the rover's {limit} "
+                                  f"(None: the rover's)")
         self._offsets = rover_wheel_offsets(rover)
         self._r_s = rover.wheel.shearing_radius_m
         model_rover = rover if o.wheel is None else dataclasses.replace(rover, wheel=o.wheel)
@@ -1225,13 +1238,17 @@ class NMPCController:
         return g, loads
 
     def _omega_max(self) -> float:
+        """ω_max [rad/s]: the option, never above the rover's limit (options replaced after
+        construction are not checked again)."""
         o = self.options
-        return o.omega_max_radps if o.omega_max_radps is not None else self.rover.omega_limit_radps
+        lim = self.rover.omega_limit_radps
+        return min(o.omega_max_radps, lim) if o.omega_max_radps is not None else lim
 
     def _bounds(self, omega_max_radps: float | None = None) -> _Bounds:
         o = self.options
-        rate = o.steer_rate_limit_radps if o.steer_rate_limit_radps is not None \
-            else self.rover.steer_rate_limit_radps
+        rate = self.rover.steer_rate_limit_radps
+        if o.steer_rate_limit_radps is not None:
+            rate = min(o.steer_rate_limit_radps, rate)
         omega_max = self._omega_max() if omega_max_radps is None else omega_max_radps
         return self._pb.bounds(self.rover.steer_limit_rad, rate, omega_max)
 
