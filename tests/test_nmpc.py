@@ -465,6 +465,51 @@ def test_fallback_is_the_law_stepped_at_every_step(fatrop: NMPCController) -> No
         assert not np.allclose(once.steer_rad, ref.steer_rad, atol=1e-6), k
 
 
+class _FlakyPath:
+    """A straight path whose ``point_at`` raises while ``fail`` is set (a map tile not loaded)."""
+
+    def __init__(self) -> None:
+        self.path, self.fail = PATH, False
+
+    @property
+    def length_m(self) -> float:
+        return self.path.length_m
+
+    def project(self, x_m: float, y_m: float):  # noqa: ANN201
+        return self.path.project(x_m, y_m)
+
+    def point_at(self, progress_m: float):  # noqa: ANN201
+        if self.fail:
+            raise RuntimeError("map tile not loaded")
+        return self.path.point_at(progress_m)
+
+
+def test_an_exception_in_the_step_gives_the_law_stepped_once_per_step() -> None:
+    """The step fails after the law was owed it: the law still runs once at that time."""
+    c = NMPCController(ROVER, NMPCOptions(horizon=10, time_budget_s=NO_BUDGET))
+    law = SlipCompensationController(ROVER)
+    path = _FlakyPath()
+    for k in range(6):
+        state = dataclasses.replace(STATE, x_m=0.3 + 0.02 * k, yaw_rad=0.02 + 0.01 * k * k)
+        path.fail = k in (4, 5)
+        cmd, info = c.step(state, SLIP, path, 1.0 + 0.5 * k)
+        ref, _ = law.step(state, SLIP, PATH, 1.0 + 0.5 * k)
+        if not path.fail:
+            assert info.status == "ok", info.message
+            continue
+        assert info.status == "fallback" and info.fallback
+        assert "RuntimeError: map tile not loaded" in info.message
+        assert np.array_equal(cmd.steer_rad, ref.steer_rad), k
+        assert np.array_equal(cmd.omega_radps, ref.omega_radps), k
+        # Like every fallback, it breaks the warm start and becomes the last command.
+        assert c._w_prev is None and c._lam_x is None and c._lam_g is None
+        assert np.array_equal(c._last_steer, cmd.steer_rad)
+    path.fail = False
+    state = dataclasses.replace(STATE, x_m=0.42, yaw_rad=0.38)
+    _, info = c.step(state, SLIP, path, 4.0)
+    assert info.status == "ok", info.message
+
+
 def test_steps_never_print(fatrop: NMPCController, rti: NMPCController,
                            capfd: pytest.CaptureFixture) -> None:
     for c in (fatrop, rti):

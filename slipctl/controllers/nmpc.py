@@ -911,6 +911,7 @@ class NMPCController:
         self._last_steer = np.zeros(4)
         self._u_prev = np.zeros(self._pb.nu)
         self._last_progress: float | None = None
+        self._owed = False
         self.last_solution: dict[str, np.ndarray] | None = None
         self.last_stats: dict[str, Any] = {}
 
@@ -927,14 +928,19 @@ class NMPCController:
             return (WheelCommand.stop(_inputs.held_steering(self._last_steer)),
                     StepInfo(stop, stop == STATUS_INVALID_INPUT, time.perf_counter() - t0, why))
         t_s = float(t_s)
+        self._owed = False  # set once _step has queued this step for the fallback law
         try:
             with np.errstate(all="ignore"):
                 return self._step(state, slip, path, pp, t_s, t0)
         except Exception as exc:  # noqa: BLE001 - the loop must never raise
-            self._law_pending.append((state, slip, path, t_s))
-            cmd = self._law_command()
-            return cmd, StepInfo(STATUS_FALLBACK, True, time.perf_counter() - t0,
-                                 f"NMPC step failed ({type(exc).__name__}: {exc}): the paper's law")
+            # The law is owed this step once, whether or not _step got as far as queueing it
+            # (twice, it would run again at the same time, with θ̇_e = 0); and the fallback
+            # breaks the warm start like any other (docs/design.md §10.5).
+            if not self._owed:
+                self._law_pending.append((state, slip, path, t_s))
+                self._owed = True
+            return self._fallback_result(STATUS_FALLBACK, f"NMPC step failed "
+                                         f"({type(exc).__name__}: {exc}): the paper's law", t0)
 
     # -- internals ------------------------------------------------------------------------------
 
@@ -993,6 +999,7 @@ class NMPCController:
         # The fallback law is owed this step either way (its θ̇_e memory stays current); it is
         # run only when its command is used (_law_command).
         self._law_pending.append((state, slip, path, t_s))
+        self._owed = True
         if why_slip:
             # The optimisation needs a slip to predict with; the paper's law runs on zero slip.
             return self._fallback_result(STATUS_FALLBACK, f"{why_slip}: the paper's law on zero "
