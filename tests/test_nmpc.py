@@ -18,7 +18,7 @@ from slipctl.kinematics import (
     wheel_slips,
     wheel_velocities_from_slips,
 )
-from slipctl.params import RoverParams
+from slipctl.params import RoverParams, WheelParams
 from slipctl.path import ArcPath, StraightPath
 from slipctl.types import SlipState, VehicleState
 
@@ -181,6 +181,38 @@ def test_limits_up_to_the_rovers_are_kept() -> None:
     c.options = dataclasses.replace(c.options, omega_max_radps=10.0, steer_rate_limit_radps=9.0)
     assert c._omega_max() == ROVER.omega_limit_radps
     assert_allclose(c._bounds().ubx[NX:NX + 8], [ROVER.steer_rate_limit_radps] * 4 + [3.0] * 4)
+
+
+def test_options_the_problem_does_not_use_do_not_rebuild_it() -> None:
+    """The cache key holds only what the built problem uses (a structure no other test builds:
+    three stages of 0.31 s)."""
+    def build(**kw: object) -> tuple[NMPCController, bool]:
+        n = build_count()
+        c = NMPCController(kw.pop("rover", ROVER),  # type: ignore[arg-type]
+                           NMPCOptions(horizon=3, dt_s=0.31, **kw))  # type: ignore[arg-type]
+        return c, build_count() > n
+
+    fatrop, _ = build(solver="fatrop")
+    # Unused: the QP solver of an interior-point solver; the wheel and the rover's mass, CG
+    # height and limits in hold mode (it uses the wheel offsets and the shearing radius only).
+    heavy = dataclasses.replace(ROVER, mass_kg=20.0, cg_height_m=0.2, omega_limit_radps=4.0)
+    for kw in ({"qp_solver": "hpipm"}, {"wheel": WheelParams.ding_wh2()}, {"rover": heavy}):
+        c, rebuilt = build(solver="fatrop", **kw)
+        assert not rebuilt and c._pb is fatrop._pb, kw
+    # Used: the iteration limit and tolerance of an interior-point solver.
+    assert build(solver="fatrop", max_iter=7)[1]
+    assert build(solver="fatrop", tol=1e-3)[1]
+    # The real-time iteration runs one iteration whatever max_iter and tol say; its QP solver
+    # is used.
+    rti, _ = build(solver="sqp-rti", qp_solver="qrqp")
+    c, rebuilt = build(solver="sqp-rti", qp_solver="qrqp", max_iter=7, tol=1e-3)
+    assert not rebuilt and c._pb is rti._pb
+    assert build(solver="sqp-rti", qp_solver="hpipm")[1]
+    # The predict model uses the wheel.
+    predict, _ = build(solver="ipopt", slip_mode="predict")
+    c, rebuilt = build(solver="ipopt", slip_mode="predict", qp_solver="hpipm")
+    assert not rebuilt and c._pb is predict._pb
+    assert build(solver="ipopt", slip_mode="predict", wheel=WheelParams.ding_wh2())[1]
 
 
 def test_steering_starts_from_the_measured_angles(fatrop: NMPCController) -> None:

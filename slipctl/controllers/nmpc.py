@@ -403,7 +403,15 @@ class _Bounds:
 
 @dataclass(frozen=True)
 class _Structure:
-    """What a built solver depends on (the cache key)."""
+    """What a built solver depends on (the cache key).
+
+    Only what the built problem uses takes part, so that an option it ignores neither rebuilds
+    it nor keeps a second copy (:meth:`of`): ``qp_solver`` is "" except for ``sqp-rti``;
+    ``max_iter`` and ``tol`` are those of IPOPT and FATROP, 1 and 0.0 for ``sqp-rti`` (one
+    iteration, no tolerance); ``rover`` (the model's, with the options' wheel), ``soil`` and
+    ``contact`` are those of the ``predict`` model, ``None``, the default soil and the contact of
+    [D] for ``hold``, which uses only the wheel offsets and the shearing radius.
+    """
 
     horizon: int
     dt_s: float
@@ -415,16 +423,39 @@ class _Structure:
     r_s_m: float
     max_iter: int
     tol: float
-    rover: RoverParams
+    rover: RoverParams | None
     soil: SoilParams
     contact: ContactModel
     #: The compiler (resolved path) and flags of a ``jit`` build; "" and () for a plain one.
     jit_compiler: str = ""
     jit_flags: tuple[str, ...] = ()
 
+    @classmethod
+    def of(cls, o: NMPCOptions, offsets: np.ndarray, r_s_m: float,
+           model_rover: RoverParams) -> _Structure:
+        """The structure of these options, with the fields the problem does not use fixed."""
+        predict = o.slip_mode == "predict"
+        rti = o.solver == "sqp-rti"
+        return cls(o.horizon, o.dt_s, o.solver, o.qp_solver if rti else "", o.integrator,
+                   o.slip_mode, tuple(offsets.ravel().tolist()), r_s_m,
+                   1 if rti else o.max_iter, 0.0 if rti else o.tol,
+                   model_rover if predict else None,
+                   o.soil if predict else SoilParams.ding_simulant_testbed(),
+                   ContactModel(combined_slip=o.combined_slip, bulldozing=o.bulldozing)
+                   if predict else INDEPENDENT,
+                   find_jit_compiler(o.jit_compiler) if o.jit else "",
+                   o.jit_flags if o.jit else ())
+
     @property
     def jit(self) -> bool:
         return bool(self.jit_compiler)
+
+    @property
+    def model_rover(self) -> RoverParams:
+        """The rover of the ``predict`` model (a ``hold`` structure has none)."""
+        if self.rover is None:
+            raise RuntimeError("a hold-mode structure has no model rover")
+        return self.rover
 
 
 class _Problem:
@@ -438,14 +469,15 @@ class _Problem:
         self.soft_slip = predict = st.slip_mode == "predict"
         NU = self.nu = NU_HOLD + (4 if predict else 0)   # + σ and the twist (v_x, v_y, ω_z)
         if predict:
-            self.force_model = smooth_force_model(st.rover.wheel, st.soil, contact=st.contact)
+            self.force_model = smooth_force_model(st.model_rover.wheel, st.soil,
+                                                  contact=st.contact)
         offsets = np.array(st.offsets).reshape(4, 2)
         xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
         kap, sl, be = ca.SX.sym("kappa"), ca.SX.sym("s", 4), ca.SX.sym("beta", 4)
 
         def f(x: Any, u: Any) -> Any:
             if predict:
-                return _predicted_outputs(x, u, kap, st.rover, offsets)[0]
+                return _predicted_outputs(x, u, kap, st.model_rover, offsets)[0]
             return _model_outputs(x, u, kap, sl, be, offsets, st.r_s_m)[0]
 
         xc = xs[:NXC]
@@ -508,8 +540,8 @@ class _Problem:
             sp = stage[NS * k:NS * (k + 1)]
             kap_k, s_k, b_k = sp[0], sp[1:5], sp[5:9]
             if predict:
-                _, s_k, b_k, beta0, p_dot = _predicted_outputs(X[k], U[k], kap_k, st.rover,
-                                                               offsets)
+                _, s_k, b_k, beta0, p_dot = _predicted_outputs(X[k], U[k], kap_k,
+                                                               st.model_rover, offsets)
                 res = ca.DM.zeros(8, 1)  # slips of a rigid twist: the wheels do not fight
             g.append(X[k + 1] - self.F(X[k], U[k], kap_k, s_k, b_k))
             self.equality += [True] * NX
@@ -529,7 +561,7 @@ class _Problem:
 
                 tw = U[k][9:12]
                 r_bal = balance_residual(tw[0], tw[1], tw[2], X[k][3:7], U[k][4:8], sp[9],
-                                         sp[10], st.rover, forces, offsets=offsets)
+                                         sp[10], st.model_rover, forces, offsets=offsets)
                 g.append(ca.vertcat(*r_bal))
                 self.equality += [True] * 3
                 self.g_kinds += ["balance"] * 3
@@ -852,16 +884,7 @@ class NMPCController:
         self._r_s = rover.wheel.shearing_radius_m
         model_rover = rover if o.wheel is None else dataclasses.replace(rover, wheel=o.wheel)
         self._model_rover = model_rover
-        self._structure = _Structure(o.horizon, o.dt_s, o.solver, o.qp_solver, o.integrator,
-                                     o.slip_mode, tuple(self._offsets.ravel().tolist()),
-                                     self._r_s, o.max_iter, o.tol, model_rover,
-                                     o.soil if o.slip_mode == "predict" else
-                                     SoilParams.ding_simulant_testbed(),
-                                     ContactModel(combined_slip=o.combined_slip,
-                                                  bulldozing=o.bulldozing)
-                                     if o.slip_mode == "predict" else INDEPENDENT,
-                                     find_jit_compiler(o.jit_compiler) if o.jit else "",
-                                     o.jit_flags if o.jit else ())
+        self._structure = _Structure.of(o, self._offsets, self._r_s, model_rover)
         self._pb = _problem(self._structure)
         self._fallback = SlipCompensationController(rover, o.fallback_gains,
                                                     slip_angles=o.fallback_slip_angles)
