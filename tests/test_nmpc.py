@@ -275,6 +275,41 @@ def test_the_terminal_cost_is_computed_when_the_weights_change_not_inside_step(
     assert_allclose(c._terminal_p, inner(pb, NMPCWeights(lateral=7.0).vector(),
                                          c.options.fallback_gains.v_d_mps))
 
+def test_a_failed_terminal_weight_is_refused_at_construction_and_kept_inside_a_step(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import control
+
+    c = NMPCController(ROVER, NMPCOptions(horizon=5, solver="ipopt", time_budget_s=NO_BUDGET))
+    p0 = c._terminal_p.copy()
+    weights = c.options.weights
+
+    def fail(*args: object, **kwargs: object) -> None:
+        raise ValueError("not stabilisable")
+
+    monkeypatch.setattr(control, "dlqr", fail)
+    with pytest.raises(ConfigError, match=r"NMPCOptions.weights: no LQR terminal weight for "
+                                          r"NMPCWeights.lateral = 20000, heading = 400, .*"
+                                          r"dlqr failed \(ValueError: not stabilisable\)"):
+        NMPCController(ROVER, NMPCOptions(horizon=5, solver="ipopt"))
+    with pytest.raises(ConfigError, match="NMPCOptions.weights: no LQR terminal weight"):
+        c.with_weights(dataclasses.replace(weights, lateral=1e3))
+    assert c.options.weights == weights and np.array_equal(c._terminal_p, p0)
+    # Inside a step nothing raises: the terminal weight in use is kept, and the step says so.
+    c.options = dataclasses.replace(c.options, weights=dataclasses.replace(weights, lateral=1e3))
+    for k in range(2):
+        cmd, info = c.step(STATE, SLIP, PATH, 1.0 + 0.5 * k)
+        assert info.status == "degraded" and not info.fallback and cmd.is_finite()
+        assert info.message.startswith("terminal weight of the earlier weights kept")
+        assert "not stabilisable" in info.message
+        assert c.last_stats["terminal_note"] == info.message
+        assert np.array_equal(c._terminal_p, p0)
+    monkeypatch.undo()
+    c.with_weights(dataclasses.replace(weights, lateral=2e3))
+    _, info = c.step(STATE, SLIP, PATH, 2.0)
+    assert info.status == "ok" and c.last_stats["terminal_note"] == ""
+    assert not np.allclose(c._terminal_p, p0)
+
+
 def test_high_slip_slows_the_tracked_speed_instead_of_spinning_the_wheels() -> None:
     # On the path, held slip 0.7 on every wheel: tracking v_ref needs r_s ω = v_ref / 0.3; above
     # the slip limit the NMPC tracks v_ref (1 - s)/(1 - s_max) instead, at a rim speed of

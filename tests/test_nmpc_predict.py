@@ -185,3 +185,45 @@ def test_the_contact_reaches_the_predict_model_from_a_config() -> None:
     assert o.combined_slip and not o.bulldozing
     c = NMPCController(ROVER, o)
     assert c._pb.force_model.contact == ContactModel(combined_slip=True)
+
+
+def _predict_controller(**weights: float) -> NMPCController:
+    from slipctl.controllers import NMPCWeights
+
+    return NMPCController(ROVER, NMPCOptions(slip_mode="predict", solver="ipopt", horizon=6,
+                                             slope_deg=10.0, downhill_deg=-90.0,
+                                             weights=NMPCWeights(**weights), time_budget_s=60.0))
+
+
+def test_the_terminal_weight_is_the_kinematic_lqr_in_both_slip_modes() -> None:
+    """P is the LQR of the kinematic model at zero slip driving straight at v_ref (§10.3): not
+    zero in predict mode, and the same as in hold mode for the same weights."""
+    for integrator in ("euler", "rk4"):
+        hold = NMPCController(ROVER, NMPCOptions(slip_mode="hold", solver="ipopt", horizon=6,
+                                                 integrator=integrator))
+        predict = NMPCController(ROVER, NMPCOptions(slip_mode="predict", solver="ipopt",
+                                                    horizon=6, integrator=integrator))
+        p_hold, p_predict = hold._terminal_p, predict._terminal_p
+        assert np.all(np.diag(p_hold) > 0.0)
+        np.testing.assert_allclose(p_predict, p_hold, rtol=1e-12, atol=0.0)
+        np.testing.assert_allclose(p_predict, p_predict.T, rtol=1e-9)
+        assert np.all(np.linalg.eigvalsh(p_predict) > 0.0)
+
+
+def test_the_terminal_weight_changes_the_predict_solution() -> None:
+    path = StraightPath((0.0, 0.0), 0.0, 3.0)
+    slip = SlipState(np.full(4, 0.2), np.full(4, -0.1), -0.1)
+    state = VehicleState(0.2, -0.03, 0.08, 0.04, -0.004)
+    costs, commands = [], []
+    for terminal in (0.0, 1.0, 100.0):
+        c = _predict_controller(terminal=terminal)
+        cmd, info = c.step(state, slip, path, 1.0)
+        assert info.status == "ok", info.message
+        # e_N' P e_N of the plan: (l_e, θ_e, δ) at the horizon's end against the steering
+        # that cancels the held slip angles (§10.3); P is the same for the three.
+        e = c.last_solution["x"][-1][1:7] - np.concatenate([[0.0, 0.0], -slip.slip_angle_rad])
+        costs.append(float(e @ c._terminal_p @ e))
+        commands.append(np.concatenate([cmd.steer_rad, cmd.omega_radps]))
+    # A heavier terminal weight plans an end state of lower terminal cost, and another command.
+    assert costs[0] > costs[1] > costs[2], costs
+    assert not np.allclose(commands[0], commands[2], atol=1e-4)

@@ -140,7 +140,8 @@ class NMPCWeights:
     slip_slack
         On σ² + σ, σ ≥ 0 the excess of the predicted slip over ``NMPCOptions.slip_max``.
     terminal
-        Scale of the terminal cost from the discrete LQR of the linearised error dynamics.
+        Scale of the terminal cost from the discrete LQR of the linearised error dynamics (of
+        the kinematic model at zero slip, in either slip mode, docs/design.md §10.3).
     """
 
     lateral: float = 2.0e4
@@ -475,23 +476,27 @@ class _Problem:
         xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
         kap, sl, be = ca.SX.sym("kappa"), ca.SX.sym("s", 4), ca.SX.sym("beta", 4)
 
+        def f_kinematic(x: Any, u: Any) -> Any:
+            return _model_outputs(x, u, kap, sl, be, offsets, st.r_s_m)[0]
+
         def f(x: Any, u: Any) -> Any:
             if predict:
                 return _predicted_outputs(x, u, kap, st.model_rover, offsets)[0]
-            return _model_outputs(x, u, kap, sl, be, offsets, st.r_s_m)[0]
+            return f_kinematic(x, u)
 
-        xc = xs[:NXC]
-        if st.integrator == "euler":
-            xc_next = xc + dt * f(xc, us)
+        self.F = ca.Function("F", [xs, us, kap, sl, be],
+                             [_discrete_step(f, xs, us, dt, st.integrator)],
+                             ["x", "u", "kappa", "s", "beta"], ["x_next"])
+        # The kinematic model with held slip (the hold model itself), for the LQR terminal
+        # weight of either mode (docs/design.md §10.3).
+        if predict:
+            xk, uk = ca.SX.sym("x", NX), ca.SX.sym("u", NU_HOLD)
+            self.F_kinematic = ca.Function(
+                "F_kinematic", [xk, uk, kap, sl, be],
+                [_discrete_step(f_kinematic, xk, uk, dt, st.integrator)],
+                ["x", "u", "kappa", "s", "beta"], ["x_next"])
         else:
-            k1 = f(xc, us)
-            k2 = f(xc + 0.5 * dt * k1, us)
-            k3 = f(xc + 0.5 * dt * k2, us)
-            k4 = f(xc + dt * k3, us)
-            xc_next = xc + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        x_next = ca.vertcat(xc_next, us[0:8])
-        self.F = ca.Function("F", [xs, us, kap, sl, be], [x_next], ["x", "u", "kappa", "s", "beta"],
-                             ["x_next"])
+            self.F_kinematic = self.F
         _, twist, res, beta0, p_dot = _model_outputs(xs, us, kap, sl, be, offsets, st.r_s_m)
         self.outputs = ca.Function("outputs", [xs, us, kap, sl, be], [twist, res, beta0, p_dot],
                                    ["x", "u", "kappa", "s", "beta"],
@@ -704,19 +709,28 @@ class _Problem:
         return base
 
     def _linearisation(self, offsets: np.ndarray, r_s: float, dt: float) -> ca.Function:
-        """Jacobians of the discrete dynamics at straight driving without slip (for the LQR)."""
-        xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", self.nu)
+        """Jacobians of the discrete kinematic dynamics (inputs δ̇, ω) with zero slip on a
+        straight path, for the LQR terminal weight of either slip mode."""
+        xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU_HOLD)
         zero4 = ca.DM.zeros(4, 1)
-        xn = self.F(xs, us, 0.0, zero4, zero4)
+        xn = self.F_kinematic(xs, us, 0.0, zero4, zero4)
         return ca.Function("lin", [xs, us], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
 
     def terminal_weight(self, weights: np.ndarray, v_ref: float) -> np.ndarray:
         """P of the discrete LQR on the linearised error dynamics of (l_e, θ_e, δ_1..δ_4).
 
-        The linearisation is at straight driving at ``v_ref`` with zero slip and straight wheels;
-        the state weight is the stage cost's on (l_e, θ_e) (plus a small weight on the steering
+        The linearisation is of the kinematic model with held slip (the ``hold`` model) at zero
+        slip, straight wheels and straight driving at ``v_ref`` [m/s] (wheel rates
+        v_ref / r_s), in both slip modes (docs/design.md §10.3): the ``predict`` model takes the
+        body twist as an input, and at zero twist its (l_e, θ_e) cannot be steered at all. The
+        state weight is the stage cost's on (l_e, θ_e) (plus a small weight on the steering
         angles), the input weight its steering-rate and wheel-rate weights, both times dt as in
         the stage cost. Solved with python-control's ``dlqr``.
+
+        Raises
+        ------
+        ArithmeticError
+            If ``dlqr`` fails or gives a non-finite P (the caller decides what that means).
         """
         import control  # python-control, only needed when the weights change
 
@@ -724,18 +738,36 @@ class _Problem:
         wd = dict(zip(_WEIGHT_NAMES, weights, strict=True))
         omega = v_ref / st.r_s_m
         x_nom = np.zeros(NX)
-        u_nom = np.concatenate([np.zeros(4), np.full(4, omega), np.zeros(self.nu - 8)])
+        u_nom = np.concatenate([np.zeros(4), np.full(4, omega)])
         a, b = (np.array(m) for m in self._lin(x_nom, u_nom))
-        a, b = a[1:NXC, 1:NXC], b[1:NXC, :8]
+        a, b = a[1:NXC, 1:NXC], b[1:NXC, :]
         dt = st.dt_s
         q = dt * np.diag([max(wd["lateral"], 1e-6), max(wd["heading"], 1e-6)] + [1e-3] * 4)
         r = dt * np.diag([max(wd["steer_rate"] + wd["steer_rate_change"], 1e-3)] * 4
                          + [max(wd["omega_change"], 1e-3)] * 4)
         try:
             _, p, _ = control.dlqr(a, b, q, r)
-        except Exception:  # noqa: BLE001 - an unstabilisable linearisation: no terminal cost
-            return np.zeros((NT, NT))
-        return np.asarray(p, dtype=float)
+        except Exception as exc:  # noqa: BLE001 - python-control raises several kinds
+            raise ArithmeticError(f"{type(exc).__name__}: {exc}") from exc
+        p = np.asarray(p, dtype=float)
+        if p.shape != (NT, NT) or not np.all(np.isfinite(p)):
+            raise ArithmeticError("a non-finite solution")
+        return p
+
+
+def _discrete_step(f: Any, xs: Any, us: Any, dt: float, integrator: str) -> Any:
+    """The state after one stage of ``integrator`` on ẋ_c = f(x_c, u), with the input carried
+    as the previous input (module docstring)."""
+    xc = xs[:NXC]
+    if integrator == "euler":
+        xc_next = xc + dt * f(xc, us)
+    else:
+        k1 = f(xc, us)
+        k2 = f(xc + 0.5 * dt * k1, us)
+        k3 = f(xc + 0.5 * dt * k2, us)
+        k4 = f(xc + dt * k3, us)
+        xc_next = xc + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.vertcat(xc_next, us[0:8])
 
 
 _CWD_LOCK = threading.Lock()
@@ -892,6 +924,8 @@ class NMPCController:
             collections.deque(maxlen=_LAW_REPLAY)
         self._terminal_key: tuple[float, ...] | None = None
         self._terminal_p = np.zeros((NT, NT))
+        #: Why the terminal weight in use is not that of the weights in force ("" when it is).
+        self._terminal_note = ""
         self._update_terminal_cost()
         self.reset()
 
@@ -902,11 +936,22 @@ class NMPCController:
         return self._structure
 
     def with_weights(self, weights: NMPCWeights) -> None:
-        """Use new cost weights from the next step on (no rebuild: they are NLP parameters)."""
-        self.options = dataclasses.replace(self.options, weights=weights)
-        self._update_terminal_cost()
+        """Use new cost weights from the next step on (no rebuild: they are NLP parameters).
 
-    def _update_terminal_cost(self) -> tuple[np.ndarray, float]:
+        Raises
+        ------
+        ConfigError
+            If no LQR terminal weight can be computed for them (the weights in force are kept).
+        """
+        previous = self.options
+        self.options = dataclasses.replace(previous, weights=weights)
+        try:
+            self._update_terminal_cost()
+        except ConfigError:
+            self.options = previous
+            raise
+
+    def _update_terminal_cost(self, *, in_step: bool = False) -> tuple[np.ndarray, float]:
         """The weight vector and reference speed of the options in force, with the LQR terminal
         weight brought up to date for them.
 
@@ -914,13 +959,33 @@ class NMPCController:
         :meth:`step`: the first computation in a process imports python-control (0.6–1.3 s),
         far beyond any control period. ``step`` still recomputes it if the options were
         replaced some other way.
+
+        If ``dlqr`` fails, construction and :meth:`with_weights` raise :class:`ConfigError`
+        naming the weights; inside a step (``in_step``) the terminal weight in use is kept and
+        the reason is kept in ``_terminal_note``, which the steps report, since nothing may
+        raise there (docs/design.md §10.3).
         """
         o = self.options
         v_ref = o.v_ref_mps if o.v_ref_mps is not None else o.fallback_gains.v_d_mps
         weights = o.weights.vector()
         key = (*weights.tolist(), v_ref)
         if key != self._terminal_key:
-            self._terminal_p = self._pb.terminal_weight(weights, v_ref)
+            try:
+                p = self._pb.terminal_weight(weights, v_ref)
+            except ArithmeticError as exc:
+                if not in_step:
+                    w = o.weights
+                    raise ConfigError(
+                        f"NMPCOptions.weights: no LQR terminal weight for NMPCWeights.lateral = "
+                        f"{w.lateral:g}, heading = {w.heading:g}, steer_rate = "
+                        f"{w.steer_rate:g}, steer_rate_change = {w.steer_rate_change:g}, "
+                        f"omega_change = {w.omega_change:g} at v_ref = {v_ref:g} m/s: "
+                        f"python-control's dlqr failed ({exc})") from None
+                self._terminal_note = ("terminal weight of the earlier weights kept: dlqr "
+                                       f"failed for the present ones ({exc})")
+            else:
+                self._terminal_p = p
+                self._terminal_note = ""
             self._terminal_key = key
         return weights, v_ref
 
@@ -1037,7 +1102,7 @@ class NMPCController:
         lim = self.rover.steer_limit_rad
         delta0 = np.clip(delta0, -lim, lim)
         x0 = np.concatenate([[0.0, pp.l_e_m, theta_e], delta0, self._u_prev[:8]])
-        weights, v_ref = self._update_terminal_cost()
+        weights, v_ref = self._update_terminal_cost(in_step=True)
         v_nominal = v_ref
         if o.slow_on_slip:
             # The terminal weight stays linearised at the nominal speed; only the tracked
@@ -1094,7 +1159,8 @@ class NMPCController:
         status_txt = str(stats.get("return_status", ""))
         success = bool(stats.get("success", False))
         self.last_stats = {"return_status": stats.get("return_status", ""), "success": success,
-                           "iter_count": stats.get("iter_count", -1), "solve_s": solve_s}
+                           "iter_count": stats.get("iter_count", -1), "solve_s": solve_s,
+                           "terminal_note": self._terminal_note}
         w = np.array(sol["x"].elements())
         if o.solver == "sqp-rti":
             # One iteration by design: "Maximum_Iterations_Exceeded" is its normal end; a failed
@@ -1123,9 +1189,10 @@ class NMPCController:
         self._last_steer = steer
         self._u_prev = u0.copy()
         self.last_solution = {"w": w, "x": self._states(w), "u": self._inputs(w), "p": p}
-        if slip_note:
+        notes = "; ".join(n for n in (slip_note, self._terminal_note) if n)
+        if notes:
             return WheelCommand(steer, omega), StepInfo(STATUS_DEGRADED, False,
-                                                        time.perf_counter() - t0, slip_note)
+                                                        time.perf_counter() - t0, notes)
         return WheelCommand(steer, omega), StepInfo(STATUS_OK, False, time.perf_counter() - t0,
                                                     status_txt)
 
