@@ -346,11 +346,16 @@ def _sampled_keys(res: Results) -> list[str]:
 
 def _extra_keys(res: Results) -> list[str]:
     """Varied keys that tell configurations apart beyond controller, estimator and plant
-    (sampled keys are not among them: their spread is what mean ± std summarise)."""
+    (sampled keys are not among them: their spread is what mean ± std summarise).
+
+    A simulator key that the plant label names (docs/design.md §11.7) changes the label, so it
+    splits no row and is left out; one it does not name (the step ``sim.dt_s``, the
+    initial-pose jitter ``sim.initial.*``, the solver settings ``sim.equilibrium.*``) is kept,
+    so runs that differ in it are never averaged into one row.
+    """
     sampled = set(_sampled_keys(res))
     return [k for k in res.varying
-            if k not in ROW_KEYS and not k.startswith("sim.") and k not in sampled
-            and _splits_a_row(res, k)]
+            if k not in ROW_KEYS and k not in sampled and _splits_a_row(res, k)]
 
 
 def _splits_a_row(res: Results, key: str) -> bool:

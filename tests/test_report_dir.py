@@ -316,3 +316,43 @@ def test_figure_labels_name_what_fed_each_run(tmp_path):
     labels = sorted(group_label(res, r, []) for r in res.records)
     assert labels == ["no control · realistic", "slip compensation · camera (mocap) · realistic"]
     assert setting_label(res).count(" · ") == 3
+
+
+def test_runs_on_other_simulator_steps_or_start_jitter_are_other_rows(tmp_path):
+    # The plant label names neither the step, the initial-pose jitter nor the force balance's
+    # solver settings (docs/design.md §11.7): a key among them that varies is a column of its
+    # own, so runs that differ in it are not averaged into one row.
+    runs = []
+    for dt, dist in ((0.05, 1.0), (0.1, 3.0)):
+        for seed in (1, 2):
+            runs.append(({"sim": {"dt_s": dt}, "seed": seed}, m(dist + seed, 2.0)))
+    res = load_results(make_dir(tmp_path, runs))
+    rows = comparison_rows(res)
+    assert [(r["sim.dt_s"], r["runs"], r["rms_distance_pct_mean"]) for r in rows] == [
+        ("0.05", 2, pytest.approx(2.5)), ("0.1", 2, pytest.approx(4.5))]
+    md = comparison_markdown(rows, ["sim.dt_s"]).splitlines()
+    assert md[0].startswith("| controller | estimator | plant | sim.dt [s] | slope [deg] |")
+    assert "## Comparison" in write_report(tmp_path).read_text()
+    assert "| sim.dt [s] |" in (tmp_path / "report.md").read_text()
+
+
+@pytest.mark.parametrize(("key", "values"), [
+    ({"initial": {"lateral_std_m": 0.0}}, {"initial": {"lateral_std_m": 0.01}}),
+    ({"equilibrium": {"variability_std": 0.0}}, {"equilibrium": {"variability_std": 0.1}}),
+])
+def test_unlabelled_simulator_keys_split_rows(tmp_path, key, values):
+    runs = [({"sim": key}, m(1.0, 2.0)), ({"sim": values}, m(3.0, 2.0))]
+    rows = comparison_rows(load_results(make_dir(tmp_path, runs)))
+    assert len(rows) == 2 and sorted(r["rms_distance_pct_mean"] for r in rows) == [1.0, 3.0]
+
+
+def test_simulator_keys_the_plant_label_names_are_no_extra_column(tmp_path):
+    # The plant label shows sim.plant and a changed actuator already: no column repeats them.
+    from experiments.report import _extra_keys
+
+    runs = [({"sim": {"plant": "quasi_static", "actuators": {"steer_lag_s": 0.5}}}, m(1.0, 2.0)),
+            ({"sim": {"plant": "realistic", "actuators": {"steer_lag_s": 0.2}}}, m(3.0, 2.0))]
+    res = load_results(make_dir(tmp_path, runs))
+    assert _extra_keys(res) == []
+    assert sorted(r["plant"] for r in comparison_rows(res)) == [
+        "quasi-static + actuators.steer_lag_s=0.5", "realistic + actuators.steer_lag_s=0.2"]
