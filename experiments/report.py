@@ -529,6 +529,29 @@ class Grid:
         return self.xs[i], self.ys[j]
 
 
+def heatmap_groups(res: Results, xkey: str, ykey: str) -> list[tuple[str, Results]]:
+    """The runs of a two-key sweep split into the configurations the comparison table tells
+    apart, one heatmap each (docs/design.md §11.7).
+
+    A group is a controller · estimator · plant with the values of the other keys that split
+    such a row (:func:`group_label`, the two heatmap keys aside) and, when the runs cover more
+    than one slope and the slope is not a heatmap key, the slope. Returns (label, the group's
+    runs) pairs in the order of their first run; a cell is then a mean over the seeds and
+    sampled values of one configuration only.
+    """
+    extra = [k for k in _extra_keys(res) if k not in (xkey, ykey)]
+    slopes = {float(r["config"]["terrain"]["slope_deg"]) for r in res.records}
+    by_slope = len(slopes) > 1 and "terrain.slope_deg" not in (xkey, ykey)
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for rec in res.records:
+        label = group_label(res, rec, extra)
+        if by_slope:
+            label += f" · slope {float(rec['config']['terrain']['slope_deg']):g}°"
+        groups.setdefault(label, []).append(rec)
+    return [(label, Results(res.out_dir, recs, res.varying, res.spec))
+            for label, recs in groups.items()]
+
+
 def make_grid(res: Results, xkey: str, ykey: str) -> Grid:
     cells: dict[tuple[float, float], list[dict[str, Any]]] = {}
     for rec in res.records:
@@ -579,13 +602,15 @@ def operating_speed(recs: Sequence[Mapping[str, Any]]) -> float:
 
 
 def stability_comparison(grid: Grid, res: Results, out_png: Path,
-                         n_fine: int = 64, title: str = "") -> tuple[Path, dict[str, Any]]:
+                         n_fine: int = 64, title: str = "",
+                         setting: str | None = None) -> tuple[Path, dict[str, Any]]:
     """The linear stability map of the paper's law over (k1, k2) beside the simulated sweep.
 
     Left: the spectral radius of the linearised sampled loop (:mod:`experiments.stability`) at
     the runs' operating speed, with its unit contour (the predicted stability boundary).
     Right: the simulated RMS orientation error with the same contour and the diverged runs
-    crossed. Returns the figure and the counts of agreement.
+    crossed. ``setting`` names the runs in the figure's title (by default
+    :func:`setting_label`). Returns the figure and the counts of agreement.
     """
     from experiments import plots
     from experiments.config import GAINS, ROVER, build_params
@@ -613,7 +638,8 @@ def stability_comparison(grid: Grid, res: Results, out_png: Path,
     from matplotlib.colors import TwoSlopeNorm
 
     fig, axes = plt.subplots(1, 2, figsize=(12.0, 5.4))
-    fig.suptitle(f"{title}: {setting_label(res)}" if title else setting_label(res), fontsize=10)
+    setting = setting_label(res) if setting is None else setting
+    fig.suptitle(f"{title}: {setting}" if title else setting, fontsize=10)
     ax = axes[0]
     top = 2.0  # colours saturate above: how unstable matters less than where the boundary is
     norm = TwoSlopeNorm(vmin=min(float(radius.min()), 0.95), vcenter=1.0, vmax=top)
@@ -659,6 +685,45 @@ def _select_traces(res: Results, recs: Sequence[Mapping[str, Any]]) -> list[Any]
         out.append(Trace(group_label(res, rec, extra), int(rec["config"]["seed"]),
                          float(rec["config"]["terrain"]["slope_deg"]), res.timeseries(rec)))
     return out
+
+
+def _sweep_section(res: Results, keys: tuple[str, str], name: str, label: str, suffix: str,
+                   named: bool) -> list[str]:
+    """The Markdown and figures of one configuration of a two-key sweep: its heatmaps, best
+    cell and, for the paper's law over k1 × k2, the linear stability map beside it.
+
+    ``suffix`` tells the figures of several configurations apart; ``named`` puts ``label`` in
+    the section headings (when there is more than one configuration).
+    """
+    out = res.out_dir
+    grid = make_grid(res, *keys)
+    heading = f": {label}" if named else ""
+    png = f"heatmaps{suffix}.png"
+    plot_gain_heatmaps(grid, out / png, title=f"{name}: {label}")
+    best = grid.best("rms_distance_pct")
+    md = [f"## Sweep over {key_label(grid.xkey)} × {key_label(grid.ykey)}{heading}", "",
+          f"![heatmaps]({png})", ""]
+    if best is not None:
+        m = grid.mean("rms_distance_pct")[grid.ys.index(best[1]), grid.xs.index(best[0])]
+        o = grid.mean("rms_orientation_deg")[grid.ys.index(best[1]), grid.xs.index(best[0])]
+        md += [f"Best (lowest mean RMS distance error among cells with no diverged run): "
+               f"{key_label(grid.xkey)} = {best[0]:.4g}, {key_label(grid.ykey)} = "
+               f"{best[1]:.4g}: distance RMS {m:.3f} % of the path, orientation RMS "
+               f"{o:.2f}°.", ""]
+    kinds = {r["config"]["controller"]["kind"] for r in res.records}
+    if set(keys) == {"controller.gains.k1", "controller.gains.k2"} and kinds == {"paper"}:
+        stab = f"stability{suffix}.png"
+        _, c = stability_comparison(grid, res, out / stab, title=name, setting=label)
+        md += [f"## Linear stability of the paper's law against the simulated sweep{heading}",
+               "", f"![stability]({stab})", "",
+               f"The paper's law linearised about the path (docs/design.md §11.6) at the "
+               f"runs' median speed V = {100 * c['speed_mps']:.2f} cm/s and control period "
+               f"T = {c['period_s']:g} s, the other gains as in the runs. At the swept "
+               f"cells the model predicts {c['stable_ok'] + c['stable_diverged']} stable and "
+               f"{c['unstable_ok'] + c['unstable_diverged']} unstable; in the simulation, "
+               f"{c['stable_diverged']} of the predicted-stable cells diverged and "
+               f"{c['unstable_ok']} of the predicted-unstable cells did not.", ""]
+    return md
 
 
 def write_report(out_dir: str | Path) -> Path:
@@ -769,31 +834,10 @@ def write_report(out_dir: str | Path) -> Path:
                    "defined and scored (docs/design.md §11.3).", "",
                    "![estimates](estimates.png)", ""]
     if grid_keys is not None:
-        grid = make_grid(res, *grid_keys)
-        plot_gain_heatmaps(grid, out / "heatmaps.png", title=f"{name}: {setting_label(res)}")
-        best = grid.best("rms_distance_pct")
-        md += [f"## Sweep over {key_label(grid.xkey)} × {key_label(grid.ykey)}", "",
-               "![heatmaps](heatmaps.png)", ""]
-        if best is not None:
-            m = grid.mean("rms_distance_pct")[grid.ys.index(best[1]), grid.xs.index(best[0])]
-            o = grid.mean("rms_orientation_deg")[grid.ys.index(best[1]), grid.xs.index(best[0])]
-            md += [f"Best (lowest mean RMS distance error among cells with no diverged run): "
-                   f"{key_label(grid.xkey)} = {best[0]:.4g}, {key_label(grid.ykey)} = "
-                   f"{best[1]:.4g}: distance RMS {m:.3f} % of the path, orientation RMS "
-                   f"{o:.2f}°.", ""]
-        keys = {grid.xkey, grid.ykey}
-        kinds = {r["config"]["controller"]["kind"] for r in res.records}
-        if keys == {"controller.gains.k1", "controller.gains.k2"} and kinds == {"paper"}:
-            _, c = stability_comparison(grid, res, out / "stability.png", title=name)
-            md += ["## Linear stability of the paper's law against the simulated sweep", "",
-                   "![stability](stability.png)", "",
-                   f"The paper's law linearised about the path (docs/design.md §11.6) at the "
-                   f"runs' median speed V = {100 * c['speed_mps']:.2f} cm/s and control period "
-                   f"T = {c['period_s']:g} s, the other gains as in the runs. At the swept "
-                   f"cells the model predicts {c['stable_ok'] + c['stable_diverged']} stable and "
-                   f"{c['unstable_ok'] + c['unstable_diverged']} unstable; in the simulation, "
-                   f"{c['stable_diverged']} of the predicted-stable cells diverged and "
-                   f"{c['unstable_ok']} of the predicted-unstable cells did not.", ""]
+        groups = heatmap_groups(res, *grid_keys)
+        for i, (label, sub) in enumerate(groups, start=1):
+            md += _sweep_section(sub, grid_keys, name, label,
+                                 "" if len(groups) == 1 else f"_{i}", len(groups) > 1)
     md += report_sections(res)  # how the runs ended; outcomes when the spec asks for them
     if not ok:
         md += ["No run finished: nothing to tabulate or draw.", ""]

@@ -356,3 +356,43 @@ def test_simulator_keys_the_plant_label_names_are_no_extra_column(tmp_path):
     assert _extra_keys(res) == []
     assert sorted(r["plant"] for r in comparison_rows(res)) == [
         "quasi-static + actuators.steer_lag_s=0.5", "realistic + actuators.steer_lag_s=0.2"]
+
+
+def test_a_heatmap_per_controller_estimator_and_plant(tmp_path, monkeypatch):
+    # k1 × k2 for the paper's law and for no control: each heatmap holds one of them, titled
+    # with it, and its cells are that controller's runs only (never a mean over both).
+    from experiments import report
+
+    runs = []
+    for kind, base in (("paper", 1.0), ("none", 50.0)):
+        for k1 in (1.0, 10.0, 100.0):
+            for k2 in (0.2, 2.0, 20.0):
+                dist = base + (math.log10(k1) - 1) ** 2 + (math.log10(k2 / 2)) ** 2
+                over = {"controller": {"kind": kind, "gains": {"k1": k1, "k2": k2}}, "seed": 1}
+                runs.append((over, m(dist, 2.0)))
+    make_dir(tmp_path, runs)
+    (tmp_path / "sweep.json").write_text(json.dumps(
+        {"name": "mixed", "report": {"heatmap": ["controller.gains.k1", "controller.gains.k2"]}}))
+    drawn = []
+    real = report.plot_gain_heatmaps
+    monkeypatch.setattr(report, "plot_gain_heatmaps", lambda grid, out_png, title="": (
+        drawn.append((grid, out_png.name, title)), real(grid, out_png, title))[1])
+    md = write_report(tmp_path).read_text()
+    assert len(drawn) == 2
+    by_kind = {}
+    for grid, png, title in drawn:
+        kinds = {r["config"]["controller"]["kind"] for recs in grid.cells.values() for r in recs}
+        assert len(kinds) == 1 and all(len(recs) == 1 for recs in grid.cells.values())
+        (kind,) = kinds
+        by_kind[kind] = (grid, png, title)
+        assert f"]({png})" in md
+        img = cv2.imread(str(tmp_path / png))
+        assert img is not None and np.std(img) > 10
+    assert by_kind["paper"][2] == "mixed: slip compensation · truth (ideal bound) · realistic"
+    assert by_kind["none"][2] == "mixed: no control · realistic"
+    assert by_kind["paper"][0].mean("rms_distance_pct")[1, 1] == pytest.approx(1.0)
+    assert by_kind["none"][0].mean("rms_distance_pct")[1, 1] == pytest.approx(50.0)
+    assert md.count("## Sweep over k1 [rad/m²] × k2 [1/m]") == 2
+    assert "## Sweep over k1 [rad/m²] × k2 [1/m]: no control · realistic" in md
+    # the stability map of the paper's law is drawn for its own runs
+    assert md.count("![stability](") == 1 and "predicts 9 stable" in md
