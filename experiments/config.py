@@ -109,7 +109,8 @@ SCHEMA: dict[str, Any] = {
     "name": Leaf((str,), doc="a label for the run"),
     "seed": Leaf((int,), lo=0, doc="seed of every random choice in the run"),
     "duration_s": Leaf(FLOAT, lo=0.0, lo_open=True, doc="longest run time [s]"),
-    "control_period_s": Leaf(FLOAT, lo=0.0, lo_open=True, doc="controller period [s]"),
+    "control_period_s": Leaf(FLOAT, lo=0.0, lo_open=True,
+                             doc="controller period [s], a whole multiple (>= 1) of sim.dt_s"),
     "sim": {
         "dt_s": Leaf(FLOAT, lo=0.0, lo_open=True, hi=1.0, doc="simulator step [s]"),
         "plant": Leaf((str,), choices=("realistic", "quasi_static"),
@@ -202,7 +203,8 @@ SCHEMA: dict[str, Any] = {
         "start_yaw_std_deg": Leaf(FLOAT, lo=0.0, doc="how well the start heading is known"),
         "calibration_s": Leaf(FLOAT, lo=0.0, doc="seconds the rover stands still before the "
                                                  "traverse, sensors running (the time series "
-                                                 "starts after it)"),
+                                                 "starts after it); a whole multiple of "
+                                                 "sim.dt_s"),
         "mocap": ParamTable(MocapConfig),
         "ekf": EKF,
     },

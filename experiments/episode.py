@@ -19,7 +19,7 @@ from experiments.metrics import (
     reacquisition_metrics,
     rejection_metrics,
 )
-from experiments.scenario import build_run
+from experiments.scenario import build_run, calibration_steps, control_steps
 from slipctl.kinematics import rover_wheel_offsets, wheel_velocities, wrap_angle
 from slipctl.messages import ImageFrame, Message
 from slipctl.types import SlipState, VehicleState, WheelCommand
@@ -136,7 +136,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     sc, rngs, sim = parts.scenario, parts.rngs, parts.simulator
     controller, estimator = parts.controller, parts.estimator
     dt = sim.dt_s
-    steps_per_control = max(1, round(config["control_period_s"] / dt))
+    steps_per_control = control_steps(config)  # checked by build_run: a whole number >= 1
     n_steps = math.ceil(config["duration_s"] / dt - 1e-9)
     store_measurements = bool(config["sensors"]["enabled"])
     command = WheelCommand.stop()
@@ -144,7 +144,7 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     state, slip = estimator.step(_messages(sim), command, sim.t_s)
     # Standing still before the traverse (estimator.calibration_s), sensors running: the
     # estimator may calibrate (the EKF's gyro bias). The time series starts after it.
-    for _ in range(round(config["estimator"]["calibration_s"] / dt)):
+    for _ in range(calibration_steps(config)):
         sim.step(command)
         state, slip = estimator.step(_messages(sim), command, sim.t_s)
     rows = [_row(sim, sc.path, np.zeros(4), np.zeros(4), state, slip)]

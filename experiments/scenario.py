@@ -205,8 +205,44 @@ class RunParts:
     estimator: Estimator
 
 
+#: Relative tolerance of a period that must be a whole number of simulator steps.
+STEP_MULTIPLE_RTOL = 1e-9
+
+
+def _whole_steps(cfg: dict[str, Any], key: str, value: float, least: int) -> int:
+    """``value`` [s] in simulator steps of ``sim.dt_s``; a :class:`ConfigError` naming both
+    keys unless it is a whole multiple (within :data:`STEP_MULTIPLE_RTOL`) of at least
+    ``least`` steps."""
+    dt = float(cfg["sim"]["dt_s"])
+    n = round(float(value) / dt)
+    if n < least or not math.isclose(float(value), n * dt, rel_tol=STEP_MULTIPLE_RTOL):
+        bound = f" (>= {least})" if least else ""
+        raise ConfigError(f"'{key}' = {value!r} must be a whole multiple{bound} of 'sim.dt_s' = "
+                          f"{cfg['sim']['dt_s']!r}")
+    return n
+
+
+def control_steps(cfg: dict[str, Any]) -> int:
+    """Simulator steps per control period: ``control_period_s`` must be a whole multiple
+    (>= 1) of ``sim.dt_s`` (docs/design.md §11.2), else :class:`ConfigError`."""
+    return _whole_steps(cfg, "control_period_s", cfg["control_period_s"], 1)
+
+
+def calibration_steps(cfg: dict[str, Any]) -> int:
+    """Simulator steps of the standstill before the traverse: ``estimator.calibration_s`` must
+    be a whole multiple (0 included) of ``sim.dt_s`` (docs/design.md §11.2), else
+    :class:`ConfigError`."""
+    return _whole_steps(cfg, "estimator.calibration_s", cfg["estimator"]["calibration_s"], 0)
+
+
 def build_run(cfg: dict[str, Any]) -> RunParts:
-    """Build the objects of one run from its resolved configuration (nothing is stepped)."""
+    """Build the objects of one run from its resolved configuration (nothing is stepped).
+
+    The control period and the calibration are checked to be whole numbers of simulator steps
+    first (:func:`control_steps`, :func:`calibration_steps`).
+    """
+    control_steps(cfg)
+    calibration_steps(cfg)
     sc = build_scenario(cfg)
     rngs = sc.rngs()
     sim = build_simulator(sc, rngs)

@@ -47,6 +47,12 @@ def no_runs_written(out):
     # one bad value among good grid values: found before the first run
     (["grid.'sim.dt_s'=[0.1, 0.0]"], "'sim.dt_s' = 0.0 is out of range: must be in (0, 1]"),
     (["grid.'rover.mass_kg'=[13.5, -1.0]"], "RoverParams.mass_kg = -1 is out of range"),
+    # periods the simulator's step does not divide
+    (["control_period_s=0.25"],
+     "'control_period_s' = 0.25 must be a whole multiple (>= 1) of 'sim.dt_s' = 0.1"),
+    (["grid.'estimator.calibration_s'=[5.0, 2.55]"],
+     "run 2 of 4 (seed = 1, estimator.calibration_s = 2.55): 'estimator.calibration_s' = 2.55 "
+     "must be a whole multiple of 'sim.dt_s' = 0.1"),
 ])
 def test_every_run_is_validated_before_any_starts(tmp_path, capsys, config_file, settings,
                                                   expected):

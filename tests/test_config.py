@@ -97,3 +97,41 @@ def test_config_hash_is_stable_and_sensitive():
     (b,) = expand({})
     (c,) = expand({"seed": 1})
     assert config_hash(a.config) == config_hash(b.config) != config_hash(c.config)
+
+
+@pytest.mark.parametrize(("over", "match"), [
+    ({"control_period_s": 0.25},
+     r"^'control_period_s' = 0.25 must be a whole multiple \(>= 1\) of 'sim.dt_s' = 0.1"),
+    ({"control_period_s": 0.04},
+     r"^'control_period_s' = 0.04 must be a whole multiple \(>= 1\) of 'sim.dt_s' = 0.1"),
+    ({"control_period_s": 0.5, "sim": {"dt_s": 0.3}},
+     r"^'control_period_s' = 0.5 must be a whole multiple \(>= 1\) of 'sim.dt_s' = 0.3"),
+    ({"estimator": {"calibration_s": 0.05}},
+     r"^'estimator.calibration_s' = 0.05 must be a whole multiple of 'sim.dt_s' = 0.1"),
+    ({"estimator": {"calibration_s": 5.02}},
+     r"^'estimator.calibration_s' = 5.02 must be a whole multiple of 'sim.dt_s' = 0.1"),
+])
+def test_the_control_period_and_the_calibration_are_whole_steps(over, match):
+    # The loop steps at sim.dt_s: a period between two multiples would silently be another.
+    from experiments.scenario import check_config
+
+    (spec,) = expand(over)
+    with pytest.raises(ConfigError, match=match):
+        check_config(spec.config)
+
+
+@pytest.mark.parametrize(("over", "control", "calibration"), [
+    ({}, 5, 0),
+    ({"control_period_s": 0.3}, 3, 0),       # 0.3 / 0.1 = 2.9999999999999996
+    ({"control_period_s": 0.1}, 1, 0),
+    ({"control_period_s": 0.7, "sim": {"dt_s": 0.05}}, 14, 0),
+    ({"estimator": {"calibration_s": 5.0}}, 5, 50),
+    ({"estimator": {"calibration_s": 0.3}, "sim": {"dt_s": 0.1}}, 5, 3),
+])
+def test_whole_multiples_within_rounding_give_their_step_counts(over, control, calibration):
+    from experiments.scenario import calibration_steps, check_config, control_steps
+
+    (spec,) = expand(over)
+    check_config(spec.config)
+    assert control_steps(spec.config) == control
+    assert calibration_steps(spec.config) == calibration
