@@ -31,6 +31,8 @@ gives the axes. A base config's own ``[grid]`` becomes the first axes, except ov
 the spec sweeps itself (its ``[[axes]]`` or ``[set]`` win) or that every case sets: there the
 cases say which values to run (so a spec can take ``table2.toml``,
 whose grid crosses both controllers, and list its own controller and estimator pairs).
+A key that ``[set]`` or ``--set`` gives a value has it in every run: an axis, a sampled bound or
+a case's value over the same key gives way (docs/design.md §11.5).
 
 Runs are, in this order, every case × every combination of the axes (the last varies fastest) ×
 every sampled point. Each run's randomness comes from its resolved configuration only (its
@@ -207,7 +209,10 @@ def _is_int_key(path: str) -> bool:
     return isinstance(node, Leaf) and node.types == (int,)
 
 
-def _sample(data: Any, base: dict[str, Any]) -> Sample:
+def _sample(data: Any, base: dict[str, Any], fixed: Iterable[str] = ()) -> Sample | None:
+    """The ``[sample]`` table, checked; bounds over a key in ``fixed`` (a key ``[set]`` or
+    ``--set`` gives a value) are dropped, and a sample left without bounds is none."""
+    fixed = set(fixed)
     if not isinstance(data, Mapping):
         raise ConfigError("'sample' must be a table")
     _unknown("sample.", data, SAMPLE_KEYS)
@@ -230,8 +235,12 @@ def _sample(data: Any, base: dict[str, Any]) -> Sample:
     log = [normalise_key(k) for k in log]
     bounds: dict[str, tuple[float, float]] = {}
     integer = []
+    dropped = set()
     for key, b in flatten_keys(raw).items():
         path = _check_path(key, f"sample.bounds '{key}'")
+        if path in fixed:  # the override wins (docs/design.md §11.5)
+            dropped.add(path)
+            continue
         where = f"'sample.bounds' '{path}' = {b!r}"
         if not (isinstance(b, list) and len(b) == 2 and all(
                 isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
@@ -249,9 +258,12 @@ def _sample(data: Any, base: dict[str, Any]) -> Sample:
             _check_value(base, path, int(value) if is_int else float(value),
                          f"{where}: its {end} end")
         bounds[path] = (lo, hi)
+    log = [k for k in log if k not in dropped]
     for k in log:
         if k not in bounds:
             raise ConfigError(f"'sample.log' names '{k}', which has no bounds")
+    if not bounds:
+        return None
     return Sample(method, n, seed, bounds, tuple(log), tuple(integer))
 
 
@@ -328,11 +340,15 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
     raw_set = data.get("set", {}) if is_spec else {}
     if not isinstance(raw_set, Mapping):
         raise ConfigError("'set' must be a table of key = value")
+    # Keys [set] and --set give a value: they win over the base, its grid, the spec's axes,
+    # sampled bounds and cases (docs/design.md §11.5).
+    fixed: set[str] = set()
     for key, value in flatten_keys(raw_set).items():
         _check_path(key, "set")
         base_axes.discard(key)
         axes = [(p, v) for p, v in axes if p != key]
         set_dotted(base, key, value)
+        fixed.add(key)
     for item in overrides:
         key, value = parse_override(item)
         base_axes.discard(key[5:] if key.startswith("grid.") else key)
@@ -340,9 +356,11 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
             axes = [(p, v) for p, v in axes if p != key[5:]]
             axes.append(_axis(len(axes), {"path": key[5:], "values": value if isinstance(
                 value, list) else [value]}))
+            fixed.discard(key[5:])  # the command line's axis replaces a value [set] gave
             continue
         axes = [(p, v) for p, v in axes if p != key]
         set_dotted(base, key, value)
+        fixed.add(key)
     check_keys(base)
     seen: set[str] = set()
     for p, _ in axes:
@@ -355,7 +373,7 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
         raise ConfigError("'cases' must be a list of tables ([[cases]])")
     for i, item in enumerate(raw_cases):
         case, label = _case(i, item)
-        cases.append(case)
+        cases.append({k: v for k, v in case.items() if k not in fixed})  # the override wins
         labels.append(label)
     if cases:
         # A key every case sets replaces a base-config grid axis over it (the cases list its
@@ -367,9 +385,8 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
             clash = sorted(set(case) & seen)
             if clash:
                 raise ConfigError(f"cases[{i}] sets '{clash[0]}', which an axis sweeps")
-    sample = None
-    if is_spec and "sample" in data:
-        sample = _sample(data["sample"], base)
+    sample = _sample(data["sample"], base, fixed) if is_spec and "sample" in data else None
+    if sample is not None:
         # A sampled key replaces a base-config grid axis over it, as a spec axis does.
         axes = [(p, v) for p, v in axes if not (p in base_axes and p in sample.bounds)]
         seen = {p for p, _ in axes}

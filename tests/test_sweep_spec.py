@@ -270,3 +270,77 @@ def test_the_visual_odometry_sweep_feeds_the_ekf_its_camera():
     m_vo, m_no = (run_episode(s.config).metrics for s in (with_vo, without))
     assert m_vo["slip_ratio_rmse"] < m_no["slip_ratio_rmse"]
     assert m_vo["slip_angle_rmse_deg"] < m_no["slip_angle_rmse_deg"]
+
+
+SAMPLED_SOILS = '''
+[base]
+duration_s = 1.0
+[sample]
+n = 6
+seed = 4
+log = ["soil.shear_modulus_m"]
+[sample.bounds]
+"soil.cohesion_Pa" = [100.0, 800.0]
+"soil.friction_angle_deg" = [25.0, 40.0]
+"soil.shear_modulus_m" = [0.005, 0.025]
+'''
+
+
+def test_set_on_the_command_line_wins_over_a_sampled_bound(tmp_path):
+    # docs/design.md §11.1: --set overrides any value. The bound over its key is dropped; the
+    # other keys are still sampled, as many points as before.
+    p = spec(tmp_path, SAMPLED_SOILS)
+    free = load_sweep(p).runs()
+    runs = load_sweep(p, ["soil.cohesion_Pa=500.0", "soil.shear_modulus_m=0.01"]).runs()
+    assert len(runs) == 6
+    assert {r.config["soil"]["cohesion_Pa"] for r in runs} == {500.0}
+    assert {r.config["soil"]["shear_modulus_m"] for r in runs} == {0.01}
+    assert all("soil.cohesion_Pa" not in r.varying for r in runs)
+    frictions = [r.config["soil"]["friction_angle_deg"] for r in runs]
+    assert len(set(frictions)) == 6 and all(25.0 <= f <= 40.0 for f in frictions)
+    s = load_sweep(p, ["soil.cohesion_Pa=500.0", "soil.shear_modulus_m=0.01"])
+    assert list(s.sample.bounds) == ["soil.friction_angle_deg"] and s.sample.log == ()
+    assert list(s.describe()["sample"]["bounds"]) == ["soil.friction_angle_deg"]
+    assert len({r.config["soil"]["cohesion_Pa"] for r in free}) == 6
+
+
+def test_set_in_the_spec_wins_over_a_sampled_bound(tmp_path):
+    # A sample left without a bound is no sample: one run with the value [set] gives.
+    p = spec(tmp_path, '[base]\nduration_s = 1.0\n[set]\nseed = 5\n[sample]\nn = 3\n'
+                       '[sample.bounds]\nseed = [10, 1000]\n')
+    s = load_sweep(p)
+    assert s.sample is None
+    assert [r.config["seed"] for r in s.runs()] == [5]
+
+
+CASES = '''
+[base]
+duration_s = 1.0
+[[axes]]
+path = "seed"
+values = [1, 2]
+[[cases]]
+label = "law, camera"
+"controller.kind" = "paper"
+"estimator.kind" = "mocap"
+[[cases]]
+label = "law, truth"
+"controller.kind" = "paper"
+"estimator.kind" = "truth"
+[[cases]]
+label = "NMPC"
+"controller.kind" = "nmpc"
+'''
+
+
+def test_set_wins_over_the_value_a_case_gives(tmp_path):
+    p = spec(tmp_path, CASES)
+    runs = load_sweep(p, ["estimator.kind=ekf"]).runs()
+    assert [(r.case, r.config["controller"]["kind"], r.config["estimator"]["kind"])
+            for r in runs] == [("law, camera", "paper", "ekf")] * 2 + [
+        ("law, truth", "paper", "ekf")] * 2 + [("NMPC", "nmpc", "ekf")] * 2
+    assert all("estimator.kind" not in r.varying for r in runs)
+    # [set] in the spec itself wins in the same way
+    p = spec(tmp_path, CASES.replace("[base]\n", '[set]\n"estimator.kind" = "ekf"\n[base]\n'),
+             "with_set.toml")
+    assert {r.config["estimator"]["kind"] for r in load_sweep(p).runs()} == {"ekf"}
