@@ -407,7 +407,12 @@ def normalise_key(key: str) -> str:
 
 
 def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
-    """Set ``data['a']['b']['c'] = value`` for ``key = 'a.b.c'`` after checking the key exists."""
+    """Set ``data['a']['b']['c'] = value`` for ``key = 'a.b.c'`` after checking the key exists.
+
+    A table laid over a table is merged into it (:func:`deep_merge`), as a table in a file is
+    merged over the defaults: ``terrain = {slope_deg = 5.0}`` changes the slope and keeps the
+    other keys of ``terrain``.
+    """
     parts = normalise_key(key).split(".")
     if not all(parts):
         raise ConfigError(f"malformed key '{key}'")
@@ -417,7 +422,26 @@ def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
         node = node.setdefault(part, {})
         if not isinstance(node, dict):
             raise ConfigError(f"'{key}': '{part}' is not a table")
-    node[parts[-1]] = value
+    old = node.get(parts[-1])
+    if isinstance(value, Mapping) and isinstance(old, dict):
+        node[parts[-1]] = deep_merge(old, value)
+    else:
+        node[parts[-1]] = value
+
+
+def override_keys(key: str, value: Any) -> list[str]:
+    """The dotted keys that setting ``key = value`` gives a value: ``key``, or for a table laid
+    over a table of the schema, the keys of its values (``terrain = {slope_deg = 5.0}`` sets
+    ``terrain.slope_deg`` and nothing else, see :func:`set_dotted`)."""
+    def walk(path: str, v: Any, node: Any) -> list[str]:
+        if isinstance(v, Mapping) and isinstance(node, (dict, ParamTable)):
+            subs = node if isinstance(node, dict) else node.nested
+            return [k for name, sub in v.items()
+                    for k in walk(f"{path}.{name}", sub, subs.get(name))]
+        return [path]
+
+    path = normalise_key(key)
+    return walk(path, value, _schema_at(path.split(".")))
 
 
 def parse_value(text: str) -> Any:
@@ -573,8 +597,9 @@ def expand(data: Mapping[str, Any], overrides: Iterable[str] = ()) -> list[RunSp
             continue
         if _is_path_leaf(key) and isinstance(value, str) and value:
             value = str(Path(value).resolve())
-        grid.pop(key, None)
         set_dotted(config, key, value)
+        for k in {key, *override_keys(key, value)}:  # the override wins over a grid axis
+            grid.pop(k, None)
     for key, values in grid.items():
         _schema_at(key.split("."))
         if not isinstance(values, list) or not values:

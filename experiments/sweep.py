@@ -68,6 +68,7 @@ from experiments.config import (
     flatten_keys,
     load_toml,
     normalise_key,
+    override_keys,
     parse_override,
     resolve_paths,
     set_dotted,
@@ -358,9 +359,11 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
                 value, list) else [value]}))
             fixed.discard(key[5:])  # the command line's axis replaces a value [set] gave
             continue
-        axes = [(p, v) for p, v in axes if p != key]
         set_dotted(base, key, value)
-        fixed.add(key)
+        keys = override_keys(key, value)  # a table value sets the keys it holds
+        base_axes.difference_update(keys)
+        axes = [(p, v) for p, v in axes if p != key and p not in keys]
+        fixed.update(keys)
     check_keys(base)
     seen: set[str] = set()
     for p, _ in axes:

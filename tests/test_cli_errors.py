@@ -175,3 +175,22 @@ def test_imprint_out_that_is_a_file(tmp_path, capsys):
     target.write_text("")
     rc, err = run_cli(capsys, "imprint", "--out", str(target))
     assert rc == 2 and err == [f"slipctl: error: --out {target} is a file, not a folder"]
+
+
+def test_a_table_on_the_command_line_runs_or_is_refused_in_one_line(tmp_path, capsys,
+                                                                    config_file):
+    import json
+
+    out = tmp_path / "out"
+    rc, err = run_cli(capsys, "run", str(config_file), "--out", str(out), "--workers", "1",
+                      "--quiet", "--set", "grid.seed=[1]", "--set", "duration_s=0.5",
+                      "--set", "terrain={slope_deg=5.0}")
+    assert (rc, err) == (0, [])
+    (rec,) = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
+    assert rec["status"] == "ok"
+    assert rec["config"]["terrain"]["slope_deg"] == 5.0
+    assert rec["config"]["terrain"]["downhill_deg"] == -90.0
+    rc, err = run_cli(capsys, "run", str(config_file), "--out", str(tmp_path / "bad"),
+                      "--set", "sim={initial=1}")
+    assert rc == 2 and err == ["slipctl: error: 'sim.initial' must be a table, got 1"]
+    assert no_runs_written(tmp_path / "bad")

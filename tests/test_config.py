@@ -135,3 +135,31 @@ def test_whole_multiples_within_rounding_give_their_step_counts(over, control, c
     check_config(spec.config)
     assert control_steps(spec.config) == control
     assert calibration_steps(spec.config) == calibration
+
+
+@pytest.mark.parametrize(("item", "in_a_file"), [
+    ("terrain={slope_deg=5.0}", {"terrain": {"slope_deg": 5.0}}),
+    ("sim={dt_s=0.05}", {"sim": {"dt_s": 0.05}}),
+    ("estimator={kind='mocap', mocap={position_noise_std_m=0.002}}",
+     {"estimator": {"kind": "mocap", "mocap": {"position_noise_std_m": 0.002}}}),
+    ("sim.initial={yaw_std_deg=2.0}", {"sim": {"initial": {"yaw_std_deg": 2.0}}}),
+])
+def test_a_table_given_with_set_is_merged_like_a_table_in_a_file(item, in_a_file):
+    # --set 'terrain={slope_deg=5.0}' means what a [terrain] table with that key means in a
+    # file: the table's other keys keep their values.
+    from experiments.config import DEFAULTS
+    from experiments.scenario import check_config
+
+    (spec,) = expand({}, [item])
+    (from_file,) = expand(in_a_file)
+    assert spec.config == from_file.config
+    (table,) = in_a_file
+    assert set(spec.config[table]) == set(DEFAULTS[table])
+    check_config(spec.config)
+
+
+def test_a_table_given_with_set_wins_over_the_grid_of_what_it_sets():
+    runs = expand({"grid": {"terrain.slope_deg": [3.0, 6.0], "seed": [1, 2]}},
+                  ["terrain={slope_deg=5.0}"])
+    assert [(r.config["terrain"]["slope_deg"], r.config["seed"]) for r in runs] == [
+        (5.0, 1), (5.0, 2)]

@@ -344,3 +344,18 @@ def test_set_wins_over_the_value_a_case_gives(tmp_path):
     p = spec(tmp_path, CASES.replace("[base]\n", '[set]\n"estimator.kind" = "ekf"\n[base]\n'),
              "with_set.toml")
     assert {r.config["estimator"]["kind"] for r in load_sweep(p).runs()} == {"ekf"}
+
+
+def test_a_table_given_with_set_is_merged_and_wins_over_what_it_sets(tmp_path):
+    p = spec(tmp_path, '[base]\nduration_s = 1.0\n[[axes]]\npath = "terrain.slope_deg"\n'
+                       'values = [3.0, 6.0]\n[[cases]]\n"terrain.downhill_deg" = -80.0\n'
+                       '"controller.kind" = "none"\n')
+    runs = load_sweep(p, ["terrain={slope_deg=5.0, undulation_m=0.001}"]).runs()
+    assert len(runs) == 1
+    t = runs[0].config["terrain"]
+    assert (t["slope_deg"], t["undulation_m"], t["downhill_deg"], t["cell_m"]) == (
+        5.0, 0.001, -80.0, 0.05)
+    assert runs[0].config["controller"]["kind"] == "none"
+    runs = load_sweep(p, ["terrain={downhill_deg=-70.0}"]).runs()
+    assert [(r.config["terrain"]["slope_deg"], r.config["terrain"]["downhill_deg"])
+            for r in runs] == [(3.0, -70.0), (6.0, -70.0)]
