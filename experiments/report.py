@@ -552,11 +552,18 @@ def heatmap_groups(res: Results, xkey: str, ykey: str) -> list[tuple[str, Result
             for label, recs in groups.items()]
 
 
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def make_grid(res: Results, xkey: str, ykey: str) -> Grid:
+    """The runs on the grid of ``xkey`` × ``ykey``; a run without a number for either key (a
+    key its configuration does not give, or gives as text) is left out."""
     cells: dict[tuple[float, float], list[dict[str, Any]]] = {}
     for rec in res.records:
         x, y = res.value(rec, xkey), res.value(rec, ykey)
-        cells.setdefault((float(x), float(y)), []).append(rec)
+        if _is_number(x) and _is_number(y):
+            cells.setdefault((float(x), float(y)), []).append(rec)
     xs = sorted({k[0] for k in cells})
     ys = sorted({k[1] for k in cells})
     return Grid(xkey, ykey, xs, ys, cells)
@@ -698,6 +705,9 @@ def _sweep_section(res: Results, keys: tuple[str, str], name: str, label: str, s
     out = res.out_dir
     grid = make_grid(res, *keys)
     heading = f": {label}" if named else ""
+    if not grid.cells:
+        return [f"## Sweep over {key_label(keys[0])} × {key_label(keys[1])}{heading}", "",
+                f"No run has a number for both {keys[0]} and {keys[1]}: no heatmap.", ""]
     png = f"heatmaps{suffix}.png"
     plot_gain_heatmaps(grid, out / png, title=f"{name}: {label}")
     best = grid.best("rms_distance_pct")

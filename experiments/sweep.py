@@ -23,7 +23,7 @@ A sweep spec is a TOML file::
     "controller.kind" = "paper"
     "estimator.kind" = "mocap"
     [report]                             # optional hints for `slipctl report`
-    heatmap = ["controller.gains.k1", "controller.gains.k2"]
+    heatmap = ["controller.gains.k1", "controller.gains.k2"]  # two keys the sweep varies
     outcomes = { max_distance_m = 0.3 }  # classify runs (experiments.outcomes)
 
 A plain run config (no ``base``, ``axes``, ``sample`` or ``cases``) is a sweep too: its ``[grid]``
@@ -38,9 +38,10 @@ Runs are, in this order, every case × every combination of the axes (the last v
 every sampled point. Each run's randomness comes from its resolved configuration only (its
 ``seed``, given, swept or sampled), never from where or in which order it runs.
 
-Checks, all before any run: unknown keys (of the spec, of the paths, of the cases), empty axes,
-malformed samples, and sample bounds: each end of a bound is put into the base configuration
-and built as a run would be (:func:`experiments.scenario.check_config`), so a bound outside the
+Checks, all before any run: unknown keys (of the spec, of the paths, of the cases, of
+``[report]``), empty axes, malformed samples, heatmap keys that are not two different numeric
+config values the sweep varies, and sample bounds: each end of a bound is put into the base
+configuration and built as a run would be (:func:`experiments.scenario.check_config`), so a bound outside the
 parameter's valid range is refused with that range named. Integer bounds (both ends integers,
 or an integer key such as ``seed``) sample integers, both ends included.
 """
@@ -78,7 +79,7 @@ from slipctl.errors import ConfigError
 SPEC_KEYS = ("name", "description", "base", "set", "axes", "sample", "cases", "report")
 AXIS_KEYS = ("path", "values", "linspace", "geomspace")
 SAMPLE_KEYS = ("method", "n", "seed", "bounds", "log")
-REPORT_KEYS = ("heatmap", "metric", "stability_map", "title", "outcomes")
+REPORT_KEYS = ("heatmap", "outcomes")
 METHODS = ("random", "lhs")
 
 
@@ -400,11 +401,38 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
     if not isinstance(report, Mapping):
         raise ConfigError("'report' must be a table")
     _unknown("report.", report, REPORT_KEYS)
+    report = dict(report)
+    if "heatmap" in report:
+        report["heatmap"] = _heatmap(report["heatmap"], axes, sample, cases)
     if "outcomes" in report:
         from experiments.outcomes import OutcomeBounds
 
         OutcomeBounds.from_table(report["outcomes"])  # bad bounds fail before any run
     return SweepSpec(str(name), base, axes, cases, labels, sample, dict(report), str(description))
+
+
+def _heatmap(raw: Any, axes: Sequence[tuple[str, Sequence[Any]]], sample: Sample | None,
+             cases: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The ``report.heatmap`` keys, checked: two different config values that the sweep varies
+    (an axis, a sampled bound or a case sets them) and whose values are numbers."""
+    if not (isinstance(raw, list) and len(raw) == 2 and all(isinstance(k, str) for k in raw)):
+        raise ConfigError(f"'report.heatmap' must be a list of two different config keys, "
+                          f"got {raw!r}")
+    keys = [_check_path(k, "report.heatmap") for k in raw]
+    if keys[0] == keys[1]:
+        raise ConfigError(f"'report.heatmap' must be a list of two different config keys, "
+                          f"got {raw!r}")
+    for key in keys:
+        values = [v for p, vs in axes if p == key for v in vs]
+        values += [c[key] for c in cases if key in c]
+        if not values and not (sample is not None and key in sample.bounds):
+            raise ConfigError(f"'report.heatmap' names '{key}', which no axis, sampled bound "
+                              f"or case of the sweep varies")
+        bad = [v for v in values if isinstance(v, bool) or not isinstance(v, (int, float))]
+        if bad:
+            raise ConfigError(f"'report.heatmap' names '{key}', whose values are not all "
+                              f"numbers: {bad[0]!r}")
+    return keys
 
 
 def load_sweep(path: str | Path, overrides: Iterable[str] = ()) -> SweepSpec:

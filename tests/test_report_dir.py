@@ -396,3 +396,31 @@ def test_a_heatmap_per_controller_estimator_and_plant(tmp_path, monkeypatch):
     assert "## Sweep over k1 [rad/m²] × k2 [1/m]: no control · realistic" in md
     # the stability map of the paper's law is drawn for its own runs
     assert md.count("![stability](") == 1 and "predicts 9 stable" in md
+
+
+def test_a_heatmap_leaves_out_runs_without_a_number_for_its_keys(tmp_path):
+    # Three runs set k1 and k2; one leaves k2 to its preset (no value in its config).
+    from experiments.report import Results
+
+    def rec(k1, k2=None):
+        gains = {"k1": k1} if k2 is None else {"k1": k1, "k2": k2}
+        (spec,) = expand({"controller": {"gains": gains}})
+        return {"status": "ok", "config": spec.config, "metrics": m(k1, 2.0)}
+
+    res = Results(tmp_path, [rec(1.0, 2.0), rec(10.0, 2.0), rec(10.0, 20.0), rec(5.0)],
+                  ["controller.gains.k1", "controller.gains.k2"], {})
+    grid = make_grid(res, "controller.gains.k1", "controller.gains.k2")
+    assert grid.xs == [1.0, 10.0] and grid.ys == [2.0, 20.0]
+    assert sum(len(v) for v in grid.cells.values()) == 3
+
+
+def test_a_report_whose_heatmap_keys_no_run_has_says_so(tmp_path):
+    # A results folder written with a hint that names a key no run has: the report is still
+    # written, the rest of it too.
+    grid_dir(tmp_path)
+    (tmp_path / "sweep.json").write_text(json.dumps(
+        {"name": "typo", "report": {"heatmap": ["controller.gains.k1", "controller.gain.k2"]}}))
+    md = write_report(tmp_path).read_text()
+    assert ("No run has a number for both controller.gains.k1 and controller.gain.k2: "
+            "no heatmap.") in md
+    assert "## How the runs ended" in md and not (tmp_path / "heatmaps.png").exists()

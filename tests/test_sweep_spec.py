@@ -7,6 +7,10 @@ from experiments.cli import main
 from experiments.sweep import Sample, load_sweep, parse_sweep
 from slipctl.errors import ConfigError
 
+HEATMAP = ('[base]\nduration_s = 1.0\n[report]\nheatmap = {}\n'
+           '[[axes]]\npath = "controller.gains.k1"\nvalues = [5.0, 20.0]\n'
+           '[[axes]]\npath = "controller.gains.k2"\nvalues = [1.0, 4.0]\n')
+
 
 def spec(tmp_path, text, name="sweep.toml"):
     p = tmp_path / name
@@ -121,6 +125,26 @@ def test_base_file_is_taken_from_the_spec_folder_and_its_grid_becomes_axes(tmp_p
     ('[[axes]]\npath = "seed"\nvalues = [1]\n[[axes]]\npath = "seed"\nvalues = [2]\n',
      r"'seed' is swept by two axes"),
     ('[report]\nheatmp = 1\n[[axes]]\npath = "seed"\nvalues = [1]\n', r"unknown key 'report.heatmp'"),
+    # the report's hints: only those the report reads, heatmap keys that the sweep varies
+    *[(f'[report]\n{key} = {value}\n[[axes]]\npath = "seed"\nvalues = [1]\n',
+       rf"^unknown key 'report.{key}'.*known keys of 'report': heatmap, outcomes$")
+      for key, value in (("title", '"x"'), ("metric", '"rms_distance_pct"'),
+                         ("stability_map", "true"))],
+    (HEATMAP.format('["controller.gains.k1", "controller.gain.k2"]'),
+     r"^report.heatmap: unknown key 'controller.gain.k2' \(did you mean 'gains'\?\)$"),
+    (HEATMAP.format('["controller.gains.k1"]'),
+     r"^'report.heatmap' must be a list of two different config keys, got \['controller"),
+    (HEATMAP.format('["controller.gains.k1", "controller.gains.k1"]'),
+     r"^'report.heatmap' must be a list of two different config keys"),
+    (HEATMAP.format('"controller.gains.k1"'), r"^'report.heatmap' must be a list of two"),
+    (HEATMAP.format('["controller.gains.k1", "controller.gains"]'),
+     r"^report.heatmap: 'controller.gains' is a table, not a value$"),
+    (HEATMAP.format('["controller.gains.k1", "controller.gains.k3"]'),
+     r"^'report.heatmap' names 'controller.gains.k3', which no axis, sampled bound or case of "
+     r"the sweep varies$"),
+    (HEATMAP.format('["controller.gains.k1", "controller.kind"]')
+     + '[[cases]]\n"controller.kind" = "paper"\n[[cases]]\n"controller.kind" = "none"\n',
+     r"^'report.heatmap' names 'controller.kind', whose values are not all numbers: 'paper'$"),
     ('base = "missing.toml"\n[[axes]]\npath = "seed"\nvalues = [1]\n', r"config file not found"),
 ])
 def test_bad_specs_name_the_problem(tmp_path, text, match):
@@ -359,3 +383,23 @@ def test_a_table_given_with_set_is_merged_and_wins_over_what_it_sets(tmp_path):
     runs = load_sweep(p, ["terrain={downhill_deg=-70.0}"]).runs()
     assert [(r.config["terrain"]["slope_deg"], r.config["terrain"]["downhill_deg"])
             for r in runs] == [(3.0, -70.0), (6.0, -70.0)]
+
+
+def test_heatmap_keys_that_a_sample_or_the_cases_vary_are_accepted(tmp_path):
+    s = load_sweep(spec(tmp_path, '[report]\nheatmap = ["controller.gains.k1", '
+                                  '"controller.gains.\\"k2\\""]\n[sample]\nn = 2\n'
+                                  '[sample.bounds]\n"controller.gains.k1" = [1.0, 9.0]\n'
+                                  '[[cases]]\n"controller.gains.k2" = 1.0\n'
+                                  '[[cases]]\n"controller.gains.k2" = 3\n'))
+    assert s.report["heatmap"] == ["controller.gains.k1", "controller.gains.k2"]
+    assert len(s.runs()) == 4
+
+
+def test_a_bad_heatmap_hint_fails_before_any_run_on_the_command_line(tmp_path, capsys):
+    p = spec(tmp_path, HEATMAP.format('["controller.gains.k1", "controller.gain.k2"]'))
+    out = tmp_path / "out"
+    assert main(["sweep", str(p), "--out", str(out), "--workers", "1", "--report"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["slipctl: error: report.heatmap: unknown key 'controller.gain.k2' "
+                   "(did you mean 'gains'?)"]
+    assert not (out / "runs").exists() or not any((out / "runs").iterdir())
