@@ -139,7 +139,8 @@ SCHEMA: dict[str, Any] = {
         "downhill_deg": Leaf(FLOAT, lo=-360.0, hi=360.0),
         "heightmap_file": Leaf((str,), is_path=True,
                                doc=".npy or .csv grid of heights [m], rows along y (a relative "
-                                   "path is taken from the config file's folder)"),
+                                   "path is taken from the folder of the config or sweep spec "
+                                   "that names it, or from the current folder with --set)"),
         "origin_xy_m": Leaf((list,), doc="world position of the file's grid node [0][0]"),
         "cell_m": Leaf(FLOAT, lo=0.0, lo_open=True, doc="height-map grid spacing [m]"),
         "extent_m": Leaf((list,), doc="[x_min, x_max, y_min, y_max] of a generated height map, "
@@ -547,6 +548,24 @@ def resolve_paths(data: Mapping[str, Any], base_dir: str | Path) -> dict[str, An
     return out
 
 
+def resolve_value(key: str, value: Any, base_dir: str | Path | None = None) -> Any:
+    """``value`` of the dotted ``key`` with the file paths it holds made absolute: the value
+    itself when ``key`` names a file (``terrain.heightmap_file``), the file keys inside a table
+    value (``terrain = {heightmap_file = "hm.npy"}``).
+
+    A relative path is taken from ``base_dir``, the folder of the TOML file that gives it; with
+    no ``base_dir`` (a value given on the command line) from the current folder, and resolved
+    as :func:`expand` resolves a ``--set`` path.
+    """
+    if isinstance(value, Mapping):
+        return {k: resolve_value(f"{key}.{k}", v, base_dir) for k, v in value.items()}
+    if not (_is_path_leaf(key) and isinstance(value, str) and value):
+        return value
+    if base_dir is None:
+        return str(Path(value).resolve())
+    return value if Path(value).is_absolute() else str((Path(base_dir) / value).resolve())
+
+
 def expand_product(config: Mapping[str, Any], axes: Sequence[tuple[str, Sequence[Any]]],
                    cases: Sequence[Mapping[str, Any]] = ({},),
                    points: Sequence[Mapping[str, Any]] = ({},)) -> list[RunSpec]:
@@ -591,12 +610,9 @@ def expand(data: Mapping[str, Any], overrides: Iterable[str] = ()) -> list[RunSp
             grid_key = key[5:]
             _schema_at(grid_key.split("."))
             values = value if isinstance(value, list) else [value]
-            if _is_path_leaf(grid_key):
-                values = [str(Path(v).resolve()) if isinstance(v, str) else v for v in values]
-            grid[grid_key] = values
+            grid[grid_key] = [resolve_value(grid_key, v) for v in values]
             continue
-        if _is_path_leaf(key) and isinstance(value, str) and value:
-            value = str(Path(value).resolve())
+        value = resolve_value(key, value)  # a file named here is taken from the current folder
         set_dotted(config, key, value)
         for k in {key, *override_keys(key, value)}:  # the override wins over a grid axis
             grid.pop(k, None)

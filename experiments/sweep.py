@@ -72,6 +72,7 @@ from experiments.config import (
     override_keys,
     parse_override,
     resolve_paths,
+    resolve_value,
     set_dotted,
 )
 from slipctl.errors import ConfigError
@@ -335,6 +336,7 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
         raise ConfigError("'axes' must be a list of tables ([[axes]])")
     for item in raw_axes:
         key, values = _axis(len(axes), item)
+        values = [resolve_value(key, v, base_dir) for v in values]  # files beside the spec
         if key in base_axes:  # the spec's own axis replaces the base config's grid over it
             base_axes.discard(key)
             axes = [(p, v) for p, v in axes if p != key]
@@ -349,18 +351,20 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
         _check_path(key, "set")
         base_axes.discard(key)
         axes = [(p, v) for p, v in axes if p != key]
-        set_dotted(base, key, value)
+        set_dotted(base, key, resolve_value(key, value, base_dir))
         fixed.add(key)
     for item in overrides:
         key, value = parse_override(item)
         base_axes.discard(key[5:] if key.startswith("grid.") else key)
+        # A file named on the command line is taken from the current folder.
         if key.startswith("grid."):
             axes = [(p, v) for p, v in axes if p != key[5:]]
-            axes.append(_axis(len(axes), {"path": key[5:], "values": value if isinstance(
-                value, list) else [value]}))
+            grid_key, values = _axis(len(axes), {"path": key[5:], "values": value if isinstance(
+                value, list) else [value]})
+            axes.append((grid_key, [resolve_value(grid_key, v) for v in values]))
             fixed.discard(key[5:])  # the command line's axis replaces a value [set] gave
             continue
-        set_dotted(base, key, value)
+        set_dotted(base, key, resolve_value(key, value))
         keys = override_keys(key, value)  # a table value sets the keys it holds
         base_axes.difference_update(keys)
         axes = [(p, v) for p, v in axes if p != key and p not in keys]
@@ -377,7 +381,8 @@ def parse_sweep(data: Mapping[str, Any], base_dir: str | Path,
         raise ConfigError("'cases' must be a list of tables ([[cases]])")
     for i, item in enumerate(raw_cases):
         case, label = _case(i, item)
-        cases.append({k: v for k, v in case.items() if k not in fixed})  # the override wins
+        cases.append({k: resolve_value(k, v, base_dir)  # files beside the spec
+                      for k, v in case.items() if k not in fixed})  # an override wins
         labels.append(label)
     if cases:
         # A key every case sets replaces a base-config grid axis over it (the cases list its

@@ -403,3 +403,45 @@ def test_a_bad_heatmap_hint_fails_before_any_run_on_the_command_line(tmp_path, c
     assert err == ["slipctl: error: report.heatmap: unknown key 'controller.gain.k2' "
                    "(did you mean 'gains'?)"]
     assert not (out / "runs").exists() or not any((out / "runs").iterdir())
+
+
+HEIGHTMAP_BASE = ('duration_s = 1.0\n[terrain]\nkind = "heightmap"\n'
+                  'origin_xy_m = [-1.0, -1.5]\ncell_m = 0.05\n')
+
+
+@pytest.mark.parametrize("text", [
+    'base = "base.toml"\n[set]\n"terrain.heightmap_file" = "hm.npy"\n',
+    'base = "base.toml"\n[[cases]]\nlabel = "flat"\n"terrain.heightmap_file" = "hm.npy"\n',
+    'base = "base.toml"\n[[axes]]\npath = "terrain.heightmap_file"\nvalues = ["hm.npy"]\n',
+    '[base]\nduration_s = 1.0\n[base.terrain]\nkind = "heightmap"\norigin_xy_m = [-1.0, -1.5]\n'
+    'cell_m = 0.05\n[set]\nterrain = { heightmap_file = "hm.npy" }\n',
+])
+def test_file_paths_in_a_spec_are_taken_from_its_folder(tmp_path, monkeypatch, text):
+    # docs/design.md §11.1: a relative file path is taken from the folder of the file that
+    # names it, whatever the current folder; the batch then finds and hashes the file.
+    from experiments.batch import prepare_batch
+
+    folder = tmp_path / "specs"
+    folder.mkdir()
+    np.save(folder / "hm.npy", np.zeros((60, 60)))
+    spec(folder, HEIGHTMAP_BASE, "base.toml")
+    p = spec(folder, text)
+    monkeypatch.chdir(tmp_path)
+    (run,) = load_sweep(p).runs()
+    assert run.config["terrain"]["heightmap_file"] == str((folder / "hm.npy").resolve())
+    (task,) = prepare_batch([run]).tasks
+    assert list(task.files) == [str((folder / "hm.npy").resolve())]
+
+
+def test_file_paths_given_on_the_command_line_are_taken_from_the_current_folder(tmp_path,
+                                                                                monkeypatch):
+    folder = tmp_path / "specs"
+    folder.mkdir()
+    spec(folder, HEIGHTMAP_BASE, "base.toml")
+    p = spec(folder, 'base = "base.toml"\n[set]\n"terrain.heightmap_file" = "hm.npy"\n')
+    monkeypatch.chdir(tmp_path)
+    here = str((tmp_path / "other.npy").resolve())
+    for item in ("terrain.heightmap_file=other.npy", "terrain={heightmap_file='other.npy'}",
+                 "grid.'terrain.heightmap_file'=['other.npy']"):
+        (run,) = load_sweep(p, [item]).runs()
+        assert run.config["terrain"]["heightmap_file"] == here, item
