@@ -117,10 +117,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import json
 
     from experiments.report import (
-        RUN_TABLE_COLUMNS,
         comparison_markdown,
         comparison_rows,
+        extra_keys,
         load_results,
+        run_table_columns,
         run_table_rows,
         write_report,
     )
@@ -147,10 +148,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print("no run finished: nothing to tabulate", file=sys.stderr)
         return _report_failures(result.failed) or 1
     report = write_report(out)
-    rows = comparison_rows(load_results(out))
-    md = comparison_markdown(rows)
+    # The varied keys that tell runs apart beyond controller, estimator and plant are columns
+    # of both tables, as in report.md (none for the demo as shipped).
+    res = load_results(out)
+    extra = extra_keys(res)
+    md = comparison_markdown(comparison_rows(res), extra)
     atomic_write_text(out / "table2.md", md)
-    write_csv(out / "table2.csv", run_table_rows(result.records), first=RUN_TABLE_COLUMNS)
+    write_csv(out / "table2.csv", run_table_rows(result.records, extra),
+              first=run_table_columns(extra))
     print()
     print(md)
     print(f"Wrote {report} (with its figures), {out / 'table2.md'}, {out / 'table2.csv'} "

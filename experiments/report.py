@@ -55,16 +55,27 @@ RUN_TABLE_COLUMNS = ("controller", "estimator", "plant", "slope_deg", "seed", "r
                      "rms_orientation_deg", "final_orientation_deg", "path_completed")
 
 
-def run_table_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """One row per finished run: what fed it (controller, estimator, plant), slope, seed and
-    the Table II metrics."""
+def run_table_columns(extra: Sequence[str] = ()) -> tuple[str, ...]:
+    """The columns of :func:`run_table_rows`: :data:`RUN_TABLE_COLUMNS` with the ``extra``
+    keys (dotted config keys) after the plant."""
+    return (*RUN_TABLE_COLUMNS[:3], *extra, *RUN_TABLE_COLUMNS[3:])
+
+
+def run_table_rows(records: Sequence[Mapping[str, Any]],
+                   extra: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """One row per finished run: what fed it (controller, estimator, plant), the value of each
+    ``extra`` key (the other varied keys that tell runs apart, :func:`extra_keys`), slope, seed
+    and the Table II metrics."""
+    from experiments.config import flatten_keys
+
     rows = []
     for rec in records:
         if rec.get("status") != "ok":
             continue
         cfg, m = rec["config"], rec["metrics"]
         c, e, p = describe_row(cfg)
-        row = {"controller": c, "estimator": e, "plant": p,
+        flat = flatten_keys(cfg) if extra else {}
+        row = {"controller": c, "estimator": e, "plant": p, **{k: flat.get(k) for k in extra},
                "slope_deg": cfg["terrain"]["slope_deg"], "seed": cfg["seed"]}
         row.update({k: m.get(k) for k in RUN_TABLE_COLUMNS[5:]})
         rows.append(row)
@@ -344,7 +355,7 @@ def _sampled_keys(res: Results) -> list[str]:
     return list(sample.get("bounds", {}))
 
 
-def _extra_keys(res: Results) -> list[str]:
+def extra_keys(res: Results) -> list[str]:
     """Varied keys that tell configurations apart beyond controller, estimator and plant
     (sampled keys are not among them: their spread is what mean ± std summarise).
 
@@ -405,7 +416,7 @@ COMPARISON_METRICS = (("rms_distance_pct", "distance RMS [% of path]", 2),
 def comparison_rows(res: Results) -> list[dict[str, Any]]:
     """Mean and std over seeds per (controller, estimator, plant, other varied values) and
     slope, plus an all-slopes row per configuration (slope ``None``)."""
-    extra = _extra_keys(res)
+    extra = extra_keys(res)
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for rec in res.ok:
         c, e, p = describe_row(rec["config"])
@@ -539,7 +550,7 @@ def heatmap_groups(res: Results, xkey: str, ykey: str) -> list[tuple[str, Result
     runs) pairs in the order of their first run; a cell is then a mean over the seeds and
     sampled values of one configuration only.
     """
-    extra = [k for k in _extra_keys(res) if k not in (xkey, ykey)]
+    extra = [k for k in extra_keys(res) if k not in (xkey, ykey)]
     slopes = {float(r["config"]["terrain"]["slope_deg"]) for r in res.records}
     by_slope = len(slopes) > 1 and "terrain.slope_deg" not in (xkey, ykey)
     groups: dict[str, list[dict[str, Any]]] = {}
@@ -686,7 +697,7 @@ def stability_comparison(grid: Grid, res: Results, out_png: Path,
 def _select_traces(res: Results, recs: Sequence[Mapping[str, Any]]) -> list[Any]:
     from experiments.plots import Trace
 
-    extra = _extra_keys(res)
+    extra = extra_keys(res)
     out = []
     for rec in recs:
         out.append(Trace(group_label(res, rec, extra), int(rec["config"]["seed"]),
@@ -765,7 +776,7 @@ def write_report(out_dir: str | Path) -> Path:
         md.append(f"- run `{rec['run_id']}` failed: {last[0]}")
     if failed:
         md.append("")
-    extra = _extra_keys(res)
+    extra = extra_keys(res)
     n_groups = len({group_label(res, r, extra) for r in ok})
     grid_keys = _heatmap_keys(res)
     if ok and n_groups <= 12 and grid_keys is None:

@@ -91,3 +91,39 @@ def test_demo_at_a_small_size(tmp_path, capsys):
         img = cv2.imread(str(out / name))
         assert img is not None and img.shape[0] > 200 and img.shape[1] > 400
         assert np.std(img) > 10  # a drawn figure, not an empty canvas
+
+
+def test_demo_tables_name_what_else_varied(tmp_path, capsys):
+    # Two values of k1 for every case: the printed table, table2.md and table2.csv tell the
+    # runs apart by it, as report.md does.
+    out = tmp_path / "demo"
+    rc = main(["demo", "--out", str(out), "--workers", "1", "--quiet", "--set", "duration_s=1.0",
+               "--set", "grid.seed=[1]", "--set", "terrain.slope_deg=7.5",
+               "--set", "grid.'controller.gains.k1'=[5.0, 20.0]"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    md = (out / "table2.md").read_text().splitlines()
+    head = md[0].split(" | ")
+    assert head[:5] == ["| controller", "estimator", "plant", "k1 [rad/m²]", "slope [deg]"]
+    rows = [line.split(" | ") for line in md[2:-2]]
+    assert len(rows) == 2 * len(CASES)
+    assert sorted((r[0][2:], r[1], r[3]) for r in rows) == sorted(
+        (c, e, k1) for c, e in CASES for k1 in ("5", "20"))
+    assert all(line in printed for line in md)
+    assert "| k1 [rad/m²] |" in (out / "report.md").read_text()
+
+    cols, csv_rows = read_csv(out / "table2.csv")
+    assert cols == [*TABLE2_CSV_COLUMNS[:3], "controller.gains.k1", *TABLE2_CSV_COLUMNS[3:]]
+    assert sorted((r["controller"], r["estimator"], float(r["controller.gains.k1"]))
+                  for r in csv_rows) == sorted((c, e, k1) for c, e in CASES for k1 in (5.0, 20.0))
+    # each row's k1 is its run's: its metrics are those of the run with that k1
+    _, runs = read_csv(out / "metrics.csv")
+    by_run = {(r["controller.kind"], r["estimator.kind"], float(r["controller.gains.k1"])):
+              r["rms_distance_m"] for r in runs}
+    kinds = {"no control": "none", "slip compensation": "paper", "NMPC": "nmpc"}
+    estimators = {"truth (ideal bound)": "truth", "camera (mocap)": "mocap", "EKF": "ekf",
+                  "– (uses none)": "mocap"}  # no control: the base config's estimator
+    for row in csv_rows:
+        key = (kinds[row["controller"]], estimators[row["estimator"]],
+               float(row["controller.gains.k1"]))
+        assert row["rms_distance_m"] == by_run[key]

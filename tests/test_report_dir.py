@@ -263,7 +263,7 @@ def test_figure_labels_name_only_keys_that_split_a_row(tmp_path):
     # The EKF's calibration time comes with the EKF: it tells no two runs of one controller ·
     # estimator · plant apart, so labels leave it out; a gain that differs within one does not.
     from experiments.config import expand
-    from experiments.report import Results, _extra_keys
+    from experiments.report import Results, extra_keys
 
     def rec(controller, estimator, calibration, k1):
         (spec,) = expand({"controller": {"kind": controller, "gains": {"k1": k1}},
@@ -273,9 +273,9 @@ def test_figure_labels_name_only_keys_that_split_a_row(tmp_path):
     keys = ["controller.kind", "estimator.kind", "estimator.calibration_s",
             "controller.gains.k1"]
     same_gain = [rec("paper", "ekf", 5.0, 20.0), rec("paper", "mocap", 0.0, 20.0)]
-    assert _extra_keys(Results(tmp_path, same_gain, keys, {})) == []
+    assert extra_keys(Results(tmp_path, same_gain, keys, {})) == []
     two_gains = same_gain + [rec("paper", "ekf", 5.0, 40.0)]
-    assert _extra_keys(Results(tmp_path, two_gains, keys, {})) == ["controller.gains.k1"]
+    assert extra_keys(Results(tmp_path, two_gains, keys, {})) == ["controller.gains.k1"]
 
 
 def test_the_estimate_figure_draws_the_errors_the_metrics_score(monkeypatch, tmp_path):
@@ -348,12 +348,12 @@ def test_unlabelled_simulator_keys_split_rows(tmp_path, key, values):
 
 def test_simulator_keys_the_plant_label_names_are_no_extra_column(tmp_path):
     # The plant label shows sim.plant and a changed actuator already: no column repeats them.
-    from experiments.report import _extra_keys
+    from experiments.report import extra_keys
 
     runs = [({"sim": {"plant": "quasi_static", "actuators": {"steer_lag_s": 0.5}}}, m(1.0, 2.0)),
             ({"sim": {"plant": "realistic", "actuators": {"steer_lag_s": 0.2}}}, m(3.0, 2.0))]
     res = load_results(make_dir(tmp_path, runs))
-    assert _extra_keys(res) == []
+    assert extra_keys(res) == []
     assert sorted(r["plant"] for r in comparison_rows(res)) == [
         "quasi-static + actuators.steer_lag_s=0.5", "realistic + actuators.steer_lag_s=0.2"]
 
