@@ -217,7 +217,8 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         "solve_time_p99_ms": _ms(solve_times, 99.0),
         "fallback_frac": fallbacks / len(solve_times) if solve_times else math.nan,
         "mean_estimator_step_ms": 1e3 * float(np.mean(est_times)) if est_times else math.nan,
-        "realtime_factor": float(ts["t_s"][-1] / wall) if wall > 0 else math.nan,
+        # The timed span: the wall clock starts after the untimed standstill calibration.
+        "realtime_factor": float((ts["t_s"][-1] - ts["t_s"][0]) / wall) if wall > 0 else math.nan,
         **end.metrics(),
     })
     tables: dict[str, dict[str, np.ndarray]] = {}

@@ -135,3 +135,29 @@ def test_every_message_reaches_the_estimator_imprint_images_included(monkeypatch
     sensors = {m.sensor for _, ms in got for m in ms}
     assert sensors == {"gyro", "accel", "wheel_encoders", "steering_encoders", "motor_torque",
                        "pose_fix", "imprint"}
+
+
+def test_the_realtime_factor_sets_the_timed_traverse_against_its_wall_time(monkeypatch):
+    # The wall clock starts after the standstill calibration (estimator.calibration_s), so the
+    # simulated time it is set against must start there too. On a clock that advances by the
+    # same amount at every reading, the same traverse gives the same factor with and without
+    # a calibration before it, and the factor is the traverse's duration over the clock's
+    # advance from the first reading to the last.
+    import types
+
+    readings = []
+
+    def perf_counter():
+        readings.append(1e-3 * (len(readings) + 1))
+        return readings[-1]
+
+    monkeypatch.setattr(episode, "time", types.SimpleNamespace(perf_counter=perf_counter))
+    factors = []
+    for calibration in (0.0, 3.0):
+        readings.clear()
+        m = run(kind="mocap", calibration_s=calibration).metrics
+        assert m["duration_s"] == pytest.approx(SHORT["duration_s"])
+        assert m["realtime_factor"] == pytest.approx(
+            m["duration_s"] / (readings[-1] - readings[0]), rel=1e-12)
+        factors.append(m["realtime_factor"])
+    assert factors[1] == pytest.approx(factors[0], rel=1e-12)
