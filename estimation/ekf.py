@@ -184,6 +184,10 @@ class ModelPerturbation:
         return rov, sl
 
 
+#: The on/off fields of :class:`EkfConfig`; every other field but ``perturbation`` is a number.
+_SWITCHES = ("use_imprint", "use_inversion", "combined_slip", "bulldozing")
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class EkfConfig:
     """Noise models, rates and switches of :class:`SlipEKF`.
@@ -381,26 +385,30 @@ class EkfConfig:
                                             and getattr(self, f.name) is None):
                 continue
             v = getattr(self, f.name)
-            if isinstance(v, bool) or f.name in ("use_imprint", "use_inversion", "combined_slip",
-                                                 "bulldozing"):
+            if f.name in _SWITCHES:
                 if not isinstance(v, bool):
                     raise ConfigError(f"{o}.{f.name} = {v!r} must be true or false")
                 continue
+            # A bool or a string is no number here, whatever float() makes of it (False would
+            # be a zero step and a prediction that never ends).
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.number)):
+                raise ConfigError(f"{o}.{f.name} = {v!r} is not a number")
             if f.name in ("imu_samples_per_update", "gate_lockout_count"):
-                check_int(o, f.name, v, 1, 1000)
+                v = check_int(o, f.name, v, 1, 1000)
             elif f.name == "gate_probability":
-                check_range(o, f.name, v, 0.5, 1.0, hi_open=True)
+                v = check_range(o, f.name, v, 0.5, 1.0, hi_open=True)
             elif f.name == "start_slip":
-                check_range(o, f.name, v, -0.9, 0.9)
+                v = check_range(o, f.name, v, -0.9, 0.9)
             elif f.name in ("wheel_tau_s", "max_predict_dt_s", "inversion_rate_hz",
                             "motor_no_load_radps",
                             "slip_rate_tau_s", "standstill_std_mps", "bias_watch_tau_s",
                             "soil_patch_length_m",
                             "bias_watch_threshold",
                             "min_wheel_speed_mps", "valid_slip_std", "valid_angle_std_rad"):
-                check_range(o, f.name, v, 0.0, 1e6, lo_open=True)
+                v = check_range(o, f.name, v, 0.0, 1e6, lo_open=True)
             else:
-                check_range(o, f.name, v, 0.0, 1e6)
+                v = check_range(o, f.name, v, 0.0, 1e6)
+            object.__setattr__(self, f.name, v)
 
 
 # --- filterpy ------------------------------------------------------------------------------
@@ -714,7 +722,8 @@ class SlipEKF:
     def _predict_to(self, t: float) -> None:
         dt = t - self.t_s
         while dt > _T_EPS_S:
-            h = min(dt, self.config.max_predict_dt_s)
+            # Never a zero step: the loop must end whatever the configuration says.
+            h = max(min(dt, self.config.max_predict_dt_s), _T_EPS_S)
             self._predict(h)
             dt -= h
         self.t_s = max(self.t_s, t)

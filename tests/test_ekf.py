@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import re
 import warnings
 
 import numpy as np
@@ -491,6 +492,52 @@ def test_config_errors_name_the_field():
         EkfConfig(use_imprint=1)
     with pytest.raises(ConfigError, match=r"EkfConfig.combined_slip = 1 must be true or false"):
         EkfConfig(combined_slip=1)
+
+
+@pytest.mark.parametrize("value", [False, True, "0.02"])
+@pytest.mark.parametrize("name", ["max_predict_dt_s", "twist_walk_mps_per_sqrt_s",
+                                  "gate_probability", "start_slip", "gate_lockout_count"])
+def test_a_numeric_field_takes_no_bool_or_string(name, value):
+    # float(False) is 0 and float("0.02") is 0.02: neither is a number in a configuration.
+    # False as the longest prediction step is a step of zero, and a prediction that never ends.
+    with pytest.raises(ConfigError, match=rf"EkfConfig\.{name} = {re.escape(repr(value))} "
+                                          r"is not a number"):
+        EkfConfig(**{name: value})
+
+
+def test_a_configuration_keeps_the_converted_value_and_its_switches_take_bools():
+    c = EkfConfig(max_predict_dt_s=1, gate_lockout_count=4.0,
+                  twist_walk_mps_per_sqrt_s=np.float32(0.25))
+    assert type(c.max_predict_dt_s) is float and c.max_predict_dt_s == 1.0
+    assert type(c.gate_lockout_count) is int and c.gate_lockout_count == 4
+    assert type(c.twist_walk_mps_per_sqrt_s) is float and c.twist_walk_mps_per_sqrt_s == 0.25
+    switches = {"use_imprint": False, "use_inversion": True, "combined_slip": False,
+                "bulldozing": True}
+    c = EkfConfig(**switches)
+    assert {k: getattr(c, k) for k in switches} == switches
+    for k in switches:
+        with pytest.raises(ConfigError, match=rf"EkfConfig\.{k} = 0.0 must be true or false"):
+            EkfConfig(**{k: 0.0})
+
+
+def test_a_zero_prediction_step_cannot_stall_the_prediction():
+    # The configuration refuses a zero step; the prediction loop does not rely on it.
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    object.__setattr__(ekf.config, "max_predict_dt_s", 0.0)
+    calls = []
+    predict = ekf._predict
+
+    def counted(dt):
+        calls.append(dt)
+        if len(calls) > 10_000:
+            raise RuntimeError("the prediction does not end")
+        return predict(dt)
+
+    ekf._predict = counted
+    ekf.step([], WheelCommand.stop(), 1e-7)
+    assert ekf.restores == {} and ekf.t_s == 1e-7
+    assert 0 < len(calls) <= 101
 
 
 @pytest.mark.parametrize("combined", [True, False])
