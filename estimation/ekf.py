@@ -249,7 +249,8 @@ class EkfConfig:
     inversion_rate_hz
         Rate of the terramechanics inversion on the averaged torques [Hz].
     inversion_load_std_N
-        Uncertainty of the static wheel loads fed to the inversion [N].
+        Uncertainty of the static wheel loads fed to the inversion [N], > 0 (the inversion's
+        covariance is J⁻¹RJ⁻ᵀ with this R: it needs some).
     inversion_model_std
         Slip error of the inversion beyond its measurement noise, the common bias b_s and the
         soil errors e_i: white per-sample error [-].
@@ -400,7 +401,7 @@ class EkfConfig:
             elif f.name == "start_slip":
                 v = check_range(o, f.name, v, -0.9, 0.9)
             elif f.name in ("wheel_tau_s", "max_predict_dt_s", "inversion_rate_hz",
-                            "motor_no_load_radps",
+                            "inversion_load_std_N", "motor_no_load_radps",
                             "slip_rate_tau_s", "standstill_std_mps", "bias_watch_tau_s",
                             "soil_patch_length_m",
                             "bias_watch_threshold",

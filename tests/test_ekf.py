@@ -520,6 +520,15 @@ def test_a_configuration_keeps_the_converted_value_and_its_switches_take_bools()
             EkfConfig(**{k: 0.0})
 
 
+def test_the_inversions_load_std_must_be_positive():
+    # The inversion's covariance needs a load uncertainty: at zero every inversion would fail
+    # inside the loop, so it is refused where it is configured.
+    with pytest.raises(ConfigError, match=r"EkfConfig\.inversion_load_std_N = 0 is out of "
+                                          r"range: must be in \(0, 1e\+06\]"):
+        EkfConfig(inversion_load_std_N=0.0)
+    assert EkfConfig(inversion_load_std_N=1e-3).inversion_load_std_N == 1e-3
+
+
 def test_a_zero_prediction_step_cannot_stall_the_prediction():
     # The configuration refuses a zero step; the prediction loop does not rely on it.
     ekf = SlipEKF(ROVER, SOIL)
