@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from slipctl.errors import ShapeError
 from slipctl.imprint_camera import ImprintCamera
 
 GYRO = "gyro"
@@ -78,6 +79,13 @@ class Measurement:
     std
         Standard deviation of the sensor's white noise, same shape as ``value`` (a scalar is
         broadcast); biases are not included.
+
+    Raises
+    ------
+    ShapeError
+        If ``std`` is neither a scalar nor of a shape that broadcasts to ``value``'s (a caller
+        error, docs/design.md §3.5; a ``value`` of the wrong length for its sensor is data
+        for the estimator to reject).
     """
 
     sensor: str
@@ -89,7 +97,12 @@ class Measurement:
         v = frozen_array(self.value)
         s = frozen_array(self.std)
         if s.shape != v.shape:
-            s = frozen_array(np.broadcast_to(s, v.shape))
+            try:
+                b = np.broadcast_to(s, v.shape)
+            except ValueError:
+                raise ShapeError(f"Measurement.std of shape {s.shape} does not match value of "
+                                 f"shape {v.shape}") from None
+            s = frozen_array(b)
         object.__setattr__(self, "value", v)
         object.__setattr__(self, "std", s)
         object.__setattr__(self, "t_s", float(self.t_s))

@@ -26,7 +26,7 @@ from sim.sensors import (
 from sim.terrain import PlaneTerrain
 from sim.truth import TruthSample
 from slipctl.attitude import attitude_matrix
-from slipctl.errors import ConfigError
+from slipctl.errors import ConfigError, ShapeError
 from slipctl.messages import SENSOR_NAMES, Measurement
 
 G = 9.81
@@ -395,6 +395,17 @@ def test_measurement_is_read_only_and_compares_by_value() -> None:
     assert m != Measurement("accel", 0.0, [1.0, 2.0, 3.0], 0.1)
     with pytest.raises(ValueError, match="read-only"):
         m.value[0] = 5.0
+
+
+def test_a_measurement_std_of_another_shape_is_a_shape_error_naming_it() -> None:
+    # A value of the wrong length is data for the estimator to reject; a std that does not fit
+    # the value is a caller error, named as one.
+    assert Measurement("gyro", 0.0, [1.0, 2.0], 0.1).value.shape == (2,)
+    assert Measurement("gyro", 0.0, [1.0, 2.0, 3.0], [0.1]).std.shape == (3,)
+    for std in ([0.1, 0.1], [[0.1, 0.1, 0.1]] * 2):
+        with pytest.raises(ShapeError, match=r"Measurement\.std of shape \(\d+(, \d+)*,?\) does "
+                                             r"not match value of shape \(3,\)"):
+            Measurement("gyro", 0.0, [1.0, 2.0, 3.0], std)
 
 
 def test_config_validation() -> None:
