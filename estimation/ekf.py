@@ -42,7 +42,8 @@ Every block is gated by its NIS against the χ² quantile at ``gate_probability`
 rejections are counted per sensor and reason in :attr:`SlipEKF.rejections`. Updates use
 filterpy's Joseph form; P is symmetrised after every step and an update that leaves it
 non-finite or not positive definite is undone and counted. A message with NaN/inf, the wrong
-size, an unknown sensor or a time before the filter's is rejected and counted, never used.
+size, an unknown sensor or a time before the filter's, or an image frame without a camera model
+or an integer wheel index, is rejected and counted, never used.
 Nothing raises inside :meth:`SlipEKF.step`.
 """
 
@@ -67,6 +68,7 @@ from slipctl._validate import check_int, check_range
 from slipctl.attitude import gravity_in_body
 from slipctl.errors import ConfigError
 from slipctl.force_balance import BalanceProblem, ExactForces, ForceBalanceSolver, forces_per_soil
+from slipctl.imprint_camera import ImprintCamera
 from slipctl.kinematics import rover_wheel_offsets, wheel_velocities
 from slipctl.loads import static_wheel_loads
 from slipctl.messages import (
@@ -498,9 +500,14 @@ def _chi2_gates(p: float, n: int = 16) -> np.ndarray:
 
 def _finite_message(m: Message) -> bool:
     if isinstance(m, ImageFrame):
-        img = m.image
-        return (math.isfinite(m.t_s) and isinstance(img, np.ndarray) and img.ndim == 2
-                and img.dtype == np.uint8 and 0 <= m.wheel_index < 4)
+        # An image frame is not checked when it is built: its time, wheel and camera are
+        # checked here, so that a malformed one is rejected and the rest of the tick used.
+        img, j, t = m.image, m.wheel_index, m.t_s
+        return (isinstance(t, (int, float, np.integer, np.floating)) and not isinstance(t, bool)
+                and math.isfinite(t)
+                and isinstance(j, (int, np.integer)) and not isinstance(j, bool) and 0 <= j < 4
+                and isinstance(m.camera, ImprintCamera)
+                and isinstance(img, np.ndarray) and img.ndim == 2 and img.dtype == np.uint8)
     n = SENSOR_DIMS.get(m.sensor)
     if n is None or not isinstance(m, Measurement) or m.value.shape != (n,) \
             or m.std.shape != (n,) or not math.isfinite(m.t_s):

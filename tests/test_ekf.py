@@ -16,6 +16,7 @@ from estimation.ekf import EkfConfig, ModelPerturbation, SlipEKF
 from slipctl.attitude import gravity_in_body
 from slipctl.errors import ConfigError
 from slipctl.force_balance import ExactForces, steady_slip
+from slipctl.imprint_camera import ImprintCamera
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips
 from slipctl.loads import static_wheel_loads
 from slipctl.messages import (
@@ -441,6 +442,31 @@ def test_bad_messages_are_rejected_and_counted_never_used_or_raised():
     assert np.all(np.linalg.eigvalsh(ekf.kf.P) > 0)
     # Nothing was used: the filter is where a filter that got no messages at all is.
     twin.step([], WheelCommand.stop(), 1.1)
+    np.testing.assert_array_equal(ekf.kf.x, twin.kf.x)
+    np.testing.assert_array_equal(ekf.kf.P, twin.kf.P)
+
+
+@pytest.mark.parametrize("frame", [
+    dict(camera=None), dict(camera="camera"), dict(wheel_index=1.5), dict(wheel_index=True),
+    dict(wheel_index="1"), dict(t_s="0.05")], ids=str)
+def test_a_malformed_image_frame_is_rejected_and_the_rest_of_the_tick_used(frame):
+    # A uint8 image of a valid wheel, but no camera model, a wheel index that is no index or
+    # a time that is no number: rejected and counted like any bad message, and the pose fix
+    # that came with it is used (the filter ends where its twin without the frame does).
+    cam = ImprintCamera(px_per_m=4000.0, image_size=(16, 16), track_offset_m=0.13)
+    ekf, twin = SlipEKF(ROVER, SOIL), SlipEKF(ROVER, SOIL)
+    msgs = [Measurement(GYRO, 0.01, [0.0, 0.0, 0.0], GYRO_STD),
+            Measurement(ACCEL, 0.01, [0.0, 0.0, G], ACCEL_STD),
+            Measurement(POSE_FIX, 0.08, [0.02, 0.0, 0.0], [1e-3, 1e-3, 1e-3])]
+    bad = ImageFrame(**{"t_s": 0.05, "wheel_index": 1, "image": np.zeros((16, 16), np.uint8),
+                        "camera": cam, **frame})
+    for f in (ekf, twin):
+        f.reset(VehicleState(0.0, 0.0, 0.0))
+    state, slip = ekf.step([*msgs, bad], WheelCommand.stop(), 0.1)
+    twin.step(msgs, WheelCommand.stop(), 0.1)
+    assert ekf.restores == {} and ekf.healthy
+    assert ekf.rejections["imprint"]["invalid"] == 1 and ekf.imprint_log == []
+    assert state.x_m > 0.015  # the fix was taken
     np.testing.assert_array_equal(ekf.kf.x, twin.kf.x)
     np.testing.assert_array_equal(ekf.kf.P, twin.kf.P)
 
