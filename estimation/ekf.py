@@ -595,27 +595,55 @@ class SlipEKF:
     # --- protocol ----------------------------------------------------------------------------
 
     def reset(self, initial: VehicleState | None = None, t_s: float = 0.0) -> None:
-        """Start at ``initial`` (pose, twist and its covariance; at rest if no twist is given)."""
+        """Start at ``initial`` at time ``t_s`` [s].
+
+        Parameters
+        ----------
+        initial
+            Pose [m, rad], twist [m/s, rad/s], steering angles [rad], roll and pitch [rad] and
+            the covariance of (x, y, yaw, v_x, v_y, yaw rate) to start from. Each field that is
+            ``None`` or not finite is replaced by the prior, field by field: the origin with
+            σ = 1 cm and 1°, at rest (σ = 0.1 mm/s and 0.1 mrad/s), level (σ
+            ``attitude_std_rad``), steering straight (σ = 1°; 0.2° when the angles are given).
+            ``cov`` is used when it is finite, symmetric and positive semi-definite (a zero
+            variance is a state known exactly), with the rows of fields that fell back to the
+            prior replaced by the prior's; otherwise the prior's variances are. ``None``: all
+            of the prior.
+        t_s
+            Time of the initial state [s].
+        """
         c = self.config
         kf = self.kf = _Filter(consider=(em.IVOS,))
         x = np.zeros(N)
         p = np.zeros(N)
         p[:6] = [0.01**2, 0.01**2, math.radians(1.0)**2, 1e-8, 1e-8, 1e-8]
         steer_std = math.radians(1.0)
+        p6 = np.diag(p[:6])
         if initial is not None:
-            x[:6] = [initial.x_m, initial.y_m, initial.yaw_rad, initial.vx_mps, initial.vy_mps,
-                     initial.yaw_rate_radps]
+            # A non-finite field is as good as none: it falls back to the prior, and so does
+            # its covariance (a NaN in the state would stay there, and so would every restore).
+            v6 = np.array([initial.x_m, initial.y_m, initial.yaw_rad, initial.vx_mps,
+                           initial.vy_mps, initial.yaw_rate_radps])
+            given = np.isfinite(v6)
+            x[:6] = np.where(given, v6, 0.0)
             if initial.steer_rad is not None and np.all(np.isfinite(initial.steer_rad)):
                 x[em.ISTEER] = initial.steer_rad
                 steer_std = math.radians(0.2)
-            if initial.roll_rad is not None:
+            if initial.roll_rad is not None and math.isfinite(initial.roll_rad):
                 x[em.IROLL] = initial.roll_rad
-            if initial.pitch_rad is not None:
+            if initial.pitch_rad is not None and math.isfinite(initial.pitch_rad):
                 x[em.IPITCH] = initial.pitch_rad
+            if initial.cov is not None and np.all(np.isfinite(initial.cov)):
+                cov = 0.5 * (initial.cov + initial.cov.T)
+                if np.allclose(cov, initial.cov, rtol=1e-9, atol=0.0) and _is_psd(cov):
+                    drop = ~given
+                    cov[drop, :] = 0.0
+                    cov[:, drop] = 0.0
+                    cov[drop, drop] = p[:6][drop]
+                    p6 = cov
         kf.x = x
         kf.P = np.diag(p)
-        if initial is not None and initial.cov is not None and np.all(np.isfinite(initial.cov)):
-            kf.P[:6, :6] = initial.cov
+        kf.P[:6, :6] = p6
         d = np.zeros(N)
         d[em.IBG] = c.gyro_bias_std_radps ** 2
         d[[em.IROLL, em.IPITCH]] = c.attitude_std_rad ** 2
@@ -1204,6 +1232,12 @@ _TWO_PI = 2.0 * math.pi
 def _wrap(a: float) -> float:
     """A scalar angle wrapped to [−π, π]."""
     return math.remainder(float(a), _TWO_PI)
+
+
+def _is_psd(p: np.ndarray) -> bool:
+    """Symmetric ``p`` positive semi-definite to rounding."""
+    scale = float(np.max(np.abs(p), initial=0.0))
+    return bool(np.linalg.eigvalsh(p).min() >= -1e-12 * scale)
 
 
 def _is_spd(p: np.ndarray) -> bool:

@@ -496,6 +496,54 @@ def test_step_never_raises_even_on_garbage():
     assert state.is_finite()
 
 
+_POSE_TWIST = ("x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps")
+
+
+@pytest.mark.parametrize("name", [*_POSE_TWIST, "roll_rad", "pitch_rad", "steer_rad", "cov"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_initial_field_falls_back_to_the_prior(name, bad):
+    # Every field of the initial state alike: a non-finite one is replaced by the filter's
+    # prior for it (what a reset without that field gives), the others are kept, and the
+    # filter runs on. A NaN in the state stayed there for good: every prediction was
+    # non-finite and restored to it.
+    good = VehicleState(0.1, -0.2, 0.3, 0.0, 0.0, 0.0, steer_rad=np.full(4, 0.05),
+                        roll_rad=0.02, pitch_rad=-0.03, cov=np.diag(np.full(6, 4e-6)))
+    value = np.full(4, bad) if name == "steer_rad" else (
+        np.full((6, 6), bad) if name == "cov" else bad)
+    prior = None if name in ("roll_rad", "pitch_rad", "steer_rad", "cov") else 0.0
+    ekf, ref = SlipEKF(ROVER, SOIL), SlipEKF(ROVER, SOIL)
+    ekf.reset(dataclasses.replace(good, **{name: value}))
+    ref.reset(dataclasses.replace(good, **{name: prior}))
+    np.testing.assert_array_equal(ekf.kf.x, ref.kf.x)
+    if name in _POSE_TWIST:
+        # Its covariance is the prior's, not the one given for a value that was not.
+        i = _POSE_TWIST.index(name)
+        p0 = SlipEKF(ROVER, SOIL).kf.P
+        assert ekf.kf.P[i, i] == p0[i, i]
+        assert np.count_nonzero(ekf.kf.P[i, :6]) == 1
+        others = [k for k in range(6) if k != i]
+        np.testing.assert_array_equal(ekf.kf.P[np.ix_(others, others)],
+                                      ref.kf.P[np.ix_(others, others)])
+    else:
+        np.testing.assert_array_equal(ekf.kf.P, ref.kf.P)
+    state, slip = run(ekf, 1.0, WheelCommand.stop(), pose=lambda t: [0.1, -0.2, 0.3])
+    assert ekf.restores == {} and state.is_finite() and np.all(np.isfinite(ekf.kf.P))
+    assert math.isfinite(state.roll_rad) and np.all(np.isfinite(state.steer_rad))
+
+
+def test_an_initial_covariance_that_is_no_covariance_falls_back_to_the_prior():
+    ekf, ref = SlipEKF(ROVER, SOIL), SlipEKF(ROVER, SOIL)
+    bad = np.diag([1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])
+    bad[0, 1] = bad[1, 0] = 1e-3  # not positive semi-definite
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, cov=bad))
+    ref.reset(VehicleState(0.0, 0.0, 0.0))
+    np.testing.assert_array_equal(ekf.kf.P, ref.kf.P)
+    # A variance of zero is a state known exactly, and is kept.
+    exact = np.diag([0.0, 0.0, 1e-4, 1e-8, 1e-8, 1e-8])
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, cov=exact))
+    assert ekf.kf.P[0, 0] < 1e-12 and ekf.kf.P[2, 2] == pytest.approx(1e-4)
+
+
 def test_model_perturbation_sizes_and_the_slip_definition():
     rng = np.random.default_rng(0)
     r0, s0 = ModelPerturbation(scale=0.0).apply(ROVER, SOIL, rng)
