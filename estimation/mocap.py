@@ -38,6 +38,8 @@ from slipctl.types import SlipState, VehicleState, WheelCommand
 
 # Half a tolerance for matching fix times to the differencing period [s].
 _T_EPS_S = 1e-9
+#: Fixes older than this many differencing periods before the newest are dropped.
+_KEEP_PERIODS = 1.5
 #: Where the heading comes from: the integrated gyro ([I Sec. IV-A]) or the camera.
 HEADING_SOURCES = ("gyro", "camera")
 
@@ -118,7 +120,9 @@ class MocapEstimator:
         The rover whose geometry and shearing radius the slips use.
     config
         Camera and differencing settings (only ``diff_period_s`` and the noise figures, for the
-        reported covariance, are used here; the camera itself is whatever sends the fixes).
+        reported covariance, are used here; the camera itself is whatever sends the fixes, at
+        whatever rate: fixes are kept for 1.5 ``diff_period_s`` before the newest, so a
+        camera slower than one frame in that time gives no twist).
 
     The covariance of the reported :class:`~slipctl.types.VehicleState` is the camera's: σ_p² on
     x, y, σ_ψ² on the yaw, and 2σ²/T² on the differenced velocities and yaw rate (two
@@ -140,9 +144,8 @@ class MocapEstimator:
 
     def reset(self, initial: VehicleState | None = None, t_s: float = 0.0) -> None:
         """Forget all fixes; report ``initial`` (default: the origin) until the first arrives."""
-        c = self.config
-        keep = int(math.ceil(c.diff_period_s * c.rate_hz)) + 4
-        self._fixes: deque[tuple[float, float, float, float]] = deque(maxlen=max(keep, 8))
+        # Kept by age, not by count: the camera that sends the fixes may run at any rate.
+        self._fixes: deque[tuple[float, float, float, float]] = deque()
         self._initial = initial if initial is not None else VehicleState(0.0, 0.0, 0.0)
         self._t0 = float(t_s)
         self.rejected = 0
@@ -160,6 +163,10 @@ class MocapEstimator:
             self.rejected += 1  # out of order or repeated: the history must stay sorted
             return
         self._fixes.append((m.t_s, float(v[0]), float(v[1]), float(v[2])))
+        # Only a fix near one differencing period before the newest is ever paired with it.
+        oldest = m.t_s - _KEEP_PERIODS * self.config.diff_period_s - _T_EPS_S
+        while self._fixes[0][0] < oldest:
+            self._fixes.popleft()
 
     def _pair(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
         """The newest fix and the one nearest to ``diff_period_s`` before it (≥ half of it)."""

@@ -60,6 +60,26 @@ def test_turning_rover_chord_velocity_at_the_mean_heading():
     assert state.yaw_rate_radps == pytest.approx(w, rel=1e-12)
 
 
+@pytest.mark.parametrize("camera_hz", [20.0, 30.0, 100.0])
+def test_the_velocity_is_differenced_over_the_period_whatever_the_cameras_rate(camera_hz):
+    # The default configuration (a 10 Hz camera) fed a faster camera: the fix paired with the
+    # newest is still the one diff_period_s before it. Along x = a t², a difference quotient
+    # over (t0, t1) is a (t0 + t1): it shows which interval was used.
+    c, a, t1 = MocapConfig(), 0.01, 2.0
+    period = c.diff_period_s
+    est = MocapEstimator(ROVER, c)
+    n = round(t1 * camera_hz)
+    fixes = [Measurement(POSE_FIX, k / camera_hz, [a * (k / camera_hz) ** 2, 0.0, 0.0], 0.0)
+             for k in range(1, n + 1)]
+    state, slip = est.step(fixes, WheelCommand(np.zeros(4), np.full(4, 0.9)), t1)
+    assert slip.valid
+    assert state.vx_mps == pytest.approx(a * (2.0 * t1 - period), rel=1e-9)
+    assert state.cov[3, 3] == pytest.approx(2.0 * c.position_noise_std_m ** 2 / period ** 2,
+                                            rel=1e-9)
+    # Only what can be paired is kept: no fix older than 1.5 periods before the newest.
+    assert t1 - min(f[0] for f in est._fixes) <= 1.5 * period + 1e-9
+
+
 def test_noise_goes_into_the_reported_covariance():
     cfg = MocapConfig(position_noise_std_m=0.005, yaw_noise_std_rad=math.radians(1.0),
                       diff_period_s=0.5)
