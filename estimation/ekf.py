@@ -494,8 +494,9 @@ class _Fast:
                 for vals, shape in self._outs]
 
 
-def _chi2_gates(p: float, n: int = 16) -> np.ndarray:
-    return np.array([math.inf] + [float(chi2.ppf(p, k)) for k in range(1, n + 1)])
+def _chi2_gates(p: float, n: int = 16) -> dict[int, float]:
+    """χ² quantiles at ``p`` for 1 … n degrees of freedom (more are added when first needed)."""
+    return {k: float(chi2.ppf(p, k)) for k in range(1, n + 1)}
 
 
 def _finite_message(m: Message) -> bool:
@@ -945,7 +946,7 @@ class SlipEKF:
             except np.linalg.LinAlgError:
                 self._count(b[0], "numerical")
                 continue
-            gate = self._gates[min(len(y), len(self._gates) - 1)]
+            gate = self._gate(len(y))
             name = b[0]
             if math.isfinite(nis) and nis <= gate:
                 keep.append(b)
@@ -982,6 +983,14 @@ class SlipEKF:
             kf.x, kf.P = x0, p0
             for b in keep:
                 self._count(b[0], "numerical")
+
+    def _gate(self, dof: int) -> float:
+        """The NIS gate of a stack of ``dof`` rows: the χ² quantile at ``gate_probability``
+        for its own dimension, however many rows it has (docs/design.md §9.4)."""
+        g = self._gates.get(dof)
+        if g is None:
+            g = self._gates[dof] = float(chi2.ppf(self.config.gate_probability, dof))
+        return g
 
     def _starting_up(self) -> bool:
         """Whether a wheel is within ``imprint_start_skip_m`` of travel of its start from rest."""
@@ -1049,10 +1058,10 @@ class SlipEKF:
         # to keep, and a filter inside a control loop does not write to stderr.
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", LinAlgWarning)
-            kf.update(y, HJacobian=lambda _x: hm, Hx=lambda _x: _ZEROS[:len(y)], R=r)
+            kf.update(y, HJacobian=lambda _x: hm, Hx=lambda _x: np.zeros(len(y)), R=r)
         if gate:
             nis = float(y @ kf.SI @ y)
-            if not (math.isfinite(nis) and nis <= self._gates[min(len(y), len(self._gates) - 1)]):
+            if not (math.isfinite(nis) and nis <= self._gate(len(y))):
                 return False
         x, p = kf.x, kf.P
         x[em.IPSI] = _wrap(x[em.IPSI])
@@ -1222,7 +1231,6 @@ class SlipEKF:
         return em.STATE_NAMES
 
 
-_ZEROS = np.zeros(64)
 _SOIL_DIAG = (np.arange(em.ISOIL.start, em.ISOIL.stop),) * 2
 # Estimator steps of slip history kept for the imprint's delay (60 s at 10 Hz).
 _HISTORY = 600

@@ -811,6 +811,58 @@ def test_the_lateral_walk_replaces_the_twist_walk_for_v_y_only():
         EkfConfig(lateral_walk_mps_per_sqrt_s=-0.001)
 
 
+def _imu_only(ekf, seconds, rng):
+    """IMU samples alone at 100 Hz, at rest on level ground."""
+    t = ekf.t_s
+    for _ in range(round(seconds / 0.1)):
+        msgs = []
+        for j in range(10):
+            tj = round(t + (j + 1) * 0.01, 10)
+            msgs += [Measurement(GYRO, tj, rng.normal(0, GYRO_STD, 3), GYRO_STD),
+                     Measurement(ACCEL, tj, [0.0, 0.0, G] + rng.normal(0, ACCEL_STD, 3),
+                                 ACCEL_STD)]
+        t = round(t + 0.1, 10)
+        ekf.step(msgs, WheelCommand.stop(), t)
+
+
+@pytest.mark.parametrize("n", [10, 20])
+def test_long_stacks_of_imu_samples_are_one_update(n):
+    # At rest each IMU sample is 4 rows and the zero twist 3: ten samples and more stack to
+    # more than 64 rows. Stacked or not, the samples carry the same information about the
+    # gyro's bias.
+    sd = {}
+    for k in (2, n):
+        ekf = SlipEKF(ROVER, SOIL, EkfConfig(imu_samples_per_update=k))
+        ekf.reset(VehicleState(0.0, 0.0, 0.0))
+        _imu_only(ekf, 2.0, np.random.default_rng(0))
+        assert ekf.restores == {} and ekf.healthy
+        sd[k] = math.sqrt(ekf.kf.P[em.IBG, em.IBG])
+    assert sd[n] < 0.2 * EkfConfig().gyro_bias_std_radps
+    assert sd[n] == pytest.approx(sd[2], rel=0.01)
+
+
+def test_a_stack_is_gated_at_its_own_dimension():
+    # 20 rows, each on a state of its own: the NIS is Σ z_k² for residuals of z_k standard
+    # deviations, and the gate is χ²(20) at 99 %, not the quantile of a smaller dimension.
+    from scipy.stats import chi2
+
+    rows = np.arange(20)
+    gate = chi2.ppf(EkfConfig().gate_probability, rows.size)
+    for nis, taken in ((0.5 * (chi2.ppf(0.99, 16) + gate), True), (1.05 * gate, False)):
+        ekf = SlipEKF(ROVER, SOIL)
+        ekf.reset(VehicleState(0.0, 0.0, 0.0))
+        p = np.diag(ekf.kf.P)[rows]
+        z = np.full(rows.size, math.sqrt(nis / rows.size))
+        blocks, ys = [], []
+        for part in np.split(rows, 5):  # five blocks of four rows, stacked
+            h = np.zeros((part.size, em.N_STATE))
+            h[np.arange(part.size), part] = 1.0
+            blocks.append((POSE_FIX, None, None, h, p[part], ()))
+            ys.append(z[part] * np.sqrt(2.0 * p[part]))  # S = H P Hᵀ + R = 2 P
+        assert ekf._apply(blocks, ys) is taken
+        assert float(np.concatenate(ys) @ ekf.kf.SI @ np.concatenate(ys)) == pytest.approx(nis)
+
+
 def test_an_ill_conditioned_update_writes_nothing():
     # Two position rows that are the same to 1e-15 with noise of 1e-15 m: S is singular to
     # working precision, and scipy's inverse inside filterpy warns. The filter decides by its
