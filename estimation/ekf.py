@@ -281,7 +281,8 @@ class EkfConfig:
     gate_lockout_count
         After this many consecutive gate rejections of one sensor, its next measurement is taken
         with its noise inflated to put its NIS on the gate (re-acquisition; counted in
-        :attr:`SlipEKF.reacquired`).
+        :attr:`SlipEKF.reacquired`). A reading of the sensor that passes its gate, alone or in
+        a stacked update, ends the run of rejections.
     bias_watch_tau_s, bias_watch_threshold
         Gyro-bias change detection: a moving mean (time constant [s], at 100 Hz) of the
         normalised gyro residual that leaves ± threshold × its std re-opens the bias's
@@ -934,6 +935,8 @@ class SlipEKF:
                 self._watch_gyro(float(y[0]), hm[0], float(r[0]))
         x0, p0 = kf.x.copy(), kf.P.copy()
         if self._apply(blocks, ys):
+            for b in blocks:  # every sensor of the stack passed: no rejection in a row
+                self._streak[b[0]] = 0
             return
         kf.x, kf.P = x0, p0
         keep, keep_y = [], []
@@ -967,11 +970,13 @@ class SlipEKF:
                 keep_y.append(y)
                 self._streak[name] = 0
                 self.reacquired[f"{name}_start"] = self.reacquired.get(f"{name}_start", 0) + 1
-            elif math.isfinite(nis) and self._streak.get(name, 0) + 1 >= \
+            elif math.isfinite(nis) and self._streak.get(name, 0) >= \
                     self.config.gate_lockout_count:
                 # A sensor gated out again and again more likely shows that the filter has
-                # drifted than that the sensor is wrong: take it, with its noise inflated so
-                # that its NIS sits on the gate (the filter re-acquires instead of locking out).
+                # drifted than that the sensor is wrong: after gate_lockout_count rejections in
+                # a row its next reading is taken, with its noise inflated so that its NIS
+                # sits on the gate (the filter re-acquires instead of locking out,
+                # docs/design.md §9.4).
                 keep.append((*b[:4], b[4] * (nis / gate), b[5]))
                 keep_y.append(y)
                 self._streak[name] = 0

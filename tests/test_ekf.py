@@ -478,14 +478,48 @@ def test_an_outlier_is_gated_and_a_persistent_disagreement_reacquired():
     far = Measurement(POSE_FIX, 1.05, [5.0, 0.0, 0.0], 0.001)
     ekf.step([far], WheelCommand.stop(), 1.1)
     assert ekf.rejections[POSE_FIX]["gate"] == 1 and abs(ekf.kf.x[0]) < 1e-3
-    for k in (2, 3):  # the same disagreement again: still gated out ...
+    for k in (2, 3, 4):  # the same disagreement again: still gated out ...
         ekf.step([dataclasses.replace(far, t_s=1.0 + 0.1 * k)], WheelCommand.stop(),
                  1.0 + 0.1 * k + 0.05)
-    assert ekf.rejections[POSE_FIX]["gate"] == 3 and abs(ekf.kf.x[0]) < 1e-3
-    # ... until the fourth in a row (EkfConfig.gate_lockout_count) is taken, noise inflated.
-    ekf.step([dataclasses.replace(far, t_s=1.4)], WheelCommand.stop(), 1.45)
-    assert ekf.rejections[POSE_FIX]["gate"] == 3 and ekf.reacquired[POSE_FIX] == 1
+    assert ekf.config.gate_lockout_count == 4
+    assert ekf.rejections[POSE_FIX]["gate"] == 4 and abs(ekf.kf.x[0]) < 1e-3
+    # ... and after four in a row (EkfConfig.gate_lockout_count) the next is taken, noise
+    # inflated.
+    ekf.step([dataclasses.replace(far, t_s=1.5)], WheelCommand.stop(), 1.55)
+    assert ekf.rejections[POSE_FIX]["gate"] == 4 and ekf.reacquired[POSE_FIX] == 1
     assert ekf.kf.x[0] > 0.01  # moved toward the fix, by far more than its prior σ
+
+
+def _fixes_with_outliers(lockout, every, n):
+    """At rest with a pose fix every 0.1 s; every ``every``-th fix is 5 m off. The number of
+    fixes gated out and taken by re-acquisition after each outlier."""
+    rng = np.random.default_rng(0)
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(gate_lockout_count=lockout))
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    out = []
+    for k in range(n):
+        t0 = round(0.1 * k, 10)
+        msgs = [m for j in range(10) for m in msgs_at(round(t0 + (j + 1) * 0.01, 10), rng=rng)]
+        outlier = k % every == every - 1
+        fix = [5.0, 0.0, 0.0] if outlier else rng.normal(0, 1e-3, 3).tolist()
+        msgs.append(Measurement(POSE_FIX, round(t0 + 0.05, 10), fix, [1e-3, 1e-3, 1e-3]))
+        ekf.step(msgs, WheelCommand.stop(), round(t0 + 0.1, 10))
+        if outlier:
+            out.append((ekf.rejections[POSE_FIX]["gate"], ekf.reacquired.get(POSE_FIX, 0)))
+    return out, ekf
+
+
+def test_good_readings_between_outliers_end_the_run_of_rejections():
+    # Isolated outliers, each followed by nine good fixes taken in the stacked update, are not
+    # rejections in a row: every one of them is gated out, none taken.
+    out, ekf = _fixes_with_outliers(4, 10, 60)
+    assert out == [(k, 0) for k in range(1, 7)]
+    assert abs(ekf.kf.x[em.IX]) < 0.01
+
+
+def test_a_lockout_count_of_one_rejects_one_reading_and_takes_the_next():
+    out, _ = _fixes_with_outliers(1, 1, 4)
+    assert out == [(1, 0), (1, 1), (2, 1), (2, 2)]
 
 
 def test_step_never_raises_even_on_garbage():
