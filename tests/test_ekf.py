@@ -3,6 +3,7 @@
 import dataclasses
 import math
 import re
+import types
 import warnings
 
 import numpy as np
@@ -22,6 +23,7 @@ from slipctl.loads import static_wheel_loads
 from slipctl.messages import (
     ACCEL,
     GYRO,
+    IMPRINT,
     MOTOR_TORQUE,
     POSE_FIX,
     STEERING_ENCODERS,
@@ -576,6 +578,160 @@ def test_an_initial_covariance_that_is_no_covariance_falls_back_to_the_prior():
     exact = np.diag([0.0, 0.0, 1e-4, 1e-8, 1e-8, 1e-8])
     ekf.reset(VehicleState(0.0, 0.0, 0.0, cov=exact))
     assert ekf.kf.P[0, 0] < 1e-12 and ekf.kf.P[2, 2] == pytest.approx(1e-4)
+
+
+# --- the imprint update, with a stand-in for the image estimator ---------------------------
+
+_TRACK_OFFSET_M = 0.13
+_CAM = ImprintCamera(px_per_m=4000.0, image_size=(16, 16), track_offset_m=_TRACK_OFFSET_M)
+#: Wheel rates under a body that drives straight at _V: every wheel has a slip of its own.
+_OMEGA = np.array([0.8, 0.9, 1.0, 0.85])
+_V = 0.035
+
+
+class _Reading:
+    """An image estimator that reads whatever the test sets (slip, slip angle [rad])."""
+
+    value = (0.0, 0.0)
+
+    def __init__(self, wheel, camera):
+        pass
+
+    def estimate(self, image):
+        s, b = _Reading.value
+        return types.SimpleNamespace(ok=True, slip=s, side_slip_rad=b, slip_std=0.005,
+                                     side_slip_std_rad=math.radians(0.3))
+
+
+def _drive(ekf, t, seconds, omega, v):
+    """Noise-free IMU, encoders and visual odometry of a straight drive at ``v`` [m/s]."""
+    cmd = WheelCommand(np.zeros(4), omega)
+    for _ in range(round(seconds / 0.1)):
+        msgs = []
+        for j in range(10):
+            tj = round(t + (j + 1) * 0.01, 10)
+            msgs += [Measurement(GYRO, tj, [0.0, 0.0, 0.0], GYRO_STD),
+                     Measurement(ACCEL, tj, [0.0, 0.0, G], ACCEL_STD)]
+            if j % 2:
+                msgs += [Measurement(WHEEL_ENCODERS, tj, omega, ENC_STD),
+                         Measurement(STEERING_ENCODERS, tj, np.zeros(4), STEER_STD)]
+        msgs.append(Measurement(VISUAL_ODOMETRY, round(t + 0.1, 10), [v, 0.0], VO_STD))
+        t = round(t + 0.1, 10)
+        ekf.step(msgs, cmd, t)
+    return t
+
+
+def _imprint_filter():
+    """A filter that started from rest and drove 8 s (28 cm) at _V on the wheel rates _OMEGA,
+    its common slip drift rates set to 0.01 /s and 0.2 °/s; the imprint blocks it updates
+    with are recorded in ``ekf.imprint_blocks``."""
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False), imprint_estimator=_Reading)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    t = _drive(ekf, 0.0, 1.0, np.zeros(4), 0.0)
+    t = _drive(ekf, t, 8.0, _OMEGA, _V)
+    ekf.kf.x[em.ISDOT], ekf.kf.x[em.IBDOT] = 0.01, math.radians(0.2)
+    ekf.imprint_blocks = []
+    update = ekf._update
+
+    def recorded(blocks):
+        ekf.imprint_blocks += [b for b in blocks if b[0] == IMPRINT]
+        return update(blocks)
+
+    ekf._update = recorded
+    return ekf, t
+
+
+def _image(ekf, t, j):
+    """One image of wheel j at the filter's own time (no prediction before it)."""
+    ekf.step([ImageFrame(t, j, np.zeros((16, 16), np.uint8), _CAM)],
+             WheelCommand(np.zeros(4), _OMEGA), t)
+
+
+def test_the_imprint_is_dated_by_the_distance_the_wheel_travelled():
+    # At a constant 3.5 cm/s the track under the camera, 13 cm behind the wheel, was laid
+    # 13 cm / 3.5 cm/s ago; the drift rates enter with that delay, negatively (the image
+    # shows the slip of then, the current one less the drift since), and the drift model's
+    # variance grows with it.
+    ekf, t = _imprint_filter()
+    c = ekf.config
+    delay = _TRACK_OFFSET_M / _V
+    for j in range(4):
+        got, laid = ekf._delay(j, _TRACK_OFFSET_M, t)
+        assert got == pytest.approx(delay, rel=1e-3)
+        assert laid == pytest.approx(ekf._distance[j] - _TRACK_OFFSET_M, abs=1e-9)
+    j = 2
+    sl, jac = ekf._slips(ekf.kf.x)
+    _Reading.value = (float(sl[j]), float(sl[4 + j]))
+    _image(ekf, t, j)
+    (name, z, h, hm, r, ang), = ekf.imprint_blocks
+    x = ekf.kf.x  # (the update has moved it; h and H are of the state before)
+    want = jac[[j, 4 + j]].copy()
+    want[0, em.ISDOT] -= delay
+    want[1, em.IBDOT] -= delay
+    np.testing.assert_allclose(hm, want, rtol=1e-3, atol=1e-9)
+    np.testing.assert_allclose(h, [sl[j] - delay * 0.01, sl[4 + j] - delay * math.radians(0.2)],
+                               rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(r, [0.005 ** 2 + c.slip_drift_per_sqrt_s ** 2 * delay,
+                                   math.radians(0.3) ** 2
+                                   + c.slip_angle_drift_rad_per_sqrt_s ** 2 * delay], rtol=1e-3)
+    assert ang == (1,) and np.all(np.isfinite(x))
+
+
+@pytest.mark.parametrize("j", range(4))
+def test_an_imprint_reading_is_compared_with_its_own_wheels_slip_of_then(j):
+    # Every wheel slips differently (same body velocity, different wheel rates). A reading
+    # that is wheel j's slip of 13 cm ago — its slip now less the drift since — agrees with
+    # the filter: it is used and moves nothing. Compared with another wheel, or with the drift
+    # taken the wrong way, the same reading is far off.
+    ekf, t = _imprint_filter()
+    x0 = ekf.kf.x.copy()
+    sl, _ = ekf._slips(x0)
+    assert np.min(np.abs(np.diff(np.sort(sl[:4])))) > 0.04
+    delay = _TRACK_OFFSET_M / _V
+    _Reading.value = (float(sl[j] - delay * 0.01), float(sl[4 + j] - delay * math.radians(0.2)))
+    _image(ekf, t, j)
+    assert len(ekf.imprint_blocks) == 1 and not any(ekf.rejections[IMPRINT].values())
+    assert ekf.restores == {}
+    np.testing.assert_allclose(ekf.kf.x, x0, rtol=0.0, atol=1e-6)
+
+
+def test_an_imprint_reading_pulls_its_wheels_slip_of_then_toward_it():
+    ekf, t = _imprint_filter()
+    j, delay = 1, _TRACK_OFFSET_M / _V
+
+    def then(x):
+        sl, _ = ekf._slips(x)
+        return np.array([sl[j] - delay * x[em.ISDOT], sl[4 + j] - delay * x[em.IBDOT]])
+
+    before = then(ekf.kf.x)
+    reading = before + [0.02, math.radians(1.0)]
+    _Reading.value = tuple(reading)
+    _image(ekf, t, j)
+    assert not any(ekf.rejections[IMPRINT].values())
+    moved = (then(ekf.kf.x) - before) / (reading - before)
+    assert np.all(moved > 0.1) and np.all(moved < 1.0)
+
+
+def test_track_laid_during_a_start_from_rest_is_not_used():
+    # The first imprint_start_skip_m (5 cm) of a wheel's travel after it starts from rest is
+    # the start's transient: an image of that track is counted, not used. Track laid later is.
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False), imprint_estimator=_Reading)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    t = _drive(ekf, 0.0, 1.0, np.zeros(4), 0.0)
+    t = _drive(ekf, t, 5.0, _OMEGA, _V)  # 17.5 cm: the track under the camera was laid at 4.5
+    assert (ekf._distance - _TRACK_OFFSET_M).max() < ekf.config.imprint_start_skip_m
+    sl, _ = ekf._slips(ekf.kf.x)
+    _Reading.value = (float(sl[0]) + 0.05, float(sl[4]))
+    x0 = ekf.kf.x.copy()
+    _image(ekf, t, 0)
+    assert ekf.rejections[IMPRINT]["transient"] == 1
+    np.testing.assert_array_equal(ekf.kf.x, x0)
+    t = _drive(ekf, t, 1.0, _OMEGA, _V)  # 21 cm: laid at 8 cm
+    assert (ekf._distance - _TRACK_OFFSET_M).min() > ekf.config.imprint_start_skip_m
+    x0 = ekf.kf.x.copy()
+    _image(ekf, t, 0)
+    assert ekf.rejections[IMPRINT]["transient"] == 1 and ekf.rejections[IMPRINT]["gate"] == 0
+    assert not np.array_equal(ekf.kf.x, x0)
 
 
 def test_model_perturbation_sizes_and_the_slip_definition():
