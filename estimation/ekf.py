@@ -671,6 +671,10 @@ class SlipEKF:
         self._last_inversion: Inversion | None = None
         self._start = np.r_[np.full(4, c.start_slip), np.zeros(4)]
         self._start_for: np.ndarray | None = None  # the command the start slips were solved for
+        # Per wheel: commanded to turn at the last prediction; started from rest (and when,
+        # by the distance it had travelled then).
+        self._turn_cmd = np.zeros(4, dtype=bool)
+        self._started = np.zeros(4, dtype=bool)
         self._history: list[tuple[float, np.ndarray]] = []
         self._distance = np.zeros(4)
         self.rejections = {s: dict.fromkeys(REJECT_REASONS, 0) for s in SENSORS}
@@ -766,14 +770,24 @@ class SlipEKF:
             dt -= h
         self.t_s = max(self.t_s, t)
 
-    def _start_slips(self) -> None:
+    def _start_slips(self, wheels: np.ndarray | None = None) -> None:
         """Slips for wheels starting from rest: the estimator's own force balance, solved for
-        the commanded steering and wheel rates on the estimated attitude (docs/design.md §9.4)."""
+        the commanded steering and wheel rates on the estimated attitude (docs/design.md §9.4).
+
+        Parameters
+        ----------
+        wheels
+            Which wheels start (4 bools; default all): their start is dated by the distance
+            each has travelled now [m]. The balance is of the whole rover and gives the start
+            slips of every wheel at rest.
+        """
         c = self.config
         x = self.kf.x
         steer, omega = self._cmd[:4] + x[em.IOFF], self._cmd[4:]
+        w = np.ones(4, dtype=bool) if wheels is None else np.asarray(wheels, dtype=bool)
         self._start_for = self._cmd.copy()
-        self._start_distance = self._distance.copy()
+        self._start_distance = np.where(w, self._distance, self._start_distance)
+        self._started |= w
         try:
             g = np.array(gravity_in_body(x[em.IROLL], x[em.IPITCH], self.rover.gravity_mps2))
             loads = static_wheel_loads(self.rover, g)
@@ -816,10 +830,15 @@ class SlipEKF:
         kf = self.kf
         x = kf.x
         starting = np.abs(x[em.IOMEGA]) * self._r_s <= self.config.min_wheel_speed_mps
-        if starting.any() and (np.abs(self._cmd[4:]) * self._r_s
-                               > self.config.min_wheel_speed_mps).any() and (
-                self._start_for is None or not np.array_equal(self._start_for, self._cmd)):
-            self._start_slips()
+        turn = np.abs(self._cmd[4:]) * self._r_s > self.config.min_wheel_speed_mps
+        # A wheel starts from rest when its command goes from rest to turning while it is at
+        # rest, and only then: a wheel held at rest (stuck, or commanded to stop) while the
+        # others drive does not start again at every change of their commands
+        # (docs/design.md §9.4).
+        started = starting & turn & ~self._turn_cmd
+        self._turn_cmd = turn
+        if started.any():
+            self._start_slips(started)
         x_next, f, g, g_act = self._process(x, self._reachable_command(), self._gyro_xy, dt,
                                             self._start)
         if not (np.isfinite(x_next).all() and np.isfinite(f).all()):
@@ -998,9 +1017,10 @@ class SlipEKF:
         return g
 
     def _starting_up(self) -> bool:
-        """Whether a wheel is within ``imprint_start_skip_m`` of travel of its start from rest."""
-        return self._start_for is not None and bool(np.any(
-            self._distance - self._start_distance < self.config.imprint_start_skip_m))
+        """Whether a wheel that started from rest is within ``imprint_start_skip_m`` of travel
+        of its start (docs/design.md §9.6); wheels that never started do not count."""
+        return bool(np.any(self._started & (self._distance - self._start_distance
+                                            < self.config.imprint_start_skip_m)))
 
     def _watch_gyro(self, y: float, h: np.ndarray, r: float) -> None:
         """Detect a change of the gyro bias: a moving mean of the normalised gyro residual

@@ -734,6 +734,64 @@ def test_track_laid_during_a_start_from_rest_is_not_used():
     assert not np.array_equal(ekf.kf.x, x0)
 
 
+def _drive_with_a_wheel_at_rest(ekf, seconds, held, v=0.03, omega=0.9, image_every=5):
+    """From rest, drive 10 Hz ticks: wheel 1 held at rest (``held = "stuck"``: commanded like
+    the others, its encoder reads 0; ``"stopped"``: commanded 0), the others at ``omega``, the
+    commands changing by ±0.02 rad/s every 0.5 s; visual odometry says ``v``, an image of
+    wheel 2 every ``image_every`` ticks. Returns the ticks' times."""
+    rng = np.random.default_rng(1)
+    t, times = ekf.t_s, []
+    for k in range(round(seconds / 0.1)):
+        cmd = np.full(4, omega + 0.02 * math.sin(k // 5))
+        enc = np.full(4, omega)
+        enc[0] = 0.0
+        if held == "stopped":
+            cmd[0] = 0.0
+        msgs = []
+        for j in range(10):
+            tj = round(t + (j + 1) * 0.01, 10)
+            msgs += [Measurement(GYRO, tj, rng.normal(0, 1e-3, 3), 1e-3),
+                     Measurement(ACCEL, tj, [0.0, 0.0, G] + rng.normal(0, 0.02, 3), 0.02)]
+            if j % 2:
+                msgs += [Measurement(WHEEL_ENCODERS, tj, enc + rng.normal(0, ENC_STD, 4),
+                                     ENC_STD),
+                         Measurement(STEERING_ENCODERS, tj, rng.normal(0, 1e-3, 4), 1e-3)]
+        t = round(t + 0.1, 10)
+        msgs.append(Measurement(VISUAL_ODOMETRY, t, [v + rng.normal(0, VO_STD),
+                                                     rng.normal(0, VO_STD)], VO_STD))
+        if k % image_every == image_every - 1:
+            msgs.append(ImageFrame(t, 1, np.zeros((16, 16), np.uint8), _CAM))
+        ekf.step(msgs, WheelCommand(np.zeros(4), cmd), t)
+        times.append(t)
+    return times
+
+
+@pytest.mark.parametrize("held", ["stuck", "stopped"])
+def test_a_wheel_held_at_rest_does_not_restart_the_others(held):
+    # One wheel held at rest while the others drive, their commands changing every 0.5 s: the
+    # only start from rest is the real one. It is solved once, dates each wheel's start by the
+    # distance it had then, and the start's exceptions end once the wheels have travelled
+    # imprint_start_skip_m from it. (Every change of the command used to restart all four
+    # wheels: the start's exceptions never ended.)
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False), imprint_estimator=_Reading)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    solved = []
+    start_slips = ekf._start_slips
+
+    def counted(*args):
+        solved.append(ekf.t_s)
+        return start_slips(*args)
+
+    ekf._start_slips = counted
+    _drive_with_a_wheel_at_rest(ekf, 0.2, held)
+    assert ekf._starting_up()
+    _drive_with_a_wheel_at_rest(ekf, 29.8, held)
+    assert solved == [0.0]
+    np.testing.assert_array_equal(ekf._start_distance, np.zeros(4))
+    assert (ekf._distance - ekf._start_distance).min() > ekf.config.imprint_start_skip_m
+    assert not ekf._starting_up()
+
+
 def test_model_perturbation_sizes_and_the_slip_definition():
     rng = np.random.default_rng(0)
     r0, s0 = ModelPerturbation(scale=0.0).apply(ROVER, SOIL, rng)
