@@ -554,7 +554,7 @@ class SlipEKF:
                                  rover.steer_rate_limit_radps, c.wheel_tau_s,
                                  c.min_wheel_speed_mps, rover.gravity_mps2, c.slip_rate_tau_s,
                                  c.soil_patch_length_m)
-        self._process = _Fast(fns.process, [N, 8, 2, 1, 8])
+        self._process = _Fast(fns.process, [N, 8, 2, 1, 8, 4])
         self._forces = ExactForces(ContactModel(combined_slip=c.combined_slip,
                                                 bulldozing=c.bulldozing))
         self._start_var = np.r_[np.full(4, c.start_slip_std ** 2),
@@ -672,9 +672,10 @@ class SlipEKF:
         self._start = np.r_[np.full(4, c.start_slip), np.zeros(4)]
         self._start_for: np.ndarray | None = None  # the command the start slips were solved for
         # Per wheel: commanded to turn at the last prediction; started from rest (and when,
-        # by the distance it had travelled then).
+        # by the distance it had travelled then); started and not turning yet.
         self._turn_cmd = np.zeros(4, dtype=bool)
         self._started = np.zeros(4, dtype=bool)
+        self._spinning_up = np.zeros(4, dtype=bool)
         self._history: list[tuple[float, np.ndarray]] = []
         self._distance = np.zeros(4)
         self.rejections = {s: dict.fromkeys(REJECT_REASONS, 0) for s in SENSORS}
@@ -839,8 +840,12 @@ class SlipEKF:
         self._turn_cmd = turn
         if started.any():
             self._start_slips(started)
+        # A wheel at rest takes its start slips while it spins up from a start; at rest while
+        # another wheel turns, and not starting, it is held (dragged by the body).
+        self._spinning_up = (self._spinning_up | started) & starting & turn
+        hold = starting & ~self._spinning_up & (~starting).any()
         x_next, f, g, g_act = self._process(x, self._reachable_command(), self._gyro_xy, dt,
-                                            self._start)
+                                            self._start, hold)
         if not (np.isfinite(x_next).all() and np.isfinite(f).all()):
             self._restore("non-finite prediction")
             return

@@ -95,7 +95,7 @@ STATE_NAMES = ("x", "y", "yaw", "vx", "vy", "yaw_rate", "gyro_bias", "roll", "pi
 class ModelFunctions:
     """The compiled CasADi functions of one rover geometry (see :func:`model_functions`)."""
 
-    process: ca.Function       # (x, u_cmd[8], gyro_xy[2], dt, start[8])
+    process: ca.Function       # (x, u_cmd[8], gyro_xy[2], dt, start[8], hold[4])
     #                            -> (x⁺, ∂x⁺/∂x, ∂x⁺/∂start, ∂x⁺/∂w_actuators)
     slips: ca.Function         # x -> (s[4] β[4] β0 as 9-vector, ∂/∂x dense)
     imu: ca.Function           # x -> ((ω + b_g, f_x, f_y, f_z), ∂/∂x dense)
@@ -128,7 +128,9 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
         Below this circumferential speed a wheel's slip is undefined; the held-slip map uses
         the process input ``start`` = (s_1..4, β_1..4) for it (the slips a wheel starting from
         rest is expected to take), and the process also returns the Jacobian with respect to
-        ``start`` so that its uncertainty enters the prediction.
+        ``start`` so that its uncertainty enters the prediction. A wheel whose process input
+        ``hold`` is 1 (one held at rest while another turns) instead keeps the ground velocity
+        of its centre.
     gravity_mps2
         Gravitational acceleration [m/s²].
     slip_rate_tau_s
@@ -142,6 +144,7 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     gxy = ca.SX.sym("gxy", 2)
     dt = ca.SX.sym("dt")
     start = ca.SX.sym("start", 8)
+    hold = ca.SX.sym("hold", 4)
     w_act = ca.SX.sym("w_act", 8)  # actuator model error, evaluated at 0 for its Jacobian
     p = _unpack(x)
     steer, omega = p["steer"], p["omega"]
@@ -170,6 +173,12 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     lat_max = ca.fmax(ca.fabs(lat_now), ca.fabs(v_long) * math.tan(SLIP_ANGLE_MAX_RAD))
     v_lat = ca.fmin(ca.fmax(v_long * ca.tan(beta), -lat_max), lat_max)
     vbx, vby = from_wheel_frame(v_long, v_lat, steer_new)
+    # A wheel held at rest while another turns (stuck, or commanded to stop) is dragged: it
+    # has no slip to keep, and its centre keeps the ground velocity it has. Taken at its
+    # start slip instead, its velocity r_s ω (1 − s) ≈ 0 pulled the fitted twist toward rest
+    # at every step (docs/design.md §9.4).
+    held = hold > 0.5
+    vbx, vby = ca.if_else(held, gbx, vbx), ca.if_else(held, gby, vby)
     vx2, vy2, w2, _ = twist_from_wheel_velocities(vbx, vby, offsets)
     # Pose and attitude over dt at the mean twist (the simulator's motion is smooth in a step).
     vxm, vym, wm = 0.5 * (p["vx"] + vx2), 0.5 * (p["vy"] + vy2), 0.5 * (p["w"] + w2)
@@ -189,7 +198,7 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     jac_w = ca.substitute(ca.jacobian(x_new, w_act), w_act, ca.DM.zeros(8))
     x_new, jac_x, jac_s = (ca.substitute(e, w_act, ca.DM.zeros(8)) for e in
                            (x_new, ca.jacobian(x_new, x), ca.jacobian(x_new, start)))
-    process = ca.Function("ekf_process", [x, u, gxy, dt, start],
+    process = ca.Function("ekf_process", [x, u, gxy, dt, start, hold],
                           [x_new, ca.densify(jac_x), ca.densify(jac_s), ca.densify(jac_w)])
     # Slips of the state [I eqs 1, 4, 15].
     s_x, b_x, b0_x = wheel_slips(p["vx"], p["vy"], p["w"], steer, omega, offsets, r_s_m,

@@ -69,6 +69,10 @@ def random_state(rng):
     return x
 
 
+#: The process input ``hold`` with no wheel held at rest.
+_FREE = np.zeros(4)
+
+
 def numeric(fn, *args):
     return [np.asarray(o.full()) for o in fn(*args)]
 
@@ -90,18 +94,27 @@ def test_casadi_jacobians_match_finite_differences(seed):
     u = np.r_[x[em.ISTEER] + rng.uniform(-0.05, 0.05, 4), x[em.IOMEGA] * 1.1]
     gxy, dt = rng.normal(0, 1e-3, 2), 0.01
     start = np.r_[np.full(4, 0.2), np.full(4, -0.1)]
-    _, f, g_start, g_act = numeric(fns.process, x, u, gxy, dt, start)
+    _, f, g_start, g_act = numeric(fns.process, x, u, gxy, dt, start, _FREE)
     def proc(xx):
-        return numeric(fns.process, xx, u, gxy, dt, start)[0].ravel()
+        return numeric(fns.process, xx, u, gxy, dt, start, _FREE)[0].ravel()
     np.testing.assert_allclose(f, fd_jacobian(proc, x), rtol=1e-5, atol=1e-8)
     # Wheels at rest take the start slips: the Jacobian with respect to them.
     x0 = x.copy()
     x0[em.IOMEGA] = 0.0
-    _, _, g0, _ = numeric(fns.process, x0, u, gxy, dt, start)
+    _, _, g0, _ = numeric(fns.process, x0, u, gxy, dt, start, _FREE)
     def proc_s(ss):
-        return numeric(fns.process, x0, u, gxy, dt, ss)[0].ravel()
+        return numeric(fns.process, x0, u, gxy, dt, ss, _FREE)[0].ravel()
     np.testing.assert_allclose(g0, fd_jacobian(proc_s, start), rtol=1e-5, atol=1e-8)
     assert np.abs(g_start).max() == 0.0  # moving wheels do not use the start slips
+    # A wheel held at rest under the others keeps its ground velocity: the Jacobian with it
+    # held, and it no longer uses its start slips.
+    xh, hold = x.copy(), np.array([0.0, 0.0, 1.0, 0.0])
+    xh[em.IOMEGA.start + 2] = 0.0
+    _, fh, gh, _ = numeric(fns.process, xh, u, gxy, dt, start, hold)
+    def proc_h(xx):
+        return numeric(fns.process, xx, u, gxy, dt, start, hold)[0].ravel()
+    np.testing.assert_allclose(fh, fd_jacobian(proc_h, xh), rtol=1e-5, atol=1e-8)
+    assert np.abs(gh).max() == 0.0
     for fn in (fns.slips, fns.imu):
         _, jac = numeric(fn, x)
         np.testing.assert_allclose(jac, fd_jacobian(lambda xx, fn=fn: numeric(fn, xx)[0].ravel(), x),
@@ -119,7 +132,7 @@ def test_held_slip_process_keeps_the_slips_when_the_steering_changes():
     x[em.IOMEGA] = 0.9
     u = np.r_[np.full(4, 0.1), np.full(4, 0.9)]
     s0, _ = numeric(fns.slips, x)
-    xn, *_ = numeric(fns.process, x, u, np.zeros(2), 0.05, np.zeros(8))
+    xn, *_ = numeric(fns.process, x, u, np.zeros(2), 0.05, np.zeros(8), _FREE)
     xn = xn.ravel()
     assert xn[em.ISTEER][0] == pytest.approx(0.05 * ROVER.steer_rate_limit_radps)
     s1, _ = numeric(fns.slips, xn)
@@ -792,6 +805,37 @@ def test_a_wheel_held_at_rest_does_not_restart_the_others(held):
     assert not ekf._starting_up()
 
 
+@pytest.mark.parametrize("held", ["stuck", "stopped"])
+def test_a_wheel_held_at_rest_is_dragged_and_the_others_images_are_used(held):
+    # The same drive: the body moves at 3 cm/s on three wheels turning at 0.9 rad/s, slip
+    # 1 − v / (r_s ω), and drags the fourth. The held wheel keeps the ground velocity of its
+    # centre, so the twist stays where the ground velocity says it is, the distances the
+    # wheels travel are the body's, and the images of a driving wheel agree with the filter
+    # and are used once their track was laid 5 cm after the start. (Taken at its start
+    # slip, the held wheel's velocity of ≈ 0 pulled the twist toward rest at every
+    # prediction: the filter had the rover at a tenth of its speed and gated out the
+    # ground velocity.)
+    v, omega, seconds = 0.03, 0.9, 30.0
+    s_true = 1.0 - v / (R_S * omega)
+    _Reading.value = (s_true, 0.0)
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False), imprint_estimator=_Reading)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    times = _drive_with_a_wheel_at_rest(ekf, seconds, held, v=v, omega=omega)
+    assert ekf.restores == {}
+    assert ekf.rejections[VISUAL_ODOMETRY]["gate"] == 0
+    assert ekf.kf.x[em.IVX] == pytest.approx(v, abs=3 * math.sqrt(ekf.kf.P[em.IVX, em.IVX]))
+    np.testing.assert_allclose(ekf._distance, v * times[-1], rtol=0.05)
+    images = [t for t, j, _ in ekf.imprint_log]
+    early = sum(v * t - _TRACK_OFFSET_M < ekf.config.imprint_start_skip_m for t in images)
+    r = ekf.rejections[IMPRINT]
+    assert r["transient"] <= early + 1
+    # (The stuck wheel's motor model, without a torque to say it is held, pulls it toward its
+    # command between two encoder samples: the slip angles carry that noise, and a reading
+    # may fail its gate.)
+    assert len(images) - sum(r.values()) >= 0.9 * (len(images) - early)
+    assert not ekf._starting_up()
+
+
 def test_model_perturbation_sizes_and_the_slip_definition():
     rng = np.random.default_rng(0)
     r0, s0 = ModelPerturbation(scale=0.0).apply(ROVER, SOIL, rng)
@@ -1038,7 +1082,7 @@ def test_the_motor_model_is_the_test_beds_velocity_loop():
     x = np.zeros(em.N_STATE)
     u = np.r_[np.zeros(4), np.full(4, 1.0)]
     for dt in (0.01, 0.05, 0.2):
-        x_next = np.array(fns.process(x, u, np.zeros(2), dt, np.zeros(8))[0]).ravel()
+        x_next = np.array(fns.process(x, u, np.zeros(2), dt, np.zeros(8), _FREE)[0]).ravel()
         np.testing.assert_allclose(x_next[em.IOMEGA], 1.0 - math.exp(-dt / c.wheel_tau_s),
                                    rtol=1e-12)
 
@@ -1140,7 +1184,7 @@ def test_a_wheel_at_rest_with_a_locked_wheels_start_slip_keeps_the_twist_finite(
     x[em.IOMEGA] = [0.18, 0.013, 0.68, 0.33]
     u = np.r_[np.zeros(4), 0.18, 0.0, 0.68, 0.33]
     start = np.r_[0.67, -1.0, 0.8, 0.6, 0.06, -0.74, -0.6, -0.17]
-    xn, *_ = numeric(fns.process, x, u, np.zeros(2), 0.01, start)
+    xn, *_ = numeric(fns.process, x, u, np.zeros(2), 0.01, start, _FREE)
     xn = xn.ravel()
     assert np.all(np.isfinite(xn))
     rim = R_S * 0.013
@@ -1150,7 +1194,7 @@ def test_a_wheel_at_rest_with_a_locked_wheels_start_slip_keeps_the_twist_finite(
     x1 = x.copy()
     x1[em.IOMEGA] = 0.013
     xs, *_ = numeric(fns.process, x1, np.r_[np.zeros(4), np.full(4, 0.013)], np.zeros(2), 0.01,
-                     np.r_[np.full(4, -1.0), np.zeros(4)])
+                     np.r_[np.full(4, -1.0), np.zeros(4)], _FREE)
     omega_new = 0.013  # commanded = current: the motor model leaves it
     assert xs.ravel()[em.IVX] == pytest.approx(R_S * omega_new / (1.0 + em.SKID_SLIP_MIN), rel=1e-9)
     assert rim < 1e-3  # the wheel is "at rest" for the filter: its start slip is used
@@ -1164,36 +1208,41 @@ _RATES = st.lists(st.floats(0.0, 3.0), min_size=4, max_size=4)
 @given(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-1.0, 1.0), _F4, _RATES, _F4,
        _RATES, st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4),
        st.lists(st.floats(-1.2, 1.2), min_size=4, max_size=4), st.floats(-0.5, 0.5),
-       st.floats(-0.5, 0.5))
+       st.floats(-0.5, 0.5), st.booleans())
 # A body sliding straight sideways over a turning wheel (s = 1, β = 90°) with a slip drift that
 # carried s past 1: v_long tan β at v_long ≈ 0 gave 1e12 m/s.
 @example(0.0, 0.125, 0.0, [0.0] * 4, [0.0, 0.0, 0.0, 1.0], [0.0] * 4, [0.0] * 4, [0.0] * 4,
-         [0.0] * 4, 0.5, 0.0)
+         [0.0] * 4, 0.5, 0.0, False)
 # A body sliding sideways at 0.28 m/s over a wheel that barely turns (β held near 89°, s at
 # the skid limit) and spins up toward 3 rad/s: v_long tan β took it to 1.1 m/s in 10 ms.
 @example(0.0, 0.28125, 0.0, [0.0, 0.0, 0.0, 0.03125], [0.0, 0.0, 0.0, 0.0234375], [0.0] * 4,
-         [0.0, 0.0, 0.0, 3.0], [0.0] * 4, [0.0] * 4, 0.0, 0.5)
+         [0.0, 0.0, 0.0, 3.0], [0.0] * 4, [0.0] * 4, 0.0, 0.5, False)
 # A wheel at rest whose start slip is a locked wheel's, s = −1.
 @example(0.005, 0.003, 0.0, [0.0] * 4, [0.18, 0.013, 0.68, 0.33], [0.0] * 4,
-         [0.18, 0.0, 0.68, 0.33], [0.67, -1.0, 0.8, 0.6], [0.06, -0.74, -0.6, -0.17], 0.0, 0.0)
+         [0.18, 0.0, 0.68, 0.33], [0.67, -1.0, 0.8, 0.6], [0.06, -0.74, -0.6, -0.17], 0.0, 0.0,
+         False)
 # A body exactly at rest over turning wheels (a stalled start, the wheels spinning at s = 1):
 # the slip angles' derivatives were 0/0.
 @example(0.0, 0.0, 0.0, [0.0] * 4, [0.5] * 4, [0.0] * 4, [0.5] * 4, [0.0] * 4, [0.0] * 4, 0.0,
-         0.0)
+         0.0, False)
 def test_one_imu_period_of_prediction_keeps_a_slow_body_slow(vx, vy, w, steer, omega, cmd_steer,
                                                               cmd_omega, start_s, start_b, sdot,
-                                                              bdot):
+                                                              bdot, held):
     # Whatever the wheels, commands, start slips and slip drifts: a body at ≤ 0.42 m/s and
     # 1 rad/s stays below 1 m/s and 10 rad/s over 10 ms, and the prediction's Jacobians are
     # finite. The held-slip map is singular at s = −1 (r_s ω / (1 + s)) and β = ±90°
-    # (v_long tan β); it is kept off both. A slip angle's derivative is 0/0 at rest.
+    # (v_long tan β); it is kept off both. A slip angle's derivative is 0/0 at rest. With
+    # ``held`` the wheels at rest are held as the filter holds them when another wheel turns
+    # (dragged), else they take the start slips.
     fns = functions()
     x = np.zeros(em.N_STATE)
     x[em.IVX], x[em.IVY], x[em.IW] = vx, vy, w
     x[em.ISTEER], x[em.IOMEGA] = steer, omega
     x[em.ISDOT], x[em.IBDOT] = sdot, bdot
+    rest = np.abs(np.asarray(omega)) * R_S <= EkfConfig().min_wheel_speed_mps
+    hold = (rest & (~rest).any() & held).astype(float)
     xn, *jacobians = numeric(fns.process, x, np.r_[cmd_steer, cmd_omega], np.zeros(2), 0.01,
-                             np.r_[start_s, start_b])
+                             np.r_[start_s, start_b], hold)
     xn = xn.ravel()
     assert np.all(np.isfinite(xn))
     assert all(np.all(np.isfinite(j)) for j in jacobians)
@@ -1211,7 +1260,7 @@ def test_a_body_at_rest_over_spinning_wheels_has_finite_jacobians_and_is_predict
     x = np.zeros(em.N_STATE)
     x[em.IOMEGA] = 0.5
     u = np.r_[np.zeros(4), np.full(4, 0.5)]
-    _, f, g, g_act = numeric(fns.process, x, u, np.zeros(2), 0.01, np.zeros(8))
+    _, f, g, g_act = numeric(fns.process, x, u, np.zeros(2), 0.01, np.zeros(8), _FREE)
     sl, jac = numeric(fns.slips, x)
     for a in (f, g, g_act, jac):
         assert np.all(np.isfinite(a))
