@@ -694,6 +694,7 @@ class SlipEKF:
         self.healthy = True
         self._stationary = False
         self._last_good = (kf.x.copy(), kf.P.copy())
+        self._last_good_t_s = self.t_s  # the time of that state [s]
 
     def step(self, messages: Sequence[Message], command: WheelCommand,
              t_s: float) -> tuple[VehicleState, SlipState]:
@@ -708,12 +709,41 @@ class SlipEKF:
     def _count(self, sensor: str, reason: str) -> None:
         self.rejections.setdefault(sensor, dict.fromkeys(REJECT_REASONS, 0))[reason] += 1
 
-    def _restore(self, why: str) -> None:
+    def _restore(self, why: str, t_s: float | None = None) -> None:
+        """Go back to the last good state and predict it to the filter's time.
+
+        Parameters
+        ----------
+        why
+            The reason, counted in :attr:`restores` and reported in ``SlipState.reason``.
+        t_s
+            The time the filter had reached [s] (default: :attr:`t_s`). The last good state
+            is predicted from its own time to this one with the process model alone (no
+            measurements): the pose moves on with the held twist and the covariance grows by
+            the interval's process noise, as if the interval's measurements had not come
+            (docs/design.md §9.4). If the process model makes no usable state of it (not
+            finite, or a covariance not positive definite), the last good state is kept as
+            it was.
+        """
         x, p = self._last_good
         self.kf.x, self.kf.P = x.copy(), p.copy()
         self.healthy = False
         self._why = why
         self.restores[why] = self.restores.get(why, 0) + 1
+        t_to = self.t_s if t_s is None else t_s
+        dt = t_to - self._last_good_t_s
+        try:
+            with np.errstate(all="ignore"):
+                while dt > _T_EPS_S:
+                    h = max(min(dt, self.config.max_predict_dt_s), _T_EPS_S)
+                    if self._predict(h) is not None:
+                        break  # the process model fails from here too: keep what it reached
+                    dt -= h
+            ok = bool(np.isfinite(self.kf.x).all()) and _is_spd(self.kf.P)
+        except Exception:  # noqa: BLE001 - nothing raises inside the loop (docs/design.md §3.6)
+            ok = False
+        if not ok:  # what the process model made of it is no state: the last good one it is
+            self.kf.x, self.kf.P = x.copy(), p.copy()
 
     def _step(self, messages: Sequence[Message], command: WheelCommand, t_s: float) -> None:
         cmd = np.concatenate([command.steer_rad, command.omega_radps])
@@ -767,8 +797,10 @@ class SlipEKF:
         while dt > _T_EPS_S:
             # Never a zero step: the loop must end whatever the configuration says.
             h = max(min(dt, self.config.max_predict_dt_s), _T_EPS_S)
-            self._predict(h)
+            why = self._predict(h)
             dt -= h
+            if why is not None:
+                self._restore(why, t - dt)
         self.t_s = max(self.t_s, t)
 
     def _start_slips(self, wheels: np.ndarray | None = None) -> None:
@@ -827,7 +859,9 @@ class SlipEKF:
         out[4:] = np.where(held, np.sign(u) * np.minimum(np.abs(u), line), u)
         return out
 
-    def _predict(self, dt: float) -> None:
+    def _predict(self, dt: float) -> str | None:
+        """Predict the state ``dt`` [s] on with the process model. Returns why the prediction
+        was dropped (the state left as it was), or ``None``."""
         kf = self.kf
         x = kf.x
         starting = np.abs(x[em.IOMEGA]) * self._r_s <= self.config.min_wheel_speed_mps
@@ -847,12 +881,10 @@ class SlipEKF:
         x_next, f, g, g_act = self._process(x, self._reachable_command(), self._gyro_xy, dt,
                                             self._start, hold)
         if not (np.isfinite(x_next).all() and np.isfinite(f).all()):
-            self._restore("non-finite prediction")
-            return
+            return "non-finite prediction"
         if (math.hypot(x_next[em.IVX], x_next[em.IVY]) > MAX_PLAUSIBLE_SPEED_MPS
                 or abs(x_next[em.IW]) > MAX_PLAUSIBLE_YAW_RATE_RADPS):
-            self._restore("implausible prediction")
-            return
+            return "implausible prediction"
         x_next[em.IPSI] = _wrap(x_next[em.IPSI])
         kf.x_next = x_next
         kf.F = f
@@ -872,6 +904,7 @@ class SlipEKF:
             kf.predict()
         p = kf.P
         kf.P = 0.5 * (p + p.T)
+        return None
 
     # -- measurement blocks: (sensor, z, h, H, R, angle indices within the block)
 
@@ -1231,6 +1264,7 @@ class SlipEKF:
             self._restore("covariance not positive definite")
         else:
             self._last_good = (kf.x.copy(), kf.P.copy())
+            self._last_good_t_s = self.t_s
         x, p = kf.x, kf.P
         state = VehicleState(x[0], x[1], _wrap(x[2]), x[3], x[4], x[5],
                              steer_rad=x[em.ISTEER], roll_rad=x[em.IROLL],

@@ -1321,6 +1321,80 @@ def test_a_restored_filter_reports_the_state_it_was_restored_to():
     assert np.all(np.linalg.eigvalsh(state.cov) > 0.0)
 
 
+class _Failing:
+    """An image estimator that fails (raises) on every image: the filter's catch-all restores."""
+
+    def __init__(self, wheel, camera):
+        pass
+
+    def estimate(self, image):
+        raise RuntimeError("no estimate")
+
+
+def _driving_filter():
+    ekf = SlipEKF(ROVER, SOIL, imprint_estimator=_Failing)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.03, 0.0, 0.0))
+    ekf.kf.x[em.IOMEGA] = 0.9
+    ekf._last_good = (ekf.kf.x.copy(), ekf.kf.P.copy())
+    return ekf
+
+
+def _imu_tick(t):
+    """Ten IMU samples (at rest in yaw, level) of the tick that ends at ``t``."""
+    return [m for j in range(10) for tj in [round(t - 0.1 + (j + 1) * 0.01, 10)]
+            for m in (Measurement(GYRO, tj, [0.0, 0.0, 0.0], GYRO_STD),
+                      Measurement(ACCEL, tj, [0.0, 0.0, G], ACCEL_STD))]
+
+
+def test_a_restore_predicts_the_last_good_state_to_the_filters_time():
+    # Three filters on the same IMU samples, driving at 3 cm/s: one is restored at 1.0 s (an
+    # image estimator that raises, after the tick's samples), one gets no samples in that
+    # tick at all. A restore goes back to the state of 0.9 s and predicts it to 1.0 s with the
+    # process model alone: it ends where the filter without the tick's measurements is, the
+    # pose moved on with the twist and the covariance grown by the interval's process noise.
+    # (Restored without its clock, the filter lagged by v · 0.1 s for the rest of the run.)
+    cmd = WheelCommand(np.zeros(4), np.full(4, 0.9))
+    a, b, blind = _driving_filter(), _driving_filter(), _driving_filter()
+    for k in range(1, 21):
+        t = round(0.1 * k, 10)
+        msgs = _imu_tick(t)
+        a.step(msgs, cmd, t)
+        frame = [ImageFrame(t, 1, np.zeros((16, 16), np.uint8), _CAM)] if k == 10 else []
+        if k == 10:
+            good_x, good_p, good_t = *b._last_good, b._last_good_t_s
+        sb, slip = b.step(msgs + frame, cmd, t)
+        blind.step([] if k == 10 else msgs, cmd, t)
+        if k == 10:
+            assert b.restores == {"internal error": 1} and good_t == pytest.approx(0.9)
+            assert "filter restored (internal error)" in slip.reason
+            np.testing.assert_allclose(b.kf.x, blind.kf.x, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(b.kf.P, blind.kf.P, rtol=1e-12, atol=1e-18)
+            assert sb.x_m - good_x[em.IX] == pytest.approx(0.1 * good_x[em.IVX], rel=1e-3)
+            grown = b.kf.P - good_p
+            assert np.linalg.eigvalsh(0.5 * (grown + grown.T)).max() > 0.0
+            assert np.all(np.diag(b.kf.P)[:6] > np.diag(good_p)[:6])
+    # No lasting lag: the restored filter is where the others are, within a small part of
+    # its own position σ (what the tick's samples would have told it).
+    sd = math.sqrt(b.kf.P[em.IX, em.IX])
+    assert abs(b.kf.x[em.IX] - a.kf.x[em.IX]) < 0.1 * sd
+    assert abs(b.kf.x[em.IX] - a.kf.x[em.IX]) < 0.01 * 0.1 * a.kf.x[em.IVX]
+
+
+def test_a_dropped_prediction_restores_to_the_last_good_state_predicted_on():
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.02, 0.0, 0.0))
+    drive = WheelCommand(np.zeros(4), np.full(4, 0.5))
+    run(ekf, 0.5, drive, omega=0.5)
+    good_x, t0 = ekf.kf.x.copy(), ekf.t_s
+    assert ekf._last_good_t_s == t0
+    ekf.kf.x = good_x.copy()
+    ekf.kf.x[em.IVX], ekf.kf.x[em.IOMEGA] = 50.0, 1000.0  # no rover
+    state, slip = ekf.step([], drive, t0 + 0.1)
+    assert ekf.restores == {"implausible prediction": 1} and ekf.t_s == pytest.approx(t0 + 0.1)
+    # The restored state was predicted over the whole interval, not held at its old time.
+    assert state.x_m - good_x[em.IX] == pytest.approx(0.1 * good_x[em.IVX], rel=0.05)
+
+
 def test_a_non_finite_covariance_does_not_disable_the_gyro_bias_watch():
     ekf = SlipEKF(ROVER, SOIL)
     ekf.reset(VehicleState(0.0, 0.0, 0.0))
