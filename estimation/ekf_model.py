@@ -151,7 +151,11 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     # Actuators: a rate-limited servo toward the commanded angle (plus the wheel's zero error),
     # a first-order wheel motor.
     step = steer_rate_radps * dt
-    steer_new = steer + ca.fmin(ca.fmax(u[:4] + p["off"] - steer, -step), step) + w_act[:4]
+    err = u[:4] + p["off"] - steer
+    steer_now = steer + ca.fmin(ca.fmax(err, -step), step) + w_act[:4]
+    # The rest of the process sees the new angles through this stand-in, so that their
+    # Jacobian can be the servo's secant instead of its tangent (below).
+    steer_new = ca.SX.sym("steer_new", 4)
     omega_new = omega + (u[4:] - omega) * (1.0 - ca.exp(-dt / wheel_tau_s)) + w_act[4:]
     # Held slip: the wheels keep their slip ratio and slip angle while steering and wheel rates
     # change, so the twist follows the actuators through the shared kinematics.
@@ -193,11 +197,25 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
                        p["bg"], p["roll"] + dt * droll, p["pitch"] + dt * dpitch, p["bs"],
                        steer_new, omega_new, p["sdot"] * decay, p["bdot"] * decay, soil_new,
                        p["off"], p["vo_scale"])
+    # The servo's rate limit is linearised by its secant, the step taken over the step asked
+    # for (1 inside the limit, step / |err| beyond it), not by its tangent, which is 0 beyond
+    # the limit: with the tangent, a wheel whose zero error is off by more than one step while
+    # its angle holds still (a start, a settled command) left the encoders no way to correct
+    # the zero error, the filter's servo forever slewing toward a wrong target that the
+    # encoders kept undoing (docs/design.md §9.4).
+    secant = step / ca.fmax(ca.fabs(err), step)
+    d_steer = ca.jacobian(steer, x)
+    jac_steer_x = d_steer + ca.diag(secant) @ (ca.jacobian(p["off"], x) - d_steer)
+    jac_steer_w = ca.horzcat(ca.SX.eye(4), ca.SX.zeros(4, 4))
+    through = ca.jacobian(x_new, steer_new)
     # The actuator error enters before the held-slip map, so the twist moves with it: an
     # encoder that corrects a steering angle corrects the velocity direction too.
-    jac_w = ca.substitute(ca.jacobian(x_new, w_act), w_act, ca.DM.zeros(8))
-    x_new, jac_x, jac_s = (ca.substitute(e, w_act, ca.DM.zeros(8)) for e in
-                           (x_new, ca.jacobian(x_new, x), ca.jacobian(x_new, start)))
+    jac_x = ca.jacobian(x_new, x) + through @ jac_steer_x
+    jac_w = ca.jacobian(x_new, w_act) + through @ jac_steer_w
+    jac_s = ca.jacobian(x_new, start)
+    x_new, jac_x, jac_w, jac_s = (
+        ca.substitute(ca.substitute(e, steer_new, steer_now), w_act, ca.DM.zeros(8))
+        for e in (x_new, jac_x, jac_w, jac_s))
     process = ca.Function("ekf_process", [x, u, gxy, dt, start, hold],
                           [x_new, ca.densify(jac_x), ca.densify(jac_s), ca.densify(jac_w)])
     # Slips of the state [I eqs 1, 4, 15].

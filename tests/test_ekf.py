@@ -91,8 +91,11 @@ def test_casadi_jacobians_match_finite_differences(seed):
     rng = np.random.default_rng(seed)
     fns = functions()
     x = random_state(rng)
-    u = np.r_[x[em.ISTEER] + rng.uniform(-0.05, 0.05, 4), x[em.IOMEGA] * 1.1]
     gxy, dt = rng.normal(0, 1e-3, 2), 0.01
+    # Steering commands within one servo step of the angles: there the Jacobian is the
+    # derivative (beyond it, the servo's secant; the next test).
+    step = ROVER.steer_rate_limit_radps * dt
+    u = np.r_[x[em.ISTEER] - x[em.IOFF] + rng.uniform(-0.9, 0.9, 4) * step, x[em.IOMEGA] * 1.1]
     start = np.r_[np.full(4, 0.2), np.full(4, -0.1)]
     _, f, g_start, g_act = numeric(fns.process, x, u, gxy, dt, start, _FREE)
     def proc(xx):
@@ -120,6 +123,43 @@ def test_casadi_jacobians_match_finite_differences(seed):
         np.testing.assert_allclose(jac, fd_jacobian(lambda xx, fn=fn: numeric(fn, xx)[0].ravel(), x),
                                    rtol=1e-5, atol=1e-8)
     assert g_act.shape == (em.N_STATE, 8)
+
+
+def test_a_servo_at_its_rate_limit_is_linearised_by_its_secant():
+    # Beyond its rate limit the servo takes one step toward its target whatever the target:
+    # the derivative with respect to the zero error is 0 there. The process linearises it by
+    # the secant instead, step / |error|, so that the encoders still reach the zero error.
+    fns = functions()
+    x = np.zeros(em.N_STATE)
+    x[em.IOMEGA] = 0.9
+    dt = 0.01
+    step = ROVER.steer_rate_limit_radps * dt
+    x[em.ISTEER] = [3 * step, -5 * step, 0.5 * step, 0.0]  # the angles, command 0, zero errors 0
+    u = np.r_[np.zeros(4), np.full(4, 0.9)]
+    xn, jac, _, _ = numeric(fns.process, x, u, np.zeros(2), dt, np.zeros(8), _FREE)
+    steer_rows = jac[em.ISTEER]
+    d_off, d_steer = steer_rows[:, em.IOFF], steer_rows[:, em.ISTEER]
+    gain = np.array([1 / 3, 1 / 5, 1.0, 1.0])
+    np.testing.assert_allclose(np.diag(d_off), gain, rtol=1e-12)
+    np.testing.assert_allclose(np.diag(d_steer), 1.0 - gain, rtol=1e-12, atol=1e-15)
+    # The predicted angles are the servo's own: one step toward the target, or the target.
+    np.testing.assert_allclose(xn[em.ISTEER].ravel(), [2 * step, -4 * step, 0.0, 0.0],
+                               atol=1e-15)
+
+
+@pytest.mark.parametrize("told", [True, False])
+def test_zero_errors_beyond_a_servo_step_are_learnt_standing_still(told):
+    # The wheels stand where their servos hold them for the straight command: at their zero
+    # errors, up to 2.5° here, several servo steps (0.86° at the IMU's 100 Hz). The encoders
+    # say so; the filter must take that for the zero errors (told the angles at the start or
+    # not), not keep slewing its servos toward straight ahead against the encoders.
+    ekf = SlipEKF(ROVER, SOIL)
+    angles = np.radians([2.5, -2.0, 1.5, 0.3])
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, steer_rad=angles if told else None), 0.0)
+    run(ekf, 5.0, WheelCommand.stop(), steer=angles)
+    np.testing.assert_allclose(ekf.kf.x[em.IOFF], angles, atol=math.radians(0.1))
+    # The angles follow each encoder sample (σ 0.1°).
+    np.testing.assert_allclose(ekf.kf.x[em.ISTEER], angles, atol=3 * STEER_STD)
 
 
 def test_held_slip_process_keeps_the_slips_when_the_steering_changes():
