@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slipctl._validate import check_range
+from slipctl._validate import keep_in_range
 from slipctl.motors import drive_torque_limit
 from slipctl.params import RoverParams
 from slipctl.types import WheelCommand
@@ -78,7 +78,7 @@ class ActuatorConfig:
                          ("steer_backlash_rad", math.radians(30.0)),
                          ("motor_stall_torque_Nm", 1e4), ("motor_no_load_radps", 1e4),
                          ("steer_offset_std_rad", math.radians(10.0))):
-            object.__setattr__(self, name, check_range(o, name, getattr(self, name), 0.0, hi))
+            keep_in_range(self, o, name, 0.0, hi)
 
     @classmethod
     def ideal(cls) -> ActuatorConfig:

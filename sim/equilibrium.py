@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from sim.slip_model import SlipContext, SlipSolution
-from slipctl._validate import check_range
+from slipctl._validate import keep_in_range
 from slipctl.force_balance import (
     BalanceProblem,
     BalanceSolverConfig,
@@ -68,11 +68,8 @@ class EquilibriumConfig:
         solver = self.solver_config()
         for f in fields(BalanceSolverConfig):
             object.__setattr__(self, f.name, getattr(solver, f.name))
-        object.__setattr__(self, "variability_std",
-                           check_range(o, "variability_std", self.variability_std, 0.0, 0.5))
-        object.__setattr__(self, "variability_length_m",
-                           check_range(o, "variability_length_m", self.variability_length_m,
-                                       0.0, None, lo_open=True))
+        keep_in_range(self, o, "variability_std", 0.0, 0.5)
+        keep_in_range(self, o, "variability_length_m", 0.0, None, lo_open=True)
 
     def solver_config(self) -> BalanceSolverConfig:
         """The solver part of these settings."""

@@ -28,7 +28,7 @@ from sim.sensors import TIME_TOL_S, SensorSuite
 from sim.slip_model import SlipContext, SlipModel, SlipSolution
 from sim.terrain import SoilStrengthField, Terrain
 from sim.truth import TruthSample
-from slipctl._validate import check_range
+from slipctl._validate import check_range, keep_in_range
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wheel_velocities, wrap_angle
 from slipctl.loads import static_wheel_loads_checked
 from slipctl.messages import IMPRINT, Measurement
@@ -46,7 +46,7 @@ class InitialPose:
 
     def __post_init__(self) -> None:
         for name in ("x_m", "y_m", "yaw_rad"):
-            object.__setattr__(self, name, check_range("InitialPose", name, getattr(self, name)))
+            keep_in_range(self, "InitialPose", name)
 
 
 class Simulator:

@@ -20,7 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
-from slipctl._validate import check_range
+from slipctl._validate import keep_in_range
 from slipctl.kinematics import rover_wheel_offsets, twist_from_wheel_velocities
 from slipctl.params import RoverParams, SoilParams
 from slipctl.slip import travel_velocity
@@ -135,9 +135,8 @@ class ScriptedSlipConfig:
         o = "ScriptedSlipConfig"
         for name, lo, hi in (("slip_flat", -0.9, 0.9), ("slip_per_grade", 0.0, 20.0),
                              ("drift_per_grade", 0.0, 50.0), ("noise_std", 0.0, 0.5)):
-            object.__setattr__(self, name, check_range(o, name, getattr(self, name), lo, hi))
-        object.__setattr__(self, "noise_tau_s", check_range(o, "noise_tau_s", self.noise_tau_s,
-                                                            0.0, None, lo_open=True))
+            keep_in_range(self, o, name, lo, hi)
+        keep_in_range(self, o, "noise_tau_s", 0.0, None, lo_open=True)
 
 
 class ScriptedSlipModel:

@@ -21,7 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from slipctl._validate import check_range
+from slipctl._validate import check_range, keep_in_range
 from slipctl.errors import ConfigError
 from slipctl.params import SoilParams
 
@@ -64,10 +64,8 @@ class PlaneTerrain:
 
     def __post_init__(self) -> None:
         o = "PlaneTerrain"
-        object.__setattr__(self, "slope_rad", check_range(o, "slope_rad", self.slope_rad, 0.0,
-                                                          math.pi / 2, hi_open=True))
-        object.__setattr__(self, "downhill_rad", check_range(o, "downhill_rad",
-                                                             self.downhill_rad))
+        keep_in_range(self, o, "slope_rad", 0.0, math.pi / 2, hi_open=True)
+        keep_in_range(self, o, "downhill_rad")
 
     @property
     def _grad(self) -> tuple[float, float]:
@@ -427,10 +425,8 @@ class SoilFieldConfig:
 
     def __post_init__(self) -> None:
         o = "SoilFieldConfig"
-        object.__setattr__(self, "std", check_range(o, "std", self.std, 0.0, 1.0))
-        object.__setattr__(self, "correlation_length_m",
-                           check_range(o, "correlation_length_m", self.correlation_length_m,
-                                       0.0, 100.0, lo_open=True))
+        keep_in_range(self, o, "std", 0.0, 1.0)
+        keep_in_range(self, o, "correlation_length_m", 0.0, 100.0, lo_open=True)
         try:
             ext = tuple(float(v) for v in self.extent_m)
         except (TypeError, ValueError):

@@ -57,6 +57,24 @@ def check_range(
     return v
 
 
+def keep_in_range(
+    obj: Any,
+    owner: str,
+    name: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> float:
+    """Check the field ``name`` of the frozen dataclass ``obj`` with :func:`check_range` and
+    store the float it returns: a config keeps the value it was checked as, not the raw input
+    (a number given as a string stays no string)."""
+    v = check_range(owner, name, getattr(obj, name), lo, hi, lo_open=lo_open, hi_open=hi_open)
+    object.__setattr__(obj, name, v)
+    return v
+
+
 def check_int(owner: str, name: str, value: Any, lo: int, hi: int | None = None) -> int:
     """Return ``value`` as an ``int`` if it is an integer in ``[lo, hi]``, else raise
     :class:`ConfigError`.

@@ -44,7 +44,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from slipctl._backend import clip, ops
-from slipctl._validate import check_int, check_range
+from slipctl._validate import check_int, keep_in_range
 from slipctl.force_map import ForceMap
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips
 from slipctl.loads import static_wheel_loads_checked
@@ -341,22 +341,13 @@ class BalanceSolverConfig:
 
     def __post_init__(self) -> None:
         o = "BalanceSolverConfig"
-
-        def put(name: str, value: float) -> None:
-            object.__setattr__(self, name, value)
-
-        put("max_step_rel", check_range(o, "max_step_rel", self.max_step_rel, 0.0, 1e3,
-                                        lo_open=True))
-        put("max_speed_rel", check_range(o, "max_speed_rel", self.max_speed_rel, 1.0, 1e3))
-        put("tol_rel", check_range(o, "tol_rel", self.tol_rel, 0.0, 1e-2, lo_open=True))
-        put("traction_lost_rel", check_range(o, "traction_lost_rel", self.traction_lost_rel,
-                                             self.tol_rel, 1.0))
-        put("max_iter", check_int(o, "max_iter", self.max_iter, 1, 1000))
-        put("fd_step_mps", check_range(o, "fd_step_mps", self.fd_step_mps, 0.0, 1e-3,
-                                       lo_open=True))
-        put("stuck_regularisation", check_range(o, "stuck_regularisation",
-                                                self.stuck_regularisation, 0.0, 1.0,
-                                                lo_open=True))
+        keep_in_range(self, o, "max_step_rel", 0.0, 1e3, lo_open=True)
+        keep_in_range(self, o, "max_speed_rel", 1.0, 1e3)
+        keep_in_range(self, o, "tol_rel", 0.0, 1e-2, lo_open=True)
+        keep_in_range(self, o, "traction_lost_rel", self.tol_rel, 1.0)
+        object.__setattr__(self, "max_iter", check_int(o, "max_iter", self.max_iter, 1, 1000))
+        keep_in_range(self, o, "fd_step_mps", 0.0, 1e-3, lo_open=True)
+        keep_in_range(self, o, "stuck_regularisation", 0.0, 1.0, lo_open=True)
 
 
 @dataclass(frozen=True, slots=True)
