@@ -23,8 +23,12 @@ implicit Euler inside the force balance,
 (and alike for t̃), so the residual of the balance is a function of the new twist x_{k+1} alone
 and :class:`slipctl.force_balance.ForceBalanceSolver` solves it as before. With σ = 0 the update
 is skipped and s̃ = s exactly: the quasi-static plant. The body moves by as much as it must to
-drag the relaxed slips to the new balance; a steering change, an initial start from rest or a
-change of soil then costs a lateral slide of about σ·Δ(tan β) before the forces settle.
+drag the relaxed slips to the new balance; a steering change or a change of soil then costs a
+lateral slide of about σ·Δ(tan β) before the forces settle.
+
+**Parked start.** At a reset the rover stands on the slope held by its wheels' shear: the relaxed
+slips start at the balance of the rover at rest (:meth:`DynamicSlipModel._parked_shear`), so the
+start is continuous (docs/design.md §8.11).
 
 **Slip–sinkage transient.** The exponent of [D eq 16] uses a sinkage slip s_z,
 N = n0 + n1 max(s_z, 0), that lags the relaxed slip over σ_z in the same way: the extra sinkage
@@ -52,6 +56,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from sim.equilibrium import EquilibriumConfig, ForceFunction, GroundVariability
 from sim.slip_model import SlipContext, SlipSolution
@@ -63,12 +68,16 @@ from slipctl.force_balance import (
     BalanceSolution,
     ForceBalanceSolver,
     WheelForceFunction,
+    balance_residual,
     forces_per_soil,
 )
 from slipctl.kinematics import rover_wheel_offsets, slip_angle, to_wheel_frame, wheel_velocities
 from slipctl.params import SoilParams
 from slipctl.slip import slip_ratio
 from slipctl.terramechanics import ContactModel
+
+# tan of the largest slip angle the force model takes (MAX_SLIP_ANGLE_RAD).
+_MAX_TAN = float(np.tan(MAX_SLIP_ANGLE_RAD))
 
 
 def _check_bool(owner: str, name: str, value: Any) -> bool:
@@ -93,6 +102,10 @@ class WheelSoilConfig:
         Shear from the combined shear displacement (:class:`slipctl.terramechanics.ContactModel`).
     bulldozing
         Side-wall bulldozing on the lateral force.
+    start_held
+        Start (and reset) with the relaxed slips of the rover held at rest on the slope by its
+        own force model (:meth:`DynamicSlipModel._parked_shear`); false: from unloaded contacts,
+        s̃ = t̃ = 0. Needs both σ_x and σ_y > 0 to have an effect.
     """
 
     relaxation_long_m: float = 0.0
@@ -100,6 +113,7 @@ class WheelSoilConfig:
     sinkage_relaxation_m: float = 0.0
     combined_slip: bool = False
     bulldozing: bool = False
+    start_held: bool = True
 
     def __post_init__(self) -> None:
         o = "WheelSoilConfig"
@@ -107,6 +121,7 @@ class WheelSoilConfig:
             object.__setattr__(self, name, check_range(o, name, getattr(self, name), 0.0, 1.0))
         _check_bool(o, "combined_slip", self.combined_slip)
         _check_bool(o, "bulldozing", self.bulldozing)
+        _check_bool(o, "start_held", self.start_held)
 
     @classmethod
     def quasi_static(cls) -> WheelSoilConfig:
@@ -218,7 +233,8 @@ class DynamicSlipModel:
         if self._offsets_for is not ctx.rover:
             self._offsets = rover_wheel_offsets(ctx.rover)
             self._offsets_for = ctx.rover
-        if ctx.previous is None:
+        start = ctx.previous is None
+        if start:
             self.solver.reset()
             self._s, self._t, self._sz = np.zeros(4), np.zeros(4), np.zeros(4)
             self._soils = None
@@ -230,6 +246,8 @@ class DynamicSlipModel:
         self._soils = ctx.soils
         self.variability.advance(ctx)
         forces = self._forces(ctx)
+        if start:
+            self._s, self._t = self._parked_shear(ctx, forces)
         omega = np.asarray(ctx.omega_radps, dtype=float)
         problem = self._problem(ctx, omega)
         change = self.variability.residual_change(self.solver, problem)
@@ -239,6 +257,54 @@ class DynamicSlipModel:
         if ctx.torque_limits is not None and not sol.traction_lost:
             sol, omega, held = self._torque_limited(ctx, forces, sol, omega)
         return self._commit(ctx, sol, omega, held)
+
+    def _parked_shear(self, ctx: SlipContext,
+                      forces: WheelForceFunction) -> tuple[np.ndarray, np.ndarray]:
+        """Relaxed slips (s̃, tan β̃) of the rover parked at rest on the slope at the start.
+
+        A rover standing on a slope is held by the soil's shear under its locked wheels: the
+        body has crept by a small displacement d = (d_x, d_y, d_ψ) until the deformation it
+        left in each contact balances gravity. Read through the relaxation lags, a wheel whose
+        centre moved by (u_long, u_lat) in its own frame without turning carries
+        s̃ = −u_long/σ_x and tan β̃ = u_lat/σ_y (the lag equations integrated over the creep at
+        ω = 0, small-displacement limit). d solves the three balance equations of the plant's
+        own force model by least squares; where the soil cannot hold the rover the best d is
+        kept and the first step finds no equilibrium. Without both lateral and longitudinal
+        lags there is no such state and the slips start at 0 (docs/design.md §8.11).
+        """
+        ws = self.wheel_soil
+        zero = np.zeros(4)
+        if not ws.start_held or ws.relaxation_long_m <= 0 or ws.relaxation_lat_m <= 0:
+            return zero, zero.copy()
+        rover, off, steer = ctx.rover, self._offsets, np.asarray(ctx.steer_rad, float)
+        g = np.asarray(ctx.gravity_body_mps2, float)
+        load = np.asarray(ctx.load_N, float)[None, :]
+        mods = ({"sinkage_slip": np.zeros((1, 4))} if ws.sinkage_relaxation_m > 0 else {})
+        weight = rover.mass_kg * rover.gravity_mps2
+        scale = np.array([ws.relaxation_long_m, ws.relaxation_lat_m,
+                          ws.relaxation_lat_m / rover.half_wheelbase_m])
+
+        def shear(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            ux, uy = wheel_velocities(d[0:1], d[1:2], d[2:3], off)
+            ul, ut = to_wheel_frame(ux, uy, steer)
+            s = np.clip(-ul / ws.relaxation_long_m, -1.0, 1.0)
+            t = np.clip(ut / ws.relaxation_lat_m, -_MAX_TAN, _MAX_TAN)
+            return s, t
+
+        def residual(z: np.ndarray) -> np.ndarray:
+            s, t = shear(z * scale)
+
+            def fw(s_: np.ndarray, b_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                f = forces(load, s_, b_, None, **mods)
+                return f.drawbar_pull_N, f.lateral_N
+
+            r = balance_residual(zero[:1], zero[:1], zero[:1], steer, zero, g[0], g[1], rover,
+                                 fw, slips=(s, np.arctan(t)), offsets=off)
+            return np.concatenate(r) / weight
+
+        fit = least_squares(residual, np.zeros(3), xtol=1e-10, ftol=1e-10, gtol=1e-12)
+        s, t = shear(fit.x * scale)
+        return s[0].copy(), t[0].copy()
 
     @staticmethod
     def _problem(ctx: SlipContext, omega: np.ndarray) -> BalanceProblem:

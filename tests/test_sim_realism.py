@@ -17,7 +17,7 @@ from sim.simulator import Simulator
 from sim.slip_dynamics import DynamicSlipModel, WheelSoilConfig
 from sim.terrain import PatchedTerrain, PlaneTerrain, SoilFieldConfig, SoilPatch, SoilStrengthField
 from slipctl.errors import ConfigError
-from slipctl.force_balance import ExactForces, exact_forces, steady_slip
+from slipctl.force_balance import ExactForces, balance_residual, exact_forces, steady_slip
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips
 from slipctl.params import RoverParams, SoilParams
 from slipctl.terramechanics import ContactModel, forces_at_load
@@ -55,11 +55,12 @@ def test_zero_relaxation_is_the_quasi_static_plant_exactly():
 
 
 def test_relaxed_slips_start_from_rest_as_the_lag_law_says():
-    # Flat ground, wheels at 0.9 rad/s from the first step (no motor lag): the massless balance
-    # puts the relaxed slip at the steady slip s_eq at once, so the kinematic slip of the first
-    # step must be s_eq (1 + a)/a, a = r_s ω Δt / σ (the rim travels farther than the ground).
+    # Flat ground, wheels at 0.9 rad/s from the first step (no motor lag), from unloaded
+    # contacts: the massless balance puts the relaxed slip at the steady slip s_eq at once, so
+    # the kinematic slip of the first step must be s_eq (1 + a)/a, a = r_s ω Δt / σ (the rim
+    # travels farther than the ground).
     sigma = 0.014
-    ws = WheelSoilConfig(relaxation_long_m=sigma, relaxation_lat_m=sigma)
+    ws = WheelSoilConfig(relaxation_long_m=sigma, relaxation_lat_m=sigma, start_held=False)
     tight = EquilibriumConfig(tol_rel=1e-9, traction_lost_rel=1e-3)
     sim = sim_with(DynamicSlipModel(ExactForces(), tight, ws))
     first, second, *_, last = drive(sim, 30)
@@ -69,6 +70,11 @@ def test_relaxed_slips_start_from_rest_as_the_lag_law_says():
     assert_allclose(first.slip_ratio, s_eq * (1 + a) / a, rtol=1e-6)
     assert_allclose(second.slip_ratio, s_eq, rtol=1e-6)  # the relaxed slip has arrived
     assert_allclose(last.slip_ratio, s_eq, rtol=1e-6)
+    # Started held (the default), the contacts already carry the balance of the rover at rest,
+    # which on flat ground is the rolling balance s_eq: no spin-up transient at all.
+    held = sim_with(DynamicSlipModel(ExactForces(), tight, dataclasses.replace(ws, start_held=True)))
+    for t in drive(held, 3):
+        assert_allclose(t.slip_ratio, s_eq, rtol=1e-5)
 
 
 def test_relaxation_reaches_the_steady_force_balance_on_a_slope():
@@ -81,10 +87,66 @@ def test_relaxation_reaches_the_steady_force_balance_on_a_slope():
                       forces=ExactForces(ws.contact))
     assert_allclose(t.slip_ratio, sol.slip_ratio, atol=2e-3)
     assert_allclose(t.slip_angle_rad, sol.slip_angle_rad, atol=math.radians(0.3))
-    # Early on the kinematic slip angles overshoot what the forces need: the body slides
-    # downhill to build the lateral shear.
-    early = min(float(np.min(x.slip_angle_rad)) for x in truths[:3])
-    assert early < 2.0 * float(np.min(sol.slip_angle_rad))
+
+
+# Across the slope (falling to the right), straight up it, and diagonally up it.
+PARKED = [(10.0, -90.0), (10.0, 180.0), (12.0, -135.0)]
+
+
+@pytest.mark.parametrize("slope_deg, downhill_deg", PARKED)
+def test_a_rover_parked_on_a_slope_is_held_by_the_shear_under_its_wheels(slope_deg,
+                                                                         downhill_deg):
+    ws = WheelSoilConfig.testbed()
+    forces = ExactForces(ws.contact)
+    terrain = PlaneTerrain(slope_rad=math.radians(slope_deg),
+                           downhill_rad=math.radians(downhill_deg))
+    sim = sim_with(DynamicSlipModel(forces, EquilibriumConfig(), ws), terrain=terrain)
+    parked = sim.step(WheelCommand.stop())
+    assert (parked.vx_mps, parked.vy_mps, parked.yaw_rate_radps) == (0.0, 0.0, 0.0)
+    # The relaxed slips it stands on must balance gravity: wheel forces of those slips, at
+    # the static sinkage (sinkage slip 0), summed by the balance equations of the plant.
+    sol = sim._previous
+    s, beta = sol.force_slip_ratio, sol.force_slip_angle_rad
+    load = parked.load_N[None, :]
+    _, g_body = sim._frame()
+
+    def fw(s_, b_):
+        f = forces(load, s_[None, :], b_[None, :], ROVER.wheel, SOIL, None,
+                   sinkage_slip=np.zeros((1, 4)))
+        return f.drawbar_pull_N[0], f.lateral_N[0]
+
+    res = balance_residual(0.0, 0.0, 0.0, parked.steer_rad, np.zeros(4), g_body[0], g_body[1],
+                           ROVER, fw, slips=(s, beta))
+    weight = ROVER.mass_kg * ROVER.gravity_mps2
+    downhill_pull = weight * math.sin(math.radians(slope_deg))
+    assert np.max(np.abs(res)) < 1e-6 * weight
+    # ... and no larger than the slips of driving on at 0.9 rad/s there: holding takes no more
+    # than climbing on (same gravity and resistance, no speed).
+    drive_on = steady_slip(ROVER, SOIL, math.radians(slope_deg), math.radians(downhill_deg),
+                           0.0, 0.9, forces=forces)
+    assert np.all(np.abs(s) <= np.abs(drive_on.slip_ratio) + 0.02)
+    assert np.all(np.abs(beta) <= np.abs(drive_on.slip_angle_rad) + math.radians(2.0))
+    assert downhill_pull > 0.1 * weight  # the hold is not trivial
+
+
+@pytest.mark.parametrize("slope_deg, downhill_deg", PARKED)
+def test_a_start_from_rest_on_a_slope_builds_up_without_a_lurch(slope_deg, downhill_deg):
+    # Parked on its shear, the rover starts as the motors spin up: its body velocity rises
+    # towards the steady drive without sliding downhill or rolling back on the way. (With
+    # unloaded contacts it could not stand and the first steps jumped: a roll-back of
+    # 0.15 m/s up the slope, a downhill slide of 4x the steady one across it.)
+    ws = WheelSoilConfig.testbed()
+    terrain = PlaneTerrain(slope_rad=math.radians(slope_deg),
+                           downhill_rad=math.radians(downhill_deg))
+    sim = sim_with(DynamicSlipModel(ExactForces(ws.contact), EquilibriumConfig(), ws),
+                   terrain=terrain)
+    truths = drive(sim, 30)
+    steady = truths[-1]
+    for t in truths[:8]:
+        assert not t.traction_lost
+        # (20 %: the steady drive itself slows by 7 % over the 3 s as the sinkage builds.)
+        assert -1e-4 < t.vx_mps <= 1.2 * steady.vx_mps
+        assert abs(t.vy_mps) <= 1.2 * abs(steady.vy_mps) + 1e-4
 
 
 def test_a_steering_step_costs_a_lateral_slide_that_grows_with_the_relaxation_length():
