@@ -111,7 +111,7 @@ def classify(metrics: Mapping[str, Any], bounds: OutcomeBounds | None = None) ->
 # --- report sections ---------------------------------------------------------------------------
 
 
-def _row_key(res: Any, rec: Mapping[str, Any]) -> tuple[str, ...]:
+def _row_key(rec: Mapping[str, Any]) -> tuple[str, ...]:
     from experiments.report import describe_row, estimator_label
 
     c, _, p = describe_row(rec["config"])
@@ -120,6 +120,37 @@ def _row_key(res: Any, rec: Mapping[str, Any]) -> tuple[str, ...]:
     # estimate, and a campaign's case (its sensors, its faults) belongs to one estimator.
     return (str(rec.get("case") or ""), c, "on" if sup else "off",
             estimator_label(rec["config"]), p)
+
+
+def group_runs(res: Any, recs: Sequence[Mapping[str, Any]]
+               ) -> tuple[list[str], dict[tuple[tuple[str, ...], tuple[str, ...]],
+                                         list[Mapping[str, Any]]]]:
+    """The runs of each row of the outcome tables, kept apart as the comparison table keeps
+    its rows (:func:`experiments.report.extra_keys`).
+
+    Parameters
+    ----------
+    res
+        The results folder (:class:`experiments.report.Results`).
+    recs
+        The records to group, of ``res``.
+
+    Returns
+    -------
+    extra : list of str
+        The varied keys that tell runs of one (case, controller, supervisor, estimator, plant)
+        apart, the seed, the slope and sampled keys aside; a column each.
+    groups : dict
+        ((case, controller, supervisor, estimator, plant), the ``extra`` values) → the runs of
+        that row, in the order of their first run.
+    """
+    from experiments.report import extra_keys, extra_values
+
+    extra = extra_keys(res, _row_key)
+    groups: dict[tuple[tuple[str, ...], tuple[str, ...]], list[Mapping[str, Any]]] = {}
+    for r in recs:
+        groups.setdefault((_row_key(r), extra_values(res, r, extra)), []).append(r)
+    return extra, groups
 
 
 def _counts(items: Sequence[str]) -> str:
@@ -133,25 +164,27 @@ def _counts(items: Sequence[str]) -> str:
 
 def end_reasons_markdown(res: Any) -> list[str]:
     """A table of how the runs ended (end reasons and the statuses their controllers
-    returned), one row per fault case, controller, supervisor, estimator and plant."""
+    returned), one row per fault case, controller, supervisor, estimator, plant and the values
+    of the other varied keys that tell such runs apart (:func:`group_runs`)."""
+    from experiments.report import key_label
+
     recs = [r for r in res.ok if "end_reason" in (r.get("metrics") or {})]
     if not recs:
         return []
-    groups: dict[tuple[str, ...], list[Mapping[str, Any]]] = {}
-    for r in recs:
-        groups.setdefault(_row_key(res, r), []).append(r)
-    has_case = any(k[0] for k in groups)
+    extra, groups = group_runs(res, recs)
+    has_case = any(k[0] for k, _ in groups)
     head = (["case"] if has_case else []) + ["controller", "supervisor", "estimator", "plant",
+                                             *[key_label(k) for k in extra],
                                              "runs", "ended", "statuses (control steps)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for key, rs in groups.items():
+    for (key, ex), rs in groups.items():
         statuses: dict[str, float] = {}
         for r in rs:
             for k, v in r["metrics"].items():
                 if k.startswith("status_") and isinstance(v, (int, float)) and v:
                     statuses[k[7:]] = statuses.get(k[7:], 0.0) + float(v)
         st = ", ".join(f"{k} {int(v)}" for k, v in sorted(statuses.items(), key=lambda kv: -kv[1]))
-        cells = ([key[0]] if has_case else []) + [*key[1:], str(len(rs)),
+        cells = ([key[0]] if has_case else []) + [*key[1:], *ex, str(len(rs)),
                                                   _counts([r["metrics"]["end_reason"] for r in rs]),
                                                   st]
         lines.append("| " + " | ".join(cells) + " |")
@@ -161,14 +194,16 @@ def end_reasons_markdown(res: Any) -> list[str]:
 
 
 def outcome_rows(res: Any, bounds: OutcomeBounds) -> list[dict[str, Any]]:
-    """One row per (case, controller, supervisor, estimator, plant) with the outcome counts."""
-    groups: dict[tuple[str, ...], list[tuple[str, str]]] = {}
-    for r in res.ok:
-        groups.setdefault(_row_key(res, r), []).append(classify(r.get("metrics") or {}, bounds))
+    """One row per (case, controller, supervisor, estimator, plant) and values of the other
+    varied keys that tell such runs apart (:func:`group_runs`, a column each, named by the
+    dotted key), with the outcome counts."""
+    extra, groups = group_runs(res, res.ok)
     rows = []
-    for (case, c, sup, e, p), results in groups.items():
+    for ((case, c, sup, e, p), ex), recs in groups.items():
+        results = [classify(r.get("metrics") or {}, bounds) for r in recs]
         row: dict[str, Any] = {"case": case, "controller": c, "supervisor": sup, "estimator": e,
-                               "plant": p, "runs": len(results)}
+                               "plant": p, **dict(zip(extra, ex, strict=True)),
+                               "runs": len(results)}
         for o in OUTCOMES:
             row[o] = sum(1 for out, _ in results if out == o)
         row["failed because"] = _counts([why for out, why in results if out == "failed"])
@@ -177,35 +212,72 @@ def outcome_rows(res: Any, bounds: OutcomeBounds) -> list[dict[str, Any]]:
     return rows
 
 
-def outcome_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
-    """The classification table: one row per configuration, the counts of each outcome."""
-    head = ["case", "controller", "supervisor", "estimator", "plant", "runs", *OUTCOMES,
+def outcome_markdown(rows: Sequence[Mapping[str, Any]], extra: Sequence[str] = ()) -> str:
+    """The classification table: one row per configuration, the counts of each outcome.
+
+    Parameters
+    ----------
+    rows
+        From :func:`outcome_rows`.
+    extra
+        The varied keys that are columns of ``rows`` (:func:`group_runs`), shown after the
+        plant.
+
+    Returns
+    -------
+    str
+        The Markdown table.
+    """
+    from experiments.report import key_label
+
+    keys = ["case", "controller", "supervisor", "estimator", "plant", *extra, "runs", *OUTCOMES,
             "failed because", "stopped by"]
+    head = [key_label(k) if k in extra else k for k in keys]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        lines.append("| " + " | ".join(str(r[h]) for h in head) + " |")
+        lines.append("| " + " | ".join(str(r[k]) for k in keys) + " |")
     return "\n".join(lines) + "\n"
 
 
-def outcome_summary_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+def outcome_summary_markdown(rows: Sequence[Mapping[str, Any]], extra: Sequence[str] = ()) -> str:
     """Cases × (controller, supervisor): ``within / stopped / failed`` summed over estimators and
-    seeds, so each line shows what the supervisor changes."""
-    cols: list[tuple[str, str]] = []
+    seeds, so each line shows what the supervisor changes.
+
+    Parameters
+    ----------
+    rows
+        From :func:`outcome_rows`.
+    extra
+        The varied keys that are columns of ``rows`` (:func:`group_runs`): each value of them
+        has columns of its own, never summed with another's.
+
+    Returns
+    -------
+    str
+        The Markdown table.
+    """
+    from experiments.report import value_label
+
+    def col(r: Mapping[str, Any]) -> tuple[str, str, tuple[str, ...]]:
+        return r["controller"], r["supervisor"], tuple(str(r[k]) for k in extra)
+
+    cols: list[tuple[str, str, tuple[str, ...]]] = []
     for r in rows:
-        if (r["controller"], r["supervisor"]) not in cols:
-            cols.append((r["controller"], r["supervisor"]))
-    cols.sort(key=lambda cs: (cs[0], cs[1] == "on"))
+        if col(r) not in cols:
+            cols.append(col(r))
+    cols.sort(key=lambda cse: (cse[0], cse[2], cse[1] == "on"))
     cases: list[str] = []
     for r in rows:
         if r["case"] not in cases:
             cases.append(r["case"])
-    head = ["case"] + [f"{c}, supervisor {s}" for c, s in cols]
+    head = ["case"] + [", ".join([f"{c}, supervisor {s}",
+                                  *[value_label(k, v) for k, v in zip(extra, ex, strict=True)]])
+                       for c, s, ex in cols]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for case in cases:
         cells = [case or "–"]
-        for c, s in cols:
-            sel = [r for r in rows if r["case"] == case and r["controller"] == c
-                   and r["supervisor"] == s]
+        for cs in cols:
+            sel = [r for r in rows if r["case"] == case and col(r) == cs]
             if not sel:
                 cells.append("–")
                 continue
@@ -226,15 +298,16 @@ def report_sections(res: Any) -> list[str]:
         return md
     bounds = OutcomeBounds.from_table(table)
     rows = outcome_rows(res, bounds)
+    extra = group_runs(res, res.ok)[0]
     write_csv(res.out_dir / "outcomes.csv", rows)
     n = {o: sum(r[o] for r in rows) for o in OUTCOMES}
     md += ["## Outcomes: within bounds, stopped safely, failed", "", bounds.describe(), "",
            f"Over all {sum(n.values())} runs: " + ", ".join(f"{v} {k}" for k, v in n.items())
            + ".", "", "Summed over estimators and seeds (within bounds / stopped safely / "
-           "**failed**):", "", outcome_summary_markdown(rows), "", "Every configuration:", "",
-           outcome_markdown(rows), "(also as `outcomes.csv`)", ""]
+           "**failed**):", "", outcome_summary_markdown(rows, extra), "", "Every configuration:",
+           "", outcome_markdown(rows, extra), "(also as `outcomes.csv`)", ""]
     return md
 
 
-__all__ = ["OUTCOMES", "OutcomeBounds", "classify", "end_reasons_markdown", "outcome_markdown",
-           "outcome_rows", "outcome_summary_markdown", "report_sections"]
+__all__ = ["OUTCOMES", "OutcomeBounds", "classify", "end_reasons_markdown", "group_runs",
+           "outcome_markdown", "outcome_rows", "outcome_summary_markdown", "report_sections"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -355,36 +355,80 @@ def _sampled_keys(res: Results) -> list[str]:
     return list(sample.get("bounds", {}))
 
 
-def extra_keys(res: Results) -> list[str]:
-    """Varied keys that tell configurations apart beyond controller, estimator and plant
+def _comparison_row(rec: Mapping[str, Any]) -> tuple[str, ...]:
+    return describe_row(rec["config"])
+
+
+def extra_keys(res: Results,
+               row: Callable[[Mapping[str, Any]], tuple[str, ...]] = _comparison_row) -> list[str]:
+    """Varied keys that tell configurations apart beyond what names a table's row
     (sampled keys are not among them: their spread is what mean ± std summarise).
 
     A simulator key that the plant label names (docs/design.md §11.7) changes the label, so it
     splits no row and is left out; one it does not name (the step ``sim.dt_s``, the
     initial-pose jitter ``sim.initial.*``, the solver settings ``sim.equilibrium.*``) is kept,
-    so runs that differ in it are never averaged into one row.
+    so runs that differ in it are never averaged or counted into one row.
+
+    Parameters
+    ----------
+    res
+        The results folder.
+    row
+        What names a run's row, from its record: by default the comparison's (controller,
+        estimator, plant); the outcome tables add the case and the supervisor.
+
+    Returns
+    -------
+    list of str
+        The keys, in the order of ``res.varying``; each is a column of the table, and the runs
+        of one row share its value (:func:`extra_values`).
     """
     sampled = set(_sampled_keys(res))
     return [k for k in res.varying
-            if k not in ROW_KEYS and k not in sampled and _splits_a_row(res, k)]
+            if k not in ROW_KEYS and k not in sampled and _splits_a_row(res, k, row)]
 
 
-def _splits_a_row(res: Results, key: str) -> bool:
-    """Whether ``key`` takes more than one value among the runs of one controller · estimator ·
-    plant: a key that only comes with the estimator (the EKF's calibration time, its camera)
-    says nothing the row's name does not."""
-    values: dict[tuple[str, str, str], set[str]] = {}
+def _splits_a_row(res: Results, key: str,
+                  row: Callable[[Mapping[str, Any]], tuple[str, ...]]) -> bool:
+    """Whether ``key`` takes more than one value among the runs of one row: a key that only
+    comes with the estimator (the EKF's calibration time, its camera) says nothing the row's
+    name does not."""
+    values: dict[tuple[str, ...], set[str]] = {}
     for rec in res.ok or res.records:
-        values.setdefault(describe_row(rec["config"]), set()).add(_fmt_value(res.value(rec, key)))
+        values.setdefault(row(rec), set()).add(_fmt_value(res.value(rec, key)))
     return any(len(v) > 1 for v in values.values())
+
+
+def extra_values(res: Results, rec: Mapping[str, Any], extra: Sequence[str]) -> tuple[str, ...]:
+    """The values of the ``extra`` keys (:func:`extra_keys`) of one run, as a table shows them.
+
+    Parameters
+    ----------
+    res
+        The results folder.
+    rec
+        One run's record.
+    extra
+        Dotted config keys.
+
+    Returns
+    -------
+    tuple of str
+        One formatted value per key; runs of one configuration have equal tuples.
+    """
+    return tuple(_fmt_value(res.value(rec, k)) for k in extra)
+
+
+def value_label(key: str, value: str) -> str:
+    """``k1=0.5``: a key's last part (without its unit) and a value, for labels and headers."""
+    return f"{key_label(key).split(' [')[0].rsplit('.', 1)[-1]}={value}"
 
 
 def group_label(res: Results, rec: Mapping[str, Any], extra: Sequence[str]) -> str:
     """The configuration a run belongs to: controller · estimator · plant, then what else
     varied (the seed and slope aside)."""
     parts = _named(describe_row(rec["config"])) + [
-        f"{key_label(k).split(' [')[0].rsplit('.', 1)[-1]}={_fmt_value(res.value(rec, k))}"
-        for k in extra]
+        value_label(k, v) for k, v in zip(extra, extra_values(res, rec, extra), strict=True)]
     return " · ".join(parts)
 
 
@@ -420,7 +464,7 @@ def comparison_rows(res: Results) -> list[dict[str, Any]]:
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for rec in res.ok:
         c, e, p = describe_row(rec["config"])
-        ex = tuple(_fmt_value(res.value(rec, k)) for k in extra)
+        ex = extra_values(res, rec, extra)
         for slope in (rec["config"]["terrain"]["slope_deg"], None):
             groups.setdefault((c, e, p, ex, slope), []).append(rec)
     rows = []

@@ -112,17 +112,113 @@ def test_a_two_run_slice_is_stopped_safely_with_and_fails_without_the_supervisor
 def test_rows_keep_the_estimator_under_no_control():
     # The supervisor reads the estimate whatever the controller: two no-control runs of one
     # case with different estimators are two rows, each named by its estimator.
-    from types import SimpleNamespace
-
     from experiments.outcomes import outcome_rows
+    from experiments.report import Results
 
     def rec(kind, end):
-        return {"case": "no fault", "metrics": m(end, trigger="slip_invalid"),
+        return {"case": "no fault", "status": "ok", "metrics": m(end, trigger="slip_invalid"),
                 "config": {"controller": {"kind": "none", "supervisor": {"enabled": True}},
                            "estimator": {"kind": kind}, "sim": {"plant": "realistic"},
                            "sensors": {"imprint": {"enabled": True}}}}
 
-    res = SimpleNamespace(ok=[rec("truth", "completed"), rec("ekf", "slip_check")])
+    res = Results(Path("."), [rec("truth", "completed"), rec("ekf", "slip_check")],
+                  ["estimator.kind"], {})
     rows = outcome_rows(res, OutcomeBounds())
     assert [(r["estimator"], r["within bounds"], r["stopped safely"]) for r in rows] == [
         ("truth (ideal bound)", 1, 0), ("EKF", 0, 1)]
+
+
+# --- rows keep configurations apart ------------------------------------------------------------
+
+
+def run(end="completed", *, seed=1, dt_s=0.1, k1=20.0, supervisor=False):
+    """A finished run of the paper's law, truth fed, with the metrics of its end."""
+    from experiments.config import expand
+
+    (spec,) = expand({"seed": seed, "sim": {"dt_s": dt_s},
+                      "controller": {"kind": "paper", "gains": {"k1": k1},
+                                     "supervisor": {"enabled": supervisor}},
+                      "estimator": {"kind": "truth"}})
+    return {"run_id": f"{seed}-{dt_s}-{k1}-{supervisor}", "status": "ok", "case": "",
+            "config": spec.config,
+            "metrics": {**m(end, trigger="slip_high" if end == "slip_check" else ""),
+                        "status_ok": 10}}
+
+
+def results(tmp_path, records, varying, outcomes=True):
+    from experiments.report import Results
+
+    return Results(tmp_path, records, list(varying), {"report": {"outcomes": outcomes}})
+
+
+def test_runs_of_two_steps_are_two_rows_and_their_seeds_one(tmp_path):
+    # Two steps × two seeds × supervisor off and on: a row per step and supervisor, each
+    # counting its two seeds; the step is a column, the supervisor already has one.
+    from experiments.outcomes import outcome_rows
+
+    recs = [run("completed" if dt == 0.05 else "timeout", seed=seed, dt_s=dt, supervisor=sup)
+            for sup in (False, True) for dt in (0.05, 0.1) for seed in (1, 2)]
+    rows = outcome_rows(results(tmp_path, recs,
+                                ["controller.supervisor.enabled", "sim.dt_s", "seed"]),
+                        OutcomeBounds())
+    assert [r["runs"] for r in rows] == [2, 2, 2, 2]
+    assert [(r["supervisor"], r["sim.dt_s"], r["runs"], r["within bounds"], r["failed"])
+            for r in rows] == [("off", "0.05", 2, 2, 0), ("off", "0.1", 2, 0, 2),
+                               ("on", "0.05", 2, 2, 0), ("on", "0.1", 2, 0, 2)]
+    assert "controller.supervisor.enabled" not in rows[0] and "seed" not in rows[0]
+
+
+def test_runs_of_two_gains_are_two_rows_of_the_classification(tmp_path):
+    from experiments.outcomes import outcome_markdown, outcome_rows
+
+    recs = [run("completed", seed=1, k1=20.0), run("completed", seed=2, k1=20.0),
+            run("tipped", seed=1, k1=2000.0), run("slip_check", seed=2, k1=2000.0)]
+    rows = outcome_rows(results(tmp_path, recs, ["controller.gains.k1", "seed"]),
+                        OutcomeBounds())
+    assert [r["runs"] for r in rows] == [2, 2]
+    assert [(r["controller.gains.k1"], r["runs"], r["within bounds"], r["stopped safely"],
+             r["failed"], r["failed because"]) for r in rows] == [
+        ("20", 2, 2, 0, 0, ""), ("2000", 2, 0, 1, 1, "tipped 1")]
+    md = outcome_markdown(rows, ["controller.gains.k1"]).splitlines()
+    assert md[0].startswith("| case | controller | supervisor | estimator | plant | k1 [rad/m²] "
+                            "| runs |")
+    assert "| 20 | 2 | 2 | 0 | 0 |" in md[2] and "| 2000 | 2 | 0 | 1 | 1 |" in md[3]
+
+
+def test_how_the_runs_ended_keeps_two_steps_apart(tmp_path):
+    from experiments.outcomes import end_reasons_markdown
+
+    recs = [run("completed", seed=s, dt_s=0.05) for s in (1, 2)] + [
+        run("timeout", seed=s, dt_s=0.1) for s in (1, 2)]
+    lines = [ln for ln in end_reasons_markdown(results(tmp_path, recs, ["sim.dt_s", "seed"]))
+             if ln.startswith("| ")]
+    assert lines[0] == ("| controller | supervisor | estimator | plant | sim.dt [s] | runs | "
+                        "ended | statuses (control steps) |")
+    assert lines[1].endswith("| 0.05 | 2 | completed 2 | ok 20 |")
+    assert lines[2].endswith("| 0.1 | 2 | timeout 2 | ok 20 |")
+    assert len(lines) == 3
+
+
+def test_the_report_sections_and_csv_keep_two_gains_apart(tmp_path):
+    # The summary sums over estimators and seeds, never over two gains; outcomes.csv has the
+    # gain as a column after the plant.
+    import csv
+
+    from experiments.outcomes import report_sections
+
+    recs = [run(end, seed=seed, k1=k1, supervisor=sup)
+            for k1, end in ((20.0, "completed"), (2000.0, "tipped"))
+            for sup in (False, True) for seed in (1, 2)]
+    md = "\n".join(report_sections(results(tmp_path, recs, [
+        "controller.gains.k1", "controller.supervisor.enabled", "seed"])))
+    assert ("| case | slip compensation, supervisor off, k1=20 | slip compensation, supervisor "
+            "on, k1=20 | slip compensation, supervisor off, k1=2000 | slip compensation, "
+            "supervisor on, k1=2000 |") in md
+    assert "| – | 2 / 0 / 0 | 2 / 0 / 0 | 0 / 0 / **2** | 0 / 0 / **2** |" in md
+    with (tmp_path / "outcomes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0])[:7] == ["case", "controller", "supervisor", "estimator", "plant",
+                                 "controller.gains.k1", "runs"]
+    assert [(r["controller.gains.k1"], r["supervisor"], r["runs"], r["failed"]) for r in rows] == [
+        ("20", "off", "2", "0"), ("20", "on", "2", "0"), ("2000", "off", "2", "2"),
+        ("2000", "on", "2", "2")]
