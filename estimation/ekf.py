@@ -64,7 +64,7 @@ from scipy.stats import chi2
 
 from estimation import ekf_model as em
 from estimation.terramechanics import Inversion, invert_load_torque
-from slipctl._validate import check_int, check_range
+from slipctl._validate import check_int, check_range, keep_in_range
 from slipctl.attitude import gravity_in_body
 from slipctl.errors import ConfigError
 from slipctl.force_balance import BalanceProblem, ExactForces, ForceBalanceSolver, forces_per_soil
@@ -149,7 +149,7 @@ class ModelPerturbation:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            check_range("ModelPerturbation", f.name, getattr(self, f.name), 0.0, 10.0)
+            keep_in_range(self, "ModelPerturbation", f.name, 0.0, 10.0)
 
     def apply(self, rover: RoverParams, soil: SoilParams,
               rng: np.random.Generator) -> tuple[RoverParams, SoilParams]:

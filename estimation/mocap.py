@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slipctl._validate import check_range
+from slipctl._validate import keep_in_range
 from slipctl.attitude import euler_rates
 from slipctl.errors import ConfigError
 from slipctl.kinematics import rover_wheel_offsets, wheel_slips, wrap_angle
@@ -98,10 +98,10 @@ class MocapConfig:
 
     def __post_init__(self) -> None:
         o = "MocapConfig"
-        check_range(o, "rate_hz", self.rate_hz, 0.0, 1000.0, lo_open=True)
-        check_range(o, "position_noise_std_m", self.position_noise_std_m, 0.0, 1.0)
-        check_range(o, "yaw_noise_std_rad", self.yaw_noise_std_rad, 0.0, math.pi / 2)
-        check_range(o, "diff_period_s", self.diff_period_s, 0.0, 60.0, lo_open=True)
+        keep_in_range(self, o, "rate_hz", 0.0, 1000.0, lo_open=True)
+        keep_in_range(self, o, "position_noise_std_m", 0.0, 1.0)
+        keep_in_range(self, o, "yaw_noise_std_rad", 0.0, math.pi / 2)
+        keep_in_range(self, o, "diff_period_s", 0.0, 60.0, lo_open=True)
         if self.heading not in HEADING_SOURCES:
             raise ConfigError(f"{o}.heading = {self.heading!r} is not one of: "
                               f"{', '.join(map(repr, HEADING_SOURCES))}")

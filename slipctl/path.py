@@ -287,6 +287,7 @@ class PolylinePath:
         if not (math.isfinite(rc) and rc > 0):
             raise ConfigError(f"PolylinePath.corner_radius_m = {self.corner_radius_m!r} is out of "
                               "range: must be > 0")
+        object.__setattr__(self, "corner_radius_m", rc)
         object.__setattr__(self, "points_xy_m", tuple(map(tuple, pts.tolist())))
         heads = np.arctan2(legs[:, 1], legs[:, 0])
         segs: list[StraightPath | ArcPath] = []

@@ -889,6 +889,18 @@ def test_model_perturbation_sizes_and_the_slip_definition():
     np.testing.assert_allclose(np.std(ratios, axis=0), [0.2, 0.02, 0.1], rtol=0.15)
 
 
+@pytest.mark.parametrize("kind", [int, np.int64, np.float32, np.float64, str],
+                         ids=lambda k: k.__name__)
+def test_model_perturbation_stores_its_numbers_as_the_floats_they_were_checked_as(kind):
+    # Each field keeps the float its check returned, whatever type it was given in (an int
+    # from a TOML file, a NumPy scalar from a sweep grid, a string).
+    names = [f.name for f in dataclasses.fields(ModelPerturbation)]
+    p = ModelPerturbation(**{name: kind(1) for name in names})
+    for name in names:
+        assert type(getattr(p, name)) is float, (name, getattr(p, name))
+    assert p == ModelPerturbation(**{name: 1.0 for name in names})
+
+
 def test_config_errors_name_the_field():
     with pytest.raises(ConfigError, match=r"EkfConfig.gate_probability = 1 is out of range"):
         EkfConfig(gate_probability=1.0)

@@ -121,6 +121,21 @@ def test_config_rejects_a_differencing_period_shorter_than_a_frame():
         MocapConfig(rate_hz=0.0)
 
 
+# Whole values inside each field's range, so every way of giving them is exact.
+_MOCAP_NUMBERS = {"rate_hz": 20, "position_noise_std_m": 1, "yaw_noise_std_rad": 1,
+                  "diff_period_s": 2}
+
+
+@pytest.mark.parametrize("kind", [int, np.int64, np.float32, np.float64, str],
+                         ids=lambda k: k.__name__)
+def test_config_stores_its_numbers_as_the_floats_they_were_checked_as(kind):
+    # Each number field keeps the float its check returned, whatever type it was given in
+    # (an int from a TOML file, a NumPy scalar from a sweep grid, a string).
+    cfg = MocapConfig(**{name: kind(v) for name, v in _MOCAP_NUMBERS.items()})
+    for name in _MOCAP_NUMBERS:
+        assert type(getattr(cfg, name)) is float, (name, getattr(cfg, name))
+    assert cfg == MocapConfig(**{name: float(v) for name, v in _MOCAP_NUMBERS.items()})
+
 def imu_samples(t0, t1, rate_hz, gyro, accel):
     n = int(round((t1 - t0) * rate_hz))
     out = []

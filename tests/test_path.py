@@ -68,6 +68,15 @@ def test_polyline_has_bounded_curvature_and_continuous_heading():
     assert np.max(np.hypot(*np.diff(xy, axis=0).T)) < (s[1] - s[0]) * 1.0001
 
 
+@pytest.mark.parametrize("kind", [int, np.int64, np.float32, np.float64],
+                         ids=lambda k: k.__name__)
+def test_polyline_stores_its_corner_radius_as_the_float_it_was_checked_as(kind):
+    corners = ((0.0, 0.0), (4.0, 0.0), (4.0, 4.0))
+    p = PolylinePath(corners, corner_radius_m=kind(1))
+    assert type(p.corner_radius_m) is float
+    assert p == PolylinePath(corners, corner_radius_m=1.0)
+
+
 @pytest.mark.parametrize(("make", "match"), [
     (lambda: StraightPath((0, 0), 0.0, -1.0), "length_m"),
     (lambda: StraightPath((0, math.nan), 0.0, 1.0), "start_xy_m"),
