@@ -209,10 +209,31 @@ class RunParts:
 STEP_MULTIPLE_RTOL = 1e-9
 
 
-def _whole_steps(cfg: dict[str, Any], key: str, value: float, least: int) -> int:
-    """``value`` [s] in simulator steps of ``sim.dt_s``; a :class:`ConfigError` naming both
-    keys unless it is a whole multiple (within :data:`STEP_MULTIPLE_RTOL`) of at least
-    ``least`` steps."""
+def whole_steps(cfg: dict[str, Any], key: str, value: float, least: int) -> int:
+    """A period in simulator steps of the run's ``sim.dt_s``.
+
+    Parameters
+    ----------
+    cfg
+        The resolved run configuration (its ``sim.dt_s`` is the step).
+    key
+        The period's name in the configuration, for the message (e.g. ``"control_period_s"``).
+    value
+        The period [s].
+    least
+        The fewest steps allowed.
+
+    Returns
+    -------
+    int
+        ``value / sim.dt_s``.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``key`` and ``sim.dt_s``, unless ``value`` is a whole multiple (within
+        :data:`STEP_MULTIPLE_RTOL`) of at least ``least`` steps.
+    """
     dt = float(cfg["sim"]["dt_s"])
     n = round(float(value) / dt)
     if n < least or not math.isclose(float(value), n * dt, rel_tol=STEP_MULTIPLE_RTOL):
@@ -225,14 +246,14 @@ def _whole_steps(cfg: dict[str, Any], key: str, value: float, least: int) -> int
 def control_steps(cfg: dict[str, Any]) -> int:
     """Simulator steps per control period: ``control_period_s`` must be a whole multiple
     (>= 1) of ``sim.dt_s`` (docs/design.md §11.2), else :class:`ConfigError`."""
-    return _whole_steps(cfg, "control_period_s", cfg["control_period_s"], 1)
+    return whole_steps(cfg, "control_period_s", cfg["control_period_s"], 1)
 
 
 def calibration_steps(cfg: dict[str, Any]) -> int:
     """Simulator steps of the standstill before the traverse: ``estimator.calibration_s`` must
     be a whole multiple (0 included) of ``sim.dt_s`` (docs/design.md §11.2), else
     :class:`ConfigError`."""
-    return _whole_steps(cfg, "estimator.calibration_s", cfg["estimator"]["calibration_s"], 0)
+    return whole_steps(cfg, "estimator.calibration_s", cfg["estimator"]["calibration_s"], 0)
 
 
 def build_run(cfg: dict[str, Any]) -> RunParts:

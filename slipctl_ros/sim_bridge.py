@@ -132,17 +132,31 @@ class SimBridge(Node):
         Wall time to wait for the node at start and, in lockstep, for each answer [s].
     command_timeout_s
         Real-time mode: sim time after the last command at which the wheels stop [s].
+
+    Raises
+    ------
+    ConfigError
+        Before anything is built, if ``control_period_s`` is not a whole multiple (>= 1) of
+        ``sim.dt_s`` (as a run in process refuses it) or, in lockstep, if
+        ``ros.estimator_period_s`` is not; the message names the key and ``sim.dt_s``.
     """
 
     def __init__(self, cfg: NodeConfig, *, lockstep: bool = False, rate: float = 1.0,
                  record: str | Path | None = None, t0_s: float = 1.0, timeout_s: float = 30.0,
                  command_timeout_s: float = 1.0, **node_kwargs: Any) -> None:
-        super().__init__("slipctl_sim", **node_kwargs)
         from experiments.episode import _initial_estimate
-        from experiments.scenario import build_scenario, build_simulator
+        from experiments.scenario import build_scenario, build_simulator, control_steps, whole_steps
 
-        self.cfg, self.ros = cfg, cfg.ros
         run = cfg.run
+        # Checked before anything is built, with the check of a run in process.
+        steps_per_control = control_steps(run)
+        # In lockstep the bridge waits for the node at each of its ticks, so a tick must be a
+        # whole number of steps. In real time the bridge steps on without counting ticks, and
+        # the node's timer fires at the steps that reach its instants.
+        steps_per_tick = (whole_steps(run, "ros.estimator_period_s", cfg.ros.estimator_period_s,
+                                      1) if lockstep else None)
+        super().__init__("slipctl_sim", **node_kwargs)
+        self.cfg, self.ros = cfg, cfg.ros
         self.sc = build_scenario(run)
         rngs = self.sc.rngs()
         self.sim = build_simulator(self.sc, rngs)
@@ -150,13 +164,10 @@ class SimBridge(Node):
         self.lockstep, self.rate = lockstep, float(rate)
         self.timeout_s, self.command_timeout_s = float(timeout_s), float(command_timeout_s)
         self.dt_ns = round(self.sim.dt_s * 1e9)
-        tick = cfg.ros.estimator_period_s / self.sim.dt_s
-        if lockstep and not math.isclose(tick, round(tick), abs_tol=1e-6):
-            raise ConfigError(f"lockstep needs ros.estimator_period_s = "
-                              f"{cfg.ros.estimator_period_s:g} to be a whole multiple of "
-                              f"sim.dt_s = {self.sim.dt_s:g}")
-        self.steps_per_tick = max(1, round(tick))
-        self.steps_per_control = max(1, round(run["control_period_s"] / self.sim.dt_s))
+        #: Simulator steps per node tick in lockstep; None in real time.
+        self.steps_per_tick: int | None = steps_per_tick
+        #: Simulator steps per control period.
+        self.steps_per_control = steps_per_control
         period_ns = round(cfg.ros.estimator_period_s * 1e9)
         self.t0_ns = max(1, round(t0_s * 1e9 / period_ns)) * period_ns
         self.recorder = None
@@ -319,7 +330,7 @@ class SimBridge(Node):
             if t_ns - last_path_pub >= 1_000_000_000:
                 self.publish_path()
                 last_path_pub = t_ns
-            if self.lockstep:
+            if self.steps_per_tick is not None:  # lockstep
                 if k % self.steps_per_tick == 0:
                     # rclpy's clock subscription is best effort with a depth of 1, so a loaded
                     # machine can lose the tick's /clock message; sending the same time again

@@ -365,3 +365,81 @@ def test_initial_pose_round_trip():
     assert convert.yaw_of(msg.pose.pose.orientation) == pytest.approx(-0.5)
     c = np.asarray(msg.pose.covariance).reshape(6, 6)
     assert (c[0, 0], c[1, 1], c[5, 5]) == pytest.approx((1e-4, 2e-4, 3e-4))
+
+
+@pytest.fixture
+def ros_context(monkeypatch):
+    """An rclpy context of its own on a private domain, for a bridge built in the test."""
+    import rclpy
+    from _ros_util import private_domain
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=private_domain()[0])
+    yield ctx
+    rclpy.shutdown(context=ctx)
+
+
+#: A node tick of one and a half simulator steps; the control period is three steps.
+HALF_STEP_TICK = ["sim.dt_s=0.05", "ros.estimator_period_s=0.075", "control_period_s=0.15",
+                  "duration_s=0.6"]
+
+
+@pytest.mark.parametrize("lockstep", [False, True], ids=["real_time", "lockstep"])
+def test_the_bridge_refuses_a_control_period_that_is_not_whole_steps(ros_context, lockstep):
+    from experiments.scenario import check_config
+    from slipctl.errors import ConfigError
+    from slipctl_ros.settings import load_node_config
+    from slipctl_ros.sim_bridge import SimBridge
+
+    cfg = load_node_config(None, ["sim.dt_s=0.03"])  # 0.5 s is 16.7 steps
+    with pytest.raises(ConfigError) as in_process:
+        check_config(cfg.run)
+    with pytest.raises(ConfigError, match=r"'control_period_s' = 0.5 must be a whole multiple "
+                                          r"\(>= 1\) of 'sim.dt_s' = 0.03") as bridged:
+        SimBridge(cfg, lockstep=lockstep, context=ros_context)
+    assert str(bridged.value) == str(in_process.value)
+
+
+@pytest.mark.parametrize("sets, period", [
+    (HALF_STEP_TICK, "0.075"),
+    # Off by 1e-7 steps: the tolerance is the run's, not a looser one of the bridge's own.
+    (["ros.estimator_period_s=0.10000001"], "0.10000001"),
+], ids=["half_step", "near_whole"])
+def test_in_lockstep_the_bridge_refuses_a_tick_that_is_not_whole_steps(ros_context, sets,
+                                                                       period):
+    from slipctl.errors import ConfigError
+    from slipctl_ros.settings import load_node_config
+    from slipctl_ros.sim_bridge import SimBridge
+
+    cfg = load_node_config(None, sets)
+    with pytest.raises(ConfigError, match=rf"'ros.estimator_period_s' = {period} must be a "
+                                          rf"whole multiple \(>= 1\) of 'sim.dt_s' = "):
+        SimBridge(cfg, lockstep=True, context=ros_context)
+
+
+def test_in_real_time_the_bridge_steps_the_simulator_whatever_the_tick(ros_context):
+    # Real time does not count the node's ticks: a tick of 1.5 steps is accepted and the
+    # clock still advances by one step per simulator step (the node's timer fires at the steps
+    # that reach its instants).
+    from slipctl_ros.settings import load_node_config
+    from slipctl_ros.sim_bridge import SimBridge
+
+    bridge = SimBridge(load_node_config(None, HALF_STEP_TICK), rate=1e4, context=ros_context)
+    try:
+        assert bridge.steps_per_tick is None and bridge.steps_per_control == 3
+        clocks: list[int] = []
+        publish_clock = bridge._publish_clock
+
+        def record(t_ns: int) -> None:
+            clocks.append(t_ns)
+            publish_clock(t_ns)
+
+        bridge._publish_clock = record  # type: ignore[method-assign]
+        bridge.start = lambda spin: None  # type: ignore[method-assign]  # no node to wait for
+        res = bridge.run(lambda s: None)
+    finally:
+        bridge.destroy_node()
+    assert res.steps == 12
+    np.testing.assert_allclose(res.timeseries["t_s"], 0.05 * np.arange(13), rtol=0, atol=1e-12)
+    assert clocks[0] == bridge.t0_ns and set(np.diff(clocks)) == {50_000_000}
