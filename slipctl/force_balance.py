@@ -555,7 +555,11 @@ class ForceBalanceSolver:
                                          0.0, 0)
             return self._last
         prev = self._last
-        warm = prev is not None and not prev.traction_lost
+        # A rover at rest is no warm start: the slip angles are undefined at zero twist (the
+        # wheel's velocity has no direction), so differences taken there are meaningless, and
+        # the start from rest solves from the rolling guess as a first solve does.
+        warm = (prev is not None and not prev.traction_lost
+                and (prev.vx_mps, prev.vy_mps, prev.yaw_rate_radps) != (0.0, 0.0, 0.0))
         x0 = (np.array([prev.vx_mps, prev.vy_mps, prev.yaw_rate_radps])
               if warm and prev is not None else self._initial_twist(p))
         g_xy = np.asarray(p.gravity_body_mps2[:2], float)

@@ -182,3 +182,23 @@ def test_a_restored_warm_start_repeats_a_solve_bit_for_bit():
     b = solver.solve(p1, forces)
     assert (b.vx_mps, b.vy_mps, b.yaw_rate_radps) == (a.vx_mps, a.vy_mps, a.yaw_rate_radps)
     assert b.iterations == a.iterations
+
+
+def test_the_first_solve_after_a_standstill_is_a_first_solve():
+    # All wheels stopped gives the twist at rest; the next solve, wheels turning, must not
+    # warm-start from it (slip angles are undefined at zero twist, so its finite differences
+    # are meaningless): it must be exactly the solve of a fresh solver, iterations and all.
+    g = plane_gravity_body(math.radians(10.0), math.radians(-90.0), ROVER.gravity_mps2)
+    loads = static_wheel_loads(ROVER, g)
+    steer = np.radians([-1.1, -0.1, 1.0, -0.6])
+    forces = forces_per_soil(exact_forces, ROVER.wheel, (SOIL,) * 4)
+    drive = BalanceProblem(ROVER, steer, np.full(4, 0.6), loads, g)
+    solver = ForceBalanceSolver()
+    rest = solver.solve(BalanceProblem(ROVER, steer, np.zeros(4), loads, g), forces)
+    assert (rest.vx_mps, rest.vy_mps, rest.yaw_rate_radps) == (0.0, 0.0, 0.0)
+    after = solver.solve(drive, forces)
+    fresh = ForceBalanceSolver().solve(drive, forces)
+    assert not fresh.traction_lost and fresh.vx_mps > 0.0
+    assert (after.vx_mps, after.vy_mps, after.yaw_rate_radps) == (
+        fresh.vx_mps, fresh.vy_mps, fresh.yaw_rate_radps)
+    assert after.iterations == fresh.iterations

@@ -149,6 +149,26 @@ def test_a_start_from_rest_on_a_slope_builds_up_without_a_lurch(slope_deg, downh
         assert abs(t.vy_mps) <= 1.2 * abs(steady.vy_mps) + 1e-4
 
 
+
+@pytest.mark.parametrize("seconds", [0.1, 5.0])
+def test_a_start_after_standing_still_with_toed_wheels_has_a_balance(seconds):
+    # Standing still first (a gyro calibration) and then driving off with the wheels steered
+    # straight from a toe of 1-2 degrees: the first driving step must find the balance. The
+    # solve after a standstill used to start from the twist at rest, where the slip angles are
+    # undefined, and lost traction in half such starts (the body held, then a lurch).
+    ws = WheelSoilConfig.testbed()
+    act = dataclasses.replace(ActuatorConfig.testbed(), steer_offset_std_rad=0.0)
+    sim = sim_with(DynamicSlipModel(ExactForces(ws.contact), EquilibriumConfig(), ws), 10.0,
+                   actuators=act)
+    toe = np.radians([-1.6, -0.1, 1.3, -0.6])
+    drive(sim, round(seconds / 0.1), WheelCommand(toe, np.zeros(4)))
+    truths = drive(sim, 30, WheelCommand(np.zeros(4), np.full(4, 0.9)))
+    steady = truths[-1]
+    for t in truths[:8]:
+        assert not t.traction_lost
+        assert 1e-3 < t.vx_mps <= 1.2 * steady.vx_mps
+        assert abs(t.vy_mps) <= 1.2 * abs(steady.vy_mps) + 1e-4
+
 def test_a_steering_step_costs_a_lateral_slide_that_grows_with_the_relaxation_length():
     def slide(sigma):
         ws = WheelSoilConfig(relaxation_long_m=sigma, relaxation_lat_m=sigma)
