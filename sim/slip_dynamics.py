@@ -268,8 +268,10 @@ class DynamicSlipModel:
         centre moved by (u_long, u_lat) in its own frame without turning carries
         s̃ = −u_long/σ_x and tan β̃ = u_lat/σ_y (the lag equations integrated over the creep at
         ω = 0, small-displacement limit). d solves the three balance equations of the plant's
-        own force model by least squares; where the soil cannot hold the rover the best d is
-        kept and the first step finds no equilibrium. Without both lateral and longitudinal
+        own force model by least squares, its drawbar at zero slip (the compaction resistance
+        of a rolling wheel) included: the start is the onset of rolling, so that the first step
+        moves on from a balance of the same forces. Where the soil cannot hold the rover the
+        best d is kept and the first step finds no equilibrium. Without both lateral and longitudinal
         lags there is no such state and the slips start at 0 (docs/design.md §8.11).
         """
         ws = self.wheel_soil
