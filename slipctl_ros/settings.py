@@ -155,6 +155,15 @@ class NodeConfig:
     run: dict[str, Any]
     ros: NodeSettings
 
+    def __post_init__(self) -> None:
+        # The node runs the controller on every n-th of its ticks: the control period must be
+        # a whole number of them, however the configuration was built.
+        period = self.run["control_period_s"]
+        ratio = period / self.ros.estimator_period_s
+        if ratio < 1 - 1e-9 or not math.isclose(ratio, round(ratio), rel_tol=0, abs_tol=1e-6):
+            raise ConfigError(f"control_period_s = {period:g} must be a whole multiple of "
+                              f"ros.estimator_period_s = {self.ros.estimator_period_s:g}")
+
     @property
     def control_every(self) -> int:
         """Control ticks are every this many node ticks (at least 1)."""
@@ -248,13 +257,7 @@ def load_node_config(path: str | Path | None = None, overrides: Iterable[str] = 
     runs = expand(data, run_overrides)
     if len(runs) != 1:
         raise ConfigError("a node runs one configuration: remove the grid overrides")
-    cfg = NodeConfig(runs[0].config, settings)
-    period = cfg.run["control_period_s"]
-    ratio = period / settings.estimator_period_s
-    if ratio < 1 - 1e-9 or not math.isclose(ratio, round(ratio), rel_tol=0, abs_tol=1e-6):
-        raise ConfigError(f"control_period_s = {period:g} must be a whole multiple of "
-                          f"ros.estimator_period_s = {settings.estimator_period_s:g}")
-    return cfg
+    return NodeConfig(runs[0].config, settings)
 
 
 __all__ = ["NodeSettings", "NodeConfig", "load_node_config", "read_param_file",

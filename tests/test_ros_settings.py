@@ -3,7 +3,7 @@
 import pytest
 
 from slipctl.errors import ConfigError
-from slipctl_ros.settings import REQUIRED_BY_ESTIMATOR, NodeSettings, load_node_config
+from slipctl_ros.settings import REQUIRED_BY_ESTIMATOR, NodeConfig, NodeSettings, load_node_config
 
 TOML = """
 control_period_s = 0.5
@@ -76,3 +76,14 @@ def test_a_grid_in_the_file_is_refused(tmp_path):
     (tmp_path / "p.toml").write_text("[grid]\nseed = [1, 2]\n")
     with pytest.raises(ConfigError, match="one configuration"):
         load_node_config(tmp_path / "p.toml")
+
+
+def test_a_node_config_built_directly_checks_its_control_period():
+    # The check is the config's own, not only the loader's: a NodeConfig built in code with a
+    # control period of 2.5 ticks would otherwise run the controller every 2 or 3 ticks.
+    good = load_node_config(None, ["controller.kind=none"])
+    bad_run = {**good.run, "control_period_s": 0.25}
+    with pytest.raises(ConfigError, match=r"control_period_s = 0.25 must be a whole multiple of "
+                                          r"ros.estimator_period_s = 0.1"):
+        NodeConfig(bad_run, good.ros)
+    assert NodeConfig({**good.run, "control_period_s": 0.3}, good.ros).control_every == 3
