@@ -297,8 +297,10 @@ def report_sections(res: Any) -> list[str]:
     if table is None or not res.ok:
         return md
     bounds = OutcomeBounds.from_table(table)
+    from experiments.report import extra_keys
+
     rows = outcome_rows(res, bounds)
-    extra = group_runs(res, res.ok)[0]
+    extra = extra_keys(res, _row_key)  # the columns outcome_rows keyed its rows by
     write_csv(res.out_dir / "outcomes.csv", rows)
     n = {o: sum(r[o] for r in rows) for o in OUTCOMES}
     md += ["## Outcomes: within bounds, stopped safely, failed", "", bounds.describe(), "",
