@@ -399,6 +399,55 @@ def test_solver_failure_gives_the_paper_law() -> None:
     assert_allclose(cmd.omega_radps, law.omega_radps)
 
 
+def test_a_plan_stopped_at_the_iteration_limit_is_used_when_nearly_feasible() -> None:
+    """With ``suboptimal_tol`` a solve that stops at ``max_iter`` gives its own plan, reported as
+    ``degraded`` with the violation, where by default (0) the step falls back to the law; a
+    tolerance below that violation falls back too."""
+    opts = NMPCOptions(solver="fatrop", max_iter=1, time_budget_s=NO_BUDGET)
+    _, info = NMPCController(ROVER, opts).step(STATE, SLIP, PATH, 1.0)
+    assert info.fallback and info.status == "solver_failed"
+    c = NMPCController(ROVER, dataclasses.replace(opts, suboptimal_tol=1e-2))
+    cmd, info = c.step(STATE, SLIP, PATH, 1.0)
+    assert not info.fallback and info.status == "degraded"
+    assert "iteration limit 1 reached" in info.message
+    viol = float(info.message.rsplit("violated by ", 1)[1])
+    assert 0.0 < viol <= 1e-2
+    sol = c.last_solution
+    bounds = c._pb.bounds(ROVER.steer_limit_rad, ROVER.steer_rate_limit_radps,
+                          c._omega_max())
+    assert c._pb.violation(sol["w"], sol["p"], bounds) == pytest.approx(viol, rel=0.06)
+    # The command is the plan's, not the law's.
+    assert np.max(np.abs(cmd.steer_rad - _law_command(STATE, SLIP).steer_rad)) > 1e-3
+    strict = NMPCController(ROVER, dataclasses.replace(opts, suboptimal_tol=0.5 * viol))
+    _, info = strict.step(STATE, SLIP, PATH, 1.0)
+    assert info.fallback and info.status == "solver_failed"
+    with pytest.raises(ConfigError, match="suboptimal_tol"):
+        NMPCOptions(suboptimal_tol=-1e-3)
+
+
+def test_the_violation_of_a_plan_is_its_largest_defect_or_bound_excess(
+        fatrop: NMPCController) -> None:
+    """``violation`` is ~0 at a converged solution; moving one stage's lateral offset by 1 cm
+    opens the dynamics defects on either side of it by that much, and a variable bound moved
+    0.05 past the solution's value is violated by that much."""
+    fatrop.reset()
+    _, info = fatrop.step(STATE, SLIP, PATH, 1.0)
+    assert not info.fallback
+    sol, pb = fatrop.last_solution, fatrop._pb
+    bounds = pb.bounds(ROVER.steer_limit_rad, ROVER.steer_rate_limit_radps, fatrop._omega_max())
+    w = np.array(sol["w"], dtype=float)
+    assert pb.violation(w, sol["p"], bounds) < 1e-4
+    k = 3 * pb.stride + 1  # stage 3's lateral offset l_e [m]
+    moved = w.copy()
+    moved[k] += 0.01
+    assert pb.violation(moved, sol["p"], bounds) == pytest.approx(0.01, rel=0.05)
+    lbx = bounds.lbx.copy()
+    j = 5 * pb.stride + 4  # stage 5's second steering angle [rad]
+    lbx[j] = w[j] + 0.05
+    tighter = dataclasses.replace(bounds, lbx=lbx)
+    assert pb.violation(w, sol["p"], tighter) == pytest.approx(0.05, rel=1e-9)
+
+
 def test_the_fallback_can_be_the_axle_mean_law() -> None:
     # SLIP's slip angles differ between the left and the right wheel of each axle, so the two
     # laws steer differently; the fallback is the one the options name.

@@ -23,6 +23,9 @@ def test_nmpc_options_from_the_config() -> None:
     assert opts.weights.lateral == 5.0
     assert opts.fallback_gains.k1 == 3.0 and opts.fallback_gains.k2 == 1.5
     assert opts.fallback_slip_angles == "per_wheel"  # the paper's law unless asked otherwise
+    assert opts.suboptimal_tol == 0.0  # a solve at its iteration limit falls back by default
+    tol = expand({"controller": {"kind": "nmpc", "nmpc": {"suboptimal_tol": 1e-3}}})[0].config
+    assert build_nmpc_options(tol).suboptimal_tol == 1e-3
     assert isinstance(build_controller(build_scenario(cfg)), NMPCController)
 
 
@@ -33,6 +36,7 @@ def test_nmpc_options_from_the_config() -> None:
     ({"wheel_rate_cap": "yes"}, "wheel_rate_cap"),
     ({"slow_on_slip": 1}, "slow_on_slip"),
     ({"fallback_slip_angles": "per_axle"}, "fallback_slip_angles"),
+    ({"suboptimal_tol": -1e-3}, "suboptimal_tol"),
 ])
 def test_bad_nmpc_options_are_named(bad: dict, match: str) -> None:
     cfg = expand({"controller": {"kind": "nmpc", "nmpc": bad}})[0].config

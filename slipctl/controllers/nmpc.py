@@ -234,6 +234,14 @@ class NMPCOptions:
         iterations a step instead of four at 1e-6 (docs/design.md §10.4).
     time_budget_s
         A step whose solve takes longer returns the fallback command [s].
+    suboptimal_tol
+        A solve of ``"ipopt"`` or ``"fatrop"`` that stops at ``max_iter`` is used all the same
+        if its last iterate violates the constraints (the multiple-shooting defects and the
+        soft-slip rows, in the states' units: m, rad) and the variable bounds by at most this
+        much; the step then reports ``degraded``, the violation in its message. 0 (the
+        default): such a step returns the fallback command. Bounding the iterations this way
+        bounds the step time without the fallbacks of a lower ``max_iter`` alone (docs/design.md
+        §10.4).
     weights
         The cost weights (parameters of the built problem: changing them does not rebuild).
     fallback_gains
@@ -277,6 +285,7 @@ class NMPCOptions:
     max_iter: int = 50
     tol: float = 1e-4
     time_budget_s: float = 0.25
+    suboptimal_tol: float = 0.0
     weights: NMPCWeights = field(default_factory=NMPCWeights)
     fallback_gains: PaperGains = field(default_factory=PaperGains.table1)
     fallback_slip_angles: Literal["per_wheel", "axle_mean"] = "per_wheel"
@@ -316,6 +325,8 @@ class NMPCOptions:
         object.__setattr__(self, "time_budget_s",
                            check_range(o, "time_budget_s", self.time_budget_s, 0.0, None,
                                        lo_open=True))
+        object.__setattr__(self, "suboptimal_tol",
+                           check_range(o, "suboptimal_tol", self.suboptimal_tol, 0.0, 1.0))
         object.__setattr__(self, "slope_deg", check_range(o, "slope_deg", self.slope_deg, 0.0,
                                                           60.0))
         object.__setattr__(self, "downhill_deg", check_range(o, "downhill_deg",
@@ -633,6 +644,21 @@ class _Problem:
         self.warm_duals = st.solver != "fatrop"
         self._lin = self._linearisation(offsets, st.r_s_m, dt)
         self.lock = threading.Lock()
+
+    def violation(self, w: np.ndarray, p: Any, bounds: _Bounds) -> float:
+        """Largest violation of the constraints and the variable bounds by ``w`` under the
+        parameters ``p`` (0 for a feasible point) [the states' units]."""
+        fn = getattr(self, "_g_function", None)
+        if fn is None:
+            fn = self._g_function = ca.Function("nmpc_g", [self.nlp["x"], self.nlp["p"]],
+                                                [self.nlp["g"]])
+        g = np.array(fn(w, p).elements())
+        worst = 0.0
+        for x, lo, hi in ((g, self.lbg, self.ubg), (w, bounds.lbx, bounds.ubx)):
+            with np.errstate(invalid="ignore"):
+                v = np.maximum(np.asarray(lo) - x, x - np.asarray(hi))
+            worst = max(worst, float(np.max(v, initial=0.0)))
+        return worst if math.isfinite(worst) else math.inf
 
     def bounds(self, steer_limit_rad: float, steer_rate_radps: float,
                omega_max_radps: float) -> _Bounds:
@@ -1169,6 +1195,17 @@ class NMPCController:
         if not np.all(np.isfinite(w)):
             return self._fallback_result(STATUS_SOLVER_FAILED,
                                          f"non-finite solution ({status_txt})", t0)
+        limit_note = ""
+        if (not success and o.suboptimal_tol > 0.0 and o.solver != "sqp-rti"
+                and int(stats.get("iter_count", -1)) >= o.max_iter and np.all(np.isfinite(w))):
+            # Stopped at the iteration limit: an interior-point iterate that (nearly) satisfies
+            # the dynamics is a plan the rover can follow, if not the optimal one.
+            with pb.lock:
+                viol = pb.violation(w, p, bounds)
+            if viol <= o.suboptimal_tol:
+                success = True
+                limit_note = (f"iteration limit {o.max_iter} reached ({status_txt}); its plan "
+                              f"used, constraints violated by {viol:.1e}")
         if not success:
             return self._fallback_result(STATUS_SOLVER_FAILED, f"solver: {status_txt}", t0)
         if solve_s > o.time_budget_s:
@@ -1189,7 +1226,7 @@ class NMPCController:
         self._last_steer = steer
         self._u_prev = u0.copy()
         self.last_solution = {"w": w, "x": self._states(w), "u": self._inputs(w), "p": p}
-        notes = "; ".join(n for n in (slip_note, self._terminal_note) if n)
+        notes = "; ".join(n for n in (slip_note, self._terminal_note, limit_note) if n)
         if notes:
             return WheelCommand(steer, omega), StepInfo(STATUS_DEGRADED, False,
                                                         time.perf_counter() - t0, notes)
