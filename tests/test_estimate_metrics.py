@@ -16,6 +16,7 @@ from experiments.metrics import (
     delayed_truth_metrics,
     estimate_metrics,
     reacquisition_metrics,
+    rejection_metrics,
 )
 from slipctl.types import VehicleState
 
@@ -113,6 +114,18 @@ def test_position_drift_is_the_final_error_over_the_distance_travelled():
     ts["est_y_m"] = np.array([0.0, 0.0, 0.0, 0.0, 0.04])
     # Travelled 1 m along x; the final estimate is (0.03, 0.04) off: 5 cm, 5 %.
     assert_allclose(estimate_metrics(ts)["position_drift_pct"], 5.0, rtol=1e-12)
+
+
+def test_position_drift_is_taken_over_the_distance_travelled_along_a_curved_track():
+    # A quarter circle of radius 1 m in four equal chords: travelled 4 · 2 sin(π/16) ≈ 1.5607 m,
+    # while the start and end are only √2 m apart. The final estimate is 5 cm off.
+    phi = np.linspace(0.0, 0.5 * math.pi, N)
+    x, y = np.sin(phi), 1.0 - np.cos(phi)
+    ts = series(x_m=x, y_m=y, est_x_m=x + np.array([0.0, 0.0, 0.0, 0.0, 0.03]),
+                est_y_m=y + np.array([0.0, 0.0, 0.0, 0.0, 0.04]))
+    travelled = 8.0 * math.sin(math.pi / 16.0)
+    assert_allclose(estimate_metrics(ts)["position_drift_pct"], 5.0 / travelled, rtol=1e-12)
+    assert abs(5.0 / travelled - 5.0 / math.sqrt(2.0)) > 0.3  # 3.20 % against 3.54 %
 
 
 def test_the_cross_track_error_of_the_estimate_is_its_error_normal_to_the_path():
@@ -249,3 +262,12 @@ def test_reacquisitions_are_counted_by_what_and_the_gyro_bias_always():
                                                     "reacquired_imprint": 4.0}
     assert reacquisition_metrics({}) == {"reacquired_gyro_bias": 0.0}
     assert reacquisition_metrics(None) == {}  # an estimator that counts none reports none
+
+
+def test_rejections_are_counted_by_sensor_and_summed_by_reason_over_the_sensors():
+    m = rejection_metrics({"imprint": {"gate": 2, "stale": 1}, "visual_odometry": {"gate": 3}})
+    assert m == {"rejected_imprint": 3.0, "rejected_visual_odometry": 3.0,
+                 "rejected_by_gate": 5.0, "rejected_by_stale": 1.0}
+    assert rejection_metrics({"a": {"gate": 2}, "b": {"gate": 3}}) == {
+        "rejected_a": 2.0, "rejected_b": 3.0, "rejected_by_gate": 5.0}
+    assert rejection_metrics({}) == {} and rejection_metrics(None) == {}
