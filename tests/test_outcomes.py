@@ -41,6 +41,12 @@ def test_classification(metrics, expected):
     assert classify(metrics, OutcomeBounds(max_distance_m=0.3)) == expected
 
 
+def test_a_path_end_at_exactly_the_required_fraction_is_within_bounds():
+    bounds = OutcomeBounds(min_path_completed=0.75)
+    assert classify(m("path_end", done=0.75), bounds) == ("within bounds", "")
+    assert classify(m("path_end", done=0.74), bounds) == ("stopped safely", "path_end early")
+
+
 def test_bounds_from_a_spec_table():
     assert OutcomeBounds.from_table(True) == OutcomeBounds()
     assert OutcomeBounds.from_table({"max_distance_m": 0.5}).max_distance_m == 0.5
@@ -222,3 +228,29 @@ def test_the_report_sections_and_csv_keep_two_gains_apart(tmp_path):
     assert [(r["controller.gains.k1"], r["supervisor"], r["runs"], r["failed"]) for r in rows] == [
         ("20", "off", "2", "0"), ("20", "on", "2", "0"), ("2000", "off", "2", "2"),
         ("2000", "on", "2", "2")]
+
+
+def _summary_row(case, estimator, within, stopped, failed):
+    return {"case": case, "controller": "slip compensation", "supervisor": "on",
+            "estimator": estimator, "plant": "realistic", "runs": within + stopped + failed,
+            "within bounds": within, "stopped safely": stopped, "failed": failed}
+
+
+def test_each_line_of_the_outcome_summary_counts_only_its_own_case():
+    from experiments.outcomes import outcome_summary_markdown
+
+    md = outcome_summary_markdown([_summary_row("gyro dropout", "EKF", 2, 0, 0),
+                                   _summary_row("stuck wheel", "EKF", 0, 1, 1)])
+    assert md == ("| case | slip compensation, supervisor on |\n"
+                  "|---|---|\n"
+                  "| gyro dropout | 2 / 0 / 0 |\n"
+                  "| stuck wheel | 0 / 1 / **1** |\n")
+
+
+def test_the_outcome_summary_sums_the_estimators_of_one_case_and_column():
+    from experiments.outcomes import outcome_summary_markdown
+
+    md = outcome_summary_markdown([_summary_row("gyro dropout", "EKF", 1, 0, 0),
+                                   _summary_row("gyro dropout", "truth (ideal bound)", 0, 1, 2)])
+    assert md.splitlines()[2] == "| gyro dropout | 1 / 1 / **2** |"
+    assert len(md.splitlines()) == 3
