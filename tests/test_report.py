@@ -56,6 +56,18 @@ def test_markdown_table_by_hand():
     assert table2_markdown(table2_rows(RECORDS), 1.07) == expected
 
 
+def test_the_average_row_is_the_mean_of_the_runs_not_their_median():
+    # Three runs of the law: orientation RMS 1, 2, 6° (mean 3.00°, median 2.00°); final
+    # 0.5, 1, 3° (mean 1.50°); distance RMS 1, 2, 6 % of the 1.07 m path (mean 0.0321 m, 3.00 %);
+    # final 1, 1, 4 % (mean 0.0214 m, 2.00 %); path done 100, 100, 70 % (mean 90 %).
+    rows = table2_rows([record("paper", 5.0, 1, 1.0, 0.5, 0.0107, 0.0107),
+                        record("paper", 5.0, 2, 2.0, 1.0, 0.0214, 0.0107),
+                        record("paper", 5.0, 3, 6.0, 3.0, 0.0642, 0.0428, done=0.7)])
+    lines = table2_markdown(rows, 1.07).splitlines()
+    assert lines[5] == ("| **average** |  | 3.00 | 1.50 | 0.032 (3.00 %) | 0.021 (2.00 %) "
+                        "| 90 % |")
+
+
 def test_a_missing_run_shows_a_dash_and_slopes_sort_by_value():
     rows = table2_rows([record("paper", 10.0, 1, 1, 1, 0.01, 0.01),
                         record("paper", 7.5, 1, 1, 1, 0.01, 0.01),
