@@ -11,12 +11,17 @@ from experiments.batch import write_metrics
 from experiments.cli import main
 from experiments.config import expand
 from experiments.report import (
+    DIVERGED_ORIENTATION_DEG,
+    DIVERGED_PATH_COMPLETED,
+    Results,
     comparison_markdown,
     comparison_rows,
     describe_row,
+    heatmap_groups,
     is_diverged,
     load_results,
     make_grid,
+    operating_speed,
     plant_label,
     write_report,
 )
@@ -212,6 +217,61 @@ def test_best_gains_skip_diverged_cells(tmp_path):
     assert is_diverged({"rms_orientation_deg": 2.0, "path_completed": 0.5})
     assert not is_diverged({"rms_orientation_deg": 2.0, "path_completed": 1.0})
     assert is_diverged({"rms_orientation_deg": 2.0, "path_completed": 1.0, "end_reason": "tipped"})
+
+
+def test_a_run_exactly_at_the_divergence_thresholds_has_not_diverged():
+    # The orientation RMS must exceed the threshold and the path done fall below its own.
+    assert not is_diverged({"rms_orientation_deg": DIVERGED_ORIENTATION_DEG,
+                            "path_completed": 1.0})
+    assert not is_diverged({"rms_orientation_deg": 2.0,
+                            "path_completed": DIVERGED_PATH_COMPLETED})
+    assert not is_diverged({"rms_orientation_deg": DIVERGED_ORIENTATION_DEG,
+                            "path_completed": DIVERGED_PATH_COMPLETED})
+    assert is_diverged({"rms_orientation_deg": DIVERGED_ORIENTATION_DEG + 0.01,
+                        "path_completed": 1.0})
+    assert is_diverged({"rms_orientation_deg": 2.0,
+                        "path_completed": DIVERGED_PATH_COMPLETED - 0.01})
+
+
+def _timed_run(duration_s, orient=2.0):
+    # A 0.9 m path covered in full: the travel speed is 0.9 m / duration_s.
+    return {"status": "ok", "config": {"path": {"length_m": 0.9}},
+            "metrics": {"path_completed": 1.0, "duration_s": duration_s,
+                        "rms_orientation_deg": orient}}
+
+
+def test_the_operating_speed_is_the_median_speed_of_the_runs_that_did_not_diverge():
+    # 1, 2 and 9 cm/s: the median is 2 cm/s (the mean would be 4 cm/s).
+    calm = [_timed_run(90.0), _timed_run(45.0), _timed_run(10.0)]
+    assert operating_speed(calm) == pytest.approx(0.02, rel=1e-12)
+    # Two diverged runs at 30 and 45 cm/s are left out (with them the median would be 9 cm/s).
+    diverged = [_timed_run(3.0, orient=30.0), _timed_run(2.0, orient=30.0)]
+    assert operating_speed(calm + diverged) == pytest.approx(0.02, rel=1e-12)
+
+
+def test_the_operating_speed_falls_back_to_all_runs_when_every_run_diverged():
+    runs = [_timed_run(90.0, orient=30.0), _timed_run(45.0, orient=30.0),
+            _timed_run(10.0, orient=30.0)]
+    assert operating_speed(runs) == pytest.approx(0.02, rel=1e-12)
+
+
+def test_a_gain_sweep_over_two_slopes_has_a_heatmap_per_slope(tmp_path):
+    recs = []
+    for slope in (5.0, 10.0):
+        for k1 in (1.0, 10.0, 100.0):
+            for k2 in (0.2, 2.0, 20.0):
+                (spec,) = expand({"controller": {"kind": "paper", "gains": {"k1": k1, "k2": k2}},
+                                  "terrain": {"slope_deg": slope}})
+                recs.append({"status": "ok", "config": spec.config, "metrics": m(1.0, 2.0)})
+    res = Results(tmp_path, recs, ["controller.gains.k1", "controller.gains.k2",
+                                   "terrain.slope_deg"], {})
+    groups = heatmap_groups(res, "controller.gains.k1", "controller.gains.k2")
+    assert [label for label, _ in groups] == [
+        "slip compensation · truth (ideal bound) · realistic · slope 5°",
+        "slip compensation · truth (ideal bound) · realistic · slope 10°"]
+    for (_, g), slope in zip(groups, (5.0, 10.0), strict=True):
+        assert len(g.records) == 9
+        assert {r["config"]["terrain"]["slope_deg"] for r in g.records} == {slope}
 
 
 def test_report_of_a_gain_sweep_has_heatmaps_and_the_stability_map(tmp_path):
