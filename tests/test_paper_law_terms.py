@@ -142,3 +142,41 @@ def test_second_step_steering_hand_numbers():
     assert_allclose(cmd.steer_rad[1], 0.10475, atol=2e-5)    # rear pair steers left (uphill)
     # At s = s_ref the wheel rate is |v| / r_s: front-left |v| = 0.055277 m/s.
     assert_allclose(cmd.omega_radps[0], 0.055277 / 0.0525, rtol=2e-5)
+
+
+def test_a_heading_a_full_turn_away_gives_the_same_turn_rates_and_command():
+    # A heading may come unwrapped: θ0 + 2π is the same heading, so θ_e is the same 0.02 and
+    # 0.05 rad and the turn rates are those worked out above.
+    slip = SlipState(np.full(4, 0.1), np.zeros(4), BETA0)
+    c = SlipCompensationController(ROVER, GAINS)
+    turned = SlipCompensationController(ROVER, GAINS)
+    c.turn_rates(VehicleState(1.0, L_E, TH_E0, VX, VY, 0.0), slip, PATH, 0.0)
+    first = turned.turn_rates(VehicleState(1.0, L_E, TH_E0 + 2 * math.pi, VX, VY, 0.0), slip,
+                              PATH, 0.0)
+    # First step: u_p = −10·0.05·0.1 − 2·0.05·0.02 = −0.052, u_β = −0.02 − 0.3·0.05·0.02.
+    assert_allclose(first, (-0.052, -0.0203), rtol=1e-12)
+    second = turned.turn_rates(VehicleState(1.02, L_E, TH_E1 + 2 * math.pi, VX, VY, 0.0), slip,
+                               PATH, 0.5)
+    assert_allclose(second, (U_P, U_B), rtol=1e-12)
+    # The full command of the second step, the heading unwrapped by +2π on both steps.
+    c, turned = (SlipCompensationController(ROVER, GAINS) for _ in range(2))
+    c.step(VehicleState(1.0, L_E, TH_E0, VX, VY, 0.0), slip, PATH, 0.0)
+    turned.step(VehicleState(1.0, L_E, TH_E0 + 2 * math.pi, VX, VY, 0.0), slip, PATH, 0.0)
+    plain, _ = c.step(VehicleState(1.02, L_E, TH_E1, VX, VY, 0.0), slip, PATH, 0.5)
+    cmd, info = turned.step(VehicleState(1.02, L_E, TH_E1 + 2 * math.pi, VX, VY, 0.0), slip,
+                            PATH, 0.5)
+    assert info.status == "ok"
+    assert_allclose(cmd.steer_rad, plain.steer_rad, atol=1e-12)
+    assert_allclose(cmd.omega_radps, plain.omega_radps, rtol=1e-12)
+
+
+@pytest.mark.parametrize(("name", "expected"), [("k3", (-0.004, 0.0)), ("k6", (0.0, -0.004))])
+def test_the_heading_error_rate_is_the_short_way_round_across_pi(name, expected):
+    # θ_e = π − 0.01 at t = 0, then −π + 0.01 at t = 0.5 s: 0.02 rad turned the short way
+    # across ±π, θ̇_e = 0.02 / 0.5 = 0.04 rad/s (not (−2π + 0.02) / 0.5 ≈ −12.5 rad/s), and
+    # −2 · 0.05 · 0.04 = −0.004.
+    c = SlipCompensationController(ROVER, _only(name))
+    slip = SlipState(np.zeros(4), np.zeros(4), BETA0)
+    c.turn_rates(VehicleState(1.0, L_E, math.pi - 0.01, VX, VY, 0.0), slip, PATH, 0.0)
+    second = c.turn_rates(VehicleState(1.02, L_E, -math.pi + 0.01, VX, VY, 0.0), slip, PATH, 0.5)
+    assert_allclose(second, expected, rtol=1e-9, atol=1e-15)
