@@ -69,6 +69,22 @@ def test_the_trim_is_bounded_and_ignores_what_is_not_finite():
                     [-MAX_STEER_TRIM_RAD, MAX_STEER_TRIM_RAD, 0.0, 0.0], atol=1e-12)
 
 
+@pytest.mark.parametrize("held", ["path_end", "invalid_input"])
+def test_a_stop_holds_the_trimmed_angles_that_were_sent(held):
+    # The servos were last told δ_i − o_i; a stop that holds the steering tells them that
+    # again (not δ_i, which would turn each wheel by its zero error as it stops).
+    plain, _ = SlipCompensationController(ROVER).step(_state(), SLIP, PATH, 0.0)
+    c = SlipCompensationController(ROVER)
+    sent, _ = c.step(_state(ZERO), SLIP, PATH, 0.0)
+    assert_allclose(sent.steer_rad, plain.steer_rad - ZERO, atol=1e-12)
+    x = PATH.length_m + 0.1 if held == "path_end" else math.nan
+    stop, info = c.step(VehicleState(x, -0.02, 0.02, 0.045, -0.005, 0.0, steer_zero_rad=ZERO),
+                        SLIP, PATH, 0.5)
+    assert info.status == held
+    assert_allclose(stop.omega_radps, 0.0)
+    assert_allclose(stop.steer_rad, plain.steer_rad - ZERO, atol=1e-12)
+
+
 def test_a_zero_error_of_the_wrong_shape_is_refused_by_the_state():
     with pytest.raises(ShapeError, match="steer_zero_rad"):
         VehicleState(0.0, 0.0, 0.0, steer_zero_rad=[0.1, 0.2])
