@@ -192,6 +192,19 @@ def test_standing_still_does_not_count_as_time_unusable():
     assert res[4][1].supervisor.trigger == "slip_invalid"
 
 
+def test_standing_still_after_driving_does_not_count_as_time_unusable():
+    # 2 s of driving with usable slip (the start's grace long past), then the rover waits at
+    # the end of the path (no wheel turned) while the estimator reports no slip for 4 s, twice
+    # the window: nothing counts and nothing stops.
+    sup = SafetySupervisor(NoControl(ROVER, omega_radps=0.9),
+                           SupervisorLimits(invalid_slip_window_s=2.0, invalid_slip_grace_s=0.0,
+                                            stall_window_s=None))
+    res = [sup.step(state(x=1.0 + 0.02 * k), slip(0.1), PATH, k * DT) for k in range(4)]
+    res += [sup.step(state(x=5.5), INVALID, PATH, k * DT) for k in range(4, 13)]
+    assert [info.status for _, info in res] == ["ok"] * 4 + ["path_end"] * 9
+    assert [info.supervisor.slip_invalid_s for _, info in res] == [0.0] * 13
+
+
 @pytest.mark.parametrize("bad", [
     SlipState(np.full(4, math.nan), np.zeros(4), 0.0),
     SlipState(np.zeros(4), np.full(4, 3.0), 0.0),   # outside the slip-angle domain
@@ -211,6 +224,14 @@ def test_distance_error_beyond_the_bound_stops_at_once():
     cmd, info = sup.step(state(y=-0.21), slip(0.1), PATH, 0.5)
     assert info.status == "slip_check" and info.supervisor.trigger == "distance_error"
     assert_allclose(cmd.omega_radps, 0.0)
+
+
+def test_a_distance_error_equal_to_the_bound_does_not_stop():
+    sup = paper_sup(max_distance_error_m=0.25)
+    for k, y in enumerate((0.25, -0.25)):
+        _, info = sup.step(state(y=y), slip(0.1), PATH, k * DT)
+        assert info.supervisor.distance_error_m == 0.25
+        assert info.status == "ok"
 
 
 def test_tipping_margin_from_the_geometry():
@@ -286,6 +307,33 @@ def test_moving_less_than_a_fraction_of_the_commanded_travel_stops(per_step_m, s
         assert "commanded" in infos[6].message
     else:
         assert all(i.status == "ok" for i in infos)
+
+
+class _Fixed:
+    """A controller that always commands the same wheel rates, wheels straight."""
+
+    def __init__(self, omega):
+        self.rover = ROVER
+        self.omega = np.asarray(omega, dtype=float)
+
+    def reset(self):
+        pass
+
+    def step(self, state, slip, path, t_s):
+        return WheelCommand(np.zeros(4), self.omega.copy()), StepInfo("ok", False, 0.0)
+
+
+def test_the_commanded_travel_is_taken_at_the_mean_wheel_rate():
+    # Two wheels at 0.9 rad/s and two at rest: mean |ω| = 0.45 rad/s, so 3 s of driving command
+    # r_s · 0.45 · 3 = 0.0525 · 1.35 = 0.070875 m, and 0.4 of it is 2.835 cm. Moving 0.7 cm a
+    # step (4.2 cm in the window) goes on; against the fastest wheel (5.67 cm) it would stop.
+    sup = SafetySupervisor(_Fixed([0.9, 0.9, 0.0, 0.0]),
+                           SupervisorLimits(stall_window_s=3.0, stall_fraction=0.4,
+                                            slip_limit=None, invalid_slip_window_s=None))
+    infos = [sup.step(state(x=1.0 + 0.007 * k), slip(0.1), PATH, k * DT)[1] for k in range(9)]
+    assert_allclose(infos[6].supervisor.commanded_m, 0.070875, rtol=1e-9)
+    assert_allclose(infos[6].supervisor.moved_m, 0.042, rtol=1e-9)
+    assert all(i.status == "ok" for i in infos)
 
 
 def test_stop_holds_the_last_steering():
