@@ -67,6 +67,23 @@ def test_the_checks_compare_run_by_run_on_the_same_seeds(ev):
         ev.checks(nmpc, law[:2], none)
 
 
+def test_the_mean_ratio_is_the_ratio_of_the_mean_distances(ev):
+    # 1 and 3 mm against the law's 2 and 12 mm: the means are 2 and 7 mm, a ratio of 0.29
+    # (the per-seed ratios 0.5 and 0.25 would average 0.38).
+    nmpc = [run(1, 1), run(3, 5)]
+    law = [run(2, 2), run(12, 4)]
+    assert ev.checks(nmpc, law, None) == (
+        "RMS ≤ ½ law: 2/2 (mean ratio 0.29); orientation lower: 1/2; "
+        "completes what the law completes: 2/2")
+
+
+def test_an_equal_orientation_after_the_start_is_not_lower(ev):
+    key = "rms_orientation_after_start_deg"
+    nmpc = [run(1, 5) | {key: 2.0}, run(1, 5) | {key: 1.0}]
+    law = [run(2, 4) | {key: 2.0}, run(2, 4) | {key: 2.0}]
+    assert "orientation lower after the start: 1/2;" in ev.checks(nmpc, law, None)
+
+
 def test_the_limit_check_holds_at_the_limit_and_fails_just_beyond(ev):
     n = 5
     ts = {f"{p}{q}{w}_{u}": np.zeros(n) for p in ("", "cmd_") for q, u in
@@ -100,6 +117,30 @@ def test_the_table_pairs_the_seeds_every_controller_ran(ev):
                        "completed 1, path_end 1 | 0.000 | 2.0 / 4.0 | 2/2 / 1/2 |")
     assert notes == ["s, nmpc hold: RMS ≤ ½ law: 2/2 (mean ratio 0.40); orientation lower: 1/2; "
                      "completes what the law completes: 2/2"]
+
+
+def test_acceptance_notes_are_written_for_the_nmpc_controllers_only(ev):
+    recs = [_record("none", 1, run(40, 9)), _record("none", 2, run(50, 9)),
+            _record("paper", 1, run(10, 2)), _record("paper", 2, run(20, 4)),
+            _record("nmpc hold", 1, run(4, 1)), _record("nmpc hold", 2, run(12, 5))]
+    rows, notes = ev.table(recs, "s", ["none", "paper", "nmpc hold"], [1, 2])
+    assert len(rows) == 3
+    # ½ law: 4 ≤ 5, 12 > 10; mean ratio 8 / 15 = 0.53; orientation 1 < 2, 5 > 4; no control
+    # 4 ≤ 40, 12 ≤ 50.
+    assert notes == ["s, nmpc hold: RMS ≤ ½ law: 1/2 (mean ratio 0.53); orientation lower: 1/2; "
+                     "completes what the law completes: 2/2; RMS ≤ no control: 2/2"]
+
+
+@pytest.mark.parametrize(("fallbacks", "cell"), [((0.0, 0.2), "0.100"),
+                                                 ((0.0, 0.0, 0.3), "0.100")])
+def test_the_fallback_column_is_the_mean_over_the_runs(ev, fallbacks, cell):
+    recs = []
+    for seed, fb in enumerate(fallbacks, start=1):
+        rec = _record("nmpc hold", seed, run(4, 1))
+        rec["metrics"]["fallback_frac"] = fb
+        recs.append(rec)
+    rows, _ = ev.table(recs, "s", ["nmpc hold"], list(range(1, len(fallbacks) + 1)))
+    assert rows[0].split(" | ")[9] == cell
 
 
 def test_stored_runs_survive_a_write_cut_short(ev, tmp_path, capsys):
