@@ -496,9 +496,21 @@ class ForceBalanceSolver:
         load = np.broadcast_to(p.load_N, s.shape)
         guess = None if self._theta1 is None else np.broadcast_to(self._theta1, s.shape)
         got: list[WheelForces] = []
+        # The force model is written for a wheel driving forwards. A wheel turning backwards
+        # is one driving forwards in the mirror of its own longitudinal axis: the same slip
+        # ratio (its definition is symmetric), the slip angle of the mirrored velocity (−β,
+        # β being atan(v_lat / v_long) with v_long < 0), and its drawbar pull and torque
+        # reversed, its lateral force and sinkage as they are.
+        back = np.asarray(p.omega_radps, float) < 0.0
+        sgn = np.where(back, -1.0, 1.0)
 
         def fw(s_: np.ndarray, b_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            f = forces(load, s_, b_, guess, **mods)
+            if not back.any():
+                f = forces(load, s_, b_, guess, **mods)
+            else:
+                m = forces(load, s_, b_ * sgn, guess, **mods)
+                f = WheelForces(m.load_N, m.drawbar_pull_N * sgn, m.torque_Nm * sgn, m.lateral_N,
+                                m.sinkage_m, m.theta1_rad)
             got.append(f)
             return f.drawbar_pull_N, f.lateral_N
 

@@ -127,6 +127,41 @@ def test_steady_slip_on_a_side_slope_balances_gravity(steer):
     assert (sol.vy_mps < 0) == (steer == 0.0)
 
 
+#: Wheel i of a rover mirrored front to back: 1 front-left <-> 2 rear-left, 3 <-> 4.
+FORE_AFT = [1, 0, 3, 2]
+
+
+@pytest.mark.parametrize("down_deg", [-90.0, -60.0, 0.0])
+def test_a_reversing_rover_is_the_forward_one_mirrored_front_to_back(down_deg):
+    # The test bed is symmetric front to back and its wheels have no preferred direction, so
+    # driving backwards with the slope falling at angle d from body x is driving forwards with
+    # it falling at 180° − d, seen in the mirror x → −x: v_x and the yaw rate change sign,
+    # v_y does not; each wheel takes the place of its mirror image (FORE_AFT), with the same
+    # slip ratio, the opposite slip angle (atan(v_lat / v_long) with v_long reversed), the
+    # opposite drawbar pull and torque, and the same lateral force.
+    slope, d = math.radians(10.0), math.radians(down_deg)
+    fwd = steady_slip(ROVER, SOIL, slope, math.pi - d, 0.0, 0.9)
+    rev = steady_slip(ROVER, SOIL, slope, d, 0.0, -0.9)
+    assert not (fwd.traction_lost or rev.traction_lost)
+    assert_allclose([rev.vx_mps, rev.vy_mps, rev.yaw_rate_radps],
+                    [-fwd.vx_mps, fwd.vy_mps, -fwd.yaw_rate_radps], atol=2e-6)
+    assert_allclose(rev.slip_ratio, fwd.slip_ratio[FORE_AFT], atol=1e-4)
+    assert_allclose(rev.slip_angle_rad, -fwd.slip_angle_rad[FORE_AFT], atol=1e-4)
+    f, r = fwd.forces, rev.forces
+    assert_allclose(r.torque_Nm, -f.torque_Nm[FORE_AFT], atol=1e-3 * np.max(np.abs(f.torque_Nm)))
+    assert_allclose(r.drawbar_pull_N, -f.drawbar_pull_N[FORE_AFT], atol=1e-3 * WEIGHT)
+    assert_allclose(r.lateral_N, f.lateral_N[FORE_AFT], atol=1e-3 * WEIGHT)
+    # Backing up the slope (d = 0: it falls ahead of the body, so it rises behind it): the
+    # motors drive backwards (negative torque) and the wheels slip, the rover slower than
+    # their rims; on the side slope it drifts downhill (v_y < 0), as the forward rover does.
+    rim = ROVER.wheel.shearing_radius_m * 0.9
+    if down_deg == 0.0:
+        assert np.all(r.torque_Nm < 0.0) and -rim < rev.vx_mps < 0.0
+        assert np.all(rev.slip_ratio > 0.0)
+    else:
+        assert rev.vy_mps < 0.0
+
+
 def test_steady_slip_needs_no_warm_start_the_simulator_reaches_the_same_state():
     from sim.equilibrium import ForceBalanceSlipModel
     from sim.simulator import Simulator
