@@ -9,7 +9,15 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from slipctl.params import WheelParams
-from slipctl.slip import convert_slip_ratio, shearing_radius, slip_ratio, travel_velocity
+from slipctl.slip import (
+    climb_angle,
+    convert_slip_ratio,
+    cross_angle,
+    longitudinal_velocity,
+    shearing_radius,
+    slip_ratio,
+    travel_velocity,
+)
 
 
 @pytest.mark.parametrize(
@@ -112,3 +120,51 @@ def test_slip_ratio_inverts_travel_velocity(v, omega, r_s):
     assert -1.0 <= s <= 1.0
     if s > -1.0:
         assert_allclose(travel_velocity(omega, s, r_s), v, rtol=1e-9, atol=1e-12)
+
+
+def _slope_directions(slope, travel):
+    """Travel direction t and axle direction a on a plane of slope α, as 3-vectors.
+
+    x along the contour line, y the horizontal uphill direction, z up; α' measured in the slope
+    plane from the contour line toward the fall line.
+    """
+    contour = np.array([1.0, 0.0, 0.0])
+    fall = np.array([0.0, np.cos(slope), np.sin(slope)])
+    t = np.cos(travel) * contour + np.sin(travel) * fall
+    a = -np.sin(travel) * contour + np.cos(travel) * fall
+    return t, a
+
+
+@settings(max_examples=100, deadline=None)
+@given(slope=st.floats(0.0, 1.2), travel=st.floats(-np.pi, np.pi))
+def test_climb_and_cross_angles_are_the_elevations_of_travel_and_axle(slope, travel):
+    # α_cl = asin(sin α sin α') [D eq 12] is the elevation of the direction of travel in the slope
+    # plane, α_cr = asin(sin α cos α') [D eq 13] that of the axle at right angles to it.
+    t, a = _slope_directions(slope, travel)
+    assert_allclose(climb_angle(slope, travel), np.arcsin(t[2]), atol=1e-12)
+    assert_allclose(cross_angle(slope, travel), np.arcsin(a[2]), atol=1e-12)
+
+
+def test_climb_and_cross_angles_by_hand():
+    a = np.radians(20.0)
+    assert_allclose(climb_angle(a, np.pi / 2), a, atol=1e-15)      # straight up the slope
+    assert_allclose(cross_angle(a, np.pi / 2), 0.0, atol=1e-15)
+    assert_allclose(climb_angle(a, 0.0), 0.0, atol=1e-15)          # along the contour line
+    assert_allclose(cross_angle(a, 0.0), a, atol=1e-15)
+
+
+@settings(max_examples=100, deadline=None)
+@given(v=st.floats(0.0, 1.0), slope=st.floats(0.0, 1.2), travel=st.floats(-np.pi, np.pi))
+def test_longitudinal_velocity_is_the_horizontal_speed_lifted_onto_the_slope(v, slope, travel):
+    # Without slip angle the wheel moves along t: its horizontal component is v cos α_cl.
+    t, _ = _slope_directions(slope, travel)
+    assert_allclose(longitudinal_velocity(v, 0.0, slope, travel), v / np.hypot(t[0], t[1]),
+                    rtol=1e-12, atol=1e-15)
+
+
+def test_longitudinal_velocity_by_hand():
+    # v = v_ah cos β / cos α_cl [D eqs 10–14].
+    assert_allclose(longitudinal_velocity(0.1, 0.0, np.radians(30.0), np.pi / 2),
+                    0.1 / np.cos(np.radians(30.0)), rtol=1e-12)
+    assert_allclose(longitudinal_velocity(0.1, np.radians(40.0), np.radians(30.0), 0.0),
+                    0.1 * np.cos(np.radians(40.0)), rtol=1e-12)
