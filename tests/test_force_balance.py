@@ -75,6 +75,24 @@ def test_the_residual_is_newtons_second_law_written_out():
                           mz / ROVER.half_wheelbase_m], rtol=1e-12)
 
 
+def test_the_force_model_sees_slip_angles_clipped_to_85_degrees():
+    # A body sliding straight sideways over wheels at rest: β = ±90° kinematically, and given
+    # slips beyond the limit; the force model is asked at ±85° (MAX_SLIP_ANGLE_RAD) in both cases.
+    seen = []
+
+    def record(s, beta):
+        seen.append(np.array(beta, dtype=float))
+        return 0.0 * s, 0.0 * s
+
+    g = np.array([0.0, 0.0, -ROVER.gravity_mps2])
+    zero = np.zeros(4)
+    balance_residual(0.0, 0.05, 0.0, zero, zero, g[0], g[1], ROVER, record)
+    balance_residual(0.0, 0.0, 0.0, zero, zero, g[0], g[1], ROVER, record,
+                     slips=(zero, np.array([1.5, -1.5, 0.3, -0.3])))
+    assert_allclose(np.abs(seen[0]), math.radians(85.0), rtol=1e-12)
+    assert_allclose(seen[1], [math.radians(85.0), -math.radians(85.0), 0.3, -0.3], rtol=1e-12)
+
+
 def test_the_solver_and_a_casadi_rootfinder_agree_on_the_same_equations():
     # Independent method: CasADi's Newton rootfinder on the symbolic residual.
     g = plane_gravity_body(math.radians(8.0), -math.pi / 2, ROVER.gravity_mps2)
