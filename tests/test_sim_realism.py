@@ -15,10 +15,16 @@ from sim.actuators import ActuatorConfig, Actuators, backlash
 from sim.equilibrium import EquilibriumConfig, ForceBalanceSlipModel
 from sim.simulator import Simulator
 from sim.slip_dynamics import DynamicSlipModel, WheelSoilConfig
+from sim.slip_model import SlipContext
 from sim.terrain import PatchedTerrain, PlaneTerrain, SoilFieldConfig, SoilPatch, SoilStrengthField
 from slipctl.errors import ConfigError
 from slipctl.force_balance import ExactForces, balance_residual, exact_forces, steady_slip
-from slipctl.kinematics import rover_wheel_offsets, wheel_slips
+from slipctl.kinematics import (
+    rover_wheel_offsets,
+    to_wheel_frame,
+    wheel_slips,
+    wheel_velocities,
+)
 from slipctl.params import RoverParams, SoilParams
 from slipctl.terramechanics import ContactModel, forces_at_load
 from slipctl.types import WheelCommand
@@ -75,6 +81,34 @@ def test_relaxed_slips_start_from_rest_as_the_lag_law_says():
     held = sim_with(DynamicSlipModel(ExactForces(), tight, dataclasses.replace(ws, start_held=True)))
     for t in drive(held, 3):
         assert_allclose(t.slip_ratio, s_eq, rtol=1e-5)
+
+
+def test_each_lag_relaxes_over_its_own_length_and_the_longer_of_rim_and_ground_travel():
+    # One implicit-Euler step of the three lags, by hand, for wheels that drive (the rim
+    # outruns the ground), skid (the ground outruns the rim) and stand still while dragged:
+    # s̃' = (s̃ + a_x s)/(1 + a_x), t̃' = (t̃ + a_y tan β)/(1 + a_y), s_z' = (s_z + a_z s̃')/(1 + a_z),
+    # a = Δx/σ with Δx = max(r_s|ω|, |v_long|) Δt and σ_x, σ_y, σ_z all different.
+    ws = WheelSoilConfig(relaxation_long_m=0.01, relaxation_lat_m=0.03, sinkage_relaxation_m=0.02)
+    model = DynamicSlipModel(ExactForces(), EquilibriumConfig(), ws)
+    off = rover_wheel_offsets(ROVER)
+    model._offsets = off
+    s0, t0, sz0 = (np.array([0.1, 0.2, -0.1, 0.0]), np.array([0.05, -0.02, 0.0, 0.1]),
+                   np.array([0.05, 0.1, 0.0, 0.2]))
+    model._s, model._t, model._sz = s0.copy(), t0.copy(), sz0.copy()
+    steer, omega = np.array([0.1, 0.0, -0.2, 0.3]), np.array([0.2, 0.9, 0.0, 1.5])
+    ctx = SlipContext(ROVER, steer, omega, np.array([0.0, 0.0, -ROVER.gravity_mps2]),
+                      np.full(4, 33.0), (SOIL,) * 4, 0.1)
+    tw = (0.04, 0.005, 0.03)
+    s, beta, mods = model._slip_function(ctx, omega)(np.array([tw]))
+    s_kin, b_kin, _ = wheel_slips(*tw, steer, omega, off, R_S)
+    v_long, _ = to_wheel_frame(*wheel_velocities(*tw, off), steer)
+    dx = np.maximum(R_S * np.abs(omega), np.abs(v_long)) * 0.1
+    assert np.abs(v_long[0]) > R_S * omega[0] and omega[2] == 0.0  # a skidding, a locked wheel
+    ax, ay, az = dx / 0.01, dx / 0.03, dx / 0.02
+    s_want = (s0 + ax * s_kin) / (1 + ax)
+    assert_allclose(s[0], s_want, rtol=1e-12)
+    assert_allclose(np.tan(beta[0]), (t0 + ay * np.tan(b_kin)) / (1 + ay), rtol=1e-12)
+    assert_allclose(mods["sinkage_slip"][0], (sz0 + az * s_want) / (1 + az), rtol=1e-12)
 
 
 def test_relaxation_reaches_the_steady_force_balance_on_a_slope():
