@@ -18,13 +18,21 @@ from sim.slip_dynamics import DynamicSlipModel, WheelSoilConfig
 from sim.slip_model import SlipContext
 from sim.terrain import PatchedTerrain, PlaneTerrain, SoilFieldConfig, SoilPatch, SoilStrengthField
 from slipctl.errors import ConfigError
-from slipctl.force_balance import ExactForces, balance_residual, exact_forces, steady_slip
+from slipctl.force_balance import (
+    ExactForces,
+    balance_residual,
+    exact_forces,
+    forces_per_soil,
+    plane_gravity_body,
+    steady_slip,
+)
 from slipctl.kinematics import (
     rover_wheel_offsets,
     to_wheel_frame,
     wheel_slips,
     wheel_velocities,
 )
+from slipctl.loads import static_wheel_loads
 from slipctl.params import RoverParams, SoilParams
 from slipctl.terramechanics import ContactModel, forces_at_load
 from slipctl.types import WheelCommand
@@ -161,6 +169,42 @@ def test_a_rover_parked_on_a_slope_is_held_by_the_shear_under_its_wheels(slope_d
     assert np.all(np.abs(s) <= np.abs(drive_on.slip_ratio) + 0.02)
     assert np.all(np.abs(beta) <= np.abs(drive_on.slip_angle_rad) + math.radians(2.0))
     assert downhill_pull > 0.1 * weight  # the hold is not trivial
+
+
+@pytest.mark.parametrize("downhill_deg", [-90.0, -135.0, 160.0])
+def test_the_parked_slips_are_the_shear_of_one_rigid_creep_of_the_body(downhill_deg):
+    # Toed wheels on a 10° slope: the held slips are s̃ = −u_long/σ_x, tan β̃ = u_lat/σ_y of the
+    # wheel-frame displacements u of one small rigid displacement (d_x, d_y, d_ψ) of the body,
+    # and they balance gravity.
+    ws = WheelSoilConfig.testbed()
+    model = DynamicSlipModel(ExactForces(ws.contact), EquilibriumConfig(), ws)
+    off = rover_wheel_offsets(ROVER)
+    model._offsets = off
+    steer = np.array([0.25, -0.1, 0.15, -0.3])
+    g = plane_gravity_body(math.radians(10.0), math.radians(downhill_deg), ROVER.gravity_mps2)
+    load = static_wheel_loads(ROVER, g)
+    ctx = SlipContext(ROVER, steer, np.zeros(4), g, load, (SOIL,) * 4, 0.1)
+    forces = forces_per_soil(ExactForces(ws.contact), ROVER.wheel, (SOIL,) * 4)
+    s, t = model._parked_shear(ctx, forces)
+    # The shear of each unit displacement, stacked: 8 equations, 3 unknowns.
+    cols = []
+    for d in np.eye(3):
+        ul, ut = to_wheel_frame(*wheel_velocities(d[0], d[1], d[2], off), steer)
+        cols.append(np.concatenate([-ul / ws.relaxation_long_m, ut / ws.relaxation_lat_m]))
+    a = np.stack(cols, axis=-1)
+    st = np.concatenate([s, t])
+    d, *_ = np.linalg.lstsq(a, st, rcond=None)
+    assert np.max(np.abs(st)) > 1e-3
+    assert_allclose(a @ d, st, atol=1e-9)
+    assert abs(d[2]) * ROVER.half_wheelbase_m > 1e-3 * ws.relaxation_lat_m  # it turns too
+
+    def fw(s_, b_):
+        f = forces(load[None, :], s_[None, :], b_[None, :], None, sinkage_slip=np.zeros((1, 4)))
+        return f.drawbar_pull_N[0], f.lateral_N[0]
+
+    res = balance_residual(0.0, 0.0, 0.0, steer, np.zeros(4), g[0], g[1], ROVER, fw,
+                           slips=(s, np.arctan(t)))
+    assert np.max(np.abs(res)) < 1e-6 * ROVER.mass_kg * ROVER.gravity_mps2
 
 
 @pytest.mark.parametrize("slope_deg, downhill_deg", PARKED)
