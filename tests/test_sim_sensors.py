@@ -303,6 +303,17 @@ def test_wheel_encoder_quantisation_keeps_counts() -> None:
     assert np.unique(v[:, 0]).size == 2  # 1 rad/s = 0.318 counts per period → 0 or 1 count
 
 
+def test_the_first_quantised_encoder_sample_reads_the_rate_the_wheel_turns_at() -> None:
+    # Before the first sample the wheel is taken to have turned at its rate for one period:
+    # every sample, the first included, is within one count per period of the true rate.
+    cfg = SensorSuiteConfig(wheel_encoders=WheelEncoderConfig(noise_std_radps=0.0,
+                                                              counts_per_rev=10000))
+    omega = np.array([1.0, 0.5, -0.7, 2.0])
+    v = values(run(cfg, 4, 1.0, omega_radps=omega), "wheel_encoders")
+    step = 2 * math.pi / (10000 * 0.02)
+    assert np.all(np.abs(v - omega) <= step + 1e-9)
+
+
 def test_motor_torque_gain_error_and_nan() -> None:
     cfg = SensorSuiteConfig(motor_torque=MotorTorqueConfig(noise_std_Nm=0.0,
                                                           gain_error=(0.1, -0.1, 0.0, 0.05)))
