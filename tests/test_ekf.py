@@ -147,6 +147,83 @@ def test_a_servo_at_its_rate_limit_is_linearised_by_its_secant():
                                atol=1e-15)
 
 
+def _steady_state(vx, vy, w, yaw, steer=None, omega=None):
+    """A state whose actuators hold still, so that the held slips give back its own twist.
+
+    Default wheels: steered along their velocities and turning at slip 0.1.
+    """
+    off = rover_wheel_offsets(ROVER)
+    vbx, vby = vx - w * off[:, 1], vy + w * off[:, 0]
+    x = np.zeros(em.N_STATE)
+    x[em.IPSI], x[em.IVX], x[em.IVY], x[em.IW] = yaw, vx, vy, w
+    x[em.ISTEER] = np.arctan2(vby, vbx) if steer is None else steer
+    x[em.IOMEGA] = np.hypot(vbx, vby) / (R_S * 0.9) if omega is None else omega
+    x[em.ISOIL] = [0.04, -0.03, 0.02, 0.05]
+    u = np.r_[x[em.ISTEER], x[em.IOMEGA]]
+    return x, u
+
+
+def test_the_pose_moves_along_the_heading_of_the_middle_of_the_step():
+    # Flat ground, a twist the wheels hold: x⁺ = x + Δt R(ψ + ω Δt/2) (v_x, v_y), ψ⁺ = ψ + ω Δt.
+    fns = functions()
+    vx, vy, w, yaw, dt = 0.04, -0.01, 0.15, 0.7, 0.5
+    x, u = _steady_state(vx, vy, w, yaw)
+    xn, *_ = numeric(fns.process, x, u, np.zeros(2), dt, np.zeros(8), _FREE)
+    xn = xn.ravel()
+    np.testing.assert_allclose(xn[em.IVX:em.IW + 1], [vx, vy, w], atol=1e-12)
+    mid = yaw + 0.5 * w * dt
+    np.testing.assert_allclose(xn[:3], [dt * (vx * math.cos(mid) - vy * math.sin(mid)),
+                                        dt * (vx * math.sin(mid) + vy * math.cos(mid)),
+                                        yaw + w * dt], rtol=1e-12, atol=1e-15)
+
+
+def test_each_wheels_soil_error_forgets_itself_over_its_ground_travel():
+    # e_i⁺ = e_i exp(−|v_i| Δt / ℓ), v_i = (v_x − ω p_y, v_y + ω p_x) the wheel centre's ground
+    # velocity, sideways part included.
+    fns = functions()
+    vx, vy, w, dt = 0.02, -0.03, 0.2, 0.5
+    x, u = _steady_state(vx, vy, w, 0.0)
+    xn, *_ = numeric(fns.process, x, u, np.zeros(2), dt, np.zeros(8), _FREE)
+    off = rover_wheel_offsets(ROVER)
+    speed = np.hypot(vx - w * off[:, 1], vy + w * off[:, 0])
+    ell = EkfConfig().soil_patch_length_m
+    np.testing.assert_allclose(xn.ravel()[em.ISOIL], x[em.ISOIL] * np.exp(-speed * dt / ell),
+                               rtol=1e-9)
+
+
+def test_a_wheel_sliding_beyond_the_contact_models_slip_angles_keeps_its_lateral_velocity():
+    # Sideways at 76° slip angle (beyond the 60° of the contact model) with the actuators
+    # still: the held lateral velocity is capped at the present one, which it does not exceed,
+    # so the twist is kept.
+    fns = functions()
+    x, u = _steady_state(0.01, -0.04, 0.0, 0.0, steer=np.zeros(4), omega=np.full(4, 0.9))
+    xn, *_ = numeric(fns.process, x, u, np.zeros(2), 0.1, np.zeros(8), _FREE)
+    np.testing.assert_allclose(xn.ravel()[em.IVX:em.IW + 1], [0.01, -0.04, 0.0], atol=1e-12)
+
+
+def test_the_slip_drift_rates_decay_over_their_correlation_time():
+    fns = functions()
+    x, u = _steady_state(0.04, 0.0, 0.0, 0.0)
+    x[em.ISDOT], x[em.IBDOT] = 0.02, -0.01
+    dt, tau = 0.5, EkfConfig().slip_rate_tau_s
+    xn, *_ = numeric(fns.process, x, u, np.zeros(2), dt, np.zeros(8), _FREE)
+    xn = xn.ravel()
+    np.testing.assert_allclose([xn[em.ISDOT], xn[em.IBDOT]],
+                               np.array([0.02, -0.01]) * math.exp(-dt / tau), rtol=1e-12)
+
+
+def test_the_accelerometer_model_is_the_turn_of_the_velocity_less_gravity():
+    # f = ω ẑ × v − g: (−ω v_y − g_x, ω v_x − g_y, −g_z), g the gravity of the roll and pitch.
+    fns = functions()
+    x = np.zeros(em.N_STATE)
+    x[em.IVX], x[em.IVY], x[em.IW], x[em.IBG] = 0.04, -0.02, 0.3, 0.01
+    x[em.IROLL], x[em.IPITCH] = 0.1, -0.15
+    h, _ = numeric(fns.imu, x)
+    gx, gy, gz = gravity_in_body(0.1, -0.15, G)
+    np.testing.assert_allclose(h.ravel(), [0.31, -0.3 * -0.02 - gx, 0.3 * 0.04 - gy, -gz],
+                               rtol=1e-12)
+
+
 @pytest.mark.parametrize("told", [True, False])
 def test_zero_errors_beyond_a_servo_step_are_learnt_standing_still(told):
     # The wheels stand where their servos hold them for the straight command: at their zero
