@@ -326,6 +326,21 @@ def test_a_weak_motor_settles_far_below_half_its_command_on_its_torque_line():
     assert_allclose(t.torque_Nm, stall * (1 - t.omega_radps / 2.0), rtol=3e-3)
 
 
+def test_a_weak_motor_driving_backwards_settles_on_its_torque_line_too():
+    # The same motor commanded to −1.8 rad/s: a wheel turning backwards needs −T_eq, so the
+    # motor holds it at −ω0 (1 − 1/1.15) with a torque of −T_stall (1 − |ω|/ω0) (a torque
+    # limit that saw only positive torques let it reach the full command).
+    t_eq = float(steady_slip(ROVER, SOIL, 0.0, 0.0, 0.0, 0.9).forces.torque_Nm[0])
+    stall = 1.15 * t_eq
+    act = ActuatorConfig(motor_stall_torque_Nm=stall, motor_no_load_radps=2.0)
+    sim = sim_with(DynamicSlipModel(ExactForces(), EquilibriumConfig(), WheelSoilConfig()),
+                   slope_deg=0.0, actuators=act)
+    t = drive(sim, 30, WheelCommand(np.zeros(4), np.full(4, -1.8)))[-1]
+    assert_allclose(t.omega_radps, -2.0 * (1 - 1 / 1.15), rtol=0, atol=5e-3)
+    assert_allclose(t.torque_Nm, -stall * (1 + t.omega_radps / 2.0), rtol=3e-3)
+    assert t.vx_mps < 0.0
+
+
 def test_motor_no_load_speed_caps_the_rate():
     act = Actuators(ROVER, ActuatorConfig(motor_stall_torque_Nm=1.0, motor_no_load_radps=2.0))
     _, w = act.update(WheelCommand(np.zeros(4), np.full(4, 2.5)), 0.1)
