@@ -54,3 +54,56 @@ def test_delay_table_sets_the_estimate_beside_the_delayed_truth():
     assert cells[5:] == ["0.040 (0.050)", "0.020 (0.020)", "1.00 (1.00)", "1.00 (1.50)"]
     # Runs without an imprint camera have no delayed truth: no table at all.
     assert ev.delay_table([record(1)], ["slope 5°"], ["full"]) == ""
+
+
+def row_cells(md, start="| slip compensation"):
+    rows = [line for line in md.splitlines() if line.startswith(start)]
+    return [[c.strip() for c in row.strip("|").split("|")] for row in rows]
+
+
+def test_a_mean_exactly_at_its_target_meets_it():
+    at = {"slip_ratio_rmse": 0.02, "slip_angle_rmse_deg": 1.0, "beta0_rmse_deg": 1.0,
+          "heading_rmse_deg": 1.0, "position_drift_pct": 2.0, "nees_in_band_frac": 0.9}
+    (cells,) = row_cells(ev.table([record(1, **at), record(2, **at)], ["slope 5°"], ["full"]))
+    assert cells[5:11] == ["0.020 (0.020)", "1.00 (1.00)", "1.00 (1.00)", "1.00 (1.00)",
+                           "2.00 (2.00)", "0.900 (0.900)"]
+
+
+def test_the_path_columns_give_the_worst_distance_and_the_share_of_runs_that_completed():
+    recs = [record(1, rms_distance_pct=1.0, path_completed=True),
+            record(2, rms_distance_pct=3.0, path_completed=False)]
+    (cells,) = row_cells(ev.table(recs, ["slope 5°"], ["full"]))
+    assert cells[12:] == ["2.00 (3.00)", "50 %"]
+
+
+def test_failed_runs_are_left_out_of_both_tables():
+    delay = {"delay_rows_slip_ratio_rmse": 0.03, "delay_truth_slip_ratio_rmse": 0.02,
+             "delay_rows_slip_angle_rmse_deg": 1.0, "delay_truth_slip_angle_rmse_deg": 0.5}
+    wild = {k: 9.0 for k in delay}
+    failed = {**record(3, slip_ratio_rmse=0.9, rms_distance_pct=50.0, **wild), "status": "failed"}
+    recs = [record(1, **delay), record(2, **delay), failed]
+    (cells,) = row_cells(ev.table(recs, ["slope 5°"], ["full"]))
+    assert cells[4] == "2 (1–2)"
+    assert cells[5] == "0.010 (0.010)" and cells[12] == "1.00 (1.00)"
+    (cells,) = row_cells(ev.delay_table(recs, ["slope 5°"], ["full"]))
+    assert cells[4:] == ["2 (1–2)", "0.030 (0.030)", "0.020 (0.020)", "1.00 (1.00)",
+                         "0.50 (0.50)"]
+
+
+def test_the_seed_range_of_a_row_runs_from_its_lowest_to_its_highest_seed():
+    (cells,) = row_cells(ev.table([record(3), record(1), record(2)], ["slope 5°"], ["full"]))
+    assert cells[4] == "3 (1–3)"
+
+
+@pytest.mark.parametrize(("scenario", "head"), [
+    ("slope 10°", ["slip compensation [I]", "ekf (full)", "realistic"]),
+    ("slope 10°, quasi-static plant", ["slip compensation [I]", "ekf (full)", "quasi-static"]),
+    ("slope 10°, no steering zero errors",
+     ["slip compensation [I]", "ekf (full)", "realistic, no steering zero errors"]),
+    ("curve 10° (NMPC)", ["NMPC", "ekf (full)", "realistic"]),
+])
+def test_each_row_names_its_controller_and_plant(scenario, head):
+    rec = {**record(1), "case": f"{scenario} | full"}
+    (cells,) = row_cells(ev.table([rec], [scenario], ["full"]), "| ")[1:]
+    assert cells[:4] == [*head, scenario]
+
