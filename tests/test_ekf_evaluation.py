@@ -1,5 +1,6 @@
 """The EKF evaluation's run list and its table (experiments/ekf_evaluation.py)."""
 
+import numpy as np
 import pytest
 
 from experiments import ekf_evaluation as ev
@@ -107,3 +108,32 @@ def test_each_row_names_its_controller_and_plant(scenario, head):
     (cells,) = row_cells(ev.table([rec], [scenario], ["full"]), "| ")[1:]
     assert cells[:4] == [*head, scenario]
 
+
+def test_rescoring_recomputes_every_stored_run_and_keeps_one_record_per_case_and_seed(
+        tmp_path, monkeypatch):
+    import experiments.metrics as metrics
+    from experiments.storage import write_record, write_timeseries
+
+    # Stand-ins for the metrics: the slip score is the series' first value, the delayed truth
+    # reports the track offset it was given.
+    monkeypatch.setattr(metrics, "estimate_metrics",
+                        lambda ts: {"slip_ratio_rmse": float(ts["v"][0])})
+    monkeypatch.setattr(metrics, "delayed_truth_metrics",
+                        lambda ts, offset: {"delay_truth_slip_ratio_rmse": offset})
+    runs = tmp_path / "runs"
+    stored = [("a", 1, 0.25, "c1", 0.1), ("b", 2, None, "c1", 0.2), ("c", 3, 0.5, "c1", 0.3)]
+    for run_id, seed, offset, commit, value in stored:
+        write_record(runs / f"{run_id}.json", {
+            **record(seed, slip_ratio_rmse=1.0, imprint_track_offset_m=offset),
+            "run_id": run_id, "code_version": {"git_commit": commit}})
+        write_timeseries(runs / f"{run_id}.parquet", {"v": np.array([value, 0.0])})
+    # The same case and seed again under another commit: counted once.
+    write_record(runs / "d.json", {**record(3), "run_id": "d",
+                                   "code_version": {"git_commit": "c0"}})
+    out = {r["seed"]: r for r in ev.rescore(tmp_path)}
+    assert sorted(out) == [1, 2, 3]
+    assert out[1]["metrics"]["slip_ratio_rmse"] == pytest.approx(0.1)
+    assert out[2]["metrics"]["slip_ratio_rmse"] == pytest.approx(0.2)
+    assert out[1]["metrics"]["delay_truth_slip_ratio_rmse"] == 0.25
+    # No track offset stored (no imprint camera): no delayed truth.
+    assert "delay_truth_slip_ratio_rmse" not in out[2]["metrics"]
