@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from experiments import stability
 from experiments.stability import (
     closed_loop_jacobian,
     closed_loop_step,
@@ -90,3 +91,21 @@ def test_speed_and_period_must_be_positive():
     with pytest.raises(ValueError, match="must be > 0"):
         error_dynamics(TABLE1, ROVER, 0.0, 0.5)
     assert math.isfinite(spectral_radius(TABLE1, ROVER, 0.1, 0.1))
+
+
+@pytest.mark.parametrize(("bx", "by", "theta", "dy"), [
+    (1.0, 0.0, 0.0, 1.0),             # forward, turning left: a quarter circle of radius 1/π
+    (1.0, 0.0, math.pi / 2, 1.0),     # ... ends 1/π ahead and 1/π to the left
+    (0.0, 1.0, 0.0, 1.0),             # sideways, turning left: 1/π to the left ...
+    (0.0, 1.0, math.pi / 2, -1.0),    # ... and 1/π back
+])
+def test_one_period_follows_the_exact_arc_of_the_twist(monkeypatch, bx, by, theta, dy):
+    # A twist of (bx, by) m/s and π rad/s held for T = 0.5 s turns the body a quarter turn.
+    # At heading 0 the path's normal is the body's y, at heading π/2 its x: the distance to the
+    # path grows by the body-frame displacement along that axis, ±1/π.
+    monkeypatch.setattr(stability, "twist_from_wheel_velocities",
+                        lambda *a: (bx, by, math.pi, None))
+    z = closed_loop_step([0.02, theta, 0.0, theta], TABLE1, ROVER, 0.033, 0.5)
+    assert z[0] == pytest.approx(0.02 + dy / math.pi, abs=1e-12)
+    assert abs(z[1]) == pytest.approx(abs(math.remainder(theta + math.pi / 2, 2 * math.pi)))
+    assert z[2] == pytest.approx(math.atan2(by, bx)) and z[3] == theta
