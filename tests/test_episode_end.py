@@ -195,3 +195,43 @@ def test_supervisor_config_keys():
     with pytest.raises(ConfigError, match="give a number, or false"):
         build_run(expand({"controller": {"supervisor": {"enabled": True,
                                                         "max_distance_error_m": True}}})[0].config)
+
+
+def test_the_edge_of_the_terrain_is_still_on_it():
+    samples = [(0.1, {"x": 2.0}, 0.0), (0.2, {"x": -1.0, "y": 1.0}, 0.0),
+               (0.3, {"x": 0.5, "y": -1.0}, 0.0)]
+    assert first_end(watcher(), samples) == (None, "")
+
+
+def test_slip_below_the_limit_restarts_the_dig_in_window():
+    slip = [0.65] * 15 + [0.1] + [0.65] * 30
+    samples = [(t, {"x": t * 0.01, "slip": s}, 0.0) for t, s in zip(times(46), slip, strict=True)]
+    assert first_end(watcher(), samples) == (35, "dug_in")  # 16 + 20 steps
+
+
+
+def test_moving_exactly_the_stuck_distance_is_not_stuck():
+    # 10 mm in the 5 s window, the limit itself: the rover is moving, if barely.
+    samples = [(t, {"x": 0.01 * t / 5.0}, 0.0) for t in times(50)]
+    assert samples[-1][0] == 5.0 and samples[-1][1]["x"] == 0.01
+    assert first_end(watcher(), samples) == (None, "")
+
+
+def test_a_stop_restarts_the_stuck_window():
+    # Driving without moving for 3 s, told to stop for 1 s, then driving again: the window of
+    # commanded driving starts anew at t = 4.0, so the rover is stuck at t = 9.0, not 5.0.
+    end = watcher()
+    reasons = [end.step(truth(t), 0.0, STOP if 3.0 < t <= 4.0 + 1e-9 else DRIVE)
+               for t in times(100)]
+    k = next(i for i, r in enumerate(reasons) if r)
+    assert (k, reasons[k]) == (89, "stuck")
+
+
+def test_on_uneven_steps_the_stuck_window_reaches_back_to_the_sample_before_it():
+    # Steps of 0.3 s: no sample lies exactly 5 s back. At t = 5.1 the latest sample at or
+    # before t − 5 = 0.1 is the start (t = 0): 5.1 s of driving without moving, stuck.
+    samples = [(round(0.3 * (k + 1), 10), {}, 0.0) for k in range(30)]
+    assert first_end(watcher(), samples) == (16, "stuck")
+    assert samples[16][0] == 5.1
+
+
