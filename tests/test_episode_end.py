@@ -209,6 +209,17 @@ def test_slip_below_the_limit_restarts_the_dig_in_window():
     assert first_end(watcher(), samples) == (35, "dug_in")  # 16 + 20 steps
 
 
+def test_the_longest_stretches_outlast_shorter_later_ones():
+    # 1.5 s of lost traction and of slip above the limit, a step of neither, then 0.3 s again.
+    bad = [True] * 15 + [False] + [True] * 3
+    end = watcher()
+    samples = [(t, {"x": t * 0.01, "lost": b, "slip": 0.65 if b else 0.1}, 0.0)
+               for t, b in zip(times(19), bad, strict=True)]
+    assert first_end(end, samples) == (None, "")
+    m = end.metrics()
+    assert m["traction_lost_longest_s"] == pytest.approx(1.5)
+    assert m["dig_in_longest_s"] == pytest.approx(1.5)
+
 
 def test_moving_exactly_the_stuck_distance_is_not_stuck():
     # 10 mm in the 5 s window, the limit itself: the rover is moving, if barely.
@@ -235,3 +246,23 @@ def test_on_uneven_steps_the_stuck_window_reaches_back_to_the_sample_before_it()
     assert samples[16][0] == 5.1
 
 
+def test_a_report_without_a_trigger_keeps_the_trigger_seen_before():
+    end = watcher()
+    report = SupervisorReport(action="stop", latched=True, trigger="slip_high", reason="",
+                              inner_status="", slip=0.5, slip_window_mean=0.5, slip_invalid_s=0.0,
+                              distance_error_m=0.0, tip_margin_rad=1.0)
+    quiet = SupervisorReport(action="pass", latched=False, trigger="", reason="",
+                             inner_status="", slip=0.1, slip_window_mean=0.1, slip_invalid_s=0.0,
+                             distance_error_m=0.0, tip_margin_rad=1.0)
+    end.control(StepInfo("slip_check", True, 0.0, "", report), 0.0)
+    end.control(StepInfo("ok", False, 0.0, "", quiet), 0.1)
+    assert end.metrics()["supervisor_trigger"] == "slip_high"
+
+
+def test_unknown_statuses_are_counted_among_the_control_steps():
+    end = watcher()
+    end.control(StepInfo("ok", False, 0.0), 0.0)
+    for t in (0.1, 0.2):
+        end.control(StepInfo("made_up", False, 0.0), t)
+    m = end.metrics()
+    assert (m["control_steps"], m["status_ok"], m["status_unknown"]) == (3.0, 1.0, 2.0)
