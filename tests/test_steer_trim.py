@@ -138,6 +138,27 @@ def test_the_truth_reports_the_servos_zero_errors():
     assert_allclose(state.steer_zero_rad, sim.steer_zero_rad)
 
 
+
+def test_the_truth_hands_on_every_true_value_unchanged():
+    from types import SimpleNamespace
+
+    truth = SimpleNamespace(x_m=1.0, y_m=-2.0, yaw_rad=0.3, vx_mps=0.04, vy_mps=-0.005,
+                            yaw_rate_radps=0.02, steer_rad=np.array([0.1, -0.1, 0.05, -0.05]),
+                            roll_rad=0.17, pitch_rad=-0.08,
+                            slip_ratio=np.array([0.1, 0.2, 0.3, 0.4]),
+                            slip_angle_rad=np.array([-0.01, -0.02, -0.03, -0.04]),
+                            vehicle_slip_angle_rad=-0.12)
+    sim = SimpleNamespace(truth=truth, steer_zero_rad=np.array([0.01, 0.0, -0.01, 0.02]))
+    state, slip = TruthEstimator(sim).step([], None, 0.0)
+    assert (state.x_m, state.y_m, state.yaw_rad) == (1.0, -2.0, 0.3)
+    assert (state.vx_mps, state.vy_mps, state.yaw_rate_radps) == (0.04, -0.005, 0.02)
+    assert (state.roll_rad, state.pitch_rad) == (0.17, -0.08)
+    assert_allclose(state.steer_rad, truth.steer_rad)
+    assert_allclose(state.steer_zero_rad, sim.steer_zero_rad)
+    assert_allclose(slip.slip_ratio, truth.slip_ratio)
+    assert_allclose(slip.slip_angle_rad, truth.slip_angle_rad)
+    assert slip.vehicle_slip_angle_rad == -0.12
+
 def test_the_ekf_learns_the_zero_errors_from_its_steering_encoders():
     cfg = _config(estimator={"kind": "ekf", "calibration_s": 5.0}, duration_s=15.0)
     ts = run_episode(cfg).timeseries
