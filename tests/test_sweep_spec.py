@@ -80,6 +80,28 @@ def test_random_and_log_and_integer_samples():
     assert {p["seed"] for p in pts} == {1, 2, 3}
 
 
+
+def test_a_bound_with_a_fractional_end_samples_real_numbers(tmp_path):
+    s = load_sweep(spec(tmp_path, '[sample]\nmethod = "random"\nn = 50\n[sample.bounds]\n'
+                                  '"soil.cohesion_Pa" = [100, 800.5]\n'))
+    assert s.sample.integer == ()
+    values = [p["soil.cohesion_Pa"] for p in s.sample.points()]
+    assert all(isinstance(v, float) and 100.0 <= v <= 800.5 for v in values)
+    assert any(v != int(v) for v in values)
+
+
+def test_a_linspace_of_one_value_is_its_start(tmp_path):
+    s = load_sweep(spec(tmp_path, '[[axes]]\npath = "terrain.slope_deg"\nlinspace = [2.0, 5.0, 1]\n'))
+    assert s.axes == [("terrain.slope_deg", [2.0])]
+
+
+def test_the_description_names_the_log_scaled_keys(tmp_path):
+    s = load_sweep(spec(tmp_path, '[sample]\nn = 2\nlog = ["soil.cohesion_Pa"]\n[sample.bounds]\n'
+                                  '"soil.cohesion_Pa" = [100.0, 800.0]\n'))
+    assert s.describe()["sample"] == {"method": "lhs", "n": 2, "seed": 0,
+                                      "bounds": {"soil.cohesion_Pa": [100.0, 800.0]},
+                                      "log": ["soil.cohesion_Pa"]}
+
 def test_a_plain_run_config_is_a_sweep_of_its_grid(tmp_path):
     s = load_sweep(spec(tmp_path, 'duration_s = 1.0\n[grid]\nseed = [1, 2, 3]\n'))
     assert [r.config["seed"] for r in s.runs()] == [1, 2, 3]
@@ -112,6 +134,9 @@ def test_base_file_is_taken_from_the_spec_folder_and_its_grid_becomes_axes(tmp_p
     ('[sample]\nn = 4\n[sample.bounds]\n"terrain.slope_deg" = [10.0, 75.0]\n',
      r"its high end is not valid: 'terrain.slope_deg' = 75.0 is out of range: must be in \[0, 60\]"),
     ('[sample]\nn = 4\n[sample.bounds]\n"rover.mass_kg" = [5.0, 1.0]\n', r"low must be below high"),
+    ('[sample]\nn = 4\n[sample.bounds]\n"rover.mass_kg" = [5.0, 5.0]\n', r"low must be below high"),
+    ('[sample]\nn = 4\nlog = ["soil.cohesion_Pa"]\n[sample.bounds]\n"soil.cohesion_Pa" = [0.0, 800.0]\n',
+     r"'sample.bounds' 'soil.cohesion_Pa' = \[0.0, 800.0\]: a log-scaled bound must be > 0"),
     ('[sample]\nn = 0\n[sample.bounds]\nseed = [1, 2]\n', r"'sample.n' = 0 must be"),
     ('[sample]\nmethod = "sobol"\nn = 2\n[sample.bounds]\nseed = [1, 2]\n',
      r"'sample.method' = 'sobol' is not one of: 'random', 'lhs'"),
