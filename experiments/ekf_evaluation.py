@@ -204,8 +204,10 @@ def rescore(out_dir: str | Path) -> list[dict[str, Any]]:
     from experiments.storage import read_record, read_timeseries
 
     records = []
+    written: dict[int, int] = {}  # id(record) -> when its file was written [ns]
     for path in sorted(Path(out_dir, "runs").glob("*.json")):
         rec = read_record(path)
+        written[id(rec)] = path.stat().st_mtime_ns
         ts_path = run_paths(Path(out_dir), rec["run_id"])
         if rec.get("status") == "ok" and ts_path.exists():
             ts = read_timeseries(ts_path)
@@ -214,8 +216,10 @@ def rescore(out_dir: str | Path) -> list[dict[str, Any]]:
             if offset is not None and np.isfinite(offset):
                 rec["metrics"].update(delayed_truth_metrics(ts, float(offset)))
         records.append(rec)
+    # A record is written once, atomically, when its run finishes: the latest file is the
+    # newest run (a commit hash says nothing about which code is newer).
     newest: dict[tuple[Any, Any], dict[str, Any]] = {}
-    for rec in sorted(records, key=lambda r: str(r.get("code_version", {}).get("git_commit"))):
+    for rec in sorted(records, key=lambda r: written[id(r)]):
         newest[(rec.get("case"), rec.get("seed"))] = rec
     return list(newest.values())
 

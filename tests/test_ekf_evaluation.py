@@ -137,3 +137,20 @@ def test_rescoring_recomputes_every_stored_run_and_keeps_one_record_per_case_and
     assert out[1]["metrics"]["delay_truth_slip_ratio_rmse"] == 0.25
     # No track offset stored (no imprint camera): no delayed truth.
     assert "delay_truth_slip_ratio_rmse" not in out[2]["metrics"]
+
+
+def test_rescoring_keeps_the_record_written_last_whatever_its_commit_hash(tmp_path):
+    # Seed 3 stored under commit "ffff" and later again under "0000": the later run counts,
+    # though its hash sorts first (hashes are not ordered in time).
+    import os
+
+    from experiments.storage import write_record
+
+    runs = tmp_path / "runs"
+    for run_id, commit, rmse, when in (("old", "ffff", 0.5, 1_000), ("new", "0000", 0.1, 2_000)):
+        path = runs / f"{run_id}.json"
+        write_record(path, {**record(3, slip_ratio_rmse=rmse), "run_id": run_id,
+                            "code_version": {"git_commit": commit}})
+        os.utime(path, ns=(when * 10 ** 9, when * 10 ** 9))
+    (out,) = ev.rescore(tmp_path)
+    assert out["run_id"] == "new" and out["metrics"]["slip_ratio_rmse"] == 0.1
