@@ -255,6 +255,12 @@ def _sample(data: Any, base: dict[str, Any], fixed: Iterable[str] = ()) -> Sampl
         if path in log and lo <= 0:
             raise ConfigError(f"{where}: a log-scaled bound must be > 0")
         is_int = _is_int_key(path) or (isinstance(lo, int) and isinstance(hi, int))
+        if is_int and path in log:
+            # Integer sampling would ignore the log scale without a word.
+            hint = ("an integer key" if _is_int_key(path)
+                    else "integer bounds; write them as floats, e.g. [1.0, 100.0]")
+            raise ConfigError(f"{where}: 'sample.log' names it, but it is sampled as integers "
+                              f"({hint}); log scaling is for real-valued keys")
         if is_int:
             integer.append(path)
         for end, value in (("low", lo), ("high", hi)):

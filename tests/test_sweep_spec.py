@@ -137,6 +137,11 @@ def test_base_file_is_taken_from_the_spec_folder_and_its_grid_becomes_axes(tmp_p
     ('[sample]\nn = 4\n[sample.bounds]\n"rover.mass_kg" = [5.0, 5.0]\n', r"low must be below high"),
     ('[sample]\nn = 4\nlog = ["soil.cohesion_Pa"]\n[sample.bounds]\n"soil.cohesion_Pa" = [0.0, 800.0]\n',
      r"'sample.bounds' 'soil.cohesion_Pa' = \[0.0, 800.0\]: a log-scaled bound must be > 0"),
+    ('[sample]\nn = 4\nlog = ["soil.cohesion_Pa"]\n[sample.bounds]\n"soil.cohesion_Pa" = [10, 800]\n',
+     r"'soil.cohesion_Pa' = \[10, 800\]: 'sample.log' names it, but it is sampled as integers "
+     r"\(integer bounds; write them as floats"),
+    ('[sample]\nn = 4\nlog = ["seed"]\n[sample.bounds]\nseed = [1, 100]\n',
+     r"'seed' = \[1, 100\]: 'sample.log' names it, but it is sampled as integers \(an integer key\)"),
     ('[sample]\nn = 0\n[sample.bounds]\nseed = [1, 2]\n', r"'sample.n' = 0 must be"),
     ('[sample]\nmethod = "sobol"\nn = 2\n[sample.bounds]\nseed = [1, 2]\n',
      r"'sample.method' = 'sobol' is not one of: 'random', 'lhs'"),
