@@ -665,3 +665,61 @@ def test_nmpc_follows_an_arc_with_held_slip(fatrop: NMPCController) -> None:
 
 def test_state_carries_the_previous_input() -> None:
     assert NX == NXC + 8
+
+
+# --- the step's parameters, guesses and statuses ------------------------------------------------
+
+
+def test_a_cold_start_guesses_straight_driving_at_the_reference_speed(
+        fatrop: NMPCController) -> None:
+    """Without a previous solution every stage starts at the current state, progress
+    v_ref dt k, and wheel rates that reach v_ref at the estimate's mean slip."""
+    fatrop.reset()
+    x0 = np.concatenate([[0.0, 0.01, 0.02], np.full(4, 0.1), np.zeros(8)])
+    v_ref, n, stride = 0.04, fatrop.options.horizon, fatrop._pb.stride
+    w0, prog = fatrop._initial_guess(x0, v_ref, SLIP)
+    assert_allclose(prog, v_ref * 0.5 * np.arange(n + 1), rtol=1e-12)
+    omega = v_ref / (ROVER.wheel.shearing_radius_m * (1.0 - 0.18))
+    assert_allclose(w0[NX + 4:NX + 8], omega, rtol=1e-12)
+    assert_allclose(w0[0:NX], x0)
+    assert_allclose(w0[n * stride:n * stride + 3], [v_ref * 0.5 * n, 0.01, 0.02], rtol=1e-12)
+
+
+def test_a_warm_start_is_the_last_plan_shifted_by_one_stage(fatrop: NMPCController) -> None:
+    """The guess is the last solution one stage on: its first state is the current one, its
+    progress counts from the new first stage, and the last input and state are repeated."""
+    fatrop.reset()
+    _, info = fatrop.step(STATE, SLIP, PATH, 1.0)
+    assert info.status == "ok"
+    wp, n, stride = fatrop._w_prev.copy(), fatrop.options.horizon, fatrop._pb.stride
+    x0 = np.concatenate([[0.0, -0.01, 0.03], np.full(4, -0.05), np.ones(8)])
+    w0, prog = fatrop._initial_guess(x0, 0.04, SLIP)
+    assert_allclose(w0[0:NX], x0)
+    p_prev = wp[0:n * stride + 1:stride]
+    assert_allclose(prog, np.concatenate([p_prev[1:], p_prev[-1:]]) - p_prev[1], atol=1e-15)
+    assert prog[1] > 0.0
+    # Beyond the progress, stages 1..N-2 are the old 2..N-1; the last input and the last state
+    # are repeated.
+    g, old = w0[:n * stride].reshape(n, stride), wp[:n * stride].reshape(n, stride)
+    assert_allclose(g[1:n - 1, 1:], old[2:n, 1:])
+    assert_allclose(g[n - 1, 1:NX], wp[n * stride + 1:])
+    assert_allclose(g[n - 1, NX:], old[n - 1, NX:])
+    assert_allclose(w0[n * stride + 1:], wp[n * stride + 1:])
+
+
+def test_the_curvature_preview_ends_with_the_path(fatrop: NMPCController) -> None:
+    """Stage k's curvature is the path's at the predicted progress s + v_ref dt k of a cold
+    start, and zero from the path's end on."""
+    arc = ArcPath.from_start((0.0, 0.0), 0.0, 1.5, 0.6)
+    end = arc.point_at(0.3)
+    state = VehicleState(x_m=end.x_m, y_m=end.y_m, yaw_rad=end.theta_d_rad, vx_mps=0.04)
+    fatrop.reset()
+    _, info = fatrop.step(state, SLIP, arc, 1.0)
+    assert info.status == "ok"
+    lo, _ = fatrop._pb.p_layout["stage"]
+    n = fatrop.options.horizon
+    kappa = fatrop.last_solution["p"][lo:lo + 15 * n:15]
+    s_now = arc.project(state.x_m, state.y_m).progress_m
+    ahead = s_now + fatrop.options.fallback_gains.v_d_mps * 0.5 * np.arange(n)
+    assert_allclose(kappa, np.where(ahead < 0.6, 1.0 / 1.5, 0.0), rtol=1e-9)
+    assert 0 < np.count_nonzero(kappa) < n
