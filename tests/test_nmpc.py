@@ -723,3 +723,79 @@ def test_the_curvature_preview_ends_with_the_path(fatrop: NMPCController) -> Non
     ahead = s_now + fatrop.options.fallback_gains.v_d_mps * 0.5 * np.arange(n)
     assert_allclose(kappa, np.where(ahead < 0.6, 1.0 / 1.5, 0.0), rtol=1e-9)
     assert 0 < np.count_nonzero(kappa) < n
+
+
+class _ScriptedSolver:
+    """Stands for the built solver: returns ``w`` with the status given."""
+
+    def __init__(self, w: np.ndarray, status: str, success: bool, iterations: int) -> None:
+        self.w, self.status, self.success, self.iterations = w, status, success, iterations
+
+    def __call__(self, **args: object) -> dict:
+        import casadi as ca
+
+        return {"x": ca.DM(self.w), "lam_x": ca.DM.zeros(len(self.w)),
+                "lam_g": ca.DM.zeros(1)}
+
+    def stats(self) -> dict:
+        return {"return_status": self.status, "success": self.success,
+                "iter_count": self.iterations}
+
+
+def test_a_non_finite_solution_is_a_solver_failure(fatrop: NMPCController,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    pb = fatrop._pb
+    monkeypatch.setattr(pb, "solver", _ScriptedSolver(np.full(pb.n_w, math.nan),
+                                                      "Solve_Succeeded", True, 3))
+    fatrop.reset()
+    cmd, info = fatrop.step(STATE, SLIP, PATH, 1.0)
+    assert info.fallback and info.status == "solver_failed"
+    assert info.message == "non-finite solution (Solve_Succeeded)"
+    assert_allclose(cmd.steer_rad, _law_command(STATE, SLIP).steer_rad)
+
+
+def test_the_real_time_iteration_uses_a_solved_or_one_iteration_plan(
+        rti: NMPCController, monkeypatch: pytest.MonkeyPatch) -> None:
+    rti.reset()
+    _, info = rti.step(STATE, SLIP, PATH, 1.0)
+    assert info.status == "ok"
+    w = rti.last_solution["w"].copy()
+    pb = rti._pb
+    for status, expected in (("Solve_Succeeded", "ok"), ("Maximum_Iterations_Exceeded", "ok"),
+                             ("Search_Direction_Becomes_Too_Small", "solver_failed")):
+        monkeypatch.setattr(pb, "solver", _ScriptedSolver(w, status, False, 1))
+        rti.reset()
+        cmd, info = rti.step(STATE, SLIP, PATH, 1.0)
+        assert info.status == expected, status
+        if expected == "ok":
+            assert_allclose(cmd.omega_radps, w[NX + 4:NX + 8])
+
+
+def test_the_time_budget_is_the_solve_time(fatrop: NMPCController,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """A clock that moves 0.25 s between its readings: the solve takes 0.25 s, over a budget of
+    0.2 s and within one of 0.25 s."""
+    import types
+
+    from slipctl.controllers import nmpc
+
+    ticks = iter(0.25 * np.arange(1000))
+    monkeypatch.setattr(nmpc, "time", types.SimpleNamespace(perf_counter=lambda: next(ticks)))
+    for budget, status in ((0.2, "time_budget_exceeded"), (0.25, "ok"), (0.3, "ok")):
+        c = NMPCController(ROVER, dataclasses.replace(fatrop.options, time_budget_s=budget))
+        _, info = c.step(STATE, SLIP, PATH, 1.0)
+        assert info.status == status, budget
+        assert c.last_stats["solve_s"] == 0.25
+        if info.fallback:
+            assert info.message.startswith("solve took 250.0 ms > budget 200.0 ms")
+
+
+def test_ipopt_at_its_iteration_limit_is_judged_by_the_violation() -> None:
+    """IPOPT counts the iterations it ran: at max_iter = 1 it reports 1, and that plan is used
+    when its violation is within ``suboptimal_tol``."""
+    c = NMPCController(ROVER, NMPCOptions(solver="ipopt", max_iter=1, suboptimal_tol=0.5,
+                                          time_budget_s=NO_BUDGET))
+    _, info = c.step(STATE, SLIP, PATH, 1.0)
+    assert c.last_stats["iter_count"] == 1 and not c.last_stats["success"]
+    assert not info.fallback and info.status == "degraded", info.message
+    assert "iteration limit 1 reached" in info.message
