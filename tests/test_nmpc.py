@@ -799,3 +799,35 @@ def test_ipopt_at_its_iteration_limit_is_judged_by_the_violation() -> None:
     assert c.last_stats["iter_count"] == 1 and not c.last_stats["success"]
     assert not info.fallback and info.status == "degraded", info.message
     assert "iteration limit 1 reached" in info.message
+
+
+def test_the_wheel_rate_cap_is_that_of_the_nominal_speed_when_slip_slows_it() -> None:
+    """Slip above the limit slows the tracked speed; the cap stays the rate that reaches the
+    reference speed at the slip limit, which the slowed speed at the held slip needs."""
+    slip = SlipState(slip_ratio=np.full(4, 0.7), slip_angle_rad=np.zeros(4),
+                     vehicle_slip_angle_rad=0.0)
+    state = VehicleState(x_m=0.3, y_m=0.0, yaw_rad=0.0, vx_mps=0.015, vy_mps=0.0)
+    c = NMPCController(ROVER, NMPCOptions(solver="ipopt", time_budget_s=NO_BUDGET))
+    r_s = ROVER.wheel.shearing_radius_m
+    v_ref = c.options.fallback_gains.v_d_mps
+    cap = math.floor(100.0 * v_ref / (r_s * 0.6)) / 100.0
+    for _ in range(8):
+        cmd, info = c.step(state, slip, PATH, 1.0)
+    assert info.status == "ok"
+    ubx = c._last_args["ubx"]
+    assert_allclose(ubx[NX + 4:NX + 8], cap)
+    assert cmd.omega_radps == pytest.approx(np.full(4, v_ref / (r_s * 0.6)), abs=0.02)
+
+
+def test_after_a_fallback_the_previous_input_is_the_laws_command(fatrop: NMPCController) -> None:
+    """The input-change costs of the next solve start from what was sent: the law's wheel
+    rates and no steering rate."""
+    fatrop.reset()
+    invalid = dataclasses.replace(SLIP, valid=False, reason="filter restored")
+    cmd, info = fatrop.step(STATE, invalid, PATH, 1.0)
+    assert info.fallback
+    _, info = fatrop.step(STATE, SLIP, PATH, 1.5)
+    assert info.status == "ok"
+    x0 = fatrop.last_solution["p"][0:NX]
+    assert_allclose(x0[NXC:], np.concatenate([np.zeros(4), cmd.omega_radps]))
+    assert np.all(cmd.omega_radps > 0.5)
