@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from slipctl.controllers import NMPCController, NMPCOptions
-from slipctl.controllers.nmpc import predict_steady_slip
+from slipctl.controllers.nmpc import NX, predict_steady_slip
 from slipctl.errors import ConfigError
 from slipctl.force_balance import ExactForces, steady_slip
+from slipctl.kinematics import rover_wheel_offsets, wheel_slips
 from slipctl.params import RoverParams, SoilParams
 from slipctl.path import StraightPath
 from slipctl.smooth_forces import smooth_force_model
@@ -227,3 +228,75 @@ def test_the_terminal_weight_changes_the_predict_solution() -> None:
     # A heavier terminal weight plans an end state of lower terminal cost, and another command.
     assert costs[0] > costs[1] > costs[2], costs
     assert not np.allclose(commands[0], commands[2], atol=1e-4)
+
+
+def _predict_at_10deg(**kw: object) -> NMPCController:
+    """The predict structure of the tests above (built once per process)."""
+    return NMPCController(ROVER, NMPCOptions(slip_mode="predict", solver="ipopt", horizon=6,
+                                             slope_deg=10.0, downhill_deg=-90.0,
+                                             time_budget_s=5.0, **kw))  # type: ignore[arg-type]
+
+
+def test_predicted_slip_above_the_soft_bound_is_paid_by_the_slack() -> None:
+    """With a slip limit below the slope's steady slip the plan keeps its slip and pays for the
+    excess: each stage's slack σ_k is the excess of its largest predicted slip over s_max."""
+    c = _predict_at_10deg(slip_max=0.05)
+    path = StraightPath((0.0, 0.0), 0.0, 3.0)
+    slip = SlipState(np.full(4, 0.2), np.full(4, -0.1), -0.1)
+    _, info = c.step(VehicleState(0.2, -0.01, 0.0, 0.04, -0.004), slip, path, 1.0)
+    assert info.status == "ok", info.message
+    x, u = c.last_solution["x"], c.last_solution["u"]
+    offsets, r_s = rover_wheel_offsets(ROVER), ROVER.wheel.shearing_radius_m
+    excess = []
+    for k in range(6):
+        s, _, _ = wheel_slips(u[k][9], u[k][10], u[k][11], x[k][3:7], u[k][4:8], offsets, r_s)
+        excess.append(float(np.max(np.asarray(s, float))) - 0.05)
+    sigma = u[:, 8]
+    assert np.all(np.array(excess) > 0.02)
+    np.testing.assert_allclose(sigma, excess, atol=1e-4)
+
+
+def test_the_predict_mode_is_not_wheel_rate_capped() -> None:
+    """The cap is for held slip; the predict model's slip grows with the wheel rate itself: its
+    bound stays the rover's limit, whatever the estimate's slip."""
+    c = _predict_at_10deg()
+    path = StraightPath((0.0, 0.0), 0.0, 3.0)
+    slip = SlipState(np.full(4, 0.7), np.zeros(4), 0.0)
+    c.step(VehicleState(0.2, 0.0, 0.0, 0.02), slip, path, 1.0)
+    np.testing.assert_array_equal(c._last_args["ubx"][NX + 4:NX + 8],
+                                  np.full(4, ROVER.omega_limit_radps))
+
+
+def test_the_stage_headings_follow_the_heading_errors_of_the_shifted_plan() -> None:
+    """Stage k's heading is the path's direction at the predicted progress plus the heading
+    error the last plan predicted one stage further on; stage 0's is the measured yaw."""
+    c = _predict_at_10deg()
+    stride = c._pb.stride
+    w = np.zeros(c._pb.n_w)
+    w[2:7 * stride + 3:stride] = 0.01 * np.arange(7)  # θ_e of stage k: 0.01 k
+    c._w_prev = w
+    path = StraightPath((0.0, 0.0), 0.3, 3.0)
+    state = VehicleState(0.0, 0.0, 0.25, 0.04)
+    out = c._predicted_headings(state, 0.3, -0.05, 0.02 * np.arange(7), path, 0.1)
+    np.testing.assert_allclose(out[1:], 0.3 + 0.01 * np.arange(2, 7), rtol=1e-12)
+    assert out[0] == 0.25
+    c._w_prev = None
+    out = c._predicted_headings(state, 0.3, -0.05, 0.02 * np.arange(7), path, 0.1)
+    np.testing.assert_allclose(out[1:], 0.25, rtol=1e-12)
+
+
+def test_shifted_multipliers_move_each_stage_block_one_stage_on() -> None:
+    """The constraint multipliers of predict mode come in stage blocks — stage 0: gap, initial
+    state, balance (3), slip (4); stage k: gap, balance, slip. Shifted, stage 0 takes stage 1's
+    gap, balance and slip rows and keeps its initial-state rows, stage k takes stage k+1's, and
+    the last stage's block is repeated."""
+    c = _predict_at_10deg()
+    pb = c._pb
+    c._lam_x, c._lam_g = np.zeros(pb.n_w), np.arange(pb.n_g, dtype=float)
+    c._shift_duals()
+    first, other = 2 * NX + 7, NX + 7
+    blocks = [np.arange(first + (k - 1) * other, first + k * other) for k in range(1, 6)]
+    expected = np.concatenate([blocks[0][:NX], np.arange(NX, 2 * NX), blocks[0][NX:],
+                               *blocks[1:], blocks[-1]])
+    assert len(c._lam_g) == pb.n_g
+    np.testing.assert_array_equal(c._lam_g, expected)
