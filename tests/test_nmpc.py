@@ -831,3 +831,43 @@ def test_after_a_fallback_the_previous_input_is_the_laws_command(fatrop: NMPCCon
     x0 = fatrop.last_solution["p"][0:NX]
     assert_allclose(x0[NXC:], np.concatenate([np.zeros(4), cmd.omega_radps]))
     assert np.all(cmd.omega_radps > 0.5)
+
+
+def test_measured_steering_beyond_the_limit_starts_the_plan_at_the_limit(
+        fatrop: NMPCController) -> None:
+    lim = ROVER.steer_limit_rad
+    fatrop.reset()
+    measured = np.array([lim + 0.2, -lim - 0.1, 0.3, -0.2])
+    _, info = fatrop.step(dataclasses.replace(STATE, steer_rad=measured), SLIP, PATH, 1.0)
+    assert info.status == "ok", info.message
+    assert_allclose(fatrop.last_solution["x"][0][3:7], [lim, -lim, 0.3, -0.2])
+
+
+def test_the_terminal_reference_steers_against_the_held_slip_angles(
+        fatrop: NMPCController) -> None:
+    """The terminal cost is on (l_e, θ_e, δ) against (0, 0, −β): the steering that cancels the
+    held slip angles (docs/design.md §10.3)."""
+    fatrop.reset()
+    fatrop.step(STATE, SLIP, PATH, 1.0)
+    lo, hi = fatrop._pb.p_layout["terminal_ref"]
+    assert_allclose(fatrop.last_solution["p"][lo:hi],
+                    np.concatenate([[0.0, 0.0], -np.asarray(SLIP.slip_angle_rad)]))
+
+
+def test_the_terminal_weight_solves_the_riccati_equation_of_the_stage_weights(
+        fatrop: NMPCController) -> None:
+    """P solves the discrete algebraic Riccati equation of the linearised (l_e, θ_e, δ) dynamics
+    at v_ref with Q = dt diag(lateral, heading, 1e-3 × 4) and
+    R = dt diag((steer_rate + steer_rate_change) × 4, omega_change × 4)."""
+    w = NMPCWeights(lateral=3.0e3, heading=50.0, steer_rate=0.5, steer_rate_change=1.5,
+                    omega_change=4.0)
+    pb, dt, v_ref = fatrop._pb, fatrop.options.dt_s, 0.04
+    p = pb.terminal_weight(w.vector(), v_ref)
+    x_nom = np.zeros(NX)
+    u_nom = np.concatenate([np.zeros(4), np.full(4, v_ref / ROVER.wheel.shearing_radius_m)])
+    a, b = (np.array(m) for m in pb._lin(x_nom, u_nom))
+    a, b = a[1:NXC, 1:NXC], b[1:NXC, :]
+    q = dt * np.diag([3.0e3, 50.0, 1e-3, 1e-3, 1e-3, 1e-3])
+    r = dt * np.diag([2.0] * 4 + [4.0] * 4)
+    gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+    assert_allclose(q + a.T @ p @ a - a.T @ p @ b @ gain, p, rtol=1e-8, atol=1e-8)
