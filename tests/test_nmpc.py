@@ -871,3 +871,21 @@ def test_the_terminal_weight_solves_the_riccati_equation_of_the_stage_weights(
     r = dt * np.diag([2.0] * 4 + [4.0] * 4)
     gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
     assert_allclose(q + a.T @ p @ a - a.T @ p @ b @ gain, p, rtol=1e-8, atol=1e-8)
+
+
+def test_an_unusable_input_restarts_the_fallback_law(fatrop: NMPCController) -> None:
+    """A stop for an unusable state breaks the law's memory: the first fallback after it is the
+    command of a law that starts there (θ̇_e = 0), not of one carried over the stop."""
+    fatrop.reset()
+    invalid = dataclasses.replace(SLIP, valid=False, reason="filter restored")
+    for k in range(2):
+        state = dataclasses.replace(STATE, x_m=0.3 + 0.02 * k, yaw_rad=0.02 + 0.03 * k)
+        _, info = fatrop.step(state, SLIP, PATH, 1.0 + 0.5 * k)
+        assert info.status == "ok"
+    _, info = fatrop.step(dataclasses.replace(STATE, y_m=math.nan), SLIP, PATH, 2.0)
+    assert info.status == "invalid_input"
+    state = dataclasses.replace(STATE, x_m=0.36, yaw_rad=0.15)
+    cmd, info = fatrop.step(state, invalid, PATH, 2.5)
+    assert info.status == "fallback"
+    fresh, _ = SlipCompensationController(ROVER).step(state, invalid, PATH, 2.5)
+    assert np.array_equal(cmd.steer_rad, fresh.steer_rad)
