@@ -163,3 +163,49 @@ def test_a_table_given_with_set_wins_over_the_grid_of_what_it_sets():
                   ["terrain={slope_deg=5.0}"])
     assert [(r.config["terrain"]["slope_deg"], r.config["seed"]) for r in runs] == [
         (5.0, 1), (5.0, 2)]
+
+
+@pytest.mark.parametrize(("data", "match"), [
+    ({"terrain": {"slope_deg": 60.001}}, r"^'terrain.slope_deg' = 60.001 is out of range: "
+                                         r"must be in \[0, 60\]$"),
+    ({"terrain": {"slope_deg": -0.5}}, r"^'terrain.slope_deg' = -0.5 is out of range: "
+                                       r"must be in \[0, 60\]$"),
+    ({"sim": {"dt_s": 0.0}}, r"^'sim.dt_s' = 0.0 is out of range: must be in \(0, 1\]$"),
+    ({"duration_s": math.inf}, r"^'duration_s' = inf is out of range: must be in \(0, inf\]$"),
+    ({"terrain": {"slope_deg": math.nan}}, r"^'terrain.slope_deg' = nan is out of range"),
+    ({"path": {"radius_m": -math.inf}}, r"^'path.radius_m' = -inf is out of range: "
+                                        r"must be in \(-inf, inf\]$"),
+])
+def test_values_outside_their_range_or_not_finite_are_refused_with_the_range(data, match):
+    with pytest.raises(ConfigError, match=match):
+        expand(data)
+
+
+def test_the_ends_of_a_closed_range_are_accepted():
+    (spec,) = expand({"terrain": {"slope_deg": 60.0}, "sim": {"dt_s": 1.0},
+                      "sensors": {"imprint": {"wheel": 4, "rate_hz": 100.0}}})
+    assert spec.config["terrain"]["slope_deg"] == 60.0 and spec.config["sim"]["dt_s"] == 1.0
+
+
+def test_an_unknown_key_in_a_list_of_tables_names_its_place_and_the_nearest_key():
+    from experiments.scenario import build_faults
+    from slipctl.params import SoilParams
+
+    (spec,) = expand({"faults": {"dropouts": [{"sensor": "imu", "t_start_s": 1.0,
+                                               "t_end_s": 2.0},
+                                              {"sensr": "imu", "t_start_s": 1.0}]}})
+    with pytest.raises(ConfigError, match=r"^unknown key 'faults.dropouts\[1\].sensr' "
+                                          r"\(did you mean 'sensor'\?\); known: sensor"):
+        build_faults(spec.config, SoilParams.ding_simulant_testbed())
+
+
+def test_the_supervisors_tipping_margin_is_given_in_degrees():
+    from experiments.config import build_supervisor_limits
+
+    limits = build_supervisor_limits({"enabled": True, "tip_margin_deg": 12.0,
+                                      "max_distance_error_m": False})
+    assert limits.tip_margin_rad == pytest.approx(math.radians(12.0), rel=1e-15)
+    assert limits.max_distance_error_m is None
+    assert build_supervisor_limits({"tip_margin_deg": False}).tip_margin_rad is None
+    with pytest.raises(ConfigError, match=r"'controller.supervisor.slip_limit' = true"):
+        build_supervisor_limits({"slip_limit": True})
