@@ -209,3 +209,29 @@ def test_the_supervisors_tipping_margin_is_given_in_degrees():
     assert build_supervisor_limits({"tip_margin_deg": False}).tip_margin_rad is None
     with pytest.raises(ConfigError, match=r"'controller.supervisor.slip_limit' = true"):
         build_supervisor_limits({"slip_limit": True})
+
+
+def test_the_start_is_offset_to_the_left_of_the_path_by_the_drawn_lateral_error():
+    """The initial offset is drawn from the run's 'initial' stream and taken to the left of the
+    path's start (positive l_e); the heading error is added to the path's direction."""
+    from experiments.scenario import build_run, random_streams
+
+    (spec,) = expand({"path": {"heading_deg": 30.0},
+                      "sim": {"initial": {"lateral_std_m": 0.01, "yaw_std_deg": 2.0}},
+                      "seed": 7})
+    parts = build_run(spec.config)
+    rng = random_streams(7)["initial"]
+    lateral = rng.normal(0.0, 0.01)
+    yaw_err = rng.normal(0.0, math.radians(2.0))
+    sim, path = parts.simulator, parts.scenario.path
+    pp = path.project(sim.truth.x_m, sim.truth.y_m)
+    assert pp.l_e_m == pytest.approx(lateral, abs=1e-12) and abs(lateral) > 1e-3
+    assert pp.progress_m == pytest.approx(0.0, abs=1e-12)
+    assert sim.truth.yaw_rad == pytest.approx(math.radians(30.0) + yaw_err, abs=1e-12)
+
+
+def test_the_imaged_wheel_is_numbered_from_one():
+    from experiments.scenario import build_run
+
+    (spec,) = expand({"sensors": {"imprint": {"enabled": True, "wheel": 3}}})
+    assert build_run(spec.config).simulator.imprint_camera.wheel_index == 2
