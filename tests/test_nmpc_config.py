@@ -64,3 +64,13 @@ def test_nmpc_limits_above_the_rovers_are_refused_before_the_run(key: str) -> No
     cfg = expand({"controller": {"kind": "nmpc", "nmpc": {key: 10.0}}})[0].config
     with pytest.raises(ConfigError, match=rf"NMPCOptions.{key} = 10 is out of range.*rover's"):
         build_controller(build_scenario(cfg))
+
+
+def test_the_nmpc_assumes_the_terrains_slope_unless_told_otherwise() -> None:
+    cfg = expand({"controller": {"kind": "nmpc"},
+                  "terrain": {"slope_deg": 12.5, "downhill_deg": 30.0}})[0].config
+    opts = build_nmpc_options(cfg)
+    assert (opts.slope_deg, opts.downhill_deg) == (12.5, 30.0)
+    cfg = expand({"controller": {"kind": "nmpc", "nmpc": {"downhill_deg": -45.0}},
+                  "terrain": {"slope_deg": 12.5, "downhill_deg": 30.0}})[0].config
+    assert build_nmpc_options(cfg).downhill_deg == -45.0
