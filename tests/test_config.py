@@ -235,3 +235,44 @@ def test_the_imaged_wheel_is_numbered_from_one():
 
     (spec,) = expand({"sensors": {"imprint": {"enabled": True, "wheel": 3}}})
     assert build_run(spec.config).simulator.imprint_camera.wheel_index == 2
+
+
+def test_an_unknown_key_suggests_a_known_key_that_is_only_roughly_alike():
+    with pytest.raises(ConfigError, match=r"unknown key 'terrain.slope' \(did you mean "
+                                          r"'slope_deg'\?\)"):
+        expand({"terrain": {"slope": 5.0}})
+
+
+def test_an_angle_in_degrees_must_be_a_number():
+    from experiments.scenario import build_scenario
+
+    (spec,) = expand({"rover": {"steer_limit_deg": True}})
+    with pytest.raises(ConfigError, match=r"^'rover.steer_limit_deg' = True must be a number "
+                                          r"\(degrees\)$"):
+        build_scenario(spec.config)
+
+
+def test_a_period_needs_at_least_its_fewest_steps():
+    from experiments.scenario import whole_steps
+
+    (spec,) = expand({})
+    assert whole_steps(spec.config, "estimator.calibration_s", 0.0, 0) == 0
+    with pytest.raises(ConfigError, match=r"^'control_period_s' = 0.0 must be a whole multiple "
+                                          r"\(>= 1\) of 'sim.dt_s' = 0.1$"):
+        whole_steps(spec.config, "control_period_s", 0.0, 1)
+    with pytest.raises(ConfigError, match=r"\(>= 3\)"):
+        whole_steps(spec.config, "control_period_s", 0.2, 3)
+    assert whole_steps(spec.config, "control_period_s", 0.3, 3) == 3
+
+
+def test_the_controller_is_built_as_configured_and_wrapped_by_an_enabled_supervisor():
+    from slipctl.controllers import SafetySupervisor
+
+    (spec,) = expand({"controller": {"kind": "none", "omega_radps": 1.3}})
+    c = build_controller(build_scenario(spec.config))
+    assert isinstance(c, NoControl) and c.omega_radps == 1.3
+    (spec,) = expand({"controller": {"kind": "none", "supervisor": {"enabled": True,
+                                                                    "slip_limit": 0.7}}})
+    c = build_controller(build_scenario(spec.config))
+    assert isinstance(c, SafetySupervisor) and isinstance(c.inner, NoControl)
+    assert c.limits.slip_limit == 0.7
