@@ -1,5 +1,6 @@
 """Every controller answers the same input with the same status (docs/design.md §14)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -7,12 +8,14 @@ import pytest
 from numpy.testing import assert_allclose
 
 from slipctl.controllers import (
+    Controller,
     NMPCController,
     NMPCOptions,
     NoControl,
     SafetySupervisor,
     SlipCompensationController,
     SupervisorLimits,
+    _inputs,
 )
 from slipctl.errors import ConfigError, ShapeError
 from slipctl.params import PaperGains, RoverParams
@@ -199,3 +202,64 @@ def test_controllers_reject_caller_errors_at_construction():
 def test_paths_reject_what_is_not_a_number(make_path):
     with pytest.raises(ConfigError, match="Path"):
         make_path()
+
+
+@pytest.mark.parametrize(("state", "t", "why"), [
+    (VehicleState(0.5, -2e7, 0.0), 0.0, "position beyond ±1e+07 m"),
+    (VehicleState(-2e7, 0.0, 0.0), 0.0, "position beyond ±1e+07 m"),
+    (VehicleState(0.5, 0.0, 0.0, vy_mps=-150.0), 0.0, "speed beyond ±100 m/s"),
+    (VehicleState(0.5, 0.0, 0.0, vx_mps=-150.0), 0.0, "speed beyond ±100 m/s"),
+    (VehicleState(0.5, 0.0, 0.0, yaw_rate_radps=-101.0), 0.0, "yaw rate beyond ±100 rad/s"),
+    (VehicleState(0.5, 0.0, 2e6), 0.0, "heading beyond ±1e+06 rad"),
+    (ON_PATH, True, "time is not a number (got bool)"),
+    (ON_PATH, np.bool_(False), "time is not a number (got bool)"),
+])
+def test_each_state_and_time_range_is_checked_in_both_directions(state, t, why):
+    assert _inputs.state_problem(state, t) == why
+    cmd, info = make("paper").step(state, SLIP, PATH, t)
+    assert info.status == "invalid_input" and info.message == why
+    assert_stop(cmd)
+
+
+def test_states_at_the_range_limits_are_usable():
+    state = VehicleState(1e7, -1e7, -1e6, vx_mps=-100.0, vy_mps=100.0, yaw_rate_radps=-100.0)
+    assert _inputs.state_problem(state, 0) == ""
+    assert _inputs.state_problem(state, np.float32(2.5)) == ""
+
+
+class _NoLengthPath:
+    def __init__(self, length):
+        self.length_m = length
+
+    def project(self, x_m, y_m):
+        return PATH.project(x_m, y_m)
+
+    def point_at(self, progress_m):
+        return PATH.point_at(progress_m)
+
+
+class _NanProjection(_NoLengthPath):
+    def project(self, x_m, y_m):
+        return dataclasses.replace(PATH.project(x_m, y_m), l_e_m=math.nan)
+
+
+@pytest.mark.parametrize(("path", "why"), [
+    (_NoLengthPath(0.0), "path length 0.0 is not a positive finite number"),
+    (_NoLengthPath(-1.0), "path length -1.0 is not a positive finite number"),
+    (_NanProjection(1.07), "path projection is not finite"),
+])
+def test_a_path_of_no_length_or_a_projection_not_finite_is_invalid_input(path, why):
+    cmd, info = make("paper").step(ON_PATH, SLIP, path, 0.0)
+    assert info.status == "invalid_input" and info.message == why
+    assert_stop(cmd)
+
+
+def test_a_stop_holds_the_finite_steering_and_zero_elsewhere():
+    held = _inputs.held_steering(np.array([math.inf, math.nan, -math.inf, 0.1]))
+    np.testing.assert_array_equal(held, [0.0, 0.0, 0.0, 0.1])
+
+
+def test_every_controller_implements_the_controller_protocol():
+    for kind in ("none", "paper", "supervised paper"):
+        assert isinstance(make(kind), Controller)
+    assert not isinstance(object(), Controller)
