@@ -195,3 +195,14 @@ def test_trimmed_steering_keeps_the_law_on_its_path(monkeypatch):
     # completes the path with a fraction of the orientation error.
     assert trimmed["end_reason"] == "completed" and untrimmed["end_reason"] != "completed", seen
     assert trimmed["rms_orientation_deg"] < 0.5 * untrimmed["rms_orientation_deg"], seen
+
+
+def test_trimmed_steering_never_leaves_the_steering_limit():
+    """A wheel at the limit whose zero error points it inward would need more than the limit:
+    it is told the limit."""
+    from slipctl.controllers._inputs import trimmed_steering
+
+    lim = ROVER.steer_limit_rad
+    state = _state(np.array([-0.02, 0.02, 0.03, 0.0]))
+    out = trimmed_steering(np.array([lim, -lim, 0.1, lim - 0.01]), state, lim)
+    assert_allclose(out, [lim, -lim, 0.07, lim - 0.01], atol=1e-15)
