@@ -889,3 +889,34 @@ def test_an_unusable_input_restarts_the_fallback_law(fatrop: NMPCController) -> 
     assert info.status == "fallback"
     fresh, _ = SlipCompensationController(ROVER).step(state, invalid, PATH, 2.5)
     assert np.array_equal(cmd.steer_rad, fresh.steer_rad)
+
+
+def test_the_reference_speed_option_replaces_the_laws_speed(fatrop: NMPCController) -> None:
+    c = NMPCController(ROVER, dataclasses.replace(fatrop.options, v_ref_mps=0.03))
+    assert c._pb is fatrop._pb
+    _, info = c.step(STATE, SLIP, PATH, 1.0)
+    assert info.status == "ok"
+    lo, _ = c._pb.p_layout["v_ref"]
+    assert c.last_solution["p"][lo] == 0.03
+    assert c._terminal_key[-1] == 0.03
+    assert_allclose(c._terminal_p, c._pb.terminal_weight(c.options.weights.vector(), 0.03))
+
+
+def test_ipopt_is_warm_started_with_the_shifted_multipliers_and_fatrop_is_not(
+        ipopt: NMPCController, fatrop: NMPCController) -> None:
+    ipopt.reset()
+    ipopt.step(STATE, SLIP, PATH, 1.0)
+    assert "lam_x0" not in ipopt._last_args
+    lam_g = ipopt._lam_g.copy()
+    ipopt.step(STATE, SLIP, PATH, 1.5)
+    pb = ipopt._pb
+    assert len(ipopt._last_args["lam_x0"]) == pb.n_w
+    # Hold mode: stage 0's rows are its gap and the initial state, stage k's its gap.
+    new = ipopt._last_args["lam_g0"]
+    assert len(new) == pb.n_g
+    assert_allclose(new[:NX], lam_g[2 * NX:3 * NX])
+    assert_allclose(new[NX:2 * NX], lam_g[NX:2 * NX])
+    fatrop.reset()
+    for t in (1.0, 1.5):
+        fatrop.step(STATE, SLIP, PATH, t)
+        assert "lam_x0" not in fatrop._last_args and "lam_g0" not in fatrop._last_args
