@@ -443,3 +443,45 @@ def test_in_real_time_the_bridge_steps_the_simulator_whatever_the_tick(ros_conte
     assert res.steps == 12
     np.testing.assert_allclose(res.timeseries["t_s"], 0.05 * np.arange(13), rtol=0, atol=1e-12)
     assert clocks[0] == bridge.t0_ns and set(np.diff(clocks)) == {50_000_000}
+
+
+
+def test_a_covariance_that_starts_negative_but_not_at_minus_one_is_rejected():
+    m = Imu()
+    m.angular_velocity.z = 0.5
+    m.angular_velocity_covariance = [-0.5, 0, 0, 0, 1e-4, 0, 0, 0, 1e-4]
+    parts, problems = convert.imu_in(m, STD)
+    assert [p.sensor for p in parts] == [ACCEL]
+    assert problems == ["imu: angular_velocity covariance has a negative variance"]
+
+
+def test_an_image_whose_rows_are_shorter_than_its_width_is_rejected():
+    cam = ImprintCamera(px_per_m=2000.0, image_size=(32, 48))
+    msg = Image(height=32, width=48, encoding="mono8", step=40, data=bytes(32 * 40))
+    assert convert.image_in(msg, cam, 1) == (
+        [], ["imprint/image: 1280 bytes do not fit step 40 x 32 rows"])
+
+
+def test_joint_state_fields_must_match_the_names_even_when_four_long():
+    m = JointState()
+    m.name = [*STEER, "arm_1", "arm_2"]
+    m.position = [0.1, 0.2, 0.3, 0.4]
+    assert convert.joint_states_in(m, STEER, WHEEL, ONES, ONES, STD) == (
+        [], ["joint_states: position has 4 entries for 6 names"])
+
+
+def test_a_curved_path_is_sent_with_poses_no_farther_apart_than_the_spacing():
+    arc = ArcPath.from_start((0.0, 0.0), 0.0, 2.0, 1.5)
+    msg = convert.path_out(arc, 0, "odom", spacing_m=0.07)
+    xy = np.array([[p.pose.position.x, p.pose.position.y] for p in msg.poses])
+    gaps = np.hypot(*np.diff(xy, axis=0).T)
+    assert len(msg.poses) == 23 and np.all(gaps <= 0.07)
+
+
+def test_commands_with_a_non_finite_wheel_rate_are_refused():
+    steer, wheel = convert.commands_out(WheelCommand(np.zeros(4), np.ones(4)), ONES, ONES)
+    wheel.data = [1.0, math.inf, 1.0, 1.0]
+    assert convert.commands_in(steer, wheel) is None
+    wheel.data = [1.0, 1.0, 1.0, 1.0]
+    steer.data = [0.0, math.nan, 0.0, 0.0]
+    assert convert.commands_in(steer, wheel) is None
