@@ -485,3 +485,24 @@ def test_commands_with_a_non_finite_wheel_rate_are_refused():
     wheel.data = [1.0, 1.0, 1.0, 1.0]
     steer.data = [0.0, math.nan, 0.0, 0.0]
     assert convert.commands_in(steer, wheel) is None
+
+
+
+def test_ros_arguments_are_split_off_at_ros_args():
+    from slipctl_ros.node import split_ros_args
+
+    assert split_ros_args(["--params", "a.toml", "--ros-args", "-r", "imu:=/imu/data"]) == (
+        ["--params", "a.toml"], ["slipctl", "--ros-args", "-r", "imu:=/imu/data"])
+    assert split_ros_args(["--set", "x=1"]) == (["--set", "x=1"], ["slipctl"])
+
+
+def test_the_node_takes_the_imaged_wheel_and_the_steering_std_from_the_configuration():
+    from slipctl_ros.node import build_parts
+    from slipctl_ros.settings import load_node_config
+
+    cfg = load_node_config(None, ["estimator.kind=mocap", "sensors.imprint.enabled=true",
+                                  "sensors.imprint.wheel=3",
+                                  "sensors.config.steering_encoders.noise_std_rad=0.004"])
+    parts = build_parts(cfg)
+    assert parts.imprint_wheel_index == 2 and parts.camera is not None
+    assert parts.std.steer_rad == 0.004
