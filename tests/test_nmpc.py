@@ -448,6 +448,23 @@ def test_the_violation_of_a_plan_is_its_largest_defect_or_bound_excess(
     assert pb.violation(w, sol["p"], tighter) == pytest.approx(0.05, rel=1e-9)
 
 
+def test_after_a_stop_the_next_plan_starts_from_the_stop(fatrop: NMPCController) -> None:
+    """A stop for an unusable state sends ω = 0 and holds the steering: the next solve's first
+    stage carries that input (no steering rate, wheels at rest) as the previous one, and
+    starts cold, not from the plan before the stop."""
+    fatrop.reset()
+    _, info = fatrop.step(STATE, SLIP, PATH, 1.0)
+    assert not info.fallback and np.all(fatrop._u_prev[4:8] > 0.1)
+    bad = dataclasses.replace(STATE, x_m=math.nan)
+    cmd, info = fatrop.step(bad, SLIP, PATH, 1.5)
+    assert info.status == "invalid_input" and np.all(cmd.omega_radps == 0.0)
+    assert fatrop._w_prev is None
+    _, info = fatrop.step(STATE, SLIP, PATH, 2.0)
+    assert not info.fallback
+    nxc = 7  # p, l_e, θ_e and the four steering angles; then the previous input (δ̇, ω)
+    assert_allclose(fatrop.last_solution["w"][nxc:nxc + 8], 0.0, atol=1e-12)
+
+
 def test_the_fallback_can_be_the_axle_mean_law() -> None:
     # SLIP's slip angles differ between the left and the right wheel of each axle, so the two
     # laws steer differently; the fallback is the one the options name.

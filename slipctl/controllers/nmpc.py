@@ -1039,6 +1039,12 @@ class NMPCController:
             self._fallback.reset()
             self._law_pending.clear()
         if stop or pp is None:
+            # The rover is told to stop: the next solve starts from that input (no steering
+            # rate, wheels at rest), not from the plan before the stop, whose continuity the
+            # stop has broken as a fallback does.
+            self._u_prev = np.zeros(self._pb.nu)
+            self._w_prev = None
+            self._lam_x = self._lam_g = None
             return (WheelCommand.stop(_inputs.held_steering(self._last_steer)),
                     StepInfo(stop, stop == STATUS_INVALID_INPUT, time.perf_counter() - t0, why))
         t_s = float(t_s)
