@@ -350,7 +350,9 @@ def _check_leaf(key: str, value: Any, leaf: Leaf) -> None:
             lo = "-inf" if leaf.lo is None else f"{leaf.lo:g}"
             hi = "inf" if leaf.hi is None else f"{leaf.hi:g}"
             br = "(" if leaf.lo_open or leaf.lo is None else "["
-            raise ConfigError(f"'{key}' = {value!r} is out of range: must be in {br}{lo}, {hi}]")
+            cl = ")" if leaf.hi is None else "]"  # an infinite end is never in the range
+            raise ConfigError(f"'{key}' = {value!r} is out of range: must be in "
+                              f"{br}{lo}, {hi}{cl}")
 
 
 def _schema_at(path: list[str]) -> Any:

@@ -171,10 +171,10 @@ def test_a_table_given_with_set_wins_over_the_grid_of_what_it_sets():
     ({"terrain": {"slope_deg": -0.5}}, r"^'terrain.slope_deg' = -0.5 is out of range: "
                                        r"must be in \[0, 60\]$"),
     ({"sim": {"dt_s": 0.0}}, r"^'sim.dt_s' = 0.0 is out of range: must be in \(0, 1\]$"),
-    ({"duration_s": math.inf}, r"^'duration_s' = inf is out of range: must be in \(0, inf\]$"),
+    ({"duration_s": math.inf}, r"^'duration_s' = inf is out of range: must be in \(0, inf\)$"),
     ({"terrain": {"slope_deg": math.nan}}, r"^'terrain.slope_deg' = nan is out of range"),
     ({"path": {"radius_m": -math.inf}}, r"^'path.radius_m' = -inf is out of range: "
-                                        r"must be in \(-inf, inf\]$"),
+                                        r"must be in \(-inf, inf\)$"),
 ])
 def test_values_outside_their_range_or_not_finite_are_refused_with_the_range(data, match):
     with pytest.raises(ConfigError, match=match):
