@@ -80,6 +80,74 @@ def test_the_velocity_is_differenced_over_the_period_whatever_the_cameras_rate(c
     assert t1 - min(f[0] for f in est._fixes) <= 1.5 * period + 1e-9
 
 
+def test_a_turn_through_the_heading_wrap_is_differenced_across_it():
+    # The circle of the test above, started 0.1 rad short of +π: the fixes' headings jump from
+    # near +π to near −π within the period, and the heading change over it is still w T, not
+    # w T − 2π.
+    v, w, r, psi0 = 0.05, 0.1, 0.5, math.pi - 0.1
+    est = MocapEstimator(ROVER, MocapConfig(rate_hz=10.0, diff_period_s=0.5))
+
+    def fix(t):
+        psi = psi0 + w * t
+        return Measurement(POSE_FIX, t, [r * (math.sin(psi) - math.sin(psi0)),
+                                         r * (math.cos(psi0) - math.cos(psi)),
+                                         math.remainder(psi, 2.0 * math.pi)], 0.0)
+
+    msgs = [fix(t) for t in np.arange(1, 13) / 10.0]
+    assert msgs[-6].value[2] > 3.0 and msgs[-1].value[2] < -3.0
+    state, _ = est.step(msgs, WheelCommand(np.zeros(4), np.full(4, 1.0)), 1.2)
+    x = w * 0.5 / 2
+    assert state.yaw_rate_radps == pytest.approx(w, rel=1e-9)
+    assert state.vx_mps == pytest.approx(v * math.sin(x) / x, rel=1e-9)
+    assert state.vy_mps == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_fix_is_paired_only_if_at_least_half_a_period_before_the_newest():
+    # diff_period_s = 0.5: a fix 0.2 s older than the newest is too close to difference, one
+    # 0.25 s older (half the period) is paired.
+    cmd = WheelCommand(np.zeros(4), np.full(4, 0.9))
+    est = MocapEstimator(ROVER)
+    close = [Measurement(POSE_FIX, t, [0.04 * t, 0.0, 0.0], 0.0) for t in (0.1, 0.3)]
+    state, slip = est.step(close, cmd, 0.3)
+    assert not slip.valid and state.vx_mps == 0.0
+    est = MocapEstimator(ROVER)
+    half = [Measurement(POSE_FIX, t, [0.04 * t, 0.0, 0.0], 0.0) for t in (0.0, 0.25)]
+    state, slip = est.step(half, cmd, 0.25)
+    assert slip.valid and state.vx_mps == pytest.approx(0.04, rel=1e-12)
+
+
+def test_a_slow_camera_is_differenced_over_the_time_between_its_fixes():
+    # Fixes 0.6 s apart with diff_period_s = 0.5: the one 0.6 s before the newest is still kept
+    # (fixes are kept for 1.5 periods) and paired, and the velocity and its variance are over
+    # the 0.6 s between the fixes, not over the nominal period.
+    c, a = MocapConfig(), 0.01
+    est = MocapEstimator(ROVER, c)
+    fixes = [Measurement(POSE_FIX, t, [a * t * t, 0.0, 0.0], 0.0) for t in (0.0, 0.6, 1.2)]
+    state, slip = est.step(fixes, WheelCommand(np.zeros(4), np.full(4, 0.9)), 1.2)
+    assert slip.valid
+    assert state.vx_mps == pytest.approx(a * (0.6 + 1.2), rel=1e-12)
+    assert state.cov[3, 3] == pytest.approx(2.0 * c.position_noise_std_m ** 2 / 0.36, rel=1e-9)
+
+
+def test_a_repeated_fix_time_is_rejected_and_the_first_fix_kept():
+    est = MocapEstimator(ROVER)
+    msgs = [Measurement(POSE_FIX, 0.5, [0.1, 0.2, 0.3], 0.0),
+            Measurement(POSE_FIX, 0.5, [0.7, 0.8, 0.9], 0.0)]
+    state, _ = est.step(msgs, WheelCommand.stop(), 0.5)
+    assert est.rejected == 1
+    assert (state.x_m, state.y_m, state.yaw_rad) == (0.1, 0.2, 0.3)
+    assert len(est._fixes) == 1
+
+
+def test_a_non_finite_wheel_command_gives_an_invalid_slip_with_its_reason():
+    est = MocapEstimator(ROVER)
+    cmd = WheelCommand(np.zeros(4), np.array([0.9, 0.9, math.nan, 0.9]))
+    state, slip = est.step(fixes_of_straight_motion(0.0, 0.04, 0.0), cmd, 0.8)
+    assert state.vx_mps == pytest.approx(0.04)
+    assert not slip.valid and slip.reason == "non-finite slip from the commands"
+    assert slip.is_finite()
+
+
 def test_noise_goes_into_the_reported_covariance():
     cfg = MocapConfig(position_noise_std_m=0.005, yaw_noise_std_rad=math.radians(1.0),
                       diff_period_s=0.5)
@@ -158,6 +226,18 @@ def test_gyro_heading_integrates_the_yaw_rate_from_the_first_fix():
     # The camera heading (the default) reads the fix.
     cam = MocapEstimator(ROVER)
     assert cam.step(msgs, WheelCommand.stop(), 2.0)[0].yaw_rad == pytest.approx(-1.0)
+
+
+def test_gyro_heading_integrates_by_the_trapezoidal_rule():
+    # Two gyro samples 1 s apart, rates 0 and 0.02 rad/s: the heading turns by their mean
+    # times the interval, 0.01 rad.
+    est = MocapEstimator(ROVER, MocapConfig(heading="gyro"))
+    msgs = [Measurement(POSE_FIX, 0.0, [0.0, 0.0, 0.3], 0.0),
+            Measurement(GYRO, 0.0, [0.0, 0.0, 0.0], 0.0),
+            Measurement(GYRO, 1.0, [0.0, 0.0, 0.02], 0.0),
+            Measurement(POSE_FIX, 1.0, [0.0, 0.0, 0.0], 0.0)]
+    state, _ = est.step(msgs, WheelCommand.stop(), 1.0)
+    assert state.yaw_rad == pytest.approx(0.31, abs=1e-12)
 
 
 def test_gyro_heading_on_a_tilted_rover_uses_the_euler_rates():
