@@ -141,6 +141,31 @@ def test_warm_start_from_previous_result_and_pair():
     assert_allclose(far.slip, s, atol=1e-6)
 
 
+def test_a_warm_start_that_fails_is_retried_cold():
+    # From slip −0.9 and θ1 = 3 rad the solver does not converge to the wheel at slip 0.2; the
+    # inversion then solves that wheel again from its own scan and finds it.
+    f = forces_at_load(80.0, 0.2, 0.0, WH2, SOIL2)
+    inv = _invert(80.0, float(f.torque_Nm), initial=(-0.9, 3.0))
+    assert (inv.ok, inv.reason) == (True, "ok")
+    assert inv.slip == pytest.approx(0.2, abs=1e-6)
+    both = _invert(np.array([80.0, 80.0]), np.full(2, float(f.torque_Nm)),
+                   initial=(np.array([0.2, -0.9]), np.array([float(f.theta1_rad), 3.0])))
+    assert np.all(both.ok)
+    assert_allclose(both.slip, 0.2, atol=1e-6)
+
+
+def test_a_covariance_beyond_the_float_range_fails_the_wheel():
+    # At slip 0.8 J⁻¹ R J⁻ᵀ with σ_W = σ_T = 1e154 overflows: the wheel is not ok and its
+    # covariance is the failed wheels' +inf, not an ok estimate with an infinite covariance.
+    f = forces_at_load(80.0, 0.8, 0.0, WH2, SOIL2)
+    big = invert_load_torque(80.0, float(f.torque_Nm), WH2, SOIL2, load_std_N=1e154,
+                             torque_std_Nm=1e154)
+    assert (big.ok, big.reason, big.slip) == (False, "singular jacobian", 0.0)
+    assert np.all(np.isinf(big.cov))
+    plain = _invert(80.0, float(f.torque_Nm))
+    assert plain.ok and np.all(np.isfinite(plain.cov))
+
+
 def test_bad_inputs_fail_with_reason_not_exception():
     f = forces_at_load(80.0, 0.2, 0.0, WH2, SOIL2)
     t = float(f.torque_Nm)
