@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
+import estimation.trace_imprint as ti
 from estimation.trace_imprint import (
     REASONS,
     ImprintEstimator,
@@ -291,3 +293,80 @@ def test_round_trip_anywhere_in_the_valid_range(s, beta_deg, seed):
     assert est.ok, est.reason
     assert abs(est.slip - s) <= 0.02
     assert abs(math.degrees(est.side_slip_rad) - beta_deg) <= 1.0
+
+
+def test_the_slip_std_is_the_spacing_and_angle_stds_through_eq_18():
+    # σ_s² = (∂s/∂Δx_p σ_Δx)² + (∂s/∂θ1 σ_β)² (θ1 = π/2 − β), the derivatives of [T eq 18] taken
+    # here by central differences: with 20° of side slip the angle term is not negligible.
+    shot = render_imprint(0.3, math.radians(20.0), WHEEL, rng=np.random.default_rng(1))
+    est = ImprintEstimator(WHEEL, shot.camera).estimate(shot.image)
+    assert est.ok
+
+    def s_of(dx, th):
+        return slip_ratio_from_trace(dx, WHEEL.n_lugs, WHEEL.shearing_radius_m, th)
+
+    h_dx, h_th = 1e-7, 1e-6
+    ds_dx = (s_of(est.dx_p_m + h_dx, est.theta1_rad) - s_of(est.dx_p_m - h_dx, est.theta1_rad)) / (
+        2 * h_dx)
+    ds_dth = (s_of(est.dx_p_m, est.theta1_rad + h_th) - s_of(est.dx_p_m, est.theta1_rad - h_th)) / (
+        2 * h_th)
+    angle_term = abs(ds_dth) * est.side_slip_std_rad
+    assert angle_term > 0.2 * abs(ds_dx) * est.dx_p_std_m
+    assert est.slip_std == pytest.approx(math.hypot(ds_dx * est.dx_p_std_m, angle_term), rel=1e-6)
+
+
+def test_the_spacing_std_covers_half_the_segmentation_disagreement(monkeypatch):
+    # Segmented units spaced 10 % wider than the spectral fundamental: Δx_p's std is at least
+    # half the difference of the two spacings.
+    shot = render_imprint(0.3, math.radians(20.0), WHEEL, rng=np.random.default_rng(1))
+    est = ImprintEstimator(WHEEL, shot.camera)
+    plain = est.estimate(shot.image)
+    period = ti._period_from_positions
+    monkeypatch.setattr(ti, "_period_from_positions", lambda x, guess: 1.1 * period(x, guess))
+    wide = est.estimate(shot.image)
+    assert wide.ok and wide.dx_p_m == plain.dx_p_m
+    dev = abs(wide.dx_p_segmentation_m - wide.dx_p_spectral_m)
+    assert dev > 0.05 * wide.dx_p_m
+    assert wide.dx_p_std_m >= 0.5 * dev
+    assert wide.dx_p_std_m > 5.0 * plain.dx_p_std_m
+
+
+def test_the_angle_std_covers_half_the_tensor_to_phase_disagreement(monkeypatch):
+    # The band's structure-tensor angle 3° off: the phase of the fundamental still gives the
+    # true angle, and β's std is at least half the difference between the two.
+    shot = render_imprint(0.3, math.radians(20.0), WHEEL, rng=np.random.default_rng(1))
+    est = ImprintEstimator(WHEEL, shot.camera)
+    tensor = ti._tensor_beta
+    angles = []
+
+    def band_angle_off(band, weight=None):
+        beta, coherence = tensor(band, weight)
+        angles.append(beta + (math.radians(3.0) if len(angles) == 1 else 0.0))
+        return angles[-1], coherence
+
+    monkeypatch.setattr(ti, "_tensor_beta", band_angle_off)
+    off = est.estimate(shot.image)
+    assert off.ok and len(angles) == 2
+    assert math.degrees(off.side_slip_rad) == pytest.approx(20.0, abs=1.0)
+    assert off.side_slip_std_rad >= 0.5 * abs(angles[1] - off.side_slip_rad)
+    assert off.side_slip_std_rad > math.radians(1.0)
+
+
+def test_negative_side_slip_beyond_the_limit_is_out_of_range():
+    shot = render_imprint(0.2, math.radians(-30.0), WHEEL, rng=np.random.default_rng(13))
+    refused = ImprintEstimator(WHEEL, shot.camera,
+                               max_side_slip_rad=math.radians(20.0)).estimate(shot.image)
+    _assert_failed(refused, "features out of range")
+    read = ImprintEstimator(WHEEL, shot.camera).estimate(shot.image)
+    assert read.ok and math.degrees(read.side_slip_rad) == pytest.approx(-30.0, abs=1.0)
+
+
+def test_a_track_narrower_than_the_wheel_is_not_its_trace():
+    # The trace of a 0.165 m wheel read for a wheel 1.4 times as wide: the contours are 0.71
+    # of its width apart, below the 0.8 a track of that wheel has; 1.2 times (0.83) is read.
+    shot = render_imprint(0.2, 0.0, WHEEL, rng=np.random.default_rng(7))
+    wide = dataclasses.replace(WHEEL, width_m=1.4 * WHEEL.width_m)
+    _assert_failed(ImprintEstimator(wide, shot.camera).estimate(shot.image), "no trace found")
+    wider = dataclasses.replace(WHEEL, width_m=1.2 * WHEEL.width_m)
+    read = ImprintEstimator(wider, shot.camera).estimate(shot.image)
+    assert read.ok and read.slip == pytest.approx(0.2, abs=0.02)
