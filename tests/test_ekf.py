@@ -580,7 +580,7 @@ def test_bad_messages_are_rejected_and_counted_never_used_or_raised():
 
 @pytest.mark.parametrize("frame", [
     dict(camera=None), dict(camera="camera"), dict(wheel_index=1.5), dict(wheel_index=True),
-    dict(wheel_index="1"), dict(t_s="0.05")], ids=str)
+    dict(wheel_index="1"), dict(wheel_index=4), dict(wheel_index=-1), dict(t_s="0.05")], ids=str)
 def test_a_malformed_image_frame_is_rejected_and_the_rest_of_the_tick_used(frame):
     # A uint8 image of a valid wheel, but no camera model, a wheel index that is no index or
     # a time that is no number: rejected and counted like any bad message, and the pose fix
@@ -601,6 +601,75 @@ def test_a_malformed_image_frame_is_rejected_and_the_rest_of_the_tick_used(frame
     assert state.x_m > 0.015  # the fix was taken
     np.testing.assert_array_equal(ekf.kf.x, twin.kf.x)
     np.testing.assert_array_equal(ekf.kf.P, twin.kf.P)
+
+
+def test_a_measurement_with_one_infinite_std_is_rejected_as_invalid():
+    # Finite values, and a std that is finite on two axes but infinite on the third: no
+    # measurement (its R would be infinite), rejected and counted, never used.
+    ekf, twin = SlipEKF(ROVER, SOIL), SlipEKF(ROVER, SOIL)
+    for f in (ekf, twin):
+        f.reset(VehicleState(0.0, 0.0, 0.0))
+    fix = Measurement(POSE_FIX, 0.05, [0.02, 0.0, 0.0], [1e-3, 1e-3, math.inf])
+    ekf.step([fix], WheelCommand.stop(), 0.1)
+    twin.step([], WheelCommand.stop(), 0.1)
+    assert ekf.rejections[POSE_FIX]["invalid"] == 1 and ekf.healthy
+    np.testing.assert_array_equal(ekf.kf.x, twin.kf.x)
+    np.testing.assert_array_equal(ekf.kf.P, twin.kf.P)
+
+
+def _filter_at_rest(seconds=1.0):
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    run(ekf, seconds, WheelCommand.stop())
+    return ekf
+
+
+def test_a_block_of_a_failed_stack_is_gated_at_its_own_dimension():
+    # A pose fix (3 rows) with an NIS of 9 — above χ²(1) = 6.6 but below χ²(3) = 11.3 at 99 % —
+    # comes with a visual-odometry outlier at the filter's own time. The stack fails its gate;
+    # gated block by block, the outlier is rejected and the fix is taken.
+    ekf = _filter_at_rest()
+    t = ekf.t_s
+    std = np.array([1e-3, 1e-3, 2e-3])
+    s = ekf.kf.P[:3, :3] + np.diag(std ** 2)
+    y = 3.0 * np.linalg.cholesky(s)[:, 0]
+    assert float(y @ np.linalg.solve(s, y)) == pytest.approx(9.0)
+    x0 = ekf.kf.x.copy()
+    fix = Measurement(POSE_FIX, t, x0[:3] + y, std)
+    vo = Measurement(VISUAL_ODOMETRY, t, [0.5, 0.0], VO_STD)
+    ekf.step([fix, vo], WheelCommand.stop(), t)
+    r = ekf.rejections
+    assert (r[VISUAL_ODOMETRY]["gate"], r[POSE_FIX]["gate"]) == (1, 0)
+    assert abs(ekf.kf.x[em.IX] - x0[em.IX]) > 0.5 * abs(y[0])
+    assert abs(ekf.kf.x[em.IVX]) < 1e-3
+
+
+def test_a_reading_that_passes_its_own_gate_in_a_failed_stack_ends_its_run_of_rejections():
+    # Three pose-fix outliers in a row (one short of gate_lockout_count), then a good fix that
+    # comes with a visual-odometry outlier (the stack fails, the fix passes on its own), then
+    # two more pose-fix outliers: the good fix ended the run, so both are gated out and none
+    # is taken by re-acquisition.
+    ekf = _filter_at_rest()
+    assert ekf.config.gate_lockout_count == 4
+
+    def tick(fix, *extra):
+        t = ekf.t_s
+        ekf.step([Measurement(POSE_FIX, t + 0.05, fix, 1e-3),
+                  *(dataclasses.replace(m, t_s=t + 0.05) for m in extra)],
+                 WheelCommand.stop(), t + 0.1)
+
+    far = [5.0, 0.0, 0.0]
+    for _ in range(3):
+        tick(far)
+    assert ekf.rejections[POSE_FIX]["gate"] == 3
+    tick([0.0, 0.0, 0.0], Measurement(VISUAL_ODOMETRY, 0.0, [0.5, 0.0], VO_STD))
+    assert ekf.rejections[VISUAL_ODOMETRY]["gate"] == 1
+    assert ekf.rejections[POSE_FIX]["gate"] == 3
+    for _ in range(2):
+        tick(far)
+    assert ekf.rejections[POSE_FIX]["gate"] == 5
+    assert POSE_FIX not in ekf.reacquired
+    assert abs(ekf.kf.x[em.IX]) < 1e-3
 
 
 def test_an_outlier_is_gated_and_a_persistent_disagreement_reacquired():
