@@ -672,6 +672,41 @@ def test_a_reading_that_passes_its_own_gate_in_a_failed_stack_ends_its_run_of_re
     assert abs(ekf.kf.x[em.IX]) < 1e-3
 
 
+def test_an_update_leaves_the_covariance_exactly_symmetric():
+    # The Joseph form's product is symmetric only to rounding; after an update P is its own
+    # transpose to the last bit.
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.03, 0.0, 0.0))
+    drive = WheelCommand(np.full(4, 0.1), np.full(4, 0.9))
+    run(ekf, 1.0, drive, omega=0.9, steer=0.1)
+    x, t = ekf.kf.x, ekf.t_s
+    msgs = [Measurement(POSE_FIX, t, x[:3] + [1e-3, -1e-3, 1e-3], [1e-3, 1e-3, 2e-3]),
+            Measurement(VISUAL_ODOMETRY, t, x[em.IVX:em.IVY + 1] + [1e-3, 0.0], VO_STD),
+            *msgs_at(t, omega=0.9, steer=0.1)]
+    ekf.step(msgs, drive, t)
+    p = ekf.kf.P
+    assert not np.array_equal(p, np.diag(np.diag(p)))
+    np.testing.assert_array_equal(p, p.T)
+
+
+def test_an_update_that_leaves_a_variance_at_zero_is_undone_and_counted():
+    # A state known exactly (zero variance, no correlation) that no measurement moves keeps its
+    # zero variance through the update: P is not positive definite, so the update is undone
+    # and counted as numerical, never used.
+    ekf = _filter_at_rest()
+    ekf.kf.P[em.IBS, :] = 0.0
+    ekf.kf.P[:, em.IBS] = 0.0
+    x0, p0 = ekf.kf.x.copy(), ekf.kf.P.copy()
+    t = ekf.t_s
+    fix = (POSE_FIX, x0[:3] + [2e-3, 0.0, 0.0], x0[:3].copy(), ekf._h_pose,
+           np.full(3, 1e-3) ** 2, (2,))
+    ekf._update([fix])
+    assert ekf.rejections[POSE_FIX]["numerical"] == 1
+    assert ekf.rejections[POSE_FIX]["gate"] == 0 and ekf.t_s == t
+    np.testing.assert_array_equal(ekf.kf.x, x0)
+    np.testing.assert_array_equal(ekf.kf.P, p0)
+
+
 def test_an_outlier_is_gated_and_a_persistent_disagreement_reacquired():
     ekf = SlipEKF(ROVER, SOIL)
     ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
@@ -1502,6 +1537,15 @@ def test_a_diverged_prediction_is_dropped_and_the_filter_restored():
     assert ekf.restores == {"implausible prediction": 1}
     assert abs(state.vx_mps) < 1.0
     assert np.all(np.isfinite(ekf.kf.P))
+
+
+def test_every_restore_is_counted_by_its_reason():
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    for k in (1, 2, 3):
+        state, slip = ekf.step([object()], WheelCommand.stop(), 0.1 * k)
+        assert ekf.restores == {"internal error": k}
+        assert not slip.valid and "filter restored (internal error)" in slip.reason
 
 
 def test_a_restored_filter_reports_the_state_it_was_restored_to():
