@@ -1548,6 +1548,44 @@ def test_every_restore_is_counted_by_its_reason():
         assert not slip.valid and "filter restored (internal error)" in slip.reason
 
 
+def _driven(config=None):
+    ekf = SlipEKF(ROVER, SOIL, config)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.03, 0.0, 0.0))
+    drive = WheelCommand(np.zeros(4), np.full(4, 0.9))
+    return ekf, run(ekf, 1.0, drive, omega=0.9, vo=lambda t: (0.03, 0.0))
+
+
+def test_a_wheels_slip_is_valid_while_its_standard_deviations_stay_below_the_thresholds():
+    # Driving with visual odometry, the slip stds are ≈ 0.02 and ≈ 1.7°. The same run with the
+    # thresholds above both, below the slip std only, or below the angle std only.
+    _, (_, slip) = _driven()
+    sd = np.sqrt(np.diag(slip.cov))
+    s_sd, b_sd = sd[:4], sd[4:8]
+    assert slip.valid and slip.wheel_valid.all()
+    for valid_slip, valid_angle, expected in (
+            (1.2 * s_sd.max(), 1.2 * b_sd.max(), True),
+            (0.8 * s_sd.min(), 1.2 * b_sd.max(), False),
+            (1.2 * s_sd.max(), 0.8 * b_sd.min(), False)):
+        cfg = EkfConfig(valid_slip_std=float(valid_slip), valid_angle_std_rad=float(valid_angle))
+        _, (_, out) = _driven(cfg)
+        np.testing.assert_array_equal(out.slip_ratio, slip.slip_ratio)
+        assert out.wheel_valid.tolist() == [expected] * 4 and out.valid is expected
+        assert ("wheel slip unknown: 1, 2, 3, 4" in out.reason) is not expected
+
+
+def test_a_wheel_slower_than_the_minimum_circumferential_speed_has_no_valid_slip():
+    # Wheel 4's rate set to half of min_wheel_speed_mps / r_s (but well above 1e-3 rad/s): its
+    # slip is reported invalid, however small its variance; the others stay valid.
+    ekf, _ = _driven()
+    omega = 0.5 * ekf.config.min_wheel_speed_mps / R_S
+    assert omega > 2e-3
+    ekf.kf.x[em.IOMEGA.start + 3] = omega
+    _, slip = ekf._output()
+    assert slip.cov[3, 3] < ekf.config.valid_slip_std ** 2
+    assert slip.wheel_valid.tolist() == [True, True, True, False]
+    assert not slip.valid and "wheel slip unknown: 4" in slip.reason
+
+
 def test_a_restored_filter_reports_the_state_it_was_restored_to():
     ekf = SlipEKF(ROVER, SOIL)
     ekf.reset(VehicleState(0.0, 0.0, 0.0))
