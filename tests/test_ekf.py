@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from estimation import ekf_model as em
 from estimation.base import Estimator
 from estimation.ekf import EkfConfig, ModelPerturbation, SlipEKF
+from estimation.terramechanics import invert_load_torque
 from slipctl.attitude import gravity_in_body
 from slipctl.errors import ConfigError
 from slipctl.force_balance import ExactForces, steady_slip
@@ -1299,6 +1300,56 @@ def test_the_inversion_runs_at_the_estimated_slip_angle(combined):
         np.testing.assert_allclose(got, s, atol=0.005)
     else:
         assert np.all(got < s - 0.02)
+
+
+def test_the_inversion_update_is_a_kalman_update_of_slip_plus_bias_plus_soil_error():
+    # Wheels 1–3 turning at slip 0.3, wheel 4 at rest; two torque samples of the torques those
+    # wheels make. The update is the plain Kalman update (Joseph form) of the moving wheels'
+    # inverted slips, measured as s_i + b_s + e_i with the inversion's variance (torque std:
+    # that of the mean of the two samples) plus the model error; the wheel at rest is left
+    # out without being counted as a failed inversion.
+    c = EkfConfig()
+    ekf = SlipEKF(ROVER, SOIL, c)
+    ekf.reset(VehicleState(x_m=0.0, y_m=0.0, yaw_rad=0.0))
+    omega, s = 0.9, 0.3
+    x = ekf.kf.x
+    x[em.IVX] = R_S * omega * (1.0 - s)
+    x[em.IOMEGA] = [omega, omega, omega, 0.0]
+    x[em.IBS], x[em.ISOIL] = 0.01, [0.02, -0.01, 0.005, 0.0]
+    loads = static_wheel_loads(ROVER, np.array(gravity_in_body(0.0, 0.0, G)))
+    contact = ContactModel(combined_slip=True, bulldozing=True)
+    torque = forces_at_load(loads, s, 0.0, ROVER.wheel, SOIL, contact=contact).torque_Nm
+    torque = np.asarray(torque) * np.array([1.0, 1.02, 0.98, 1.0])
+    ekf._torque_sum[:] = 2.0 * torque
+    ekf._torque_var[:] = 0.02 ** 2 + 0.05 ** 2
+    ekf._torque_n = 2
+    x0, p0 = ekf.kf.x.copy(), ekf.kf.P.copy()
+
+    inv = invert_load_torque(loads, torque, ROVER.wheel, SOIL, load_std_N=c.inversion_load_std_N,
+                             torque_std_Nm=math.sqrt(0.02 ** 2 + 0.05 ** 2) / 2.0,
+                             slip_angle_rad=0.0, contact=contact)
+    moving = [0, 1, 2]
+    assert np.all(inv.ok[moving])
+    slip0 = ekf._slips(x0)[0]
+    h = np.zeros((3, em.N_STATE))
+    for k in range(em.N_STATE):  # slip Jacobian by central differences
+        dx = np.zeros(em.N_STATE)
+        dx[k] = 1e-7
+        h[:, k] = (ekf._slips(x0 + dx)[0][moving] - ekf._slips(x0 - dx)[0][moving]) / 2e-7
+    h[:, em.IBS] += 1.0
+    h[[0, 1, 2], [em.ISOIL.start + i for i in moving]] += 1.0
+    y = inv.slip[moving] - (slip0[moving] + x0[em.IBS] + x0[em.ISOIL][moving])
+    r = np.diag(inv.cov[moving, 0, 0] + c.inversion_model_std ** 2)
+    gain = p0 @ h.T @ np.linalg.inv(h @ p0 @ h.T + r)
+    gain[em.IVOS] = 0.0
+    keep = np.eye(em.N_STATE) - gain @ h
+    p_ref = keep @ p0 @ keep.T + gain @ r @ gain.T
+
+    ekf._inversion_update()
+    assert ekf.rejections["inversion"] == dict.fromkeys(ekf.rejections["inversion"], 0)
+    np.testing.assert_allclose(ekf.kf.x, x0 + gain @ y, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(ekf.kf.P, 0.5 * (p_ref + p_ref.T), rtol=1e-5, atol=1e-12)
+    assert np.all(np.abs(ekf.kf.x - x0)[em.ISOIL][moving] > 1e-4)
 
 
 def test_the_motor_model_is_the_test_beds_velocity_loop():
