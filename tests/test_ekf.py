@@ -1001,6 +1001,28 @@ def _drive_with_a_wheel_at_rest(ekf, seconds, held, v=0.03, omega=0.9, image_eve
     return times
 
 
+def test_an_image_is_skipped_by_its_own_wheels_start_from_rest_only():
+    # Wheel 1 commanded to stop while the others drive 10 s (30 cm), then started: wheel 1's
+    # start is dated at 30 cm of its travel, the others' at 0. Half a second later the track
+    # under the camera was laid at ≈ 18.5 cm: within 5 cm of wheel 1's start (before it, even)
+    # but long after wheel 2's. An image of wheel 1 is counted as the transient, one of wheel
+    # 2 is used.
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False), imprint_estimator=_Reading)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    _drive_with_a_wheel_at_rest(ekf, 10.0, "stopped", image_every=10 ** 6)
+    t = _drive(ekf, ekf.t_s, 0.5, np.full(4, 0.9), 0.03)
+    assert ekf._start_distance[0] > 0.25 and np.all(ekf._start_distance[1:] == 0.0)
+    sl, _ = ekf._slips(ekf.kf.x)
+    for j, transients_so_far in ((0, 1), (1, 1)):
+        _Reading.value = (float(sl[j]), float(sl[4 + j]))
+        x0 = ekf.kf.x.copy()
+        ekf.step([ImageFrame(t, j, np.zeros((16, 16), np.uint8), _CAM)],
+                 WheelCommand(np.zeros(4), np.full(4, 0.9)), t)
+        assert ekf.rejections[IMPRINT]["transient"] == transients_so_far
+        assert np.array_equal(ekf.kf.x, x0) is (j == 0)
+    assert ekf.rejections[IMPRINT]["gate"] == 0 and ekf.rejections[IMPRINT]["no_estimate"] == 0
+
+
 @pytest.mark.parametrize("held", ["stuck", "stopped"])
 def test_a_wheel_held_at_rest_does_not_restart_the_others(held):
     # One wheel held at rest while the others drive, their commands changing every 0.5 s: the
