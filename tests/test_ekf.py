@@ -604,6 +604,41 @@ def test_a_malformed_image_frame_is_rejected_and_the_rest_of_the_tick_used(frame
     np.testing.assert_array_equal(ekf.kf.P, twin.kf.P)
 
 
+def test_a_pose_fix_across_the_heading_wrap_is_taken_by_its_wrapped_residual():
+    # Filter at ψ = π − 1 mrad, fix at −π + 1 mrad: 2 mrad apart, not 2π. The fix is taken and
+    # pulls the heading across π; the state's heading stays within [−π, π].
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, math.pi - 1e-3))
+    t = ekf.t_s
+    ekf.step([Measurement(POSE_FIX, t, [0.0, 0.0, -math.pi + 1e-3], [1e-3, 1e-3, 1e-4])],
+             WheelCommand.stop(), t)
+    assert ekf.rejections[POSE_FIX] == dict.fromkeys(ekf.rejections[POSE_FIX], 0)
+    assert not ekf.reacquired
+    yaw = ekf.kf.x[em.IPSI]
+    assert -math.pi <= yaw <= -math.pi + 1e-3
+
+
+def test_standing_still_is_a_zero_twist_with_the_yaw_rate_std_over_the_half_wheelbase():
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    seen = []
+    update = ekf._update
+
+    def recorded(blocks):
+        seen.extend(b for b in blocks if b[0] == "standstill")
+        return update(blocks)
+
+    ekf._update = recorded
+    run(ekf, 0.1, WheelCommand.stop())
+    assert len(seen) == 10  # one per gyro sample
+    zs = ekf.config.standstill_std_mps
+    for _, z, _, hm, r, _ in seen:
+        np.testing.assert_array_equal(z, np.zeros(3))
+        np.testing.assert_array_equal(hm[:, em.IVX:em.IW + 1], np.eye(3))
+        np.testing.assert_allclose(r, [zs ** 2, zs ** 2, (zs / ROVER.half_wheelbase_m) ** 2],
+                                   rtol=1e-15)
+
+
 def test_a_measurement_with_one_infinite_std_is_rejected_as_invalid():
     # Finite values, and a std that is finite on two axes but infinite on the third: no
     # measurement (its R would be infinite), rejected and counted, never used.
