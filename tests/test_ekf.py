@@ -1783,6 +1783,29 @@ def test_a_dropped_prediction_restores_to_the_last_good_state_predicted_on():
     assert state.x_m - good_x[em.IX] == pytest.approx(0.1 * good_x[em.IVX], rel=0.05)
 
 
+def test_a_restore_whose_prediction_makes_no_usable_state_keeps_the_last_good_one():
+    # Predicting the last good state on gives a covariance that is not finite (a process
+    # model that breaks after its first step): the restore keeps the last good state as it
+    # was, not what the prediction made of it.
+    ekf = _driving_filter()
+    good_x, good_p = (a.copy() for a in ekf._last_good)
+    predict = ekf._predict
+    calls = []
+
+    def breaks_after_one_step(dt):
+        calls.append(dt)
+        why = predict(dt)
+        if len(calls) > 1:
+            ekf.kf.P[0, 0] = math.nan
+        return why
+
+    ekf._predict = breaks_after_one_step
+    ekf._restore("test", t_s=ekf._last_good_t_s + 0.05)
+    assert len(calls) == 3 and ekf.restores == {"test": 1} and not ekf.healthy
+    np.testing.assert_array_equal(ekf.kf.x, good_x)
+    np.testing.assert_array_equal(ekf.kf.P, good_p)
+
+
 def test_a_non_finite_covariance_does_not_disable_the_gyro_bias_watch():
     ekf = SlipEKF(ROVER, SOIL)
     ekf.reset(VehicleState(0.0, 0.0, 0.0))
