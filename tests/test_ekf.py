@@ -653,6 +653,17 @@ def test_a_measurement_with_one_infinite_std_is_rejected_as_invalid():
     np.testing.assert_array_equal(ekf.kf.P, twin.kf.P)
 
 
+def test_a_measurement_with_zero_std_is_used_with_its_noise_floor():
+    # A std of 0 (a sensor that claims to be exact) is no bad message: the fix is taken, its
+    # noise floored at 0.1 mm, and the position moves onto it.
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    ekf.step([Measurement(POSE_FIX, 0.05, [0.005, 0.0, 0.0], 0.0)], WheelCommand.stop(), 0.05)
+    assert ekf.rejections[POSE_FIX] == dict.fromkeys(ekf.rejections[POSE_FIX], 0)
+    assert ekf.kf.x[em.IX] == pytest.approx(0.005, abs=2e-4)
+    assert math.sqrt(ekf.kf.P[em.IX, em.IX]) < 1e-4
+
+
 def _filter_at_rest(seconds=1.0):
     ekf = SlipEKF(ROVER, SOIL)
     ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
