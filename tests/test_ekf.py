@@ -1047,6 +1047,29 @@ def _drive_with_a_wheel_at_rest(ekf, seconds, held, v=0.03, omega=0.9, image_eve
     return times
 
 
+class _Refusing:
+    """An image estimator that reads nothing in any image."""
+
+    def __init__(self, wheel, camera):
+        pass
+
+    def estimate(self, image):
+        return types.SimpleNamespace(ok=False, reason="no trace found", slip=math.nan,
+                                     side_slip_rad=math.nan)
+
+
+def test_an_image_the_estimator_cannot_read_is_logged_and_counted_not_used():
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False), imprint_estimator=_Refusing)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    t = _drive(ekf, 0.0, 1.0, np.zeros(4), 0.0)
+    t = _drive(ekf, t, 8.0, _OMEGA, _V)
+    x0 = ekf.kf.x.copy()
+    _image(ekf, t, 2)
+    assert ekf.rejections[IMPRINT]["no_estimate"] == 1
+    assert [(tt, j, e.ok) for tt, j, e in ekf.imprint_log] == [(t, 2, False)]
+    np.testing.assert_array_equal(ekf.kf.x, x0)
+
+
 def test_an_image_is_skipped_by_its_own_wheels_start_from_rest_only():
     # Wheel 1 commanded to stop while the others drive 10 s (30 cm), then started: wheel 1's
     # start is dated at 30 cm of its travel, the others' at 0. Half a second later the track
@@ -1418,6 +1441,34 @@ def test_the_inversion_update_is_a_kalman_update_of_slip_plus_bias_plus_soil_err
     np.testing.assert_allclose(ekf.kf.x, x0 + gain @ y, rtol=0, atol=1e-7)
     np.testing.assert_allclose(ekf.kf.P, 0.5 * (p_ref + p_ref.T), rtol=1e-5, atol=1e-12)
     assert np.all(np.abs(ekf.kf.x - x0)[em.ISOIL][moving] > 1e-4)
+
+
+def test_a_braking_wheels_inversion_is_not_used_and_is_counted():
+    # All wheels turning at slip 0.3, wheel 4's torque that of a wheel skidding at slip −0.2
+    # (negative): its inversion is not used and is counted, its soil error is left as it was;
+    # the other wheels' are updated.
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(x_m=0.0, y_m=0.0, yaw_rad=0.0))
+    omega, s = 0.9, 0.3
+    x = ekf.kf.x
+    x[em.IVX] = R_S * omega * (1.0 - s)
+    x[em.IOMEGA] = omega
+    x[em.ISOIL] = [0.02, -0.01, 0.005, 0.01]
+    loads = static_wheel_loads(ROVER, np.array(gravity_in_body(0.0, 0.0, G)))
+    contact = ContactModel(combined_slip=True, bulldozing=True)
+    torque = np.asarray(forces_at_load(loads, s, 0.0, ROVER.wheel, SOIL, contact=contact).torque_Nm)
+    torque[3] = float(forces_at_load(loads[3], -0.2, 0.0, ROVER.wheel, SOIL,
+                                     contact=contact).torque_Nm)
+    assert torque[3] < 0.0
+    ekf._torque_sum[:] = torque * 1.02
+    ekf._torque_var[:] = 0.02 ** 2
+    ekf._torque_n = 1
+    x0 = ekf.kf.x.copy()
+    ekf._inversion_update()
+    assert ekf._last_inversion.ok[3]  # the braking wheel inverts, but is not used
+    assert ekf.rejections["inversion"]["no_estimate"] == 1
+    assert ekf.kf.x[em.ISOIL.start + 3] == x0[em.ISOIL.start + 3]
+    assert np.all(ekf.kf.x[em.ISOIL][:3] != x0[em.ISOIL][:3])
 
 
 def test_the_motor_model_is_the_test_beds_velocity_loop():
