@@ -1070,6 +1070,22 @@ def test_an_image_the_estimator_cannot_read_is_logged_and_counted_not_used():
     np.testing.assert_array_equal(ekf.kf.x, x0)
 
 
+def test_without_history_an_image_is_dated_by_its_own_wheels_speed():
+    # Turning at 3 cm/s and 0.1 rad/s, before the filter has kept any history: the track
+    # 13 cm back was laid 13 cm / (that wheel's speed) ago, each wheel at its own speed
+    # |(v_x − ω y_i, v_y + ω x_i)|.
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.03, 0.0, 0.1))
+    assert ekf._history == []
+    offsets = rover_wheel_offsets(ROVER)
+    speeds = np.hypot(0.03 - 0.1 * offsets[:, 1], 0.1 * offsets[:, 0])
+    assert np.ptp(speeds) > 0.2 * speeds.min()
+    for j in range(4):
+        delay, laid = ekf._delay(j, _TRACK_OFFSET_M, 0.0)
+        assert delay == pytest.approx(_TRACK_OFFSET_M / speeds[j], rel=1e-12)
+        assert laid == -_TRACK_OFFSET_M
+
+
 def test_an_image_is_skipped_by_its_own_wheels_start_from_rest_only():
     # Wheel 1 commanded to stop while the others drive 10 s (30 cm), then started: wheel 1's
     # start is dated at 30 cm of its travel, the others' at 0. Half a second later the track
