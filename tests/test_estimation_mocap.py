@@ -168,6 +168,18 @@ def test_before_two_fixes_the_slip_is_invalid_and_the_start_is_reported():
     assert not slip.valid and state.vx_mps == 0.0
 
 
+def test_before_a_pair_the_covariance_is_the_cameras_pose_noise_only():
+    # One fix: the pose is the fix with the camera's noise on x, y and yaw; no twist yet, and
+    # no variance on it.
+    cfg = MocapConfig(position_noise_std_m=0.005, yaw_noise_std_rad=math.radians(1.0))
+    est = MocapEstimator(ROVER, cfg)
+    state, slip = est.step([Measurement(POSE_FIX, 0.1, [0.3, 0.4, 0.5], 0.0)],
+                           WheelCommand.stop(), 0.1)
+    assert not slip.valid and (state.x_m, state.y_m, state.yaw_rad) == (0.3, 0.4, 0.5)
+    np.testing.assert_array_equal(
+        state.cov, np.diag([0.005 ** 2, 0.005 ** 2, math.radians(1.0) ** 2, 0.0, 0.0, 0.0]))
+
+
 def test_bad_fixes_are_rejected_and_counted_never_raised():
     est = MocapEstimator(ROVER)
     good = fixes_of_straight_motion(0.0, 0.04, 0.0)
