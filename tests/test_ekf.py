@@ -202,6 +202,22 @@ def test_a_wheel_sliding_beyond_the_contact_models_slip_angles_keeps_its_lateral
     np.testing.assert_allclose(xn.ravel()[em.IVX:em.IW + 1], [0.01, -0.04, 0.0], atol=1e-12)
 
 
+def test_each_wheels_soil_error_keeps_its_stationary_variance_while_driving():
+    # Predicted on for 60 s at 3 cm/s (1.8 m, 12 correlation lengths) without measurements:
+    # what each soil error forgets over its travel is drawn anew, so its variance stays at
+    # soil_patch_slip_std².
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.03, 0.0, 0.0))
+    omega = 0.03 / (R_S * 0.8)
+    ekf.kf.x[em.IOMEGA] = omega
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    for k in range(1, 601):
+        ekf.step([], cmd, 0.1 * k)
+    assert ekf._distance.min() > 10.0 * ekf.config.soil_patch_length_m
+    np.testing.assert_allclose(np.diag(ekf.kf.P)[em.ISOIL], ekf.config.soil_patch_slip_std ** 2,
+                               rtol=0.01)
+
+
 def test_the_slip_drift_rates_decay_over_their_correlation_time():
     fns = functions()
     x, u = _steady_state(0.04, 0.0, 0.0, 0.0)
