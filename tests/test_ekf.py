@@ -11,6 +11,7 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+import estimation.ekf as ekf_module
 from estimation import ekf_model as em
 from estimation.base import Estimator
 from estimation.ekf import EkfConfig, ModelPerturbation, SlipEKF
@@ -1473,6 +1474,29 @@ def test_the_inversion_update_is_a_kalman_update_of_slip_plus_bias_plus_soil_err
     np.testing.assert_allclose(ekf.kf.x, x0 + gain @ y, rtol=0, atol=1e-7)
     np.testing.assert_allclose(ekf.kf.P, 0.5 * (p_ref + p_ref.T), rtol=1e-5, atol=1e-12)
     assert np.all(np.abs(ekf.kf.x - x0)[em.ISOIL][moving] > 1e-4)
+
+
+def test_the_inversion_inverts_the_mean_torque_with_the_std_of_that_mean(monkeypatch):
+    # Two torque samples with stds 0.02 and 0.05 N m before the first inversion (at 0.5 s):
+    # inverted is their mean, with the std of a mean of two, √(0.02² + 0.05²) / 2.
+    calls = []
+
+    def recorded(loads, torque, *args, **kw):
+        calls.append((np.array(torque), kw["torque_std_Nm"]))
+        return invert_load_torque(loads, torque, *args, **kw)
+
+    monkeypatch.setattr(ekf_module, "invert_load_torque", recorded)
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.02, 0.0, 0.0))
+    ekf.kf.x[em.IOMEGA] = 0.9
+    cmd = WheelCommand(np.zeros(4), np.full(4, 0.9))
+    a, b = np.array([0.4, 0.5, 0.6, 0.7]), np.array([0.5, 0.6, 0.7, 0.8])
+    ekf.step([Measurement(MOTOR_TORQUE, 0.45, a, 0.02), Measurement(MOTOR_TORQUE, 0.48, b, 0.05),
+              Measurement(WHEEL_ENCODERS, 0.5, np.full(4, 0.9), ENC_STD)], cmd, 0.5)
+    assert len(calls) == 1
+    torque, std = calls[0]
+    np.testing.assert_allclose(torque, 0.5 * (a + b), rtol=1e-15)
+    assert std == pytest.approx(math.sqrt(0.02 ** 2 + 0.05 ** 2) / 2.0, rel=1e-12)
 
 
 def test_a_braking_wheels_inversion_is_not_used_and_is_counted():
