@@ -656,6 +656,28 @@ def test_standing_still_is_a_zero_twist_with_the_yaw_rate_std_over_the_half_whee
                                    rtol=1e-15)
 
 
+def test_the_imu_blocks_carry_the_z_gyros_variance_and_the_accelerometers_plus_model_error():
+    # Gyro std (1, 1, 0.002) rad/s: the yaw-rate row has the z axis' variance; accelerometer std
+    # (0.01, 0.02, 0.03) m/s²: each row its own variance plus accel_model_std_mps2².
+    ekf = SlipEKF(ROVER, SOIL)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    seen = {}
+    update = ekf._update
+
+    def recorded(blocks):
+        seen.update((b[0], b) for b in blocks)
+        return update(blocks)
+
+    ekf._update = recorded
+    acc_std = np.array([0.01, 0.02, 0.03])
+    ekf.step([Measurement(GYRO, 0.01, [0.0, 0.0, 0.0], [1.0, 1.0, 0.002]),
+              Measurement(ACCEL, 0.01, [0.0, 0.0, G], acc_std),
+              Measurement(POSE_FIX, 0.01, [0.0, 0.0, 0.0], 1e-3)], WheelCommand.stop(), 0.01)
+    np.testing.assert_allclose(seen[GYRO][4], [0.002 ** 2], rtol=1e-15)
+    np.testing.assert_allclose(seen[ACCEL][4], acc_std ** 2 + ekf.config.accel_model_std_mps2 ** 2,
+                               rtol=1e-15)
+
+
 def test_a_measurement_with_one_infinite_std_is_rejected_as_invalid():
     # Finite values, and a std that is finite on two axes but infinite on the third: no
     # measurement (its R would be infinite), rejected and counted, never used.
