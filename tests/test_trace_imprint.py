@@ -370,3 +370,15 @@ def test_a_track_narrower_than_the_wheel_is_not_its_trace():
     wider = dataclasses.replace(WHEEL, width_m=1.2 * WHEEL.width_m)
     read = ImprintEstimator(wider, shot.camera).estimate(shot.image)
     assert read.ok and read.slip == pytest.approx(0.2, abs=0.02)
+
+
+def test_a_track_much_wider_than_the_wheel_is_not_its_trace():
+    # The same trace read for a wheel half as wide: the contours are 2.0 of its width apart,
+    # above the 1.7 a track of that wheel has; for a wheel 0.7 times as wide (1.46) it is read.
+    shot = render_imprint(0.2, 0.0, WHEEL, rng=np.random.default_rng(7))
+    half = dataclasses.replace(WHEEL, width_m=0.5 * WHEEL.width_m)
+    _assert_failed(ImprintEstimator(half, shot.camera).estimate(shot.image), "no trace found")
+    narrower = dataclasses.replace(WHEEL, width_m=0.7 * WHEEL.width_m)
+    read = ImprintEstimator(narrower, shot.camera).estimate(shot.image)
+    assert read.ok and read.slip == pytest.approx(0.2, abs=0.02)
+    assert 1.3 < read.track_width_m / narrower.width_m < 1.7
