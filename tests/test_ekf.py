@@ -455,6 +455,40 @@ def test_the_start_transient_reopens_the_twist_to_the_ground_velocity_only_then(
     assert ekf.kf.x[em.IVX] == pytest.approx(vx, abs=0.002)
 
 
+def test_a_start_lurch_reopens_the_twist_by_the_square_of_its_residual():
+    # The start of the test above, the lurch given at the filter's own time: the update is the
+    # plain Kalman update of the ground velocity on a covariance whose v_x, v_y variances were
+    # each increased by the square of their residual.
+    omega = 0.9
+    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False))
+    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
+    run(ekf, 1.0, WheelCommand.stop())
+    spin = [m for j in range(10) for m in msgs_at(round(1.0 + (j + 1) * 0.01, 10), omega=omega,
+                                                    vo=lambda t: (0.0, 0.0))]
+    ekf.step(spin, cmd, 1.1)
+    assert ekf._starting_up()
+    x0, p0 = ekf.kf.x.copy(), ekf.kf.P.copy()
+    z = np.array([0.04, -0.01])
+    scale = 1.0 + x0[em.IVOS]
+    y = z - scale * x0[em.IVX:em.IVY + 1]
+    h = np.zeros((2, em.N_STATE))
+    h[0, em.IVX] = h[1, em.IVY] = scale
+    h[:, em.IVOS] = x0[em.IVX:em.IVY + 1]
+    r = np.diag(np.full(2, VO_STD ** 2))
+    p_open = p0.copy()
+    p_open[[em.IVX, em.IVY], [em.IVX, em.IVY]] += y * y
+    gain = p_open @ h.T @ np.linalg.inv(h @ p_open @ h.T + r)
+    gain[em.IVOS] = 0.0
+    keep = np.eye(em.N_STATE) - gain @ h
+    p_ref = keep @ p_open @ keep.T + gain @ r @ gain.T
+
+    ekf.step([Measurement(VISUAL_ODOMETRY, ekf.t_s, z, VO_STD)], cmd, ekf.t_s)
+    assert ekf.reacquired.get("visual_odometry_start") >= 1
+    np.testing.assert_allclose(ekf.kf.x, x0 + gain @ y, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ekf.kf.P, 0.5 * (p_ref + p_ref.T), rtol=1e-7, atol=1e-15)
+
+
 def test_a_start_lurch_in_yaw_goes_to_the_yaw_rate_not_the_gyro_bias():
     # The same start, turning: the body lurches into a yaw of 3 °/s that the held-slip model
     # (wheels straight, spinning) does not have. Within the wheels' first travel the gyro
