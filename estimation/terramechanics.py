@@ -36,6 +36,7 @@ REASON_NEGATIVE_LOAD = "negative load"
 REASON_ZERO_LOAD = "zero load"
 REASON_NO_SOLUTION = "no solution in bounds"
 REASON_SINGULAR = "singular jacobian"
+REASON_COVARIANCE = "covariance not finite"
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,7 +132,8 @@ def invert_load_torque(
     Inversion
         Estimates with covariance; failed wheels have ``ok=False`` and ``reason`` one of
         "non-finite input", "negative load", "zero load", "no solution in bounds",
-        "singular jacobian" (slip etc. 0.0, covariance +inf).
+        "singular jacobian", "covariance not finite" (noise so large that J⁻¹ R J⁻ᵀ leaves the
+        float range) (slip etc. 0.0, covariance +inf).
     """
     sig_w = check_range("invert_load_torque", "load_std_N", load_std_N, 0.0, None, lo_open=True)
     sig_t = check_range("invert_load_torque", "torque_std_Nm", torque_std_Nm, 0.0, None,
@@ -164,21 +166,22 @@ def invert_load_torque(
         jac = sol.jacobian
         with np.errstate(all="ignore"):
             det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
-            good = sol.converged & np.isfinite(det) & (det != 0.0)
-            safe = np.where(good, det, 1.0)
-            # J⁻¹ for 2×2, then J⁻¹ R J⁻ᵀ.
+            regular = sol.converged & np.isfinite(det) & (det != 0.0)
+            safe = np.where(regular, det, 1.0)
+            # J⁻¹ for 2×2, then J⁻¹ R J⁻ᵀ (squared as floats: σ² may overflow to inf).
             inv = np.stack([np.stack([jac[:, 1, 1], -jac[:, 0, 1]], -1),
                             np.stack([-jac[:, 1, 0], jac[:, 0, 0]], -1)], -2) / safe[:, None, None]
-            r = np.diag([sig_w**2, sig_t**2])
+            r = np.diag(np.square(np.array([sig_w, sig_t])))
             c = inv @ r @ np.swapaxes(inv, -1, -2)
-            good &= np.all(np.isfinite(c), axis=(-2, -1))
+            good = regular & np.all(np.isfinite(c), axis=(-2, -1))
         ok_idx = idx[good]
         slip[ok_idx] = sol.slip[good]
         th[ok_idx] = sol.theta1_rad[good]
         dp[ok_idx] = sol.forces.drawbar_pull_N[good]
         cov[ok_idx] = c[good]
         reason[idx[~sol.converged]] = REASON_NO_SOLUTION
-        reason[idx[sol.converged & ~good]] = REASON_SINGULAR
+        reason[idx[sol.converged & ~regular]] = REASON_SINGULAR
+        reason[idx[regular & ~good]] = REASON_COVARIANCE
     ok = reason == REASON_OK
     z = wheel.radius_m * (1.0 - np.cos(th))
     if shape == ():
@@ -238,4 +241,5 @@ def _merge(base: SlipSolution | None, part: SlipSolution, mask: np.ndarray) -> S
 
 
 __all__ = ["Inversion", "invert_load_torque", "REASON_OK", "REASON_NON_FINITE",
-           "REASON_NEGATIVE_LOAD", "REASON_ZERO_LOAD", "REASON_NO_SOLUTION", "REASON_SINGULAR"]
+           "REASON_NEGATIVE_LOAD", "REASON_ZERO_LOAD", "REASON_NO_SOLUTION", "REASON_SINGULAR",
+           "REASON_COVARIANCE"]

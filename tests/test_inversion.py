@@ -154,13 +154,15 @@ def test_a_warm_start_that_fails_is_retried_cold():
     assert_allclose(both.slip, 0.2, atol=1e-6)
 
 
-def test_a_covariance_beyond_the_float_range_fails_the_wheel():
-    # At slip 0.8 J⁻¹ R J⁻ᵀ with σ_W = σ_T = 1e154 overflows: the wheel is not ok and its
-    # covariance is the failed wheels' +inf, not an ok estimate with an infinite covariance.
+@pytest.mark.parametrize("std", [1e154, 1e160])
+def test_a_covariance_beyond_the_float_range_fails_the_wheel(std):
+    # At slip 0.8 J⁻¹ R J⁻ᵀ with σ_W = σ_T = 1e154 overflows (at 1e160 σ² itself does): the
+    # wheel is not ok, for that reason, and its covariance is the failed wheels' +inf, not an
+    # ok estimate with an infinite covariance; nothing raises.
     f = forces_at_load(80.0, 0.8, 0.0, WH2, SOIL2)
-    big = invert_load_torque(80.0, float(f.torque_Nm), WH2, SOIL2, load_std_N=1e154,
-                             torque_std_Nm=1e154)
-    assert (big.ok, big.reason, big.slip) == (False, "singular jacobian", 0.0)
+    big = invert_load_torque(80.0, float(f.torque_Nm), WH2, SOIL2, load_std_N=std,
+                             torque_std_Nm=std)
+    assert (big.ok, big.reason, big.slip) == (False, "covariance not finite", 0.0)
     assert np.all(np.isinf(big.cov))
     plain = _invert(80.0, float(f.torque_Nm))
     assert plain.ok and np.all(np.isfinite(plain.cov))

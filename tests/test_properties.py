@@ -172,7 +172,7 @@ def test_paper_law_non_finite_slip_is_degraded_on_zero_slip(slip):
 WH2 = WheelParams.ding_wh2()
 SOIL = SoilParams.ding_simulant_wh2()
 INV_REASONS = {"non-finite input", "negative load", "zero load", "no solution in bounds",
-               "singular jacobian"}
+               "singular jacobian", "covariance not finite"}
 
 
 def check_inversion(est, load, torque):
