@@ -420,11 +420,9 @@ def test_the_visual_odometrys_scale_error_is_carried_in_the_covariance_and_never
     assert em.STATE_NAMES[em.IVOS] == "vo_scale"
 
 
-def test_the_start_transient_reopens_the_twist_to_the_ground_velocity_only_then():
-    # A rover at rest starts its wheels: they spin in place (the ground velocity says zero)
-    # and then the body lurches to 4 cm/s. The held-slip model has slip ≈ 1 by then and gates
-    # the lurch out; within a wheel's first travel the ground velocity re-opens the twist.
-    omega = 0.9
+def _wheels_started_under_a_body_at_rest(omega=0.9):
+    """1 s at rest, then 0.1 s of the wheels turning at ``omega`` while the ground velocity
+    says the body has not moved: the filter within its start transient."""
     cmd = WheelCommand(np.zeros(4), np.full(4, omega))
     ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False))
     ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
@@ -432,6 +430,15 @@ def test_the_start_transient_reopens_the_twist_to_the_ground_velocity_only_then(
     spin = [m for j in range(10) for m in msgs_at(round(1.0 + (j + 1) * 0.01, 10), omega=omega,
                                                     vo=lambda t: (0.0, 0.0))]
     ekf.step(spin, cmd, 1.1)
+    return ekf, cmd
+
+
+def test_the_start_transient_reopens_the_twist_to_the_ground_velocity_only_then():
+    # A rover at rest starts its wheels: they spin in place (the ground velocity says zero)
+    # and then the body lurches to 4 cm/s. The held-slip model has slip ≈ 1 by then and gates
+    # the lurch out; within a wheel's first travel the ground velocity re-opens the twist.
+    omega = 0.9
+    ekf, cmd = _wheels_started_under_a_body_at_rest(omega)
     assert ekf.kf.x[em.IVX] < 0.005  # wheels spinning, body at rest
     n_open = ekf.reacquired.get("visual_odometry_start", 0)
     lurch = [Measurement(VISUAL_ODOMETRY, 1.15, [0.04, -0.01], VO_STD)]
@@ -460,13 +467,7 @@ def test_a_start_lurch_reopens_the_twist_by_the_square_of_its_residual():
     # plain Kalman update of the ground velocity on a covariance whose v_x, v_y variances were
     # each increased by the square of their residual.
     omega = 0.9
-    cmd = WheelCommand(np.zeros(4), np.full(4, omega))
-    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False, use_imprint=False))
-    ekf.reset(VehicleState(0.0, 0.0, 0.0), 0.0)
-    run(ekf, 1.0, WheelCommand.stop())
-    spin = [m for j in range(10) for m in msgs_at(round(1.0 + (j + 1) * 0.01, 10), omega=omega,
-                                                    vo=lambda t: (0.0, 0.0))]
-    ekf.step(spin, cmd, 1.1)
+    ekf, cmd = _wheels_started_under_a_body_at_rest(omega)
     assert ekf._starting_up()
     x0, p0 = ekf.kf.x.copy(), ekf.kf.P.copy()
     z = np.array([0.04, -0.01])

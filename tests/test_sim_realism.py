@@ -311,34 +311,25 @@ def test_a_torque_limited_motor_does_not_reach_its_rate_and_sits_on_its_torque_l
     assert_allclose(t2.torque_Nm, t_eq, rtol=1e-3)
 
 
-def test_a_weak_motor_settles_far_below_half_its_command_on_its_torque_line():
+@pytest.mark.parametrize("direction", [1.0, -1.0], ids=["forwards", "backwards"])
+def test_a_weak_motor_settles_far_below_half_its_command_on_its_torque_line(direction):
     # Flat ground, every wheel needs T_eq at any rate: asked for 1.8 rad/s by a motor of
     # T_stall = 1.15 T_eq and ω0 = 2 rad/s, it turns at ω0 (1 − 1/1.15) = 0.26 rad/s, far
-    # below half the command: the search brackets the rate from rest up.
+    # below half the command: the search brackets the rate from rest up. Backwards (−1.8
+    # rad/s) the wheel needs −T_eq and settles at −0.26 rad/s with a torque of
+    # −T_stall (1 − |ω|/ω0) (a torque limit that saw only positive torques let it reach the
+    # full command).
     t_eq = float(steady_slip(ROVER, SOIL, 0.0, 0.0, 0.0, 0.9).forces.torque_Nm[0])
     stall = 1.15 * t_eq
     act = ActuatorConfig(motor_stall_torque_Nm=stall, motor_no_load_radps=2.0)
     sim = sim_with(DynamicSlipModel(ExactForces(), EquilibriumConfig(), WheelSoilConfig()),
                    slope_deg=0.0, actuators=act)
-    t = drive(sim, 30, WheelCommand(np.zeros(4), np.full(4, 1.8)))[-1]
+    t = drive(sim, 30, WheelCommand(np.zeros(4), np.full(4, 1.8 * direction)))[-1]
     # Within ω0 times the search's torque tolerance (10⁻³ T_stall).
-    assert_allclose(t.omega_radps, 2.0 * (1 - 1 / 1.15), rtol=0, atol=5e-3)
-    assert_allclose(t.torque_Nm, stall * (1 - t.omega_radps / 2.0), rtol=3e-3)
-
-
-def test_a_weak_motor_driving_backwards_settles_on_its_torque_line_too():
-    # The same motor commanded to −1.8 rad/s: a wheel turning backwards needs −T_eq, so the
-    # motor holds it at −ω0 (1 − 1/1.15) with a torque of −T_stall (1 − |ω|/ω0) (a torque
-    # limit that saw only positive torques let it reach the full command).
-    t_eq = float(steady_slip(ROVER, SOIL, 0.0, 0.0, 0.0, 0.9).forces.torque_Nm[0])
-    stall = 1.15 * t_eq
-    act = ActuatorConfig(motor_stall_torque_Nm=stall, motor_no_load_radps=2.0)
-    sim = sim_with(DynamicSlipModel(ExactForces(), EquilibriumConfig(), WheelSoilConfig()),
-                   slope_deg=0.0, actuators=act)
-    t = drive(sim, 30, WheelCommand(np.zeros(4), np.full(4, -1.8)))[-1]
-    assert_allclose(t.omega_radps, -2.0 * (1 - 1 / 1.15), rtol=0, atol=5e-3)
-    assert_allclose(t.torque_Nm, -stall * (1 + t.omega_radps / 2.0), rtol=3e-3)
-    assert t.vx_mps < 0.0
+    assert_allclose(t.omega_radps, direction * 2.0 * (1 - 1 / 1.15), rtol=0, atol=5e-3)
+    assert_allclose(t.torque_Nm, direction * stall * (1 - np.abs(t.omega_radps) / 2.0),
+                    rtol=3e-3)
+    assert np.sign(t.vx_mps) == direction
 
 
 def test_motor_no_load_speed_caps_the_rate():

@@ -361,24 +361,18 @@ def test_negative_side_slip_beyond_the_limit_is_out_of_range():
     assert read.ok and math.degrees(read.side_slip_rad) == pytest.approx(-30.0, abs=1.0)
 
 
-def test_a_track_narrower_than_the_wheel_is_not_its_trace():
-    # The trace of a 0.165 m wheel read for a wheel 1.4 times as wide: the contours are 0.71
-    # of its width apart, below the 0.8 a track of that wheel has; 1.2 times (0.83) is read.
+@pytest.mark.parametrize(("refused", "read", "band"), [(1.4, 1.2, (0.8, 1.0)),
+                                                       (0.5, 0.7, (1.3, 1.7))],
+                         ids=["narrower", "much_wider"])
+def test_a_track_of_another_width_than_the_wheel_is_not_its_trace(refused, read, band):
+    # The trace of a 0.165 m wheel read for a wheel of another width. Read for one 1.4 times
+    # as wide, its contours are 0.71 of that width apart, below the 0.8 a track of that wheel
+    # has (1.2 times, 0.83, is read); for one half as wide they are 2.0 apart, above the 1.7 a
+    # track has (0.7 times, 1.46, is read).
     shot = render_imprint(0.2, 0.0, WHEEL, rng=np.random.default_rng(7))
-    wide = dataclasses.replace(WHEEL, width_m=1.4 * WHEEL.width_m)
-    _assert_failed(ImprintEstimator(wide, shot.camera).estimate(shot.image), "no trace found")
-    wider = dataclasses.replace(WHEEL, width_m=1.2 * WHEEL.width_m)
-    read = ImprintEstimator(wider, shot.camera).estimate(shot.image)
-    assert read.ok and read.slip == pytest.approx(0.2, abs=0.02)
-
-
-def test_a_track_much_wider_than_the_wheel_is_not_its_trace():
-    # The same trace read for a wheel half as wide: the contours are 2.0 of its width apart,
-    # above the 1.7 a track of that wheel has; for a wheel 0.7 times as wide (1.46) it is read.
-    shot = render_imprint(0.2, 0.0, WHEEL, rng=np.random.default_rng(7))
-    half = dataclasses.replace(WHEEL, width_m=0.5 * WHEEL.width_m)
-    _assert_failed(ImprintEstimator(half, shot.camera).estimate(shot.image), "no trace found")
-    narrower = dataclasses.replace(WHEEL, width_m=0.7 * WHEEL.width_m)
-    read = ImprintEstimator(narrower, shot.camera).estimate(shot.image)
-    assert read.ok and read.slip == pytest.approx(0.2, abs=0.02)
-    assert 1.3 < read.track_width_m / narrower.width_m < 1.7
+    other = dataclasses.replace(WHEEL, width_m=refused * WHEEL.width_m)
+    _assert_failed(ImprintEstimator(other, shot.camera).estimate(shot.image), "no trace found")
+    close = dataclasses.replace(WHEEL, width_m=read * WHEEL.width_m)
+    est = ImprintEstimator(close, shot.camera).estimate(shot.image)
+    assert est.ok and est.slip == pytest.approx(0.2, abs=0.02)
+    assert band[0] < est.track_width_m / close.width_m < band[1]
