@@ -198,3 +198,45 @@ def test_arc_projection_is_the_nearest_point_of_the_arc_extended_by_its_end_tang
     # No sample is nearer than the foot; the nearest sample is at most one spacing further.
     assert nearest >= dist - 1e-9
     assert nearest <= dist + spacing
+
+
+def test_a_point_on_the_end_radius_of_an_arc_takes_the_arc_curvature():
+    # Centre (0, 0), R = 2, from angle 0 a quarter turn left: the end is (0, 2), heading π.
+    arc = ArcPath((0.0, 0.0), 2.0, 0.0, math.pi / 2)
+    p = arc.project(0.0, 3.0)  # polar angle exactly π/2, the end of the sweep, 1 m outside
+    assert_allclose([p.l_e_m, p.progress_m, p.theta_d_rad, p.curvature_1pm],
+                    [-1.0, math.pi, math.pi, 0.5], atol=1e-12)
+
+
+def test_a_corner_too_tight_for_the_radius_gets_a_fillet_of_half_the_shorter_leg():
+    # Legs of 1 m, a 90° turn: the largest fillet that fits cuts 0.5 m off each leg, r = 0.5.
+    p = PolylinePath(((0.0, 0.0), (1.0, 0.0), (1.0, 1.0)), corner_radius_m=10.0)
+    assert_allclose(p.length_m, 0.5 + 0.5 * math.pi / 2 + 0.5, rtol=1e-12)
+    mid = p.point_at(0.5 + 0.25 * math.pi / 2)
+    assert_allclose([mid.curvature_1pm, mid.theta_d_rad], [2.0, math.pi / 4], rtol=1e-12)
+    assert_allclose([mid.x_m, mid.y_m], [0.5 + 0.5 * math.sin(math.pi / 4),
+                                         0.5 - 0.5 * math.cos(math.pi / 4)], rtol=1e-12)
+
+
+def test_a_point_before_a_polyline_start_has_negative_progress_along_the_first_leg():
+    p = PolylinePath(((0.0, 0.0), (1.0, 0.0), (1.0, 1.0)), corner_radius_m=10.0)
+    pp = p.project(-0.5, 0.2)
+    assert_allclose([pp.l_e_m, pp.progress_m, pp.x_m, pp.y_m], [0.2, -0.5, -0.5, 0.0],
+                    atol=1e-12)
+
+
+def test_polyline_point_at_a_segment_start_belongs_to_the_segment_that_starts_there():
+    p = PolylinePath(((0.0, 0.0), (1.0, 0.0), (1.0, 1.0)), corner_radius_m=10.0)
+    # The fillet (r = 0.5) starts at progress 0.5: its curvature, not the straight's 0.
+    at = p.point_at(0.5)
+    assert_allclose([at.curvature_1pm, at.x_m, at.y_m], [2.0, 0.5, 0.0], atol=1e-12)
+    assert p.point_at(0.4999).curvature_1pm == 0.0
+
+
+def test_in_the_outer_wedge_of_an_unrounded_kink_the_lateral_error_keeps_its_sign():
+    # A kink of 1e-10 rad to the left gets no fillet; far to the right of it neither leg's
+    # perpendicular band holds the point, which goes to the kink: right of travel is negative.
+    p = PolylinePath(((0.0, 0.0), (0.0, 1.0), (-1e-10, 2.0)))
+    pp = p.project(1e6, 1.0 + 1e-6)
+    assert_allclose([pp.l_e_m, pp.progress_m, pp.x_m, pp.y_m], [-1e6, 1.0, 0.0, 1.0],
+                    rtol=1e-9, atol=1e-9)
