@@ -163,3 +163,11 @@ def test_scalar_and_array_paths_agree_inside_and_outside() -> None:
                                    rtol=0, atol=1e-12)
     bad = hm.gradient(np.array([np.nan, 0.0]), np.array([0.5, 0.5]))
     assert math.isnan(bad[0][0]) and math.isfinite(bad[0][1])
+
+
+def test_a_disc_patch_includes_its_boundary() -> None:
+    disc = SoilPatch(soil=HARD, center_xy_m=(1.0, -1.0), radius_m=0.5)
+    assert disc.contains(1.5, -1.0) and disc.contains(1.0, -0.5)  # exactly on the circle
+    assert not disc.contains(1.5 + 1e-12, -1.0)
+    assert PatchedTerrain(base=PlaneTerrain(slope_rad=0.0), patches=(disc,)).soil_at(0.5, -1.0) \
+        is HARD
