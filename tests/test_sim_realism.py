@@ -559,3 +559,21 @@ def test_every_trial_of_the_torque_limited_search_starts_from_the_steps_own_solu
         assert anchor.last is not starts[0].last  # the step's own solution
         for s in starts[2:]:
             assert s.last is anchor.last and s.jacobian is anchor.jacobian
+
+
+def test_soil_field_log_strength_has_zero_mean_over_its_extent():
+    # The raw smoothed noise has a nonzero sample mean; the field is shifted to mean 0 so that
+    # the median strength exp(ε) is 1, not a seed-dependent offset.
+    for seed in (0, 1, 2):
+        eps = _field(seed).log_strength
+        assert abs(float(eps.mean())) < 1e-12
+        assert_allclose(eps.std(), 0.2, rtol=1e-9)
+
+
+def test_soil_field_strength_at_a_non_finite_position_is_one():
+    f = _field(3)
+    assert f.strength_at(math.nan, 1.0) == 1.0
+    assert f.strength_at(1.0, math.inf) == 1.0
+    # Inside the grid at a node, the strength is exp(ε) of that node.
+    h = f.cell_m
+    assert_allclose(f.strength_at(3 * h, 2 * h), math.exp(f.log_strength[2, 3]), rtol=1e-12)
