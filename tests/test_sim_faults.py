@@ -166,3 +166,13 @@ def test_validation() -> None:
         FaultSchedule(stuck_wheels=(3,))  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match=r"dropouts\[0\]: .*unexpected keyword"):
         FaultSchedule(dropouts=[{"sensor": "gyro", "t_start": 0.0}])  # type: ignore[list-item]
+
+
+def test_a_window_that_ends_at_its_start_is_valid_and_never_active() -> None:
+    d = DropoutWindow(sensor="gyro", t_start_s=1.0, t_end_s=1.0)
+    s = StuckWheel(wheel=2, t_start_s=1.0, t_end_s=1.0)
+    assert not d.active(1.0) and not s.active(1.0)
+    f = FaultSchedule(dropouts=(d,), stuck_wheels=(s,))
+    assert not f.sensor_dropped("gyro", 1.0)
+    assert not f.stuck_mask(1.0).any()
+    assert len(f.filter([meas("gyro", 1.0, [0.0, 0.0, 0.0])])) == 1
