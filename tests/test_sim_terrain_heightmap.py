@@ -171,3 +171,13 @@ def test_a_disc_patch_includes_its_boundary() -> None:
     assert not disc.contains(1.5 + 1e-12, -1.0)
     assert PatchedTerrain(base=PlaneTerrain(slope_rad=0.0), patches=(disc,)).soil_at(0.5, -1.0) \
         is HARD
+
+
+def test_surface_normal_is_the_unit_upward_normal_of_the_gradient() -> None:
+    n = surface_normal(0.1, -0.2)
+    np.testing.assert_allclose(n, np.array([-0.1, 0.2, 1.0]) / math.sqrt(1.05), rtol=1e-12)
+    # Broadcast over arrays, shape (..., 3); its component along the gradient step is 0.
+    nn = surface_normal(np.array([0.0, 0.3]), np.array([0.0, 0.4]))
+    np.testing.assert_allclose(nn[0], [0.0, 0.0, 1.0], atol=0)
+    np.testing.assert_allclose(nn[1] @ np.array([1.0, 0.0, 0.3]), 0.0, atol=1e-15)
+    np.testing.assert_allclose(nn[1] @ np.array([0.0, 1.0, 0.4]), 0.0, atol=1e-15)
