@@ -577,3 +577,10 @@ def test_soil_field_strength_at_a_non_finite_position_is_one():
     # Inside the grid at a node, the strength is exp(ε) of that node.
     h = f.cell_m
     assert_allclose(f.strength_at(3 * h, 2 * h), math.exp(f.log_strength[2, 3]), rtol=1e-12)
+
+
+def test_soil_field_grid_starts_at_the_extent_and_spans_it_after_the_padding_is_cut():
+    # ℓ = 0.2 m, h = ℓ/4 = 0.05 m: 12 m is 240 cells, so 241 nodes per axis from (0, 0).
+    f = _field(4)
+    assert f.cell_m == 0.05 and f.origin_xy_m == (0.0, 0.0)
+    assert f.log_strength.shape == (241, 241)
