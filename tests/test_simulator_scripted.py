@@ -149,3 +149,13 @@ def test_imprint_track_distance_is_the_mean_of_the_step_end_speeds():
     [shot] = sim.images
     assert shot.t_s == pytest.approx(0.6, abs=1e-12)
     assert shot.laid_t_s == pytest.approx(0.325, abs=1e-9)
+
+
+def test_yaw_stays_wrapped_to_plus_minus_pi_through_a_left_turn_across_pi():
+    model = ScriptedSlipModel(ScriptedSlipConfig(noise_std=0.0), np.random.default_rng(0))
+    sim = Simulator(ROVER, PlaneTerrain(slope_rad=0.0), SOIL, model, dt_s=0.1,
+                    initial=InitialPose(yaw_rad=math.pi - 0.01))
+    cmd = WheelCommand(np.array([0.3, -0.3, -0.3, 0.3]), np.full(4, 0.9))
+    yaws = [sim.step(cmd).yaw_rad for _ in range(30)]
+    assert all(-math.pi <= y <= math.pi for y in yaws)
+    assert yaws[-1] < 0.0  # turned left past π, now just above −π
