@@ -137,3 +137,73 @@ def test_metrics_table_has_full_config_code_and_versions(tmp_path):
     # full precision in Parquet, the same numbers (to 6 digits) in the CSV
     for r, v in zip(csv_rows, table["rms_distance_m"], strict=True):
         assert float(r["rms_distance_m"]) == pytest.approx(v, rel=1e-5)
+
+
+def test_duplicate_runs_keep_the_first_occurrence_labels():
+    from experiments.config import RunSpec
+
+    (spec,) = expand({"duration_s": 1.0})
+    tasks = make_tasks([RunSpec(spec.config, {"seed": 1}, case="first"),
+                        RunSpec(spec.config, {"seed": 2}, case="second")])
+    assert len(tasks) == 1
+    assert tasks[0].case == "first" and tasks[0].varying == {"seed": 1}
+
+
+def test_progress_counts_failed_runs(tmp_path, monkeypatch):
+    import experiments.episode
+
+    real = experiments.episode.run_episode
+
+    def crash_seed_2(config):
+        if config["seed"] == 2:
+            raise RuntimeError("boom")
+        return real(config)
+
+    monkeypatch.setattr(experiments.episode, "run_episode", crash_seed_2)
+    calls = []
+    result = run_batch(expand({"duration_s": 1.0, "grid": {"seed": [1, 2, 3]}}), tmp_path,
+                       progress=lambda *a: calls.append(a))
+    assert calls == [(0, 3, 0), (1, 3, 0), (2, 3, 1), (3, 3, 1)]
+    assert [r["seed"] for r in result.failed] == [2]
+    assert rows(tmp_path / "metrics.csv")[1]["error"] == "RuntimeError: boom"
+
+
+def test_a_sigint_after_the_last_run_still_marks_the_batch_interrupted(tmp_path):
+    import os
+    import signal
+
+    class Finishes:
+        name, workers = "probe", 1
+
+        def run(self, fn, items, on_done, stop):
+            for key, arg in items:
+                on_done(key, True, fn(arg))
+            os.kill(os.getpid(), signal.SIGINT)  # handled: sets stop, no KeyboardInterrupt
+            return True
+
+        def close(self):
+            pass
+
+    result = run_batch(expand({"duration_s": 1.0}), tmp_path, executor=Finishes())
+    assert result.interrupted and result.done == 1 and not result.failed
+
+
+def test_the_metrics_table_takes_labels_from_this_batch_not_the_stored_record(tmp_path):
+    from experiments.config import RunSpec
+
+    (spec,) = expand({"duration_s": 1.0})
+    run_batch([RunSpec(spec.config, {}, case="before")], tmp_path)
+    again = run_batch([RunSpec(spec.config, {}, case="after")], tmp_path)
+    assert again.skipped == 1
+    assert [r["case"] for r in rows(tmp_path / "metrics.csv")] == ["after"]
+    assert again.records[0]["case"] == "after"
+
+
+def test_an_empty_batch_has_the_table_ii_columns_and_logs_nothing(tmp_path):
+    _, cols = batch.metrics_rows([], [])
+    assert cols[:2] == ["run_id", "status"]
+    assert cols[2:2 + len(batch.METRIC_COLUMNS)] == list(batch.METRIC_COLUMNS)
+    logs = []
+    result = run_batch([], tmp_path, log=logs.append)
+    assert logs == [] and result.total == 0 and result.records == []
+    assert header(tmp_path / "metrics.csv")[2:9] == list(batch.METRIC_COLUMNS)
