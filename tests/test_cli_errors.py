@@ -194,3 +194,12 @@ def test_a_table_on_the_command_line_runs_or_is_refused_in_one_line(tmp_path, ca
                       "--set", "sim={initial=1}")
     assert rc == 2 and err == ["slipctl: error: 'sim.initial' must be a table, got 1"]
     assert no_runs_written(tmp_path / "bad")
+
+
+def test_a_single_run_error_is_not_prefixed_with_a_run_number(tmp_path, capsys):
+    p = tmp_path / "one.toml"
+    p.write_text("duration_s = 1.0\n[rover]\nmass_kg = -1\n")
+    rc, err = run_cli(capsys, "run", str(p), "--out", str(tmp_path / "out"), "--workers", "1")
+    assert rc == 2
+    assert err == ["slipctl: error: 'rover': RoverParams.mass_kg = -1 is out of range: must be in "
+                   "(0, inf)"]
