@@ -155,3 +155,13 @@ def test_exit_code_that_never_shows_up_is_unknown():
 
     assert _exit_text(_exit_code(_DeadWorker(late=10**9), timeout_s=0.1)) == "exit code unknown"
     assert _exit_text(3) == "exit code 3"
+
+
+@pytest.mark.parametrize("port", ["0", "65536", "x"])
+def test_scheduler_ports_outside_1_to_65535_are_refused(port):
+    from experiments.executors import _check_address
+    from slipctl.errors import ConfigError
+
+    _check_address("tcp://host:65535")
+    with pytest.raises(ConfigError, match="port in 1-65535"):
+        _check_address(f"tcp://host:{port}")
