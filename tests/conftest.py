@@ -1,6 +1,7 @@
 import os
 import signal
 
+import pytest
 from hypothesis import HealthCheck, settings
 
 # Machines running the suite are small and noisy: no per-example deadline. CI is derandomised
@@ -21,3 +22,22 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if os.enviro
 # default on exec.
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+@pytest.fixture
+def seed_2_crashes(monkeypatch):
+    """Make every in-process run of seed 2 raise ``RuntimeError(message)``: call the fixture's
+    value with the message. The other seeds run as usual."""
+    import experiments.episode
+
+    real = experiments.episode.run_episode
+
+    def install(message):
+        def crash_on_seed_2(config):
+            if config["seed"] == 2:
+                raise RuntimeError(message)
+            return real(config)
+
+        monkeypatch.setattr(experiments.episode, "run_episode", crash_on_seed_2)
+
+    return install

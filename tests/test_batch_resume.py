@@ -149,17 +149,8 @@ def test_duplicate_runs_keep_the_first_occurrence_labels():
     assert tasks[0].case == "first" and tasks[0].varying == {"seed": 1}
 
 
-def test_progress_counts_failed_runs(tmp_path, monkeypatch):
-    import experiments.episode
-
-    real = experiments.episode.run_episode
-
-    def crash_seed_2(config):
-        if config["seed"] == 2:
-            raise RuntimeError("boom")
-        return real(config)
-
-    monkeypatch.setattr(experiments.episode, "run_episode", crash_seed_2)
+def test_progress_counts_failed_runs(tmp_path, seed_2_crashes):
+    seed_2_crashes("boom")
     calls = []
     result = run_batch(expand({"duration_s": 1.0, "grid": {"seed": [1, 2, 3]}}), tmp_path,
                        progress=lambda *a: calls.append(a))

@@ -85,17 +85,8 @@ def test_run_with_sensors_and_imprint_writes_their_tables(tmp_path):
     assert len(imp["t_s"]) == 4
 
 
-def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path, capsys, monkeypatch):
-    import experiments.episode
-
-    real = experiments.episode.run_episode
-
-    def crash_on_seed_2(config):
-        if config["seed"] == 2:
-            raise RuntimeError("the simulator fell over")
-        return real(config)
-
-    monkeypatch.setattr(experiments.episode, "run_episode", crash_on_seed_2)
+def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path, capsys, seed_2_crashes):
+    seed_2_crashes("the simulator fell over")
     p = tmp_path / "mixed.toml"
     p.write_text('duration_s = 1.0\n[grid]\nseed = [1, 2, 3]\n')
     out = tmp_path / "out"
