@@ -65,13 +65,26 @@ def max_commanded_toe_deg(ts: Mapping[str, np.ndarray]) -> float:
     return float(np.degrees(max(np.max(front), np.max(rear))))
 
 
+def _last_moving_row(ts: Mapping[str, np.ndarray], n: int) -> int:
+    """Index of the last row in which the body moves, or of the last row (see path_metrics)."""
+    if n and "vx_mps" in ts and "vy_mps" in ts:
+        moving = np.nonzero(body_moving(ts))[0]
+        if moving.size:
+            return int(moving[-1])
+    return n - 1
+
+
 def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str, float]:
     """Distance and orientation errors of a time series, in the units of [I Table II].
 
     - distance error: |l_e|, RMS over the samples and the final value, in m and in % of the
       path length;
     - orientation error: θ0 + β0 − θ_d (the direction of travel against the path), RMS and
-      final, in degrees;
+      final, in degrees. When the series has ``vx_mps`` and ``vy_mps``, the final value is that
+      of the last row in which the body moves (:func:`body_moving`; the last row if it never
+      does): a rover that has stopped has no direction of travel, and the β0 of the creep of
+      its last millimetre per second (the wheels stopped at the path's end) is noise of tens
+      of degrees;
     - ``path_completed``: the fraction of the path's length covered (progress, clipped to 0–1);
     - ``rms_orientation_after_start_deg`` (when the series has ``t_s``, ``vx_mps`` and
       ``vy_mps``): the orientation RMS from :data:`START_LURCH_S` after the body first moves
@@ -98,7 +111,7 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
         "rms_distance_m": rms(le),
         "final_distance_m": float(abs(le[-1])),
         "rms_orientation_deg": rms(orient_deg),
-        "final_orientation_deg": float(abs(orient_deg[-1])),
+        "final_orientation_deg": float(abs(orient_deg[_last_moving_row(ts, le.size)])),
         "path_completed": float(np.clip(final_progress / path_length_m, 0.0, 1.0)),
         "max_distance_m": float(np.max(np.abs(le))),
         "final_lateral_m": float(le[-1]),

@@ -122,6 +122,23 @@ def test_final_values_are_those_of_the_last_sample():
     assert_allclose(m["final_distance_pct"], 100 * 0.03 / 1.07, rtol=1e-12)
 
 
+def test_the_final_orientation_is_that_of_the_last_row_in_which_the_body_moves():
+    # θ0 + β0 = 1°, 2°, 3° while the rover drives at 45 mm/s, then the wheels stop at the
+    # path's end and its last creep (1 µm/s and 4 µm/s, below the 4.5 mm/s threshold) has a
+    # β0 of −50°: the final orientation is the 3° of the last row that moves, not 50°.
+    ts = trajectory([0.0, 0.3, 0.6, 0.9, 0.9], np.zeros(5), 0.0, [1.0, 2.0, 3.0, -50.0, -50.0])
+    ts["vx_mps"] = np.array([0.045, 0.045, 0.045, 1e-6, 0.0])
+    ts["vy_mps"] = np.array([0.0, 0.0, 0.0, 0.0, 4e-6])
+    m = path_metrics(ts, LENGTH)
+    assert_allclose(m["final_orientation_deg"], 3.0, rtol=1e-12)
+    # The RMS keeps every row (as [I Table II] averages over its run).
+    assert_allclose(m["rms_orientation_deg"], math.sqrt((1 + 4 + 9 + 2 * 2500) / 5), rtol=1e-12)
+    # A body that never moves: the last row.
+    ts["vx_mps"] = np.zeros(5)
+    ts["vy_mps"] = np.zeros(5)
+    assert_allclose(path_metrics(ts, LENGTH)["final_orientation_deg"], 50.0, rtol=1e-12)
+
+
 def test_the_orientation_after_the_start_leaves_out_the_lurch_of_the_first_second():
     # 0.1 s rows. At rest for 0.5 s (heading 1° off), then the body moves at 40 mm/s: the first
     # moving row (t = 0.5 s) lurches at θ0 + β0 = −40°, the next 0.2 s at −10°, then 5° to
