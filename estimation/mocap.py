@@ -88,6 +88,10 @@ class MocapConfig:
         one nearest to this long before it.
     heading
         ``"camera"`` or ``"gyro"`` (:data:`HEADING_SOURCES`).
+    calibration_error_std_m, calibration_length_m
+        The simulated camera's smooth error over the ground, per axis [m], and its correlation
+        length [m] (``sim.sensors.PoseFixConfig``). The estimator does not know it, as [I] did
+        not know its camera's: it configures only the simulated camera, like ``rate_hz``.
     """
 
     rate_hz: float = 10.0
@@ -95,9 +99,13 @@ class MocapConfig:
     yaw_noise_std_rad: float = math.radians(0.02)
     diff_period_s: float = 0.5
     heading: str = "camera"
+    calibration_error_std_m: float = 0.0
+    calibration_length_m: float = 0.5
 
     def __post_init__(self) -> None:
         o = "MocapConfig"
+        keep_in_range(self, o, "calibration_error_std_m", 0.0, 1.0)
+        keep_in_range(self, o, "calibration_length_m", 0.0, 100.0, lo_open=True)
         keep_in_range(self, o, "rate_hz", 0.0, 1000.0, lo_open=True)
         keep_in_range(self, o, "position_noise_std_m", 0.0, 1.0)
         keep_in_range(self, o, "yaw_noise_std_rad", 0.0, math.pi / 2)

@@ -437,7 +437,9 @@ def build_sensor_config(sc: Scenario) -> SensorSuiteConfig | None:
         cam = build_mocap_config(sc)
         pose = PoseFixConfig(enabled=True, rate_hz=cam.rate_hz,
                              position_noise_std_m=cam.position_noise_std_m,
-                             yaw_noise_std_rad=cam.yaw_noise_std_rad)
+                             yaw_noise_std_rad=cam.yaw_noise_std_rad,
+                             calibration_error_std_m=cam.calibration_error_std_m,
+                             calibration_length_m=cam.calibration_length_m)
         if store:
             return dataclasses.replace(conf, pose_fix=pose)
         # The paper's rover integrated a gyro for its heading [I Sec. IV-A].

@@ -30,6 +30,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from sim.motion import StepMotion
+from sim.random_field import GridField, gaussian_field
 from sim.truth import TruthSample
 from slipctl._validate import check_int, check_range
 from slipctl.errors import ConfigError
@@ -318,6 +319,11 @@ class MotorTorqueConfig:
                                                  0.0, 0.5))
 
 
+#: The ground (x_min, x_max, y_min, y_max) [m] over which an overhead camera's calibration
+#: error is drawn (:class:`PoseFixConfig`): the simulator's default test area, the soil field's.
+CALIBRATION_EXTENT_M = (-1.0, 4.0, -2.5, 2.5)
+
+
 @dataclass(**_DATACLASS)
 class PoseFixConfig:
     """A low-rate external pose fix (x, y, yaw): an overhead camera or motion capture.
@@ -337,6 +343,15 @@ class PoseFixConfig:
         Constant (x, y) offset [m].
     yaw_bias_rad
         Constant yaw offset [rad].
+    calibration_error_std_m
+        Standard deviation, per axis, of a smooth error over the ground [m]: the part of an
+        overhead camera's accuracy that its precision does not show (lens and stereo
+        calibration residuals). Each axis's error is a function of the true position, a
+        Gaussian random field (:func:`sim.random_field.gaussian_field`) drawn once per run over
+        :data:`CALIBRATION_EXTENT_M` (edge values beyond it). 0 (the default): none
+        (docs/design.md §8.13).
+    calibration_length_m
+        Correlation length ℓ of that error [m] (correlation exp(−r²/ℓ²)), > 0.
     """
 
     enabled: bool = False
@@ -346,6 +361,8 @@ class PoseFixConfig:
     yaw_noise_std_rad: float = math.radians(0.5)
     position_bias_m: tuple[float, float] = (0.0, 0.0)
     yaw_bias_rad: float = 0.0
+    calibration_error_std_m: float = 0.0
+    calibration_length_m: float = 0.5
 
     def __post_init__(self) -> None:
         o = "PoseFixConfig"
@@ -355,6 +372,11 @@ class PoseFixConfig:
         _set(self, "yaw_noise_std_rad", _nonneg(o, "yaw_noise_std_rad", self.yaw_noise_std_rad))
         _set(self, "position_bias_m", _vec(o, "position_bias_m", self.position_bias_m, 2))
         _set(self, "yaw_bias_rad", check_range(o, "yaw_bias_rad", self.yaw_bias_rad))
+        _set(self, "calibration_error_std_m",
+             check_range(o, "calibration_error_std_m", self.calibration_error_std_m, 0.0, 1.0))
+        _set(self, "calibration_length_m",
+             check_range(o, "calibration_length_m", self.calibration_length_m, 0.0, 100.0,
+                         lo_open=True))
 
 
 @dataclass(**_DATACLASS)
@@ -636,10 +658,25 @@ class PoseFixSensor(_PeriodicSensor):
     def __init__(self, config: PoseFixConfig, rng: np.random.Generator) -> None:
         std = (config.position_noise_std_m, config.position_noise_std_m, config.yaw_noise_std_rad)
         bias = (*config.position_bias_m, config.yaw_bias_rad)
+        self.calibration_error: tuple[GridField, GridField] | None = None
+        if config.calibration_error_std_m > 0.0:
+            # A child stream, so that the white noise is the same with and without the field.
+            g = rng.spawn(1)[0]
+            ex, ey = (gaussian_field(config.calibration_error_std_m, config.calibration_length_m,
+                                     CALIBRATION_EXTENT_M, g) for _ in range(2))
+            self.calibration_error = (ex, ey)
         super().__init__(POSE_FIX, config.rate_hz, config.dropout_prob, rng, std, bias, 0.0, 3)
 
     def _truth_values(self, motion: StepMotion, times: np.ndarray) -> np.ndarray:
-        return motion.pose_at(times)
+        pose = motion.pose_at(times)
+        if self.calibration_error is None:
+            return pose
+        ex, ey = self.calibration_error
+        pose = np.array(pose, dtype=float)
+        x, y = pose[:, 0].copy(), pose[:, 1].copy()
+        pose[:, 0] += ex.at_many(x, y)
+        pose[:, 1] += ey.at_many(x, y)
+        return pose
 
     def _finish(self, values: np.ndarray) -> np.ndarray:
         values = values.copy()
@@ -746,7 +783,7 @@ class SensorSuite:
 __all__ = [
     "Sensor", "SampleClock",
     "ImuConfig", "WheelEncoderConfig", "SteeringEncoderConfig", "MotorTorqueConfig",
-    "PoseFixConfig", "VisualOdometryConfig", "SensorSuiteConfig",
+    "CALIBRATION_EXTENT_M", "PoseFixConfig", "VisualOdometryConfig", "SensorSuiteConfig",
     "GyroSensor", "AccelSensor", "WheelEncoderSensor", "SteeringEncoderSensor",
     "MotorTorqueSensor", "PoseFixSensor", "VisualOdometrySensor", "SensorSuite",
 ]

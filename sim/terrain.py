@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from sim.random_field import GridField, gaussian_field
 from slipctl._validate import check_range, keep_in_range
 from slipctl.errors import ConfigError
 from slipctl.params import SoilParams
@@ -447,12 +448,9 @@ class SoilFieldConfig:
 class SoilStrengthField:
     """A sampled realisation of :class:`SoilFieldConfig`, bilinearly interpolated.
 
-    The field is white noise on a grid of spacing h = ℓ/4 convolved (by FFT, on a grid padded by
-    3ℓ on each side so that its periodicity does not show) with the Gaussian kernel
-    exp(−r²/(2a²)). Smoothing white noise with a kernel of standard deviation a gives a field
-    whose correlation is a Gaussian of standard deviation a√2, exp(−r²/(4a²)); a = ℓ/2 makes
-    it exp(−r²/ℓ²). The field is then shifted and scaled to zero mean and the standard
-    deviation ``std`` over the covered extent.
+    ε is :func:`sim.random_field.gaussian_field` (white noise on a grid of spacing ℓ/4 smoothed
+    by a Gaussian kernel, then shifted and scaled to zero mean and the standard deviation
+    ``std`` over the covered extent); the strength k = exp(ε) is interpolated between its nodes.
 
     Parameters
     ----------
@@ -464,45 +462,18 @@ class SoilStrengthField:
 
     def __init__(self, config: SoilFieldConfig, rng: np.random.Generator) -> None:
         self.config = config
-        ell = config.correlation_length_m
-        x0, x1, y0, y1 = config.extent_m
-        self.cell_m = ell / 4.0
-        pad = 3.0 * ell
-        nx = int(math.ceil((x1 - x0 + 2 * pad) / self.cell_m)) + 1
-        ny = int(math.ceil((y1 - y0 + 2 * pad) / self.cell_m)) + 1
-        white = rng.standard_normal((ny, nx))
-        a = 0.5 * ell / self.cell_m  # kernel std in cells
-        ky = np.fft.fftfreq(ny)[:, None]
-        kx = np.fft.rfftfreq(nx)[None, :]
-        # Fourier transform of the (unnormalised) Gaussian kernel of std a cells.
-        g = np.exp(-2.0 * (math.pi * a) ** 2 * (kx * kx + ky * ky))
-        eps = np.fft.irfft2(np.fft.rfft2(white) * g, s=(ny, nx))
-        i0 = int(round(pad / self.cell_m))
-        eps = eps[i0:ny - i0, i0:nx - i0]
-        sd = float(eps.std())
-        eps = (eps - float(eps.mean())) * (config.std / sd if sd > 0 else 0.0)
-        self.origin_xy_m = (x0, y0)
-        self._eps = eps
-        self._k = np.exp(eps)
+        eps = gaussian_field(config.std, config.correlation_length_m, config.extent_m, rng)
+        self.cell_m = eps.cell_m
+        self.origin_xy_m = eps.origin_xy_m
+        self._eps = eps.values
+        self._k = GridField(np.exp(eps.values), eps.origin_xy_m, eps.cell_m)
 
     @property
     def log_strength(self) -> np.ndarray:
         """ε on the grid (rows along y), read-only view."""
-        v = self._eps.view()
-        v.setflags(write=False)
-        return v
+        return self._eps.view()
 
     def strength_at(self, x_m: float, y_m: float) -> float:
-        """k(x, y) = exp(ε), bilinear in the grid, clamped to the edge outside it."""
-        ny, nx = self._k.shape
-        u = (x_m - self.origin_xy_m[0]) / self.cell_m
-        v = (y_m - self.origin_xy_m[1]) / self.cell_m
-        if not (math.isfinite(u) and math.isfinite(v)):
-            return 1.0
-        u = min(max(u, 0.0), nx - 1.0)
-        v = min(max(v, 0.0), ny - 1.0)
-        ix, iy = min(int(u), nx - 2), min(int(v), ny - 2)
-        fu, fv = u - ix, v - iy
-        k = self._k
-        return float((1 - fu) * (1 - fv) * k[iy, ix] + fu * (1 - fv) * k[iy, ix + 1]
-                     + (1 - fu) * fv * k[iy + 1, ix] + fu * fv * k[iy + 1, ix + 1])
+        """k(x, y) = exp(ε), bilinear in the grid, clamped to the edge outside it; 1 at a
+        non-finite position."""
+        return self._k.at(x_m, y_m, default=1.0)
