@@ -69,6 +69,10 @@ class MocapConfig:
       ``heading = "gyro"`` integrates the gyro for real.
     - ``diff_period_s = 0.5``: the paper's control period, the interval over which it
       differentiated positions.
+    - ``calibration_error_std_m = 0``: no calibration error. The accuracy of a camera is a
+      property of one installation (its lens, its calibration, where it stands), not of the
+      way of sensing; the demo's ``table2.toml`` adds that of [I]'s, 1 cm with a correlation
+      length of 0.5 m (docs/design.md §8.13).
     - ``heading = "camera"``: the heading of each fix comes with the fix, with the noise above.
       ``"gyro"`` is what [I] did: the first fix's heading, then the integrated z rate of the
       rover's gyro (its IMU messages; the yaw rate ψ̇ of the body rates through

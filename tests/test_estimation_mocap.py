@@ -1,5 +1,6 @@
 """The motion-capture estimator on hand-built camera fixes (no simulator)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -288,7 +289,8 @@ def test_config_rejects_an_unknown_heading_source():
 
 def test_the_default_camera_is_the_papers_sensing_of_the_demo():
     # The demo's table2.toml spells out the paper's sensing (1 mm per fix, a gyro's 0.02° on the
-    # heading, docs/design.md §8.13); a run that asks for `mocap` without options gets the same.
+    # heading, docs/design.md §8.13); a run that asks for `mocap` without options gets the same,
+    # but for the calibration error of the paper's installation, which only table2.toml adds.
     from experiments.cli import packaged_config
     from experiments.config import expand, load_runs
     from experiments.scenario import build_mocap_config, build_scenario
@@ -296,6 +298,8 @@ def test_the_default_camera_is_the_papers_sensing_of_the_demo():
     (spec, *_) = load_runs(packaged_config("table2.toml"), ["seed=1"])
     demo = build_mocap_config(build_scenario(spec.config))
     plain = build_mocap_config(build_scenario(expand({"estimator": {"kind": "mocap"}})[0].config))
-    assert demo == plain == MocapConfig()
+    assert plain == MocapConfig()
+    assert demo == dataclasses.replace(plain, calibration_error_std_m=0.01)
+    assert (plain.calibration_error_std_m, plain.calibration_length_m) == (0.0, 0.5)
     assert MocapConfig().position_noise_std_m == 0.001
     assert MocapConfig().yaw_noise_std_rad == pytest.approx(math.radians(0.02), rel=1e-12)
