@@ -35,6 +35,8 @@ class GridField:
         if values.ndim != 2 or min(values.shape) < 2:
             raise ValueError(f"GridField values must be a 2-D grid of at least 2 × 2 nodes, "
                              f"got shape {values.shape}")
+        if not (math.isfinite(cell_m) and cell_m > 0.0):
+            raise ValueError(f"GridField cell_m = {cell_m!r} must be a finite spacing > 0 [m]")
         values.setflags(write=False)
         self.values = values
         self.origin_xy_m = (float(origin_xy_m[0]), float(origin_xy_m[1]))

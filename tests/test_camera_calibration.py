@@ -70,6 +70,9 @@ def test_grid_field_is_bilinear_between_its_nodes_and_clamped_outside():
     assert f.at(math.nan, 0.0) == 0.0 and f.at(1.0, math.inf, default=7.0) == 7.0
     with pytest.raises(ValueError, match="2 × 2"):
         GridField(np.zeros((1, 5)), (0.0, 0.0), 0.1)
+    for cell in (0.0, -0.1, math.nan):
+        with pytest.raises(ValueError, match="cell_m"):
+            GridField(np.zeros((2, 2)), (0.0, 0.0), cell)
 
 
 @settings(max_examples=50, deadline=None)
