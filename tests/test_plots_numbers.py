@@ -1,0 +1,231 @@
+"""The numbers the report's figures show: heatmap cells, the best cell, the diverged crosses.
+
+Every case is small and built by hand, so that what a figure must show can be worked out on
+paper; figures are inspected through their matplotlib objects instead of being written.
+"""
+
+import functools
+
+import numpy as np
+import pytest
+from matplotlib.patches import Rectangle
+from numpy.testing import assert_allclose
+
+from experiments import plots, report
+from experiments.config import expand
+from experiments.report import Results, make_grid
+
+K1, K2 = "controller.gains.k1", "controller.gains.k2"
+PATH_M = 1.07  # the default path's length
+# Every run covers the 1.07 m path in this time: the operating speed is 3.2 cm/s.
+DURATION_S = PATH_M / 0.032
+
+
+@pytest.fixture
+def figures(monkeypatch):
+    """The figures the plotting functions draw, kept open for inspection instead of saved."""
+    drawn = []
+    monkeypatch.setattr(plots, "save", lambda fig, out_png, dpi=120: drawn.append(fig) or out_png)
+    yield drawn
+    for fig in drawn:
+        plots._plt().close(fig)
+
+
+def run(k1, k2, dist, orient, *, done=1.0, seed=1, status="ok"):
+    """The record of one run of the paper's law at gains (k1, k2) with its two headline metrics
+    (a failed run has no metrics, as the batch writes it)."""
+    (spec,) = expand({"controller": {"kind": "paper", "gains": {"k1": k1, "k2": k2}},
+                      "seed": seed})
+    metrics = {"rms_distance_pct": dist, "rms_orientation_deg": orient, "path_completed": done,
+               "duration_s": DURATION_S, "end_reason": "completed" if done == 1.0 else "timeout"}
+    return {"run_id": f"{k1}-{k2}-{seed}", "status": status, "config": spec.config,
+            "metrics": metrics if status == "ok" else {}}
+
+
+# k1 ∈ {1, 10, 100} (columns) × k2 ∈ {0.5, 2} (rows); per cell, (distance RMS %, orientation
+# RMS °) of its runs:
+#   (1, 0.5)   (4, 3), (6, 3)            → 5, 3
+#   (10, 0.5)  (1, 1.5), (2, 2.5), (6, 2) → mean 3 (median 2), 2
+#   (100, 0.5) (0.5, 30), (0.5, 2)        → 0.5, 16; one run diverged (orientation > 12°)
+#   (1, 2)     (8, 1)                     → 8, 1: the lowest orientation error
+#   (10, 2)    (2.5, 2) and a failed run  → 2.5, 2 (the failed run has no numbers)
+#   (100, 2)   (4, 2) over half the path  → 4, 2; diverged (less than 95 % of the path)
+# The best cell is (10, 0.5): the lowest distance error among cells with no diverged or failed
+# run; the lowest of all, (100, 0.5), and the lowest orientation error, (1, 2), are not it.
+GAIN_RUNS = [(1, 0.5, 4, 3), (1, 0.5, 6, 3), (10, 0.5, 1, 1.5), (10, 0.5, 2, 2.5),
+             (10, 0.5, 6, 2), (100, 0.5, 0.5, 30), (100, 0.5, 0.5, 2), (1, 2, 8, 1),
+             (10, 2, 2.5, 2)]
+GAIN_DIST = [[5, 3, 0.5], [8, 2.5, 4]]
+GAIN_ORIENT = [[3, 2, 16], [1, 2, 2]]
+GAIN_CROSSED = {(100.0, 0.5), (10.0, 2.0), (100.0, 2.0)}
+GAIN_BEST = (10.0, 0.5)
+
+
+@pytest.fixture
+def gain_results(tmp_path):
+    recs = [run(float(k1), k2, d, o, seed=i) for i, (k1, k2, d, o) in enumerate(GAIN_RUNS)]
+    recs += [run(10.0, 2.0, 0.0, 0.0, seed=98, status="error"),
+             run(100.0, 2.0, 4.0, 2.0, done=0.5, seed=99)]
+    return Results(tmp_path, recs, [K1, K2], {})
+
+
+@pytest.fixture
+def gain_grid(gain_results):
+    return make_grid(gain_results, K1, K2)
+
+
+def heatmap_panels(fig):
+    """The heatmap axes of a figure (those holding a mesh), left to right."""
+    return [ax for ax in fig.axes if ax.collections and ax.get_label() != "<colorbar>"]
+
+
+def cell_edges(ax):
+    """The x and y cell edges of the heatmap drawn in ``ax`` (the mesh's own corners)."""
+    corners = ax.collections[0].get_coordinates()
+    return corners[0, :, 0], corners[:, 0, 1]
+
+
+def cell_of(ax, x, y):
+    """The (column value index, row value index) of the heatmap cell holding the point."""
+    xe, ye = cell_edges(ax)
+    i, j = np.searchsorted(xe, x) - 1, np.searchsorted(ye, y) - 1
+    assert xe[i] < x < xe[i + 1] and ye[j] < y < ye[j + 1], "a mark on a cell edge"
+    return int(i), int(j)
+
+
+def marks(ax, marker, xs, ys):
+    """The cells (x value, y value) marked with ``marker``, one entry per mark."""
+    out = []
+    for line in ax.lines:
+        if line.get_marker() == marker:
+            i, j = cell_of(ax, line.get_xdata()[0], line.get_ydata()[0])
+            out.append((xs[i], ys[j]))
+    return out
+
+
+def written(ax):
+    """The numbers written in the cells: {(x, y): text}."""
+    return {tuple(float(c) for c in t.get_position()): t.get_text() for t in ax.texts}
+
+
+def expected_text(values, xs, ys, fmt):
+    return {(x, y): fmt.format(values[j][i]) for j, y in enumerate(ys)
+            for i, x in enumerate(xs) if np.isfinite(values[j][i])}
+
+
+# --- the grid of a two-key sweep ---------------------------------------------------------------
+
+def test_grid_cells_are_means_over_their_ok_runs_and_crossed_when_any_run_diverged(gain_grid):
+    # Rows are k2, columns k1, as an image; a cell's number is the mean over its finished runs
+    # (not the median: (10, 0.5) holds 1, 2, 6); one diverged or failed run crosses its cell.
+    assert gain_grid.xs == [1.0, 10.0, 100.0] and gain_grid.ys == [0.5, 2.0]
+    assert_allclose(gain_grid.mean("rms_distance_pct"), GAIN_DIST)
+    assert_allclose(gain_grid.mean("rms_orientation_deg"), GAIN_ORIENT)
+    assert gain_grid.diverged().tolist() == [[False, False, True], [False, True, True]]
+    assert gain_grid.best("rms_distance_pct") == GAIN_BEST
+
+
+# --- heatmaps ---------------------------------------------------------------------------------
+
+def test_heatmap_cells_show_their_own_mean_at_their_own_gains(gain_grid, figures, tmp_path):
+    report.plot_gain_heatmaps(gain_grid, tmp_path / "h.png")
+    dist, orient = heatmap_panels(figures[0])
+    xs, ys = gain_grid.xs, gain_grid.ys
+    assert written(dist) == expected_text(GAIN_DIST, xs, ys, "{:.2g}")
+    assert written(orient) == expected_text(GAIN_ORIENT, xs, ys, "{:.2g}")
+    # The colours are the same numbers, rows k2 upwards and columns k1 rightwards.
+    assert_allclose(dist.collections[0].get_array(), GAIN_DIST)
+    assert_allclose(orient.collections[0].get_array(), GAIN_ORIENT)
+    for ax in (dist, orient):
+        for (x, y) in written(ax):
+            assert cell_of(ax, x, y) == (xs.index(x), ys.index(y))
+
+
+def test_heatmap_marks_the_best_distance_cell_and_crosses_the_diverged_ones(gain_grid, figures,
+                                                                           tmp_path):
+    # Both panels mark the same best cell: the lowest mean distance error among cells with no
+    # diverged run, even on the orientation panel, whose lowest number is elsewhere.
+    report.plot_gain_heatmaps(gain_grid, tmp_path / "h.png")
+    xs, ys = gain_grid.xs, gain_grid.ys
+    i, j = xs.index(GAIN_BEST[0]), ys.index(GAIN_BEST[1])
+    for ax in heatmap_panels(figures[0]):
+        (box,) = [p for p in ax.patches if isinstance(p, Rectangle)]
+        xe, ye = cell_edges(ax)
+        assert_allclose([box.get_x(), box.get_y()], [xe[i], ye[j]])
+        assert_allclose([box.get_x() + box.get_width(), box.get_y() + box.get_height()],
+                        [xe[i + 1], ye[j + 1]])
+        assert marks(ax, "*", xs, ys) == [GAIN_BEST]
+        crosses = marks(ax, "x", xs, ys)
+        assert sorted(crosses) == sorted(GAIN_CROSSED)  # each diverged cell once
+
+
+def test_heatmap_writes_light_numbers_on_dark_cells_and_dark_on_light(figures):
+    # viridis runs from dark purple (lowest) to yellow (highest): the lowest number is written
+    # in white, the highest in black, so that both can be read.
+    fig, ax = plots._plt().subplots()
+    figures.append(fig)
+    values = np.array([[2.0, 3.0], [5.0, 6.0]])
+    mesh = plots.draw_heatmap(ax, [1.0, 2.0], [1.0, 2.0], values, "v", fmt="{:.0f}")
+    colour = {t.get_text(): t.get_color() for t in ax.texts}
+    assert colour["2"] == "w" and colour["6"] == "k"
+    # The colour scale spans the numbers shown: the lowest at its bottom, the highest at its top.
+    assert (mesh.norm.vmin, mesh.norm.vmax) == (2.0, 6.0)
+
+
+@pytest.mark.parametrize("best", [(1.0, 10.0), (2.0, 10.0), (1.0, 20.0), (2.0, 20.0)])
+def test_the_best_and_diverged_marks_sit_in_the_cells_they_mark(figures, best):
+    # Whichever cell is best, its outline and star are that cell's; a cross marks each
+    # diverged cell (here the cell diagonally opposite the best one) and no other.
+    fig, ax = plots._plt().subplots()
+    figures.append(fig)
+    xs, ys = [1.0, 2.0], [10.0, 20.0]
+    i, j = xs.index(best[0]), ys.index(best[1])
+    diverged = np.zeros((2, 2), dtype=bool)
+    diverged[1 - j, 1 - i] = True
+    plots.draw_heatmap(ax, xs, ys, np.array([[1.0, 2.0], [3.0, 4.0]]), "v", best=best,
+                       diverged=diverged)
+    (box,) = ax.patches
+    assert cell_of(ax, box.get_x() + 0.5 * box.get_width(),
+                   box.get_y() + 0.5 * box.get_height()) == (i, j)
+    assert_allclose([box.get_width(), box.get_height()], [1.0, 10.0])  # one cell
+    assert marks(ax, "*", xs, ys) == [best]
+    assert marks(ax, "x", xs, ys) == [(xs[1 - i], ys[1 - j])]
+
+
+@pytest.mark.parametrize(("values", "edges", "log"), [
+    ([1.0, 10.0, 100.0], [10 ** -0.5, 10 ** 0.5, 10 ** 1.5, 10 ** 2.5], True),
+    ([0.2, 0.4, 0.8, 1.6], [0.2 / 2 ** 0.5, 0.2 * 2 ** 0.5, 0.4 * 2 ** 0.5, 0.8 * 2 ** 0.5,
+                            1.6 * 2 ** 0.5], True),
+    ([1.0, 2.0, 5.0], [0.5, 1.5, 3.5, 6.5], False),           # not geometric: midpoints
+    ([0.5, 2.0], [-0.25, 1.25, 2.75], False),                  # two values set no spacing
+    ([3.0], [2.5, 3.5], False),
+])
+def test_heatmap_cells_are_centred_on_the_swept_values(values, edges, log):
+    # Geometrically spaced values get cells bounded by geometric midpoints (drawn on a log
+    # axis, each value in the middle of its cell); others by arithmetic midpoints, the outer
+    # cells as wide as their neighbours' half-gap on the inside.
+    got, is_log = plots._edges(values)
+    assert is_log is log
+    assert_allclose(got, edges, rtol=1e-12)
+
+
+def test_a_geometric_axis_is_drawn_on_a_log_scale(gain_grid, figures, tmp_path):
+    report.plot_gain_heatmaps(gain_grid, tmp_path / "h.png")
+    for ax in heatmap_panels(figures[0]):
+        assert (ax.get_xscale(), ax.get_yscale()) == ("log", "linear")
+
+
+@pytest.fixture
+def sweep_section(monkeypatch):
+    """The Markdown of a k1 × k2 sweep section of a results folder; its linear stability map
+    is drawn on a 4 × 4 grid of the model (its counts are those of the swept cells)."""
+    monkeypatch.setattr(report, "stability_comparison",
+                        functools.partial(report.stability_comparison, n_fine=4))
+    return lambda res: "\n".join(report._sweep_section(res, (K1, K2), "sweep", "law", "", False))
+
+
+def test_the_report_states_the_best_cells_own_numbers(gain_results, figures, sweep_section):
+    # Best (10, 0.5): distance RMS the mean of 1, 2, 6 = 3 %, orientation RMS the mean of 1.5,
+    # 2.5, 2 = 2°.
+    assert ("k1 [rad/m²] = 10, k2 [1/m] = 0.5: distance RMS 3.000 % of the path, "
+            "orientation RMS 2.00°.") in sweep_section(gain_results)
