@@ -1,19 +1,24 @@
-"""The numbers the report's figures show: heatmap cells, the best cell, the diverged crosses.
+"""The numbers the report's figures show: heatmap cells, the best cell, the diverged crosses,
+the linear stability map and its counts.
 
 Every case is small and built by hand, so that what a figure must show can be worked out on
 paper; figures are inspected through their matplotlib objects instead of being written.
 """
 
+import dataclasses
 import functools
 
 import numpy as np
 import pytest
+from matplotlib.contour import ContourSet
 from matplotlib.patches import Rectangle
 from numpy.testing import assert_allclose
 
 from experiments import plots, report
 from experiments.config import expand
 from experiments.report import Results, make_grid
+from experiments.stability import spectral_radius
+from slipctl.params import PaperGains, RoverParams
 
 K1, K2 = "controller.gains.k1", "controller.gains.k2"
 PATH_M = 1.07  # the default path's length
@@ -229,3 +234,108 @@ def test_the_report_states_the_best_cells_own_numbers(gain_results, figures, swe
     # 2.5, 2 = 2°.
     assert ("k1 [rad/m²] = 10, k2 [1/m] = 0.5: distance RMS 3.000 % of the path, "
             "orientation RMS 2.00°.") in sweep_section(gain_results)
+
+
+# --- the linear stability map beside the simulated sweep --------------------------------------
+
+# k1 ∈ {5, 50, 500, 5000} × k2 ∈ {1, 2000}, one run per cell at 3.2 cm/s. With the other gains
+# of [I Table I] the model holds the loop at k2 = 1 up to k1 = 500 and loses it at k1 = 5000, and
+# k2 = 2000 is beyond the heading loop's limit 4 / (V T ρ) ≈ 350 1/m (docs/design.md §11.6):
+# three predicted-stable cells, five predicted-unstable. Diverged in the "simulation" (30°):
+# (50, 1), stable by the model, and (5, 2000), (50, 2000), (500, 2000), unstable by it.
+STAB_K1, STAB_K2 = [5.0, 50.0, 500.0, 5000.0], [1.0, 2000.0]
+STAB_DIVERGED = {(50.0, 1.0), (5.0, 2000.0), (50.0, 2000.0), (500.0, 2000.0)}
+STAB_STABLE = {(5.0, 1.0), (50.0, 1.0), (500.0, 1.0)}
+
+
+def stab_runs(cells):
+    return [run(k1, k2, 1.0 + 0.1 * n, 30.0 if (k1, k2) in STAB_DIVERGED else 2.0, seed=n)
+            for n, (k1, k2) in enumerate(cells)]
+
+
+@pytest.fixture
+def stab_results(tmp_path):
+    return Results(tmp_path, stab_runs([(a, b) for b in STAB_K2 for a in STAB_K1]), [K1, K2], {})
+
+
+def model_radius(k1, k2):
+    """The model's spectral radius at the runs' speed and period, the other gains [I Table I]."""
+    gains = dataclasses.replace(PaperGains.table1(), k1=float(k1), k2=float(k2))
+    return spectral_radius(gains, RoverParams.ishigami_testbed(), 0.032, 0.5)
+
+
+def expected_counts(cells):
+    """Predicted-stable/unstable cells against diverged ones, from the model cell by cell."""
+    out = {"stable_ok": 0, "stable_diverged": 0, "unstable_diverged": 0, "unstable_ok": 0}
+    for cell in cells:
+        stable = "stable" if model_radius(*cell) < 1.0 else "unstable"
+        out[f"{stable}_{'diverged' if cell in STAB_DIVERGED else 'ok'}"] += 1
+    return out
+
+
+def test_the_model_predicts_the_stable_cells_worked_out_by_hand():
+    cells = [(a, b) for b in STAB_K2 for a in STAB_K1]
+    assert {c for c in cells if model_radius(*c) < 1.0} == STAB_STABLE
+
+
+def test_stability_counts_cross_the_models_prediction_with_the_diverged_cells(stab_results,
+                                                                             figures, tmp_path):
+    grid = make_grid(stab_results, K1, K2)
+    _, counts = report.stability_comparison(grid, stab_results, tmp_path / "s.png", n_fine=4)
+    assert counts["speed_mps"] == pytest.approx(0.032, rel=1e-12)
+    assert counts["period_s"] == 0.5
+    del counts["speed_mps"], counts["period_s"]
+    assert counts == expected_counts([(a, b) for b in STAB_K2 for a in STAB_K1])
+    assert counts == {"stable_ok": 2, "stable_diverged": 1, "unstable_diverged": 3,
+                      "unstable_ok": 2}
+
+
+def test_stability_counts_do_not_depend_on_which_gain_is_across(stab_results, figures, tmp_path):
+    # k2 across and k1 up: the same cells, the same counts, and the model's map transposed.
+    across = make_grid(stab_results, K1, K2)
+    up = make_grid(stab_results, K2, K1)
+    _, c1 = report.stability_comparison(across, stab_results, tmp_path / "a.png", n_fine=4)
+    _, c2 = report.stability_comparison(up, stab_results, tmp_path / "b.png", n_fine=4)
+    assert c1 == c2
+    map1, map2 = (fig.axes[0].collections[0].get_array() for fig in figures)
+    assert_allclose(map2, np.asarray(map1).T)
+
+
+def test_the_stability_figure_draws_the_model_over_the_heatmaps_area(stab_results, figures,
+                                                                    tmp_path):
+    # Left: the model's spectral radius (colours saturate at 2) on a grid spanning the heatmap's
+    # cells, geometric along the log k1 axis, linear along k2 (clipped at 0: no negative
+    # gain), the unit level drawn as the predicted boundary on both panels. Right: the runs'
+    # orientation RMS with the diverged cells crossed.
+    grid = make_grid(stab_results, K1, K2)
+    report.stability_comparison(grid, stab_results, tmp_path / "s.png", n_fine=4)
+    (fig,) = figures
+    model, sim = fig.axes[0], fig.axes[1]
+    xe, ye = plots._edges(STAB_K1)[0], plots._edges(STAB_K2)[0]
+    fx = np.geomspace(xe[0], xe[-1], 4)
+    fy = np.clip(np.linspace(ye[0], ye[-1], 4), 0.0, None)
+    expected = [[min(model_radius(a, b), 2.0) for a in fx] for b in fy]
+    assert_allclose(model.collections[0].get_array(), expected, rtol=1e-9)
+    for ax in (model, sim):
+        (boundary,) = [c for c in ax.collections if isinstance(c, ContourSet)]
+        assert list(boundary.levels) == [1.0]
+    assert "V = 3.20 cm/s, T = 0.5 s" in model.get_title()
+    orient = [[30.0 if (a, b) in STAB_DIVERGED else 2.0 for a in STAB_K1] for b in STAB_K2]
+    assert written(sim) == expected_text(orient, STAB_K1, STAB_K2, "{:.1f}")
+    assert sorted(marks(sim, "x", STAB_K1, STAB_K2)) == sorted(STAB_DIVERGED)
+
+
+def test_a_cell_without_a_distance_gain_is_not_predicted_stable(tmp_path, figures):
+    # With k1 = 0 nothing pulls l_e back: a pole stays on the unit circle (spectral radius 1),
+    # and the loop is stable only with every pole inside it.
+    res = Results(tmp_path, [run(0.0, 1.0, 1.0, 2.0), run(50.0, 1.0, 1.0, 2.0, seed=2)],
+                  [K1, K2], {})
+    _, counts = report.stability_comparison(make_grid(res, K1, K2), res, tmp_path / "s.png",
+                                            n_fine=4)
+    assert (counts["stable_ok"], counts["unstable_ok"]) == (1, 1)
+
+
+def test_the_report_sentence_gives_the_counts_of_agreement(stab_results, figures, sweep_section):
+    md = sweep_section(stab_results)
+    assert ("the model predicts 3 stable and 5 unstable; in the simulation, 1 of the "
+            "predicted-stable cells diverged and 2 of the predicted-unstable cells did not.") in md
