@@ -1,5 +1,5 @@
 """The numbers the report's figures show: heatmap cells, the best cell, the diverged crosses,
-the linear stability map and its counts.
+the linear stability map and its counts, mean ± std against the slope, traces and time series.
 
 Every case is small and built by hand, so that what a figure must show can be worked out on
 paper; figures are inspected through their matplotlib objects instead of being written.
@@ -7,6 +7,7 @@ paper; figures are inspected through their matplotlib objects instead of being w
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 import pytest
@@ -339,3 +340,130 @@ def test_the_report_sentence_gives_the_counts_of_agreement(stab_results, figures
     md = sweep_section(stab_results)
     assert ("the model predicts 3 stable and 5 unstable; in the simulation, 1 of the "
             "predicted-stable cells diverged and 2 of the predicted-unstable cells did not.") in md
+
+
+# --- metrics against the slope, traces, time series -------------------------------------------
+
+def test_by_slope_points_are_the_mean_and_sample_std_over_the_runs(figures, tmp_path):
+    # The law at 5°: 1, 2, 6 → mean 3 (median 2), sample std √7 (population std √(14/3)); at
+    # 0° one run, 4, and no spread. The slopes come in any order and are drawn ascending; each
+    # group in its colour, given in the sorted order of the labels.
+    data = {("law", "d"): {5.0: [1.0, 2.0, 6.0], 0.0: [4.0]},
+            ("baseline", "d"): {0.0: [10.0, 12.0]}}
+    plots.plot_metric_lines(data, [("d", "distance")], "slope [deg]", tmp_path / "l.png")
+    (ax,) = figures[0].axes
+    by_colour = {}
+    for bars in ax.containers:
+        line, _, (segments,) = bars.lines
+        half = [abs(s[1, 1] - s[0, 1]) / 2 for s in segments.get_segments()]
+        by_colour[line.get_color()] = (list(line.get_xdata()), list(line.get_ydata()), half)
+    assert set(by_colour) == {plots.COLORS[0], plots.COLORS[1]}
+    x, mean, std = by_colour[plots.COLORS[1]]  # "law" sorts after "baseline"
+    assert x == [0.0, 5.0]
+    assert_allclose(mean, [4.0, 3.0])
+    assert_allclose(std, [0.0, math.sqrt(7.0)])
+    x, mean, std = by_colour[plots.COLORS[0]]
+    assert x == [0.0]
+    assert_allclose(mean, [11.0])
+    assert_allclose(std, [math.sqrt(2.0)])
+
+
+def series(t, **columns):
+    """A time series over ``t`` with the columns the trace figures read (zeros unless given)."""
+    zero = np.zeros_like(t)
+    ts = {"t_s": t, "x_m": 0.1 * t, "y_m": zero, "l_e_m": zero, "yaw_rad": zero,
+          "beta0_rad": zero, "theta_d_rad": zero, **{f"slip{w}": zero for w in (1, 2, 3, 4)}}
+    ts.update({k: np.broadcast_to(v, t.shape).astype(float) for k, v in columns.items()})
+    return ts
+
+
+T = np.linspace(0.0, 2.0, 3)
+
+
+def test_motion_traces_have_a_panel_per_slope_with_the_reference_and_its_own_runs(figures,
+                                                                                 tmp_path):
+    # Panels by ascending slope; each draws the reference path first, then the traces of its
+    # slope (x, y in the world frame), a colour per configuration (sorted labels) and a line
+    # style per seed (sorted seeds: seed 1 solid, seed 2 dashed, whatever order runs come in).
+    a10 = plots.Trace("b", 2, 10.0, series(T, y_m=[0.0, -0.01, -0.03]))
+    b5 = plots.Trace("a", 2, 5.0, series(T, y_m=[0.0, -0.02, -0.02]))
+    c10 = plots.Trace("a", 1, 10.0, series(T, y_m=[0.0, 0.01, 0.0]))
+    path_xy = np.array([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]])
+    plots.plot_traces([a10, b5, c10], path_xy, tmp_path / "t.png")
+    five, ten = figures[0].axes
+    assert five.get_title().startswith("slope 5°") and ten.get_title().startswith("slope 10°")
+    for ax, runs in ((five, [b5]), (ten, [a10, c10])):
+        ref, *lines = ax.lines
+        assert_allclose(ref.get_xydata(), path_xy)
+        assert len(lines) == len(runs)
+        for line, t in zip(lines, runs, strict=True):
+            assert_allclose(line.get_xdata(), t.ts["x_m"])
+            assert_allclose(line.get_ydata(), t.ts["y_m"])
+            assert line.get_color() == plots.COLORS[["a", "b"].index(t.group)]
+            assert line.get_linestyle() == {1: "-", 2: "--"}[t.seed]
+
+
+def test_time_series_rows_are_in_their_units(figures, tmp_path):
+    # l_e 2 mm; heading 179° with sideslip 3° is an orientation error of 182°, shown as −178°;
+    # the slip ratio is the mean of the four wheels' (0.1 … 0.4 → 0.25); β0 in degrees.
+    ts = series(T, l_e_m=[0.002, -0.001, 0.0], yaw_rad=math.radians(179.0),
+                beta0_rad=math.radians(3.0), slip1=0.1, slip2=0.2, slip3=0.3, slip4=0.4)
+    plots.plot_time_series([plots.Trace("law", 1, 5.0, ts)], tmp_path / "s.png")
+    rows = [ax.lines[0].get_ydata() for ax in figures[0].axes]
+    assert_allclose(rows[0], [2.0, -1.0, 0.0])
+    assert_allclose(rows[1], -178.0)
+    assert_allclose(rows[2], 0.25)
+    assert_allclose(rows[3], 3.0)
+
+
+@pytest.mark.parametrize(("slopes", "shown"), [
+    ([0.0, 5.0, 10.0, 15.0, 20.0], [0.0, 10.0, 20.0]),
+    ([0.0, 5.0, 10.0, 15.0], [0.0, None, 15.0]),   # the middle one of 5 and 10
+    ([10.0, 5.0], [5.0, 10.0]),
+])
+def test_time_series_show_the_lowest_a_middle_and_the_highest_slope(figures, tmp_path, slopes,
+                                                                   shown):
+    # At most three columns; each column holds the runs of its own slope only.
+    traces = [plots.Trace("law", 1, s, series(T, l_e_m=0.001 * s)) for s in slopes]
+    plots.plot_time_series(traces, tmp_path / "s.png")
+    top = [ax for ax in figures[0].axes if ax.get_title()]
+    titles = [float(ax.get_title().removeprefix("slope ").removesuffix("°")) for ax in top]
+    assert len(titles) == len(shown)
+    for got, want in zip(titles, shown, strict=True):
+        assert got == want if want is not None else got in (5.0, 10.0)
+    for ax, slope in zip(top, titles, strict=True):
+        (line,) = ax.lines
+        assert_allclose(line.get_ydata(), slope)  # l_e = slope mm
+
+
+def test_time_series_draw_the_largest_curves_first(figures, tmp_path):
+    # By mean absolute value: −50 mm lies under +10 mm, whatever its sign or its place in the
+    # list, so that the small curve stays visible.
+    small = plots.Trace("a", 1, 5.0, series(T, l_e_m=0.01))
+    large = plots.Trace("b", 1, 5.0, series(T, l_e_m=-0.05))
+    plots.plot_time_series([small, large], tmp_path / "s.png")
+    first, second = figures[0].axes[0].lines
+    assert_allclose(first.get_ydata(), -50.0)
+    assert_allclose(second.get_ydata(), 10.0)
+
+
+def test_seed_styles_and_group_colours_follow_their_documented_order():
+    # Seeds: solid, dashed, dotted, dash-dot, then the same with markers; configurations: the
+    # palette in the sorted order of their labels, whatever order they come in.
+    styles = [plots.seed_style(i) for i in range(8)]
+    assert [s["ls"] for s in styles] == ["-", "--", ":", "-."] * 2
+    assert [bool(s["marker"]) for s in styles] == [False] * 4 + [True] * 4
+    assert len({(s["ls"], s["marker"]) for s in map(plots.seed_style, range(20))}) == 20
+    assert plots.group_colors(["c", "a", "b", "a"]) == {"a": plots.COLORS[0],
+                                                        "b": plots.COLORS[1],
+                                                        "c": plots.COLORS[2]}
+
+
+def test_sensitivity_panels_hold_the_points_of_their_own_parameter(figures, tmp_path):
+    points = {"g": [(0, 1.0, 5.0), (1, 100.0, 7.0), (0, 2.0, 6.0), (1, 1000.0, 8.0)]}
+    plots.plot_sensitivity(points, [("a", "A"), ("b", "B")], "metric", tmp_path / "p.png",
+                           log_keys=["b"])
+    first, second = figures[0].axes[:2]
+    assert_allclose(first.collections[0].get_offsets(), [[1.0, 5.0], [2.0, 6.0]])
+    assert_allclose(second.collections[0].get_offsets(), [[100.0, 7.0], [1000.0, 8.0]])
+    assert (first.get_xscale(), second.get_xscale()) == ("linear", "log")
