@@ -568,6 +568,14 @@ class Grid:
                 out[self.ys.index(y), self.xs.index(x)] = float(np.mean(vals))
         return out
 
+    def swept(self) -> np.ndarray:
+        """Which cells hold a run: a grid of the keys' values need not be full (a sweep stopped
+        early, a run left out for lacking a number)."""
+        out = np.zeros((len(self.ys), len(self.xs)), dtype=bool)
+        for x, y in self.cells:
+            out[self.ys.index(y), self.xs.index(x)] = True
+        return out
+
     def diverged(self) -> np.ndarray:
         out = np.zeros((len(self.ys), len(self.xs)), dtype=bool)
         for (x, y), recs in self.cells.items():
@@ -672,7 +680,8 @@ def stability_comparison(grid: Grid, res: Results, out_png: Path,
     the runs' operating speed, with its unit contour (the predicted stability boundary).
     Right: the simulated RMS orientation error with the same contour and the diverged runs
     crossed. ``setting`` names the runs in the figure's title (by default
-    :func:`setting_label`). Returns the figure and the counts of agreement.
+    :func:`setting_label`). Returns the figure and the counts of agreement, over the cells
+    that hold a run.
     """
     from experiments import plots
     from experiments.config import GAINS, ROVER, build_params
@@ -730,11 +739,12 @@ def stability_comparison(grid: Grid, res: Results, out_png: Path,
         a.set_ylabel(key_label(grid.ykey))
     fig.tight_layout()
     plots.save(fig, out_png)
-    stable = at_runs < 1.0
+    ran = grid.swept()  # a cell without a run agrees or disagrees with nothing
+    stable, unstable = (at_runs < 1.0) & ran, ~(at_runs < 1.0) & ran
     counts = {"speed_mps": speed, "period_s": period,
               "stable_ok": int(np.sum(stable & ~div)), "stable_diverged": int(np.sum(stable & div)),
-              "unstable_diverged": int(np.sum(~stable & div)),
-              "unstable_ok": int(np.sum(~stable & ~div))}
+              "unstable_diverged": int(np.sum(unstable & div)),
+              "unstable_ok": int(np.sum(unstable & ~div))}
     return out_png, counts
 
 

@@ -336,6 +336,20 @@ def test_a_cell_without_a_distance_gain_is_not_predicted_stable(tmp_path, figure
     assert (counts["stable_ok"], counts["unstable_ok"]) == (1, 1)
 
 
+def test_cells_without_a_run_are_not_counted(tmp_path, figures, sweep_section):
+    # A sweep whose (5000, 2000) run is missing (stopped early, or never run): the model's
+    # prediction there is compared with no simulation, so the cell is in no count; the other
+    # seven are as in the full grid.
+    cells = [(a, b) for b in STAB_K2 for a in STAB_K1 if (a, b) != (5000.0, 2000.0)]
+    res = Results(tmp_path, stab_runs(cells), [K1, K2], {})
+    _, counts = report.stability_comparison(make_grid(res, K1, K2), res, tmp_path / "s.png",
+                                            n_fine=4)
+    assert {k: v for k, v in counts.items() if k.endswith(("_ok", "_diverged"))} == \
+        expected_counts(cells)
+    assert counts["unstable_ok"] == 1
+    assert "predicts 3 stable and 4 unstable" in sweep_section(res)
+
+
 def test_the_report_sentence_gives_the_counts_of_agreement(stab_results, figures, sweep_section):
     md = sweep_section(stab_results)
     assert ("the model predicts 3 stable and 5 unstable; in the simulation, 1 of the "
