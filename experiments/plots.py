@@ -1,7 +1,8 @@
 """Figures of batch results (matplotlib, Agg backend, written atomically as PNG).
 
 Conventions in every figure: axes carry their units; each configuration (controller,
-estimator, plant, and whatever else was varied) has its own colour, listed in the legend; the
+estimator, plant, and whatever else was varied) has its own colour, listed in the legend and the
+same in every figure of a report (``colors``, from :func:`group_colors` over all of them); the
 seeds of a configuration are told apart by line style (solid, dashed, dotted, dash-dot, then
 again with markers), also listed in the legend.
 """
@@ -63,14 +64,24 @@ def seed_style(index: int) -> dict[str, Any]:
 
 
 def group_colors(groups: Iterable[str]) -> dict[str, str]:
-    """A colour per group label, given in the labels' sorted order, so that the figures of
-    one report draw a configuration in the same colour."""
+    """A colour per group label, given in the labels' sorted order. A report takes them once
+    over all its configurations and hands them to each figure (``colors``), so that a
+    configuration has the same colour in a figure that draws only some of them."""
     return {g: COLORS[i % len(COLORS)] for i, g in enumerate(sorted(set(groups)))}
 
 
-def _styles(traces: Sequence[Trace]) -> tuple[dict[str, str], dict[int, dict[str, Any]]]:
+def _palette(groups: Iterable[str], colors: Mapping[str, str] | None) -> dict[str, str]:
+    """The colours of the groups a figure draws, in their sorted order: those of ``colors``
+    when given, else :func:`group_colors` of these groups alone."""
+    drawn = sorted(set(groups))
+    return group_colors(drawn) if colors is None else {g: colors[g] for g in drawn}
+
+
+def _styles(traces: Sequence[Trace], colors: Mapping[str, str] | None = None
+            ) -> tuple[dict[str, str], dict[int, dict[str, Any]]]:
     seeds = sorted({t.seed for t in traces})
-    return group_colors(t.group for t in traces), {s: seed_style(i) for i, s in enumerate(seeds)}
+    return (_palette((t.group for t in traces), colors),
+            {s: seed_style(i) for i, s in enumerate(seeds)})
 
 
 def _legend(fig: Any, colors: Mapping[str, str], seeds: Mapping[int, Mapping[str, Any]],
@@ -91,10 +102,11 @@ def _legend_rows(n_items: int, ncol: int) -> float:
 
 
 def plot_traces(traces: Sequence[Trace], path_xy: np.ndarray, out_png: Path,
-                title: str = "") -> Path:
-    """CG motion traces per slope (one panel each) with the reference path, as [I Fig. 8]."""
+                title: str = "", colors: Mapping[str, str] | None = None) -> Path:
+    """CG motion traces per slope (one panel each) with the reference path, as [I Fig. 8].
+    ``colors``: a colour per group label (by default :func:`group_colors` of the traces')."""
     plt = _plt()
-    colors, seeds = _styles(traces)
+    colors, seeds = _styles(traces, colors)
     slopes = sorted({t.slope_deg for t in traces})
     ncol = 2
     n_legend = len(colors) + (len(seeds) if len(seeds) > 1 else 0) + 1
@@ -140,11 +152,13 @@ def _widest_first(curves: list[tuple[Trace, np.ndarray]]) -> list[tuple[Trace, n
     return sorted(curves, key=size, reverse=True)
 
 
-def plot_time_series(traces: Sequence[Trace], out_png: Path, title: str = "") -> Path:
+def plot_time_series(traces: Sequence[Trace], out_png: Path, title: str = "",
+                     colors: Mapping[str, str] | None = None) -> Path:
     """Distance and orientation errors, mean wheel slip ratio and vehicle slip angle against
-    time; one column per slope (at most three: the lowest, a middle and the highest)."""
+    time; one column per slope (at most three: the lowest, a middle and the highest).
+    ``colors`` as for :func:`plot_traces`."""
     plt = _plt()
-    colors, seeds = _styles(traces)
+    colors, seeds = _styles(traces, colors)
     slopes = _pick_slopes(sorted({t.slope_deg for t in traces}))
     rows = [("distance error l_e [mm]", lambda ts: 1e3 * np.asarray(ts["l_e_m"])),
             ("orientation error θ0+β0−θd [deg]", _orientation_deg),
@@ -173,14 +187,15 @@ def plot_time_series(traces: Sequence[Trace], out_png: Path, title: str = "") ->
     return save(fig, out_png)
 
 
-def plot_estimates(traces: Sequence[Trace], out_png: Path, title: str = "") -> Path | None:
+def plot_estimates(traces: Sequence[Trace], out_png: Path, title: str = "",
+                   colors: Mapping[str, str] | None = None) -> Path | None:
     """How far the estimate was from the truth, for runs whose time series has ``est_*``
     columns: the position error of the estimate, and estimate − truth of the vehicle slip angle
     β0 and of wheel 1's slip ratio and slip angle on the rows where :mod:`experiments.metrics`
     scores them (a slip angle of a body that does not travel, a slip ratio of a wheel that does
     not turn, are undefined and left blank; a series without the columns those rules read is
-    drawn on every row). Each run in its group's colour, seeds by line style. None if nothing
-    to draw."""
+    drawn on every row). Each run in its group's colour (``colors`` as for :func:`plot_traces`),
+    seeds by line style. None if nothing to draw."""
     from experiments.metrics import (
         body_moving,
         slip_angle_error,
@@ -192,7 +207,7 @@ def plot_estimates(traces: Sequence[Trace], out_png: Path, title: str = "") -> P
     if not traces:
         return None
     plt = _plt()
-    colors, seeds = _styles(traces)
+    colors, seeds = _styles(traces, colors)
 
     def where(rule: Any, ts: Mapping[str, np.ndarray], err: np.ndarray) -> np.ndarray:
         try:
@@ -308,14 +323,14 @@ def draw_heatmap(ax: Any, xs: Sequence[float], ys: Sequence[float], values: np.n
 
 def plot_metric_lines(series: Mapping[tuple[str, str], Mapping[float, Sequence[float]]],
                       panels: Sequence[tuple[str, str]], xlabel: str, out_png: Path,
-                      title: str = "") -> Path:
+                      title: str = "", colors: Mapping[str, str] | None = None) -> Path:
     """Metrics against one swept value (e.g. the slope), mean ± std over seeds per group.
 
     ``series[(group, metric)]`` maps each x to the metric's values over the seeds; ``panels``
-    lists (metric, axis label), one panel each.
+    lists (metric, axis label), one panel each; ``colors`` as for :func:`plot_traces`.
     """
     plt = _plt()
-    colors = group_colors(g for g, _ in series)
+    colors = _palette((g for g, _ in series), colors)
     groups = list(colors)
     ncol = 2
     bottom = _legend_rows(len(groups), ncol) + 0.2
@@ -343,11 +358,13 @@ def plot_metric_lines(series: Mapping[tuple[str, str], Mapping[float, Sequence[f
 
 def plot_sensitivity(points: Mapping[str, Sequence[tuple[int, float, float]]],
                      keys: Sequence[tuple[str, str]], ylabel: str, out_png: Path,
-                     title: str = "", log_keys: Sequence[str] = ()) -> Path:
+                     title: str = "", log_keys: Sequence[str] = (),
+                     colors: Mapping[str, str] | None = None) -> Path:
     """One metric against each sampled parameter: ``points[group]`` holds (key index, x, y)
-    per run (x the parameter value, y the metric); one panel per key, a colour per group."""
+    per run (x the parameter value, y the metric); one panel per key, a colour per group
+    (``colors`` as for :func:`plot_traces`)."""
     plt = _plt()
-    colors = group_colors(points)
+    colors = _palette(points, colors)
     groups = list(colors)
     n = len(keys)
     cols = min(n, 3)

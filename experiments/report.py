@@ -831,7 +831,9 @@ def write_report(out_dir: str | Path) -> Path:
     if failed:
         md.append("")
     extra = extra_keys(res)
-    n_groups = len({group_label(res, r, extra) for r in ok})
+    # One colour per configuration for every figure, also those that draw only some of them.
+    colors = plots.group_colors(group_label(res, r, extra) for r in ok)
+    n_groups = len(colors)
     grid_keys = _heatmap_keys(res)
     if ok and n_groups <= 12 and grid_keys is None:
         rows = comparison_rows(res)
@@ -859,7 +861,8 @@ def write_report(out_dir: str | Path) -> Path:
                                          ("rms_orientation_deg", "orientation RMS [deg]"),
                                          ("path_completed", "path done [%]")],
                                 "slope [deg]", out / "by_slope.png",
-                                title=f"{name}: mean ± std over the runs of each slope")
+                                title=f"{name}: mean ± std over the runs of each slope",
+                                colors=colors)
         md += ["## Against the slope", "", "![by slope](by_slope.png)", ""]
     sampled = _sampled_keys(res)
     if ok and sampled:
@@ -881,7 +884,8 @@ def write_report(out_dir: str | Path) -> Path:
                     pts.setdefault(group_label(res, rec, extra), []).append((i, float(xv), y))
             plots.plot_sensitivity(pts, [(k, key_label(k)) for k in sampled], label,
                                    out / png, title=f"{name}: {label} against each sampled "
-                                   f"parameter (one dot per run)", log_keys=log)
+                                   f"parameter (one dot per run)", log_keys=log,
+                                   colors=colors)
             md += [f"## {label} against the sampled parameters", "", f"![{metric}]({png})", ""]
     if ok and n_groups <= MAX_DRAWN_GROUPS and grid_keys is None:
         drawn = [r for r in ok
@@ -891,9 +895,9 @@ def write_report(out_dir: str | Path) -> Path:
         s = np.linspace(0.0, path.length_m, 200)
         path_xy = np.array([[p.x_m, p.y_m] for p in map(path.point_at, s)])
         plots.plot_traces(traces, path_xy, out / "motion_traces.png", title=f"{name}: motion "
-                          f"of the CG (as [I Fig. 8])")
+                          f"of the CG (as [I Fig. 8])", colors=colors)
         plots.plot_time_series(traces, out / "time_series.png",
-                               title=f"{name}: errors and slip against time")
+                               title=f"{name}: errors and slip against time", colors=colors)
         md += ["## Motion traces (as [I Fig. 8])", "", "![motion traces](motion_traces.png)", "",
                "## Errors and slip against time", "", "![time series](time_series.png)", ""]
         est = [t for t, r in zip(traces, drawn, strict=True)  # runs fed by an estimate
@@ -902,7 +906,8 @@ def write_report(out_dir: str | Path) -> Path:
         top = max(t.slope_deg for t in est) if est else None
         est = [t for t in est if t.slope_deg == top]
         if est and plots.plot_estimates(est, out / "estimates.png",
-                                        title=f"{name}: estimate − truth at {top:g}°"):
+                                        title=f"{name}: estimate − truth at {top:g}°",
+                                        colors=colors):
             md += ["## Estimate against truth", "", f"Runs at the steepest slope ({top:g}°) "
                    "whose controller was fed by an estimator: the estimate's position error, "
                    "and estimate − truth of the slip angles and slip ratio where they are "

@@ -481,3 +481,24 @@ def test_sensitivity_panels_hold_the_points_of_their_own_parameter(figures, tmp_
     assert_allclose(first.collections[0].get_offsets(), [[1.0, 5.0], [2.0, 6.0]])
     assert_allclose(second.collections[0].get_offsets(), [[100.0, 7.0], [1000.0, 8.0]])
     assert (first.get_xscale(), second.get_xscale()) == ("linear", "log")
+
+
+def test_a_configuration_has_one_colour_in_every_figure_of_a_report(tmp_path, figures):
+    # No control, the law on truth and the law on the camera, over three slopes. The estimate
+    # figure draws only the law on the camera: it must keep the colour the other figures give
+    # it (the second of the three sorted labels), not take the first colour of its own.
+    from test_report_dir import m, make_dir
+
+    runs = [({"controller": {"kind": kind}, "estimator": {"kind": est},
+              "terrain": {"slope_deg": slope}, "seed": 1}, m(1.0 + slope / 5, 2.0))
+            for kind, est in (("none", "truth"), ("paper", "truth"), ("paper", "mocap"))
+            for slope in (0.0, 5.0, 10.0)]
+    report.write_report(make_dir(tmp_path, runs))
+    camera = "slip compensation · camera (mocap) · realistic"
+    seen = []
+    for fig in figures:
+        legend = {h.get_label(): h.get_color() for h in fig.legends[0].legend_handles}
+        if camera in legend:
+            seen.append(legend[camera])
+    assert len(seen) == 4  # by slope, motion traces, time series, estimates
+    assert set(seen) == {plots.COLORS[1]}
