@@ -16,8 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from experiments.storage import atomic_write_bytes
-
 TABLE2_COLUMNS = ("controller", "slope_deg", "seed", "rms_distance_m", "rms_distance_pct",
                   "final_distance_m", "rms_orientation_deg", "final_orientation_deg",
                   "path_completed")
@@ -130,47 +128,6 @@ def table2_markdown(rows: Sequence[Mapping[str, Any]], path_length_m: float) -> 
     lines.append("| " + " | ".join(avg) + " |")
     lines.append("| " + " | ".join(ref) + " |")
     return "\n".join(lines) + "\n"
-
-
-def plot_motion_traces(traces: Sequence[tuple[Mapping[str, Any], Mapping[str, np.ndarray]]],
-                       path_xy: np.ndarray, out_png: Path) -> None:
-    """Motion traces of the CG per slope, as [I Fig. 8]; one panel per slope.
-
-    ``traces`` holds (record, timeseries) pairs.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    slopes = sorted({rec["config"]["terrain"]["slope_deg"] for rec, _ in traces})
-    fig, axes = plt.subplots(len(slopes), 1, figsize=(7.5, 2.3 * len(slopes) + 0.6), sharex=True,
-                             squeeze=False)
-    colors = {"paper": "tab:blue", "none": "tab:red", "nmpc": "tab:green"}
-    for ax, slope in zip(axes[:, 0], slopes, strict=True):
-        ax.plot(path_xy[:, 0], path_xy[:, 1], color="k", lw=1.0, ls="--", label="reference path")
-        seen = set()
-        for rec, ts in traces:
-            cfg = rec["config"]
-            if cfg["terrain"]["slope_deg"] != slope:
-                continue
-            kind = cfg["controller"]["kind"]
-            label = CONTROLLER_LABELS.get(kind, kind) if kind not in seen else None
-            seen.add(kind)
-            ax.plot(ts["x_m"], ts["y_m"], color=colors.get(kind, "tab:gray"), lw=1.4, label=label)
-        ax.set_title(f"slope {slope:g}° (downhill to the right of travel)", fontsize=10)
-        ax.set_ylabel("y [m]")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="lower left", fontsize=8)
-    axes[-1, 0].set_xlabel("x [m]")
-    fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=130)
-    plt.close(fig)
-    atomic_write_bytes(out_png, buf.getvalue())
 
 
 # --- reports of a results folder (``slipctl report DIR``) ------------------------------------
