@@ -95,22 +95,13 @@ def test_a_worker_that_dies_fails_its_run_and_the_rest_go_on(tmp_path, probe):
 
 
 def test_ctrl_c_in_this_process_keeps_finished_runs_and_restores_the_handler(tmp_path,
-                                                                              monkeypatch):
+                                                                              ctrl_c_on):
     # --workers 1 runs here: a SIGINT during the third run interrupts it; the two before are
     # kept, the handler a caller had is back afterwards (a library must not leave its own).
-    import experiments.episode
     from experiments.batch import run_batch
     from experiments.config import expand
 
-    real = experiments.episode.run_episode
-
-    def interrupted_on_seed_3(config):
-        if config["seed"] == 3:
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(5)  # the handler interrupts this sleep
-        return real(config)
-
-    monkeypatch.setattr(experiments.episode, "run_episode", interrupted_on_seed_3)
+    ctrl_c_on(lambda config: config["seed"] == 3)
     before = signal.getsignal(signal.SIGINT)
     result = run_batch(expand({"duration_s": 1.0, "grid": {"seed": [1, 2, 3, 4]}}), tmp_path)
     assert result.interrupted and result.done == 2

@@ -95,5 +95,5 @@ def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path, capsys, seed_2
     assert [r["status"] for r in rows] == ["ok", "error", "ok"]
     assert rows[1]["error"] == "RuntimeError: the simulator fell over"
     rec = json.loads((out / "runs" / f"{rows[1]['run_id']}.json").read_text())
-    assert "crash_on_seed_2" in rec["traceback"]
+    assert ", in crash\n" in rec["traceback"]  # the run's own traceback
     assert "failed: RuntimeError: the simulator fell over" in capsys.readouterr().err

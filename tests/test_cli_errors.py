@@ -16,16 +16,6 @@ def config_file(tmp_path):
     return p
 
 
-def run_cli(capsys, *argv):
-    """Exit status and stderr lines of one command (argparse usage errors included)."""
-    try:
-        rc = main(list(argv))
-    except SystemExit as exc:  # argparse
-        rc = exc.code
-    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    return rc, err
-
-
 def no_runs_written(out):
     return not (out / "runs").exists() or not any((out / "runs").iterdir())
 
@@ -54,13 +44,13 @@ def no_runs_written(out):
      "run 2 of 4 (seed = 1, estimator.calibration_s = 2.55): 'estimator.calibration_s' = 2.55 "
      "must be a whole multiple of 'sim.dt_s' = 0.1"),
 ])
-def test_every_run_is_validated_before_any_starts(tmp_path, capsys, config_file, settings,
+def test_every_run_is_validated_before_any_starts(tmp_path, cli, config_file, settings,
                                                   expected):
     out = tmp_path / "out"
     args = ["run", str(config_file), "--out", str(out), "--workers", "1"]
     for s in settings:
         args += ["--set", s]
-    rc, err = run_cli(capsys, *args)
+    rc, _, err = cli(*args)
     assert rc == 2
     assert len(err) == 1 and err[0].startswith("slipctl: error: ")
     assert expected in err[0]
@@ -68,33 +58,33 @@ def test_every_run_is_validated_before_any_starts(tmp_path, capsys, config_file,
     assert not (out / "metrics.csv").exists()
 
 
-def test_the_failing_run_of_a_grid_is_named(tmp_path, capsys, config_file):
-    rc, err = run_cli(capsys, "run", str(config_file), "--out", str(tmp_path / "o"),
-                      "--set", "grid.'rover.mass_kg'=[13.5, -1.0]")
+def test_the_failing_run_of_a_grid_is_named(tmp_path, cli, config_file):
+    rc, _, err = cli("run", str(config_file), "--out", str(tmp_path / "o"),
+                     "--set", "grid.'rover.mass_kg'=[13.5, -1.0]")
     assert rc == 2 and "run 2 of 4 (seed = 1, rover.mass_kg = -1.0)" in err[0]
 
 
-def test_a_height_map_file_that_is_missing_is_reported_before_any_run(tmp_path, capsys):
+def test_a_height_map_file_that_is_missing_is_reported_before_any_run(tmp_path, cli):
     p = tmp_path / "hm.toml"
     p.write_text('[terrain]\nkind = "heightmap"\nheightmap_file = "nowhere.npy"\n')
-    rc, err = run_cli(capsys, "run", str(p), "--out", str(tmp_path / "o"))
+    rc, _, err = cli("run", str(p), "--out", str(tmp_path / "o"))
     assert rc == 2 and len(err) == 1
     assert f"'terrain.heightmap_file' = '{tmp_path / 'nowhere.npy'}' cannot be read" in err[0]
 
 
-def test_output_path_that_is_a_file(tmp_path, capsys, config_file):
+def test_output_path_that_is_a_file(tmp_path, cli, config_file):
     target = tmp_path / "taken"
     target.write_text("")
-    rc, err = run_cli(capsys, "run", str(config_file), "--out", str(target))
+    rc, _, err = cli("run", str(config_file), "--out", str(target))
     assert rc == 2 and err == [f"slipctl: error: output path {target} is a file, not a folder"]
 
 
-def test_config_path_that_is_a_folder(tmp_path, capsys):
-    rc, err = run_cli(capsys, "run", str(tmp_path), "--out", str(tmp_path / "o"))
+def test_config_path_that_is_a_folder(tmp_path, cli):
+    rc, _, err = cli("run", str(tmp_path), "--out", str(tmp_path / "o"))
     assert rc == 2 and err == [f"slipctl: error: config path {tmp_path} is a folder, not a TOML file"]
 
 
-def test_unreadable_config_file(tmp_path, capsys, config_file, monkeypatch):
+def test_unreadable_config_file(tmp_path, cli, config_file, monkeypatch):
     # (chmod cannot make a file unreadable for root, so the refusal is simulated)
     real_open = pathlib.Path.open
 
@@ -104,22 +94,22 @@ def test_unreadable_config_file(tmp_path, capsys, config_file, monkeypatch):
         return real_open(self, *args, **kwargs)
 
     monkeypatch.setattr(pathlib.Path, "open", guarded)
-    rc, err = run_cli(capsys, "run", str(config_file), "--out", str(tmp_path / "o"))
+    rc, _, err = cli("run", str(config_file), "--out", str(tmp_path / "o"))
     assert rc == 2
     assert err == [f"slipctl: error: config file {config_file} cannot be read: Permission denied"]
 
 
-def test_binary_config_file(tmp_path, capsys):
+def test_binary_config_file(tmp_path, cli):
     p = tmp_path / "image.toml"
     p.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
-    rc, err = run_cli(capsys, "run", str(p), "--out", str(tmp_path / "o"))
+    rc, _, err = cli("run", str(p), "--out", str(tmp_path / "o"))
     assert rc == 2 and len(err) == 1 and "not a text file" in err[0]
 
 
 @pytest.mark.parametrize("workers", ["0", "-3", "two"])
-def test_workers_below_one_are_refused(tmp_path, capsys, config_file, workers):
-    rc, err = run_cli(capsys, "run", str(config_file), "--out", str(tmp_path / "o"),
-                      "--workers", workers)
+def test_workers_below_one_are_refused(tmp_path, cli, config_file, workers):
+    rc, _, err = cli("run", str(config_file), "--out", str(tmp_path / "o"),
+                     "--workers", workers)
     assert rc == 2 and "argument --workers" in err[-1]
     assert no_runs_written(tmp_path / "o")
 
@@ -133,9 +123,9 @@ def test_version(capsys):
     assert capsys.readouterr().out.strip() == f"slipctl {metadata.version('slipctl')}"
 
 
-def test_demo_with_a_bad_override_reports_the_override(tmp_path, capsys):
+def test_demo_with_a_bad_override_reports_the_override(tmp_path, cli):
     out = tmp_path / "demo"
-    rc, err = run_cli(capsys, "demo", "--out", str(out), "--set", "rover.mass_kg=-1")
+    rc, _, err = cli("demo", "--out", str(out), "--set", "rover.mass_kg=-1")
     assert rc == 2 and len(err) == 1
     assert "RoverParams.mass_kg = -1 is out of range" in err[0]
     assert no_runs_written(out)
@@ -143,12 +133,12 @@ def test_demo_with_a_bad_override_reports_the_override(tmp_path, capsys):
 
 @pytest.mark.parametrize("key", ['grid."terrain.slope_deg"', "grid.'terrain.slope_deg'",
                                  "grid.terrain.slope_deg"])
-def test_quoted_dotted_grid_keys(tmp_path, capsys, config_file, key):
+def test_quoted_dotted_grid_keys(tmp_path, cli, config_file, key):
     import csv
 
     out = tmp_path / "o"
-    rc, _ = run_cli(capsys, "run", str(config_file), "--out", str(out), "--workers", "1",
-                    "--set", f"{key}=[4.0, 6.0]", "--set", "grid.seed=[1]")
+    rc, _, _ = cli("run", str(config_file), "--out", str(out), "--workers", "1",
+                   "--set", f"{key}=[4.0, 6.0]", "--set", "grid.seed=[1]")
     assert rc == 0
     with (out / "metrics.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -161,8 +151,8 @@ def test_quoted_dotted_grid_keys(tmp_path, capsys, config_file, key):
     (["--sinkage-mm", "-3"], "--sinkage-mm -3 is out of range: must be in [0, "),
     (["--slip", "2"], "--slip 2 is out of range: must be in [-0.5, 0.95]"),
 ])
-def test_imprint_errors_speak_in_the_units_of_the_flags(tmp_path, capsys, flags, expected):
-    rc, err = run_cli(capsys, "imprint", *flags, "--out", str(tmp_path / "imp"))
+def test_imprint_errors_speak_in_the_units_of_the_flags(tmp_path, cli, flags, expected):
+    rc, _, err = cli("imprint", *flags, "--out", str(tmp_path / "imp"))
     assert rc == 2 and len(err) == 1 and expected in err[0]
     assert "_rad" not in err[0] and "_m " not in err[0]
     if flags[0] == "--sinkage-mm":  # half the Wh2 rim radius, 157.35 mm / 2, in mm
@@ -170,36 +160,36 @@ def test_imprint_errors_speak_in_the_units_of_the_flags(tmp_path, capsys, flags,
     assert not (tmp_path / "imp").exists()
 
 
-def test_imprint_out_that_is_a_file(tmp_path, capsys):
+def test_imprint_out_that_is_a_file(tmp_path, cli):
     target = tmp_path / "f"
     target.write_text("")
-    rc, err = run_cli(capsys, "imprint", "--out", str(target))
+    rc, _, err = cli("imprint", "--out", str(target))
     assert rc == 2 and err == [f"slipctl: error: --out {target} is a file, not a folder"]
 
 
-def test_a_table_on_the_command_line_runs_or_is_refused_in_one_line(tmp_path, capsys,
+def test_a_table_on_the_command_line_runs_or_is_refused_in_one_line(tmp_path, cli,
                                                                     config_file):
     import json
 
     out = tmp_path / "out"
-    rc, err = run_cli(capsys, "run", str(config_file), "--out", str(out), "--workers", "1",
-                      "--quiet", "--set", "grid.seed=[1]", "--set", "duration_s=0.5",
-                      "--set", "terrain={slope_deg=5.0}")
+    rc, _, err = cli("run", str(config_file), "--out", str(out), "--workers", "1",
+                     "--quiet", "--set", "grid.seed=[1]", "--set", "duration_s=0.5",
+                     "--set", "terrain={slope_deg=5.0}")
     assert (rc, err) == (0, [])
     (rec,) = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
     assert rec["status"] == "ok"
     assert rec["config"]["terrain"]["slope_deg"] == 5.0
     assert rec["config"]["terrain"]["downhill_deg"] == -90.0
-    rc, err = run_cli(capsys, "run", str(config_file), "--out", str(tmp_path / "bad"),
-                      "--set", "sim={initial=1}")
+    rc, _, err = cli("run", str(config_file), "--out", str(tmp_path / "bad"),
+                     "--set", "sim={initial=1}")
     assert rc == 2 and err == ["slipctl: error: 'sim.initial' must be a table, got 1"]
     assert no_runs_written(tmp_path / "bad")
 
 
-def test_a_single_run_error_is_not_prefixed_with_a_run_number(tmp_path, capsys):
+def test_a_single_run_error_is_not_prefixed_with_a_run_number(tmp_path, cli):
     p = tmp_path / "one.toml"
     p.write_text("duration_s = 1.0\n[rover]\nmass_kg = -1\n")
-    rc, err = run_cli(capsys, "run", str(p), "--out", str(tmp_path / "out"), "--workers", "1")
+    rc, _, err = cli("run", str(p), "--out", str(tmp_path / "out"), "--workers", "1")
     assert rc == 2
     assert err == ["slipctl: error: 'rover': RoverParams.mass_kg = -1 is out of range: must be in "
                    "(0, inf)"]
