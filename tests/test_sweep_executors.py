@@ -165,3 +165,66 @@ def test_scheduler_ports_outside_1_to_65535_are_refused(port):
     _check_address("tcp://host:65535")
     with pytest.raises(ConfigError, match="port in 1-65535"):
         _check_address(f"tcp://host:{port}")
+
+
+# --- the executors' own contract (experiments/executors.py, module docstring) ----------------
+
+
+@pytest.fixture(params=["serial", "pool", "dask"])
+def executor(request):
+    """Each executor: this process, a pool of 2 workers, the module's Dask scheduler."""
+    from experiments.executors import DaskExecutor, LocalPoolExecutor, SerialExecutor
+
+    if request.param == "serial":
+        ex = SerialExecutor()
+    elif request.param == "pool":
+        ex = LocalPoolExecutor(2)
+    else:
+        ex = DaskExecutor(request.getfixturevalue("scheduler"))
+    yield ex
+    ex.close()
+
+
+def test_every_executor_reports_an_item_that_raises_as_failed_with_its_traceback(executor):
+    # A batch stores what is reported: an item that raises must come back as a failure (its
+    # traceback's last line names the error), neither lost nor reported as a result.
+    import math
+    import threading
+
+    reported = []
+    done = executor.run(math.sqrt, [("a", 4.0), ("b", -1.0), ("c", 9.0)],
+                        lambda key, ok, value: reported.append((key, ok, value)),
+                        threading.Event())
+    assert done is True
+    by_key = {key: (ok, value) for key, ok, value in reported}
+    assert len(reported) == 3 and by_key["a"] == (True, 2.0) and by_key["c"] == (True, 3.0)
+    ok, text = by_key["b"]
+    assert ok is False and text.strip().splitlines()[-1] == "ValueError: math domain error"
+
+
+def test_every_executor_stops_without_reporting_when_asked(executor):
+    # A Ctrl-C sets the stop flag: run must give up (False, so the batch says interrupted)
+    # rather than wait for the items and report them.
+    import threading
+    import time
+
+    stop = threading.Event()
+    stop.set()
+    reported = []
+    done = executor.run(time.sleep, [("a", 0.3), ("b", 0.3), ("c", 0.3)],
+                        lambda *outcome: reported.append(outcome), stop)
+    assert done is False and reported == []
+
+
+def test_a_local_cluster_is_shut_down_on_close():
+    # --local-cluster starts worker processes here; closing the executor must end them, or a
+    # finished sweep leaves them running.
+    import multiprocessing
+
+    from experiments.executors import DaskExecutor
+
+    before = set(multiprocessing.active_children())
+    ex = DaskExecutor(local_workers=1)
+    assert set(multiprocessing.active_children()) - before, "no worker process started"
+    ex.close()
+    assert set(multiprocessing.active_children()) - before == set()

@@ -197,6 +197,7 @@ def test_bad_specs_fail_before_any_run_on_the_command_line(tmp_path, capsys):
 
 @pytest.mark.parametrize(("address", "match"), [
     ("localhost:8786", r"is not a Dask scheduler address: expected tcp://host:port"),
+    ("http://localhost:8786", r"is not a Dask scheduler address: expected tcp://host:port"),
     ("tcp://localhost", r"expected tcp://host:port with a port in 1-65535"),
     ("tcp://127.0.0.1:1", r"cannot reach the Dask scheduler at tcp://127.0.0.1:1"),
 ])
