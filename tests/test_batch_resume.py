@@ -198,3 +198,44 @@ def test_an_empty_batch_has_the_table_ii_columns_and_logs_nothing(tmp_path):
     result = run_batch([], tmp_path, log=logs.append)
     assert logs == [] and result.total == 0 and result.records == []
     assert header(tmp_path / "metrics.csv")[2:9] == list(batch.METRIC_COLUMNS)
+
+
+def test_a_run_whose_time_series_was_not_written_has_no_record_and_is_run_again(tmp_path,
+                                                                                monkeypatch):
+    # The record marks a finished run, so it is written after the run's tables: a batch that
+    # stops while writing them (a full disk, a kill) leaves no record, and resuming reruns the
+    # run instead of skipping it with its time series missing.
+    from experiments.batch import run_paths
+
+    real = batch.atomic_write_bytes
+
+    def disk_full_for_time_series(path, data):
+        if path.parent.name == "runs" and path.suffix == ".parquet":
+            raise OSError(28, "No space left on device")
+        real(path, data)
+
+    specs = expand({"duration_s": 1.0})
+    monkeypatch.setattr(batch, "atomic_write_bytes", disk_full_for_time_series)
+    with pytest.raises(OSError, match="No space left on device"):
+        run_batch(specs, tmp_path)
+    assert list((tmp_path / "runs").glob("*.json")) == []
+    monkeypatch.setattr(batch, "atomic_write_bytes", real)
+    again = run_batch(specs, tmp_path)
+    assert again.skipped == 0 and again.records[0]["status"] == "ok"
+    assert run_paths(tmp_path, again.records[0]["run_id"]).exists()
+
+
+@pytest.mark.parametrize("content", [b"", b'{"status": "ok", "run_', b"\xff\xfe\x00"])
+def test_a_record_that_cannot_be_read_is_run_again(tmp_path, content):
+    # A damaged record (a copy cut short, a full disk) is not a finished run: the batch reruns
+    # it and writes a good record, rather than failing or skipping it.
+    from experiments.batch import run_paths
+    from experiments.storage import read_record
+
+    specs = expand({"duration_s": 1.0})
+    (rec,) = run_batch(specs, tmp_path).records
+    path = run_paths(tmp_path, rec["run_id"], "json")
+    path.write_bytes(content)
+    again = run_batch(specs, tmp_path)
+    assert again.skipped == 0 and again.records[0]["status"] == "ok"
+    assert read_record(path)["status"] == "ok" and read_record(path)["run_id"] == rec["run_id"]

@@ -49,3 +49,24 @@ def test_the_metrics_table_leaves_non_finite_cells_empty_and_rounds_to_six_digit
     write_csv(path, [{"b": 1.0 / 3.0, "a": math.nan}, {"a": math.inf, "c": "x", "b": 2}],
               first=["a"])
     assert path.read_text() == "a,b,c\n,0.333333,\n,2,x\n"
+
+
+@pytest.mark.parametrize("write", [
+    lambda path: storage.write_record(path, {"status": "ok"}),
+    lambda path: write_csv(path, [{"a": 1}]),
+    lambda path: storage.write_timeseries(path, {"t_s": np.zeros(3)}),
+], ids=["record", "csv", "timeseries"])
+def test_every_results_file_is_written_atomically(tmp_path, monkeypatch, write):
+    # A run's record, the metrics table and a time series are read back by resumed batches and
+    # reports: a write that fails half-way must leave the previous file whole and no other.
+    path = tmp_path / "result"
+    path.write_bytes(b"previous")
+
+    def fail(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(storage.os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        write(path)
+    assert path.read_bytes() == b"previous"
+    assert [p.name for p in tmp_path.iterdir()] == ["result"]
