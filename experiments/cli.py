@@ -9,6 +9,7 @@ line of its traceback), 2 for a usage or configuration error (one line, before a
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -63,6 +64,16 @@ def _positive_int(text: str) -> int:
     if n < 1:
         raise argparse.ArgumentTypeError(f"{n} must be at least 1")
     return n
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        s = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(s) and s > 0):
+        raise argparse.ArgumentTypeError(f"{text} s must be positive and finite")
+    return s
 
 
 def _execute(specs: Sequence[Any], args: argparse.Namespace, desc: str,
@@ -300,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run on the Dask scheduler at this address")
     where.add_argument("--local-cluster", type=_positive_int, metavar="N",
                        help="start a Dask LocalCluster of N single-threaded workers and run on it")
-    sw.add_argument("--connect-timeout", type=float, default=10.0, metavar="SECONDS",
+    sw.add_argument("--connect-timeout", type=_positive_seconds, default=10.0, metavar="SECONDS",
                     help="how long to try to reach the scheduler (default: %(default)s)")
     sw.add_argument("--report", action="store_true", help="write the report when done")
     common(sw)

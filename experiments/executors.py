@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import logging
+import math
 import os
 import shutil
 import signal
@@ -304,6 +305,8 @@ class DaskExecutor:
         else:
             assert address is not None
             _check_address(address)
+            if not (math.isfinite(timeout_s) and timeout_s > 0):
+                raise ConfigError(f"--connect-timeout {timeout_s:g} s must be positive and finite")
             try:
                 self._client = Client(address, timeout=f"{timeout_s}s")
             except (OSError, TimeoutError) as exc:

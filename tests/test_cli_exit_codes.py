@@ -167,7 +167,9 @@ def test_a_bad_set_is_refused_by_every_batch_command(cli, two_runs, tmp_path, co
     assert no_runs_written(out)
 
 
-UNREACHABLE = ["--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "1"]
+#: A scheduler address where nothing listens.
+NOWHERE = ["--scheduler", "tcp://127.0.0.1:1"]
+UNREACHABLE = [*NOWHERE, "--connect-timeout", "1"]
 
 
 def test_a_bad_config_is_named_before_the_scheduler_is_contacted(cli, tmp_path):
@@ -190,9 +192,16 @@ def test_an_output_path_that_is_a_file_is_named_before_the_scheduler_is_contacte
 
 
 @pytest.mark.parametrize(("flags", "expected"), [
-    (["--scheduler", "tcp://127.0.0.1:1", "--local-cluster", "1"],
+    ([*NOWHERE, "--local-cluster", "1"],
      "argument --local-cluster: not allowed with argument --scheduler"),
     (["--local-cluster", "0"], "argument --local-cluster: 0 must be at least 1"),
+    # A time-out that is no length of time: Dask fails on it with a traceback (nan, inf, a
+    # negative number) or gives up at once (0), after every run was validated.
+    ([*NOWHERE, "--connect-timeout", "soon"],
+     "argument --connect-timeout: 'soon' is not a number"),
+    *[([*NOWHERE, "--connect-timeout", seconds],
+       f"argument --connect-timeout: {seconds} s must be positive and finite")
+      for seconds in ("0", "-1", "nan", "inf")],
 ])
 def test_bad_executor_flags_are_usage_errors(cli, two_runs, tmp_path, flags, expected):
     out = tmp_path / "out"

@@ -228,3 +228,12 @@ def test_a_local_cluster_is_shut_down_on_close():
     assert set(multiprocessing.active_children()) - before, "no worker process started"
     ex.close()
     assert set(multiprocessing.active_children()) - before == set()
+
+
+@pytest.mark.parametrize("timeout_s", [0.0, -1.0, float("nan"), float("inf")])
+def test_a_connect_timeout_that_is_no_length_of_time_is_refused(timeout_s):
+    from experiments.executors import make_executor
+    from slipctl.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"^--connect-timeout .* s must be positive and finite$"):
+        make_executor(scheduler="tcp://127.0.0.1:1", timeout_s=timeout_s)
