@@ -65,15 +65,6 @@ def max_commanded_toe_deg(ts: Mapping[str, np.ndarray]) -> float:
     return float(np.degrees(max(np.max(front), np.max(rear))))
 
 
-def _last_moving_row(ts: Mapping[str, np.ndarray], n: int) -> int:
-    """Index of the last row in which the body moves, or of the last row (see path_metrics)."""
-    if n and "vx_mps" in ts and "vy_mps" in ts:
-        moving = np.nonzero(body_moving(ts))[0]
-        if moving.size:
-            return int(moving[-1])
-    return n - 1
-
-
 def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str, float]:
     """Distance and orientation errors of a time series, in the units of [I Table II].
 
@@ -107,20 +98,23 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
                         - np.asarray(ts["theta_d_rad"]))
     orient_deg = np.degrees(orient)
     final_progress = float(np.asarray(ts["progress_m"])[-1])
+    # Rows in which the body moves (None without a velocity): they date the run's last
+    # direction of travel and the end of its start.
+    moving = np.nonzero(body_moving(ts))[0] if "vx_mps" in ts and "vy_mps" in ts else None
+    last = int(moving[-1]) if moving is not None and moving.size else le.size - 1
     out = {
         "rms_distance_m": rms(le),
         "final_distance_m": float(abs(le[-1])),
         "rms_orientation_deg": rms(orient_deg),
-        "final_orientation_deg": float(abs(orient_deg[_last_moving_row(ts, le.size)])),
+        "final_orientation_deg": float(abs(orient_deg[last])),
         "path_completed": float(np.clip(final_progress / path_length_m, 0.0, 1.0)),
         "max_distance_m": float(np.max(np.abs(le))),
         "final_lateral_m": float(le[-1]),
     }
     out["rms_distance_pct"] = 100.0 * out["rms_distance_m"] / path_length_m
     out["final_distance_pct"] = 100.0 * out["final_distance_m"] / path_length_m
-    if all(k in ts for k in ("t_s", "vx_mps", "vy_mps")):
+    if moving is not None and "t_s" in ts:
         t = np.asarray(ts["t_s"], float)
-        moving = np.nonzero(body_moving(ts))[0]
         out["rms_orientation_after_start_deg"] = (
             rms(orient_deg[t >= t[moving[0]] + START_LURCH_S]) if moving.size else math.nan)
     return out
