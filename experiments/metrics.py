@@ -71,20 +71,21 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
     - distance error: |l_e|, RMS over the samples and the final value, in m and in % of the
       path length;
     - orientation error: θ0 + β0 − θ_d (the direction of travel against the path), RMS and
-      final, in degrees. When the series has ``vx_mps`` and ``vy_mps``, the final value is that
-      of the last row in which the body moves (:func:`body_moving`; the last row if it never
-      does): a rover that has stopped has no direction of travel, and the β0 of the creep of
-      its last millimetre per second (the wheels stopped at the path's end) is noise of tens
-      of degrees;
+      final, in degrees. When the series has ``vx_mps`` and ``vy_mps``, both are taken over the
+      rows in which the body moves (:func:`body_moving`; every row if it never does), the final
+      value from the last of them: a rover that stands has no direction of travel, and the β0
+      of the creep of its last millimetre per second (the wheels stopped at the path's end) is
+      noise of tens of degrees, which in the RMS would weigh by how long a run stands after it
+      stops, not by how it drove;
     - ``path_completed``: the fraction of the path's length covered (progress, clipped to 0–1);
     - ``rms_orientation_after_start_deg`` (when the series has ``t_s``, ``vx_mps`` and
-      ``vy_mps``): the orientation RMS from :data:`START_LURCH_S` after the body first moves
-      (true speed ≥ :data:`MIN_WHEEL_GROUND_SPEED_MPS`), NaN if it never does. The RMS over
-      the whole run is a time average, and on loose soil one row dominates it: as the wheels
-      start, they spin before the soil's shear builds up and the body lurches downhill (a
-      direction of travel of about −40° for 0.1 s on the 10° slope), before any controller has
-      a slip to steer against. The same lurch then weighs more in a run that finishes sooner
-      (docs/design.md §11.3).
+      ``vy_mps``): the orientation RMS over the rows in which the body moves, from
+      :data:`START_LURCH_S` after it first moves (true speed ≥
+      :data:`MIN_WHEEL_GROUND_SPEED_MPS`), NaN if it never does. The RMS over the whole run is
+      a time average, and on loose soil its start dominates it: until the first control step
+      with a slip to steer against, the body drifts downhill at its uncompensated vehicle slip
+      angle (θ0 + β0 ≈ −11° on the 10° slope), whatever the controller. The same start then
+      weighs more in a run that finishes sooner (docs/design.md §11.3).
 
     Parameters
     ----------
@@ -98,14 +99,15 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
                         - np.asarray(ts["theta_d_rad"]))
     orient_deg = np.degrees(orient)
     final_progress = float(np.asarray(ts["progress_m"])[-1])
-    # Rows in which the body moves (None without a velocity): they date the run's last
-    # direction of travel and the end of its start.
+    # Rows in which the body moves (None without a velocity): those with a direction of
+    # travel, and the ones that date the end of the run's start.
     moving = np.nonzero(body_moving(ts))[0] if "vx_mps" in ts and "vy_mps" in ts else None
-    last = int(moving[-1]) if moving is not None and moving.size else le.size - 1
+    travels = moving if moving is not None and moving.size else np.arange(le.size)
+    last = int(travels[-1])
     out = {
         "rms_distance_m": rms(le),
         "final_distance_m": float(abs(le[-1])),
-        "rms_orientation_deg": rms(orient_deg),
+        "rms_orientation_deg": rms(orient_deg[travels]),
         "final_orientation_deg": float(abs(orient_deg[last])),
         "path_completed": float(np.clip(final_progress / path_length_m, 0.0, 1.0)),
         "max_distance_m": float(np.max(np.abs(le))),
@@ -116,7 +118,8 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
     if moving is not None and "t_s" in ts:
         t = np.asarray(ts["t_s"], float)
         out["rms_orientation_after_start_deg"] = (
-            rms(orient_deg[t >= t[moving[0]] + START_LURCH_S]) if moving.size else math.nan)
+            rms(orient_deg[moving[t[moving] >= t[moving[0]] + START_LURCH_S]])
+            if moving.size else math.nan)
     return out
 
 

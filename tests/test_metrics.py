@@ -122,41 +122,55 @@ def test_final_values_are_those_of_the_last_sample():
     assert_allclose(m["final_distance_pct"], 100 * 0.03 / 1.07, rtol=1e-12)
 
 
-def test_the_final_orientation_is_that_of_the_last_row_in_which_the_body_moves():
-    # θ0 + β0 = 1°, 2°, 3° while the rover drives at 45 mm/s, then the wheels stop at the
-    # path's end and its last creep (1 µm/s and 4 µm/s, below the 4.5 mm/s threshold) has a
-    # β0 of −50°: the final orientation is the 3° of the last row that moves, not 50°.
-    ts = trajectory([0.0, 0.3, 0.6, 0.9, 0.9], np.zeros(5), 0.0, [1.0, 2.0, 3.0, -50.0, -50.0])
-    ts["vx_mps"] = np.array([0.045, 0.045, 0.045, 1e-6, 0.0])
-    ts["vy_mps"] = np.array([0.0, 0.0, 0.0, 0.0, 4e-6])
+def test_the_orientation_is_that_of_the_rows_in_which_the_body_moves():
+    # At rest at the start (θ0 + β0 = 7°, the β0 of no motion), then θ0 + β0 = 1°, 2°, 3°
+    # while the rover drives at 45 mm/s, then the wheels stop at the path's end and its last
+    # creep (1 µm/s and 4 µm/s, below the 4.5 mm/s threshold) has a β0 of −50°. A standing
+    # rover has no direction of travel: the final orientation is the 3° of the last row that
+    # moves, not 50°, and the RMS is over the three moving rows, sqrt((1 + 4 + 9) / 3).
+    ts = trajectory([0.0, 0.0, 0.3, 0.6, 0.9, 0.9], np.zeros(6), 0.0,
+                    [7.0, 1.0, 2.0, 3.0, -50.0, -50.0])
+    ts["vx_mps"] = np.array([0.0, 0.045, 0.045, 0.045, 1e-6, 0.0])
+    ts["vy_mps"] = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 4e-6])
     m = path_metrics(ts, LENGTH)
     assert_allclose(m["final_orientation_deg"], 3.0, rtol=1e-12)
-    # The RMS keeps every row (as [I Table II] averages over its run).
-    assert_allclose(m["rms_orientation_deg"], math.sqrt((1 + 4 + 9 + 2 * 2500) / 5), rtol=1e-12)
-    # A body that never moves: the last row.
-    ts["vx_mps"] = np.zeros(5)
-    ts["vy_mps"] = np.zeros(5)
-    assert_allclose(path_metrics(ts, LENGTH)["final_orientation_deg"], 50.0, rtol=1e-12)
+    assert_allclose(m["rms_orientation_deg"], math.sqrt(14 / 3), rtol=1e-12)
+    # Moving fast downhill (v_y only) counts as moving, whatever its direction: a row at
+    # 45 mm/s sideways joins the RMS with its own θ0 + β0.
+    sideways = ts | {"vx_mps": np.array([0.0, 0.045, 0.045, 0.0, 1e-6, 0.0]),
+                     "vy_mps": np.array([0.0, 0.0, 0.0, 0.045, 0.0, 4e-6])}
+    assert_allclose(path_metrics(sideways, LENGTH)["rms_orientation_deg"], math.sqrt(14 / 3),
+                    rtol=1e-12)
+    # A body that never moves: every row, the last one final.
+    ts["vx_mps"] = np.zeros(6)
+    ts["vy_mps"] = np.zeros(6)
+    m = path_metrics(ts, LENGTH)
+    assert_allclose(m["final_orientation_deg"], 50.0, rtol=1e-12)
+    assert_allclose(m["rms_orientation_deg"], math.sqrt((49 + 14 + 2 * 2500) / 6), rtol=1e-12)
+    # A series without the twist (no way to tell): every row too.
+    del ts["vx_mps"], ts["vy_mps"]
+    assert_allclose(path_metrics(ts, LENGTH)["rms_orientation_deg"],
+                    math.sqrt((49 + 14 + 2 * 2500) / 6), rtol=1e-12)
 
 
 def test_the_orientation_after_the_start_leaves_out_the_lurch_of_the_first_second():
     # 0.1 s rows. At rest for 0.5 s (heading 1° off), then the body moves at 40 mm/s: the first
     # moving row (t = 0.5 s) lurches at θ0 + β0 = −40°, the next 0.2 s at −10°, then 5° to
-    # t = 1.4 s and 2° from 1.5 s. Whole run (20 rows):
-    # sqrt((5·1 + 1600 + 2·100 + 7·25 + 5·4) / 20) = sqrt(100) = 10°.
-    # From 1 s after the first move (t ≥ 1.5 s: rows 15..19, 2° each): exactly 2°.
-    n = 20
+    # t = 1.4 s and 2° from 1.5 s; at rest again in the last row (θ0 + β0 = 30°). Over the 15
+    # moving rows: sqrt((1600 + 2·100 + 7·25 + 5·4) / 15) = sqrt(1995 / 15) = 11.5326°.
+    # From 1 s after the first move (t ≥ 1.5 s, moving: rows 15..19, 2° each): exactly 2°.
+    n = 21
     t = 0.1 * np.arange(n)
-    speed = np.where(t >= 0.45, 0.04, 0.0)
+    speed = np.where((t >= 0.45) & (t < 1.95), 0.04, 0.0)
     x = np.concatenate([[0.0], np.cumsum(speed[1:] * 0.1)])
-    o = np.array([1.0] * 5 + [-40.0, -10.0, -10.0] + [5.0] * 7 + [2.0] * 5)
+    o = np.array([1.0] * 5 + [-40.0, -10.0, -10.0] + [5.0] * 7 + [2.0] * 5 + [30.0])
     ts = trajectory(x, np.zeros(n), o, 0.0) | {"t_s": t, "vx_mps": speed, "vy_mps": 0.0 * t}
     m = path_metrics(ts, LENGTH)
-    assert_allclose(m["rms_orientation_deg"], 10.0, rtol=1e-12)
+    assert_allclose(m["rms_orientation_deg"], math.sqrt(1995 / 15), rtol=1e-12)
     assert_allclose(m["rms_orientation_after_start_deg"], 2.0, rtol=1e-12)
     # A creep below the moving threshold before it is no start (counted from t = 0 instead,
     # rows 10..19 would give sqrt((5·25 + 5·4) / 10) = 3.81°).
-    creep = ts | {"vx_mps": np.where(t >= 0.45, 0.04, 0.5 * MIN_WHEEL_GROUND_SPEED_MPS)}
+    creep = ts | {"vx_mps": np.where(t < 0.45, 0.5 * MIN_WHEEL_GROUND_SPEED_MPS, speed)}
     assert_allclose(path_metrics(creep, LENGTH)["rms_orientation_after_start_deg"], 2.0,
                     rtol=1e-12)
     # A body that never moves has no figure; nor does a series without the time and the twist.
