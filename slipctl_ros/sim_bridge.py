@@ -376,7 +376,10 @@ def _row(sim: Any, path: Any) -> dict[str, float]:
 
     t = sim.truth
     pp = path.project(t.x_m, t.y_m)
+    # The twist tells the metrics which rows the body moves in (its orientation is scored
+    # on those only), as in the episode's log.
     return {"t_s": t.t_s, "x_m": t.x_m, "y_m": t.y_m, "yaw_rad": t.yaw_rad,
+            "vx_mps": t.vx_mps, "vy_mps": t.vy_mps,
             "beta0_rad": t.vehicle_slip_angle_rad, "l_e_m": pp.l_e_m,
             "theta_d_rad": pp.theta_d_rad, "progress_m": pp.progress_m,
             "theta_e_rad": float(wrap_angle(t.yaw_rad - pp.theta_d_rad))}
