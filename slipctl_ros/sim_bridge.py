@@ -21,8 +21,10 @@ Two ways of keeping time:
   watchdog);
 - **lockstep**: the bridge advances ``/clock`` one step at a time and, at each of the node's
   ticks, waits until the node has published its estimate for that instant (``odom`` stamped at
-  it) and, at each control instant, both commands. The run is then as fast as the node
-  computes and does not depend on the machine's load; it is the mode the tests use.
+  it) and, at each control instant, both commands; the run's end too, when it is one of the
+  node's ticks, so the bridge leaves only after the node has run its last tick. The run is
+  then as fast as the node computes and does not depend on the machine's load; it is the mode
+  the tests use.
 
 Start-up: the bridge waits for the node (its subscriptions matched), publishes the start pose
 stamped ``t0_s``, the instant of the first samples (a run in process resets its estimator at
@@ -287,6 +289,15 @@ class SimBridge(Node):
     def _odom_after(self, t_ns: int) -> Callable[[], bool]:
         return lambda: self._odom_ns >= t_ns
 
+    def _wait_for_tick(self, spin: Callable[[float], None], t_ns: int) -> None:
+        """Lockstep: wait until the node has published its estimate for the tick at ``t_ns``,
+        whose /clock message has just been published."""
+        # rclpy's clock subscription is best effort with a depth of 1, so a loaded machine can
+        # lose the tick's /clock message; sending the same time again cannot move the node's
+        # clock twice (not recorded: the bag has it once).
+        self._wait(spin, self._odom_after(t_ns), f"no odom for t = {t_ns * 1e-9:.3f} s",
+                   every=partial(self.pub["/clock"].publish, Clock(clock=convert.time_msg(t_ns))))
+
     def _commands_after(self, n_steer: int, n_wheel: int) -> Callable[[], bool]:
         return lambda: self.n_steer > n_steer and self.n_wheel > n_wheel
 
@@ -332,12 +343,7 @@ class SimBridge(Node):
                 last_path_pub = t_ns
             if self.steps_per_tick is not None:  # lockstep
                 if k % self.steps_per_tick == 0:
-                    # rclpy's clock subscription is best effort with a depth of 1, so a loaded
-                    # machine can lose the tick's /clock message; sending the same time again
-                    # cannot move the node's clock twice (not recorded: the bag has it once).
-                    self._wait(spin, self._odom_after(t_ns), f"no odom for t = {t_ns * 1e-9:.3f} s",
-                               every=partial(self.pub["/clock"].publish,
-                                             Clock(clock=convert.time_msg(t_ns))))
+                    self._wait_for_tick(spin, t_ns)
                 if k % self.steps_per_control == 0:
                     self._wait(spin, self._commands_after(n_s, n_w),
                                f"no commands for t = {t_ns * 1e-9:.3f} s")
@@ -355,7 +361,15 @@ class SimBridge(Node):
             self._publish_step()
             if rows[-1]["progress_m"] >= path.length_m:
                 break
-        self._publish_clock(self.t0_ns + (k + 1) * self.dt_ns)
+        # The commands for the run's steps, not those the node computes at the end.
+        commands_received = min(self.n_steer, self.n_wheel)
+        t_end = self.t0_ns + (k + 1) * self.dt_ns
+        self._publish_clock(t_end)
+        if self.steps_per_tick is not None and (k + 1) % self.steps_per_tick == 0:
+            # The run's end is one of the node's ticks: in lockstep it is waited for like the
+            # others. A bridge that left at once lost that /clock message now and then (best
+            # effort), and the node never ran its last tick.
+            self._wait_for_tick(spin, t_end)
         from experiments.metrics import path_metrics
 
         ts = {c: np.array([r[c] for r in rows]) for c in rows[0]}
@@ -366,8 +380,8 @@ class SimBridge(Node):
             recorded = dict(self.recorder.counts)
             self.recorder.close()
             self.recorder = None
-        return BridgeResult(ts, metrics, k + 1, min(self.n_steer, self.n_wheel),
-                            time.monotonic() - wall0, recorded)
+        return BridgeResult(ts, metrics, k + 1, commands_received, time.monotonic() - wall0,
+                            recorded)
 
 
 def _row(sim: Any, path: Any) -> dict[str, float]:
