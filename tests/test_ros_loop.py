@@ -33,6 +33,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from experiments.cli import packaged_config  # noqa: E402
 from experiments.episode import run_episode  # noqa: E402
+from experiments.scenario import control_steps  # noqa: E402
 from slipctl_ros.bag import bag_topics  # noqa: E402
 from slipctl_ros.settings import load_node_config  # noqa: E402
 
@@ -130,16 +131,26 @@ def _drive(cfg_file, tmp_path, *extra_sim):
         wait_until(lambda: sim.poll() is not None, listener.spin, 180.0, "ros-sim to finish")
         sim_out = sim.stdout.read()
         assert sim.returncode == 0, sim_out
+        # The bridge left after the node's last tick (at the run's end): one command per control
+        # instant from t = 0 to the end. They may still be on their way to the listener.
+        steps = json.loads((tmp_path / "ros.json").read_text())["steps"]
+        n_commands = steps // control_steps(load_node_config(cfg_file).run) + 1
+        wait_until(lambda: min(len(listener.wheel), len(listener.steer)) >= n_commands,
+                   listener.spin, 30.0, f"the node's {n_commands} commands")
         # The bridge is done and its clock stands still, so the node's ticks stop with it.
         # Interrupted, the node's last command is a stop.
-        n_before = len(listener.wheel)
         node.send_signal(signal.SIGINT)
         wait_until(lambda: node.poll() is not None, listener.spin, 30.0, "the node to exit")
-        for _ in range(10):
-            listener.spin()
         node_out = node.stdout.read()
         assert node.returncode == 0, node_out
-        assert len(listener.wheel) == n_before + 1 and listener.wheel[-1] == [0.0] * 4
+        # The stop, and the last of the diagnostics (one report per control tick, then one on
+        # the way out), which the tests read.
+        wait_until(lambda: min(len(listener.wheel), len(listener.steer)) > n_commands
+                   and len(listener.diag) > n_commands, listener.spin, 30.0,
+                   "the node's stop and last diagnostics")
+        for _ in range(10):
+            listener.spin()
+        assert len(listener.wheel) == n_commands + 1 and listener.wheel[-1] == [0.0] * 4
     finally:
         for p in (node, sim):
             if p.poll() is None:
