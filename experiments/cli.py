@@ -209,6 +209,21 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_rescore(args: argparse.Namespace) -> int:
+    from experiments.rescore import rescore_dir
+
+    res = rescore_dir(Path(args.dir))
+    changed = ", ".join(f"{k} ({n})" for k, n in sorted(res.changed.items())) or "none"
+    print(f"rescored {res.rescored} runs in {args.dir}; metrics changed (in how many runs): "
+          f"{changed}")
+    if res.kept:
+        print(f"kept {len(res.kept)} runs as they were (failed, or no time series): "
+              f"{', '.join(res.kept)}")
+    print(f"metrics in {Path(args.dir) / 'metrics.csv'} and metrics.parquet; "
+          f"tables and plots: slipctl report {args.dir}")
+    return 0
+
+
 def _report_failures(failed: list[dict]) -> int:
     """Name each failed run with the last line of its traceback; exit status 1 if any."""
     for rec in failed:
@@ -325,6 +340,17 @@ def build_parser() -> argparse.ArgumentParser:
                                     "linear stability map of the paper's law beside them.")
     rp.add_argument("dir", help="a folder written by slipctl run, sweep or demo")
     rp.set_defaults(func=cmd_report)
+
+    rs = sub.add_parser("rescore", help="recompute the metrics of stored runs",
+                        description="Recompute every metric that a run's time series "
+                                    "determines (distance, orientation, estimate errors, NEES, "
+                                    "slip summaries, energy) from the time series stored in "
+                                    "DIR, with the installed code, keep the others (step "
+                                    "times, fallbacks, rejections, how the run ended), and "
+                                    "write the records and the metrics table again. Nothing "
+                                    "is run.")
+    rs.add_argument("dir", help="a folder written by slipctl run, sweep or demo")
+    rs.set_defaults(func=cmd_rescore)
 
     from experiments import imprint_inspect
 

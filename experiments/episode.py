@@ -189,28 +189,18 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
     end.timeout()
     wall = time.perf_counter() - wall0
     ts = {k: np.array([r[k] for r in rows]) for k in rows[0]}
-    metrics = path_metrics(ts, sc.path.length_m)
-    if config["estimator"]["kind"] != "truth":
-        metrics.update(estimate_metrics(ts))
+    estimated = config["estimator"]["kind"] != "truth"
+    offset = (sim.imprint_camera.track_offset_m
+              if estimated and sim.imprint_camera is not None else None)
+    metrics = trajectory_metrics(ts, sc.path.length_m, dt, estimated=estimated,
+                                 track_offset_m=offset)
+    if estimated:
         metrics.update(rejection_metrics(getattr(estimator, "rejections", None)))
         metrics.update(reacquisition_metrics(getattr(estimator, "reacquired", None)))
         restores = getattr(estimator, "restores", None)
         if restores is not None:
             metrics["estimator_restores"] = float(sum(restores.values()))
-        if sim.imprint_camera is not None:
-            offset = sim.imprint_camera.track_offset_m
-            metrics["imprint_track_offset_m"] = offset
-            metrics.update(delayed_truth_metrics(ts, offset))
-    slips = np.stack([ts[f"slip{w}"] for w in WHEELS], axis=-1)
-    betas = np.degrees(np.stack([ts[f"beta{w}_rad"] for w in WHEELS], axis=-1))
     metrics.update({
-        "duration_s": float(ts["t_s"][-1] - ts["t_s"][0]),
-        "mean_slip": float(np.mean(slips[1:])) if len(slips) > 1 else math.nan,
-        "max_abs_slip_angle_deg": float(np.max(np.abs(betas))),
-        "max_commanded_toe_deg": max_commanded_toe_deg(ts),
-        "max_abs_vehicle_slip_deg": float(np.max(np.abs(np.degrees(ts["beta0_rad"])))),
-        "traction_lost_fraction": float(np.mean(ts["traction_lost"][1:])) if len(rows) > 1 else 0.0,
-        "energy_J": _energy(ts, dt),
         "fallback_steps": float(fallbacks),
         "median_step_time_ms": 1e3 * float(np.median(solve_times)) if solve_times else math.nan,
         "solve_time_median_ms": _ms(solve_times, 50.0),
@@ -229,6 +219,49 @@ def run_episode(config: dict[str, Any]) -> EpisodeResult:
         tables["imprint"] = imprint.table()
         metrics.update(imprint.metrics())
     return EpisodeResult(ts, metrics, config, tables)
+
+
+def trajectory_metrics(ts: dict[str, np.ndarray], path_length_m: float, dt_s: float, *,
+                       estimated: bool, track_offset_m: float | None = None
+                       ) -> dict[str, float]:
+    """The metrics of a run that its time series alone determines (docs/design.md §11.3).
+
+    The episode computes them when a run ends, and ``slipctl rescore`` again from a stored
+    time series, so a changed metric can be applied to stored runs without running them.
+
+    Parameters
+    ----------
+    ts
+        The episode's time series.
+    path_length_m
+        Length of the reference path [m].
+    dt_s
+        Simulator step [s] (for the energy proxy).
+    estimated
+        Whether an estimator other than ``truth`` fed the controller: its estimate is scored.
+    track_offset_m
+        Distance behind the wheel at which the imprint camera looks [m], when there is one:
+        the estimate is then also scored against the delayed truth.
+    """
+    metrics = path_metrics(ts, path_length_m)
+    if estimated:
+        metrics.update(estimate_metrics(ts))
+        if track_offset_m is not None:
+            metrics["imprint_track_offset_m"] = track_offset_m
+            metrics.update(delayed_truth_metrics(ts, track_offset_m))
+    slips = np.stack([ts[f"slip{w}"] for w in WHEELS], axis=-1)
+    betas = np.degrees(np.stack([ts[f"beta{w}_rad"] for w in WHEELS], axis=-1))
+    n = len(ts["t_s"])
+    metrics.update({
+        "duration_s": float(ts["t_s"][-1] - ts["t_s"][0]),
+        "mean_slip": float(np.mean(slips[1:])) if n > 1 else math.nan,
+        "max_abs_slip_angle_deg": float(np.max(np.abs(betas))),
+        "max_commanded_toe_deg": max_commanded_toe_deg(ts),
+        "max_abs_vehicle_slip_deg": float(np.max(np.abs(np.degrees(ts["beta0_rad"])))),
+        "traction_lost_fraction": float(np.mean(ts["traction_lost"][1:])) if n > 1 else 0.0,
+        "energy_J": _energy(ts, dt_s),
+    })
+    return metrics
 
 
 def _ms(times_s: list[float], q: float) -> float:

@@ -1,0 +1,100 @@
+"""Recompute the metrics of stored runs from their time series (``slipctl rescore DIR``).
+
+A run's metrics are computed when it ends. When a metric's definition changes (say, which rows
+an orientation error is taken over), the runs of a results folder need not be run again: every
+metric that the time series alone determines (:func:`experiments.episode.trajectory_metrics`)
+is recomputed from the stored series with the installed code, the others (step times,
+fallbacks, rejection counts, how the run ended) are kept, and the metrics table is written
+again. A rescored record keeps the ``code_version`` of the code that ran it and gains
+``metrics_code_version``, the code that scored it; the run's identity, and so what a resumed
+batch skips, does not change (docs/design.md §11.3).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from experiments.batch import run_paths, write_metrics
+from experiments.episode import trajectory_metrics
+from experiments.scenario import build_path
+from experiments.storage import code_version, read_record, read_timeseries, write_record
+from slipctl.errors import ConfigError
+
+
+@dataclass
+class RescoreResult:
+    """What :func:`rescore_dir` did: how many runs it rescored, which metrics changed in how
+    many runs, and the runs it left as they were (no time series, or not ``ok``)."""
+
+    rescored: int = 0
+    changed: dict[str, int] = field(default_factory=dict)
+    kept: list[str] = field(default_factory=list)
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return bool(a == b)
+
+
+def rescore_record(record: dict[str, Any], ts: dict[str, Any]) -> dict[str, Any]:
+    """The record with the metrics its time series determines recomputed (a new dict).
+
+    Parameters
+    ----------
+    record
+        A run record as stored (``config`` and ``metrics`` are read).
+    ts
+        The run's time series.
+    """
+    cfg = record["config"]
+    estimated = cfg["estimator"]["kind"] != "truth"
+    offset = record.get("metrics", {}).get("imprint_track_offset_m")
+    offset = float(offset) if offset is not None and math.isfinite(offset) else None
+    fresh = trajectory_metrics(ts, build_path(cfg).length_m, float(cfg["sim"]["dt_s"]),
+                               estimated=estimated, track_offset_m=offset)
+    return {**record, "metrics": {**record.get("metrics", {}), **fresh},
+            "metrics_code_version": code_version()}
+
+
+def rescore_dir(out_dir: str | Path) -> RescoreResult:
+    """Rescore every run of a results folder written by ``slipctl run``, ``sweep`` or
+    ``demo``, rewrite each rescored record and the metrics table (atomically, file by file).
+
+    Raises
+    ------
+    ConfigError
+        If ``out_dir`` is not such a folder (no ``batch.json``) or a listed run has no record.
+    """
+    out = Path(out_dir)
+    batch_file = out / "batch.json"
+    if not batch_file.is_file():
+        raise ConfigError(f"{out} is not a results folder of slipctl run, sweep or demo "
+                          f"(it has no batch.json)")
+    batch = json.loads(batch_file.read_text())
+    cases = batch.get("cases", {})
+    result = RescoreResult()
+    records = []
+    for run_id in batch["run_ids"]:
+        path = run_paths(out, run_id, "json")
+        if not path.is_file():
+            raise ConfigError(f"run {run_id} of {batch_file} has no record ({path})")
+        rec = read_record(path)
+        series = run_paths(out, run_id)
+        if rec.get("status") == "ok" and series.is_file():
+            new = rescore_record(rec, read_timeseries(series))
+            for key, value in new["metrics"].items():
+                if key not in rec["metrics"] or not _same(rec["metrics"][key], value):
+                    result.changed[key] = result.changed.get(key, 0) + 1
+            write_record(path, new)
+            rec = read_record(path)  # as a resumed batch will see it
+            result.rescored += 1
+        else:
+            result.kept.append(run_id)
+        records.append(dict(rec, case=cases.get(run_id, rec.get("case"))))
+    write_metrics(out, records, batch["varying"])
+    return result
