@@ -41,7 +41,8 @@ def _same(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
-def rescore_record(record: dict[str, Any], ts: dict[str, Any]) -> dict[str, Any]:
+def rescore_record(record: dict[str, Any], ts: dict[str, Any],
+                   scorer: dict[str, Any] | None = None) -> dict[str, Any]:
     """The record with the metrics its time series determines recomputed (a new dict).
 
     Parameters
@@ -50,6 +51,9 @@ def rescore_record(record: dict[str, Any], ts: dict[str, Any]) -> dict[str, Any]
         A run record as stored (``config`` and ``metrics`` are read).
     ts
         The run's time series.
+    scorer
+        The code version that scores it (:func:`experiments.storage.code_version`, taken
+        here when not given).
     """
     cfg = record["config"]
     estimated = cfg["estimator"]["kind"] != "truth"
@@ -58,7 +62,7 @@ def rescore_record(record: dict[str, Any], ts: dict[str, Any]) -> dict[str, Any]
     fresh = trajectory_metrics(ts, build_path(cfg).length_m, float(cfg["sim"]["dt_s"]),
                                estimated=estimated, track_offset_m=offset)
     return {**record, "metrics": {**record.get("metrics", {}), **fresh},
-            "metrics_code_version": code_version()}
+            "metrics_code_version": scorer if scorer is not None else code_version()}
 
 
 def rescore_dir(out_dir: str | Path) -> RescoreResult:
@@ -77,16 +81,20 @@ def rescore_dir(out_dir: str | Path) -> RescoreResult:
                           f"(it has no batch.json)")
     batch = json.loads(batch_file.read_text())
     cases = batch.get("cases", {})
+    # Every record is there before any is rewritten.
+    for run_id in batch["run_ids"]:
+        if not run_paths(out, run_id, "json").is_file():
+            raise ConfigError(f"run {run_id} of {batch_file} has no record "
+                              f"({run_paths(out, run_id, 'json')})")
+    scorer = code_version()  # hashes the source: once, not per run
     result = RescoreResult()
     records = []
     for run_id in batch["run_ids"]:
         path = run_paths(out, run_id, "json")
-        if not path.is_file():
-            raise ConfigError(f"run {run_id} of {batch_file} has no record ({path})")
         rec = read_record(path)
         series = run_paths(out, run_id)
         if rec.get("status") == "ok" and series.is_file():
-            new = rescore_record(rec, read_timeseries(series))
+            new = rescore_record(rec, read_timeseries(series), scorer)
             for key, value in new["metrics"].items():
                 if key not in rec["metrics"] or not _same(rec["metrics"][key], value):
                     result.changed[key] = result.changed.get(key, 0) + 1

@@ -118,3 +118,14 @@ def test_the_command_says_what_changed(stored, tmp_path, cli):
     rc, text, err = cli("rescore", out)
     assert rc == 0 and err == []
     assert "rescored 2 runs" in text and "energy_J (1)" in text
+
+
+def test_a_listed_run_without_a_record_is_refused_before_anything_is_rewritten(stored, tmp_path):
+    # The first listed run (truth) would be rescored before the second's record is missed.
+    out, recs = copy_of(stored, tmp_path)
+    edit_record(out, recs["truth"]["run_id"], lambda m: m.update(rms_orientation_deg=999.0))
+    run_paths(out, recs["ekf"]["run_id"], "json").unlink()
+    with pytest.raises(ConfigError, match=f"run {recs['ekf']['run_id']} .* has no record"):
+        rescore_dir(out)
+    kept = json.loads(run_paths(out, recs["truth"]["run_id"], "json").read_text())
+    assert kept["metrics"]["rms_orientation_deg"] == 999.0
