@@ -16,9 +16,9 @@ writes ``DIR/metrics.csv`` (one row per run) and ``DIR/ekf_evaluation.md``: per 
 variant the mean over seeds, and the worst seed, of ``slip_ratio_rmse``,
 ``slip_angle_rmse_deg``, ``beta0_rmse_deg``, ``heading_rmse_deg``, ``position_drift_pct``,
 ``nees_in_band_frac``, with the law's RMS distance error beside them. Runs already done in DIR
-are not run again. ``--rescore`` runs nothing: it recomputes the estimate metrics of every run
-stored in DIR from its time series (``experiments.metrics.estimate_metrics`` as it is now) and
-writes the table from those.
+are not run again. ``--rescore`` runs nothing: it recomputes the metrics of every run stored
+in DIR from its time series (:func:`experiments.rescore.rescore_record`, the code as it is now)
+and writes the table from those.
 """
 
 from __future__ import annotations
@@ -196,25 +196,23 @@ def delay_table(records: Sequence[dict[str, Any]], scenarios: Sequence[str],
 
 
 def rescore(out_dir: str | Path) -> list[dict[str, Any]]:
-    """The records of the runs stored in ``out_dir``, their estimate metrics recomputed from
-    their time series (runs without one keep theirs). A run of the same case and seed stored
-    again under another code version counts once (the newest record)."""
+    """The records of the runs stored in ``out_dir``, the metrics their time series determine
+    recomputed (:func:`experiments.rescore.rescore_record`; runs without one keep theirs; the
+    stored records are not changed). A run of the same case and seed stored again under another
+    code version counts once (the newest record)."""
     from experiments.batch import run_paths
-    from experiments.metrics import delayed_truth_metrics, estimate_metrics
-    from experiments.storage import read_record, read_timeseries
+    from experiments.rescore import rescore_record
+    from experiments.storage import code_version, read_record, read_timeseries
 
+    scorer = code_version()
     records = []
     written: dict[int, int] = {}  # id(record) -> when its file was written [ns]
     for path in sorted(Path(out_dir, "runs").glob("*.json")):
         rec = read_record(path)
-        written[id(rec)] = path.stat().st_mtime_ns
         ts_path = run_paths(Path(out_dir), rec["run_id"])
         if rec.get("status") == "ok" and ts_path.exists():
-            ts = read_timeseries(ts_path)
-            rec["metrics"] = {**rec["metrics"], **estimate_metrics(ts)}
-            offset = rec["metrics"].get("imprint_track_offset_m")
-            if offset is not None and np.isfinite(offset):
-                rec["metrics"].update(delayed_truth_metrics(ts, float(offset)))
+            rec = rescore_record(rec, read_timeseries(ts_path), scorer)
+        written[id(rec)] = path.stat().st_mtime_ns
         records.append(rec)
     # A record is written once, atomically, when its run finishes: the latest file is the
     # newest run (a commit hash says nothing about which code is newer).

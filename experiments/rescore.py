@@ -35,10 +35,14 @@ class RescoreResult:
     kept: list[str] = field(default_factory=list)
 
 
-def _same(a: Any, b: Any) -> bool:
-    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
-        return True
-    return bool(a == b)
+def _same(stored: Any, fresh: Any) -> bool:
+    """Whether a recomputed metric equals the stored one; a record stores NaN as null."""
+    def missing(v: Any) -> bool:
+        return v is None or (isinstance(v, float) and math.isnan(v))
+
+    if missing(stored) or missing(fresh):
+        return missing(stored) and missing(fresh)
+    return bool(stored == fresh)
 
 
 def rescore_record(record: dict[str, Any], ts: dict[str, Any],

@@ -110,33 +110,43 @@ def test_each_row_names_its_controller_and_plant(scenario, head):
 
 
 def test_rescoring_recomputes_every_stored_run_and_keeps_one_record_per_case_and_seed(
-        tmp_path, monkeypatch):
-    import experiments.metrics as metrics
-    from experiments.storage import write_record, write_timeseries
+        tmp_path):
+    import json
+    import os
 
-    # Stand-ins for the metrics: the slip score is the series' first value, the delayed truth
-    # reports the track offset it was given.
-    monkeypatch.setattr(metrics, "estimate_metrics",
-                        lambda ts: {"slip_ratio_rmse": float(ts["v"][0])})
-    monkeypatch.setattr(metrics, "delayed_truth_metrics",
-                        lambda ts, offset: {"delay_truth_slip_ratio_rmse": offset})
-    runs = tmp_path / "runs"
-    stored = [("a", 1, 0.25, "c1", 0.1), ("b", 2, None, "c1", 0.2), ("c", 3, 0.5, "c1", 0.3)]
-    for run_id, seed, offset, commit, value in stored:
-        write_record(runs / f"{run_id}.json", {
-            **record(seed, slip_ratio_rmse=1.0, imprint_track_offset_m=offset),
-            "run_id": run_id, "code_version": {"git_commit": commit}})
-        write_timeseries(runs / f"{run_id}.parquet", {"v": np.array([value, 0.0])})
-    # The same case and seed again under another commit: counted once.
-    write_record(runs / "d.json", {**record(3), "run_id": "d",
-                                   "code_version": {"git_commit": "c0"}})
+    from experiments.batch import run_batch, run_paths
+    from experiments.config import expand
+
+    # Short EKF-fed runs of the law: seeds 1 and 2 with the imprint camera, seed 3 without
+    # (4 s, so that the wheels pass the imprint camera's offset and the delayed truth exists).
+    base = {"duration_s": 4.0, "terrain": {"slope_deg": 7.5}, "controller": {"kind": "paper"},
+            "estimator": {"kind": "ekf"}}
+    ran = run_batch(expand({**base, "sensors": {"imprint": {"enabled": True, "wheel": 2}},
+                            "grid": {"seed": [1, 2]}}), tmp_path).records
+    ran += run_batch(expand({**base, "seed": 3}), tmp_path).records
+    by_seed = {r["config"]["seed"]: r for r in ran}
+    # Seed 1's stored estimate score spoiled; seed 3 stored once more, earlier, under other code.
+    path1 = run_paths(tmp_path, by_seed[1]["run_id"], "json")
+    spoiled = json.loads(path1.read_text())
+    spoiled["metrics"]["slip_ratio_rmse"] = 1.0
+    path1.write_text(json.dumps(spoiled))
+    old = {**by_seed[3], "run_id": "older", "code_version": {"git_commit": "c0"},
+           "metrics": {**by_seed[3]["metrics"], "slip_ratio_rmse": 7.0}}
+    older = run_paths(tmp_path, "older", "json")
+    older.write_text(json.dumps(old))
+    os.utime(older, ns=(10 ** 9, 10 ** 9))
     out = {r["seed"]: r for r in ev.rescore(tmp_path)}
     assert sorted(out) == [1, 2, 3]
-    assert out[1]["metrics"]["slip_ratio_rmse"] == pytest.approx(0.1)
-    assert out[2]["metrics"]["slip_ratio_rmse"] == pytest.approx(0.2)
-    assert out[1]["metrics"]["delay_truth_slip_ratio_rmse"] == 0.25
-    # No track offset stored (no imprint camera): no delayed truth.
-    assert "delay_truth_slip_ratio_rmse" not in out[2]["metrics"]
+    for seed in (1, 2, 3):
+        assert out[seed]["metrics"]["slip_ratio_rmse"] == by_seed[seed]["metrics"]["slip_ratio_rmse"]
+    assert out[3]["run_id"] == by_seed[3]["run_id"]
+    delayed = by_seed[1]["metrics"]["delay_truth_slip_ratio_rmse"]
+    assert isinstance(delayed, float) and np.isfinite(delayed)
+    assert out[1]["metrics"]["delay_truth_slip_ratio_rmse"] == delayed
+    # No imprint camera: no delayed truth.
+    assert "delay_truth_slip_ratio_rmse" not in out[3]["metrics"]
+    # The stored records are left as they are.
+    assert json.loads(path1.read_text())["metrics"]["slip_ratio_rmse"] == 1.0
 
 
 def test_rescoring_keeps_the_record_written_last_whatever_its_commit_hash(tmp_path):

@@ -129,3 +129,11 @@ def test_a_listed_run_without_a_record_is_refused_before_anything_is_rewritten(s
         rescore_dir(out)
     kept = json.loads(run_paths(out, recs["truth"]["run_id"], "json").read_text())
     assert kept["metrics"]["rms_orientation_deg"] == 999.0
+
+
+def test_a_metric_stored_as_null_is_the_nan_it_was():
+    # JSON has no NaN: a record stores one as null, and recomputing it is no change.
+    from experiments.rescore import _same
+
+    assert _same(None, math.nan) and _same(math.nan, math.nan) and _same(0.5, 0.5)
+    assert not _same(None, 0.5) and not _same(0.5, math.nan) and not _same(0.5, 0.25)
