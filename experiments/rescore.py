@@ -69,44 +69,61 @@ def rescore_record(record: dict[str, Any], ts: dict[str, Any],
             "metrics_code_version": scorer if scorer is not None else code_version()}
 
 
+def _read(path: Path, what: str, reader: Any) -> Any:
+    """``reader(path)``, or a :class:`ConfigError` that names the file and what it is."""
+    try:
+        return reader(path)
+    except (OSError, ValueError) as exc:  # a damaged JSON or Parquet file included
+        raise ConfigError(f"{what} cannot be read ({path}): {exc}") from exc
+
+
 def rescore_dir(out_dir: str | Path) -> RescoreResult:
     """Rescore every run of a results folder written by ``slipctl run``, ``sweep`` or
-    ``demo``, rewrite each rescored record and the metrics table (atomically, file by file).
+    ``demo``, then rewrite each rescored record and the metrics table (each file atomically).
+
+    Everything is read and computed before anything is written: a missing or damaged file stops
+    it with the folder as it was.
 
     Raises
     ------
     ConfigError
-        If ``out_dir`` is not such a folder (no ``batch.json``) or a listed run has no record.
+        If ``out_dir`` is not such a folder (no readable ``batch.json``), a listed run has no
+        record, or a record or time series cannot be read.
     """
     out = Path(out_dir)
     batch_file = out / "batch.json"
     if not batch_file.is_file():
         raise ConfigError(f"{out} is not a results folder of slipctl run, sweep or demo "
                           f"(it has no batch.json)")
-    batch = json.loads(batch_file.read_text())
+    batch = _read(batch_file, "the batch file", lambda f: json.loads(f.read_text()))
+    if not isinstance(batch, dict) or not {"run_ids", "varying"} <= set(batch):
+        raise ConfigError(f"{batch_file} lists no runs (keys run_ids and varying)")
     cases = batch.get("cases", {})
-    # Every record is there before any is rewritten.
-    for run_id in batch["run_ids"]:
-        if not run_paths(out, run_id, "json").is_file():
-            raise ConfigError(f"run {run_id} of {batch_file} has no record "
-                              f"({run_paths(out, run_id, 'json')})")
     scorer = code_version()  # hashes the source: once, not per run
     result = RescoreResult()
-    records = []
+    plan: list[tuple[Path, dict[str, Any], bool]] = []  # record file, its record, rescored?
     for run_id in batch["run_ids"]:
         path = run_paths(out, run_id, "json")
-        rec = read_record(path)
+        if not path.is_file():
+            raise ConfigError(f"run {run_id} of {batch_file} has no record ({path})")
+        rec = _read(path, f"the record of run {run_id}", read_record)
         series = run_paths(out, run_id)
         if rec.get("status") == "ok" and series.is_file():
-            new = rescore_record(rec, read_timeseries(series), scorer)
+            ts = _read(series, f"the time series of run {run_id}", read_timeseries)
+            new = rescore_record(rec, ts, scorer)
             for key, value in new["metrics"].items():
                 if key not in rec["metrics"] or not _same(rec["metrics"][key], value):
                     result.changed[key] = result.changed.get(key, 0) + 1
-            write_record(path, new)
-            rec = read_record(path)  # as a resumed batch will see it
+            plan.append((path, new, True))
             result.rescored += 1
         else:
+            plan.append((path, rec, False))
             result.kept.append(run_id)
+    records = []
+    for run_id, (path, rec, rescored) in zip(batch["run_ids"], plan, strict=True):
+        if rescored:
+            write_record(path, rec)
+            rec = read_record(path)  # as a resumed batch will see it
         records.append(dict(rec, case=cases.get(run_id, rec.get("case"))))
     write_metrics(out, records, batch["varying"])
     return result

@@ -120,6 +120,23 @@ def test_the_command_says_what_changed(stored, tmp_path, cli):
     assert "rescored 2 runs" in text and "energy_J (1)" in text
 
 
+@pytest.mark.parametrize("damage", ["record", "series", "batch"])
+def test_a_damaged_file_is_named_and_nothing_is_rewritten(stored, tmp_path, cli, damage):
+    # The first listed run (truth) is spoiled; the second's file, or the batch file, damaged.
+    out, recs = copy_of(stored, tmp_path)
+    edit_record(out, recs["truth"]["run_id"], lambda m: m.update(rms_orientation_deg=999.0))
+    bad = {"record": run_paths(out, recs["ekf"]["run_id"], "json"),
+           "series": run_paths(out, recs["ekf"]["run_id"]),
+           "batch": out / "batch.json"}[damage]
+    bad.write_bytes(b"{ not what it was")
+    table = (out / "metrics.csv").read_bytes()
+    rc, text, err = cli("rescore", out)
+    assert rc == 2 and len(err) == 1 and str(bad) in err[0] and "cannot be read" in err[0], err
+    kept = json.loads(run_paths(out, recs["truth"]["run_id"], "json").read_text())
+    assert kept["metrics"]["rms_orientation_deg"] == 999.0
+    assert (out / "metrics.csv").read_bytes() == table
+
+
 def test_a_listed_run_without_a_record_is_refused_before_anything_is_rewritten(stored, tmp_path):
     # The first listed run (truth) would be rescored before the second's record is missed.
     out, recs = copy_of(stored, tmp_path)
