@@ -18,15 +18,18 @@ from 1 s after the start's lurch; completes what the law completes; never worse 
 control), as the number of runs that pass.
 
 Run: ``python benchmarks/eval_nmpc.py --seeds 10 [--first-seed 1] [--out DIR] [--set key=value]``.
-With ``--out`` each run's metrics are kept in ``DIR/runs.jsonl`` and runs already there are not
-run again; ``--also DIR ...`` reads the runs of other such folders (runs split over several
-processes) and ``--table-only`` prints the tables of what is there without running anything.
+With ``--out`` each run's metrics are kept in ``DIR/runs.jsonl`` and its time series in
+``DIR/series/``, and runs already there are not run again; ``--also DIR ...`` reads the runs of
+other such folders (runs split over several processes), ``--table-only`` prints the tables of
+what is there without running anything, and ``--rescore`` recomputes the metrics of the kept
+runs from their time series (after a metric's definition changed) and prints the tables.
 """
 
 from __future__ import annotations
 
 import argparse  # noqa: E402
 import copy  # noqa: E402
+import hashlib  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import os  # noqa: E402
@@ -43,7 +46,14 @@ from experiments.ekf_evaluation import BASE as EKF_BASE  # noqa: E402
 from experiments.episode import run_episode  # noqa: E402
 from experiments.outcomes import OutcomeBounds  # noqa: E402
 from experiments.report import ESTIMATOR_LABELS, estimator_label  # noqa: E402
+from experiments.rescore import rescore_record  # noqa: E402
 from experiments.scenario import build_scenario  # noqa: E402
+from experiments.storage import (  # noqa: E402
+    atomic_write_text,
+    code_version,
+    read_timeseries,
+    write_timeseries,
+)
 
 SCENARIOS: dict[str, dict[str, Any]] = {
     "straight 5°": {"terrain": {"slope_deg": 5.0}},
@@ -107,30 +117,78 @@ def runs_of(records: list[dict[str, Any]], estimator: str,
             if r["sets"] == sets and str(r["estimator"]).split()[0] == estimator]
 
 
-def run_one(scenario: str, ctrl: str, seed: int, estimator: str,
-            sets: list[str]) -> dict[str, Any]:
-    """One episode; its metrics plus the limit checks, estimator and plant names."""
+def config_of(scenario: str, ctrl: str, seed: int, estimator: str,
+              sets: list[str]) -> dict[str, Any]:
+    """The resolved configuration of one run of the evaluation."""
     base = deep_merge(copy.deepcopy(ESTIMATORS[estimator]), SCENARIOS[scenario])
     base = deep_merge(base, CONTROLLERS[ctrl])
-    cfg = expand({**base, "seed": seed}, sets)[0].config
+    return expand({**base, "seed": seed}, sets)[0].config
+
+
+def series_checks(ts: dict[str, np.ndarray], cfg: dict[str, Any]) -> dict[str, Any]:
+    """What the evaluation reads from a run's time series beside its metrics: the limit
+    checks of the commanded and the actual steering and wheel rates, and their extremes."""
+    rover = build_scenario(cfg).rover
+    return {
+        "cmd_limits_kept": limits_kept(ts, rover.steer_limit_rad, rover.omega_limit_radps,
+                                       "cmd_"),
+        "actual_limits_kept": limits_kept(ts, rover.steer_limit_rad, rover.omega_limit_radps,
+                                          ""),
+        "max_abs_steer_deg": float(np.degrees(max(
+            np.max(np.abs(ts[f"{p}steer{w}_rad"])) for w in (1, 2, 3, 4) for p in ("cmd_", "")))),
+        "max_omega_radps": float(max(np.max(ts[f"{p}omega{w}_radps"])
+                                     for w in (1, 2, 3, 4) for p in ("cmd_", ""))),
+    }
+
+
+def series_name(scenario: str, ctrl: str, seed: int, estimator: str, sets: list[str]) -> str:
+    """The file name of a run's time series in ``DIR/series/``: a hash of what names the run."""
+    key = json.dumps([scenario, ctrl, seed, estimator, sets])
+    return hashlib.sha256(key.encode()).hexdigest()[:16] + ".parquet"
+
+
+def run_one(scenario: str, ctrl: str, seed: int, estimator: str,
+            sets: list[str], series_dir: Path | None = None) -> dict[str, Any]:
+    """One episode; its metrics plus the limit checks, estimator and plant names. With
+    ``series_dir`` its time series is kept there too (``--rescore`` reads it)."""
+    cfg = config_of(scenario, ctrl, seed, estimator, sets)
     t0 = time.perf_counter()
     res = run_episode(cfg)
-    rover = build_scenario(cfg).rover
     m: dict[str, Any] = {k: (v if isinstance(v, str) else float(v))
                          for k, v in res.metrics.items() if isinstance(v, (int, float, str))}
-    m["cmd_limits_kept"] = limits_kept(res.timeseries, rover.steer_limit_rad,
-                                       rover.omega_limit_radps, "cmd_")
-    m["actual_limits_kept"] = limits_kept(res.timeseries, rover.steer_limit_rad,
-                                          rover.omega_limit_radps, "")
-    m["max_abs_steer_deg"] = float(np.degrees(max(
-        np.max(np.abs(res.timeseries[f"{p}steer{w}_rad"])) for w in (1, 2, 3, 4)
-        for p in ("cmd_", ""))))
-    m["max_omega_radps"] = float(max(np.max(res.timeseries[f"{p}omega{w}_radps"])
-                                     for w in (1, 2, 3, 4) for p in ("cmd_", "")))
+    m.update(series_checks(res.timeseries, cfg))
     m["wall_s"] = time.perf_counter() - t0
-    return {"scenario": scenario, "controller": ctrl, "seed": seed,
-            "estimator": estimator_name(cfg), "plant": cfg["sim"]["plant"],
-            "sets": sets, "metrics": m}
+    rec = {"scenario": scenario, "controller": ctrl, "seed": seed,
+           "estimator": estimator_name(cfg), "plant": cfg["sim"]["plant"],
+           "sets": sets, "metrics": m}
+    if series_dir is not None:
+        series_dir.mkdir(parents=True, exist_ok=True)
+        rec["series"] = series_name(scenario, ctrl, seed, estimator, sets)
+        write_timeseries(series_dir / rec["series"], res.timeseries)
+    return rec
+
+
+def rescore(store: Path) -> tuple[int, int]:
+    """Recompute, from the kept time series, what each run's series determines (its metrics
+    through :func:`experiments.rescore.rescore_record` and :func:`series_checks`), keep the
+    rest (step and wall times, fallbacks, how the run ended), and write ``store`` again,
+    atomically. Returns (runs rescored, runs without a series)."""
+    records = read_runs(store)
+    scorer = code_version()
+    done = 0
+    for rec in records:
+        path = store.parent / "series" / rec.get("series", "")
+        if "series" not in rec or not path.is_file():
+            continue
+        estimator = str(rec["estimator"]).split()[0]
+        cfg = config_of(rec["scenario"], rec["controller"], rec["seed"], estimator, rec["sets"])
+        ts = read_timeseries(path)
+        fresh = rescore_record({"config": cfg, "metrics": rec["metrics"]}, ts, scorer)
+        rec["metrics"] = {**fresh["metrics"], **series_checks(ts, cfg)}
+        rec["metrics_code_version"] = scorer
+        done += 1
+    atomic_write_text(store, "".join(json.dumps(r) + "\n" for r in records))
+    return done, len(records) - done
 
 
 def read_runs(path: Path) -> list[dict[str, Any]]:
@@ -256,9 +314,19 @@ def main() -> None:
     ap.add_argument("--also", nargs="*", default=[],
                     help="further folders whose runs are read (not written)")
     ap.add_argument("--table-only", action="store_true", help="print the tables, run nothing")
+    ap.add_argument("--rescore", action="store_true",
+                    help="run nothing: recompute the metrics of the runs kept in --out from "
+                         "their time series, then print the tables")
     args = ap.parse_args()
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     store = Path(args.out, "runs.jsonl") if args.out else None
+    if args.rescore:
+        if store is None:
+            ap.error("--rescore needs --out")
+        done, without = rescore(store)
+        print(f"rescored {done} runs in {store}; {without} without a kept time series",
+              file=sys.stderr)
+        args.table_only = True
     records: list[dict[str, Any]] = []
     if store is not None:
         store.parent.mkdir(parents=True, exist_ok=True)
@@ -273,7 +341,8 @@ def main() -> None:
             for ctrl in args.controllers:
                 if (name, ctrl, seed) in done:
                     continue
-                rec = run_one(name, ctrl, seed, args.estimator, args.set)
+                rec = run_one(name, ctrl, seed, args.estimator, args.set,
+                              store.parent / "series" if store is not None else None)
                 records.append(rec)
                 print(f"{name} | {ctrl} | seed {seed}: "
                       f"{1e3 * rec['metrics']['rms_distance_m']:.1f} mm, "

@@ -185,3 +185,29 @@ def test_runs_are_found_by_the_estimator_kind_they_were_asked_for(ev):
 
 def test_a_scenario_without_runs_gives_no_table_rows(ev):
     assert ev.table([], "straight 10°", ["paper", "nmpc hold"], [1, 2]) == ([], [])
+
+
+def test_rescore_recomputes_what_the_kept_series_determines_and_keeps_the_rest(ev, tmp_path):
+    import json
+
+    # One short run kept with its time series (the straight traverse, 6 s, truth-fed law).
+    sets = ["duration_s=6.0"]
+    rec = ev.run_one("straight 5°", "paper", 1, "truth", sets, tmp_path / "series")
+    assert (tmp_path / "series" / rec["series"]).is_file()
+    spoiled = json.loads(json.dumps(rec))
+    for key in ("rms_orientation_deg", "rms_distance_m", "max_abs_steer_deg"):
+        spoiled["metrics"][key] = 999.0
+    spoiled["metrics"]["cmd_limits_kept"] = False
+    spoiled["metrics"]["wall_s"] = 12345.0   # timed, not in the series: kept
+    # A run without a kept series is left as it is.
+    bare = {**json.loads(json.dumps(spoiled)), "seed": 2}
+    del bare["series"]
+    store = tmp_path / "runs.jsonl"
+    store.write_text(json.dumps(spoiled) + "\n" + json.dumps(bare) + "\n")
+    assert ev.rescore(store) == (1, 1)
+    got, kept = ev.read_runs(store)
+    for key in ("rms_orientation_deg", "rms_distance_m", "max_abs_steer_deg", "cmd_limits_kept"):
+        assert got["metrics"][key] == rec["metrics"][key], key
+    assert got["metrics"]["wall_s"] == 12345.0
+    assert "metrics_code_version" in got
+    assert kept == bare
