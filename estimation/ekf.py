@@ -109,9 +109,9 @@ SENSORS = (GYRO, ACCEL, WHEEL_ENCODERS, STEERING_ENCODERS, MOTOR_TORQUE, POSE_FI
 REJECT_REASONS = ("invalid", "late", "gate", "no_estimate", "transient", "numerical")
 
 _T_EPS_S = 1e-9
-#: Sensors of the twist whose readings, gated out during a start from rest, re-open these
-#: states by their residual and are taken (docs/design.md §9.6).
-_START_REOPENS = {VISUAL_ODOMETRY: np.arange(em.IVX, em.IVY + 1), GYRO: np.array([em.IW])}
+#: Sensors of the twist whose readings, gated out during a start from rest or after a lockout,
+#: re-open these states by their residual and are taken (docs/design.md §9.4, §9.6).
+_TWIST_REOPENS = {VISUAL_ODOMETRY: np.arange(em.IVX, em.IVY + 1), GYRO: np.array([em.IW])}
 #: Driving, the gyro-bias watch acts only if no other sensor of the twist failed its gate
 #: within this time [s] (a bias shows in the gyro alone).
 _BIAS_WATCH_ALONE_S = 0.5
@@ -280,9 +280,11 @@ class EkfConfig:
         χ² quantile of the NIS gate.
     gate_lockout_count
         After this many consecutive gate rejections of one sensor, its next measurement is taken
-        with its noise inflated to put its NIS on the gate (re-acquisition; counted in
-        :attr:`SlipEKF.reacquired`). A reading of the sensor that passes its gate, alone or in
-        a stacked update, ends the run of rejections.
+        (re-acquisition; counted in :attr:`SlipEKF.reacquired`): a ground velocity (visual
+        odometry) re-opens the covariance of v_x, v_y by its residual and is taken with its
+        own noise; any other with its noise inflated to put its NIS on the gate. A reading of
+        the sensor that passes its gate, alone or in a stacked update, ends the run of
+        rejections.
     bias_watch_tau_s, bias_watch_threshold
         Gyro-bias change detection: a moving mean (time constant [s], at 100 Hz) of the
         normalised gyro residual that leaves ± threshold × its std re-opens the bias's
@@ -1014,26 +1016,36 @@ class SlipEKF:
                 self._streak[name] = 0
                 continue
             self._disagreed[name] = self.t_s
-            if name in _START_REOPENS and math.isfinite(nis) and self._starting_up():
-                # A wheel has just started from rest: it spins until the soil's shear has
-                # built up and the body then lurches, a transient the held-slip model does not
-                # have (docs/design.md §9.6). The gyro and the ground velocity measure the
-                # twist, so the twist is re-opened by their residual and taken from the
-                # reading (not the gyro's bias: the residual is the lurch).
+            locked_out = self._streak.get(name, 0) >= self.config.gate_lockout_count
+            starting = name in _TWIST_REOPENS and self._starting_up()
+            if name in _TWIST_REOPENS and math.isfinite(nis) and \
+                    (starting or (locked_out and name == VISUAL_ODOMETRY)):
+                # The gyro and the ground velocity measure the twist itself, so a reading of
+                # theirs that fails its gate can say that the twist is wrong: the twist is then
+                # re-opened by the residual and the reading taken with its own noise (not the
+                # gyro's bias: the residual is the body's motion). Two cases. A wheel has just
+                # started from rest: it spins until the soil's shear has built up and the body
+                # lurches, a transient the held-slip model does not have (docs/design.md
+                # §9.6). Or the ground velocity was gated out gate_lockout_count times in a
+                # row: the twist has been held where the wheels tell it nothing (every wheel
+                # spinning at s = 1 gives no ground speed), and a reading taken with its noise
+                # inflated to the gate would move it only a fraction of the way (docs/design.md
+                # §9.4). A locked-out gyro is not taken this way: its lasting residual is as
+                # likely a bias step, which the bias watch is there to tell.
                 kf.P = kf.P.copy()
-                iv = _START_REOPENS[name]
+                iv = _TWIST_REOPENS[name]
                 kf.P[iv, iv] += y * y
                 keep.append(b)
                 keep_y.append(y)
                 self._streak[name] = 0
-                self.reacquired[f"{name}_start"] = self.reacquired.get(f"{name}_start", 0) + 1
-            elif math.isfinite(nis) and self._streak.get(name, 0) >= \
-                    self.config.gate_lockout_count:
-                # A sensor gated out again and again more likely shows that the filter has
-                # drifted than that the sensor is wrong: after gate_lockout_count rejections in
-                # a row its next reading is taken, with its noise inflated so that its NIS
-                # sits on the gate (the filter re-acquires instead of locking out,
-                # docs/design.md §9.4).
+                key = f"{name}_start" if starting else name
+                self.reacquired[key] = self.reacquired.get(key, 0) + 1
+            elif math.isfinite(nis) and locked_out:
+                # Any other sensor gated out again and again more likely shows that the filter
+                # has drifted than that the sensor is wrong: after gate_lockout_count
+                # rejections in a row its next reading is taken, with its noise inflated so
+                # that its NIS sits on the gate (the filter re-acquires instead of locking
+                # out, docs/design.md §9.4).
                 keep.append((*b[:4], b[4] * (nis / gate), b[5]))
                 keep_y.append(y)
                 self._streak[name] = 0

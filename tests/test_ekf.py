@@ -462,6 +462,46 @@ def test_the_start_transient_reopens_the_twist_to_the_ground_velocity_only_then(
     assert ekf.kf.x[em.IVX] == pytest.approx(vx, abs=0.002)
 
 
+def _driving_past_the_start(omega=0.9, vx=0.04):
+    """The start of the tests above, then 3 s of driving at ``vx`` (the ground velocity agreeing)
+    until every wheel is past its start transient."""
+    ekf, cmd = _wheels_started_under_a_body_at_rest(omega)
+    t = ekf.t_s
+    for _ in range(30):
+        msgs = [m for j in range(10) for m in msgs_at(round(t + (j + 1) * 0.01, 10), omega=omega,
+                                                        vo=lambda _t: (vx, 0.0))]
+        t = round(t + 0.1, 10)
+        ekf.step(msgs, cmd, t)
+    assert not ekf._starting_up()
+    return ekf, cmd
+
+
+def test_a_locked_out_ground_velocity_reopens_the_twist_and_is_taken_at_its_own_noise():
+    # Past the start, a ground velocity that disagrees with the filter again and again: the
+    # first gate_lockout_count readings are gated out, the next re-opens v_x, v_y by its
+    # residual and is taken at its own noise, so the twist goes to the reading rather than a
+    # fraction of the way (with the noise inflated to the gate instead, a filter held a
+    # dug-in rover at rest for 20 s while the ground velocity said 4 cm/s). The gyro's
+    # lockout keeps the inflated noise; the bias-fault tests above guard that.
+    ekf, cmd = _driving_past_the_start()
+    jump = 0.03
+    target = ekf.kf.x[em.IVX] + jump
+    n = ekf.config.gate_lockout_count
+    n_start = ekf.reacquired.get("visual_odometry_start", 0)
+    t = ekf.t_s
+    for k in range(n + 1):
+        t = round(t + 0.01, 10)
+        z = Measurement(VISUAL_ODOMETRY, t, [target, ekf.kf.x[em.IVY]], VO_STD)
+        ekf.step([z], cmd, t)
+        if k < n:
+            assert ekf.rejections[VISUAL_ODOMETRY]["gate"] == k + 1
+            assert abs(ekf.kf.x[em.IVX] - target) > 0.5 * jump
+    assert ekf.rejections[VISUAL_ODOMETRY]["gate"] == n
+    assert ekf.reacquired.get(VISUAL_ODOMETRY) == 1
+    assert ekf.reacquired.get("visual_odometry_start", 0) == n_start
+    assert ekf.kf.x[em.IVX] == pytest.approx(target, abs=0.1 * jump)
+
+
 def test_a_start_lurch_reopens_the_twist_by_the_square_of_its_residual():
     # The start of the test above, the lurch given at the filter's own time: the update is the
     # plain Kalman update of the ground velocity on a covariance whose v_x, v_y variances were
