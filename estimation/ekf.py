@@ -1018,8 +1018,7 @@ class SlipEKF:
             self._disagreed[name] = self.t_s
             locked_out = self._streak.get(name, 0) >= self.config.gate_lockout_count
             starting = name in _TWIST_REOPENS and self._starting_up()
-            if name in _TWIST_REOPENS and math.isfinite(nis) and \
-                    (starting or (locked_out and name == VISUAL_ODOMETRY)):
+            if math.isfinite(nis) and (starting or (name == VISUAL_ODOMETRY and locked_out)):
                 # The gyro and the ground velocity measure the twist itself, so a reading of
                 # theirs that fails its gate can say that the twist is wrong: the twist is then
                 # re-opened by the residual and the reading taken with its own noise (not the
