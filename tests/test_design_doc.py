@@ -8,7 +8,7 @@ DESIGN = ROOT / "docs" / "design.md"
 README = ROOT / "README.md"
 SOURCES = sorted(p for d in ("slipctl", "estimation", "sim", "experiments", "slipctl_ros", "tests",
                              "benchmarks", "examples")
-                 for p in (ROOT / d).rglob("*.py")) + [README]
+                 for p in (ROOT / d).rglob("*.py")) + [README, ROOT / "docs" / "results.md"]
 
 
 def _anchor(heading: str) -> str:
@@ -65,3 +65,28 @@ def test_the_readmes_links_to_its_own_sections_resolve():
     assert len(links) >= 20  # the contents list and the summary's links
     for a in links:
         assert a in anchors, a
+
+
+RESULTS = ROOT / "docs" / "results.md"
+
+
+def _heading_anchors(path: Path) -> list[str]:
+    prose = re.sub(r"^```.*?^```", "", path.read_text(), flags=re.M | re.S)
+    return [_anchor(h) for h in re.findall(r"^#{1,6} (.+)$", prose, flags=re.M)]
+
+
+def test_links_between_the_readme_and_the_results_page_resolve():
+    results = _heading_anchors(RESULTS)
+    # A repeated heading would get a numbered anchor on GitHub that the links below do not use.
+    assert len(results) == len(set(results)), "docs/results.md repeats a heading"
+    into_results = re.findall(r"\]\(docs/results\.md#([^)]*)\)", README.read_text())
+    assert len(into_results) >= 10  # each summary links its full account
+    page = RESULTS.read_text()
+    checks = [(a, set(results)) for a in into_results]
+    checks += [(a, set(results)) for a in re.findall(r"\]\(#([^)]*)\)", page)]
+    checks += [(a, set(_heading_anchors(README)))
+               for a in re.findall(r"\]\(\.\./README\.md#([^)]*)\)", page)]
+    checks += [(a, _anchors()) for a in re.findall(r"\]\(design\.md#([^)]*)\)", page)]
+    assert len(checks) > len(into_results)  # the page links back
+    for anchor, known in checks:
+        assert anchor in known, anchor
