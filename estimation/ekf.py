@@ -692,6 +692,9 @@ class SlipEKF:
         self._streak: dict[str, int] = {}
         self._disagreed: dict[str, float] = {}  # when each sensor last failed its gate
         self._start_distance = np.zeros(4)
+        # Every start of each wheel, by the distance it had travelled then (the imprint's
+        # start transients).
+        self._start_distances: list[list[float]] = [[] for _ in range(4)]
         self.imprint_log: list[tuple[float, int, Any]] = []
         self.healthy = True
         self._stationary = False
@@ -822,6 +825,8 @@ class SlipEKF:
         w = np.ones(4, dtype=bool) if wheels is None else np.asarray(wheels, dtype=bool)
         self._start_for = self._cmd.copy()
         self._start_distance = np.where(w, self._distance, self._start_distance)
+        for j in np.flatnonzero(w):
+            self._start_distances[j].append(float(self._distance[j]))
         self._started |= w
         try:
             g = np.array(gravity_in_body(x[em.IROLL], x[em.IPITCH], self.rover.gravity_mps2))
@@ -1200,9 +1205,7 @@ class SlipEKF:
             return
         j = frame.wheel_index
         delay, laid_m = self._delay(j, frame.camera.track_offset_m, frame.t_s)
-        if laid_m - self._start_distance[j] < c.imprint_start_skip_m:
-            # Track laid while the wheel started from rest: a slip transient that says nothing
-            # about the slip now.
+        if self._in_start_transient(j, laid_m):
             self._count(IMPRINT, "transient")
             return
         h, hm = self._slip_rows([j, 4 + j])
@@ -1218,6 +1221,26 @@ class SlipEKF:
         r = np.array([s_std ** 2 + c.slip_drift_per_sqrt_s ** 2 * delay,
                       b_std ** 2 + c.slip_angle_drift_rad_per_sqrt_s ** 2 * delay])
         self._update([(IMPRINT, np.array([est.slip, est.side_slip_rad]), h, hm, r, (1,))])
+
+    def _in_start_transient(self, j: int, laid_m: float) -> bool:
+        """Whether the track of wheel ``j`` laid at ``laid_m`` of its travel [m] shows a start
+        from rest: laid before the wheel's first start (no track of its driving yet), or within
+        ``imprint_start_skip_m`` after any of its starts, where the slip is a transient that
+        says nothing about the slip now. Track laid before a later start (the wheel stopped
+        and started again) is the slip of its earlier driving, as good as any other: a camera
+        looking ``track_offset_m`` behind the wheel sees it for that much travel after the
+        restart (docs/design.md §9.4)."""
+        starts = self._start_distances[j]
+        if not starts:
+            return laid_m - float(self._start_distance[j]) < self.config.imprint_start_skip_m
+        if laid_m < starts[0]:
+            return True
+        skip = self.config.imprint_start_skip_m
+        # The track in view only moves on: a start whose transient it has passed is kept
+        # only as the first.
+        self._start_distances[j] = starts = starts[:1] + [d for d in starts[1:]
+                                                          if d + skip > laid_m]
+        return any(d <= laid_m < d + skip for d in starts)
 
     def _wheel_speeds(self) -> np.ndarray:
         x = self.kf.x

@@ -1129,6 +1129,38 @@ def test_track_laid_during_a_start_from_rest_is_not_used():
     assert not np.array_equal(ekf.kf.x, x0)
 
 
+def test_track_laid_before_a_wheels_restart_is_used_and_its_restart_transient_is_not():
+    # Drive 8 s (28 cm), stop for 1 s, start again. Right after the restart the camera, 13 cm
+    # behind the wheel, sees track laid before the stop (at ~15 cm): the slip of the earlier
+    # driving, used. Once the track in view was laid within 5 cm after the restart it is that
+    # start's transient, counted and not used; past it, track is used again.
+    ekf = SlipEKF(ROVER, SOIL, EkfConfig(use_inversion=False), imprint_estimator=_Reading)
+    ekf.reset(VehicleState(0.0, 0.0, 0.0))
+    t = _drive(ekf, 0.0, 1.0, np.zeros(4), 0.0)
+    t = _drive(ekf, t, 8.0, _OMEGA, _V)
+    t = _drive(ekf, t, 1.0, np.zeros(4), 0.0)
+    t = _drive(ekf, t, 0.5, _OMEGA, _V)
+    restart = ekf._start_distance[0]
+    assert restart > 0.25 and ekf._distance[0] - _TRACK_OFFSET_M < restart
+
+    def image_moves_the_state():
+        sl, _ = ekf._slips(ekf.kf.x)
+        _Reading.value = (float(sl[0]) + 0.02, float(sl[4]))
+        x0 = ekf.kf.x.copy()
+        _image(ekf, t, 0)
+        assert ekf.rejections[IMPRINT]["gate"] == 0
+        return not np.array_equal(ekf.kf.x, x0)
+
+    assert image_moves_the_state() and ekf.rejections[IMPRINT]["transient"] == 0
+    t = _drive(ekf, t, 4.0, _OMEGA, _V)  # the track in view was laid just after the restart
+    laid = ekf._distance[0] - _TRACK_OFFSET_M
+    assert restart <= laid < restart + ekf.config.imprint_start_skip_m
+    assert not image_moves_the_state() and ekf.rejections[IMPRINT]["transient"] == 1
+    t = _drive(ekf, t, 2.0, _OMEGA, _V)
+    assert ekf._distance[0] - _TRACK_OFFSET_M > restart + ekf.config.imprint_start_skip_m
+    assert image_moves_the_state() and ekf.rejections[IMPRINT]["transient"] == 1
+
+
 def _drive_with_a_wheel_at_rest(ekf, seconds, held, v=0.03, omega=0.9, image_every=5):
     """From rest, drive 10 Hz ticks: wheel 1 held at rest (``held = "stuck"``: commanded like
     the others, its encoder reads 0; ``"stopped"``: commanded 0), the others at ``omega``, the
