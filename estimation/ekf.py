@@ -1231,11 +1231,11 @@ class SlipEKF:
         looking ``track_offset_m`` behind the wheel sees it for that much travel after the
         restart (docs/design.md §9.4)."""
         starts = self._start_distances[j]
-        if not starts:
-            return laid_m - float(self._start_distance[j]) < self.config.imprint_start_skip_m
+        skip = self.config.imprint_start_skip_m
+        if not starts:  # never seen starting (reset on the move): its first travel, as a start
+            return laid_m < skip
         if laid_m < starts[0]:
             return True
-        skip = self.config.imprint_start_skip_m
         # The track in view only moves on: a start whose transient it has passed is kept
         # only as the first.
         self._start_distances[j] = starts = starts[:1] + [d for d in starts[1:]
