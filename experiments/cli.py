@@ -128,6 +128,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import json
 
     from experiments.report import (
+        camera_comparison_markdown,
+        camera_comparison_rows,
         comparison_markdown,
         comparison_rows,
         extra_keys,
@@ -169,7 +171,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
               first=run_table_columns(extra))
     print()
     print(md)
-    print(f"Wrote {report} (with its figures), {out / 'table2.md'}, {out / 'table2.csv'} "
+    written = [str(out / "table2.md")]
+    camera = camera_comparison_rows(res)
+    if camera:
+        # [I Table II] is what [I]'s camera measured: the same errors read off this camera.
+        camera_md = camera_comparison_markdown(camera, extra)
+        atomic_write_text(out / "table2_camera.md", camera_md)
+        written.append(str(out / "table2_camera.md"))
+        print("The runs the overhead camera measured, each error true and as the camera "
+              "measured it, as [I]'s test bed measured its errors:")
+        print()
+        print(camera_md)
+    print(f"Wrote {report} (with its figures), {', '.join(written)}, {out / 'table2.csv'} "
           f"(one row per run), {out / 'metrics.csv'} and one time series per run in "
           f"{out / 'runs'}/")
     return _report_failures(result.failed)

@@ -15,6 +15,7 @@ from experiments.metrics import (
     delayed_truth_metrics,
     estimate_metrics,
     max_commanded_toe_deg,
+    measured_path_metrics,
     path_metrics,
     reacquisition_metrics,
     rejection_metrics,
@@ -246,6 +247,7 @@ def trajectory_metrics(ts: dict[str, np.ndarray], path_length_m: float, dt_s: fl
     metrics = path_metrics(ts, path_length_m)
     if estimated:
         metrics.update(estimate_metrics(ts))
+        metrics.update(measured_path_metrics(ts, path_length_m))
         if track_offset_m is not None:
             metrics["imprint_track_offset_m"] = track_offset_m
             metrics.update(delayed_truth_metrics(ts, track_offset_m))

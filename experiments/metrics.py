@@ -123,6 +123,42 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
     return out
 
 
+def measured_path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float
+                          ) -> dict[str, float]:
+    """The distance and orientation errors as the run's estimator measured them.
+
+    [I Table II]'s errors are what the test bed's sensors saw: the overhead camera's positions,
+    velocities by differencing them, the heading from a gyro [I Sec. IV-A]. For a run fed by the
+    ``mocap`` estimator these are the same errors read off the camera, the like-for-like figures
+    beside [I]'s (docs/design.md §11.3); for any other estimator, the errors its estimate shows.
+
+    - ``measured_rms_distance_m`` / ``_pct``: RMS of the estimate's lateral error, the true
+      l_e plus the estimate's position error normal to the path's tangent at the rover's true
+      projection (exact on a straight path, to first order in the along-track error on a
+      curve);
+    - ``measured_rms_orientation_deg``: RMS of est θ0 + est β0 − θ_d (wrapped).
+
+    Both are taken over the rows of :func:`path_metrics` (the body moves; every row if it never
+    does) on which the estimate is valid (``est_valid``, when the series has it) and finite, so
+    they differ from the true figures by the measurement alone. NaN without such rows.
+    """
+    th = np.asarray(ts["theta_d_rad"], float)
+    ex = np.asarray(ts["est_x_m"], float) - np.asarray(ts["x_m"], float)
+    ey = np.asarray(ts["est_y_m"], float) - np.asarray(ts["y_m"], float)
+    le = np.asarray(ts["l_e_m"], float) - ex * np.sin(th) + ey * np.cos(th)
+    orient = np.degrees(wrap_angle(np.asarray(ts["est_yaw_rad"], float)
+                                   + np.asarray(ts["est_beta0_rad"], float) - th))
+    rows = body_moving(ts)
+    if not rows.any():
+        rows = np.ones(le.size, dtype=bool)
+    if "est_valid" in ts:
+        rows &= np.asarray(ts["est_valid"], float) > 0.5
+    dist = rms(le[rows & np.isfinite(le)])
+    return {"measured_rms_distance_m": dist,
+            "measured_rms_distance_pct": 100.0 * dist / path_length_m,
+            "measured_rms_orientation_deg": rms(orient[rows & np.isfinite(orient)])}
+
+
 #: How long after the body first moves the start's lurch lasts, for
 #: ``rms_orientation_after_start_deg`` [s]: the wheels spin until the soil's shear has built up
 #: over a relaxation length or two (≈ 14 mm each for the test bed's wheel, a few tenths of a

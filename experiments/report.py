@@ -414,12 +414,17 @@ COMPARISON_METRICS = (("rms_distance_pct", "distance RMS [% of path]", 2),
                       ("path_completed", "path done [%]", 0))
 
 
-def comparison_rows(res: Results) -> list[dict[str, Any]]:
+def comparison_rows(res: Results, metrics: Sequence[tuple[str, str, int]] = COMPARISON_METRICS,
+                    records: Sequence[Mapping[str, Any]] | None = None
+                    ) -> list[dict[str, Any]]:
     """Mean and std over seeds per (controller, estimator, plant, other varied values) and
-    slope, plus an all-slopes row per configuration (slope ``None``)."""
+    slope, plus an all-slopes row per configuration (slope ``None``).
+
+    ``metrics`` are (key, label, digits) of the columns, ``records`` the runs (the finished
+    ones by default)."""
     extra = extra_keys(res)
-    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
-    for rec in res.ok:
+    groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = {}
+    for rec in res.ok if records is None else records:
         c, e, p = describe_row(rec["config"])
         ex = extra_values(res, rec, extra)
         for slope in (rec["config"]["terrain"]["slope_deg"], None):
@@ -433,7 +438,7 @@ def comparison_rows(res: Results) -> list[dict[str, Any]]:
                                **dict(zip(extra, ex, strict=True)),
                                "slope_deg": slope, "runs": len(recs),
                                "seeds": len({r["config"]["seed"] for r in recs})}
-        for key, _, _ in COMPARISON_METRICS:
+        for key, _, _ in metrics:
             vals = np.array([r["metrics"].get(key, np.nan) for r in recs], dtype=float)
             scale = 100.0 if key == "path_completed" else 1.0
             row[f"{key}_mean"] = scale * float(np.nanmean(vals)) if np.isfinite(vals).any() \
@@ -484,6 +489,50 @@ def comparison_markdown(rows: Sequence[Mapping[str, Any]], extra: Sequence[str] 
                  "test bed", *["" for _ in extra], "5, 7.5, 10", "6",
                  f"{p['rms_distance_pct']:.2f}", f"{p['final_distance_pct']:.2f}",
                  f"{p['rms_orientation_deg']:.2f}", f"{p['final_orientation_deg']:.2f}", "–", "–"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+#: Columns of the table "as the camera measured them": each error true and as measured.
+CAMERA_METRICS = (("rms_distance_pct", "distance RMS [% of path]: true", 2),
+                  ("measured_rms_distance_pct", "as the camera measured", 2),
+                  ("rms_orientation_deg", "orientation RMS [deg]: true", 2),
+                  ("measured_rms_orientation_deg", "as the camera measured", 2))
+
+
+def camera_comparison_rows(res: Results) -> list[dict[str, Any]]:
+    """The runs whose overhead camera (``estimator.kind = "mocap"``) ran beside them, each
+    error true and as that camera measured it (:data:`CAMERA_METRICS`), grouped as
+    :func:`comparison_rows` groups; no rows without such runs.
+
+    [I Table II] is what the test bed's camera measured, so these are its like-for-like figures
+    (docs/design.md §11.3). No control is steered by no estimate, but the camera runs beside it
+    (it ends the run at the path's end) and measures its errors too."""
+    recs = [r for r in res.ok if r["config"].get("estimator", {}).get("kind") == "mocap"]
+    return comparison_rows(res, CAMERA_METRICS, recs) if recs else []
+
+
+def camera_comparison_markdown(rows: Sequence[Mapping[str, Any]],
+                               extra: Sequence[str] = ()) -> str:
+    """:func:`camera_comparison_rows` as a table (mean ± std over seeds), with [I Table II]'s
+    averages in the measured columns."""
+    head = ["controller", "measured by", "plant", *[key_label(k) for k in extra],
+            "slope [deg]", "runs (seeds)"] + [lab for _, lab, _ in CAMERA_METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        slope = "all" if r["slope_deg"] is None else f"{r['slope_deg']:g}"
+        cells = [r["controller"], ESTIMATOR_LABELS["mocap"], r["plant"],
+                 *[str(r[k]) for k in extra], slope, f"{r['runs']} ({r['seeds']})"]
+        n_lead = len(cells)
+        cells += [_pm(r[f"{k}_mean"], r[f"{k}_std"], d) for k, _, d in CAMERA_METRICS]
+        if r["slope_deg"] is None:
+            cells = [f"**{c}**" if i >= n_lead else c for i, c in enumerate(cells)]
+        lines.append("| " + " | ".join(cells) + " |")
+    for kind, label in (("paper", "slip compensation"), ("none", "no control")):
+        p = PAPER_TABLE2_AVERAGES[kind]
+        cells = [f"[I] {label}", "camera (motion capture)", "test bed", *["" for _ in extra],
+                 "5, 7.5, 10", "6", "–", f"{p['rms_distance_pct']:.2f}", "–",
+                 f"{p['rms_orientation_deg']:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -803,6 +852,14 @@ def write_report(out_dir: str | Path) -> Path:
                comparison_markdown(rows, extra)]
         write_csv(out / "comparison.csv", rows)
         md += ["(also as `comparison.csv`)", ""]
+        camera = camera_comparison_rows(res)
+        if camera:
+            md += ["## As the camera measured them", "",
+                   "The runs beside which the overhead camera ran (`mocap`), each error true "
+                   "and as that camera measured it: its positions, and its velocities and "
+                   "heading for the direction of travel, as [I]'s test bed measured the errors "
+                   "of [I Table II] (docs/design.md §11.3). The last rows are [I]'s averages.",
+                   "", camera_comparison_markdown(camera, extra)]
     slopes = sorted({float(r["config"]["terrain"]["slope_deg"]) for r in ok})
     if ok and n_groups <= 12 and grid_keys is None and len(slopes) >= 3:
         series: dict[tuple[str, str], dict[float, list[float]]] = {}

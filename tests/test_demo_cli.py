@@ -84,6 +84,14 @@ def test_demo_at_a_small_size(tmp_path, capsys):
     assert md[-2] == ("| [I] slip compensation | camera (motion capture) | test bed | 5, 7.5, 10 "
                       "| 6 | 1.34 | 1.09 | 5.82 | 2.41 | – | – |")
     assert md[-2] in printed and md[2] in printed
+    # The camera's own table: the law it fed and no control, which it measured beside it.
+    camera = (out / "table2_camera.md").read_text().splitlines()
+    assert [line.split(" | ")[0] for line in camera[2:]] == [
+        "| slip compensation", "| no control", "| [I] slip compensation", "| [I] no control"]
+    law_cam = next(r for r in mrows if r["controller.kind"] == "paper"
+                   and r["estimator.kind"] == "mocap")
+    assert camera[2].split(" | ")[6] == f"{float(law_cam['measured_rms_distance_pct']):.2f}"
+    assert all(line in printed for line in camera)
 
     report = (out / "report.md").read_text()
     for name in ("motion_traces.png", "time_series.png", "estimates.png"):

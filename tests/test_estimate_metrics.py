@@ -15,6 +15,7 @@ from experiments.metrics import (
     NEES_BAND_6,
     delayed_truth_metrics,
     estimate_metrics,
+    measured_path_metrics,
     reacquisition_metrics,
     rejection_metrics,
 )
@@ -138,6 +139,66 @@ def test_the_cross_track_error_of_the_estimate_is_its_error_normal_to_the_path()
     ts["est_x_m"][0] += 1.0  # the reset row is not scored
     assert_allclose(estimate_metrics(ts)["cross_track_estimate_rmse_m"], 0.004, rtol=1e-9)
     assert "cross_track_estimate_rmse_m" not in estimate_metrics(series())
+
+
+def path_series(**over):
+    """:func:`series` on a straight path along +x (θ_d = 0), 2 cm to its left, valid estimate."""
+    ts = series(theta_d_rad=np.zeros(N), l_e_m=np.full(N, 0.02), y_m=np.full(N, 0.02),
+                est_valid=np.ones(N))
+    ts["est_y_m"] = ts["y_m"].copy()
+    ts.update(over)
+    return ts
+
+
+def test_a_perfect_estimate_measures_the_true_path_errors():
+    ts = path_series(yaw_rad=np.full(N, 0.1), est_yaw_rad=np.full(N, 0.1))
+    m = measured_path_metrics(ts, 2.0)
+    assert_allclose(m["measured_rms_distance_m"], 0.02, rtol=1e-12)
+    assert_allclose(m["measured_rms_distance_pct"], 1.0, rtol=1e-12)  # 2 cm of a 2 m path
+    assert_allclose(m["measured_rms_orientation_deg"], math.degrees(0.1), rtol=1e-12)
+
+
+def test_the_measured_errors_are_those_of_the_estimate():
+    # The estimate 1 cm right of the truth (y − 0.01) and its direction of travel off by
+    # est θ0 + est β0 = 0.03 + 0.02 rad: the camera sees 1 cm and 0.05 rad.
+    ts = path_series(est_y_m=np.full(N, 0.01), est_yaw_rad=np.full(N, 0.03),
+                     est_beta0_rad=np.full(N, 0.02))
+    m = measured_path_metrics(ts, 1.0)
+    assert_allclose(m["measured_rms_distance_m"], 0.01, rtol=1e-12)
+    assert_allclose(m["measured_rms_orientation_deg"], math.degrees(0.05), rtol=1e-12)
+
+
+def test_the_measured_distance_is_taken_across_the_path():
+    # A path along +90°: an estimate 3 mm ahead along it and 4 mm to its left (−x) measures
+    # l_e + 4 mm, whatever its error along the path.
+    ts = path_series(theta_d_rad=np.full(N, math.pi / 2), l_e_m=np.full(N, 0.01))
+    ts["est_x_m"] = ts["x_m"] - 0.004
+    ts["est_y_m"] = ts["y_m"] + 0.003
+    assert_allclose(measured_path_metrics(ts, 1.0)["measured_rms_distance_m"], 0.014,
+                    rtol=1e-9)
+
+
+def test_the_measured_errors_leave_out_invalid_estimates_and_a_standing_rover():
+    # Row 0: the estimate not yet valid; row 4: the body stands. Rows 1–3 measure 0.03 rad.
+    est_beta0 = np.array([1.0, 0.03, 0.03, 0.03, -1.0])
+    ts = path_series(est_beta0_rad=est_beta0, est_valid=np.array([0.0, 1, 1, 1, 1]),
+                     vx_mps=np.array([0.05, 0.05, 0.05, 0.05, 0.0]))
+    assert_allclose(measured_path_metrics(ts, 1.0)["measured_rms_orientation_deg"],
+                    math.degrees(0.03), rtol=1e-12)
+    ts["est_valid"] = np.zeros(N)
+    assert math.isnan(measured_path_metrics(ts, 1.0)["measured_rms_orientation_deg"])
+
+
+def test_a_camera_fed_run_reports_what_the_camera_measured():
+    (spec,) = expand({"seed": 1, "duration_s": 6.0, "terrain": {"slope_deg": 10.0},
+                      "estimator": {"kind": "mocap"}}, [])
+    m = run_episode(spec.config).metrics
+    # The camera's velocity noise adds to the direction of travel it measures; its positions
+    # lie within a centimetre of the truth.
+    assert m["measured_rms_orientation_deg"] > m["rms_orientation_deg"]
+    assert abs(m["measured_rms_distance_m"] - m["rms_distance_m"]) < 0.01
+    (truth,) = expand({"seed": 1, "duration_s": 2.0, "estimator": {"kind": "truth"}}, [])
+    assert "measured_rms_orientation_deg" not in run_episode(truth.config).metrics
 
 
 def test_nees_band_counts_both_edges_and_missing_values():

@@ -14,6 +14,8 @@ from experiments.report import (
     DIVERGED_ORIENTATION_DEG,
     DIVERGED_PATH_COMPLETED,
     Results,
+    camera_comparison_markdown,
+    camera_comparison_rows,
     comparison_markdown,
     comparison_rows,
     describe_row,
@@ -148,11 +150,45 @@ def test_comparison_table_by_hand(tmp_path):
                       "| 6 | 1.34 | 1.09 | 5.82 | 2.41 | – | – |")
 
 
+def test_the_camera_table_keeps_the_camera_runs_each_error_true_and_measured(tmp_path):
+    runs = []
+    for kind, est, base in (("paper", "mocap", 1.0), ("none", "mocap", 8.0),
+                            ("paper", "truth", 0.5), ("paper", "ekf", 2.0)):
+        for seed, dv in ((1, -1.0), (2, 1.0)):
+            over = {"controller": {"kind": kind}, "estimator": {"kind": est},
+                    "terrain": {"slope_deg": 5.0}, "seed": seed}
+            metrics = m(base + dv, 2 * base) | {"measured_rms_distance_pct": base / 2 + dv,
+                                                 "measured_rms_orientation_deg": 3 * base}
+            runs.append((over, metrics))
+    res = load_results(make_dir(tmp_path, runs))
+    rows = camera_comparison_rows(res)
+    # Only the runs the camera measured: the law on the camera and no control beside it.
+    assert [(r["controller"], r["runs"]) for r in rows] == [("slip compensation", 2),
+                                                             ("no control", 2)]
+    law, none = rows
+    assert law["rms_distance_pct_mean"] == pytest.approx(1.0)
+    assert law["measured_rms_distance_pct_mean"] == pytest.approx(0.5)
+    assert law["measured_rms_distance_pct_std"] == pytest.approx(math.sqrt(2.0))
+    assert none["rms_orientation_deg_mean"] == pytest.approx(16.0)
+    assert none["measured_rms_orientation_deg_mean"] == pytest.approx(24.0)
+    md = camera_comparison_markdown(rows).splitlines()
+    assert md[2] == ("| slip compensation | camera (mocap) | realistic | 5 | 2 (2) | "
+                     "1.00 ± 1.41 | 0.50 ± 1.41 | 2.00 ± 0.00 | 3.00 ± 0.00 |")
+    # [I]'s averages stand in the measured columns: its camera measured them.
+    assert md[-2] == ("| [I] slip compensation | camera (motion capture) | test bed | "
+                      "5, 7.5, 10 | 6 | – | 1.34 | – | 5.82 |")
+    assert md[-1].endswith("| – | 8.13 | – | 9.61 |")
+    assert camera_comparison_rows(load_results(table2_like(tmp_path / "b"))) != []
+    no_camera = [(o, mm) for o, mm in runs if o["estimator"]["kind"] != "mocap"]
+    assert camera_comparison_rows(load_results(make_dir(tmp_path / "c", no_camera))) == []
+
+
 def test_report_writes_the_table_and_figures(tmp_path, capsys):
     table2_like(tmp_path)
     assert main(["report", str(tmp_path)]) == 0
     md = (tmp_path / "report.md").read_text()
     assert "## Comparison (as [I Table II])" in md and "ideal bounds" in md
+    assert "## As the camera measured them" in md  # the law on the camera ran
     for name in ("motion_traces.png", "time_series.png", "estimates.png"):
         assert f"]({name})" in md
         img = cv2.imread(str(tmp_path / name))
