@@ -30,7 +30,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 from slipctl.controllers import NMPCController, NMPCOptions  # noqa: E402
-from slipctl.controllers.nmpc import JIT_DEFAULT_FLAGS  # noqa: E402
+from slipctl.controllers.nmpc_options import JIT_DEFAULT_FLAGS  # noqa: E402
 from slipctl.kinematics import (  # noqa: E402
     rover_wheel_offsets,
     twist_from_wheel_velocities,

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from estimation.ekf import EkfConfig, ModelPerturbation
+from estimation.ekf_config import EkfConfig, ModelPerturbation
 from estimation.mocap import MocapConfig
 from experiments.episode_end import EndCriteria
 from sim.actuators import ActuatorConfig
@@ -44,7 +44,7 @@ from sim.slip_dynamics import WheelSoilConfig
 from sim.slip_model import ScriptedSlipConfig
 from sim.terrain import SoilFieldConfig
 from slipctl.controllers import SupervisorLimits
-from slipctl.controllers.nmpc import NMPCOptions, NMPCWeights
+from slipctl.controllers.nmpc_options import NMPCOptions, NMPCWeights
 from slipctl.controllers.paper import SLIP_ANGLE_SOURCES
 from slipctl.errors import ConfigError
 from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams

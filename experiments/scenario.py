@@ -68,7 +68,7 @@ from slipctl.controllers import (
     SafetySupervisor,
     SlipCompensationController,
 )
-from slipctl.controllers.nmpc import NMPCOptions
+from slipctl.controllers.nmpc_options import NMPCOptions
 from slipctl.errors import ConfigError
 from slipctl.force_balance import ExactForces, TabulatedForces, exact_forces
 from slipctl.params import RoverParams, SoilParams

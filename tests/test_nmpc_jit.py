@@ -58,7 +58,7 @@ def test_missing_compiler_is_a_config_error(monkeypatch) -> None:  # noqa: ANN00
     with pytest.raises(ConfigError, match=r"NMPCOptions\.jit.*'no-such-cc-1234'"):
         NMPCController(ROVER, NMPCOptions(jit=True, jit_compiler="no-such-cc-1234", **SMALL))
     # With no compiler named, cc and then gcc are looked up on PATH.
-    monkeypatch.setattr(nmpc_mod.shutil, "which", lambda name: None)
+    monkeypatch.setattr(shutil, "which", lambda name: None)
     with pytest.raises(ConfigError, match=r"NMPCOptions\.jit.*'cc' or 'gcc'"):
         NMPCController(ROVER, NMPCOptions(jit=True, **SMALL))
 

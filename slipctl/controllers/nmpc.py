@@ -29,42 +29,45 @@ new episode therefore reuses the built solver.
 from __future__ import annotations
 
 import collections
-import contextlib
 import dataclasses
 import math
 import os
 import pathlib
-import re
-import shutil
-import tempfile
-import threading
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path as Path_
-from typing import Any, Literal
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from slipctl._validate import check_int, check_range
 from slipctl.controllers import _inputs
-from slipctl.controllers.paper import SLIP_ANGLE_SOURCES, SlipCompensationController
+from slipctl.controllers.nmpc_options import (
+    NMPCOptions,
+    NMPCWeights,
+)
+from slipctl.controllers.nmpc_problem import (
+    NS,
+    NT,
+    NX,
+    NXC,
+    Bounds,
+    Structure,
+    build_count,
+    built_problem,
+    working_directory,
+)
+from slipctl.controllers.paper import SlipCompensationController
 from slipctl.errors import ConfigError
 from slipctl.force_balance import balance_residual, plane_gravity_body
 from slipctl.kinematics import (
     rover_wheel_offsets,
-    slip_angle,
     slip_limited_speed,
     slip_limited_wheel_rate,
-    twist_from_wheel_velocities,
     wheel_slips,
-    wheel_velocities,
-    wheel_velocities_from_slips,
     wrap_angle,
 )
 from slipctl.loads import gravity_direction_from_attitude, static_wheel_loads_checked
-from slipctl.params import PaperGains, RoverParams, SoilParams, WheelParams
+from slipctl.params import RoverParams, SoilParams
 from slipctl.path import Path, PathPoint
 from slipctl.smooth_forces import smooth_force_model
 from slipctl.terramechanics import INDEPENDENT, ContactModel
@@ -81,800 +84,14 @@ from slipctl.types import (
     WheelCommand,
 )
 
-_DATACLASS = dict(frozen=True, slots=True, kw_only=True)
-
 #: Owed steps of the fallback law kept for its next command (``NMPCController._law_command``):
 #: the step itself, the one before (the law's held steering) and the one before that (the θ̇_e
 #: memory of the one before).
 _LAW_REPLAY = 3
 
-NXC = 7  # the model's own states: p, l_e, θ_e, δ1..δ4
-NX = NXC + 8  # ... and the previous input (δ̇, ω), so that input changes are stage-wise costs
-NT = 6   # terminal cost on l_e, θ_e, δ1..δ4
-NU_HOLD = 8   # δ̇1..δ̇4, ω1..ω4
-SOLVERS = ("ipopt", "fatrop", "sqp-rti")
-SLIP_MODES = ("hold", "predict")
-NS = 15  # stage parameters: κ, s(4), β(4), in-plane gravity (g_x, g_y), loads W(4)
-INTEGRATORS = ("rk4", "euler")
-QP_SOLVERS = ("osqp", "qrqp", "qpoases", "daqp", "proxqp", "hpipm")
-
 #: Below this fraction of the reference speed the current twist is no start for predict mode's
 #: twist variables (a cold start from rest): the body driving at the reference speed is.
 COLD_START_SPEED_FRACTION = 0.1
-#: Compiler flags of a ``jit`` build unless NMPCOptions.jit_flags says otherwise.
-JIT_DEFAULT_FLAGS = ("-O1",)
-#: Compilers tried, in order, when NMPCOptions.jit_compiler is None.
-JIT_COMPILERS = ("cc", "gcc")
-# The compiler and its flags reach a shell: single words of a plain alphabet only.
-_FLAG = re.compile(r"-[A-Za-z0-9_=.,+:-]+")
-_COMMAND = re.compile(r"[A-Za-z0-9_./+-]+")
-
-# Order of the weights in the parameter vector (NMPCWeights fields).
-_WEIGHT_NAMES = ("lateral", "heading", "vehicle_slip", "speed", "steer_rate", "steer_rate_change",
-                 "omega_change", "residual", "slip_slack", "terminal")
-
-
-@dataclass(**_DATACLASS)
-class NMPCWeights:
-    """Cost weights of the NMPC (docs/design.md §10). All ≥ 0; each term is summed over the stages
-    and multiplied by the step length, so the weights do not depend on the horizon's resolution.
-
-    Attributes
-    ----------
-    lateral
-        On l_e² [1/m²].
-    heading
-        On θ_e² [1/rad²].
-    vehicle_slip
-        On β0² [1/rad²] (vehicle slip angle [I eq 1]).
-    speed
-        On (ṗ − v_ref)², the progress speed against its reference [s²/m²].
-    steer_rate
-        On Σ δ̇_i² [s²/rad²].
-    steer_rate_change
-        On Σ (δ̇_i,k − δ̇_i,k−1)² [s²/rad²].
-    omega_change
-        On Σ (ω_i,k − ω_i,k−1)² [s²/rad²].
-    residual
-        On the squared least-squares residual of the body twist (wheels fighting) [s²/m²].
-    slip_slack
-        On σ² + σ, σ ≥ 0 the excess of the predicted slip over ``NMPCOptions.slip_max``.
-    terminal
-        Scale of the terminal cost from the discrete LQR of the linearised error dynamics (of
-        the kinematic model at zero slip, in either slip mode, docs/design.md §10.3).
-    """
-
-    lateral: float = 2.0e4
-    heading: float = 400.0
-    vehicle_slip: float = 400.0
-    speed: float = 2.0e4
-    steer_rate: float = 1.0
-    steer_rate_change: float = 1.0
-    omega_change: float = 2.0
-    residual: float = 2.0e4
-    slip_slack: float = 1.0e3
-    terminal: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in _WEIGHT_NAMES:
-            object.__setattr__(self, name, check_range("NMPCWeights", name, getattr(self, name),
-                                                       0.0, 1e9))
-
-    def vector(self) -> np.ndarray:
-        return np.array([getattr(self, n) for n in _WEIGHT_NAMES], dtype=float)
-
-
-@dataclass(**_DATACLASS)
-class NMPCOptions:
-    """Settings of :class:`NMPCController`.
-
-    Attributes
-    ----------
-    horizon
-        Number of stages N.
-    dt_s
-        Stage length [s]; choose the control period (the warm start shifts by one stage).
-    solver
-        ``"ipopt"`` (reference), ``"fatrop"`` (structure-exploiting interior point; ``hold``
-        only: it can fail to return from a solve of the ``predict`` problem, so that
-        combination is refused) or ``"sqp-rti"`` (one SQP iteration per step, a real-time
-        iteration).
-    qp_solver
-        QP solver of ``"sqp-rti"`` (a QP solver shipped with CasADi).
-    integrator
-        ``"euler"`` (one explicit Euler step per stage) or ``"rk4"`` (one classical
-        Runge–Kutta step per stage; more accurate within a stage, about twice the solve time).
-    slip_mode
-        ``"hold"``: the slips of the current estimate over the whole horizon; ``"predict"``:
-        the body twist of each stage is a decision variable held to the force balance of
-        :mod:`slipctl.force_balance` with the smooth force model of
-        :mod:`slipctl.smooth_forces` (the controller's own wheel and soil), at the loads and
-        downhill pull of the stage's predicted heading; slips follow from that twist.
-    soil, wheel
-        The controller's own soil and wheel for ``"predict"`` (``wheel`` ``None``: the rover's).
-    combined_slip, bulldozing
-        Contact options of that model (:class:`slipctl.terramechanics.ContactModel`): the shear
-        strength shared by the longitudinal and lateral slip, and the side-wall bulldozing
-        resistance. With combined slip a wheel steered against a sideslip loses drawbar pull as
-        its slip angle grows: on a steep slope steering uphill raises the slip without holding
-        the rover on its line, which the contact of [D] alone does not show (docs/design.md
-        §10.3).
-    slope_deg, downhill_deg
-        The slope the controller assumes when the vehicle state carries no attitude: its angle
-        and the world direction in which it falls [deg] (``"predict"`` only).
-    v_ref_mps
-        Reference progress speed [m/s]; ``None``: the fallback law's v_d.
-    slip_max
-        Soft bound on the predicted slip ratio (the MER limit 0.4).
-    slow_on_slip
-        Track a slower speed while the estimated mean slip exceeds ``slip_max``:
-        v_ref (1 − s̄)/(1 − s_max) (:func:`slipctl.kinematics.slip_limited_speed`), so that the
-        wheels turn no faster than reaching v_ref at the slip limit needs. Off, the speed term
-        asks for ever faster wheels as the slip grows, up to ``omega_max_radps`` — on the
-        rover's motors their no-load speed, where they give no torque (docs/design.md §10.3).
-    wheel_rate_cap
-        ``hold`` only: bound the wheel rates of each step by the rate at which the outermost
-        wheel, on the sharpest curvature of the preview, reaches the reference speed at the slip
-        limit (:func:`slipctl.kinematics.slip_limited_wheel_rate`; 1.43 rad/s for the test bed on
-        a straight path). Held slip makes a faster wheel only faster; on loose soil beyond the
-        slip limit it digs in. On the EKF-fed acceptance runs it more than halved the error on
-        the arc, and at 15° took the finished runs from 4 to 7 of 10 (docs/design.md §10.3).
-        ``predict`` models how the slip grows with the wheel rate and is not capped.
-    steer_rate_limit_radps, omega_max_radps
-        Limits |δ̇| ≤ δ̇_max [rad/s] and 0 ≤ ω ≤ ω_max [rad/s]; ``None``: the rover's
-        (``RoverParams.steer_rate_limit_radps``, ``omega_limit_radps``). They may only narrow
-        the rover's limits: :class:`NMPCController` refuses a larger value with a
-        :class:`~slipctl.errors.ConfigError`.
-    max_iter
-        Iteration limit of ``"ipopt"`` and ``"fatrop"``.
-    tol
-        Convergence tolerance of ``"ipopt"`` and ``"fatrop"``. At 1e-4 the commands agree
-        with those at 1e-8 to within 5e-5° of steering and 2e-6 rad/s of wheel rate over an
-        EKF-fed traverse of the 10° slope (far below the servos' play), in three FATROP
-        iterations a step instead of four at 1e-6 (docs/design.md §10.4).
-    time_budget_s
-        A step whose solve takes longer returns the fallback command [s].
-    suboptimal_tol
-        A solve of ``"ipopt"`` or ``"fatrop"`` that stops at ``max_iter`` is used all the same
-        if its last iterate violates the constraints (the multiple-shooting defects and the
-        soft-slip rows, in the states' units: m, rad) and the variable bounds by at most this
-        much; the step then reports ``degraded``, the violation in its message. 0 (the
-        default): such a step returns the fallback command. Bounding the iterations this way
-        bounds the step time without the fallbacks of a lower ``max_iter`` alone (docs/design.md
-        §10.4).
-    weights
-        The cost weights (parameters of the built problem: changing them does not rebuild).
-    fallback_gains
-        Gains of the paper's law used as the fallback command.
-    fallback_slip_angles
-        The fallback law's ``slip_angles`` (:class:`SlipCompensationController`): ``"per_wheel"``
-        (the paper's law) or ``"axle_mean"`` (each axle steered against its mean slip angle,
-        without the per-wheel law's toe mode, docs/design.md §8.13).
-    jit
-        Compile the solver's functions (cost, constraints and their derivatives) to machine
-        code with a C compiler when the problem is built (CasADi's ``jit``, docs/design.md
-        §10.4): a shorter step for a build of seconds to a minute per process and structure.
-        Constructing the controller raises :class:`~slipctl.errors.ConfigError` if the
-        compiler is missing or the compilation fails.
-    jit_flags
-        Compiler flags of the ``jit`` build (``-O1``: most of the gain of ``-O2`` at about
-        half its build time; ``-O0`` gains nothing).
-    jit_compiler
-        C compiler of the ``jit`` build, a command name on ``PATH`` or a path; ``None``: ``cc``,
-        else ``gcc``.
-    """
-
-    horizon: int = 20
-    dt_s: float = 0.5
-    solver: Literal["ipopt", "fatrop", "sqp-rti"] = "fatrop"
-    qp_solver: str = "osqp"
-    integrator: Literal["euler", "rk4"] = "euler"
-    slip_mode: Literal["hold", "predict"] = "hold"
-    soil: SoilParams = field(default_factory=SoilParams.ding_simulant_testbed)
-    wheel: WheelParams | None = None
-    combined_slip: bool = False
-    bulldozing: bool = False
-    slope_deg: float = 0.0
-    downhill_deg: float = -90.0
-    v_ref_mps: float | None = None
-    slip_max: float = 0.4
-    slow_on_slip: bool = True
-    wheel_rate_cap: bool = True
-    steer_rate_limit_radps: float | None = None
-    omega_max_radps: float | None = None
-    max_iter: int = 50
-    tol: float = 1e-4
-    time_budget_s: float = 0.25
-    suboptimal_tol: float = 0.0
-    weights: NMPCWeights = field(default_factory=NMPCWeights)
-    fallback_gains: PaperGains = field(default_factory=PaperGains.table1)
-    fallback_slip_angles: Literal["per_wheel", "axle_mean"] = "per_wheel"
-    jit: bool = False
-    jit_flags: tuple[str, ...] = JIT_DEFAULT_FLAGS
-    jit_compiler: str | None = None
-
-    def __post_init__(self) -> None:
-        o = "NMPCOptions"
-        object.__setattr__(self, "horizon", check_int(o, "horizon", self.horizon, 2, 500))
-        object.__setattr__(self, "dt_s", check_range(o, "dt_s", self.dt_s, 0.0, 10.0,
-                                                     lo_open=True))
-        for name, choices in (("solver", SOLVERS), ("qp_solver", QP_SOLVERS),
-                              ("integrator", INTEGRATORS), ("slip_mode", SLIP_MODES),
-                              ("fallback_slip_angles", SLIP_ANGLE_SOURCES)):
-            if getattr(self, name) not in choices:
-                raise ConfigError(f"{o}.{name} = {getattr(self, name)!r} is not one of: "
-                                  f"{', '.join(map(repr, choices))}")
-        if self.solver == "fatrop" and self.slip_mode == "predict":
-            # FATROP 1.1.8 did not return from some solves of the predict problem (its build's
-            # solve at zero loads; with loads, a step at 15° on true slip), and nothing can
-            # interrupt a solver call from the control loop (docs/design.md §10.4).
-            raise ConfigError(f"{o}.solver = 'fatrop' cannot be used with slip_mode = "
-                              "'predict': FATROP can fail to return from a solve of that "
-                              "problem; use solver = 'ipopt' (or 'sqp-rti')")
-        if self.v_ref_mps is not None:
-            object.__setattr__(self, "v_ref_mps", check_range(o, "v_ref_mps", self.v_ref_mps,
-                                                              0.0, 10.0, lo_open=True))
-        object.__setattr__(self, "slip_max", check_range(o, "slip_max", self.slip_max, 0.0, 1.0,
-                                                         lo_open=True))
-        for name in ("steer_rate_limit_radps", "omega_max_radps"):
-            if getattr(self, name) is not None:
-                object.__setattr__(self, name, check_range(o, name, getattr(self, name), 0.0,
-                                                           None, lo_open=True))
-        object.__setattr__(self, "max_iter", check_int(o, "max_iter", self.max_iter, 1, 10000))
-        object.__setattr__(self, "tol", check_range(o, "tol", self.tol, 0.0, 1.0, lo_open=True))
-        object.__setattr__(self, "time_budget_s",
-                           check_range(o, "time_budget_s", self.time_budget_s, 0.0, None,
-                                       lo_open=True))
-        object.__setattr__(self, "suboptimal_tol",
-                           check_range(o, "suboptimal_tol", self.suboptimal_tol, 0.0, 1.0))
-        object.__setattr__(self, "slope_deg", check_range(o, "slope_deg", self.slope_deg, 0.0,
-                                                          60.0))
-        object.__setattr__(self, "downhill_deg", check_range(o, "downhill_deg",
-                                                             self.downhill_deg, -360.0, 360.0))
-        if not isinstance(self.soil, SoilParams):
-            raise ConfigError(f"{o}.soil = {self.soil!r} must be SoilParams")
-        if self.wheel is not None and not isinstance(self.wheel, WheelParams):
-            raise ConfigError(f"{o}.wheel = {self.wheel!r} must be WheelParams or None")
-        if not isinstance(self.weights, NMPCWeights):
-            raise ConfigError(f"{o}.weights = {self.weights!r} must be NMPCWeights")
-        if not isinstance(self.fallback_gains, PaperGains):
-            raise ConfigError(f"{o}.fallback_gains = {self.fallback_gains!r} must be PaperGains")
-        for name in ("jit", "combined_slip", "bulldozing", "slow_on_slip", "wheel_rate_cap"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"{o}.{name} = {getattr(self, name)!r} must be True or False")
-        flags = self.jit_flags
-        if isinstance(flags, str) or not isinstance(flags, (tuple, list)) or not all(
-                isinstance(f, str) and _FLAG.fullmatch(f) for f in flags):
-            raise ConfigError(f"{o}.jit_flags = {flags!r} must be a list of compiler flags, "
-                              "each one word starting with '-' (e.g. ['-O1'])")
-        object.__setattr__(self, "jit_flags", tuple(flags))
-        if self.jit_compiler is not None and not (isinstance(self.jit_compiler, str)
-                                                  and _COMMAND.fullmatch(self.jit_compiler)):
-            raise ConfigError(f"{o}.jit_compiler = {self.jit_compiler!r} must be None or one "
-                              "command name or path (letters, digits, '_', '.', '/', '+', '-')")
-
-
-# --- the model, symbolic -----------------------------------------------------------------------
-
-
-def _model_outputs(x: Any, u: Any, kappa: Any, slip: Any, beta: Any, offsets: np.ndarray,
-                   r_s: float) -> tuple[Any, Any, Any, Any, Any]:
-    """(ẋ, body twist (v_x, v_y, ω_z), twist residual (8), β0, ṗ) of the model (module docstring).
-
-    Works on CasADi SX (and on DM); ``slip`` and ``beta`` are 4×1.
-    """
-    l_e, th_e, delta = x[1], x[2], x[3:7]
-    steer_rate, omega = u[0:4], u[4:8]
-    v_bx, v_by = wheel_velocities_from_slips(omega, slip, beta, delta, r_s)
-    vx, vy, wz, _ = twist_from_wheel_velocities(v_bx, v_by, offsets)
-    # The residual vector: wheel velocities minus those of the least-squares rigid motion (its
-    # norm, which the kinematics returns, has no derivative at zero).
-    rx, ry = wheel_velocities(vx, vy, wz, offsets)
-    res = ca.vertcat(v_bx - rx, v_by - ry)
-    xdot, p_dot = _error_dynamics(l_e, th_e, steer_rate, kappa, vx, vy, wz)
-    # β0 [I eq 1] with v_x kept off zero: atan2 has no derivative at (0, 0) (a standing rover).
-    beta0 = slip_angle(ca.fmax(vx, 1e-4), vy)
-    return xdot, ca.vertcat(vx, vy, wz), res, beta0, p_dot
-
-
-def _error_dynamics(l_e: Any, th_e: Any, steer_rate: Any, kappa: Any, vx: Any, vy: Any,
-                    wz: Any) -> tuple[Any, Any]:
-    """Path-frame error dynamics of a body twist (module docstring): (ẋ of p, l_e, θ_e, δ; ṗ)."""
-    p_dot = (vx * ca.cos(th_e) - vy * ca.sin(th_e)) / (1.0 - kappa * l_e)
-    le_dot = vx * ca.sin(th_e) + vy * ca.cos(th_e)
-    th_dot = wz - kappa * p_dot
-    return ca.vertcat(p_dot, le_dot, th_dot, steer_rate), p_dot
-
-
-def _predicted_outputs(x: Any, u: Any, kappa: Any, rover: RoverParams,
-                       offsets: np.ndarray) -> tuple[Any, Any, Any, Any, Any]:
-    """Predict mode: (ẋ, twist, slips s (4), slip angles β (4), β0, ṗ) from the twist in u[9:12]."""
-    l_e, th_e, delta = x[1], x[2], x[3:7]
-    steer_rate, omega, tw = u[0:4], u[4:8], u[9:12]
-    vx, vy, wz = tw[0], tw[1], tw[2]
-    xdot, p_dot = _error_dynamics(l_e, th_e, steer_rate, kappa, vx, vy, wz)
-    s, beta, _ = wheel_slips(vx, vy, wz, delta, omega, offsets, rover.wheel.shearing_radius_m)
-    beta0 = slip_angle(ca.fmax(vx, 1e-4), vy)
-    return xdot, s, beta, beta0, p_dot
-
-
-def _read_only(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
-
-
-@dataclass(frozen=True)
-class _Bounds:
-    """Variable bounds of one set of limits, as arrays and as the solver's DM arguments."""
-
-    lbx: np.ndarray
-    ubx: np.ndarray
-    lbx_dm: Any
-    ubx_dm: Any
-
-
-@dataclass(frozen=True)
-class _Structure:
-    """What a built solver depends on (the cache key).
-
-    Only what the built problem uses takes part, so that an option it ignores neither rebuilds
-    it nor keeps a second copy (:meth:`of`): ``qp_solver`` is "" except for ``sqp-rti``;
-    ``max_iter`` and ``tol`` are those of IPOPT and FATROP, 1 and 0.0 for ``sqp-rti`` (one
-    iteration, no tolerance); ``rover`` (the model's, with the options' wheel), ``soil`` and
-    ``contact`` are those of the ``predict`` model, ``None``, the default soil and the contact of
-    [D] for ``hold``, which uses only the wheel offsets and the shearing radius.
-    """
-
-    horizon: int
-    dt_s: float
-    solver: str
-    qp_solver: str
-    integrator: str
-    slip_mode: str
-    offsets: tuple[float, ...]
-    r_s_m: float
-    max_iter: int
-    tol: float
-    rover: RoverParams | None
-    soil: SoilParams
-    contact: ContactModel
-    #: The compiler (resolved path) and flags of a ``jit`` build; "" and () for a plain one.
-    jit_compiler: str = ""
-    jit_flags: tuple[str, ...] = ()
-
-    @classmethod
-    def of(cls, o: NMPCOptions, offsets: np.ndarray, r_s_m: float,
-           model_rover: RoverParams) -> _Structure:
-        """The structure of these options, with the fields the problem does not use fixed."""
-        predict = o.slip_mode == "predict"
-        rti = o.solver == "sqp-rti"
-        return cls(o.horizon, o.dt_s, o.solver, o.qp_solver if rti else "", o.integrator,
-                   o.slip_mode, tuple(offsets.ravel().tolist()), r_s_m,
-                   1 if rti else o.max_iter, 0.0 if rti else o.tol,
-                   model_rover if predict else None,
-                   o.soil if predict else SoilParams.ding_simulant_testbed(),
-                   ContactModel(combined_slip=o.combined_slip, bulldozing=o.bulldozing)
-                   if predict else INDEPENDENT,
-                   find_jit_compiler(o.jit_compiler) if o.jit else "",
-                   o.jit_flags if o.jit else ())
-
-    @property
-    def jit(self) -> bool:
-        return bool(self.jit_compiler)
-
-    @property
-    def model_rover(self) -> RoverParams:
-        """The rover of the ``predict`` model (a ``hold`` structure has none)."""
-        if self.rover is None:
-            raise RuntimeError("a hold-mode structure has no model rover")
-        return self.rover
-
-
-class _Problem:
-    """The built NLP of one structure, its bounds layout and helper functions."""
-
-    def __init__(self, st: _Structure) -> None:
-        self.st = st
-        n, dt = st.horizon, st.dt_s
-        # Predicted slip can exceed its soft bound: a slack input σ ≥ 0 per stage; held slip
-        # is a parameter, so the bound would have nothing to act on.
-        self.soft_slip = predict = st.slip_mode == "predict"
-        NU = self.nu = NU_HOLD + (4 if predict else 0)   # + σ and the twist (v_x, v_y, ω_z)
-        if predict:
-            self.force_model = smooth_force_model(st.model_rover.wheel, st.soil,
-                                                  contact=st.contact)
-        offsets = np.array(st.offsets).reshape(4, 2)
-        xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
-        kap, sl, be = ca.SX.sym("kappa"), ca.SX.sym("s", 4), ca.SX.sym("beta", 4)
-
-        def f_kinematic(x: Any, u: Any) -> Any:
-            return _model_outputs(x, u, kap, sl, be, offsets, st.r_s_m)[0]
-
-        def f(x: Any, u: Any) -> Any:
-            if predict:
-                return _predicted_outputs(x, u, kap, st.model_rover, offsets)[0]
-            return f_kinematic(x, u)
-
-        self.F = ca.Function("F", [xs, us, kap, sl, be],
-                             [_discrete_step(f, xs, us, dt, st.integrator)],
-                             ["x", "u", "kappa", "s", "beta"], ["x_next"])
-        # The kinematic model with held slip (the hold model itself), for the LQR terminal
-        # weight of either mode (docs/design.md §10.3).
-        if predict:
-            xk, uk = ca.SX.sym("x", NX), ca.SX.sym("u", NU_HOLD)
-            self.F_kinematic = ca.Function(
-                "F_kinematic", [xk, uk, kap, sl, be],
-                [_discrete_step(f_kinematic, xk, uk, dt, st.integrator)],
-                ["x", "u", "kappa", "s", "beta"], ["x_next"])
-        else:
-            self.F_kinematic = self.F
-        _, twist, res, beta0, p_dot = _model_outputs(xs, us, kap, sl, be, offsets, st.r_s_m)
-        self.outputs = ca.Function("outputs", [xs, us, kap, sl, be], [twist, res, beta0, p_dot],
-                                   ["x", "u", "kappa", "s", "beta"],
-                                   ["twist", "residual", "beta0", "p_dot"])
-
-        # Parameter vector layout.
-        nw = len(_WEIGHT_NAMES)
-        self.p_layout = {"x0": (0, NX)}
-        off = NX
-        self.p_layout["stage"] = (off, off + NS * n)
-        off += NS * n
-        self.p_layout["weights"] = (off, off + nw)
-        off += nw
-        self.p_layout["v_ref"] = (off, off + 1)
-        self.p_layout["slip_max"] = (off + 1, off + 2)
-        off += 2
-        nt = NT
-        self.p_layout["terminal_P"] = (off, off + nt * nt)
-        off += nt * nt
-        self.p_layout["terminal_ref"] = (off, off + nt)
-        off += nt
-        self.n_p = off
-        P = ca.SX.sym("p", off)
-
-        def part(name: str) -> Any:
-            a, b = self.p_layout[name]
-            return P[a:b]
-
-        x0p, stage = part("x0"), part("stage")
-        w = part("weights")
-        wv = {name: w[i] for i, name in enumerate(_WEIGHT_NAMES)}
-        v_ref, s_max = part("v_ref"), part("slip_max")
-        p_term = ca.reshape(part("terminal_P"), nt, nt)
-        x_ref_term = part("terminal_ref")
-
-        X = [ca.SX.sym(f"X{k}", NX) for k in range(n + 1)]
-        U = [ca.SX.sym(f"U{k}", NU) for k in range(n)]
-        w_list: list[Any] = []
-        g: list[Any] = []
-        self.equality: list[bool] = []
-        self.g_kinds: list[str] = []
-        cost: Any = 0
-        residuals: list[Any] = []
-        for k in range(n):
-            w_list += [X[k], U[k]]
-            sp = stage[NS * k:NS * (k + 1)]
-            kap_k, s_k, b_k = sp[0], sp[1:5], sp[5:9]
-            if predict:
-                _, s_k, b_k, beta0, p_dot = _predicted_outputs(X[k], U[k], kap_k,
-                                                               st.model_rover, offsets)
-                res = ca.DM.zeros(8, 1)  # slips of a rigid twist: the wheels do not fight
-            g.append(X[k + 1] - self.F(X[k], U[k], kap_k, s_k, b_k))
-            self.equality += [True] * NX
-            self.g_kinds += ["gap"] * NX
-            if k == 0:
-                g.append(X[0] - x0p)
-                self.equality += [True] * NX
-                self.g_kinds += ["init"] * NX
-            sig: Any = 0
-            if predict:
-                # The stage's twist balances the wheel forces of its slips and gravity.
-                loads = sp[11:15]
-                fm = self.force_model
-
-                def forces(slip: Any, beta: Any, loads: Any = loads, fm: Any = fm) -> Any:
-                    return fm.forces(loads, slip, beta)
-
-                tw = U[k][9:12]
-                r_bal = balance_residual(tw[0], tw[1], tw[2], X[k][3:7], U[k][4:8], sp[9],
-                                         sp[10], st.model_rover, forces, offsets=offsets)
-                g.append(ca.vertcat(*r_bal))
-                self.equality += [True] * 3
-                self.g_kinds += ["balance"] * 3
-            if self.soft_slip:
-                # Soft slip bound s_i ≤ s_max + σ (σ = U[8] ≥ 0 by its bounds).
-                sig = U[k][8]
-                g.append(s_k - sig - s_max)
-                self.equality += [False] * 4
-                self.g_kinds += ["slip"] * 4
-            if not predict:
-                _, res, beta0, p_dot = self.outputs(X[k], U[k], kap_k, s_k, b_k)
-            prev = X[k][NXC:]
-            sr, om = U[k][0:4], U[k][4:8]
-            # The stage cost as a sum of squares r_k'r_k (plus the slack's linear term), so that
-            # the real-time iteration can use its Gauss-Newton Hessian.
-            sq = {name: ca.sqrt(dt * wv[name]) for name in _WEIGHT_NAMES}
-            r_k = ca.vertcat(sq["lateral"] * X[k][1], sq["heading"] * X[k][2],
-                             sq["vehicle_slip"] * beta0, sq["speed"] * (p_dot - v_ref),
-                             sq["steer_rate"] * sr, sq["steer_rate_change"] * (sr - prev[0:4]),
-                             sq["omega_change"] * (om - prev[4:8]), sq["residual"] * res,
-                             sq["slip_slack"] * sig)
-            residuals.append(r_k)
-            cost += ca.sumsqr(r_k) + dt * wv["slip_slack"] * sig
-        w_list.append(X[n])
-        e_term = X[n][1:NXC] - x_ref_term
-        terminal = wv["terminal"] * ca.bilin(p_term, e_term, e_term)
-        cost += terminal
-        self.w = ca.vertcat(*w_list)
-        self.n_w = int(self.w.numel())
-        self.g = ca.vertcat(*g)
-        self.n_g = int(self.g.numel())
-        self._residuals, self._terminal, self._P = residuals, terminal, P
-        self._gn_hessian = None
-        if st.solver == "sqp-rti":
-            self._gn_hessian = self.gn_hessian()
-        nlp = {"x": self.w, "p": P, "f": cost, "g": self.g}
-        self.nlp = nlp
-        # Index helpers: stage k's state starts at k (NX + NU).
-        self.stride = NX + NU
-        self.lam_x0 = np.zeros(self.n_w)
-        self.lam_g0 = np.zeros(self.n_g)
-        # Constraint bounds depend on the structure only: built once, and handed to the solver
-        # as DM (CasADi converts a NumPy argument element by element, tens of µs per vector).
-        lbg = np.zeros(self.n_g)
-        lbg[np.array(self.g_kinds) == "slip"] = -np.inf
-        self.lbg, self.ubg = _read_only(lbg), _read_only(np.zeros(self.n_g))
-        self.lbg_dm, self.ubg_dm = ca.DM(self.lbg), ca.DM(self.ubg)
-        self._bounds: dict[tuple[float, float, float], _Bounds] = {}
-        with _jit_workspace(st) as jit_opts:
-            self.solver = ca.nlpsol("nmpc", self._plugin_name(st), nlp,
-                                    {**self._options(st), **jit_opts})
-            # One throw-away solve: CasADi builds the derivative functions on the first call
-            # (about a second), which belongs to the build, not to the first control step.
-            # It has the steps' pattern of finite bounds: once a solve has other finite bounds
-            # than the first, FATROP was seen to run on its default options (mu_init, tol,
-            # max_iter) instead of the ones set here (docs/design.md §10.4).
-            guess = np.zeros(self.n_w)
-            guess[NX + 4:NX + 8] = 1.0
-            any_limits = self.bounds(1.0, 1.0, 2.0)
-            self.solver(x0=guess, p=np.zeros(self.n_p), lbx=any_limits.lbx_dm,
-                        ubx=any_limits.ubx_dm, lbg=self.lbg_dm, ubg=self.ubg_dm)
-        # FATROP's interface starts its multipliers itself: lam_x0 and lam_g0 do not change its
-        # primal solution, so they are neither shifted nor passed.
-        self.warm_duals = st.solver != "fatrop"
-        self._lin = self._linearisation(offsets, st.r_s_m, dt)
-        self.lock = threading.Lock()
-
-    def violation(self, w: np.ndarray, p: Any, bounds: _Bounds) -> float:
-        """Largest violation of the constraints and the variable bounds by ``w`` under the
-        parameters ``p`` (0 for a feasible point) [the states' units]."""
-        fn = getattr(self, "_g_function", None)
-        if fn is None:
-            fn = self._g_function = ca.Function("nmpc_g", [self.nlp["x"], self.nlp["p"]],
-                                                [self.nlp["g"]])
-        g = np.array(fn(w, p).elements())
-        worst = 0.0
-        for x, lo, hi in ((g, self.lbg, self.ubg), (w, bounds.lbx, bounds.ubx)):
-            with np.errstate(invalid="ignore"):
-                v = np.maximum(np.asarray(lo) - x, x - np.asarray(hi))
-            worst = max(worst, float(np.max(v, initial=0.0)))
-        return worst if math.isfinite(worst) else math.inf
-
-    def bounds(self, steer_limit_rad: float, steer_rate_radps: float,
-               omega_max_radps: float) -> _Bounds:
-        """Variable bounds for these limits (built on first use, kept with the problem)."""
-        key = (steer_limit_rad, steer_rate_radps, omega_max_radps)
-        b = self._bounds.get(key)
-        if b is None:
-            lim, rate = steer_limit_rad, steer_rate_radps
-            xl = np.array([-np.inf, -np.inf, -np.inf] + [-lim] * 4 + [-np.inf] * 8)
-            xu = np.array([np.inf, np.inf, np.inf] + [lim] * 4 + [np.inf] * 8)
-            extra_lo, extra_hi = ([0.0] + [-np.inf] * 3, [np.inf] * 4) if self.soft_slip \
-                else ([], [])
-            ul = np.array([-rate] * 4 + [0.0] * 4 + extra_lo)
-            uu = np.array([rate] * 4 + [omega_max_radps] * 4 + extra_hi)
-            n = self.st.horizon
-            lb = _read_only(np.concatenate([np.tile(np.concatenate([xl, ul]), n), xl]))
-            ub = _read_only(np.concatenate([np.tile(np.concatenate([xu, uu]), n), xu]))
-            b = _Bounds(lb, ub, ca.DM(lb), ca.DM(ub))
-            if len(self._bounds) >= 64:  # limits are per controller: a handful at most
-                self._bounds.clear()
-            self._bounds[key] = b
-        return b
-
-    def gn_hessian(self) -> ca.Function:
-        """Gauss-Newton Hessian of the Lagrangian: 2 J_r' J_r for the stage costs' sum of squares
-        and the exact Hessian of the quadratic terminal cost, times the cost multiplier; the
-        constraints' curvature is left out. Positive semi-definite and block banded."""
-        cached: ca.Function | None = getattr(self, "_gn_hessian", None)
-        if cached is not None:
-            return cached
-        r_all = ca.vertcat(*self._residuals)
-        jr = ca.jacobian(r_all, self.w)
-        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.n_g)
-        h = lam_f * (2.0 * ca.mtimes(jr.T, jr) + ca.hessian(self._terminal, self.w)[0])
-        return ca.Function("nlp_hess_l", [self.w, self._P, lam_f, lam_g], [h],
-                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-
-    @staticmethod
-    def _plugin_name(st: _Structure) -> str:
-        return {"ipopt": "ipopt", "fatrop": "fatrop", "sqp-rti": "sqpmethod"}[st.solver]
-
-    def _options(self, st: _Structure) -> dict[str, Any]:
-        # lam_p is not used; computing it after a failed solve printed "Failed to calculate
-        # multipliers" to stderr from inside the loop (seen in the fault campaign).
-        base: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False,
-                                "show_eval_warnings": False, "calc_lam_p": False}
-        if st.solver == "ipopt":
-            base["ipopt"] = {"print_level": 0, "sb": "yes", "max_iter": st.max_iter,
-                             "tol": st.tol, "warm_start_init_point": "yes",
-                             "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
-                             "mu_init": 1e-3}
-        elif st.solver == "fatrop":
-            base.update({"structure_detection": "auto", "equality": self.equality,
-                         "debug": False})
-            base["fatrop"] = {"print_level": -1, "max_iter": st.max_iter, "tol": st.tol,
-                              "mu_init": 1e-3, "bound_push": 1e-6}
-        else:
-            qp_opts: dict[str, Any] = {"error_on_fail": False, "print_time": False}
-            if st.qp_solver == "osqp":
-                qp_opts["osqp"] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
-                                   "max_iter": 4000, "polish": True}
-            elif st.qp_solver == "qrqp":
-                qp_opts["print_iter"] = False
-                qp_opts["print_header"] = False
-            elif st.qp_solver == "qpoases":
-                qp_opts["printLevel"] = "none"
-            elif st.qp_solver == "daqp":
-                pass
-            elif st.qp_solver == "hpipm":
-                qp_opts["hpipm"] = {"mode": "speed", "iter_max": 50, "warm_start": 1}
-            base.update({"qpsol": st.qp_solver, "qpsol_options": qp_opts, "max_iter": 1,
-                         "print_header": False, "print_iteration": False, "print_status": False,
-                         "hess_lag": self._gn_hessian, "max_iter_ls": 0})
-        return base
-
-    def _linearisation(self, offsets: np.ndarray, r_s: float, dt: float) -> ca.Function:
-        """Jacobians of the discrete kinematic dynamics (inputs δ̇, ω) with zero slip on a
-        straight path, for the LQR terminal weight of either slip mode."""
-        xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU_HOLD)
-        zero4 = ca.DM.zeros(4, 1)
-        xn = self.F_kinematic(xs, us, 0.0, zero4, zero4)
-        return ca.Function("lin", [xs, us], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
-
-    def terminal_weight(self, weights: np.ndarray, v_ref: float) -> np.ndarray:
-        """P of the discrete LQR on the linearised error dynamics of (l_e, θ_e, δ_1..δ_4).
-
-        The linearisation is of the kinematic model with held slip (the ``hold`` model) at zero
-        slip, straight wheels and straight driving at ``v_ref`` [m/s] (wheel rates
-        v_ref / r_s), in both slip modes (docs/design.md §10.3): the ``predict`` model takes the
-        body twist as an input, and at zero twist its (l_e, θ_e) cannot be steered at all. The
-        state weight is the stage cost's on (l_e, θ_e) (plus a small weight on the steering
-        angles), the input weight its steering-rate and wheel-rate weights, both times dt as in
-        the stage cost. Solved with python-control's ``dlqr``.
-
-        Raises
-        ------
-        ArithmeticError
-            If ``dlqr`` fails or gives a non-finite P (the caller decides what that means).
-        """
-        import control  # python-control, only needed when the weights change
-
-        st = self.st
-        wd = dict(zip(_WEIGHT_NAMES, weights, strict=True))
-        omega = v_ref / st.r_s_m
-        x_nom = np.zeros(NX)
-        u_nom = np.concatenate([np.zeros(4), np.full(4, omega)])
-        a, b = (np.array(m) for m in self._lin(x_nom, u_nom))
-        a, b = a[1:NXC, 1:NXC], b[1:NXC, :]
-        dt = st.dt_s
-        q = dt * np.diag([max(wd["lateral"], 1e-6), max(wd["heading"], 1e-6)] + [1e-3] * 4)
-        r = dt * np.diag([max(wd["steer_rate"] + wd["steer_rate_change"], 1e-3)] * 4
-                         + [max(wd["omega_change"], 1e-3)] * 4)
-        try:
-            _, p, _ = control.dlqr(a, b, q, r)
-        except Exception as exc:  # noqa: BLE001 - python-control raises several kinds
-            raise ArithmeticError(f"{type(exc).__name__}: {exc}") from exc
-        p = np.asarray(p, dtype=float)
-        if p.shape != (NT, NT) or not np.all(np.isfinite(p)):
-            raise ArithmeticError("a non-finite solution")
-        return p
-
-
-def _discrete_step(f: Any, xs: Any, us: Any, dt: float, integrator: str) -> Any:
-    """The state after one stage of ``integrator`` on ẋ_c = f(x_c, u), with the input carried
-    as the previous input (module docstring)."""
-    xc = xs[:NXC]
-    if integrator == "euler":
-        xc_next = xc + dt * f(xc, us)
-    else:
-        k1 = f(xc, us)
-        k2 = f(xc + 0.5 * dt * k1, us)
-        k3 = f(xc + 0.5 * dt * k2, us)
-        k4 = f(xc + dt * k3, us)
-        xc_next = xc + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.vertcat(xc_next, us[0:8])
-
-
-_CWD_LOCK = threading.Lock()
-
-
-@contextlib.contextmanager
-def _working_directory(path: str | os.PathLike[str]) -> Iterator[None]:
-    """Run the block in ``path`` as the working directory (CasADi writes generated code there)."""
-    with _CWD_LOCK:
-        cwd = os.getcwd()
-        os.chdir(path)
-        try:
-            yield
-        finally:
-            os.chdir(cwd)
-
-
-def find_jit_compiler(name: str | None) -> str:
-    """The path of the C compiler of a ``jit`` build (``NMPCOptions.jit_compiler``).
-
-    ``name`` is a command on ``PATH`` or a path; ``None`` tries :data:`JIT_COMPILERS` in order.
-    Raises :class:`~slipctl.errors.ConfigError` naming ``NMPCOptions.jit`` if none is found.
-    """
-    names = (name,) if name else JIT_COMPILERS
-    for n in names:
-        found = shutil.which(n)
-        if found:
-            return os.path.abspath(found)
-    raise ConfigError("NMPCOptions.jit = True needs a C compiler, but "
-                      f"{' or '.join(map(repr, names))} is not found on PATH (set "
-                      "NMPCOptions.jit_compiler to one that is, or jit = False)")
-
-
-@contextlib.contextmanager
-def _jit_workspace(st: _Structure) -> Iterator[dict[str, Any]]:
-    """The nlpsol options of a ``jit`` build, for a block that builds the solver.
-
-    CasADi writes the generated C file into the working directory and the object and library
-    beside it: the block runs in a fresh temporary directory, removed afterwards (the loaded
-    library stays mapped). A failed compilation becomes a ConfigError naming NMPCOptions.jit.
-    A plain build gets no options and runs where it is.
-    """
-    if not st.jit:
-        yield {}
-        return
-    tmp = tempfile.mkdtemp(prefix="slipctl-nmpc-jit-")
-    opts = {"jit": True, "compiler": "shell", "jit_name": "nmpc_jit", "jit_temp_suffix": False,
-            "jit_cleanup": False,
-            "jit_options": {"compiler": st.jit_compiler, "linker": st.jit_compiler,
-                            "flags": list(st.jit_flags), "directory": tmp + os.sep,
-                            "cleanup": False, "verbose": False}}
-    try:
-        with _working_directory(tmp):
-            yield opts
-    except RuntimeError as exc:
-        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-        why = next((ln for ln in reversed(lines) if "failed" in ln), lines[-1] if lines else "")
-        why = why.split(": ", 1)[1] if why.startswith(".../") and ": " in why else why
-        raise ConfigError(f"NMPCOptions.jit = True: building the solver with "
-                          f"{st.jit_compiler} {' '.join(st.jit_flags)} failed: {why}") from None
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-_CACHE: dict[_Structure, _Problem] = {}
-_CACHE_LOCK = threading.Lock()
-
-
-def _problem(st: _Structure) -> _Problem:
-    """The built problem of a structure, built on first use and kept for the process."""
-    with _CACHE_LOCK:
-        pb = _CACHE.get(st)
-        if pb is None:
-            pb = _CACHE[st] = _Problem(st)
-        return pb
-
-
-def build_count() -> int:
-    """Number of distinct NMPC problems built in this process (each is built once)."""
-    return len(_CACHE)
-
 
 def _only_some_wheels_uncertain(slip: SlipState) -> bool:
     """Whether an invalid slip estimate is invalid only because some wheels are in doubt.
@@ -942,8 +159,8 @@ class NMPCController:
         self._r_s = rover.wheel.shearing_radius_m
         model_rover = rover if o.wheel is None else dataclasses.replace(rover, wheel=o.wheel)
         self._model_rover = model_rover
-        self._structure = _Structure.of(o, self._offsets, self._r_s, model_rover)
-        self._pb = _problem(self._structure)
+        self._structure = Structure.of(o, self._offsets, self._r_s, model_rover)
+        self._pb = built_problem(self._structure)
         self._fallback = SlipCompensationController(rover, o.fallback_gains,
                                                     slip_angles=o.fallback_slip_angles)
         self._law_pending: collections.deque[tuple[VehicleState, SlipState, Path, float]] = \
@@ -958,7 +175,7 @@ class NMPCController:
     # -- public API ---------------------------------------------------------------------------
 
     @property
-    def structure(self) -> _Structure:
+    def structure(self) -> Structure:
         return self._structure
 
     def with_weights(self, weights: NMPCWeights) -> None:
@@ -1323,7 +540,7 @@ class NMPCController:
                 "qpsol_options": {"print_iter": False, "print_header": False,
                                   "print_info": False, "error_on_fail": False}}
         solver = ca.nlpsol("nmpc_solver", "sqpmethod", pb.nlp, opts)
-        with _working_directory(out):
+        with working_directory(out):
             solver.generate("nmpc_solver.c", {"with_header": True})
         n, stride = self.options.horizon, pb.stride
         (out / "layout.txt").write_text(
@@ -1384,7 +601,7 @@ class NMPCController:
         lim = self.rover.omega_limit_radps
         return min(o.omega_max_radps, lim) if o.omega_max_radps is not None else lim
 
-    def _bounds(self, omega_max_radps: float | None = None) -> _Bounds:
+    def _bounds(self, omega_max_radps: float | None = None) -> Bounds:
         o = self.options
         rate = self.rover.steer_rate_limit_radps
         if o.steer_rate_limit_radps is not None:
@@ -1444,5 +661,6 @@ def predict_steady_slip(rover: RoverParams, soil: SoilParams, slope_rad: float,
     s, beta, _ = wheel_slips(x[0], x[1], x[2], steer, omega, offsets,
                              rover.wheel.shearing_radius_m)
     return np.asarray(s, float), np.asarray(beta, float), x
+
 
 __all__ = ["NMPCController", "NMPCOptions", "NMPCWeights", "build_count", "predict_steady_slip"]
