@@ -468,21 +468,33 @@ def _pm(mean: float, std: float, digits: int) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
-def comparison_markdown(rows: Sequence[Mapping[str, Any]], extra: Sequence[str] = ()) -> str:
-    """The Table II-style comparison (mean ± std over seeds), with [I Table II]'s averages."""
-    head = ["controller", "estimator", "plant", *[key_label(k) for k in extra], "slope [deg]",
-            "runs (seeds)"] + [lab for _, lab, _ in COMPARISON_METRICS] + ["ended"]
+def _summary_lines(rows: Sequence[Mapping[str, Any]], extra: Sequence[str],
+                   metrics: Sequence[tuple[str, str, int]], estimator_head: str,
+                   estimator_of: Callable[[Mapping[str, Any]], str], ended: bool) -> list[str]:
+    """Header, rule and one line per row of a comparison table (mean ± std over seeds; the
+    all-slopes rows in bold), with an ``ended`` column if asked for."""
+    head = ["controller", estimator_head, "plant", *[key_label(k) for k in extra],
+            "slope [deg]", "runs (seeds)"] + [lab for _, lab, _ in metrics]
+    head += ["ended"] if ended else []
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         slope = "all" if r["slope_deg"] is None else f"{r['slope_deg']:g}"
-        cells = [r["controller"], r["estimator"], r["plant"], *[str(r[k]) for k in extra], slope,
-                 f"{r['runs']} ({r['seeds']})"]
+        cells = [r["controller"], estimator_of(r), r["plant"], *[str(r[k]) for k in extra],
+                 slope, f"{r['runs']} ({r['seeds']})"]
         n_lead = len(cells)
-        cells += [_pm(r[f"{k}_mean"], r[f"{k}_std"], d) for k, _, d in COMPARISON_METRICS]
+        cells += [_pm(r[f"{k}_mean"], r[f"{k}_std"], d) for k, _, d in metrics]
         if r["slope_deg"] is None:
             cells = [f"**{c}**" if i >= n_lead else c for i, c in enumerate(cells)]
-        cells.append(str(r.get("ended", "")))
+        if ended:
+            cells.append(str(r.get("ended", "")))
         lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def comparison_markdown(rows: Sequence[Mapping[str, Any]], extra: Sequence[str] = ()) -> str:
+    """The Table II-style comparison (mean ± std over seeds), with [I Table II]'s averages."""
+    lines = _summary_lines(rows, extra, COMPARISON_METRICS, "estimator",
+                           lambda r: str(r["estimator"]), ended=True)
     for kind, label in (("paper", "slip compensation"), ("none", "no control")):
         p = PAPER_TABLE2_AVERAGES[kind]
         cells = [f"[I] {label}", "camera (motion capture)" if kind == "paper" else "–",
@@ -516,18 +528,8 @@ def camera_comparison_markdown(rows: Sequence[Mapping[str, Any]],
                                extra: Sequence[str] = ()) -> str:
     """:func:`camera_comparison_rows` as a table (mean ± std over seeds), with [I Table II]'s
     averages in the measured columns."""
-    head = ["controller", "measured by", "plant", *[key_label(k) for k in extra],
-            "slope [deg]", "runs (seeds)"] + [lab for _, lab, _ in CAMERA_METRICS]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        slope = "all" if r["slope_deg"] is None else f"{r['slope_deg']:g}"
-        cells = [r["controller"], ESTIMATOR_LABELS["mocap"], r["plant"],
-                 *[str(r[k]) for k in extra], slope, f"{r['runs']} ({r['seeds']})"]
-        n_lead = len(cells)
-        cells += [_pm(r[f"{k}_mean"], r[f"{k}_std"], d) for k, _, d in CAMERA_METRICS]
-        if r["slope_deg"] is None:
-            cells = [f"**{c}**" if i >= n_lead else c for i, c in enumerate(cells)]
-        lines.append("| " + " | ".join(cells) + " |")
+    lines = _summary_lines(rows, extra, CAMERA_METRICS, "measured by",
+                           lambda r: ESTIMATOR_LABELS["mocap"], ended=False)
     for kind, label in (("paper", "slip compensation"), ("none", "no control")):
         p = PAPER_TABLE2_AVERAGES[kind]
         cells = [f"[I] {label}", "camera (motion capture)", "test bed", *["" for _ in extra],

@@ -23,7 +23,9 @@ integrator) with ``casadi.nlpsol`` on SX with ``expand=True``, laid out stage by
 [x0, u0, x1, u1, …, xN] with gap constraints x_{k+1} − F(x_k, u_k) = 0, as FATROP's structure
 detection needs. The initial state, the previous input, the path preview, the slips, the
 weights and the terminal weight are parameters; limits are variable bounds. A weight change or a
-new episode therefore reuses the built solver.
+new episode therefore reuses the built solver. The settings are in
+:mod:`slipctl.controllers.nmpc_options`, the problem and its build in
+:mod:`slipctl.controllers.nmpc_problem`; this module holds the controller.
 """
 
 from __future__ import annotations
