@@ -13,7 +13,8 @@ Prints one Markdown table per scenario with, per controller: mean and worst RMS 
 error, mean RMS orientation error, worst path completion, fallback fraction, NMPC step time,
 whether the commanded and the actual steering and wheel rates stayed within the rover's
 limits, and the acceptance checks of the NMPC run by run against the law and no control on the
-same seed (RMS distance ≤ half the law's; orientation lower, over the run and, for reference,
+same seed (RMS distance ≤ half the law's, and, for reference, the same on the estimate each
+controller steered; orientation lower, over the run and, for reference,
 from 1 s after the start's lurch; completes what the law completes; never worse than no
 control), as the number of runs that pass.
 
@@ -241,8 +242,16 @@ def checks(ms: list[dict[str, Any]], law: list[dict[str, Any]] | None,
         done = sum(completed(a) or not completed(b) for a, b in zip(ms, law, strict=True))
         ratio = np.mean([a["rms_distance_m"] for a in ms]) / np.mean(
             [b["rms_distance_m"] for b in law])
-        out += [f"RMS ≤ ½ law: {half}/{n} (mean ratio {ratio:.2f})",
-                f"orientation lower: {orient}/{n}"]
+        out += [f"RMS ≤ ½ law: {half}/{n} (mean ratio {ratio:.2f})"]
+        # The same comparison on the estimate each controller steered (what it believed the
+        # distance error was; experiments.metrics.measured_path_metrics), where both have it.
+        key = "measured_rms_distance_m"
+        pairs = [(a[key], b[key]) for a, b in zip(ms, law, strict=True)
+                 if np.isfinite(a.get(key, np.nan)) and np.isfinite(b.get(key, np.nan))]
+        if pairs:
+            on_est = sum(a <= 0.5 * b for a, b in pairs)
+            out.append(f"on the estimate: {on_est}/{len(pairs)}")
+        out.append(f"orientation lower: {orient}/{n}")
         # The same comparison from 1 s after the start's lurch (experiments.metrics), for the
         # pairs where both runs have the figure (runs stored before it was kept have none).
         key = "rms_orientation_after_start_deg"

@@ -51,6 +51,16 @@ def test_the_orientation_after_the_start_is_compared_where_both_runs_have_it(ev)
             in ev.checks(nmpc, law, None))
 
 
+def test_the_distance_on_the_estimate_is_compared_where_both_runs_have_it(ev):
+    key = "measured_rms_distance_m"
+    # True errors never halve the law's; on the estimates: 1 ≤ ½·3 in the first pair, 2 > ½·3
+    # in the second, the third has no estimate on the law's side.
+    nmpc = [run(2, 1) | {key: 1.0}, run(2, 1) | {key: 2.0}, run(2, 1) | {key: 1.0}]
+    law = [run(3, 2) | {key: 3.0}, run(3, 2) | {key: 3.0}, run(3, 2) | {key: float("nan")}]
+    assert ev.checks(nmpc, law, None).startswith(
+        "RMS ≤ ½ law: 0/3 (mean ratio 0.67); on the estimate: 1/2; orientation lower: 3/3")
+
+
 def test_the_checks_compare_run_by_run_on_the_same_seeds(ev):
     nmpc = [run(1, 1), run(3, 5, "dug_in", 0.3), run(2, 2, "dug_in", 0.4)]
     law = [run(2, 2), run(4, 4, "dug_in", 0.2), run(5, 2)]
