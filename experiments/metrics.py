@@ -132,20 +132,28 @@ def measured_path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float
     ``mocap`` estimator these are the same errors read off the camera, the like-for-like figures
     beside [I]'s (docs/design.md §11.3); for any other estimator, the errors its estimate shows.
 
-    - ``measured_rms_distance_m`` / ``_pct``: RMS of the estimate's lateral error, the true
-      l_e plus the estimate's position error normal to the path's tangent at the rover's true
-      projection (exact on a straight path, to first order in the along-track error on a
-      curve);
-    - ``measured_rms_orientation_deg``: RMS of est θ0 + est β0 − θ_d (wrapped).
+    - ``measured_rms_distance_m`` / ``_pct``: RMS of the estimate's lateral error from the
+      path, ``est_l_e_m`` (the estimated position projected on the path);
+    - ``measured_rms_orientation_deg``: RMS of est θ0 + est β0 − θ_d (wrapped), θ_d the
+      path's direction at that projection, ``est_theta_d_rad``.
+
+    A series stored without those two columns is scored at the rover's true projection
+    instead: the true l_e plus the estimate's position error normal to the path's tangent
+    there, and that tangent (exact on a straight path, to first order in the estimate's
+    along-track error on a curve).
 
     Both are taken over the rows of :func:`path_metrics` (the body moves; every row if it never
     does) on which the estimate is valid (``est_valid``, when the series has it) and finite, so
     they differ from the true figures by the measurement alone. NaN without such rows.
     """
-    th = np.asarray(ts["theta_d_rad"], float)
-    ex = np.asarray(ts["est_x_m"], float) - np.asarray(ts["x_m"], float)
-    ey = np.asarray(ts["est_y_m"], float) - np.asarray(ts["y_m"], float)
-    le = np.asarray(ts["l_e_m"], float) - ex * np.sin(th) + ey * np.cos(th)
+    if "est_l_e_m" in ts and "est_theta_d_rad" in ts:
+        le = np.asarray(ts["est_l_e_m"], float)
+        th = np.asarray(ts["est_theta_d_rad"], float)
+    else:
+        th = np.asarray(ts["theta_d_rad"], float)
+        ex = np.asarray(ts["est_x_m"], float) - np.asarray(ts["x_m"], float)
+        ey = np.asarray(ts["est_y_m"], float) - np.asarray(ts["y_m"], float)
+        le = np.asarray(ts["l_e_m"], float) - ex * np.sin(th) + ey * np.cos(th)
     orient = np.degrees(wrap_angle(np.asarray(ts["est_yaw_rad"], float)
                                    + np.asarray(ts["est_beta0_rad"], float) - th))
     rows = body_moving(ts)

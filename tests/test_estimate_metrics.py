@@ -189,6 +189,40 @@ def test_the_measured_errors_leave_out_invalid_estimates_and_a_standing_rover():
     assert math.isnan(measured_path_metrics(ts, 1.0)["measured_rms_orientation_deg"])
 
 
+def test_on_a_curve_the_measured_errors_are_those_of_the_estimates_own_projection():
+    # An arc of 1 m radius about the origin, driven counter-clockwise: the rover on it at
+    # polar angle 0, heading along it (+90°); the estimate 0.2 rad further along, on the arc
+    # and heading along it there. Measured at its own projection it is on the path and
+    # travels along it: no error. Taken at the rover's true projection instead (a series
+    # stored without the estimate's path errors), it reads 1 − cos 0.2 = 2 cm off the path
+    # and 0.2 rad off its direction.
+    a = 0.2
+    ts = path_series(x_m=np.ones(N), y_m=np.zeros(N), l_e_m=np.zeros(N),
+                     yaw_rad=np.full(N, math.pi / 2), theta_d_rad=np.full(N, math.pi / 2),
+                     est_x_m=np.full(N, math.cos(a)), est_y_m=np.full(N, math.sin(a)),
+                     est_yaw_rad=np.full(N, math.pi / 2 + a))
+    ts["est_l_e_m"], ts["est_theta_d_rad"] = np.zeros(N), np.full(N, math.pi / 2 + a)
+    m = measured_path_metrics(ts, 1.0)
+    assert m["measured_rms_distance_m"] == 0.0 and m["measured_rms_orientation_deg"] == 0.0
+    del ts["est_l_e_m"], ts["est_theta_d_rad"]
+    m = measured_path_metrics(ts, 1.0)
+    assert_allclose(m["measured_rms_distance_m"], 1.0 - math.cos(a), rtol=1e-9)
+    assert_allclose(m["measured_rms_orientation_deg"], math.degrees(a), rtol=1e-9)
+
+
+def test_an_episode_logs_the_path_errors_of_its_estimate():
+    from experiments.scenario import build_path
+
+    (spec,) = expand({"seed": 2, "duration_s": 4.0, "estimator": {"kind": "mocap"},
+                      "path": {"kind": "arc", "radius_m": 1.0}}, [])
+    ts = run_episode(spec.config).timeseries
+    path = build_path(spec.config)
+    for k in (5, 20, len(ts["t_s"]) - 1):
+        pe = path.project(ts["est_x_m"][k], ts["est_y_m"][k])
+        assert ts["est_l_e_m"][k] == pe.l_e_m and ts["est_theta_d_rad"][k] == pe.theta_d_rad
+    assert not np.allclose(ts["est_l_e_m"], ts["l_e_m"])  # the camera's, not the truth's
+
+
 def test_a_camera_fed_run_reports_what_the_camera_measured():
     (spec,) = expand({"seed": 1, "duration_s": 6.0, "terrain": {"slope_deg": 10.0},
                       "estimator": {"kind": "mocap"}}, [])
