@@ -81,6 +81,16 @@ def _messages(sim: Any) -> list[Message]:
     return out
 
 
+def estimate_path_errors(path: Any, x_m: float, y_m: float) -> tuple[float, float]:
+    """(l_e [m], θ_d [rad]) of an estimated position on the path: the path errors that the
+    controller fed the estimate sees, which :func:`experiments.metrics.measured_path_metrics`
+    scores; NaN for a position that is not finite."""
+    if not (math.isfinite(x_m) and math.isfinite(y_m)):
+        return math.nan, math.nan
+    pe = path.project(x_m, y_m)
+    return pe.l_e_m, pe.theta_d_rad
+
+
 def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray,
          est: VehicleState, est_slip: SlipState) -> dict[str, float]:
     t = sim.truth
@@ -97,13 +107,7 @@ def _row(sim: Any, path: Any, cmd_steer: np.ndarray, cmd_omega: np.ndarray,
         "est_beta0_rad": est_slip.vehicle_slip_angle_rad, "est_valid": float(est_slip.valid),
         "nees": vehicle_nees(est, t),
     }
-    # The path errors of the estimated pose, as the controller fed it sees them (NaN without
-    # a finite estimate); experiments.metrics.measured_path_metrics scores them.
-    if math.isfinite(est.x_m) and math.isfinite(est.y_m):
-        pe = path.project(est.x_m, est.y_m)
-        row["est_l_e_m"], row["est_theta_d_rad"] = pe.l_e_m, pe.theta_d_rad
-    else:
-        row["est_l_e_m"] = row["est_theta_d_rad"] = math.nan
+    row["est_l_e_m"], row["est_theta_d_rad"] = estimate_path_errors(path, est.x_m, est.y_m)
     # Ground speed of each wheel centre (where its slip angle is defined).
     bx, by = wheel_velocities(t.vx_mps, t.vy_mps, t.yaw_rate_radps, rover_wheel_offsets(sim.rover))
     speed = np.hypot(bx, by)

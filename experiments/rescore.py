@@ -18,8 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from experiments.batch import run_paths, write_metrics
-from experiments.episode import trajectory_metrics
+from experiments.episode import estimate_path_errors, trajectory_metrics
 from experiments.scenario import build_path
 from experiments.storage import code_version, read_record, read_timeseries, write_record
 from slipctl.errors import ConfigError
@@ -63,7 +65,16 @@ def rescore_record(record: dict[str, Any], ts: dict[str, Any],
     estimated = cfg["estimator"]["kind"] != "truth"
     offset = record.get("metrics", {}).get("imprint_track_offset_m")
     offset = float(offset) if offset is not None and math.isfinite(offset) else None
-    fresh = trajectory_metrics(ts, build_path(cfg).length_m, float(cfg["sim"]["dt_s"]),
+    path = build_path(cfg)
+    if estimated and "est_x_m" in ts and "est_l_e_m" not in ts:
+        # A series stored before the episode logged the estimate's path errors: project the
+        # estimated positions as the episode now does.
+        ts = dict(ts)
+        pe = [estimate_path_errors(path, float(x), float(y))
+              for x, y in zip(ts["est_x_m"], ts["est_y_m"], strict=True)]
+        ts["est_l_e_m"] = np.array([p[0] for p in pe])
+        ts["est_theta_d_rad"] = np.array([p[1] for p in pe])
+    fresh = trajectory_metrics(ts, path.length_m, float(cfg["sim"]["dt_s"]),
                                estimated=estimated, track_offset_m=offset)
     return {**record, "metrics": {**record.get("metrics", {}), **fresh},
             "metrics_code_version": scorer if scorer is not None else code_version()}

@@ -154,3 +154,20 @@ def test_a_metric_stored_as_null_is_the_nan_it_was():
 
     assert _same(None, math.nan) and _same(math.nan, math.nan) and _same(0.5, 0.5)
     assert not _same(None, 0.5) and not _same(0.5, math.nan) and not _same(0.5, 0.25)
+
+
+def test_a_series_stored_without_the_estimates_path_errors_is_scored_at_its_projection():
+    # On an arc the measured errors depend on where the estimate lies on the path: a series
+    # stored before the episode logged the estimate's path errors is rescored to the live
+    # run's figures, its estimated positions projected on the path as the episode does.
+    from experiments.episode import run_episode
+    from experiments.rescore import rescore_record
+
+    (spec,) = expand({"seed": 3, "duration_s": 5.0, "estimator": {"kind": "mocap"},
+                      "path": {"kind": "arc", "radius_m": 0.8}}, [])
+    res = run_episode(spec.config)
+    old = {k: v for k, v in res.timeseries.items() if k not in ("est_l_e_m", "est_theta_d_rad")}
+    fresh = rescore_record({"config": spec.config, "metrics": {}}, old)["metrics"]
+    for key in ("measured_rms_distance_m", "measured_rms_orientation_deg"):
+        assert fresh[key] == res.metrics[key], key
+    assert "est_l_e_m" not in old  # the stored series is left as it was
