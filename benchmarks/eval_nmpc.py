@@ -230,6 +230,14 @@ def completed(m: dict[str, Any]) -> bool:
                                   >= OutcomeBounds().min_path_completed)
 
 
+def _pairs(ms: list[dict[str, Any]], other: list[dict[str, Any]],
+           key: str) -> list[tuple[float, float]]:
+    """(this run's, the other's) ``key`` for the pairs of runs on the same seeds where both
+    have a finite figure (runs stored before a figure was kept have none)."""
+    return [(a[key], b[key]) for a, b in zip(ms, other, strict=True)
+            if np.isfinite(a.get(key, np.nan)) and np.isfinite(b.get(key, np.nan))]
+
+
 def checks(ms: list[dict[str, Any]], law: list[dict[str, Any]] | None,
            none: list[dict[str, Any]] | None) -> str:
     """The acceptance checks of one controller, run by run on the same seeds."""
@@ -245,18 +253,14 @@ def checks(ms: list[dict[str, Any]], law: list[dict[str, Any]] | None,
         out += [f"RMS ≤ ½ law: {half}/{n} (mean ratio {ratio:.2f})"]
         # The same comparison on the estimate each controller steered (what it believed the
         # distance error was; experiments.metrics.measured_path_metrics), where both have it.
-        key = "measured_rms_distance_m"
-        pairs = [(a[key], b[key]) for a, b in zip(ms, law, strict=True)
-                 if np.isfinite(a.get(key, np.nan)) and np.isfinite(b.get(key, np.nan))]
+        pairs = _pairs(ms, law, "measured_rms_distance_m")
         if pairs:
             on_est = sum(a <= 0.5 * b for a, b in pairs)
             out.append(f"on the estimate: {on_est}/{len(pairs)}")
         out.append(f"orientation lower: {orient}/{n}")
         # The same comparison from 1 s after the start's lurch (experiments.metrics), for the
         # pairs where both runs have the figure (runs stored before it was kept have none).
-        key = "rms_orientation_after_start_deg"
-        pairs = [(a[key], b[key]) for a, b in zip(ms, law, strict=True)
-                 if np.isfinite(a.get(key, np.nan)) and np.isfinite(b.get(key, np.nan))]
+        pairs = _pairs(ms, law, "rms_orientation_after_start_deg")
         if pairs:
             after = sum(a < b for a, b in pairs)
             out.append(f"orientation lower after the start: {after}/{len(pairs)}")

@@ -93,7 +93,7 @@ _SWITCHES = ("use_imprint", "use_inversion", "combined_slip", "bulldozing")
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class EkfConfig:
-    """Noise models, rates and switches of :class:`SlipEKF`.
+    """Noise models, rates and switches of :class:`~estimation.ekf.SlipEKF`.
 
     Process noise is given as random-walk intensities σ (the state changes by N(0, σ² dt) per
     step dt); measurement noise comes with the messages (``Measurement.std``) plus the model

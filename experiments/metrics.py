@@ -123,6 +123,17 @@ def path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float) -> dict[str
     return out
 
 
+def estimate_error_across_path(ts: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The estimated position's error normal to the path's tangent at the rover's true
+    projection, −e_x sin θ_d + e_y cos θ_d per row [m] (positive: the estimate lies left of the
+    rover as the path runs)."""
+    th = np.asarray(ts["theta_d_rad"], float)
+    ex = np.asarray(ts["est_x_m"], float) - np.asarray(ts["x_m"], float)
+    ey = np.asarray(ts["est_y_m"], float) - np.asarray(ts["y_m"], float)
+    result: np.ndarray = -ex * np.sin(th) + ey * np.cos(th)
+    return result
+
+
 def measured_path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float
                           ) -> dict[str, float]:
     """The distance and orientation errors as the run's estimator measured them.
@@ -151,9 +162,7 @@ def measured_path_metrics(ts: Mapping[str, np.ndarray], path_length_m: float
         th = np.asarray(ts["est_theta_d_rad"], float)
     else:
         th = np.asarray(ts["theta_d_rad"], float)
-        ex = np.asarray(ts["est_x_m"], float) - np.asarray(ts["x_m"], float)
-        ey = np.asarray(ts["est_y_m"], float) - np.asarray(ts["y_m"], float)
-        le = np.asarray(ts["l_e_m"], float) - ex * np.sin(th) + ey * np.cos(th)
+        le = np.asarray(ts["l_e_m"], float) + estimate_error_across_path(ts)
     orient = np.degrees(wrap_angle(np.asarray(ts["est_yaw_rad"], float)
                                    + np.asarray(ts["est_beta0_rad"], float) - th))
     rows = body_moving(ts)
@@ -244,10 +253,7 @@ def estimate_metrics(ts: Mapping[str, np.ndarray]) -> dict[str, float]:
     lo, hi = NEES_BAND_6
     extra = {}
     if "theta_d_rad" in ts:
-        th = np.asarray(ts["theta_d_rad"], float)[k]
-        ex = (np.asarray(ts["est_x_m"], float) - x)[k]
-        ey = (np.asarray(ts["est_y_m"], float) - y)[k]
-        extra["cross_track_estimate_rmse_m"] = rms(-ex * np.sin(th) + ey * np.cos(th))
+        extra["cross_track_estimate_rmse_m"] = rms(estimate_error_across_path(ts)[k])
     return extra | {
         "slip_ratio_rmse": rms(ds),
         "slip_ratio_scored_frac": float(slip_rows.sum() / turning.sum())
