@@ -219,6 +219,13 @@ SCHEMA: dict[str, Any] = {
                     "wheel": Leaf((int,), lo=1, hi=4, doc="imaged wheel, 1-4 as docs/design.md §3"),
                     "camera_tilt_deg": Leaf(FLOAT, lo=0.0, hi=30.0),
                     "noise_std": Leaf(FLOAT, lo=0.0, hi=50.0, doc="image noise [gray levels]"),
+                    "track_offset_m": Leaf(
+                        (float, int, str), choices=("nearest",), lo=0.0, hi=10.0,
+                        doc="distance along the track from the wheel's contact point back to "
+                            "the image centre [m], so an image is offset / speed old; "
+                            "'nearest': the wheel radius plus half the image's along-track "
+                            "extent, the nearest stretch a camera looking straight down sees "
+                            "(docs/design.md §8.8)"),
                 }},
     # The ROS 2 node's own settings (slipctl_ros.settings.NodeSettings, checked there); a run
     # ignores them, so one file serves `slipctl run`, `slipctl ros-sim` and `slipctl ros-node`.
@@ -268,7 +275,7 @@ DEFAULTS: dict[str, Any] = {
                   "mocap": {}, "ekf": {}},
     "sensors": {"enabled": False, "config": {},
                 "imprint": {"enabled": False, "rate_hz": 2.0, "wheel": 2, "camera_tilt_deg": 0.0,
-                            "noise_std": 3.0}},
+                            "noise_std": 3.0, "track_offset_m": "nearest"}},
     "faults": {"dropouts": [], "bias_steps": [], "stuck_wheels": [], "soil_changes": []},
 }
 
@@ -338,7 +345,8 @@ def _check_leaf(key: str, value: Any, leaf: Leaf) -> None:
     if not isinstance(value, leaf.types):
         raise ConfigError(f"'{key}' = {value!r} has the wrong type: expected "
                           f"{' or '.join(t.__name__ for t in leaf.types)}")
-    if leaf.choices is not None and value not in leaf.choices:
+    # Choices are the accepted strings; a leaf that takes numbers as well checks them by range.
+    if leaf.choices is not None and isinstance(value, str) and value not in leaf.choices:
         raise ConfigError(f"'{key}' = {value!r} is not one of: "
                           f"{', '.join(map(repr, leaf.choices))}")
     if isinstance(value, (int, float)) and not isinstance(value, bool):

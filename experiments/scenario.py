@@ -14,6 +14,7 @@ import dataclasses
 import functools
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -469,6 +470,16 @@ def build_estimator(sc: Scenario, sim: Any = None) -> Estimator:
                       f"{', '.join(map(repr, ESTIMATOR_KINDS))}")
 
 
+def imprint_track_offset(imprint: Mapping[str, Any]) -> float | None:
+    """The imprint camera's track offset of a ``sensors.imprint`` table [m].
+
+    ``None`` for ``"nearest"``: :class:`sim.imprint.ImprintCameraSensor` then takes the nearest
+    stretch of track a camera looking straight down sees (docs/design.md §8.8).
+    """
+    offset = imprint["track_offset_m"]
+    return None if offset == "nearest" else float(offset)
+
+
 def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simulator:
     s = sc.config["sim"]
     init = s["initial"]
@@ -489,6 +500,7 @@ def build_simulator(sc: Scenario, rngs: dict[str, np.random.Generator]) -> Simul
     if imp["enabled"]:
         camera = ImprintCameraSensor(sc.rover.wheel, rate_hz=imp["rate_hz"],
                                      wheel_index=imp["wheel"] - 1,
+                                     track_offset_m=imprint_track_offset(imp),
                                      camera_tilt_rad=math.radians(imp["camera_tilt_deg"]),
                                      noise_std=imp["noise_std"])
     return Simulator(sc.rover, sc.terrain, sc.soil, build_slip_model(sc, rngs["slip"], realism),

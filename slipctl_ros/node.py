@@ -83,7 +83,12 @@ def build_parts(cfg: NodeConfig) -> NodeParts:
     the builders a run uses (``experiments.scenario``), so a node and a run of the same file
     hold the same estimator and controller."""
     from experiments.config import SENSORS, build_params
-    from experiments.scenario import build_controller, build_estimator, build_scenario
+    from experiments.scenario import (
+        build_controller,
+        build_estimator,
+        build_scenario,
+        imprint_track_offset,
+    )
 
     if cfg.estimator_kind == "truth":
         raise ConfigError("'estimator.kind' = 'truth' reads the simulator's state and cannot run "
@@ -109,7 +114,9 @@ def build_parts(cfg: NodeConfig) -> NodeParts:
         # it (the image shows the track laid that far back along it), as in a run.
         camera = ImprintCamera(px_per_m=default_px_per_m(sc.rover.wheel),
                                tilt_rad=math.radians(imp["camera_tilt_deg"]),
-                               track_offset_m=ImprintCameraSensor(sc.rover.wheel).track_offset_m)
+                               track_offset_m=ImprintCameraSensor(
+                                   sc.rover.wheel, track_offset_m=imprint_track_offset(imp)
+                               ).track_offset_m)
     return NodeParts(estimator, controller, sc.path if cfg.ros.path_from_config else None, std,
                      camera, int(imp["wheel"]) - 1, float(cfg.run["path"]["corner_radius_m"]))
 

@@ -237,6 +237,35 @@ def test_the_imaged_wheel_is_numbered_from_one():
     assert build_run(spec.config).simulator.imprint_camera.wheel_index == 2
 
 
+def test_the_imprint_cameras_track_offset_is_the_nearest_visible_stretch_or_the_one_given():
+    """'nearest' is the wheel radius plus half the image's along-track extent; a number is taken
+    as it is, and the episode dates the delayed truth by the camera's offset."""
+    from experiments.scenario import build_run
+    from sim.imprint import ImprintCameraSensor
+
+    (near,) = expand({"sensors": {"imprint": {"enabled": True}}})
+    cam = build_run(near.config).simulator.imprint_camera
+    wheel = build_run(near.config).scenario.rover.wheel
+    assert cam.track_offset_m == pytest.approx(ImprintCameraSensor(wheel).track_offset_m,
+                                               rel=1e-15)
+    assert cam.track_offset_m > wheel.radius_m + 0.05   # half of a 15 cm image beyond the rim
+    (given,) = expand({"sensors": {"imprint": {"enabled": True, "track_offset_m": 0.06}}})
+    assert build_run(given.config).simulator.imprint_camera.track_offset_m == 0.06
+    (zero,) = expand({"sensors": {"imprint": {"enabled": True, "track_offset_m": 0}}})
+    assert build_run(zero.config).simulator.imprint_camera.track_offset_m == 0.0
+
+
+@pytest.mark.parametrize(("value", "match"), [
+    (-0.01, r"^'sensors.imprint.track_offset_m' = -0.01 is out of range: must be in \[0, 10\]$"),
+    (11.0, r"^'sensors.imprint.track_offset_m' = 11.0 is out of range"),
+    ("near", r"^'sensors.imprint.track_offset_m' = 'near' is not one of: 'nearest'$"),
+    (True, r"^'sensors.imprint.track_offset_m' = True has the wrong type"),
+])
+def test_a_bad_imprint_track_offset_is_refused_naming_the_key(value, match):
+    with pytest.raises(ConfigError, match=match):
+        expand({"sensors": {"imprint": {"track_offset_m": value}}})
+
+
 def test_an_unknown_key_suggests_a_known_key_that_is_only_roughly_alike():
     with pytest.raises(ConfigError, match=r"unknown key 'terrain.slope' \(did you mean "
                                           r"'slope_deg'\?\)"):

@@ -506,3 +506,8 @@ def test_the_node_takes_the_imaged_wheel_and_the_steering_std_from_the_configura
     parts = build_parts(cfg)
     assert parts.imprint_wheel_index == 2 and parts.camera is not None
     assert parts.std.steer_rad == 0.004
+    # The camera's track offset dates each image: the node's is the run's.
+    assert parts.camera.track_offset_m == pytest.approx(0.128, abs=5e-4)
+    cfg = load_node_config(None, ["estimator.kind=mocap", "sensors.imprint.enabled=true",
+                                  "sensors.imprint.track_offset_m=0.07"])
+    assert build_parts(cfg).camera.track_offset_m == 0.07
