@@ -347,20 +347,27 @@ def _check_leaf(key: str, value: Any, leaf: Leaf) -> None:
                           f"{' or '.join(t.__name__ for t in leaf.types)}")
     # Choices are the accepted strings; a leaf that takes numbers as well checks them by range.
     if leaf.choices is not None and isinstance(value, str) and value not in leaf.choices:
+        numbers = (f", or a number in {_range_text(leaf)}"
+                   if float in leaf.types or int in leaf.types else "")
         raise ConfigError(f"'{key}' = {value!r} is not one of: "
-                          f"{', '.join(map(repr, leaf.choices))}")
+                          f"{', '.join(map(repr, leaf.choices))}{numbers}")
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         v = float(value)
         bad = not math.isfinite(v)
         bad |= leaf.lo is not None and (v <= leaf.lo if leaf.lo_open else v < leaf.lo)
         bad |= leaf.hi is not None and v > leaf.hi
         if bad:
-            lo = "-inf" if leaf.lo is None else f"{leaf.lo:g}"
-            hi = "inf" if leaf.hi is None else f"{leaf.hi:g}"
-            br = "(" if leaf.lo_open or leaf.lo is None else "["
-            cl = ")" if leaf.hi is None else "]"  # an infinite end is never in the range
             raise ConfigError(f"'{key}' = {value!r} is out of range: must be in "
-                              f"{br}{lo}, {hi}{cl}")
+                              f"{_range_text(leaf)}")
+
+
+def _range_text(leaf: Leaf) -> str:
+    """A leaf's range as an interval, e.g. ``[0, 10]`` or ``(0, inf)``."""
+    lo = "-inf" if leaf.lo is None else f"{leaf.lo:g}"
+    hi = "inf" if leaf.hi is None else f"{leaf.hi:g}"
+    br = "(" if leaf.lo_open or leaf.lo is None else "["
+    cl = ")" if leaf.hi is None else "]"  # an infinite end is never in the range
+    return f"{br}{lo}, {hi}{cl}"
 
 
 def _schema_at(path: list[str]) -> Any:

@@ -258,7 +258,8 @@ def test_the_imprint_cameras_track_offset_is_the_nearest_visible_stretch_or_the_
 @pytest.mark.parametrize(("value", "match"), [
     (-0.01, r"^'sensors.imprint.track_offset_m' = -0.01 is out of range: must be in \[0, 10\]$"),
     (11.0, r"^'sensors.imprint.track_offset_m' = 11.0 is out of range"),
-    ("near", r"^'sensors.imprint.track_offset_m' = 'near' is not one of: 'nearest'$"),
+    ("near", r"^'sensors.imprint.track_offset_m' = 'near' is not one of: 'nearest', or a "
+             r"number in \[0, 10\]$"),
     (True, r"^'sensors.imprint.track_offset_m' = True has the wrong type"),
 ])
 def test_a_bad_imprint_track_offset_is_refused_naming_the_key(value, match):
