@@ -239,13 +239,13 @@ def test_the_imaged_wheel_is_numbered_from_one():
 
 def test_the_imprint_cameras_track_offset_is_the_nearest_visible_stretch_or_the_one_given():
     """'nearest' is the wheel radius plus half the image's along-track extent; a number is taken
-    as it is, and the episode dates the delayed truth by the camera's offset."""
+    as it is."""
     from experiments.scenario import build_run
     from sim.imprint import ImprintCameraSensor
 
     (near,) = expand({"sensors": {"imprint": {"enabled": True}}})
-    cam = build_run(near.config).simulator.imprint_camera
-    wheel = build_run(near.config).scenario.rover.wheel
+    parts = build_run(near.config)
+    cam, wheel = parts.simulator.imprint_camera, parts.scenario.rover.wheel
     assert cam.track_offset_m == pytest.approx(ImprintCameraSensor(wheel).track_offset_m,
                                                rel=1e-15)
     assert cam.track_offset_m > wheel.radius_m + 0.05   # half of a 15 cm image beyond the rim
