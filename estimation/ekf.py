@@ -252,7 +252,7 @@ class SlipEKF:
         fns = em.model_functions(tuple(self._offsets.ravel().tolist()), self._r_s,
                                  rover.steer_rate_limit_radps, c.wheel_tau_s,
                                  c.min_wheel_speed_mps, rover.gravity_mps2, c.slip_rate_tau_s,
-                                 c.soil_patch_length_m)
+                                 c.soil_patch_length_m, c.steer_tau_s)
         self._process = _Fast(fns.process, [N, 8, 2, 1, 8, 4])
         self._forces = ExactForces(ContactModel(combined_slip=c.combined_slip,
                                                 bulldozing=c.bulldozing))

@@ -123,6 +123,11 @@ class EkfConfig:
     wheel_tau_s
         Time constant of the estimator's wheel-motor model [s]: the wheel's velocity loop, 0.1 s
         on the test bed (its data, docs/design.md §8.13).
+    steer_tau_s
+        Time constant of the estimator's steering-servo model [s]: a first-order position loop
+        under the rover's steering-rate limit (the test bed's servos have 0.1 s, docs/design.md
+        §8.13). 0, the default: a servo that slews at the rate limit until it arrives, which
+        did as well on the EKF evaluation (docs/design.md §9.5).
     motor_stall_torque_Nm, motor_no_load_radps
         The wheel motors' torque line, T_avail(ω) = T_stall (1 − |ω|/ω0), from their data sheet
         (the test bed's, as the simulator's actuators, docs/design.md §8.6). A wheel whose
@@ -240,6 +245,7 @@ class EkfConfig:
     inversion_bias_std: float = 0.1
     wheel_rate_std_radps: float = 0.02
     wheel_tau_s: float = 0.1
+    steer_tau_s: float = 0.0
     motor_stall_torque_Nm: float = 1.5
     motor_no_load_radps: float = 3.0
     start_slip_std: float = 0.09

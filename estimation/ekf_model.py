@@ -111,7 +111,8 @@ def _unpack(x: Any) -> dict[str, Any]:
 @lru_cache(maxsize=8)
 def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_radps: float,
                     wheel_tau_s: float, min_wheel_speed_mps: float, gravity_mps2: float,
-                    slip_rate_tau_s: float, soil_length_m: float) -> ModelFunctions:
+                    slip_rate_tau_s: float, soil_length_m: float,
+                    steer_tau_s: float = 0.0) -> ModelFunctions:
     """Build the process, slip and IMU functions with their Jacobians (memoised per rover).
 
     Parameters
@@ -137,6 +138,10 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
         Correlation time of the slip drift rates ṡ, β̇ (they decay as exp(−t/τ)) [s].
     soil_length_m
         Correlation length ℓ of the per-wheel soil error e_i over the wheel's travel [m].
+    steer_tau_s
+        Time constant of the estimator's steering-servo model [s]: each servo closes a
+        fraction 1 − exp(−dt/τ) of its error per step, at most the rate limit's step
+        (the simulator's servos, docs/design.md §8.6); 0: the rate limit alone.
     """
     offsets = np.array(offsets_key).reshape(4, 2)
     x = ca.SX.sym("x", N_STATE)
@@ -148,10 +153,11 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
     w_act = ca.SX.sym("w_act", 8)  # actuator model error, evaluated at 0 for its Jacobian
     p = _unpack(x)
     steer, omega = p["steer"], p["omega"]
-    # Actuators: a rate-limited servo toward the commanded angle (plus the wheel's zero error),
-    # a first-order wheel motor.
+    # Actuators: a servo with a first-order position loop toward the commanded angle (plus the
+    # wheel's zero error), no faster than the rate limit, and a first-order wheel motor.
     step = steer_rate_radps * dt
-    err = u[:4] + p["off"] - steer
+    closes = 1.0 - ca.exp(-dt / steer_tau_s) if steer_tau_s > 0.0 else 1.0
+    err = closes * (u[:4] + p["off"] - steer)
     steer_now = steer + ca.fmin(ca.fmax(err, -step), step) + w_act[:4]
     # The rest of the process sees the new angles through this stand-in, so that their
     # Jacobian can be the servo's secant instead of its tangent (below).
@@ -197,13 +203,14 @@ def model_functions(offsets_key: tuple[float, ...], r_s_m: float, steer_rate_rad
                        p["bg"], p["roll"] + dt * droll, p["pitch"] + dt * dpitch, p["bs"],
                        steer_new, omega_new, p["sdot"] * decay, p["bdot"] * decay, soil_new,
                        p["off"], p["vo_scale"])
-    # The servo's rate limit is linearised by its secant, the step taken over the step asked
-    # for (1 inside the limit, step / |err| beyond it), not by its tangent, which is 0 beyond
+    # The servo's rate limit is linearised by its secant, the step taken over the error to its
+    # target (the loop's fraction inside the limit, step / |error| beyond it), not by its
+    # tangent, which is 0 beyond
     # the limit: with the tangent, a wheel whose zero error is off by more than one step while
     # its angle holds still (a start, a settled command) left the encoders no way to correct
     # the zero error, the filter's servo forever slewing toward a wrong target that the
     # encoders kept undoing (docs/design.md §9.4).
-    secant = step / ca.fmax(ca.fabs(err), step)
+    secant = closes * step / ca.fmax(ca.fabs(err), step)
     d_steer = ca.jacobian(steer, x)
     jac_steer_x = d_steer + ca.diag(secant) @ (ca.jacobian(p["off"], x) - d_steer)
     jac_steer_w = ca.horzcat(ca.SX.eye(4), ca.SX.zeros(4, 4))

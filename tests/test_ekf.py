@@ -46,11 +46,11 @@ GYRO_STD, ACCEL_STD, ENC_STD, STEER_STD = math.radians(0.1), 0.02, 0.005, math.r
 VO_STD = 0.001
 
 
-def functions():
+def functions(steer_tau_s=0.0):
     c = EkfConfig()
     return em.model_functions(tuple(rover_wheel_offsets(ROVER).ravel().tolist()), R_S,
                               ROVER.steer_rate_limit_radps, c.wheel_tau_s, c.min_wheel_speed_mps,
-                              G, c.slip_rate_tau_s, c.soil_patch_length_m)
+                              G, c.slip_rate_tau_s, c.soil_patch_length_m, steer_tau_s)
 
 
 def random_state(rng):
@@ -88,10 +88,10 @@ def fd_jacobian(f, x, eps=1e-6):
     return np.stack(cols, axis=-1)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_casadi_jacobians_match_finite_differences(seed):
+@pytest.mark.parametrize(("seed", "steer_tau_s"), [(0, 0.0), (1, 0.0), (2, 0.0), (3, 0.1)])
+def test_casadi_jacobians_match_finite_differences(seed, steer_tau_s):
     rng = np.random.default_rng(seed)
-    fns = functions()
+    fns = functions(steer_tau_s)
     x = random_state(rng)
     gxy, dt = rng.normal(0, 1e-3, 2), 0.01
     # Steering commands within one servo step of the angles: there the Jacobian is the
@@ -147,6 +147,44 @@ def test_a_servo_at_its_rate_limit_is_linearised_by_its_secant():
     # The predicted angles are the servo's own: one step toward the target, or the target.
     np.testing.assert_allclose(xn[em.ISTEER].ravel(), [2 * step, -4 * step, 0.0, 0.0],
                                atol=1e-15)
+
+
+def test_a_servo_with_a_position_loop_closes_its_fraction_of_the_error_within_the_rate_limit():
+    # τ = 0.1 s, dt = 10 ms: each step closes 1 − exp(−0.1) = 9.5 % of the error to the
+    # command plus the zero error, but no more than the rate limit's step (0.86°). Its
+    # Jacobian with respect to the zero error is that fraction, or the secant step / |error|.
+    fns = functions(0.1)
+    dt = 0.01
+    step = ROVER.steer_rate_limit_radps * dt
+    closes = 1.0 - math.exp(-dt / 0.1)
+    x = np.zeros(em.N_STATE)
+    x[em.IOMEGA] = 0.9
+    x[em.IOFF] = [0.0, 0.01, 0.0, 0.0]
+    u = np.r_[[0.05, 0.0, 0.5, -0.2], np.full(4, 0.9)]
+    xn, jac, _, _ = numeric(fns.process, x, u, np.zeros(2), dt, np.zeros(8), _FREE)
+    error = u[:4] + x[em.IOFF]                      # the angles are 0
+    moved = np.clip(closes * error, -step, step)
+    np.testing.assert_allclose(xn[em.ISTEER].ravel(), moved, rtol=1e-12, atol=1e-15)
+    assert abs(closes * 0.5) > step and abs(closes * 0.05) < step   # both regimes are here
+    d_off = np.diag(jac[em.ISTEER][:, em.IOFF])
+    np.testing.assert_allclose(d_off, closes * step / np.maximum(np.abs(closes * error), step),
+                               rtol=1e-12)
+    np.testing.assert_allclose(d_off[[0, 1]], closes, rtol=1e-12)
+
+
+def test_the_servo_lag_is_the_estimators_setting():
+    # A step of 0.05 rad: without the lag the servo is there within 0.05 s (1.5 rad/s); with a
+    # loop of 0.1 s it has closed 1 − exp(−0.5) of the step by then, however the filter splits
+    # the interval into predictions (the lag stays inside the rate limit here).
+    def after(tau):
+        ekf = SlipEKF(ROVER, SOIL, EkfConfig(steer_tau_s=tau))
+        ekf.reset(VehicleState(0.0, 0.0, 0.0, steer_rad=np.zeros(4)), 0.0)
+        ekf.step([], WheelCommand(np.full(4, 0.05), np.zeros(4)), 0.05)
+        return ekf.kf.x[em.ISTEER].copy()
+    np.testing.assert_allclose(after(0.0), 0.05, rtol=1e-9)
+    np.testing.assert_allclose(after(0.1), 0.05 * (1.0 - math.exp(-0.5)), rtol=1e-9)
+    with pytest.raises(ConfigError, match="steer_tau_s"):
+        EkfConfig(steer_tau_s=-0.1)
 
 
 def _steady_state(vx, vy, w, yaw, steer=None, omega=None):
