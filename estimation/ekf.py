@@ -273,6 +273,9 @@ class SlipEKF:
         q[em.IBG] = c.gyro_bias_walk_radps_per_sqrt_s ** 2
         q[[em.IROLL, em.IPITCH]] = c.attitude_walk_rad_per_sqrt_s ** 2
         q[em.IBS] = c.inversion_bias_walk_per_sqrt_s ** 2
+        # The soil error e_i under each wheel: in slip, or in log shear strength.
+        self._patch_std = (c.soil_patch_strength_std if c.soil_patch_in_strength
+                           else c.soil_patch_slip_std)
         q[em.ISDOT] = c.slip_rate_walk_per_s_sqrt_s ** 2
         q[em.IBDOT] = c.slip_angle_rate_walk_radps_per_sqrt_s ** 2
         q[em.IOFF] = c.steer_zero_walk_rad_per_sqrt_s ** 2
@@ -353,7 +356,7 @@ class SlipEKF:
         d[em.IOMEGA] = c.wheel_rate_std_radps ** 2
         d[em.ISDOT] = c.slip_rate_std_per_s ** 2
         d[em.IBDOT] = c.slip_angle_rate_std_radps ** 2
-        d[em.ISOIL] = c.soil_patch_slip_std ** 2
+        d[em.ISOIL] = self._patch_std ** 2
         d[em.IOFF] = c.steer_zero_std_rad ** 2
         d[em.IVOS] = c.visual_odometry_scale_std ** 2
         kf.P[np.arange(6, N), np.arange(6, N)] = d[6:]
@@ -595,10 +598,10 @@ class SlipEKF:
         q = self._qm
         q[:] = 0.0
         q[self._diag] = self._q * dt
-        # The soil error's Gauss–Markov noise keeps its variance at soil_patch_slip_std²
-        # (what it forgets over the travel is drawn anew).
+        # The soil error's Gauss–Markov noise keeps its stationary variance (what it forgets
+        # over the travel is drawn anew).
         c = self.config
-        q[_SOIL_DIAG] = c.soil_patch_slip_std ** 2 * -np.expm1(
+        q[_SOIL_DIAG] = self._patch_std ** 2 * -np.expm1(
             -2.0 * self._wheel_speeds() * dt / c.soil_patch_length_m)
         q += (g_act * (self._q_act * dt)) @ g_act.T
         if starting.any():
@@ -885,12 +888,16 @@ class SlipEKF:
             return
         h, hm = self._slip_rows(idx.tolist())
         hm = hm.copy()
+        # z = s + b_s + k e_i: k = 1 for a soil error in slip; for one in log strength, the
+        # inversion's κ, so that a patch moves the slip read more the more the wheel slips.
+        k = (np.asarray(inv.slip_per_log_strength)[idx] if c.soil_patch_in_strength
+             else np.ones(idx.size))
         hm[:, em.IBS] += 1.0
         soil = em.ISOIL.start + idx
-        hm[np.arange(idx.size), soil] += 1.0
+        hm[np.arange(idx.size), soil] += k
         r = np.asarray(inv.cov)[idx, 0, 0] + c.inversion_model_std ** 2
         z = np.asarray(inv.slip)[idx]
-        self._update([(INVERSION, z, h + x[em.IBS] + x[soil], hm, r, ())])
+        self._update([(INVERSION, z, h + x[em.IBS] + k * x[soil], hm, r, ())])
 
     def _imprint_update(self, frame: ImageFrame) -> None:
         c = self.config

@@ -88,7 +88,8 @@ class ModelPerturbation:
 
 
 #: The on/off fields of :class:`EkfConfig`; every other field but ``perturbation`` is a number.
-_SWITCHES = ("use_imprint", "use_inversion", "combined_slip", "bulldozing")
+_SWITCHES = ("use_imprint", "use_inversion", "combined_slip", "bulldozing",
+             "soil_patch_in_strength")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -172,6 +173,16 @@ class EkfConfig:
         estimator expects (strength varying by ~10 % over ~15 cm, docs/design.md §8): the
         estimator's own inversion, fed the torque of slip 0.3 on a soil 10 % stronger or
         weaker, returns a slip 0.05–0.06 off.
+    soil_patch_in_strength, soil_patch_strength_std
+        What the soil error e_i under a wheel is. False, the default: a slip, added to the
+        inversion's slip as it is, of stationary std ``soil_patch_slip_std``. True: the log of
+        the ground's shear strength over the model's, ε_i, of stationary std
+        ``soil_patch_strength_std`` [-] (the ~10 % of the patchy sand above). It moves the
+        inversion's slip by κ_i ε_i, κ_i = ∂s/∂ε of the inversion at its solution
+        (:attr:`estimation.terramechanics.Inversion.slip_per_log_strength`): 0.24 at slip 0.1,
+        0.57 at 0.3, 1.06 at 0.5 and 1.8 at 0.7 on the test bed. A patch then moves the slip
+        read by more the more the wheel slips, as it does (docs/design.md §9.4); the common
+        bias b_s stays a slip (a soil model off as a whole is not off in strength alone).
     imprint_slip_std, imprint_angle_std_rad
         Floors of the imprint estimate's uncertainty.
     slip_drift_per_sqrt_s, slip_angle_drift_rad_per_sqrt_s
@@ -259,6 +270,8 @@ class EkfConfig:
     inversion_load_std_N: float = 1.5
     inversion_model_std: float = 0.03
     soil_patch_slip_std: float = 0.06
+    soil_patch_in_strength: bool = False
+    soil_patch_strength_std: float = 0.1
     steer_zero_std_rad: float = math.radians(2.0)
     steer_zero_walk_rad_per_sqrt_s: float = 1e-4
     soil_patch_length_m: float = 0.15

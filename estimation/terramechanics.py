@@ -13,6 +13,7 @@ infinite covariance (no NaN). The exact reason strings are the module constants 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +29,7 @@ from slipctl.terramechanics import (
     SlipSolution,
     WheelForces,
     solve_slip_and_entry_angle,
+    wheel_forces,
 )
 
 REASON_OK = "ok"
@@ -63,6 +65,11 @@ class Inversion:
         True where a solution inside the bounds was found.
     reason
         ``REASON_OK`` or why not (one of the ``REASON_*`` strings).
+    slip_per_log_strength
+        κ = ∂s/∂ε: how far the returned slip lies above the true one per unit of ε when the
+        ground's shear strength is exp(ε) times the model's, to first order [−]. Where the
+        torque flattens with slip, κ grows as 1/(∂T/∂s) (docs/design.md §9.4); 0.0 where not
+        ok.
     """
 
     slip: Any
@@ -72,6 +79,7 @@ class Inversion:
     cov: np.ndarray
     ok: Any
     reason: Any
+    slip_per_log_strength: Any = 0.0
 
 
 def _initial_arrays(initial: Any, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray] | None:
@@ -150,7 +158,7 @@ def invert_load_torque(
     reason[finite & (load < 0.0)] = REASON_NEGATIVE_LOAD
     reason[finite & (load == 0.0)] = REASON_ZERO_LOAD
     valid = finite & (load > 0.0)
-    slip, th, dp = np.zeros(m), np.zeros(m), np.zeros(m)
+    slip, th, dp, sens = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
     cov = np.full((m, 2, 2), np.inf)
     idx = np.flatnonzero(valid)
     if idx.size:
@@ -174,11 +182,15 @@ def invert_load_torque(
             r = np.diag(np.square(np.array([sig_w, sig_t])))
             c = inv @ r @ np.swapaxes(inv, -1, -2)
             good = regular & np.all(np.isfinite(c), axis=(-2, -1))
+            # A ground stronger by exp(ε) makes (W, T) larger by ε ∂(W, T)/∂ε at the same
+            # (s, θ1); the model's inversion reads that as (Δs, Δθ1) = J⁻¹ ε ∂(W, T)/∂ε.
+            kappa = _slip_per_log_strength(sol, inv, wheel, soil, beta[idx], contact)
         ok_idx = idx[good]
         slip[ok_idx] = sol.slip[good]
         th[ok_idx] = sol.theta1_rad[good]
         dp[ok_idx] = sol.forces.drawbar_pull_N[good]
         cov[ok_idx] = c[good]
+        sens[ok_idx] = np.nan_to_num(kappa[good], nan=0.0, posinf=0.0, neginf=0.0)
         reason[idx[~sol.converged]] = REASON_NO_SOLUTION
         reason[idx[sol.converged & ~regular]] = REASON_SINGULAR
         reason[idx[regular & ~good]] = REASON_COVARIANCE
@@ -187,11 +199,32 @@ def invert_load_torque(
     if shape == ():
         return Inversion(slip=float(slip[0]), theta1_rad=float(th[0]), sinkage_m=float(z[0]),
                          drawbar_pull_N=float(dp[0]), cov=cov[0], ok=bool(ok[0]),
-                         reason=str(reason[0]))
+                         reason=str(reason[0]), slip_per_log_strength=float(sens[0]))
     return Inversion(slip=slip.reshape(shape), theta1_rad=th.reshape(shape),
                      sinkage_m=z.reshape(shape), drawbar_pull_N=dp.reshape(shape),
                      cov=cov.reshape(*shape, 2, 2), ok=ok.reshape(shape),
-                     reason=reason.astype(str).reshape(shape))
+                     reason=reason.astype(str).reshape(shape),
+                     slip_per_log_strength=sens.reshape(shape))
+
+
+#: Relative step of the shear strength for :attr:`Inversion.slip_per_log_strength`.
+_STRENGTH_STEP = 1e-4
+
+
+def _slip_per_log_strength(sol: SlipSolution, j_inv: np.ndarray, wheel: WheelParams,
+                           soil: SoilParams, beta: np.ndarray, contact: ContactModel
+                           ) -> np.ndarray:
+    """κ = (J⁻¹ ∂(W, T)/∂ε)_s at the solution, ∂/∂ε by a central difference of the forward
+    model in the shear-strength factor k = exp(ε) [−]."""
+    h = _STRENGTH_STEP
+    th, s = sol.theta1_rad, sol.slip
+    up = wheel_forces(th, s, wheel, soil, slip_angle_rad=beta, contact=contact,
+                      strength=np.full(s.shape, math.exp(h)))
+    dn = wheel_forces(th, s, wheel, soil, slip_angle_rad=beta, contact=contact,
+                      strength=np.full(s.shape, math.exp(-h)))
+    d_wt = np.stack([(up.load_N - dn.load_N) / (2 * h),
+                     (up.torque_Nm - dn.torque_Nm) / (2 * h)], axis=-1)
+    return np.einsum("mj,mj->m", j_inv[:, 0, :], d_wt)
 
 
 def _solve_with_restart(load: np.ndarray, torque: np.ndarray, wheel: WheelParams,

@@ -241,11 +241,14 @@ def test_a_wheel_sliding_beyond_the_contact_models_slip_angles_keeps_its_lateral
     np.testing.assert_allclose(xn.ravel()[em.IVX:em.IW + 1], [0.01, -0.04, 0.0], atol=1e-12)
 
 
-def test_each_wheels_soil_error_keeps_its_stationary_variance_while_driving():
+@pytest.mark.parametrize("in_strength", [False, True])
+def test_each_wheels_soil_error_keeps_its_stationary_variance_while_driving(in_strength):
     # Predicted on for 60 s at 3 cm/s (1.8 m, 12 correlation lengths) without measurements:
     # what each soil error forgets over its travel is drawn anew, so its variance stays at
-    # soil_patch_slip_std².
-    ekf = SlipEKF(ROVER, SOIL)
+    # its stationary std², in slip or in log strength.
+    c = EkfConfig(soil_patch_in_strength=in_strength, soil_patch_slip_std=0.06,
+                  soil_patch_strength_std=0.1)
+    ekf = SlipEKF(ROVER, SOIL, c)
     ekf.reset(VehicleState(0.0, 0.0, 0.0, 0.03, 0.0, 0.0))
     omega = 0.03 / (R_S * 0.8)
     ekf.kf.x[em.IOMEGA] = omega
@@ -253,7 +256,7 @@ def test_each_wheels_soil_error_keeps_its_stationary_variance_while_driving():
     for k in range(1, 601):
         ekf.step([], cmd, 0.1 * k)
     assert ekf._distance.min() > 10.0 * ekf.config.soil_patch_length_m
-    np.testing.assert_allclose(np.diag(ekf.kf.P)[em.ISOIL], ekf.config.soil_patch_slip_std ** 2,
+    np.testing.assert_allclose(np.diag(ekf.kf.P)[em.ISOIL], (0.1 if in_strength else 0.06) ** 2,
                                rtol=0.01)
 
 
@@ -1403,7 +1406,7 @@ def test_a_configuration_keeps_the_converted_value_and_its_switches_take_bools()
     assert type(c.gate_lockout_count) is int and c.gate_lockout_count == 4
     assert type(c.twist_walk_mps_per_sqrt_s) is float and c.twist_walk_mps_per_sqrt_s == 0.25
     switches = {"use_imprint": False, "use_inversion": True, "combined_slip": False,
-                "bulldozing": True}
+                "bulldozing": True, "soil_patch_in_strength": True}
     c = EkfConfig(**switches)
     assert {k: getattr(c, k) for k in switches} == switches
     for k in switches:
@@ -1593,13 +1596,15 @@ def test_the_inversion_runs_at_the_estimated_slip_angle(combined):
         assert np.all(got < s - 0.02)
 
 
-def test_the_inversion_update_is_a_kalman_update_of_slip_plus_bias_plus_soil_error():
+@pytest.mark.parametrize("in_strength", [False, True])
+def test_the_inversion_update_is_a_kalman_update_of_slip_plus_bias_plus_soil_error(in_strength):
     # Wheels 1–3 turning at slip 0.3, wheel 4 at rest; two torque samples of the torques those
     # wheels make. The update is the plain Kalman update (Joseph form) of the moving wheels'
     # inverted slips, measured as s_i + b_s + e_i with the inversion's variance (torque std:
     # that of the mean of the two samples) plus the model error; the wheel at rest is left
-    # out without being counted as a failed inversion.
-    c = EkfConfig()
+    # out without being counted as a failed inversion. With the soil error in log strength
+    # the measurement is s_i + b_s + κ_i e_i, κ_i the inversion's slip per log strength.
+    c = EkfConfig(soil_patch_in_strength=in_strength)
     ekf = SlipEKF(ROVER, SOIL, c)
     ekf.reset(VehicleState(x_m=0.0, y_m=0.0, yaw_rad=0.0))
     omega, s = 0.9, 0.3
@@ -1627,9 +1632,12 @@ def test_the_inversion_update_is_a_kalman_update_of_slip_plus_bias_plus_soil_err
         dx = np.zeros(em.N_STATE)
         dx[k] = 1e-7
         h[:, k] = (ekf._slips(x0 + dx)[0][moving] - ekf._slips(x0 - dx)[0][moving]) / 2e-7
+    k = inv.slip_per_log_strength[moving] if in_strength else np.ones(3)
+    if in_strength:
+        assert np.all((k > 0.4) & (k < 0.8))  # about 0.57 at slip 0.3
     h[:, em.IBS] += 1.0
-    h[[0, 1, 2], [em.ISOIL.start + i for i in moving]] += 1.0
-    y = inv.slip[moving] - (slip0[moving] + x0[em.IBS] + x0[em.ISOIL][moving])
+    h[[0, 1, 2], [em.ISOIL.start + i for i in moving]] += k
+    y = inv.slip[moving] - (slip0[moving] + x0[em.IBS] + k * x0[em.ISOIL][moving])
     r = np.diag(inv.cov[moving, 0, 0] + c.inversion_model_std ** 2)
     gain = p0 @ h.T @ np.linalg.inv(h @ p0 @ h.T + r)
     gain[em.IVOS] = 0.0

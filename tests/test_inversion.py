@@ -218,3 +218,36 @@ def test_inversion_is_a_frozen_result():
 def test_warm_start_of_wrong_shape_is_a_caller_error():
     with pytest.raises(ShapeError, match=r"do not broadcast to the measurement shape \(4,\)"):
         _invert(np.full(4, 80.0), np.full(4, 6.0), initial=(np.zeros(3), np.zeros(3)))
+
+
+@pytest.mark.parametrize("combined", [False, True])
+def test_slip_per_log_strength_is_the_slip_error_of_a_ground_of_other_strength(combined):
+    # Independent check of κ: the load and torque of a ground whose shear strength is exp(ε)
+    # times the model's, inverted on the model, give a slip κ ε too high (to first order).
+    contact = ContactModel(combined_slip=combined, bulldozing=combined)
+    eps = 1e-3
+    slips = np.array([0.1, 0.3, 0.5, 0.7])
+    beta = math.radians(-15.0) if combined else 0.0
+
+    def misread(e):
+        f = forces_at_load(np.full(4, 80.0), slips, beta, WH2, SOIL2, contact=contact,
+                           strength=np.full(4, math.exp(e)))
+        return invert_load_torque(f.load_N, f.torque_Nm, WH2, SOIL2, load_std_N=1.0,
+                                  torque_std_Nm=0.01, slip_angle_rad=beta, contact=contact)
+    plain = forces_at_load(np.full(4, 80.0), slips, beta, WH2, SOIL2, contact=contact)
+    inv = invert_load_torque(plain.load_N, plain.torque_Nm, WH2, SOIL2, load_std_N=1.0,
+                             torque_std_Nm=0.01, slip_angle_rad=beta, contact=contact)
+    up, down = misread(eps), misread(-eps)
+    assert np.all(inv.ok) and np.all(up.ok) and np.all(down.ok)
+    # κ goes through the solver's Jacobian, a forward difference: about 2 % off at slip 0.7,
+    # where the torque is nearly flat in the slip (κ ≈ 9), 0.1 % at slip 0.1.
+    assert_allclose(inv.slip_per_log_strength, (up.slip - down.slip) / (2 * eps), rtol=0.03)
+    # The flatter the torque in the slip, the more one soil error moves the slip read from it.
+    assert np.all(np.diff(inv.slip_per_log_strength) > 0.0)
+
+
+def test_a_failed_inversion_has_no_slip_per_log_strength():
+    inv = invert_load_torque(np.array([80.0, -1.0]), np.array([2.0, 2.0]), WH2, SOIL2,
+                             load_std_N=1.0, torque_std_Nm=0.01)
+    assert inv.ok.tolist() == [True, False]
+    assert inv.slip_per_log_strength[1] == 0.0 and inv.slip_per_log_strength[0] > 0.0
