@@ -877,7 +877,8 @@ class SlipEKF:
                                  load_std_N=c.inversion_load_std_N,
                                  torque_std_Nm=float(max(np.max(torque_std), 1e-4)),
                                  initial=self._last_inversion, slip_angle_rad=beta,
-                                 contact=self._forces.contact)
+                                 contact=self._forces.contact,
+                                 strength_sensitivity=c.soil_patch_in_strength)
         self._last_inversion = inv
         ok = np.asarray(inv.ok) & moving & (torque > 0.0)
         for i in np.flatnonzero(~ok):

@@ -68,8 +68,8 @@ class Inversion:
     slip_per_log_strength
         κ = ∂s/∂ε: how far the returned slip lies above the true one per unit of ε when the
         ground's shear strength is exp(ε) times the model's, to first order [−]. Where the
-        torque flattens with slip, κ grows as 1/(∂T/∂s) (docs/design.md §9.4); 0.0 where not
-        ok.
+        torque flattens with slip, κ grows as 1/(∂T/∂s) (docs/design.md §5.6); 0.0 where not
+        ok, and everywhere unless asked for (``strength_sensitivity``).
     """
 
     slip: Any
@@ -107,7 +107,7 @@ def invert_load_torque(
     load_N: Any, torque_Nm: Any, wheel: WheelParams, soil: SoilParams, *,
     load_std_N: float, torque_std_Nm: float, initial: Any = None,
     slip_bounds: tuple[float, float] = SLIP_BOUNDS, slip_angle_rad: Any = 0.0,
-    contact: ContactModel = INDEPENDENT,
+    contact: ContactModel = INDEPENDENT, strength_sensitivity: bool = False,
 ) -> Inversion:
     """Slip ratio and entry angle of wheels from measured load and torque [D eqs 23–24].
 
@@ -134,6 +134,9 @@ def invert_load_torque(
         estimator's terramechanics. With combined slip a wheel that slips sideways makes less
         torque at the same slip ratio, so inverting its torque without its slip angle
         underestimates the slip (:func:`slipctl.terramechanics.solve_slip_and_entry_angle`).
+    strength_sensitivity
+        Also return :attr:`Inversion.slip_per_log_strength` (two more evaluations of the
+        forward model; about a quarter more time).
 
     Returns
     -------
@@ -184,7 +187,8 @@ def invert_load_torque(
             good = regular & np.all(np.isfinite(c), axis=(-2, -1))
             # A ground stronger by exp(ε) makes (W, T) larger by ε ∂(W, T)/∂ε at the same
             # (s, θ1); the model's inversion reads that as (Δs, Δθ1) = J⁻¹ ε ∂(W, T)/∂ε.
-            kappa = _slip_per_log_strength(sol, inv, wheel, soil, beta[idx], contact)
+            kappa = (_slip_per_log_strength(sol, inv, wheel, soil, beta[idx], contact)
+                     if strength_sensitivity else np.zeros(idx.size))
         ok_idx = idx[good]
         slip[ok_idx] = sol.slip[good]
         th[ok_idx] = sol.theta1_rad[good]

@@ -1623,7 +1623,7 @@ def test_the_inversion_update_is_a_kalman_update_of_slip_plus_bias_plus_soil_err
 
     inv = invert_load_torque(loads, torque, ROVER.wheel, SOIL, load_std_N=c.inversion_load_std_N,
                              torque_std_Nm=math.sqrt(0.02 ** 2 + 0.05 ** 2) / 2.0,
-                             slip_angle_rad=0.0, contact=contact)
+                             slip_angle_rad=0.0, contact=contact, strength_sensitivity=True)
     moving = [0, 1, 2]
     assert np.all(inv.ok[moving])
     slip0 = ekf._slips(x0)[0]

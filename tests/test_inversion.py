@@ -233,10 +233,12 @@ def test_slip_per_log_strength_is_the_slip_error_of_a_ground_of_other_strength(c
         f = forces_at_load(np.full(4, 80.0), slips, beta, WH2, SOIL2, contact=contact,
                            strength=np.full(4, math.exp(e)))
         return invert_load_torque(f.load_N, f.torque_Nm, WH2, SOIL2, load_std_N=1.0,
-                                  torque_std_Nm=0.01, slip_angle_rad=beta, contact=contact)
+                                  torque_std_Nm=0.01, slip_angle_rad=beta, contact=contact,
+                                  strength_sensitivity=True)
     plain = forces_at_load(np.full(4, 80.0), slips, beta, WH2, SOIL2, contact=contact)
     inv = invert_load_torque(plain.load_N, plain.torque_Nm, WH2, SOIL2, load_std_N=1.0,
-                             torque_std_Nm=0.01, slip_angle_rad=beta, contact=contact)
+                             torque_std_Nm=0.01, slip_angle_rad=beta, contact=contact,
+                             strength_sensitivity=True)
     up, down = misread(eps), misread(-eps)
     assert np.all(inv.ok) and np.all(up.ok) and np.all(down.ok)
     # κ goes through the solver's Jacobian, a forward difference: about 2 % off at slip 0.7,
@@ -248,6 +250,10 @@ def test_slip_per_log_strength_is_the_slip_error_of_a_ground_of_other_strength(c
 
 def test_a_failed_inversion_has_no_slip_per_log_strength():
     inv = invert_load_torque(np.array([80.0, -1.0]), np.array([2.0, 2.0]), WH2, SOIL2,
-                             load_std_N=1.0, torque_std_Nm=0.01)
+                             load_std_N=1.0, torque_std_Nm=0.01, strength_sensitivity=True)
     assert inv.ok.tolist() == [True, False]
     assert inv.slip_per_log_strength[1] == 0.0 and inv.slip_per_log_strength[0] > 0.0
+    # Not asked for, it is not computed.
+    plain = invert_load_torque(np.array([80.0]), np.array([2.0]), WH2, SOIL2, load_std_N=1.0,
+                               torque_std_Nm=0.01)
+    assert plain.ok[0] and plain.slip_per_log_strength[0] == 0.0
